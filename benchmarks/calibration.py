@@ -42,12 +42,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from drivers.sim.camera import SimCamera  # noqa: E402
-from drivers.sim.robot_driver import SimRobot  # noqa: E402
-from drivers.sim.scene import DEFAULT_SCENE_PATH, scene_from_mapping  # noqa: E402
-from drivers.sim.world import SimCell  # noqa: E402
 from pivotd.calibration.camera_transform import NominalCameraMapping  # noqa: E402
 from pivotd.configtools import load_yaml  # noqa: E402
+from pivotd.drivers.sim.camera import SimCamera  # noqa: E402
+from pivotd.drivers.sim.robot_driver import SimRobot  # noqa: E402
+from pivotd.drivers.sim.scene import DEFAULT_SCENE_PATH, scene_from_mapping  # noqa: E402
+from pivotd.drivers.sim.world import SimCell  # noqa: E402
 from pivotd.procedure.config import ProcedureConfig  # noqa: E402
 from pivotd.procedure.jobs import CellSetup, ToolSetup, baseline_config, make_job  # noqa: E402
 

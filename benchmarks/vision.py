@@ -35,7 +35,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drivers.sim.render import (  # noqa: E402
+from pivotd.drivers.sim.render import (  # noqa: E402
     CameraModel,
     ImagingConditions,
     ToolShape,

@@ -38,11 +38,22 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
+def _version() -> str:
+    """The installed distribution's version (the source tree's pyproject when not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("pivotd")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The top-level parser; with ``only``, import just that command's module."""
     parser = OneLineParser(
         prog="pivotd", description="Pivot-point (TCP) calibration daemon for rod tools."
     )
+    parser.add_argument("--version", action="version", version=f"pivotd {_version()}")
     sub = parser.add_subparsers(
         dest="command", metavar="COMMAND", parser_class=OneLineParser
     )

@@ -52,9 +52,11 @@ SECTIONS: tuple[str, ...] = (
 
 
 def default_config_path() -> Path:
-    """The embedded default config, ``config/pivotd.yaml`` beside the package in the source tree
-    (or in an installed copy that ships it the same way)."""
-    return Path(__file__).resolve().parent.parent / "config" / "pivotd.yaml"
+    """The shipped default config (``config/pivotd.yaml`` in the repo, package data in the
+    wheel; see :mod:`pivotd.resources`)."""
+    from pivotd.resources import default_config_path as shipped
+
+    return shipped()
 
 
 # --- sections -----------------------------------------------------------------------------

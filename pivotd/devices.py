@@ -4,8 +4,8 @@
 (:func:`pivotd.registry.create_driver`) without connecting them: call ``await robot.connect()``
 and ``await camera.open()``, or use :class:`Devices`, which does both and tracks health.
 
-When any device uses the ``sim`` driver, the simulated cell (``drivers.sim.world.SimCell``) is
-built once from ``sim.scene`` and shared through ``DriverContext.sim_cell``, so the simulated
+When any device uses the ``sim`` driver, the simulated cell (``pivotd.drivers.sim.world.SimCell``)
+is built once from ``sim.scene`` and shared through ``DriverContext.sim_cell``, so the simulated
 cameras see the simulated robot. Pass the same ``sim_cell`` to both functions, or let
 :func:`open_devices` build it.
 """
@@ -31,7 +31,7 @@ def open_sim_cell(config: PivotdConfig) -> Any:
         return None
     if config.sim.scene is None:
         raise ConfigError("sim.scene: required when a driver is sim")
-    from drivers.sim.world import SimCell
+    from pivotd.drivers.sim.world import SimCell
 
     return SimCell.from_file(config.sim.scene)
 

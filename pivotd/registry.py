@@ -21,15 +21,15 @@ from pivotd.errors import CameraDriverMissing, ConfigError, RobotError
 
 BACKENDS: dict[str, dict[str, tuple[str, str]]] = {
     "robot": {
-        "modbus-tcp": ("drivers.robot.modbus", "ModbusTcpRobot"),
-        "modbus-rtu": ("drivers.robot.modbus", "ModbusRtuRobot"),
-        "sim": ("drivers.sim.robot_driver", "SimRobot"),
+        "modbus-tcp": ("pivotd.drivers.robot.modbus", "ModbusTcpRobot"),
+        "modbus-rtu": ("pivotd.drivers.robot.modbus", "ModbusRtuRobot"),
+        "sim": ("pivotd.drivers.sim.robot_driver", "SimRobot"),
     },
     "camera": {
-        "basler": ("drivers.camera.basler", "BaslerCamera"),
-        "genicam": ("drivers.camera.genicam", "GenicamCamera"),
-        "folder": ("drivers.camera.folder", "FolderCamera"),
-        "sim": ("drivers.sim.camera", "SimCamera"),
+        "basler": ("pivotd.drivers.camera.basler", "BaslerCamera"),
+        "genicam": ("pivotd.drivers.camera.genicam", "GenicamCamera"),
+        "folder": ("pivotd.drivers.camera.folder", "FolderCamera"),
+        "sim": ("pivotd.drivers.sim.camera", "SimCamera"),
     },
 }
 

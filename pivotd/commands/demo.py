@@ -2,7 +2,7 @@
 
 Three parts in this one process, talking over loopback Modbus TCP as on a real cell:
 
-* the simulated cell (drivers/sim/world.py): its robot controller served on a free port of
+* the simulated cell (pivotd/drivers/sim/world.py): its robot controller served on a free port of
   127.0.0.1 by the cell's own Modbus server, its two cameras rendering the tool at the robot's
   true pose;
 * the daemon (pivotd/daemon/service.py, the same code as ``pivotd run``) with the embedded
@@ -42,6 +42,10 @@ DEFAULT_TIME_SCALE = 20.0
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", metavar="F", default=None,
                         help="scene file (default: config/scenes/default.yaml)")
+    parser.add_argument("--config", metavar="F", default=None,
+                        help="daemon config the demo's daemon runs (default: the shipped "
+                             "config/pivotd.yaml); its robot, PLC, scene and folders are "
+                             "pointed at the demo's own")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON object with the figures on the last line")
     parser.add_argument("--out", metavar="DIR", default=None,
@@ -61,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _scene_path(arg: str | None) -> Path:
-    from drivers.sim.scene import DEFAULT_SCENE_PATH
+    from pivotd.drivers.sim.scene import DEFAULT_SCENE_PATH
     from pivotd.errors import CliError
 
     path = Path(arg) if arg is not None else DEFAULT_SCENE_PATH
@@ -150,12 +154,12 @@ async def _demo(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from drivers.sim.scene import load_scene
-    from drivers.sim.world import SimCell
     from pivotd import plc_client
     from pivotd.config import default_config_path, load_config
     from pivotd.daemon import service as service_module
     from pivotd.daemon.logs import setup_logging
+    from pivotd.drivers.sim.scene import load_scene
+    from pivotd.drivers.sim.world import SimCell
     from pivotd.errors import CliError
     from pivotd.plc_client import PlcClient, PlcClientError
 
@@ -180,7 +184,10 @@ async def _demo(args: argparse.Namespace) -> int:
         f"logging.level={'INFO' if args.verbose else 'WARNING'}",
     ]
     try:
-        config = load_config(default_config_path(), overrides)
+        config_path = Path(args.config) if args.config else default_config_path()
+        if not config_path.is_file():
+            raise CliError(f"--config {config_path}: no such file")
+        config = load_config(config_path, overrides)
     except Exception:
         await cell.stop()
         raise

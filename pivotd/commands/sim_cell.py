@@ -3,7 +3,7 @@
 Serves the simulated robot controller over Modbus TCP (default 127.0.0.1:5021; port 0 picks a
 free port) or over Modbus RTU on a serial device (``--robot-serial``, e.g. one end of a socat
 pty pair), and with ``--frames-dir D`` renders both cameras' frames into ``D/x`` and ``D/y``
-for the pylon camera emulator or folder cameras (drivers/sim/feeder.py). It prints one line
+for the pylon camera emulator or folder cameras (pivotd/drivers/sim/feeder.py). It prints one line
 per thing it serves, flushed, then ``ready``::
 
     scene config/scenes/default.yaml seed 20261214 time_scale 1 tool 'stylus 1 mm'
@@ -74,7 +74,7 @@ async def _serve(args: argparse.Namespace) -> int:
     import signal
     from pathlib import Path
 
-    from drivers.sim.world import SimCell
+    from pivotd.drivers.sim.world import SimCell
     from pivotd.errors import CliError
 
     cell = SimCell.from_file(args.scene)
@@ -106,7 +106,7 @@ async def _serve(args: argparse.Namespace) -> int:
             where = args.robot_serial or f"{args.robot_host}:{args.robot_port}"
             raise CliError(f"robot server on {where}: {exc.strerror or exc}") from exc
         if args.frames_dir is not None:
-            from drivers.sim.feeder import FrameFeeder
+            from pivotd.drivers.sim.feeder import FrameFeeder
 
             root = Path(args.frames_dir)
             folders = {view: root / view for view in ("x", "y")}

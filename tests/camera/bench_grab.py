@@ -20,7 +20,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run from anywhere
 os.environ["PYLON_CAMEMU"] = "1"
 
-from drivers.sim.feeder import FrameFeeder  # noqa: E402
+from pivotd.drivers.sim.feeder import FrameFeeder  # noqa: E402
 from pivotd.registry import DriverContext, create_driver  # noqa: E402
 
 GRABS = 10

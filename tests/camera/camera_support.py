@@ -10,8 +10,14 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from drivers.sim.feeder import FrameFeeder
-from drivers.sim.render import CameraModel, ImagingConditions, ToolShape, render_view, tool_axis
+from pivotd.drivers.sim.feeder import FrameFeeder
+from pivotd.drivers.sim.render import (
+    CameraModel,
+    ImagingConditions,
+    ToolShape,
+    render_view,
+    tool_axis,
+)
 from pivotd.registry import DriverContext, create_driver
 
 WIDTH = 320

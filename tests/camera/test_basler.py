@@ -33,7 +33,7 @@ def make(settings: dict, name: str = "x"):
 
 def test_missing_pypylon_gives_the_install_hint(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "pypylon", None)  # makes `import pypylon` fail
-    monkeypatch.delitem(sys.modules, "drivers.camera.basler", raising=False)
+    monkeypatch.delitem(sys.modules, "pivotd.drivers.camera.basler", raising=False)
     with pytest.raises(CameraDriverMissing) as err:
         driver_class("camera", "basler", "x")
     assert str(err.value) == "camera 'x' uses driver 'basler': install pivotd[basler]"
@@ -220,9 +220,9 @@ def test_continuous_acquisition_timeout_drops_the_late_frame() -> None:
 def test_simulated_cell_feeds_the_emulator_pixel_exact(tmp_path: Path) -> None:
     # The issue-4 chain: the simulated cell renders both views at the robot's true pose, the
     # feeder writes them for the pylon emulator, and the Basler driver grabs exactly them.
-    from drivers.sim.feeder import FrameFeeder
-    from drivers.sim.scene import scene_from_mapping
-    from drivers.sim.world import SimCell
+    from pivotd.drivers.sim.feeder import FrameFeeder
+    from pivotd.drivers.sim.scene import scene_from_mapping
+    from pivotd.drivers.sim.world import SimCell
 
     small = {"width_px": 400, "height_px": 300, "ppmm": 40.0}
     cell = SimCell.from_scene(scene_from_mapping({"cameras": {"x": small, "y": small}}))

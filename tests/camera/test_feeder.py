@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from camera_support import rendered_frame
 
-from drivers.sim.feeder import FrameFeeder
+from pivotd.drivers.sim.feeder import FrameFeeder
 
 
 def test_feed_once_writes_each_camera_lossless(tmp_path: Path) -> None:

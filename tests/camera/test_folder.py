@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from camera_support import HEIGHT, WIDTH, rendered_frame, run
 
-from drivers.camera.folder import FolderCamera
+from pivotd.drivers.camera.folder import FolderCamera
 from pivotd.errors import BadFrame, CameraError, CameraTimeout, ConfigError
 from pivotd.registry import DriverContext, create_driver
 

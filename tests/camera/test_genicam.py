@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from camera_support import run
 
-from drivers.camera.genicam import simulator_cti, to_mono8
+from pivotd.drivers.camera.genicam import simulator_cti, to_mono8
 from pivotd.errors import BadFrame, CameraConnectionLost, CameraDriverMissing, ConfigError
 from pivotd.registry import DriverContext, create_driver, driver_class
 
@@ -23,7 +23,7 @@ def make(settings: dict, name: str = "x"):
 
 def test_missing_harvesters_gives_the_install_hint(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "harvesters.core", None)
-    monkeypatch.delitem(sys.modules, "drivers.camera.genicam", raising=False)
+    monkeypatch.delitem(sys.modules, "pivotd.drivers.camera.genicam", raising=False)
     with pytest.raises(CameraDriverMissing) as err:
         driver_class("camera", "genicam", "y")
     assert str(err.value) == "camera 'y' uses driver 'genicam': install pivotd[genicam]"

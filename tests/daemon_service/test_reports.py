@@ -9,7 +9,6 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.sim.render import ImagingConditions, ToolShape, render_pair
 from pivotd.daemon.reports import (
     CIRCLE,
     PANEL_WIDTH,
@@ -23,6 +22,7 @@ from pivotd.daemon.reports import (
     residual_series,
     write_report,
 )
+from pivotd.drivers.sim.render import ImagingConditions, ToolShape, render_pair
 from pivotd.procedure.base import JobResult
 from pivotd.procedure.measure import ViewCircle
 from pivotd.procedure.overlay import MethodOverlay, OverlayImage, make_overlay

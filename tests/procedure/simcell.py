@@ -11,12 +11,12 @@ import copy
 from dataclasses import dataclass
 from typing import Any
 
-from drivers.sim.camera import SimCamera
-from drivers.sim.robot_driver import SimRobot
-from drivers.sim.scene import DEFAULT_SCENE_PATH, scene_from_mapping
-from drivers.sim.world import SimCell
 from pivotd.calibration.camera_transform import NominalCameraMapping
 from pivotd.configtools import load_yaml
+from pivotd.drivers.sim.camera import SimCamera
+from pivotd.drivers.sim.robot_driver import SimRobot
+from pivotd.drivers.sim.scene import DEFAULT_SCENE_PATH, scene_from_mapping
+from pivotd.drivers.sim.world import SimCell
 from pivotd.procedure.jobs import CellSetup, ToolSetup
 
 NOMINAL_TCP_MM = (0.0, 0.0, -120.0)

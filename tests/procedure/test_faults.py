@@ -136,8 +136,8 @@ def test_cancellation_stops_the_robot() -> None:
 
 
 def test_robot_connection_lost_over_modbus() -> None:
-    from drivers.robot.modbus import ModbusTcpRobot, ModbusTcpSettings
-    from drivers.sim.controller import RobotFaults
+    from pivotd.drivers.robot.modbus import ModbusTcpRobot, ModbusTcpSettings
+    from pivotd.drivers.sim.controller import RobotFaults
 
     rig = make_rig()
 

@@ -244,7 +244,7 @@ def test_repeatability_true_tcp_off_nominal(true_tcp: tuple[float, float, float]
 
 def test_pivot_over_loopback_modbus() -> None:
     # the same job through the Modbus TCP robot driver and the served simulated controller
-    from drivers.robot.modbus import ModbusTcpRobot, ModbusTcpSettings
+    from pivotd.drivers.robot.modbus import ModbusTcpRobot, ModbusTcpSettings
 
     rig = make_rig(tool={"asymmetry": 0.0})
 

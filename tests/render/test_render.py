@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from drivers.sim import render as R
-from drivers.sim.render import (
+from pivotd.drivers.sim import render as R
+from pivotd.drivers.sim.render import (
     CameraModel,
     ImagingConditions,
     ToolShape,

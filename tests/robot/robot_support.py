@@ -14,12 +14,12 @@ from collections.abc import AsyncIterator, Awaitable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
-from drivers.robot.modbus import ModbusRtuRobot, ModbusTcpRobot
-from drivers.robot.register_map import DEFAULT_REGISTER_MAP, RegisterMap
-from drivers.sim.clock import SimClock
-from drivers.sim.controller import ControllerSettings, RobotFaults, SimRobotController
-from drivers.sim.robot_driver import SimRobot
-from drivers.sim.robot_server import ServingEndpoint, start_rtu, start_tcp
+from pivotd.drivers.robot.modbus import ModbusRtuRobot, ModbusTcpRobot
+from pivotd.drivers.robot.register_map import DEFAULT_REGISTER_MAP, RegisterMap
+from pivotd.drivers.sim.clock import SimClock
+from pivotd.drivers.sim.controller import ControllerSettings, RobotFaults, SimRobotController
+from pivotd.drivers.sim.robot_driver import SimRobot
+from pivotd.drivers.sim.robot_server import ServingEndpoint, start_rtu, start_tcp
 from pivotd.registry import DriverContext
 
 T = TypeVar("T")

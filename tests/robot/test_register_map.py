@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from drivers.robot.register_map import (
+from pivotd.drivers.robot.register_map import (
     COMMAND_REGISTERS,
     DEFAULT_REGISTER_MAP,
     STATUS_REGISTERS,

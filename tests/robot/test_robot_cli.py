@@ -10,10 +10,10 @@ from typing import Any
 
 import pytest
 
-from drivers.sim.clock import SimClock
-from drivers.sim.controller import SimRobotController
-from drivers.sim.robot_server import start_tcp
 from pivotd.cli import main
+from pivotd.drivers.sim.clock import SimClock
+from pivotd.drivers.sim.controller import SimRobotController
+from pivotd.drivers.sim.robot_server import start_tcp
 from pivotd.joints import Joints
 
 from .robot_support import controller_settings

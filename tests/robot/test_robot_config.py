@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import pytest
 
-from drivers.robot.modbus import ModbusRtuRobot, ModbusTcpRobot
-from drivers.sim.controller import SimRobotController
-from drivers.sim.robot_driver import SimRobot
+from pivotd.drivers.robot.modbus import ModbusRtuRobot, ModbusTcpRobot
+from pivotd.drivers.sim.controller import SimRobotController
+from pivotd.drivers.sim.robot_driver import SimRobot
 from pivotd.errors import ConfigError
 from pivotd.kinematics import DEFAULT_LIMITS
 from pivotd.registry import DriverContext, create_driver

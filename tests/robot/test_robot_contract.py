@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from drivers.sim.controller import ControllerSettings
+from pivotd.drivers.sim.controller import ControllerSettings
 from pivotd.errors import RobotEStop, RobotFault, RobotLimitError, RobotRefused, RobotTimeout
 from pivotd.joints import Joints
 from pivotd.kinematics import RobotLimits

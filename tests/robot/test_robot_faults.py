@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from drivers.robot.modbus import ModbusTcpRobot
+from pivotd.drivers.robot.modbus import ModbusTcpRobot
 from pivotd.errors import (
     RobotConnectionLost,
     RobotFault,

@@ -15,17 +15,17 @@ from typing import Any
 import pytest
 from pymodbus.client import AsyncModbusSerialClient, AsyncModbusTcpClient
 
-from drivers.robot.modbus import ModbusTcpRobot
-from drivers.robot.register_map import (
+from pivotd.drivers.robot.modbus import ModbusTcpRobot
+from pivotd.drivers.robot.register_map import (
     COMMAND_REGISTERS,
     DEFAULT_REGISTER_MAP,
     MAP_VERSION,
     STATUS_REGISTERS,
     register_map_from_config,
 )
-from drivers.sim.clock import SimClock
-from drivers.sim.controller import SimRobotController
-from drivers.sim.robot_server import start_rtu, start_tcp
+from pivotd.drivers.sim.clock import SimClock
+from pivotd.drivers.sim.controller import SimRobotController
+from pivotd.drivers.sim.robot_server import start_rtu, start_tcp
 from pivotd.joints import Joints
 
 from .robot_support import TIME_SCALE, controller_settings, run, socat_pair

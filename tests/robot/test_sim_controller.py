@@ -9,15 +9,15 @@ import dataclasses
 import numpy as np
 import pytest
 
-from drivers.sim.clock import SimClock
-from drivers.sim.controller import (
+from pivotd.configtools import from_mapping
+from pivotd.drivers.sim.clock import SimClock
+from pivotd.drivers.sim.controller import (
     Command,
     ControllerRefusal,
     ControllerSettings,
     RobotFaults,
     SimRobotController,
 )
-from pivotd.configtools import from_mapping
 from pivotd.errors import ConfigError
 from pivotd.joints import Joints
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import itertools
 from typing import Any
 
-from drivers.sim.clock import SimClock
-from drivers.sim.controller import Command
-from drivers.sim.scene import Scene, scene_from_mapping
-from drivers.sim.world import SimCell
+from pivotd.drivers.sim.clock import SimClock
+from pivotd.drivers.sim.controller import Command
+from pivotd.drivers.sim.scene import Scene, scene_from_mapping
+from pivotd.drivers.sim.world import SimCell
 from pivotd.joints import Joints
 
 

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from sim_support import small_scene
 
-from drivers.sim.camera import SimCamera
-from drivers.sim.scene import CameraFault, load_scene
-from drivers.sim.world import SimCell
+from pivotd.drivers.sim.camera import SimCamera
+from pivotd.drivers.sim.scene import CameraFault, load_scene
+from pivotd.drivers.sim.world import SimCell
 from pivotd.errors import CameraConnectionLost, CameraTimeout, ConfigError
 from pivotd.protocols import Camera, Frame
 from pivotd.registry import DriverContext, create_driver
@@ -290,7 +290,7 @@ def test_rendering_takes_no_simulated_time_only_the_transfer() -> None:
 
 
 def test_pausable_time_overlapping_pauses() -> None:
-    from drivers.sim.world import PausableTime
+    from pivotd.drivers.sim.world import PausableTime
 
     now = [10.0]
     t = PausableTime(lambda: now[0])
@@ -309,7 +309,7 @@ def test_pausable_time_overlapping_pauses() -> None:
 def test_feeder_source_only_gives_frames_of_a_robot_at_rest() -> None:
     """A frame rendered across a move would be stale by the time its file is newer than the
     daemon's grab request; the feeder source skips such ticks."""
-    from drivers.sim.controller import Command
+    from pivotd.drivers.sim.controller import Command
 
     cell = fast_cell()
     frames = cell.feed_frames()

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from drivers.sim.scene import (
+from pivotd.drivers.sim.scene import (
     CameraFault,
     Scene,
     load_scene,

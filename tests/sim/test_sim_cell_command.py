@@ -17,9 +17,9 @@ import pytest
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 from pymodbus.framer import FramerType
 
-from drivers.robot.register_map import DEFAULT_REGISTER_MAP, MAP_VERSION, TEST_FLOAT
-from drivers.sim.feeder import DEFAULT_FILENAME
 from pivotd.cli import main
+from pivotd.drivers.robot.register_map import DEFAULT_REGISTER_MAP, MAP_VERSION, TEST_FLOAT
+from pivotd.drivers.sim.feeder import DEFAULT_FILENAME
 
 ROOT = Path(__file__).resolve().parents[2]
 FAST = ROOT / "config" / "scenes" / "fast.yaml"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from sim_support import ManualTime, make_cell, small_scene
 
-from drivers.sim.scene import load_scene
+from pivotd.drivers.sim.scene import load_scene
 from pivotd.joints import Joints
 
 ROOT = Path(__file__).resolve().parents[2]

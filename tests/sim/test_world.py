@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from sim_support import ManualTime, make_cell, small_scene
 
-import drivers.sim.world as world
-from drivers.sim.render import project_point
-from drivers.sim.scene import load_scene
+import pivotd.drivers.sim.world as world
+from pivotd.drivers.sim.render import project_point
+from pivotd.drivers.sim.scene import load_scene
 from pivotd.joints import Joints
 from pivotd.kinematics import IDEAL_GEOMETRY, pivot_position, reorient_about_point
 
@@ -187,7 +187,7 @@ def test_region_rendering_equals_the_whole_frame_render(body: str) -> None:
     the renderer's whole-frame image within one grey level of rounding."""
     import dataclasses
 
-    from drivers.sim.render import render_view
+    from pivotd.drivers.sim.render import render_view
 
     base = load_scene(ROOT / "config" / "scenes" / "default.yaml")
     tool = dataclasses.replace(base.tool, body=body, body_radius_mm=None, asymmetry=0.01,

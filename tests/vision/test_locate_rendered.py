@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from drivers.sim.render import (
+from pivotd.drivers.sim.render import (
     CameraModel,
     ImagingConditions,
     ToolShape,

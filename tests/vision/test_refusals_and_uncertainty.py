@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.sim.render import (
+from pivotd.drivers.sim.render import (
     CameraModel,
     ImagingConditions,
     ToolShape,

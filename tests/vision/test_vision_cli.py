@@ -9,7 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.sim.render import (
+from pivotd.cli import main
+from pivotd.drivers.sim.render import (
     CameraModel,
     ImagingConditions,
     ToolShape,
@@ -17,7 +18,6 @@ from drivers.sim.render import (
     render_view,
     tool_axis,
 )
-from pivotd.cli import main
 from pivotd.vision import methods
 
 

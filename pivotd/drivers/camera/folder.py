@@ -7,7 +7,8 @@ Two modes (exactly one of ``folder`` / ``files`` is configured):
   at least ``settle_s`` old, and a file that cannot be decoded while younger than
   ``settle_s + poll_interval_s`` is treated as incomplete and retried, not reported. With
   ``wait_for_new: true`` a grab waits for an image newer than the previous one. Writers that
-  rename finished files into the folder (as :class:`drivers.sim.feeder.FrameFeeder` does) can use
+  rename finished files into the folder (as
+  :class:`pivotd.drivers.sim.feeder.FrameFeeder` does) can use
   ``settle_s: 0``.
 * ``files``: a fixed list of images replayed in order, one per grab (to replay a recorded
   calibration); at the end the list starts again with ``loop: true``, otherwise every further

@@ -1,7 +1,7 @@
 """Serve a :class:`SimRobotController` as a Modbus device with pymodbus 3.16.1 (TCP and RTU).
 
 The register image is a pymodbus ``SimDevice`` built from the register map
-(drivers/robot/register_map.py, docs/robot-register-map.md); its ``action`` hook is called on
+(pivotd/drivers/robot/register_map.py, docs/robot-register-map.md); its ``action`` hook is called on
 every access and keeps the image and the controller in step:
 
 * reads: the whole image is refreshed from ``controller.snapshot()`` first, so every read sees
@@ -29,7 +29,7 @@ from pymodbus.server import ModbusSerialServer, ModbusTcpServer
 from pymodbus.server.requesthandler import ServerRequestHandler
 from pymodbus.simulator import DataType, SimData, SimDevice
 
-from drivers.robot.register_map import (
+from pivotd.drivers.robot.register_map import (
     COMMAND_REGISTERS,
     DEFAULT_REGISTER_MAP,
     MAP_VERSION,
@@ -38,7 +38,7 @@ from drivers.robot.register_map import (
     RegisterMap,
     joints_from_values,
 )
-from drivers.sim.controller import ControllerRefusal, ControllerSnapshot, SimRobotController
+from pivotd.drivers.sim.controller import ControllerRefusal, ControllerSnapshot, SimRobotController
 from pivotd.joints import AXIS_NAMES
 
 log = logging.getLogger(__name__)

@@ -15,7 +15,7 @@ serials 0815-0000, 0815-0001, ...): with ``emulator_image_folder`` set, the driv
 ImageFilename to that folder, ImageFileMode=On and TestImageSelector=Off. The emulator loads the
 folder's images when acquisition starts (measured with pypylon 26.10), so in that mode the
 driver starts and stops acquisition around every grab (~15 ms): each grab then shows the file
-the feeder (:mod:`drivers.sim.feeder`) wrote last. The emulator delivers the file's own size
+the feeder (:mod:`pivotd.drivers.sim.feeder`) wrote last. The emulator delivers the file's own size
 when the ROI is larger than the file; the driver checks every frame's size against the
 configured ROI and raises BadFrame on a mismatch.
 

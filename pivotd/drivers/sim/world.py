@@ -1,16 +1,16 @@
 """The simulated test cell in one process: robot controller, tool, two cameras, faults.
 
-:class:`SimCell` holds the scene (drivers/sim/scene.py), one :class:`SimClock`, the simulated
+:class:`SimCell` holds the scene (pivotd/drivers/sim/scene.py), one :class:`SimClock`, the simulated
 controller and the two cameras' models. What the cameras see is always the tool at the robot's
 TRUE pose: the controller's ``true_joints`` (repeatability noise and command rounding
 included) through the TRUE kinematic chain (``robot.geometry``) with the TRUE TCP
 (``tool.true_tcp_mm``), never the reported joints or the nominal values the daemon holds.
 
-Frames are rendered by :func:`drivers.sim.render.render_view`. Rendering a 2448x2048 frame costs
-~0.1 s without noise and as much again for the noise, so the cell renders each view noise-free
-once per (pose, fault) and caches it with its per-pixel noise sigma; each frame then only adds
-fresh noise (same model as the renderer: read noise plus shot noise proportional to the
-signal). At rest (a repeatability run, the reference pair) a grab costs the noise only.
+Frames are rendered by :func:`pivotd.drivers.sim.render.render_view`. Rendering a 2448x2048
+frame costs ~0.1 s without noise and as much again for the noise, so the cell renders each view
+noise-free once per (pose, fault) and caches it with its per-pixel noise sigma; each frame then
+only adds fresh noise (same model as the renderer: read noise plus shot noise proportional to
+the signal). At rest (a repeatability run, the reference pair) a grab costs the noise only.
 
 Camera faults (scene ``camera_faults``) are counted per camera: every frame a camera delivers
 (a grab of the ``sim`` camera driver, or a frame of the emulator feeder) is one grab.
@@ -41,16 +41,16 @@ from typing import Any
 import cv2
 import numpy as np
 
-from drivers.sim.clock import SimClock
-from drivers.sim.controller import SimRobotController
-from drivers.sim.render import (
+from pivotd.drivers.sim.clock import SimClock
+from pivotd.drivers.sim.controller import SimRobotController
+from pivotd.drivers.sim.render import (
     CameraModel,
     ImagingConditions,
     RenderedView,
     ViewTruth,
     render_view,
 )
-from drivers.sim.scene import IMAGE_FAULTS, VIEWS, CameraFault, Scene, load_scene
+from pivotd.drivers.sim.scene import IMAGE_FAULTS, VIEWS, CameraFault, Scene, load_scene
 from pivotd.joints import Joints
 from pivotd.kinematics import forward
 from pivotd.threads import background_executor
@@ -298,7 +298,7 @@ class SimCell:
         return self._pool
 
     def _truth_only(self, view: str, joints: Joints) -> ViewTruth:
-        from drivers.sim.render import project_point
+        from pivotd.drivers.sim.render import project_point
 
         camera = self.camera_models[view]
         cx, cy = project_point(camera, self.true_pivot_mm(joints))
@@ -468,7 +468,7 @@ class SimCell:
                      cond: ImagingConditions) -> tuple[int, int, int, int] | None:
         """Pixel box (x0, y0, x1, y1), end exclusive, outside which the tool leaves the
         frame untouched; None when it is most of the frame (render all of it then)."""
-        from drivers.sim.render import project_point
+        from pivotd.drivers.sim.render import project_point
 
         e_u, e_v = camera.image_axes()
         direction = np.array([float(axis @ e_u), float(axis @ e_v)])
@@ -501,13 +501,13 @@ class SimCell:
 
     # --- robot servers --------------------------------------------------------------------
     async def start_robot_server(self, kind: str = "tcp", **options: Any) -> Any:
-        """Serve this cell's controller over Modbus (drivers/sim/robot_server.py).
+        """Serve this cell's controller over Modbus (pivotd/drivers/sim/robot_server.py).
 
         ``kind``: "tcp" (options: host, port; port 0 = a free port) or "rtu" (options: port
         = the serial device, baudrate, ...). Returns the server object; :meth:`stop` stops
         every server started here.
         """
-        from drivers.sim import robot_server
+        from pivotd.drivers.sim import robot_server
 
         if kind == "tcp":
             server = await robot_server.start_tcp(self.controller, **options)

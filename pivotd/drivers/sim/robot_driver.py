@@ -15,13 +15,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from drivers.sim.controller import (
+from pivotd.configtools import from_mapping
+from pivotd.drivers.sim.controller import (
     Command,
     ControllerRefusal,
     ControllerSnapshot,
     SimRobotController,
 )
-from pivotd.configtools import from_mapping
 from pivotd.errors import (
     ConfigError,
     RobotConnectionLost,
@@ -72,7 +72,7 @@ class SimRobot:
     @classmethod
     def from_config(cls, name: str, settings: Mapping[str, Any], context: Any = None
                     ) -> SimRobot:
-        from drivers.robot.modbus import check_limits_mapping
+        from pivotd.drivers.robot.modbus import check_limits_mapping
 
         key_path = getattr(context, "key_path", "") or "robot"
         check_limits_mapping(settings, key_path)

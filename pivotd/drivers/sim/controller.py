@@ -1,8 +1,8 @@
 """The simulated 5-axis robot controller: a state machine independent of any field bus.
 
 Axes x, y, z (mm) and azimuth, tilt (deg), as :class:`pivotd.joints.Joints`. The controller is
-driven lazily by a :class:`~drivers.sim.clock.SimClock`: every access first advances the state
-to ``clock.now()``, so no background task is needed and the state is a pure function of the
+driven lazily by a :class:`~pivotd.drivers.sim.clock.SimClock`: every access first advances the
+state to ``clock.now()``, so no background task is needed and the state is a pure function of the
 commands received and the simulated time.
 
 Commands follow the sequence-number handshake of docs/robot-register-map.md: the client writes
@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.sim.clock import SimClock
+from pivotd.drivers.sim.clock import SimClock
 from pivotd.errors import ConfigError
 from pivotd.joints import AXIS_NAMES, Joints
 from pivotd.kinematics import RobotGeometry, RobotLimits

@@ -9,7 +9,7 @@ Sections (every key optional; the defaults are a realistic, perfect-enough cell)
 * ``seed``: seeds every random draw (robot repeatability, image noise, dust), so a run is
   reproducible; ``time_scale``: simulated seconds per wall-clock second (motion runs faster).
 * ``reference_mm``: where the two camera views cross, robot base frame (mm).
-* ``robot``: the simulated controller's :class:`drivers.sim.controller.ControllerSettings`
+* ``robot``: the simulated controller's :class:`pivotd.drivers.sim.controller.ControllerSettings`
   (limits, motion times, repeatability, resolution, ``faults``) plus ``geometry``: small
   kinematic offsets of the true robot that the daemon does not know.
 * ``tool``: the mounted tool (its true TCP is ``tool.true_tcp_mm``, flange -> pivot, mm);
@@ -30,12 +30,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from drivers.sim.controller import ControllerSettings
-from drivers.sim.render import CameraModel, ImagingConditions, ToolShape
 from pivotd.configtools import from_mapping, load_yaml
+from pivotd.drivers.sim.controller import ControllerSettings
+from pivotd.drivers.sim.render import CameraModel, ImagingConditions, ToolShape
 from pivotd.errors import ConfigError
 from pivotd.joints import AXIS_NAMES
 from pivotd.kinematics import FixedOffset, RobotGeometry
+from pivotd.resources import default_scene_path
 
 #: Views of the two cameras; image x follows robot +z in both.
 VIEWS: tuple[str, str] = ("x", "y")
@@ -148,7 +149,7 @@ RobotSection = _robot_section_class()
 # --- tools ------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ToolSection:
-    """One physical tool: its true TCP and the shape the cameras see (drivers.sim.render)."""
+    """One physical tool: its true TCP and the shape the cameras see (pivotd.drivers.sim.render)."""
 
     name: str = _f("stylus", "a label for logs and reports")
     tool_id: int = _f(1, "the daemon's tool number this tool is (config tools.<id>)",
@@ -436,4 +437,5 @@ def load_scene(path: str | Path) -> Scene:
         raise ConfigError(f"{path}: {exc}") from exc
 
 
-DEFAULT_SCENE_PATH = Path(__file__).resolve().parents[2] / "config" / "scenes" / "default.yaml"
+# The shipped default scene (config/scenes/default.yaml in the repo, package data in the wheel).
+DEFAULT_SCENE_PATH = default_scene_path()

@@ -1,4 +1,5 @@
-"""The ``sim`` camera driver: a camera of the in-process simulated cell (drivers/sim/world.py).
+"""The ``sim`` camera driver: a camera of the in-process simulated cell
+(pivotd/drivers/sim/world.py).
 
 Implements the Camera protocol of pivotd/protocols.py. Each grab renders what the camera sees
 of the tool at the robot's TRUE pose at that instant, and applies the scene's camera faults
@@ -44,7 +45,7 @@ class SimCameraSettings:
 
 
 class SimCamera:
-    """A simulated camera of ``cell`` (a drivers.sim.world.SimCell) looking as ``view``."""
+    """A simulated camera of ``cell`` (a pivotd.drivers.sim.world.SimCell) looking as ``view``."""
 
     def __init__(self, name: str, cell: Any, view: str, grab_timeout_s: float = 2.0) -> None:
         if view not in ("x", "y"):

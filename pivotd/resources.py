@@ -1,0 +1,52 @@
+"""Where the shipped configuration lives.
+
+The repository keeps the default config, the scenes and the example configs in ``config/`` at
+its top; the wheel ships the same files as package data at ``pivotd/defaults/`` (setup.py maps
+the package ``pivotd.defaults`` to ``config/``). :func:`config_dir` finds them through
+``importlib.resources`` in an installed copy and falls back to the checkout's ``config/`` when
+pivotd runs from a source tree (an editable install or ``PYTHONPATH=.``), so both behave the
+same and neither depends on the working directory.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+from pivotd.errors import ConfigError
+
+DEFAULT_CONFIG_NAME = "pivotd.yaml"
+
+
+def config_dir() -> Path:
+    """The directory holding ``pivotd.yaml``, ``scenes/`` and ``examples/`` (absolute)."""
+    shipped = resources.files("pivotd") / "defaults"
+    if shipped.is_dir() and (shipped / DEFAULT_CONFIG_NAME).is_file():
+        return Path(str(shipped)).resolve()
+    checkout = Path(__file__).resolve().parent.parent / "config"
+    if (checkout / DEFAULT_CONFIG_NAME).is_file():
+        return checkout
+    raise ConfigError(
+        f"the shipped configuration is missing: neither {shipped} (an installed wheel) nor "
+        f"{checkout} (a source checkout) holds {DEFAULT_CONFIG_NAME}; reinstall pivotd or "
+        "pass --config FILE")
+
+
+def default_config_path() -> Path:
+    """The shipped default daemon config (the whole simulated cell in process)."""
+    return config_dir() / DEFAULT_CONFIG_NAME
+
+
+def scenes_dir() -> Path:
+    """The shipped simulated-cell scenes (docs/scene.md)."""
+    return config_dir() / "scenes"
+
+
+def default_scene_path() -> Path:
+    """The shipped default scene."""
+    return scenes_dir() / "default.yaml"
+
+
+def examples_dir() -> Path:
+    """The shipped example configs for real cells."""
+    return config_dir() / "examples"
