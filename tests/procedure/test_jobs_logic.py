@@ -115,7 +115,7 @@ def test_a_job_can_run_again_from_a_clean_state() -> None:
 def test_the_minimum_norm_update_leaves_unseen_directions_alone() -> None:
     from pivotd.joints import Joints
     from pivotd.kinematics import forward, pivot_position
-    from pivotd.procedure.jobs import _pairwise_update, _PoseRecord
+    from pivotd.procedure.jobs.pivot import _pairwise_update, _PoseRecord
 
     true = np.array(TRUE)
     nominal = np.array(NOMINAL)

@@ -1,0 +1,282 @@
+"""The job base: what every calibration job shares (the guarded robot, grabbing and measuring
+a pair, progress, report images and the failure path), and the cell and tool setups the daemon
+hands to a job.
+
+Frames: base frame mm (robot), flange frame mm (TCP), image px. ``residual`` is always the
+pivot's displacement from where the reference pair saw it, base frame mm (measured - reference).
+"""
+
+from __future__ import annotations
+
+import abc
+import asyncio
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pivotd.calibration.camera_transform import (
+    CameraToRobot,
+    NominalCameraMapping,
+)
+from pivotd.errors import (
+    JobTimeout,
+    JointLimitExceeded,
+    PivotdError,
+    RobotEStop,
+    RobotFault,
+    RobotLimitError,
+)
+from pivotd.joints import Joints
+from pivotd.kinematics import (
+    DEFAULT_LIMITS,
+    IDEAL_GEOMETRY,
+    RobotGeometry,
+    RobotLimits,
+    reorient_about_point,
+)
+from pivotd.procedure.base import JobResult, Progress, ProgressCallback
+from pivotd.procedure.config import ProcedureConfig
+from pivotd.procedure.frames import check_frame
+from pivotd.procedure.measure import PairMeasurer, PairShift, ViewCircle
+from pivotd.procedure.overlay import make_overlay
+from pivotd.procedure.safety import GuardedRobot, SafetyGuard
+from pivotd.procedure.worker import run_in_vision_worker
+from pivotd.protocols import Camera, Frame, Robot
+
+log = logging.getLogger("pivotd.procedure")
+
+
+Vector3 = tuple[float, float, float]
+
+#: most image pairs of one job that get a report overlay (two images each); a job grabbing
+#: more (a long repeatability run, a 7^3 grid) keeps the first ones and counts the rest
+MAX_REPORT_PAIRS = 64
+
+
+@dataclass(frozen=True)
+class CellSetup:
+    """What the jobs need to know about the cell (from the daemon's cell config).
+
+    reference_point_mm: where the two cameras' views cross (base frame, mm).
+    mapping: the nominal camera mapping (PPMM and image-axis signs); the servo needs it only
+    roughly. y_scale: ppmm_x / ppmm_y (1 when both cameras have the same PPMM).
+    """
+
+    reference_point_mm: Vector3
+    mapping: NominalCameraMapping
+    geometry: RobotGeometry = IDEAL_GEOMETRY
+    joint_limits: RobotLimits = DEFAULT_LIMITS
+    y_scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class ToolSetup:
+    """The mounted tool: its id and TCP (flange -> pivot, flange frame, mm).
+
+    nominal_tcp_mm starts the pivot calibration; tcp_mm (a stored calibration, if any) is what
+    the verify job checks (the nominal when None)."""
+
+    tool_id: int
+    nominal_tcp_mm: Vector3
+    tcp_mm: Vector3 | None = None
+
+    @property
+    def best_tcp_mm(self) -> np.ndarray:
+        """The stored calibration if there is one, else the nominal TCP (mm)."""
+        return np.asarray(self.tcp_mm if self.tcp_mm is not None else self.nominal_tcp_mm,
+                          dtype=float)
+
+
+@dataclass
+class _Counters:
+    """image_pairs grabbed; vision_s and grab_s: wall-clock seconds spent in the image
+    pipeline and waiting for frames (for the cycle-time figures)."""
+
+    image_pairs: int = 0
+    vision_s: float = 0.0
+    grab_s: float = 0.0
+
+
+class _JobBase(abc.ABC):
+    """Shared machinery: guard, grabbing, measuring, progress and the failure path."""
+
+    name = "job"
+
+    def __init__(
+        self,
+        tool: ToolSetup,
+        robot: Robot,
+        cameras: tuple[Camera, Camera],
+        cell: CellSetup,
+        config: ProcedureConfig,
+        measurer: PairMeasurer,
+        stored_transform: CameraToRobot | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.tool = tool
+        self.cameras = cameras
+        self.cell = cell
+        self.config = config
+        self.measurer = measurer
+        self.stored_transform = stored_transform
+        self.guard = SafetyGuard(config.safety, cell.joint_limits, cell.reference_point_mm,
+                                 tool.nominal_tcp_mm, cell.geometry, clock)
+        self.robot = GuardedRobot(robot, self.guard, config.speed, config.move_timeout_s)
+        self.counters = _Counters()
+        self.report_images: dict[str, Any] = {}
+        self.report_pairs_omitted = 0
+        self._progress: ProgressCallback = lambda p: None
+
+    # --- the mapping from image shifts to robot mm --------------------------------------
+    @property
+    def mapping(self) -> CameraToRobot | NominalCameraMapping:
+        """The calibrated transform when one is stored, else the nominal mapping."""
+        return self.stored_transform if self.stored_transform is not None else self.cell.mapping
+
+    def residual_mm(self, shift: PairShift) -> np.ndarray:
+        """The pivot's displacement from the reference (base mm) for an image-pair shift."""
+        return np.asarray(self.mapping.camera_to_robot_delta(
+            shift.x.shift_px, shift.y.shift_px, shift.z_weight_x, self.cell.y_scale), float)
+
+    # --- driver calls ---------------------------------------------------------------------
+    async def grab_pair(self) -> tuple[Frame, Frame]:
+        """One frame from each camera, grabbed together."""
+        self.guard.check_time()
+        timeout = self.config.grab_timeout_s
+        started = time.perf_counter()
+        fx, fy = await asyncio.gather(self.cameras[0].grab(timeout), self.cameras[1].grab(timeout))
+        self.counters.grab_s += time.perf_counter() - started
+        self.counters.image_pairs += 1
+        # statistics over two full frames (a few ms): on the worker, not the event loop
+        await run_in_vision_worker(_check_pair, fx, fy)
+        return fx, fy
+
+    # --- vision, in a worker thread: the event loop (PLC server) must stay responsive --------
+    async def _vision(self, fn: Callable[..., Any], frames: tuple[Frame, Frame],
+                      azimuth: float, tilt: float) -> Any:
+        started = time.perf_counter()
+        try:
+            return await run_in_vision_worker(
+                fn, frames[0].image, frames[1].image, azimuth, tilt
+            )
+        finally:
+            self.counters.vision_s += time.perf_counter() - started
+
+    async def take_reference(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
+                             ) -> tuple[ViewCircle, ViewCircle]:
+        return await self._vision(self.measurer.set_reference, frames, azimuth, tilt)
+
+    async def measure_shift(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
+                            ) -> PairShift:
+        return await self._vision(self.measurer.shift, frames, azimuth, tilt)
+
+    async def locate_pair(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
+                          ) -> tuple[ViewCircle, ViewCircle]:
+        return await self._vision(self.measurer.locate, frames, azimuth, tilt)
+
+    async def check_robot_ready(self) -> None:
+        """RobotEStop / RobotFault before the first move if the controller reports one."""
+        status = await self.robot.robot.status()
+        if status.estop:
+            raise RobotEStop(f"{self.name}: the robot's e-stop is active; not starting")
+        if status.fault:
+            raise RobotFault(f"{self.name}: the robot reports fault {status.fault_code}; "
+                             "not starting")
+
+    async def move_to_pivot(self, tcp_mm: np.ndarray, point_mm: np.ndarray, azimuth: float,
+                            tilt: float, kind: str) -> Joints:
+        """Put the TCP estimate ``tcp_mm`` at ``point_mm`` with the given orientation."""
+        try:
+            target = reorient_about_point(tcp_mm, point_mm, azimuth, tilt, self.cell.geometry)
+        except RobotLimitError as exc:  # pragma: no cover - reorient without limits never raises
+            raise JointLimitExceeded(str(exc)) from exc
+        return await self.robot.move(target, kind)  # type: ignore[arg-type]
+
+    def linear_move(self, joints: Joints, delta_base_mm: np.ndarray) -> Joints:
+        """Joints that displace the flange by delta_base_mm (base frame) with the linear axes."""
+        dq = np.linalg.solve(self.cell.geometry.linear_matrix(), delta_base_mm)
+        return joints.replace(x=joints.x + dq[0], y=joints.y + dq[1], z=joints.z + dq[2])
+
+    def report(self, percent: int, pose_index: int, pose_count: int, iteration: int = 0,
+               residual: np.ndarray | None = None, message: str = "") -> None:
+        res = None if residual is None else tuple(float(v) for v in residual)
+        self._progress(Progress(self.name, max(0, min(100, percent)), pose_index, pose_count,
+                                iteration, res, message))  # type: ignore[arg-type]
+
+    def keep_overlay(self, name: str, frames: tuple[Frame, Frame],
+                     circles: tuple[ViewCircle | None, ViewCircle | None],
+                     reference: tuple[ViewCircle | None, ViewCircle | None]) -> None:
+        """Keep the report record of both frames (a crop and the measurement; drawn when the
+        report is written, after the job) as ``<name>_x`` and ``<name>_y``. Every grabbed
+        pair gets its own ``name`` (a servo iteration does not replace the one before); after
+        :data:`MAX_REPORT_PAIRS` pairs the rest are counted, not kept (memory, report size)."""
+        if len(self.report_images) >= 2 * MAX_REPORT_PAIRS:
+            self.report_pairs_omitted += 1
+            return
+        for view, frame, circle, ref in zip("xy", frames, circles, reference, strict=True):
+            self.report_images[f"{name}_{view}"] = make_overlay(frame.image, circle, ref,
+                                                                f"{name} {view}-image")
+
+    # --- the run wrapper --------------------------------------------------------------------
+    async def run(self, progress: ProgressCallback) -> JobResult:
+        """Run the job; on failure or cancellation stop the robot and re-raise."""
+        self._progress = progress
+        # a job may be run again (PackML Unhold restarts it): start from a clean state
+        self.counters = _Counters()
+        self.report_images = {}
+        self.report_pairs_omitted = 0
+        self.robot.moves_sent = 0
+        self.robot.current = None
+        self.guard.start()
+        log.info("%s: tool %d started", self.name, self.tool.tool_id)
+        # The guard checks the job timeout (its clock) before every move and grab; this
+        # wall-clock backstop, one move timeout later, ends a job stuck inside a call.
+        backstop_s = self.config.safety.job_timeout_s + self.config.move_timeout_s
+        try:
+            async with asyncio.timeout(backstop_s):
+                await self.check_robot_ready()
+                result = await self._run()
+        except TimeoutError as exc:
+            await self.robot.stop_quietly()
+            raise JobTimeout(
+                f"{self.name}: job timeout, running longer than safety.job_timeout_s "
+                f"{self.config.safety.job_timeout_s:g} s") from exc
+        except BaseException as exc:
+            await self.robot.stop_quietly()
+            if isinstance(exc, PivotdError):
+                log.error("%s: failed with error %d: %s", self.name, exc.code, exc)
+            elif isinstance(exc, asyncio.CancelledError):
+                log.warning("%s: cancelled; robot stopped", self.name)
+            raise
+        finally:
+            close = getattr(self.measurer, "close", None)
+            if callable(close):
+                close()  # the vision's worker threads; recreated if the job runs again
+        log.info("%s: done in %.2f s, %d image pairs, %d moves", self.name,
+                 self.guard.elapsed_s(), self.counters.image_pairs, self.robot.moves_sent)
+        if self.report_pairs_omitted:
+            result.details.setdefault("report_pairs_omitted", self.report_pairs_omitted)
+        result.details.setdefault("timing_s", {
+            "elapsed": round(self.guard.elapsed_s(), 4),
+            "vision": round(self.counters.vision_s, 4),
+            "grab": round(self.counters.grab_s, 4)})
+        self.report(100, result.poses_used, result.poses_used, message="done")
+        return result
+
+    @abc.abstractmethod
+    async def _run(self) -> JobResult:
+        """The job's own steps (each job class)."""
+
+
+
+def _check_pair(fx: Frame, fy: Frame) -> None:
+    check_frame(fx)
+    check_frame(fy)
+
+
+def _vec(v: np.ndarray, nd: int = 6) -> list[float]:
+    return [round(float(a), nd) for a in v]

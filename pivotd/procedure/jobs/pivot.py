@@ -1,0 +1,274 @@
+"""Job 1, the pivot calibration: the thesis procedure (7.2, Fig. 11) with residual correction
+and an early TCP re-estimate; ``ProcedureConfig.thesis_baseline()`` gives the plain thesis
+procedure with the same code.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from pivotd.calibration.planner import plan_orientations
+from pivotd.calibration.tcp import TcpOptions, TcpSolution, solve_tcp
+from pivotd.errors import (
+    DegenerateFit,
+    QualityGateFailed,
+)
+from pivotd.joints import Joints
+from pivotd.kinematics import (
+    RobotGeometry,
+    forward,
+    pivot_position,
+)
+from pivotd.procedure.base import JobResult
+from pivotd.procedure.jobs.base import (
+    _JobBase,
+    _vec,
+)
+from pivotd.procedure.measure import PairShift, ViewCircle, finite_or_none
+from pivotd.procedure.worker import run_in_vision_worker
+
+log = logging.getLogger("pivotd.procedure")
+
+
+@functools.lru_cache(maxsize=8)
+def _planned_orientations(k: int, azimuth_range_deg: tuple[float, float],
+                          tilt_range_deg: tuple[float, float], max_tilt_deg: float,
+                          reference_azimuth_deg: float, geometry: RobotGeometry
+                          ) -> tuple[tuple[float, float], ...]:
+    """plan_orientations for a pivot calibration, cached: it depends on the config only."""
+    return plan_orientations(k, azimuth_range_deg, tilt_limits_deg=tilt_range_deg,
+                             imaging_tilt_max_deg=max_tilt_deg,
+                             reference=(reference_azimuth_deg, 0.0), geometry=geometry)
+
+
+@dataclass
+class _PoseRecord:
+    index: int
+    azimuth_deg: float
+    tilt_deg: float
+    joints: Joints
+    pose: np.ndarray
+    residual_mm: np.ndarray
+    servo_moves: int
+    image_pairs: int
+    shift: PairShift | None
+    reference: tuple[ViewCircle, ViewCircle] | None = None
+    # the pairs grabbed before the accepted one (servo iterations 0 .. servo_moves - 1)
+    earlier: list[dict[str, Any]] = field(default_factory=list)
+
+    def as_record(self) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "pose": self.index, "azimuth_deg": self.azimuth_deg, "tilt_deg": self.tilt_deg,
+            "joints": _vec(self.joints.as_array()), "residual_mm": _vec(self.residual_mm),
+            "servo_moves": self.servo_moves, "image_pairs": self.image_pairs,
+        }
+        if self.earlier:
+            d["servo_iterations"] = self.earlier
+        if self.shift is not None:
+            d["vision"] = self.shift.as_record()
+        elif self.reference is not None:  # the reference pose: the located circles
+            d["vision"] = {
+                view: {"method": c.method, "radius_px": round(c.radius_px, 4),
+                       "methods": {k: finite_or_none(f) for k, f in sorted(c.methods.items())}}
+                for view, c in zip("xy", self.reference, strict=True)}
+        return d
+
+
+#: smallest singular value (of the stacked R_i - R_ref) the minimum-norm TCP update uses
+MIN_UPDATE_SINGULAR_VALUE = 0.05
+
+
+def _pairwise_update(poses: Sequence[_PoseRecord], tcp_mm: np.ndarray,
+                     use_residuals: bool) -> np.ndarray:
+    """Minimum-norm update of the TCP estimate from the poses so far (fewer than a full solve
+    needs): (R_i - R_0) c = -(t_i - r_i - t_0) for every pose i against the reference pose 0.
+    The components the poses do not constrain stay at the current estimate."""
+    R0, t0 = poses[0].pose[:3, :3], poses[0].pose[:3, 3]
+    rows, rhs = [], []
+    for p in poses[1:]:
+        r = p.residual_mm if use_residuals else np.zeros(3)
+        A = p.pose[:3, :3] - R0
+        rows.append(A)
+        rhs.append(-(p.pose[:3, 3] - r - t0) - A @ tcp_mm)
+    A = np.vstack(rows)
+    b = np.concatenate(rhs)
+    # Directions with a singular value below 0.05 (rotations under about 3 deg) are left
+    # alone: there the measurement noise would be amplified twentyfold or more.
+    u, sv, vt = np.linalg.svd(A, full_matrices=False)
+    keep = sv >= MIN_UPDATE_SINGULAR_VALUE
+    dc = vt[keep].T @ ((u[:, keep].T @ b) / sv[keep])
+    return tcp_mm + dc
+
+
+class PivotCalibrationJob(_JobBase):
+    """Job 1: the pivot (TCP) calibration.
+
+    1. Reference pose: tilt 0 at the planner's reference azimuth with the tool's nominal TCP at
+       the cell's reference point; the reference pair (pose 1 of K, residual 0 by definition).
+    2. For each further planned orientation: reorient about the current TCP estimate; grab;
+       the shift against the reference -> residual (base mm) through the camera-to-robot
+       mapping. While any axis is beyond ``correct_within_mm``, move the linear axes by
+       -residual and grab again (at most ``safety.max_servo_iterations`` moves). Record the
+       flange pose from the REPORTED joints and the remaining residual.
+    3. TCP estimate: minimum-norm update after every pose until ``reestimate_after_poses``
+       poses are recorded, then a full solve after each pose; later poses land closer, so
+       they need no servo move at all.
+    4. Final solve of the residual-corrected poses; quality gate (rank and rotation spread in
+       the solver: 402; RMS and max distance: 403).
+
+    Why most poses need no move: the pose is reoriented about the current TCP estimate, which
+    after the first poses is good to well under 10 um, so the pivot usually lands within the
+    servo tolerance (``correct_within_mm``, 10 um by default, as the thesis) at once; the
+    remaining residual, measured to about a micrometre, then corrects the pose in the solve,
+    so accuracy is not limited by the tolerance. A larger residual is servoed, because the
+    nominal mapping's scale and axis errors (about 1-2 %) make large residuals less
+    trustworthy as corrections.
+    """
+
+    name = "pivot-calibration"
+
+    async def _run(self) -> JobResult:
+        cfg = self.config
+        k_total = cfg.poses
+        # ~0.2 s of scipy (L-BFGS-B) per plan: off the event loop, which serves the PLC,
+        # and computed once per configuration (the plan is deterministic)
+        plan = await run_in_vision_worker(
+            _planned_orientations, k_total,
+            tuple(float(v) for v in cfg.planner.azimuth_range_deg),
+            tuple(float(v) for v in cfg.planner.tilt_range_deg),
+            float(cfg.safety.max_tilt_deg), float(cfg.planner.reference_azimuth_deg),
+            self.cell.geometry)
+        tcp = np.asarray(self.tool.nominal_tcp_mm, dtype=float)
+        ref_point = np.asarray(self.cell.reference_point_mm, dtype=float)
+        accept = cfg.correct_within_mm
+        use_residuals = cfg.residual_correction
+        log.info("%s: %d poses %s, accept residual <= %.4f mm per axis, residual correction "
+                 "%s", self.name, k_total, [tuple(o) for o in plan], accept,
+                 "on" if use_residuals else "off")
+
+        # 1. reference pose and pair
+        ref_az, ref_tilt = plan[0]
+        self.report(2, 1, k_total, message="moving to the reference pose")
+        j_ref = await self.move_to_pivot(tcp, ref_point, ref_az, ref_tilt, "approach")
+        frames = await self.grab_pair()
+        ref_circles = await self.take_reference(frames, ref_az, ref_tilt)
+        self.keep_overlay("pose01_reference", frames, ref_circles, (None, None))
+        records = [_PoseRecord(1, ref_az, ref_tilt, j_ref, forward(j_ref, self.cell.geometry),
+                               np.zeros(3), 0, 1, None, ref_circles)]
+        # the pivot's base position at the reference pose, by the current estimate
+        pivot = pivot_position(j_ref, tcp, self.cell.geometry)
+        estimates: list[dict[str, Any]] = [{"after_pose": 1, "tcp_mm": _vec(tcp)}]
+        self.report(100 // k_total, 1, k_total, message="reference pair taken")
+
+        # 2. the other orientations
+        for k, (az, tilt) in enumerate(plan[1:], start=2):
+            pairs_before = self.counters.image_pairs
+            joints = await self.move_to_pivot(tcp, pivot, az, tilt, "reorient")
+            servo_moves = 0
+            earlier: list[dict[str, Any]] = []
+            while True:
+                frames = await self.grab_pair()
+                shift = await self.measure_shift(frames, az, tilt)
+                residual = self.residual_mm(shift)
+                # every pair's overlay: pose02_it0_x, pose02_it1_x, ...
+                self.keep_overlay(f"pose{k:02d}_it{servo_moves}", frames,
+                                  (shift.x.circle, shift.y.circle), ref_circles)
+                self.report(int(100 * (k - 1) / k_total), k, k_total, servo_moves, residual)
+                log.info("%s: pose %d/%d (az %.2f, tilt %.2f) iteration %d residual "
+                         "(%.4f, %.4f, %.4f) mm; methods x %s, y %s", self.name, k, k_total,
+                         az, tilt, servo_moves, *residual, shift.x.method, shift.y.method)
+                if np.all(np.abs(residual) <= accept):
+                    break
+                earlier.append({"iteration": servo_moves, "residual_mm": _vec(residual),
+                                "vision": shift.as_record()})
+                servo_moves += 1
+                self.guard.check_iterations(k, servo_moves)
+                joints = await self.robot.move(self.linear_move(joints, -residual), "servo")
+            rec = _PoseRecord(k, az, tilt, joints, forward(joints, self.cell.geometry),
+                              residual, servo_moves, self.counters.image_pairs - pairs_before,
+                              shift, earlier=earlier)
+            records.append(rec)
+            # 3. a better estimate: later poses then land closer to the reference
+            tcp, pivot, how = self._update_estimate(records, tcp, pivot, use_residuals)
+            if how:
+                estimates.append({"after_pose": k, "how": how, "tcp_mm": _vec(tcp)})
+                log.info("%s: TCP estimate after pose %d (%s): (%.4f, %.4f, %.4f) mm",
+                         self.name, k, how, *tcp)
+
+        # 4. final solve and quality gate
+        solution = self._solve(records, use_residuals)
+        gate = self._quality_gate(solution)
+        details = {
+            "mode": cfg.difference_mode,
+            "residual_correction": use_residuals,
+            "correct_within_mm": accept,
+            "orientations_deg": [list(o) for o in plan],
+            "poses": [r.as_record() for r in records],
+            "estimates": estimates,
+            "solution": solution.to_json_dict(),
+            "quality_gate": gate,
+            "mapping": "calibrated" if self.stored_transform is not None else "nominal",
+        }
+        return JobResult(
+            job=self.name, tool_id=self.tool.tool_id,
+            tcp_mm=tuple(float(v) for v in solution.tcp_mm),  # type: ignore[arg-type]
+            pivot_mm=tuple(float(v) for v in solution.pivot_mm),  # type: ignore[arg-type]
+            rms_mm=float(solution.rms_3d_mm), max_mm=float(solution.max_distance_mm),
+            poses_used=solution.poses_used, image_pairs=self.counters.image_pairs,
+            robot_moves=self.robot.moves_sent, details=details,
+            report_images=self.report_images)
+
+    def _options(self) -> TcpOptions:
+        q = self.config.quality
+        return TcpOptions(singular_value_threshold=q.singular_value_threshold,
+                          min_rotation_spread_deg=q.min_rotation_spread_deg)
+
+    def _solve(self, records: Sequence[_PoseRecord], use_residuals: bool,
+               reject: str | None = None) -> TcpSolution:
+        poses = np.stack([r.pose for r in records])
+        residuals = np.stack([r.residual_mm for r in records]) if use_residuals else None
+        return solve_tcp(poses, residuals, method=self.config.tcp_method,
+                         reject=reject or self.config.outlier_rejection, options=self._options())
+
+    def _update_estimate(self, records: Sequence[_PoseRecord], tcp: np.ndarray,
+                         pivot: np.ndarray, use_residuals: bool
+                         ) -> tuple[np.ndarray, np.ndarray, str]:
+        cfg = self.config
+        n = len(records)
+        if cfg.reestimate_after_poses and n >= cfg.reestimate_after_poses:
+            try:
+                sol = self._solve(records, use_residuals, reject="none")
+                return sol.tcp_mm, sol.pivot_mm, "solve"
+            except DegenerateFit as exc:
+                log.info("%s: no re-estimate after %d poses yet (%s)", self.name, n, exc)
+        if cfg.update_before_reestimate and n >= 2:
+            new_tcp = _pairwise_update(records, tcp, use_residuals)
+            ref = records[0]
+            new_pivot = ref.pose[:3, :3] @ new_tcp + ref.pose[:3, 3]
+            return new_tcp, new_pivot, "update"
+        return tcp, pivot, ""
+
+    def _quality_gate(self, sol: TcpSolution) -> dict[str, Any]:
+        q = self.config.quality
+        gate = {"rms_3d_mm": round(sol.rms_3d_mm, 6), "max_rms_mm": q.max_rms_mm,
+                "max_distance_mm": round(sol.max_distance_mm, 6),
+                "max_distance_limit_mm": q.max_distance_mm,
+                "rotation_spread_deg": round(sol.rotation_spread_deg, 4),
+                "min_rotation_spread_deg": q.min_rotation_spread_deg,
+                "smallest_singular_value": round(float(sol.singular_values[-1]), 6),
+                "singular_value_threshold": q.singular_value_threshold}
+        if sol.rms_3d_mm > q.max_rms_mm:
+            raise QualityGateFailed(
+                f"quality gate: RMS {sol.rms_3d_mm * 1000:.2f} um is above quality.max_rms_mm "
+                f"{q.max_rms_mm * 1000:g} um")
+        if sol.max_distance_mm > q.max_distance_mm:
+            raise QualityGateFailed(
+                f"quality gate: largest pose distance {sol.max_distance_mm * 1000:.2f} um is "
+                f"above quality.max_distance_mm {q.max_distance_mm * 1000:g} um")
+        return gate
