@@ -4,7 +4,7 @@ Two processes on 127.0.0.1, as on a cell: `pivotd sim-cell` (the robot controlle
 TCP, both cameras' 2448 x 2048 frames rendered into folders) and `pivotd run` with the
 ``modbus-tcp`` robot driver and folder cameras on those frames, so the daemon's RSS is its own
 (drivers, PLC server, vision, procedure, reports), not the simulator's. A PLC client
-(pivotd.plc_client) runs pivot calibrations of tool 1 back to back: Reset, Start, DONE_SEQ.
+(pivotd.plc.client) runs pivot calibrations of tool 1 back to back: Reset, Start, DONE_SEQ.
 
 Figures (VmRSS / VmHWM of the daemon from /proc, MB = 2**20 bytes):
 - baseline: the idle daemon's RSS after READY, measured in the same run;
@@ -40,7 +40,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pivotd import plc_client as plc  # noqa: E402
+from pivotd.plc import client as plc  # noqa: E402
 
 TARGET_PEAK_MB = 400.0
 MB = 1024.0 * 1024.0

@@ -40,9 +40,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from pivotd.daemon import plc as reg  # noqa: E402
 from pivotd.daemon.core import DaemonCore  # noqa: E402
-from pivotd.daemon.plc import PlcServer  # noqa: E402
+from pivotd.plc import registers as reg  # noqa: E402
+from pivotd.plc.server import PlcServer  # noqa: E402
 from pivotd.procedure.base import JobResult, Progress, ProgressCallback  # noqa: E402
 from pivotd.procedure.worker import run_in_vision_worker  # noqa: E402
 

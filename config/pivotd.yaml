@@ -8,7 +8,8 @@
 plc:
   host: 127.0.0.1       # bind address of the Modbus TCP server (0.0.0.0: every interface)
   port: 5020            # 502 needs CAP_NET_BIND_SERVICE (the systemd unit grants it)
-  allow: []             # client addresses accepted; empty: any
+  allow: []             # client addresses/networks accepted; empty: any (loopback only),
+                        # `any` to accept every client on another interface knowingly
   device_id: 1          # Modbus unit id
   watchdog_s: null      # PLC heartbeat timeout (s) -> Hold; null: off
 

@@ -71,24 +71,69 @@ class RtuSlaveConfig:
 
 
 @dataclass(frozen=True)
+class PlcTlsConfig:
+    """Modbus/TCP Security listener (pivotd.plc.tls): TLS 1.2/1.3, client certificate
+    required, chained to ``ca``; rights by the certificate's role (``roles``: role ->
+    rights, ``read`` and/or ``write``). Paths are relative to the config file."""
+
+    cert: Path = field(metadata={"doc": "server certificate (PEM)"})
+    key: Path = field(metadata={"doc": "its private key (PEM)"})
+    ca: Path = field(metadata={"doc": "CA the client certificates must chain to (PEM)"})
+    host: str | None = None  # default: plc.host
+    port: int = field(default=802, metadata={"min": 0, "max": 65535})
+    roles: dict[str, tuple[str, ...]] = field(default_factory=lambda: {
+        "monitor": ("read",), "operator": ("read", "write")})
+
+    def validate(self) -> None:
+        for role, rights in self.roles.items():
+            for right in rights:
+                if right not in ("read", "write"):
+                    raise ConfigError(f"tls.roles.{role}: {right!r} is not a right "
+                                      "(known: read, write)")
+
+
+LOOPBACK_HOSTS = ("localhost",)
+
+
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and localhost (no other machine can connect)."""
+    if host in LOOPBACK_HOSTS:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass(frozen=True)
 class PlcConfig:
     """The PLC-facing Modbus server.
 
     ``port`` 0 binds a free port (tests; the bound port is logged and in the systemd STATUS).
-    ``allow``: client IP addresses or networks ("10.0.0.0/24") accepted on TCP (empty: any).
+    ``allow``: client IP addresses or networks ("10.0.0.0/24") accepted on TCP and TLS, or
+    ``any``; empty: any, which is only allowed on a loopback ``host`` or with TLS only.
     ``watchdog_s``: the PLC's HEARTBEAT_IN must change within this time (s), else error 601
     (and Hold during a job); null: off.
+    ``unit_ids``: ``any`` answers every Modbus unit id over TCP; ``device_id`` only
+    ``device_id`` (others get exception 0x0B). Limits: see docs/plc-register-map.md.
     """
 
     host: str = "127.0.0.1"
     port: int = field(default=5020, metadata={"min": 0, "max": 65535})
-    allow: tuple[str, ...] = ()
+    allow: tuple[str, ...] | Literal["any"] = ()
     device_id: int = field(default=1, metadata={"min": 1, "max": 247})
     watchdog_s: float | None = field(default=None, metadata={"min": 0.05, "max": 3600.0})
     rtu: RtuSlaveConfig | None = None
+    unit_ids: Literal["any", "device_id"] = "any"
+    plain_tcp: bool = True
+    max_connections: int = field(default=16, metadata={"min": 1, "max": 1000})
+    max_connections_per_address: int = field(default=4, metadata={"min": 1, "max": 1000})
+    idle_timeout_s: float = field(default=60.0, metadata={"min": 0.1, "max": 86400.0})
+    frame_timeout_s: float = field(default=5.0, metadata={"min": 0.05, "max": 600.0})
+    tls: PlcTlsConfig | None = None
 
     def validate(self) -> None:
-        for i, address in enumerate(self.allow):
+        for i, address in enumerate(() if self.allow == "any" else self.allow):
             try:
                 ipaddress.ip_network(address, strict=False)
             except ValueError:
@@ -102,6 +147,17 @@ class PlcConfig:
                 raise ConfigError(
                     f"host: {self.host!r} is not an IP address or host name"
                 ) from None
+        if not self.plain_tcp and self.tls is None:
+            raise ConfigError("plain_tcp: false needs a plc.tls listener (else nothing listens)")
+        if self.max_connections_per_address > self.max_connections:
+            raise ConfigError(f"max_connections_per_address: {self.max_connections_per_address}"
+                              f" is above max_connections {self.max_connections}")
+        if self.plain_tcp and not self.allow and not is_loopback(self.host):
+            raise ConfigError(
+                f"allow: plain Modbus TCP on {self.host} (not loopback) would let any machine "
+                "that reaches the port start a job; list the PLC's address(es) in plc.allow "
+                "(e.g. [192.168.10.10]), or set plc.allow: any to accept every client "
+                "knowingly, or serve only TLS (plc.tls with plc.plain_tcp: false)")
 
 
 @dataclass(frozen=True)
@@ -201,7 +257,10 @@ class PivotdConfig:
         """A few human-readable lines (check-config, the daemon's start-up log)."""
         lines = [
             f"plc: modbus tcp {self.plc.host}:{self.plc.port} device {self.plc.device_id}"
-            + (f", allow {', '.join(self.plc.allow)}" if self.plc.allow else ", any client")
+            + (f", allow {', '.join(self.plc.allow)}" if self.plc.allow and self.plc.allow != "any"
+               else ", any client")
+            + (f", TLS {self.plc.tls.host or self.plc.host}:{self.plc.tls.port}"
+               if self.plc.tls else "")
             + (f", rtu {self.plc.rtu.port} {self.plc.rtu.baudrate} {self.plc.rtu.parity}"
                if self.plc.rtu else "")
             + (f", watchdog {self.plc.watchdog_s:g} s" if self.plc.watchdog_s else ""),
@@ -234,6 +293,22 @@ def _resolve_path(value: Any, key: str, base: Path) -> Path:
         raise ConfigError(f"{key}: environment variable {name} is not set")
     p = Path(expanded)
     return p if p.is_absolute() else (base / p)
+
+
+def _plc(value: Any, base: Path) -> PlcConfig:
+    """plc, with plc.tls's files resolved against the config's folder and loaded once (a
+    missing or unreadable certificate is a config error naming the key)."""
+    plc = from_mapping(PlcConfig, value, "plc")
+    if plc.tls is not None:
+        from pivotd.plc.tls import check_tls_files
+
+        raw = value["tls"]
+        tls = dataclasses.replace(plc.tls, **{
+            name: _resolve_path(str(raw[name]), f"plc.tls.{name}", base)
+            for name in ("cert", "key", "ca")})
+        check_tls_files(tls)
+        plc = dataclasses.replace(plc, tls=tls)
+    return plc
 
 
 def _device(value: Any, key: str) -> dict[str, Any]:
@@ -329,7 +404,7 @@ def config_from_mapping(data: Any, source: Path | None = None) -> PivotdConfig:
             raise ConfigError(f"{key}: unknown key (known here: {', '.join(sorted(SECTIONS))})")
     base = source.parent if source is not None else Path.cwd()
     kwargs: dict[str, Any] = {"source": source}
-    kwargs["plc"] = from_mapping(PlcConfig, data.get("plc"), "plc")
+    kwargs["plc"] = _plc(data.get("plc"), base)
     if "robot" in data:
         kwargs["robot"] = _device(data["robot"], "robot")
     if "cameras" in data:

@@ -5,9 +5,9 @@
 plc:
   host: 0.0.0.0
   port: 5020
-  allow: []
+  allow: [192.168.10.10]        # the PLC only (plain TCP on a cell network needs a list)
   device_id: 1
-  watchdog_s: null
+  watchdog_s: 2.0               # no PLC heartbeat change for 2 s during a job -> Hold
   rtu:                          # pivotd as an RTU slave for the PLC, same registers
     port: /dev/ttyUSB1
     baudrate: 19200

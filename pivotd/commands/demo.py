@@ -8,7 +8,7 @@ Three parts in this one process, talking over loopback Modbus TCP as on a real c
 * the daemon (pivotd/daemon/service.py, the same code as ``pivotd run``) with the embedded
   config, the ``modbus-tcp`` robot driver pointed at that server, the ``sim`` cameras sharing
   the cell, its PLC server on a free port of 127.0.0.1, state and reports in the output folder;
-* a PLC (pivotd/plc_client.py) that resets the daemon, starts the pivot calibration of tool 1,
+* a PLC (pivotd/plc/client.py) that resets the daemon, starts the pivot calibration of tool 1,
   follows STATE / PROGRESS / POSE_INDEX and reads the result block when DONE_SEQ says so.
 
 At the end it prints the TCP read from the PLC registers beside the scene's true TCP (which
@@ -154,14 +154,14 @@ async def _demo(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from pivotd import plc_client
     from pivotd.config import default_config_path, load_config
     from pivotd.daemon import service as service_module
     from pivotd.daemon.logs import setup_logging
     from pivotd.drivers.sim.scene import load_scene
     from pivotd.drivers.sim.world import SimCell
     from pivotd.errors import CliError
-    from pivotd.plc_client import PlcClient, PlcClientError
+    from pivotd.plc import client as plc_client
+    from pivotd.plc.client import PlcClient, PlcClientError
 
     scene_path = _scene_path(args.scene)
     if not args.time_scale >= 0:

@@ -1,6 +1,6 @@
 """DaemonCore: the PackML state machine, the PLC register image and job execution.
 
-The core is transport-free: :class:`pivotd.daemon.plc.PlcServer` calls
+The core is transport-free: :class:`pivotd.plc.server.PlcServer` calls
 :meth:`DaemonCore.read_registers` / :meth:`DaemonCore.write_registers` from its Modbus hook,
 and everything runs on one asyncio event loop, so each register update below is atomic with
 respect to PLC reads (a read copies the image between two awaits of the core).
@@ -31,6 +31,8 @@ Behaviour (docs/plc-register-map.md is the PLC programmer's version):
   any accepted write of a non-zero TOOL_ID selects that tool and the block shows that tool's
   last result (empty: all 0, floats NaN, b9 off, if it has none); a finished job always shows
   its own result. So after a restart the PLC gets each tool's last result by writing TOOL_ID.
+  The last-good block always shows the newest code-0 record of the tool the result block
+  shows (after a failed job: that tool's last success), packed by the same table rows.
 - Watchdog (``watchdog_s``, off when None): when HEARTBEAT_IN has not changed for that long,
   ERROR_CODE 601 and, in Execute, Hold. While it is tripped, Start and Unhold are rejected.
 - :meth:`shutdown`: later commands are rejected with 603, a running job is stopped
@@ -53,9 +55,9 @@ from collections.abc import Awaitable, Callable, Collection
 from typing import Any, Protocol
 
 from pivotd.daemon import packml
-from pivotd.daemon import plc as reg
 from pivotd.daemon.packml import Command, State
 from pivotd.errors import CommandNotAllowed, PivotdError, PlcWatchdogExpired, ShuttingDown
+from pivotd.plc import registers as reg
 from pivotd.procedure.base import JOB_NAMES, Job, JobResult, Progress
 
 log = logging.getLogger(__name__)
@@ -144,6 +146,7 @@ class DaemonCore:
         self._last_heartbeat_in_change = time.monotonic()
         self._health_bits = 0
         self._last_by_tool: dict[int, dict[str, Any]] = {}
+        self._last_good_by_tool: dict[int, dict[str, Any]] = {}
         self._shown: dict[str, Any] | None = None  # the record in the result block
 
         # the job being run (set by Start, kept for Unhold)
@@ -503,25 +506,21 @@ class DaemonCore:
     def _publish(self, record: dict[str, Any]) -> None:
         """A job's record: remember it for its tool, write the block, then the sequences."""
         self._last_by_tool[int(record["tool_id"])] = record
+        if _int(record.get("code")) == 0:
+            self._last_good_by_tool[int(record["tool_id"])] = record
         self._show_result(record)  # values first, RESULT_SEQ last (inside _show_result)
         self.image.set_u16(reg.DONE_SEQ, record["seq"])
         self._refresh_status()
 
     def _show_result(self, record: dict[str, Any] | None) -> None:
-        """Write the result block from a record (or clear it); RESULT_SEQ is written last."""
+        """Write the result block from a record (or clear it) and the last-good block of its
+        tool; RESULT_SEQ is written last. Missing keys (a record from an older version) are
+        served as NaN / 0 (see pivotd.plc.registers)."""
         self._shown = record
-        r = record or {}
-        image = self.image
-        image.set_u16(reg.RESULT_CODE, _int(r.get("code")))
-        image.set_u16(reg.RESULT_TOOL, _int(r.get("tool_id")))
-        image.set_u16(reg.RESULT_JOB, _int(r.get("job_id")))
-        image.set_f32x3(reg.TCP_MM, _triple(r.get("tcp_mm")))
-        image.set_f32x3(reg.PIVOT_MM, _triple(r.get("pivot_mm")))
-        image.set_f32(reg.RMS_MM, _float(r.get("rms_mm")))
-        image.set_f32(reg.MAX_MM, _float(r.get("max_mm")))
-        image.set_u16(reg.POSES_USED, _int(r.get("poses_used")))
-        image.set_u32(reg.RESULT_TIME, _int(r.get("time")))
-        image.set_u16(reg.RESULT_SEQ, _int(r.get("seq")))
+        self.image.show_record("result", record, last="seq")
+        tool = _int(record.get("tool_id")) if record else 0
+        self.image.show_record("last_good", self._last_good_by_tool.get(tool), last="seq")
+        self.image.set_u16(reg.LAST_GOOD_TOOL, tool)
         self._refresh_status()
 
     def _load_results(self) -> None:
@@ -531,11 +530,31 @@ class DaemonCore:
             log.exception("loading the last results failed; serving none")
             last = {}
         self._last_by_tool = {int(tool): rec for tool, rec in last.items()}
+        self._last_good_by_tool = self._load_last_good(last)
         if self._last_by_tool:
             newest = max(self._last_by_tool.values(), key=lambda rec: _int(rec.get("time")))
             self._show_result(newest)
         else:
             self._show_result(None)
+
+    def _load_last_good(self, last: dict[int, dict[str, Any]]) -> dict[int, dict[str, Any]]:
+        """The newest code-0 record per tool: from the store's whole history when it offers
+        one (``records()``), else from the last results."""
+        good: dict[int, dict[str, Any]] = {}
+        records = getattr(self.result_store, "records", None)
+        try:
+            source = list(records()) if callable(records) else list(last.values())
+        except Exception:
+            log.exception("reading the results history failed; last good from last results")
+            source = list(last.values())
+        for rec in source:
+            if not isinstance(rec, dict) or _int(rec.get("code")) != 0 or "tool_id" not in rec:
+                continue
+            tool = _int(rec.get("tool_id"))
+            held = good.get(tool)
+            if held is None or _int(rec.get("time")) >= _int(held.get("time")):
+                good[tool] = rec
+        return good
 
     # --- status, heartbeat, watchdog ----------------------------------------------------
     def _refresh_status(self) -> None:
@@ -610,15 +629,3 @@ def _int(value: Any) -> int:
     if isinstance(value, float) and not math.isfinite(value):
         return 0
     return int(value)
-
-
-def _float(value: Any) -> float | None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return None
-    return float(value)
-
-
-def _triple(value: Any) -> list[float | None] | None:
-    if not isinstance(value, (list, tuple)) or len(value) != 3:
-        return None
-    return [_float(v) for v in value]

@@ -37,16 +37,16 @@ from typing import Any
 import numpy as np
 
 from pivotd.config import PivotdConfig, load_config
-from pivotd.daemon import plc as reg
 from pivotd.daemon.core import DaemonCore
 from pivotd.daemon.logs import setup_logging
 from pivotd.daemon.packml import State
 from pivotd.daemon.persistence import ResultStore
-from pivotd.daemon.plc import PlcServer, SerialSettings
 from pivotd.daemon.reports import write_report
 from pivotd.daemon.sdnotify import Notifier, watchdog_interval_s
 from pivotd.devices import Devices, open_devices
 from pivotd.errors import ConfigError, PivotdError
+from pivotd.plc import registers as reg
+from pivotd.plc.server import PlcServer
 from pivotd.procedure.base import Job, JobResult
 
 log = logging.getLogger("pivotd.service")
@@ -251,7 +251,7 @@ class Service:
         if core.error_code:
             text += f"; error {core.error_code}"
         if self.plc is not None:
-            text += f"; PLC {self.plc.host}:{self.plc.port}"
+            text += f"; PLC {self.plc.addresses()}"
         return text
 
     def _notify_status(self) -> None:
@@ -295,14 +295,9 @@ class Service:
             on_result=self.on_result, on_state=self.on_state, safe_stop=devices.stop_robot,
         )
         await self.core.start()
-        rtu = config.plc.rtu
-        serial = None if rtu is None else SerialSettings(
-            port=rtu.port, baudrate=rtu.baudrate, parity=rtu.parity, stopbits=rtu.stopbits,
-            device_id=config.plc.device_id)
-        self.plc = PlcServer(self.core, host=config.plc.host, port=config.plc.port,
-                             allow=config.plc.allow or None, serial=serial)
+        self.plc = PlcServer.from_config(self.core, config.plc)
         await self.plc.start()
-        log.info("ready: PLC server on %s:%d, state %s", config.plc.host, self.plc.port,
+        log.info("ready: PLC server on %s, state %s", self.plc.addresses(),
                  self.core.state.name)
         self._last_status = self._status_text()
         self.notifier.ready(self._last_status)

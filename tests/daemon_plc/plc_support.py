@@ -11,9 +11,9 @@ from typing import Any, TypeVar
 
 from pymodbus.client import AsyncModbusTcpClient
 
-from pivotd.daemon import plc as reg
 from pivotd.daemon.core import DaemonCore
-from pivotd.daemon.plc import PlcServer
+from pivotd.plc import registers as reg
+from pivotd.plc.server import PlcServer, ServerLimits
 from pivotd.procedure.base import JOB_NAMES, JobResult, Progress, ProgressCallback
 
 T = TypeVar("T")
@@ -175,6 +175,7 @@ async def cell(
     factory: JobFactory | None = None,
     store: FakeStore | None = None,
     allow: list[str] | None = None,
+    limits: ServerLimits | None = None,
     **core_kwargs: Any,
 ) -> AsyncIterator[Cell]:
     """Core (tools 1, 2, 3; simulated; camera x not ok) + server on a free port + a client."""
@@ -187,7 +188,7 @@ async def cell(
         **core_kwargs,
     )
     await core.start()
-    server = PlcServer(core, host="127.0.0.1", port=0, allow=allow)
+    server = PlcServer(core, host="127.0.0.1", port=0, allow=allow, limits=limits)
     await server.start()
     client = AsyncModbusTcpClient("127.0.0.1", port=server.port, timeout=3, retries=0)
     assert await client.connect()

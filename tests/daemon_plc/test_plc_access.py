@@ -15,10 +15,10 @@ from pymodbus.client import AsyncModbusSerialClient, AsyncModbusTcpClient
 from pymodbus.exceptions import ModbusException
 from pymodbus.framer import FramerType
 
-from pivotd.daemon import plc as reg
 from pivotd.daemon.core import DaemonCore
-from pivotd.daemon.plc import PlcServer, SerialSettings
 from pivotd.errors import PlcServerError
+from pivotd.plc import registers as reg
+from pivotd.plc.server import PlcServer, SerialSettings, ServerLimits
 
 from .plc_support import TCP_MM, FakeStore, JobFactory, cell, run
 
@@ -57,11 +57,11 @@ def test_allow_list_refuses_other_clients_at_accept() -> None:
                 rr = await client.read_holding_registers(0, count=1, device_id=1)
                 assert rr.isError()
             client.close()
-            assert not c.server._tcp.active_connections  # nothing left registered
+            assert c.server.connection_count == 0  # nothing left registered
         for allow in (["127.0.0.1"], ["10.0.0.1", "127.0.0.0/8"]):
             async with cell(allow=allow) as c:  # the fixture's own client must get through
                 assert not await refused(c.server.port)
-                assert (await c.read(0, 1)) == [1]
+                assert (await c.read(0, 1)) == [2]
 
     run(body())
 
@@ -80,7 +80,7 @@ def test_bind_error_names_the_address() -> None:
             assert f"127.0.0.1:{first.port}" in str(info.value)
             with pytest.raises(PlcServerError, match="/dev/ttyPIVOTD-NONE"):
                 await no_port.start()  # the TCP side is closed again
-            assert no_port._tcp is None and no_port._rtu is None
+            assert no_port._listeners == [] and no_port._rtu is None
         finally:
             await second.stop()
             await first.stop()
@@ -100,7 +100,7 @@ def test_rtu_slave_answers_only_its_unit_id() -> None:
         try:
             assert await client.connect()
             rr = await client.read_holding_registers(0, count=16, device_id=3)
-            assert rr.registers[0] == 1 and rr.registers[14:16] == [0x47F1, 0x2000]
+            assert rr.registers[0] == 2 and rr.registers[14:16] == [0x47F1, 0x2000]
             rr = await client.write_registers(17, [1, 1, 0, 0], device_id=3)
             assert not rr.isError()
             assert await core.wait_state(4, timeout=2) == 4
@@ -140,7 +140,7 @@ def test_mbpoll_as_the_plc() -> None:
             rc, out, _ = await mbpoll(*common, "-t", "4", "-r", "0", "-c", "16", "127.0.0.1")
             status = parse(out)
             assert rc == 0 and len(status) == 16
-            assert (status[0], status[2], status[14], status[15]) == (1, 2, 18417, 8192)
+            assert (status[0], status[2], status[14], status[15]) == (2, 2, 18417, 8192)
             rc, out, _ = await mbpoll(*common, "-t", "4:float", "-B", "-r", "14", "-c", "1",
                                       "127.0.0.1")
             assert rc == 0 and parse(out) == {14: 123456.0}
@@ -207,7 +207,8 @@ def test_twenty_clients_at_20_hz_during_a_job() -> None:
 
     async def body() -> None:
         factory = JobFactory(step_s=0.15, poses=20)
-        async with cell(factory=factory) as c:
+        # 21 clients from one address: above the default caps (16, 4 per address)
+        async with cell(factory=factory, limits=ServerLimits(32, 32)) as c:
             await c.send(1)
             await c.wait_state(4)
             seq = await c.send(2, job=1, tool=1)

@@ -6,9 +6,9 @@ from __future__ import annotations
 import asyncio
 from typing import Any
 
-from pivotd.daemon import plc as reg
 from pivotd.daemon.core import DaemonCore
 from pivotd.errors import PivotdError, RobotFault
+from pivotd.plc import registers as reg
 
 from .plc_support import (
     MAX_MM,

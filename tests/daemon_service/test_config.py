@@ -37,7 +37,9 @@ def _with_devices(data: dict) -> dict:
         ({"plc": {"allow": ["10.0.0.1", "10.0.0.300"]}},
          "plc.allow[1]: '10.0.0.300' is not an IP address or network"),
         ({"plc": {"bogus": 1}},
-         "plc.bogus: unknown key (known here: allow, device_id, host, port, rtu, watchdog_s)"),
+         "plc.bogus: unknown key (known here: allow, device_id, frame_timeout_s, host, "
+         "idle_timeout_s, max_connections, max_connections_per_address, plain_tcp, port, rtu, "
+         "tls, unit_ids, watchdog_s)"),
         ({"plc": {"watchdog_s": 0}}, "plc.watchdog_s: 0.0 is below the minimum 0.05"),
         ({"plc": {"rtu": {"port": "/dev/ttyUSB0", "parity": "X"}}},
          "plc.rtu.parity: 'X' is not one of ['N', 'E', 'O']"),

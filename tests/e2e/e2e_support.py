@@ -20,8 +20,8 @@ from typing import Any, TypeVar
 
 import yaml
 
-from pivotd import plc_client as plc
 from pivotd.drivers.sim.scene import load_scene
+from pivotd.plc import client as plc
 
 T = TypeVar("T")
 

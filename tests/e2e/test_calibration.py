@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from pivotd import plc_client as plc
-from pivotd.plc_client import ModbusExceptionError, PlcClient
+from pivotd.plc import client as plc
+from pivotd.plc.client import ModbusExceptionError, PlcClient
 
 from .conftest import CrossCell
 from .e2e_support import (

@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 import yaml
 
-from pivotd import plc_client as plc
+from pivotd.plc import client as plc
 
 from .e2e_support import (
     DaemonProc,

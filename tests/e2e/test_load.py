@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 from pymodbus.client import AsyncModbusTcpClient
 
-from pivotd import plc_client as plc
 from pivotd.config import default_config_path
+from pivotd.plc import client as plc
 
 from .e2e_support import SCENES, DaemonProc, error_um, run, true_tcp_mm
 

@@ -1,4 +1,4 @@
-"""pivotd.plc_client against the daemon's real PLC server and DaemonCore (in process, fake
+"""pivotd.plc.client against the daemon's real PLC server and DaemonCore (in process, fake
 jobs): every helper and every typed error, with the register contents behind them."""
 
 from __future__ import annotations
@@ -10,10 +10,10 @@ from contextlib import asynccontextmanager
 
 import pytest
 
-from pivotd import plc_client as plc
 from pivotd.daemon.core import DaemonCore
-from pivotd.daemon.plc import PlcServer
 from pivotd.errors import RobotFault
+from pivotd.plc import client as plc
+from pivotd.plc.server import PlcServer
 from tests.daemon_plc.plc_support import PIVOT_MM, TCP_MM, FakeStore, JobFactory
 
 from .e2e_support import run
