@@ -42,7 +42,7 @@ import numpy as np  # noqa: E402
 
 from pivotd.daemon.core import DaemonCore  # noqa: E402
 from pivotd.plc import registers as reg  # noqa: E402
-from pivotd.plc.server import PlcServer  # noqa: E402
+from pivotd.plc.server import PlcServer, ServerLimits  # noqa: E402
 from pivotd.procedure.base import JobResult, Progress, ProgressCallback  # noqa: E402
 from pivotd.procedure.worker import run_in_vision_worker  # noqa: E402
 
@@ -87,21 +87,20 @@ class _BenchJob:
 
 
 def _instrument(samples: list[float]) -> None:
-    """Time each request inside the server: bytes received -> answer written."""
-    handler = reg._GuardedRequestHandler
-    received = handler.callback_data
-    send = handler.server_send
+    """Time each request inside the server: frame taken from the queue -> answer PDU built
+    (pivotd.plc.server answers with pivotd.plc.pdu.handle_pdu; the write follows at once)."""
+    from pivotd.plc import server as server_module
 
-    def callback_data(self: Any, data: bytes, addr: tuple | None = None) -> int:
-        self._bench_t0 = time.perf_counter()
-        return received(self, data, addr)
+    handle = server_module.handle_pdu
 
-    def server_send(self: Any, pdu: Any, addr: Any) -> None:
-        send(self, pdu, addr)
-        samples.append(time.perf_counter() - self._bench_t0)
+    async def timed(*args: Any, **kwargs: Any) -> bytes:
+        t0 = time.perf_counter()
+        try:
+            return await handle(*args, **kwargs)
+        finally:
+            samples.append(time.perf_counter() - t0)
 
-    handler.callback_data = callback_data  # type: ignore[method-assign]
-    handler.server_send = server_send  # type: ignore[method-assign]
+    server_module.handle_pdu = timed  # type: ignore[assignment]
 
 
 def serve(conn: Any, image_work: bool = True, switch_interval_s: float | None = None) -> None:
@@ -116,7 +115,8 @@ def serve(conn: Any, image_work: bool = True, switch_interval_s: float | None = 
         core = DaemonCore(lambda job, tool: _BenchJob(tool, image_work=image_work),
                           tool_ids=[1], result_store=_Store(), simulated=True)
         await core.start()
-        server = PlcServer(core, host="127.0.0.1", port=0)
+        # N clients from one address: above the default caps (16 in all, 4 per address)
+        server = PlcServer(core, host="127.0.0.1", port=0, limits=ServerLimits(1000, 1000))
         await server.start()
         conn.send(server.port)
         seq = 0

@@ -28,6 +28,8 @@ COMMANDS: dict[str, str] = {
     "check-config": "pivotd.commands.check_config",
     "run": "pivotd.commands.run",
     "demo": "pivotd.commands.demo",
+    "status": "pivotd.commands.status",
+    "plc": "pivotd.commands.plc",
 }
 
 

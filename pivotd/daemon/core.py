@@ -256,7 +256,7 @@ class DaemonCore:
         for i, value in enumerate(block):
             self.image.set_u16(reg.HEARTBEAT_IN + i, value)
         if reg.TOOL_ID in written and tool_id != 0:
-            self._show_result(self._last_by_tool.get(tool_id))
+            self._show_result(self._last_by_tool.get(tool_id), tool_id)
         if new_command:
             self.command(Command(code), seq, job_id, tool_id)
         return 0
@@ -512,13 +512,13 @@ class DaemonCore:
         self.image.set_u16(reg.DONE_SEQ, record["seq"])
         self._refresh_status()
 
-    def _show_result(self, record: dict[str, Any] | None) -> None:
+    def _show_result(self, record: dict[str, Any] | None, tool_id: int | None = None) -> None:
         """Write the result block from a record (or clear it) and the last-good block of its
         tool; RESULT_SEQ is written last. Missing keys (a record from an older version) are
         served as NaN / 0 (see pivotd.plc.registers)."""
         self._shown = record
         self.image.show_record("result", record, last="seq")
-        tool = _int(record.get("tool_id")) if record else 0
+        tool = _int(record.get("tool_id")) if record else (tool_id or 0)
         self.image.show_record("last_good", self._last_good_by_tool.get(tool), last="seq")
         self.image.set_u16(reg.LAST_GOOD_TOOL, tool)
         self._refresh_status()
@@ -543,7 +543,12 @@ class DaemonCore:
         good: dict[int, dict[str, Any]] = {}
         records = getattr(self.result_store, "records", None)
         try:
-            source = list(records()) if callable(records) else list(last.values())
+            if callable(records):
+                source = list(records())
+            elif isinstance(records, list):  # an in-memory store's list of records
+                source = list(records)
+            else:
+                source = list(last.values())
         except Exception:
             log.exception("reading the results history failed; last good from last results")
             source = list(last.values())

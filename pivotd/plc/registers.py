@@ -135,7 +135,8 @@ TABLE: tuple[Register, ...] = (
       "CMD_SEQ of the newest successful (code 0) result of LAST_GOOD_TOOL; 0: none",
       block="last_good", key="seq"),
     R("LAST_GOOD_TOOL", 65, "u16", "ro",
-      "tool of the last-good block (= RESULT_TOOL; 0 when no tool is shown)",
+      "tool of the last-good block: RESULT_TOOL, or the selected TOOL_ID while it has no "
+      "result; 0: none",
       block="last_good", key="tool_id"),
     R("LAST_GOOD_JOB", 66, "u16", "ro", "job of the last good result", block="last_good",
       key="job_id"),

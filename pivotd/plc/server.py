@@ -371,21 +371,22 @@ class PlcServer:
     async def _connection(self, conn: socket.socket, peer: _Peer) -> None:
         loop = asyncio.get_running_loop()
         writer: asyncio.StreamWriter | None = None
+        transport: Any = None
         try:
             _tune(conn)
             reader = asyncio.StreamReader(limit=2 * READ_CHUNK)
             protocol = asyncio.StreamReaderProtocol(reader)
             transport, _ = await loop.connect_accepted_socket(lambda: protocol, sock=conn)
-            writer = asyncio.StreamWriter(transport, protocol, reader, loop)
             rights = ALL_RIGHTS
             if peer.tls:
-                assert self.tls is not None
+                # No StreamWriter on the plain transport: Python 3.11's StreamWriter.__del__
+                # closes its transport, which would cut the TLS one laid over it.
                 upgraded = await self._tls_handshake(transport, protocol, peer)
                 if upgraded is None:
                     return
-                rights, tls_transport = upgraded
-                writer = asyncio.StreamWriter(tls_transport, protocol, reader, loop)
-                protocol._replace_writer(writer)  # type: ignore[attr-defined]
+                rights, transport = upgraded
+            writer = asyncio.StreamWriter(transport, protocol, reader, loop)
+            protocol._replace_writer(writer)  # type: ignore[attr-defined]
             log.debug("PLC server: client %s connected", peer)
             await self._serve_connection(reader, writer, peer, rights)
         except asyncio.CancelledError:
@@ -400,6 +401,8 @@ class PlcServer:
                 del self._per_address[peer.host]
             if writer is not None:
                 writer.close()
+            elif transport is not None:
+                transport.abort()
             else:
                 conn.close()
             log.debug("PLC server: client %s disconnected", peer)
@@ -419,8 +422,7 @@ class PlcServer:
                 ssl_handshake_timeout=TLS_HANDSHAKE_TIMEOUT_S)
         except (ssl.SSLError, ConnectionError, OSError, TimeoutError) as exc:
             self.stats["refused"] += 1
-            reason = getattr(exc, "verify_message", None) or getattr(exc, "reason", None) \
-                or str(exc) or type(exc).__name__
+            reason = _tls_reason(exc)
             ok, held = self._refused_log.allow((peer.host, "tls", str(reason)))
             if ok:
                 log.warning("PLC server: TLS handshake with %s:%d refused: %s%s", peer.host,
@@ -526,6 +528,28 @@ class PlcServer:
             if queue.empty():
                 # a client that stops reading its answers is closed after the idle timeout
                 await asyncio.wait_for(writer.drain(), self.limits.idle_timeout_s)
+
+
+_TLS_REASONS = {
+    "PEER_DID_NOT_RETURN_A_CERTIFICATE": "the client presented no certificate",
+    "CERTIFICATE_VERIFY_FAILED": "client certificate not accepted",
+    "UNSUPPORTED_PROTOCOL": "TLS version below 1.2",
+    "WRONG_VERSION_NUMBER": "not TLS (plain Modbus TCP on the TLS port?)",
+    "HTTP_REQUEST": "not TLS (an HTTP request)",
+}
+
+
+def _tls_reason(exc: BaseException) -> str:
+    """One readable reason for a failed handshake (the OpenSSL verify message when there
+    is one: 'certificate has expired', 'unable to get local issuer certificate', ...)."""
+    verify = getattr(exc, "verify_message", None)
+    reason = str(getattr(exc, "reason", "") or "")
+    text = _TLS_REASONS.get(reason, reason)
+    if verify:
+        return f"client certificate not accepted: {verify}"
+    if isinstance(exc, TimeoutError):
+        return f"handshake not done within {TLS_HANDSHAKE_TIMEOUT_S:g} s"
+    return text or str(exc) or type(exc).__name__
 
 
 def _tune(conn: socket.socket) -> None:

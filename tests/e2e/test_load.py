@@ -39,7 +39,9 @@ MAX_ERROR_UM = 10.0
 def _daemon(folder: Path, name: str) -> DaemonProc:
     return DaemonProc(folder, default_config_path(), [
         "plc.port=0", f"sim.scene={SCENE}", f"state_dir={folder / name}",
-        "logging.level=INFO"], name=name)
+        "logging.level=INFO",
+        # 21 clients from 127.0.0.1: above the default caps (16 in all, 4 per address)
+        "plc.max_connections=32", "plc.max_connections_per_address=32"], name=name)
 
 
 async def _poller(port: int, index: int, stop: asyncio.Event, samples: list[float],

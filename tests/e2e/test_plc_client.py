@@ -46,8 +46,14 @@ def test_words_and_sequence_numbers() -> None:
     assert [plc.next_seq(s) for s in (0, 1, 65534, 65535)] == [1, 2, 65535, 1]
     words = [7, 0, 1, 2, *plc.f32_to_words(1.5), *plc.f32_to_words(-2.0),
              *plc.f32_to_words(3.25), *([0] * 6), *plc.f32_to_words(0.5),
-             *plc.f32_to_words(math.nan), 5, 0x6765, 0x4321]
+             *plc.f32_to_words(math.nan), 5, 0x6765, 0x4321,
+             # 55-62 (MAP_VERSION 2): TCP_SIGMA_MM x y z, TCP_U95_MM
+             0x3C23, 0xD70A, 0x3CA3, 0xD70A, 0x7FC0, 0x0000, 0x3D4C, 0xCCCD]
     result = plc.PlcResult.from_words(words)
+    assert result.tcp_sigma_mm[:2] == (plc.words_to_f32([0x3C23, 0xD70A]),
+                                       plc.words_to_f32([0x3CA3, 0xD70A]))
+    assert abs(result.tcp_sigma_mm[0] - 0.01) < 1e-9 and math.isnan(result.tcp_sigma_mm[2])
+    assert abs(result.tcp_u95_mm - 0.05) < 1e-8
     assert (result.seq, result.code, result.tool_id, result.job_id) == (7, 0, 1, 2)
     assert result.tcp_mm == (1.5, -2.0, 3.25) and result.pivot_mm == (0.0, 0.0, 0.0)
     assert result.rms_mm == 0.5 and math.isnan(result.max_mm) and result.poses_used == 5
@@ -60,7 +66,7 @@ def test_calibrate_reads_the_result_of_its_own_start() -> None:
         store = FakeStore()
         async with daemon(JobFactory(step_s=0.03), store) as client:
             status = await client.check_map()
-            assert (status.state, status.map_version, status.test_float) == (2, 1, 123456.0)
+            assert (status.state, status.map_version, status.test_float) == (2, 2, 123456.0)
             assert status.simulated and not status.ready
             seen: list[plc.Status] = []
             result = await client.calibrate(2, on_progress=seen.append)
