@@ -88,7 +88,7 @@ class PlcTlsConfig:
         for role, rights in self.roles.items():
             for right in rights:
                 if right not in ("read", "write"):
-                    raise ConfigError(f"tls.roles.{role}: {right!r} is not a right "
+                    raise ConfigError(f"roles.{role}: {right!r} is not a right "
                                       "(known: read, write)")
 
 

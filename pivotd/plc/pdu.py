@@ -136,13 +136,28 @@ async def handle_pdu(pdu: bytes, registers: RegisterAccess, rights: Rights = ALL
             raise _Refused(ILLEGAL_FUNCTION, "function code not served")
         if function in READ_FUNCTIONS and not rights.read or \
                 function in WRITE_FUNCTIONS and not rights.write:
-            raise _Refused(ILLEGAL_FUNCTION, "the client's role has no right to it")
+            raise _Refused(ILLEGAL_FUNCTION, "the client's role has no right to it",
+                           *_target(function, pdu))
         return await _dispatch(function, pdu, registers)
     except _Refused as refused:
         if on_refused is not None:
             on_refused(Refusal(function, refused.address, refused.count, refused.code,
                                refused.reason))
         return exception_pdu(function, refused.code)
+
+
+def _target(function: int, pdu: bytes) -> tuple[int | None, int | None]:
+    """(address, quantity) a request is about, for the log (the write's for FC23)."""
+    try:
+        if function in (3, 4, 16):
+            return struct.unpack(">HH", pdu[1:5])
+        if function == 6:
+            return struct.unpack(">H", pdu[1:3])[0], 1
+        if function == 23:
+            return struct.unpack(">HH", pdu[5:9])
+    except struct.error:
+        pass
+    return None, None
 
 
 async def _dispatch(function: int, pdu: bytes, registers: RegisterAccess) -> bytes:
