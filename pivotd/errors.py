@@ -105,6 +105,26 @@ class CameraDriverMissing(CameraError):
     code = 304
 
 
+# --- fresh frames and the image following the motion (issue 13; codes 305-309) -------------
+class ImageDoesNotFollowRobot(CameraError):
+    """The image does not follow the robot: after a commanded move the tool's stem direction
+    is not the predicted one, the frame is (nearly) the previous pose's, or a servo move's
+    measured shift disagrees with the commanded correction (pivotd/procedure/motion_check.py).
+
+    ``details``: ``pose``, ``view``, ``check`` (stem_direction, unchanged_frame,
+    servo_shift), ``predicted_stem_deg`` / ``seen_stem_deg`` and the figures of the check."""
+
+    code = 305
+
+
+class StaleFrame(CameraError):
+    """Only frames exposed before the instant they had to follow arrived within the grab's
+    timeout: a repeated frame counter, a device timestamp before the trigger, or an image
+    older than the robot's in-position (pivotd/drivers/camera/base.py)."""
+
+    code = 306
+
+
 # --- 4xx calibration / vision -------------------------------------------------------------
 class CalibrationError(PivotdError):
     code = 400

@@ -66,13 +66,22 @@ class Robot(Protocol):
 
 @dataclass(frozen=True)
 class Frame:
-    """One grabbed image. ``image`` is uint8 greyscale HxW; ``timestamp`` in s (driver clock)."""
+    """One grabbed image. ``image`` is uint8 greyscale HxW; ``timestamp`` in s (driver clock:
+    host ``time.monotonic()`` for the SDK and folder drivers, simulated s for ``sim``), the
+    exposure instant as well as the driver knows it.
+
+    ``frame_id``: the device's own frame counter when it has one (pylon BlockID, GenTL frame
+    id, the simulated camera's grab number), else None. ``not_before``: the host monotonic
+    instant (s) the grab guaranteed the frame was exposed after (None: no guarantee given).
+    """
 
     image: np.ndarray
     timestamp: float
     camera: str
     exposure_us: float
     sequence: int
+    frame_id: int | None = None
+    not_before: float | None = None
 
 
 @runtime_checkable
@@ -87,8 +96,13 @@ class Camera(Protocol):
     async def close(self) -> None:
         """Release the device; safe to call twice."""
 
-    async def grab(self, timeout_s: float | None = None) -> Frame:
-        """Trigger and return one frame; CameraTimeout / BadFrame on failure.
+    async def grab(self, timeout_s: float | None = None,
+                   not_before: float | None = None) -> Frame:
+        """Trigger and return one frame; CameraTimeout / BadFrame / StaleFrame on failure.
 
-        ``timeout_s`` None means the driver's configured grab timeout.
+        ``timeout_s`` None means the driver's configured grab timeout. ``not_before`` (host
+        ``time.monotonic()`` s; None: the moment of the call): the frame must be exposed after
+        it - the driver triggers no earlier (waiting until then, not counted in the timeout),
+        flushes frames queued before it and refuses frames its device says are older
+        (pivotd/drivers/camera/base.py).
         """

@@ -20,35 +20,48 @@ when the ROI is larger than the file; the driver checks every frame's size again
 configured ROI and raises BadFrame on a mismatch.
 
 Every SDK call runs on one dedicated worker thread per camera, so the event loop never blocks
-and one camera is never used by two threads at once.
+and one camera is never used by two threads at once (pivotd/drivers/camera/base.py).
+
+Fresh frames (the base's rule): the software trigger is executed only after the grab's
+``not_before`` (the jobs: the robot's in-position plus the settle time); results queued before
+the trigger are flushed; a result whose ``BlockID`` does not increase over the previous one is
+a repeat and is dropped; when the device has a timestamp latch (``TimestampLatch`` /
+``TimestampLatchValue`` on USB3, ``GevTimestampControlLatch`` / ``GevTimestampValue`` on
+GigE) the device time is latched just before the trigger and a result whose ``TimeStamp`` is
+older is dropped. The emulator has neither timestamps nor a latch (TimeStamp 0, measured) and
+restarts its ``BlockID`` at every acquisition start, so with ``emulator_image_folder`` the
+frame's age is the fed file's modification time: the driver starts the acquisition only once
+the folder holds an image written at or after ``not_before``. The frame feeder stamps each
+file with the instant its render began, on a robot at rest (pivotd/drivers/sim/feeder.py), so
+the feeder and the camera agree on when a frame shows the robot at rest.
 """
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import time
-from collections.abc import Callable, Mapping
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 from pypylon import genicam, pylon
 
 from pivotd.configtools import from_mapping
+from pivotd.drivers.camera.base import (
+    RawFrame,
+    ThreadedCamera,
+    monotonic_from_wall,
+    wall_from_monotonic,
+)
 from pivotd.errors import (
     BadFrame,
     CameraConnectionLost,
     CameraError,
-    CameraTimeout,
     ConfigError,
 )
-from pivotd.protocols import Frame
 from pivotd.registry import DriverContext
-
-T = TypeVar("T")
 
 EMULATOR_DEVICE_CLASS = "BaslerCamEmu"
 EXPOSURE_NODES = ("ExposureTimeAbs", "ExposureTime")
@@ -113,13 +126,23 @@ def _fed_image_size(folder: Path) -> tuple[int, int] | None:
     return None
 
 
-class BaslerCamera:
+#: how often the emulator path looks for a fed image newer than the grab's not_before, s
+FED_IMAGE_POLL_S = 0.005
+FED_IMAGE_SUFFIXES = (".bmp", ".png", ".tif", ".tiff", ".jpg", ".jpeg")
+#: (latch command, latched value) node pairs, SFNC (USB3) first, then GigE
+TIMESTAMP_LATCHES = (("TimestampLatch", "TimestampLatchValue"),
+                     ("GevTimestampControlLatch", "GevTimestampValue"))
+
+
+class BaslerCamera(ThreadedCamera):
     """A Basler camera (or the pylon emulator) delivering Mono8 frames on a software trigger."""
+
+    thread_prefix = "basler"
 
     def __init__(
         self, name: str, settings: BaslerSettings, key_path: str = "", base_dir: Path | None = None
     ) -> None:
-        self.name = name
+        super().__init__(name, settings.grab_timeout_s)
         self.settings = settings
         self.key_path = key_path or f"cameras.{name}"
         folder = settings.emulator_image_folder
@@ -127,13 +150,9 @@ class BaslerCamera:
             folder = str((base_dir or Path.cwd()) / folder)
         self._image_folder = folder
         self._camera: Any = None
-        self._is_open = False
-        self._sequence = 0
         self._restart_per_grab = folder is not None
         self._expected_shape: tuple[int, int] = (0, 0)
-        self._exposure_us = 0.0
-        self._executor: ThreadPoolExecutor | None = None
-        self._lock = asyncio.Lock()
+        self._latch: tuple[Any, Any] | None = None
         self.serial_number = ""
 
     @classmethod
@@ -151,21 +170,6 @@ class BaslerCamera:
         Only touch it from the camera's own worker thread or while no grab is running.
         """
         return self._camera
-
-    async def _call(self, fn: Callable[..., T], *args: Any) -> T:
-        if self._executor is None:
-            self._executor = ThreadPoolExecutor(
-                max_workers=1, thread_name_prefix=f"basler-{self.name}"
-            )
-        return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
-
-    # --- open / close -------------------------------------------------------------------
-    async def open(self) -> None:
-        async with self._lock:
-            if self._is_open:
-                return
-            await self._call(self._open_blocking)
-            self._is_open = True
 
     def _open_blocking(self) -> None:
         factory = pylon.TlFactory.GetInstance()
@@ -194,8 +198,11 @@ class BaslerCamera:
         try:
             self._configure(camera, device.GetDeviceClass() == EMULATOR_DEVICE_CLASS)
         except BaseException:
-            self._release_blocking()
+            self._close_blocking()
             raise
+
+    def _needs_release(self) -> bool:
+        return self._camera is not None
 
     def _select(self, devices: list[Any]) -> Any:
         serials = [d.GetSerialNumber() for d in devices]
@@ -266,7 +273,7 @@ class BaslerCamera:
                 raise ConfigError(f"{self.key_path}.exposure_us: camera has no exposure node")
             for node in exposures:
                 self._set(node, s.exposure_us, "exposure_us")
-        self._exposure_us = float(exposures[0].GetValue()) if exposures else 0.0
+        self.exposure_us = float(exposures[0].GetValue()) if exposures else 0.0
         if s.gain_db is not None:
             gain = _first_node(node_map, "Gain")
             if gain is None:
@@ -280,6 +287,13 @@ class BaslerCamera:
         camera.TriggerSelector.Value = "FrameStart"
         camera.TriggerMode.Value = "On"
         camera.TriggerSource.Value = "Software"
+        self._latch = None
+        for command, value in TIMESTAMP_LATCHES:
+            latch, latched = node_map.GetNode(command), node_map.GetNode(value)
+            if (latch is not None and latch.IsValid() and latched is not None
+                    and latched.IsValid()):
+                self._latch = (latch, latched)
+                break
         if not self._restart_per_grab:
             camera.StartGrabbing(pylon.GrabStrategy_OneByOne)
 
@@ -296,16 +310,7 @@ class BaslerCamera:
                 f"{self.key_path}.{key}: camera refused {value}: {_first_line(exc)}"
             ) from exc
 
-    async def close(self) -> None:
-        async with self._lock:
-            self._is_open = False
-            if self._camera is not None:
-                await self._call(self._release_blocking)
-            if self._executor is not None:
-                self._executor.shutdown(wait=True)
-                self._executor = None
-
-    def _release_blocking(self) -> None:
+    def _close_blocking(self) -> None:
         camera, self._camera = self._camera, None
         if camera is None:
             return
@@ -318,30 +323,21 @@ class BaslerCamera:
             pass  # the device may already be gone; releasing it is best effort
 
     # --- grab -----------------------------------------------------------------------------
-    async def grab(self, timeout_s: float | None = None) -> Frame:
-        timeout = self.settings.grab_timeout_s if timeout_s is None else timeout_s
-        async with self._lock:
-            if not self._is_open or self._camera is None:
-                raise CameraError(f"camera {self.name!r}: grab on a camera that is not open")
-            image = await self._call(self._grab_blocking, timeout)
-            self._sequence += 1
-            return Frame(
-                image=image,
-                timestamp=time.monotonic(),
-                camera=self.name,
-                exposure_us=self._exposure_us,
-                sequence=self._sequence,
-            )
-
-    def _grab_blocking(self, timeout_s: float) -> np.ndarray:
+    def _grab_blocking(self, deadline: float, not_before: float | None) -> RawFrame:
         camera = self._camera
-        deadline = time.monotonic() + timeout_s
+        timeout_s = self.current_timeout_s
+        if camera is None:
+            raise CameraError(f"camera {self.name!r}: grab on a camera that is not open")
 
         def remaining_ms() -> int:
             return max(0, int((deadline - time.monotonic()) * 1000))
 
+        origin_s = None
+        frame_id = device_time = floor = None
         try:
             if self._restart_per_grab:
+                if not_before is not None:
+                    origin_s = self._wait_for_fed_image(deadline, not_before, timeout_s)
                 camera.StartGrabbing(pylon.GrabStrategy_OneByOne)
             else:
                 self._drop_stale_results(camera)
@@ -349,6 +345,10 @@ class BaslerCamera:
                 ready = camera.WaitForFrameTriggerReady(remaining_ms(), _RETURN)
                 if not ready:
                     raise self._timeout(timeout_s, "not ready for a trigger")
+                if self._latch is not None:
+                    self._latch[0].Execute()
+                    floor = int(self._latch[1].GetValue())
+                triggered_s = time.monotonic()
                 camera.ExecuteSoftwareTrigger()
                 result = camera.RetrieveResult(remaining_ms(), _RETURN)
                 if result is None or not result.IsValid():
@@ -360,6 +360,10 @@ class BaslerCamera:
                             f"(error 0x{result.ErrorCode:x})"
                         )
                     image = np.array(result.GetArray(), dtype=np.uint8, copy=True)
+                    if not self._restart_per_grab:  # the emulator restarts BlockID per start
+                        frame_id = int(result.BlockID)
+                    stamp = int(result.TimeStamp)
+                    device_time = stamp if stamp > 0 else None  # 0: no device timestamp
                 finally:
                     result.Release()
             finally:
@@ -381,7 +385,24 @@ class BaslerCamera:
                 f"camera {self.name!r}: frame is {image.shape[1] if image.ndim > 1 else '?'}x"
                 f"{image.shape[0]} px, expected {w}x{h} px"
             )
-        return image
+        return RawFrame(image=image, triggered_s=triggered_s, frame_id=frame_id,
+                        device_time=device_time,
+                        device_time_floor=floor if device_time is not None else None,
+                        origin_s=origin_s)
+
+    def _wait_for_fed_image(self, deadline: float, not_before: float, timeout_s: float) -> float:
+        """Wait until the emulator's folder holds an image written at or after
+        ``not_before``; its modification time on the host monotonic clock."""
+        folder = Path(self._image_folder or "")
+        not_before_ns = int(wall_from_monotonic(not_before) * 1e9)
+        while True:
+            newest = _newest_mtime_ns(folder)
+            if newest is not None and newest >= not_before_ns:
+                return monotonic_from_wall(newest / 1e9)
+            if time.monotonic() >= deadline:
+                raise self._timeout(timeout_s, f"no image fed into {folder} after the grab's "
+                                    "not_before (robot in position)")
+            time.sleep(FED_IMAGE_POLL_S)
 
     @staticmethod
     def _drop_stale_results(camera: Any) -> None:
@@ -392,8 +413,24 @@ class BaslerCamera:
                 return
             result.Release()
 
-    def _timeout(self, timeout_s: float, what: str) -> CameraTimeout:
-        return CameraTimeout(f"camera {self.name!r}: {what} within {timeout_s:g} s")
+
+
+def _newest_mtime_ns(folder: Path) -> int | None:
+    """Modification time (wall ns) of the newest image in ``folder``, None if there is none."""
+    newest = None
+    try:
+        entries = list(folder.iterdir())
+    except OSError:
+        return None
+    for path in entries:
+        if path.suffix.lower() not in FED_IMAGE_SUFFIXES:
+            continue
+        try:
+            mtime = path.stat().st_mtime_ns
+        except OSError:
+            continue
+        newest = mtime if newest is None else max(newest, mtime)
+    return newest
 
 
 def _first_node(node_map: Any, *names: str) -> Any:

@@ -18,27 +18,36 @@ Images are converted to 8-bit greyscale (colour -> luma, 16-bit -> the high byte
 image, or one whose size differs from ``width`` x ``height`` (or from the first frame's size when
 these are not configured), raises BadFrame naming the file. Relative paths are resolved against
 ``context.extra["config_dir"]`` when the config loader provides it, else the working directory.
+
+Fresh frames (pivotd/drivers/camera/base.py): with ``only_after_grab: true`` a frame is an image
+whose modification time is at or after the grab's ``not_before`` (the jobs: the robot's
+in-position plus the settle time); the frame feeder stamps each file with the instant its
+render of the robot at rest began, so such a file shows the robot after the move. Without it
+the folder camera gives no freshness guarantee (a folder of fixed test images): the
+image-follows-the-motion checks of the jobs (pivotd/procedure/motion_check.py) still refuse
+a frame that does not follow the robot.
 """
 
 from __future__ import annotations
 
-import asyncio
 import time
-from collections.abc import Callable, Mapping
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import cv2
 import numpy as np
 
 from pivotd.configtools import from_mapping
+from pivotd.drivers.camera.base import (
+    RawFrame,
+    ThreadedCamera,
+    monotonic_from_wall,
+    wall_from_monotonic,
+)
 from pivotd.errors import BadFrame, CameraError, CameraTimeout, ConfigError
-from pivotd.protocols import Frame
 from pivotd.registry import DriverContext
-
-T = TypeVar("T")
 
 IMAGE_SUFFIXES = (".png", ".bmp", ".tif", ".tiff", ".jpg", ".jpeg", ".pgm", ".pnm")
 
@@ -115,17 +124,17 @@ def read_image(path: Path) -> np.ndarray:
     return to_mono8(image, str(path))
 
 
-class FolderCamera:
+class FolderCamera(ThreadedCamera):
     """A camera whose frames are image files (newest in a folder, or a replay list)."""
 
+    thread_prefix = "cam"
+
     def __init__(self, name: str, settings: FolderSettings, base_dir: Path | None = None) -> None:
-        self.name = name
+        super().__init__(name, settings.grab_timeout_s, settings.exposure_us)
         self.settings = settings
         base = base_dir or Path.cwd()
         self._folder = _resolve(settings.folder, base) if settings.folder is not None else None
         self._files = tuple(_resolve(f, base) for f in settings.files or ())
-        self._is_open = False
-        self._sequence = 0
         self._replay_index = 0
         self._last_key: tuple[int, str] | None = None  # (mtime_ns, name) of the last image
         self._expected_shape: tuple[int, int] | None = (
@@ -133,8 +142,6 @@ class FolderCamera:
             if settings.width is not None and settings.height is not None
             else None
         )
-        self._executor: ThreadPoolExecutor | None = None
-        self._lock = asyncio.Lock()
 
     @classmethod
     def from_config(
@@ -144,49 +151,30 @@ class FolderCamera:
         config_dir = context.extra.get("config_dir") if context.extra else None
         return cls(name, parsed, Path(config_dir) if config_dir else None)
 
-    async def _call(self, fn: Callable[..., T], *args: Any) -> T:
-        # One dedicated worker thread per camera: file I/O never blocks the event loop, and two
-        # calls on the same camera never run in two threads at once.
-        executor = self._executor
-        if executor is None:  # closed while this grab was waiting
-            raise CameraError(f"camera {self.name!r}: closed during the grab")
-        return await asyncio.get_running_loop().run_in_executor(executor, fn, *args)
-
-    async def open(self) -> None:
-        if self._is_open:
-            return
+    def _open_blocking(self) -> None:
         if self._folder is not None and not self._folder.is_dir():
             raise ConfigError(f"camera {self.name!r}: folder {self._folder} does not exist")
         missing = [str(f) for f in self._files if not f.is_file()]
         if missing:
             raise ConfigError(f"camera {self.name!r}: replay file {missing[0]} does not exist")
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"cam-{self.name}")
-        self._is_open = True
 
-    async def close(self) -> None:
-        self._is_open = False
-        if self._executor is not None:
-            self._executor.shutdown(wait=False)
-            self._executor = None
+    def _close_blocking(self) -> None:
+        pass  # nothing held between grabs
 
-    async def grab(self, timeout_s: float | None = None) -> Frame:
-        timeout = self.settings.grab_timeout_s if timeout_s is None else timeout_s
-        if not self._is_open:
-            raise CameraError(f"camera {self.name!r}: grab on a camera that is not open")
-        async with self._lock:
-            if self._folder is not None:
-                path, image = await self._newest(timeout)
-            else:
-                path, image = await self._call(self._next_replay)
-            self._check_shape(path, image)
-            self._sequence += 1
-            return Frame(
-                image=image,
-                timestamp=time.monotonic(),
-                camera=self.name,
-                exposure_us=self.settings.exposure_us,
-                sequence=self._sequence,
-            )
+    def _grab_blocking(self, deadline: float, not_before: float | None) -> RawFrame:
+        triggered_s = time.monotonic()
+        asked = not_before is not None
+        if not_before is None:  # only_after_grab: at least after the grab began
+            not_before = triggered_s
+        origin_s = None
+        if self._folder is not None:
+            path, image, mtime_ns = self._newest(deadline, not_before, asked)
+            if self.settings.only_after_grab:
+                origin_s = monotonic_from_wall(mtime_ns / 1e9)
+        else:
+            path, image = self._next_replay()
+        self._check_shape(path, image)
+        return RawFrame(image=image, triggered_s=triggered_s, origin_s=origin_s)
 
     def _check_shape(self, path: Path, image: np.ndarray) -> None:
         if self._expected_shape is None:
@@ -210,25 +198,28 @@ class FolderCamera:
         self._replay_index += 1
         return path, read_image(path)
 
-    async def _newest(self, timeout_s: float) -> tuple[Path, np.ndarray]:
-        deadline = time.monotonic() + timeout_s
-        not_before_ns = time.time_ns() if self.settings.only_after_grab else 0
+    def _newest(self, deadline: float, not_before: float,
+                asked: bool = False) -> tuple[Path, np.ndarray, int]:
+        timeout_s = self.current_timeout_s
+        not_before_ns = (int(wall_from_monotonic(not_before) * 1e9)
+                         if self.settings.only_after_grab else 0)
         while True:
-            found = await self._call(self._try_newest, not_before_ns)
+            found = self._try_newest(not_before_ns)
             if found is not None:
                 return found
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                what = ("image written after the grab began" if self.settings.only_after_grab
+                what = (("image written after the robot was in position" if asked else
+                         "image written after the grab began") if self.settings.only_after_grab
                         else "new image" if self.settings.wait_for_new else "complete image")
                 raise CameraTimeout(
                     f"camera {self.name!r}: no {what} in {self._folder} within {timeout_s:g} s"
                 )
-            await asyncio.sleep(min(self.settings.poll_interval_s, remaining))
+            time.sleep(min(self.settings.poll_interval_s, remaining))
 
-    def _try_newest(self, not_before_ns: int = 0) -> tuple[Path, np.ndarray] | None:
-        """The newest complete image (written at or after ``not_before_ns``, wall-clock ns), or
-        None if there is none (yet)."""
+    def _try_newest(self, not_before_ns: int = 0) -> tuple[Path, np.ndarray, int] | None:
+        """The newest complete image (written at or after ``not_before_ns``, wall-clock ns)
+        and its modification time (ns), or None if there is none (yet)."""
         assert self._folder is not None
         now_ns = time.time_ns()
         settle_ns = int(self.settings.settle_s * 1e9)
@@ -258,7 +249,7 @@ class FolderCamera:
                     continue  # probably incomplete: try an older file, and this one next poll
                 raise
             self._last_key = key
-            return path, image
+            return path, image, mtime_ns
         return None
 
 

@@ -26,19 +26,25 @@ exposed after the grab started (a grab costs up to two frame periods); ``auto`` 
 Exposure, gain and frame rate are set only when the device has the node (else a warning).
 Acquisition runs from open to close (stopping it blocks, with the GIL held, until the current
 frame is done).
+
+Fresh frames (the base's rule, pivotd/drivers/camera/base.py): the buffers queued before the
+grab are flushed, the trigger (or, free-running, the frame after the skipped one) comes only
+after the grab's ``not_before``; a buffer whose ``frame_id`` does not increase over the previous
+one is dropped; when the device has a timestamp latch (``TimestampLatch`` /
+``TimestampLatchValue`` or ``GevTimestampControlLatch`` / ``GevTimestampValue``) and its
+buffers carry a timestamp, a buffer older than the device time latched before the trigger is
+dropped. The GenTL simulator (viky) has frame ids but no timestamps (measured).
 """
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import threading
 import time
-from collections.abc import Callable, Mapping
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import Any, Literal
 
 import cv2
 import genicam as genicam_package
@@ -48,6 +54,7 @@ from genicam.gentl import TimeoutException as GenTLTimeout
 from harvesters.core import Harvester
 
 from pivotd.configtools import from_mapping
+from pivotd.drivers.camera.base import RawFrame, ThreadedCamera
 from pivotd.errors import (
     BadFrame,
     CameraConnectionLost,
@@ -55,10 +62,8 @@ from pivotd.errors import (
     CameraTimeout,
     ConfigError,
 )
-from pivotd.protocols import Frame
 from pivotd.registry import DriverContext
 
-T = TypeVar("T")
 log = logging.getLogger("pivotd.camera.genicam")
 
 SIMULATOR_NAMES = ("viky.cti", "TLSimu.cti")
@@ -195,12 +200,19 @@ _BAYER_TO_GREY = {
 }
 
 
-class GenicamCamera:
+#: (latch command, latched value) node pairs, SFNC first, then GigE Vision
+TIMESTAMP_LATCHES = (("TimestampLatch", "TimestampLatchValue"),
+                     ("GevTimestampControlLatch", "GevTimestampValue"))
+
+
+class GenicamCamera(ThreadedCamera):
     """A GenICam (GenTL) camera through harvesters delivering Mono8 frames."""
+
+    thread_prefix = "genicam"
 
     def __init__(self, name: str, settings: GenicamSettings, key_path: str = "",
                  base_dir: Path | None = None) -> None:
-        self.name = name
+        super().__init__(name, settings.grab_timeout_s)
         self.settings = settings
         self.key_path = key_path or f"cameras.{name}"
         if settings.cti is not None:
@@ -212,11 +224,7 @@ class GenicamCamera:
         self.trigger_mode: Literal["software", "free_run"] = "free_run"
         self._acquirer: Any = None
         self._harvester_cti: Path | None = None
-        self._is_open = False
-        self._sequence = 0
-        self._exposure_us = 0.0
-        self._executor: ThreadPoolExecutor | None = None
-        self._lock = asyncio.Lock()
+        self._latch: tuple[str, str] | None = None
 
     @classmethod
     def from_config(
@@ -226,28 +234,12 @@ class GenicamCamera:
         config_dir = context.extra.get("config_dir") if context.extra else None
         return cls(name, parsed, context.key_path, Path(config_dir) if config_dir else None)
 
-    async def _call(self, fn: Callable[..., T], *args: Any) -> T:
-        # One worker thread per camera: SDK calls never block the event loop and never run in
-        # two threads at once for the same camera.
-        if self._executor is None:
-            self._executor = ThreadPoolExecutor(
-                max_workers=1, thread_name_prefix=f"genicam-{self.name}"
-            )
-        return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
-
     @property
     def node_map(self) -> Any:
         """The remote device's GenICam node map (None when closed), for diagnostics."""
         return self._acquirer.remote_device.node_map if self._acquirer is not None else None
 
     # --- open / close -------------------------------------------------------------------
-    async def open(self) -> None:
-        async with self._lock:
-            if self._is_open:
-                return
-            await self._call(self._open_blocking)
-            self._is_open = True
-
     def _open_blocking(self) -> None:
         cti = self.cti or simulator_cti()
         if not cti.is_file():
@@ -263,8 +255,11 @@ class GenicamCamera:
             self._acquirer = self._create(harvester, cti)
             self._configure()
         except BaseException:
-            self._release_blocking()
+            self._close_blocking()
             raise
+
+    def _needs_release(self) -> bool:
+        return self._acquirer is not None or self._harvester_cti is not None
 
     def _create(self, harvester: Harvester, cti: Path) -> Any:
         infos = list(harvester.device_info_list)
@@ -314,7 +309,9 @@ class GenicamCamera:
                              s.frame_rate_hz, "frame_rate_hz")
         exposures = [n for n in (_node(nodes, k) for k in ("ExposureTime", "ExposureTimeAbs"))
                      if n is not None]
-        self._exposure_us = float(exposures[0].value) if exposures else 0.0
+        self.exposure_us = float(exposures[0].value) if exposures else 0.0
+        self._latch = next(((c, v) for c, v in TIMESTAMP_LATCHES
+                            if nodes.has_node(c) and nodes.has_node(v)), None)
         has_trigger = _node(nodes, "TriggerSoftware") is not None
         if s.trigger == "software" and not has_trigger:
             raise ConfigError(
@@ -354,16 +351,7 @@ class GenicamCamera:
         log.warning("camera %r: device %s has no %s node; %s ignored", self.name,
                     self.serial_number, "/".join(names), key)
 
-    async def close(self) -> None:
-        async with self._lock:
-            self._is_open = False
-            if self._acquirer is not None or self._harvester_cti is not None:
-                await self._call(self._release_blocking)
-            if self._executor is not None:
-                self._executor.shutdown(wait=True)
-                self._executor = None
-
-    def _release_blocking(self) -> None:
+    def _close_blocking(self) -> None:
         acquirer, self._acquirer = self._acquirer, None
         if acquirer is not None:
             try:
@@ -377,28 +365,26 @@ class GenicamCamera:
             _Producer.release(cti)
 
     # --- grab -----------------------------------------------------------------------------
-    async def grab(self, timeout_s: float | None = None) -> Frame:
-        timeout = self.settings.grab_timeout_s if timeout_s is None else timeout_s
-        async with self._lock:
-            if not self._is_open or self._acquirer is None:
-                raise CameraError(f"camera {self.name!r}: grab on a camera that is not open")
-            image = await self._call(self._grab_blocking, timeout)
-            self._sequence += 1
-            return Frame(image=image, timestamp=time.monotonic(), camera=self.name,
-                         exposure_us=self._exposure_us, sequence=self._sequence)
-
-    def _grab_blocking(self, timeout_s: float) -> np.ndarray:
+    def _grab_blocking(self, deadline: float, not_before: float | None) -> RawFrame:
         acquirer = self._acquirer
-        deadline = time.monotonic() + timeout_s
+        if acquirer is None:
+            raise CameraError(f"camera {self.name!r}: grab on a camera that is not open")
+        timeout_s = self.current_timeout_s
 
         def remaining() -> float:
             # harvesters treats timeout=0 as "wait forever": never pass 0.
             return max(deadline - time.monotonic(), 1e-3)
 
+        floor = None
         try:
             self._drop_stale_buffers(acquirer)
+            nodes = acquirer.remote_device.node_map
+            if self._latch is not None:
+                getattr(nodes, self._latch[0]).execute()
+                floor = int(getattr(nodes, self._latch[1]).value)
+            triggered_s = time.monotonic()
             if self.trigger_mode == "software":
-                acquirer.remote_device.node_map.TriggerSoftware.execute()
+                nodes.TriggerSoftware.execute()
             else:
                 # Free run: the first frame to arrive may have started its exposure before
                 # this grab was asked for (e.g. while the robot was still settling): skip it.
@@ -408,6 +394,8 @@ class GenicamCamera:
                 component = buffer.payload.components[0]
                 image = to_mono8(component.data, int(component.width),
                                  int(component.height), str(component.data_format))
+                frame_id = _buffer_int(buffer, "frame_id")
+                stamp = _buffer_int(buffer, "timestamp")
         except GenTLTimeout as exc:
             raise CameraTimeout(f"camera {self.name!r}: no frame within {timeout_s:g} s") from exc
         except BadFrame as exc:
@@ -416,7 +404,10 @@ class GenicamCamera:
             raise CameraConnectionLost(f"camera {self.name!r}: GenTL error: {exc}") from exc
         except IndexError as exc:  # a buffer without an image component
             raise BadFrame(f"camera {self.name!r}: buffer holds no image") from exc
-        return image
+        device_time = stamp if stamp else None  # 0: the device has no timestamps
+        return RawFrame(image=image, triggered_s=triggered_s, frame_id=frame_id,
+                        device_time=device_time,
+                        device_time_floor=floor if device_time is not None else None)
 
     @staticmethod
     def _drop_stale_buffers(acquirer: Any) -> None:
@@ -426,6 +417,15 @@ class GenicamCamera:
             if buffer is None:
                 return
             buffer.queue()
+
+
+def _buffer_int(buffer: Any, name: str) -> int | None:
+    """An integer attribute of a harvesters buffer, None when the producer has none."""
+    try:
+        value = getattr(buffer, name)
+    except (GenTLError, AttributeError):
+        return None
+    return int(value) if value is not None else None
 
 
 def _node(nodes: Any, name: str) -> Any:

@@ -274,12 +274,18 @@ class CamerasSection:
 # --- camera faults ----------------------------------------------------------------------------
 CameraFaultKind = Literal[
     "timeout", "slow", "disconnect", "blank", "saturated", "half_exposed", "out_of_view",
-    "second_object", "second_tool", "dust_on_tip",
+    "second_object", "second_tool", "dust_on_tip", "repeat_previous", "frozen",
 ]
 #: faults that change the image (the others change whether or when a frame arrives)
 IMAGE_FAULTS: frozenset[str] = frozenset(
     {"blank", "saturated", "half_exposed", "out_of_view", "second_object", "second_tool",
      "dust_on_tip"})
+#: faults that deliver an image of another moment under a fresh frame counter and timestamp
+#: (nothing in the frame's metadata shows it; only the image content can):
+#: repeat_previous - the image of the previous pose the robot rested at (a queued buffer, a
+#: trigger before the axes moved: the frame from before the move); frozen - the image stops
+#: changing (the last frame delivered before the fault, again and again)
+STALE_FAULTS: frozenset[str] = frozenset({"repeat_previous", "frozen"})
 
 
 @dataclass(frozen=True)
@@ -297,7 +303,11 @@ class CameraFault:
     over-exposed frame), half_exposed (the lower half of the frame black), out_of_view (the
     tool is not in the frame), second_object (a large dark fixture), second_tool (a second
     tool-like silhouette at ``offset_mm`` from the tip), dust_on_tip (a particle of radius
-    ``size_mm`` stuck on the tip's outline at ``angle_deg``).
+    ``size_mm`` stuck on the tip's outline at ``angle_deg``), repeat_previous (the image of
+    the previous pose the robot rested at, under a fresh frame counter and timestamp: the
+    stale frame from before the move), frozen (the image stops changing: the last frame
+    delivered before the fault, under fresh counters). repeat_previous and frozen apply to
+    the ``sim`` camera and to the emulator feeder of ``pivotd sim-cell --frames-dir``.
     """
 
     kind: CameraFaultKind = field(metadata={"doc": "what goes wrong (see the class docstring)"})
