@@ -87,10 +87,11 @@ class HealthTrackedCamera:
     async def close(self) -> None:
         await self._camera.close()
 
-    async def grab(self, timeout_s: float | None = None) -> Frame:
+    async def grab(self, timeout_s: float | None = None,
+                   not_before: float | None = None) -> Frame:
         """Grab through the driver; None uses the driver's configured grab timeout."""
         try:
-            frame = await self._camera.grab(timeout_s)
+            frame = await self._camera.grab(timeout_s, not_before=not_before)
         except CameraConnectionLost:
             self._flags[self.name] = False
             raise

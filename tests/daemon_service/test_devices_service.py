@@ -83,7 +83,7 @@ class _LosingCamera:
 
     async def close(self) -> None: ...
 
-    async def grab(self, timeout_s: float = 2.0) -> Frame:
+    async def grab(self, timeout_s: float = 2.0, not_before: float | None = None) -> Frame:
         if self.fail:
             raise CameraConnectionLost("x: gone")
         return Frame(np.zeros((2, 2), np.uint8), 0.0, "x", 1.0, 1)

@@ -98,14 +98,17 @@ class FakeCamera:
     async def close(self) -> None:
         return None
 
-    async def grab(self, timeout_s: float = 2.0) -> Frame:
+    async def grab(self, timeout_s: float = 2.0, not_before: float | None = None) -> Frame:
         from pivotd.errors import CameraTimeout
 
         self.sequence += 1
         if self.sequence == self.timeout_on_grab:
             raise CameraTimeout(f"{self.name}: fake timeout")
         self.cell.last_pivot = self.cell.true_pivot()
-        return Frame(np.full((16, 16), 200, np.uint8), 0.0, self.name, 1000.0, self.sequence)
+        # a different pattern per grab: the motion check's unchanged-frame test must not see
+        # the fake's frames as a frozen camera (its images carry no tool: no stem is judged)
+        image = np.random.default_rng(self.sequence).integers(60, 255, (16, 16), np.uint8)
+        return Frame(image, 0.0, self.name, 1000.0, self.sequence, self.sequence, not_before)
 
 
 class TruthMeasurer:

@@ -113,7 +113,7 @@ def test_empty_scene_is_the_defaults() -> None:
     ({"camera_faults": [{"kind": "timeout"}, {"kind": "melt"}]},
      "camera_faults[1].kind: 'melt' is not one of ['timeout', 'slow', 'disconnect', 'blank', "
      "'saturated', 'half_exposed', 'out_of_view', 'second_object', 'second_tool', "
-     "'dust_on_tip']"),
+     "'dust_on_tip', 'repeat_previous', 'frozen']"),
     ({"camera_faults": [{"camera": "x"}]}, "camera_faults[0].kind: required key is missing"),
     ({"camera_faults": [{"kind": "blank", "from_grab": 0}]},
      "camera_faults[0].from_grab: 0 is below the minimum 1"),

@@ -7,7 +7,13 @@ that are due on this grab (scene ``camera_faults``): timeout (CameraTimeout afte
 timeout), slow (the frame after ``delay_s``, or CameraTimeout if that is longer than the
 timeout), disconnect (CameraConnectionLost), and the image faults (blank, saturated,
 half-exposed frames, the tool out of view, a second object or tool, dust on the tip), which
-deliver a frame that the vision pipeline has to refuse or survive.
+deliver a frame that the vision pipeline has to refuse or survive, and the stale faults
+(repeat_previous, frozen: an image of another moment under a fresh frame counter and
+timestamp, pivotd/drivers/sim/stale.py).
+
+Fresh frames: the same guarantee as the SDK drivers (pivotd/drivers/camera/base.py): a grab
+with ``not_before`` (host ``time.monotonic()`` s) waits until then and renders the robot's
+true pose after it; ``Frame.frame_id`` is the camera's grab number.
 
 Times (timeouts, delays, frame timestamps) are simulated seconds of the cell's SimClock. A
 grab takes ``cameras.<view>.transfer_s`` of simulated time (exposure and readout; the frame's
@@ -24,11 +30,13 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from pivotd.configtools import from_mapping
+from pivotd.drivers.sim.scene import STALE_FAULTS
 from pivotd.errors import CameraConnectionLost, CameraTimeout, ConfigError
 from pivotd.protocols import Frame
 from pivotd.registry import DriverContext
@@ -84,15 +92,18 @@ class SimCamera:
     async def close(self) -> None:
         self.is_open = False
 
-    async def grab(self, timeout_s: float | None = None) -> Frame:
-        """Render one frame (simulated seconds for the timeout, None: ``grab_timeout_s``); see
-        the module docstring."""
+    async def grab(self, timeout_s: float | None = None,
+                   not_before: float | None = None) -> Frame:
+        """Render one frame (simulated seconds for the timeout, None: ``grab_timeout_s``),
+        exposed after ``not_before`` (host monotonic s); see the module docstring."""
         if timeout_s is None:
             timeout_s = self.grab_timeout_s
         if not self.is_open:
             raise CameraConnectionLost(f"camera {self.name!r}: not open")
         if not timeout_s > 0:
             raise ValueError(f"camera {self.name!r}: timeout_s must be > 0, got {timeout_s}")
+        if not_before is not None and not_before > time.monotonic():
+            await asyncio.sleep(not_before - time.monotonic())
         self.grabs_attempted += 1
         clock = self.cell.clock
         number, faults = self.cell.next_grab(self.view)
@@ -120,12 +131,15 @@ class SimCamera:
                                    grab_number=number, time_s=time_s)
         frame = await asyncio.get_running_loop().run_in_executor(
             self.cell.render_executor(), render)
+        frame = self.cell.stale_frames.deliver(
+            self.view, joints, frame, {f.kind for f in faults if f.kind in STALE_FAULTS})
         if self.transfer_s > 0:
             await clock.sleep(self.transfer_s)  # exposure and readout of a real camera
         self.last_frame = frame
         self.frames_delivered += 1
         return Frame(image=frame.image, timestamp=time_s, camera=self.name,
-                     exposure_us=self.exposure_us, sequence=self.frames_delivered)
+                     exposure_us=self.exposure_us, sequence=self.frames_delivered,
+                     frame_id=number, not_before=not_before)
 
     def __repr__(self) -> str:
         return f"SimCamera({self.name!r}, view={self.view!r}, open={self.is_open})"

@@ -9,6 +9,13 @@ acquisition *starts* and then cycles through every image in it, so
 * the ``basler`` driver restarts acquisition on every grab when ``emulator_image_folder`` is
   set, so every grab shows the frame fed last.
 
+Each file's modification time is the instant the feeder asked its source for the frame (the
+render's start), not the write: a camera that takes only files at or after the robot's
+in-position (the ``basler`` driver on the emulator, the folder camera's ``only_after_grab``)
+then never takes a frame whose render began before it, and the cell's source renders only a
+robot at rest (pivotd/drivers/sim/world.py ``feed_frames``): the feeder and the camera agree on
+when a frame shows the robot at rest.
+
 The feeder never lets a reader see half a file: it writes to a temporary file in a directory
 *outside* the camera folder (a sibling directory, so on the same file system) and renames it
 into place with :func:`os.replace`, which is atomic on POSIX. A reader sees the old or the new
@@ -24,6 +31,7 @@ from __future__ import annotations
 import asyncio
 import os
 import tempfile
+import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -100,8 +108,11 @@ class FrameFeeder:
         """The file the emulator (or a folder camera) reads for ``camera``."""
         return self.folders[camera] / self.filename
 
-    def write(self, camera: str, image: np.ndarray) -> Path:
-        """Atomically replace ``camera``'s frame with ``image`` (uint8 HxW); return its path."""
+    def write(self, camera: str, image: np.ndarray, origin_ns: int | None = None) -> Path:
+        """Atomically replace ``camera``'s frame with ``image`` (uint8 HxW); return its path.
+
+        ``origin_ns``: the file's modification time (wall-clock ns): when the image was taken
+        (None: now, the write)."""
         if camera not in self.folders:
             raise KeyError(f"feeder has no folder for camera {camera!r}")
         if image.dtype != np.uint8 or image.ndim != 2:
@@ -122,6 +133,8 @@ class FrameFeeder:
             os.fchmod(fd, 0o666 & ~_UMASK)
             with os.fdopen(fd, "wb") as fh:
                 fh.write(encoded.tobytes())
+            if origin_ns is not None:
+                os.utime(tmp_name, ns=(origin_ns, origin_ns))
             os.replace(tmp_name, target)
         except BaseException:
             Path(tmp_name).unlink(missing_ok=True)
@@ -131,8 +144,9 @@ class FrameFeeder:
 
     def feed_once(self) -> dict[str, Path]:
         """Ask the source for the current frames and write each one; return the files written."""
+        started_ns = time.time_ns()  # the files' time: the frames show the scene after it
         frames = self.source()
-        return {camera: self.write(camera, image) for camera, image in frames.items()}
+        return {camera: self.write(camera, image, started_ns) for camera, image in frames.items()}
 
     async def run(self, interval_s: float = 0.05, stop: asyncio.Event | None = None) -> None:
         """Feed every ``interval_s`` s until ``stop`` is set (or the task is cancelled).

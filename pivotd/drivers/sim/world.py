@@ -50,7 +50,15 @@ from pivotd.drivers.sim.render import (
     ViewTruth,
     render_view,
 )
-from pivotd.drivers.sim.scene import IMAGE_FAULTS, VIEWS, CameraFault, Scene, load_scene
+from pivotd.drivers.sim.scene import (
+    IMAGE_FAULTS,
+    STALE_FAULTS,
+    VIEWS,
+    CameraFault,
+    Scene,
+    load_scene,
+)
+from pivotd.drivers.sim.stale import StaleFrames
 from pivotd.joints import Joints
 from pivotd.kinematics import forward
 from pivotd.threads import background_executor
@@ -164,6 +172,8 @@ class SimCell:
         self._grabs = {v: 0 for v in VIEWS}
         self._fault_base = {v: 0 for v in VIEWS}
         self.camera_faults: tuple[CameraFault, ...] = tuple(scene.camera_faults)
+        # repeat_previous / frozen: what each camera delivered (pivotd/drivers/sim/stale.py)
+        self.stale_frames = StaleFrames()
         self._servers: list[Any] = []
         self._pool: ThreadPoolExecutor | None = None
 
@@ -279,12 +289,15 @@ class SimCell:
     def _render_feed(self, joints: Joints, time_s: float) -> dict[str, np.ndarray]:
         pool = self._executor()
         futures = {}
+        stale: dict[str, set[str]] = {}
         for view in VIEWS:
             number, active = self.next_grab(view)
             image_faults = tuple(f for f in active if f.kind in IMAGE_FAULTS)
+            stale[view] = {f.kind for f in active if f.kind in STALE_FAULTS}
             futures[view] = pool.submit(self.render_frame, view, image_faults, joints=joints,
                                         grab_number=number, time_s=time_s, pause_clock=False)
-        return {v: f.result().image for v, f in futures.items()}
+        return {v: self.stale_frames.deliver(v, joints, f.result(), stale[v]).image
+                for v, f in futures.items()}
 
     def render_executor(self) -> ThreadPoolExecutor:
         """The cell's render threads (below the event loop's priority)."""

@@ -42,6 +42,7 @@ from pivotd.procedure.base import JobResult, Progress, ProgressCallback
 from pivotd.procedure.config import ProcedureConfig
 from pivotd.procedure.frames import check_frame
 from pivotd.procedure.measure import PairMeasurer, PairShift, ViewCircle
+from pivotd.procedure.motion_check import MotionChecker  # i13a: image follows the motion
 from pivotd.procedure.overlay import make_overlay
 from pivotd.procedure.safety import GuardedRobot, SafetyGuard
 from pivotd.procedure.worker import run_in_vision_worker
@@ -130,6 +131,12 @@ class _JobBase(abc.ABC):
         self.report_images: dict[str, Any] = {}
         self.report_pairs_omitted = 0
         self._progress: ProgressCallback = lambda p: None
+        # i13a hook: the image-follows-the-motion checks (pivotd/procedure/motion_check.py)
+        self.motion = MotionChecker(
+            config.motion_check,
+            (getattr(cell.mapping, "image_y_sign_x", 1),
+             getattr(cell.mapping, "image_y_sign_y", 1)),
+            getattr(getattr(measurer, "config", None), "entry_side", "right"))
 
     # --- the mapping from image shifts to robot mm --------------------------------------
     @property
@@ -148,7 +155,11 @@ class _JobBase(abc.ABC):
         self.guard.check_time()
         timeout = self.config.grab_timeout_s
         started = time.perf_counter()
-        fx, fy = await asyncio.gather(self.cameras[0].grab(timeout), self.cameras[1].grab(timeout))
+        # i13a hook: every frame exposed after the robot reported in position (every move
+        # returns only then) plus the settle time (pivotd/drivers/camera/base.py)
+        not_before = time.monotonic() + self.config.motion_check.settle_s
+        fx, fy = await asyncio.gather(self.cameras[0].grab(timeout, not_before=not_before),
+                                      self.cameras[1].grab(timeout, not_before=not_before))
         self.counters.grab_s += time.perf_counter() - started
         self.counters.image_pairs += 1
         # statistics over two full frames (a few ms): on the worker, not the event loop
@@ -231,6 +242,7 @@ class _JobBase(abc.ABC):
         self.report_pairs_omitted = 0
         self.robot.moves_sent = 0
         self.robot.current = None
+        self.motion.reset()  # i13a hook
         self.guard.start()
         log.info("%s: tool %d started", self.name, self.tool.tool_id)
         # The guard checks the job timeout (its clock) before every move and grab; this

@@ -23,6 +23,7 @@ from pivotd.procedure.jobs.base import (
     _JobBase,
     _vec,
 )
+from pivotd.procedure.motion_check import grab_following  # i13a: image follows the motion
 
 log = logging.getLogger("pivotd.procedure")
 
@@ -57,7 +58,7 @@ class CameraToRobotJob(_JobBase):
         offsets = grid_offsets(cfg.step_mm, cfg.points_per_axis)
         count = len(offsets)
         j_ref = await self.move_to_pivot(tcp, ref_point, az, cfg.tilt_deg, "approach")
-        frames = await self.grab_pair()
+        frames = await grab_following(self, 1, az, cfg.tilt_deg, "grid_reference")  # i13a
         ref_circles = await self.take_reference(frames, az, cfg.tilt_deg)
         self.keep_overlay("grid_reference", frames, ref_circles, (None, None))
         p_ref = pivot_position(j_ref, tcp, self.cell.geometry)
@@ -67,7 +68,7 @@ class CameraToRobotJob(_JobBase):
                 joints, shift = j_ref, await self.measure_shift(frames, az, cfg.tilt_deg)
             else:
                 joints = await self.robot.move(self.linear_move(j_ref, d), "grid")
-                frames = await self.grab_pair()
+                frames = await grab_following(self, i, az, cfg.tilt_deg, f"grid{i:02d}")  # i13a
                 shift = await self.measure_shift(frames, az, cfg.tilt_deg)
                 self.keep_overlay(f"grid{i:02d}", frames, (shift.x.circle, shift.y.circle),
                                   ref_circles)

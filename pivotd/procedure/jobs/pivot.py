@@ -25,6 +25,7 @@ from pivotd.kinematics import (
     forward,
     pivot_position,
 )
+from pivotd.procedure import motion_check  # i13a: the image must follow the motion
 from pivotd.procedure.base import JobResult
 from pivotd.procedure.jobs.base import (
     _JobBase,
@@ -156,7 +157,7 @@ class PivotCalibrationJob(_JobBase):
         ref_az, ref_tilt = plan[0]
         self.report(2, 1, k_total, message="moving to the reference pose")
         j_ref = await self.move_to_pivot(tcp, ref_point, ref_az, ref_tilt, "approach")
-        frames = await self.grab_pair()
+        frames = await motion_check.grab_following(self, 1, ref_az, ref_tilt)  # i13a hook
         ref_circles = await self.take_reference(frames, ref_az, ref_tilt)
         self.keep_overlay("pose01_reference", frames, ref_circles, (None, None))
         records = [_PoseRecord(1, ref_az, ref_tilt, j_ref, forward(j_ref, self.cell.geometry),
@@ -172,10 +173,18 @@ class PivotCalibrationJob(_JobBase):
             joints = await self.move_to_pivot(tcp, pivot, az, tilt, "reorient")
             servo_moves = 0
             earlier: list[dict[str, Any]] = []
+            last_residual = np.zeros(3)  # i13a: the residual before a servo move
             while True:
-                frames = await self.grab_pair()
+                frames = await motion_check.grab_following(self, k, az, tilt)  # i13a hook
                 shift = await self.measure_shift(frames, az, tilt)
                 residual = self.residual_mm(shift)
+                if servo_moves:  # i13a hook: the shift must follow the servo move
+                    retried = await motion_check.check_servo_shift(
+                        self, k, servo_moves, -last_residual, last_residual, residual, frames,
+                        functools.partial(self._regrab_shift, az, tilt))
+                    if retried is not None:
+                        frames, shift, residual = retried
+                last_residual = residual
                 # every pair's overlay: pose02_it0_x, pose02_it1_x, ...
                 self.keep_overlay(f"pose{k:02d}_it{servo_moves}", frames,
                                   (shift.x.circle, shift.y.circle), ref_circles)
@@ -223,6 +232,12 @@ class PivotCalibrationJob(_JobBase):
             poses_used=solution.poses_used, image_pairs=self.counters.image_pairs,
             robot_moves=self.robot.moves_sent, details=details,
             report_images=self.report_images)
+
+    async def _regrab_shift(self, az: float, tilt: float) -> tuple[Any, PairShift, np.ndarray]:
+        """i13a hook: grab and measure again (the servo check's one retry)."""
+        frames = await self.grab_pair()
+        shift = await self.measure_shift(frames, az, tilt)
+        return frames, shift, self.residual_mm(shift)
 
     def _options(self) -> TcpOptions:
         q = self.config.quality

@@ -12,6 +12,7 @@ from pivotd.procedure.jobs.base import (
     _JobBase,
     _vec,
 )
+from pivotd.procedure.motion_check import grab_following  # i13a: image follows the motion
 
 log = logging.getLogger("pivotd.procedure")
 
@@ -35,7 +36,8 @@ class RepeatabilityJob(_JobBase):
         rows = []
         methods: list[dict[str, str]] = []
         for i in range(1, cfg.pairs + 1):
-            frames = await self.grab_pair()
+            frames = await grab_following(self, i, cfg.azimuth_deg, cfg.tilt_deg,  # i13a hook
+                                          f"repeatability{i:02d}")
             cx, cy = await self.locate_pair(frames, cfg.azimuth_deg, cfg.tilt_deg)
             rows.append([*cx.centre_px, cx.radius_px, *cy.centre_px, cy.radius_px])
             methods.append({"x": cx.method, "y": cy.method})

@@ -1,0 +1,396 @@
+"""The image must follow the motion: checks of every grabbed pair against what the robot was
+commanded to do, independent of the cameras' timestamps (issue 13).
+
+A camera can deliver a perfectly sharp frame of the wrong moment: a queued stream buffer, a
+trigger fired before the axes moved, a frozen pipeline, a camera looking at a dummy image. The
+timestamps cannot always tell (pivotd/drivers/camera/base.py does what they can); the image can.
+Per pose and view:
+
+1. **Stem direction.** The tool's stem direction in the image (tip -> body, measured here from
+   the silhouette: the principal axis of the dark region entering the frame) must match the
+   direction predicted from the commanded azimuth and tilt
+   (:func:`pivotd.vision.projection.projection_angle_deg`) within
+   ``stem_tolerance_deg`` (default 5 deg: the measurement is good to well under 1 deg on the
+   simulated and thesis frames; the camera misalignment and the robot's angular errors add a
+   fraction of a degree; a frame from a pose 5 deg of projected angle away is refused).
+   The measurement needs ``min_stem_length_px`` of visible stem; a shorter one is not judged.
+2. **Unchanged frame.** After a commanded reorientation of at least
+   ``min_reorientation_deg``, a frame bit-identical or nearly identical to the previous pose's
+   frame of the same camera is refused: nearly identical = fewer than
+   ``unchanged_max_fraction`` of the pixels of the 8x area-downscaled frames differ by more
+   than ``UNCHANGED_GREY`` DN (sensor noise averages out in the downscale; a tool rotated by a
+   degree moves the silhouette's edge over thousands of such pixels).
+3. **Servo shift.** After a servo move commanding a correction ``c`` (base mm) the measured
+   change of the residual ``m`` must agree in sign (``m . c > 0``) and size
+   (``|m - c| <= servo_rel_tolerance |c| + servo_abs_tolerance_mm``); corrections below
+   ``servo_min_correction_mm`` are not judged.
+
+A violation waits ``retry_wait_s`` and grabs once more; if the new pair violates too, the job
+fails with :class:`pivotd.errors.ImageDoesNotFollowRobot` (305) naming the pose and view, with
+the predicted and seen stem angles and the figures in its ``details`` and the offending image
+pair (the previous pose's frame and this one, per offending view) in its ``report_images``
+(and in the job's report images).
+
+The measurement functions are pure (numpy arrays in, frozen dataclasses / floats out).
+Angles deg, image px (x right, y down), lengths mm.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from pivotd.errors import ImageDoesNotFollowRobot
+from pivotd.vision.projection import projection_angle_deg
+
+log = logging.getLogger("pivotd.procedure.motion")
+
+#: a downscaled pixel differing by more than this counts as changed (DN)
+UNCHANGED_GREY = 12.0
+#: downscale factor of the unchanged-frame comparison and of the stem measurement
+DOWNSCALE = 8
+
+
+def _f(default: Any, doc: str, **meta: Any) -> Any:
+    meta["doc"] = doc
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class MotionCheckConfig:
+    """``calibration.motion_check``: the image-follows-the-motion checks (module docstring)."""
+
+    enabled: bool = _f(True, "check that every grabbed image follows the commanded motion")
+    settle_s: float = _f(0.0, "extra wait after the robot reports in position before the "
+                         "trigger (s); frames must be exposed after it", min=0.0, max=10.0)
+    stem_tolerance_deg: float = _f(
+        5.0, "largest difference between the predicted and seen stem direction (deg)",
+        min=0.5, max=45.0)
+    min_stem_length_px: float = _f(
+        150.0, "shortest visible stem the direction is judged on (px, full frame)",
+        min=10.0, max=10000.0)
+    min_reorientation_deg: float = _f(
+        1.0, "smallest commanded reorientation after which an unchanged frame is refused "
+        "(deg)", min=0.01, max=90.0)
+    unchanged_max_fraction: float = _f(
+        0.0005, "a frame with fewer changed (downscaled) pixels than this fraction is "
+        "unchanged", min=0.0, max=0.5)
+    servo_rel_tolerance: float = _f(
+        0.5, "servo check: relative tolerance on the measured vs commanded correction",
+        min=0.01, max=1.0)
+    servo_abs_tolerance_mm: float = _f(
+        0.003, "servo check: absolute tolerance (mm)", min=0.0, max=1.0)
+    servo_min_correction_mm: float = _f(
+        0.005, "servo check: smaller commanded corrections are not judged (mm)",
+        min=0.0, max=1.0)
+    retry_wait_s: float = _f(0.5, "wait before the one retry of a violating grab (s)",
+                             min=0.0, max=30.0)
+
+
+# --- pure measurements ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class StemMeasurement:
+    """The stem seen in one image: ``angle_deg`` of the tip -> body direction from image +x
+    (towards +y positive), ``length_px`` of the silhouette along it (full-frame px) and the
+    silhouette's centroid (full-frame px)."""
+
+    angle_deg: float
+    length_px: float
+    centroid_px: tuple[float, float]
+
+
+def _factor(image: np.ndarray) -> int:
+    """The downscale factor: DOWNSCALE, less for a small frame (at least 32 px remain)."""
+    return max(1, min(DOWNSCALE, min(image.shape[:2]) // 32))
+
+
+def _small(image: np.ndarray) -> np.ndarray:
+    h, w = image.shape[:2]
+    f = _factor(image)
+    if f == 1:
+        return np.asarray(image, dtype=np.uint8)
+    return cv2.resize(np.asarray(image, dtype=np.uint8), (w // f, h // f),
+                      interpolation=cv2.INTER_AREA)
+
+
+def measure_stem(image: np.ndarray) -> StemMeasurement | None:
+    """The tool's stem direction in a backlit frame (uint8 HxW), or None if no dark region
+    enters the frame from its border (nothing to judge).
+
+    The dark silhouette (Otsu on the 8x area-downscaled frame) that touches the border and is
+    largest is taken; its principal axis is the stem (a ball or cone tip is symmetric about
+    the axis), oriented from the silhouette's centroid towards where it enters the frame."""
+    small = _small(image)
+    scale = _factor(image)
+    h, w = small.shape
+    _, mask = cv2.threshold(small, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    best, best_area = 0, 0
+    for label in range(1, count):
+        x, y, bw, bh, area = stats[label]
+        touches = x == 0 or y == 0 or x + bw >= w or y + bh >= h
+        if touches and area > best_area:
+            best, best_area = label, int(area)
+    if best == 0 or best_area < 20:
+        return None
+    ys, xs = np.nonzero(labels == best)
+    pts = np.column_stack([xs, ys]).astype(float)
+    centroid = pts.mean(axis=0)
+    centred = pts - centroid
+    _, vecs = np.linalg.eigh(centred.T @ centred)
+    axis = vecs[:, -1]
+    on_border = (xs == 0) | (ys == 0) | (xs == w - 1) | (ys == h - 1)
+    entry = pts[on_border].mean(axis=0) - centroid
+    if float(axis @ entry) < 0:
+        axis = -axis
+    along = centred @ axis
+    length = float(along.max() - along.min()) * scale
+    angle = math.degrees(math.atan2(axis[1], axis[0]))
+    return StemMeasurement(angle, length, (float(centroid[0] * scale + scale / 2 - 0.5),
+                                           float(centroid[1] * scale + scale / 2 - 0.5)))
+
+
+def changed_fraction(a: np.ndarray, b: np.ndarray) -> float:
+    """Fraction of the 8x area-downscaled pixels of two frames differing by more than
+    ``UNCHANGED_GREY`` DN (1.0 for frames of different sizes)."""
+    if a.shape != b.shape:
+        return 1.0
+    if np.array_equal(a, b):
+        return 0.0
+    diff = cv2.absdiff(_small(a), _small(b))
+    return float(np.count_nonzero(diff > UNCHANGED_GREY)) / diff.size
+
+
+def angle_difference_deg(a: float, b: float) -> float:
+    """a - b wrapped to (-180, 180] deg."""
+    d = (a - b + 180.0) % 360.0 - 180.0
+    return 180.0 if d == -180.0 else d
+
+
+def predicted_stem_deg(view: str, azimuth_deg: float, tilt_deg: float, image_y_sign: int = 1,
+                       entry_side: str = "right") -> float:
+    """The stem direction (tip -> body) predicted in ``view`` for the commanded orientation."""
+    angle = projection_angle_deg(view, azimuth_deg, tilt_deg, image_y_sign)
+    if entry_side == "left":  # image x follows robot -z: mirror
+        angle = 180.0 - angle
+    return angle_difference_deg(angle, 0.0)
+
+
+def reorientation_deg(a: tuple[float, float], b: tuple[float, float]) -> float:
+    """Angle between the tool axes of two (azimuth, tilt) orientations (deg)."""
+    from pivotd.vision.projection import tool_vector
+
+    va, vb = tool_vector(*a), tool_vector(*b)
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(va @ vb)))))
+
+
+# --- the checker a job holds ---------------------------------------------------------------
+@dataclass(frozen=True)
+class Violation:
+    """Why a pair does not follow the motion: the check, the view and its figures."""
+
+    check: str
+    view: str
+    message: str
+    figures: dict[str, Any]
+
+
+class MotionChecker:
+    """Per job: the previous pose's frames and the checks of the module docstring."""
+
+    def __init__(self, config: MotionCheckConfig, image_y_signs: tuple[int, int] = (1, 1),
+                 entry_side: str = "right") -> None:
+        self.config = config
+        self.image_y_signs = {"x": int(image_y_signs[0]), "y": int(image_y_signs[1])}
+        self.entry_side = entry_side
+        self.previous: tuple[Any, Any] | None = None  # frames of the previous accepted pair
+        self.previous_orientation: tuple[float, float] | None = None
+        self.checks_run = 0
+
+    def reset(self) -> None:
+        self.previous = None
+        self.previous_orientation = None
+
+    def check_pair(self, frames: tuple[Any, Any], azimuth_deg: float,
+                   tilt_deg: float) -> Violation | None:
+        """Stem direction and unchanged-frame checks of a freshly grabbed pair (pure CPU;
+        run it on the vision worker)."""
+        cfg = self.config
+        self.checks_run += 1
+        turned = (0.0 if self.previous_orientation is None else
+                  reorientation_deg(self.previous_orientation, (azimuth_deg, tilt_deg)))
+        moved = turned >= cfg.min_reorientation_deg
+        for view, frame, index in (("x", frames[0], 0), ("y", frames[1], 1)):
+            image = np.asarray(frame.image)
+            if moved and self.previous is not None:
+                before = np.asarray(self.previous[index].image)
+                fraction = changed_fraction(before, image)
+                identical = before.shape == image.shape and np.array_equal(before, image)
+                if identical or fraction <= cfg.unchanged_max_fraction:
+                    return Violation(
+                        "unchanged_frame", view,
+                        f"the {view}-image is "
+                        f"{'bit-identical' if identical else 'nearly identical'} to the "
+                        f"previous pose's after a {turned:.1f} deg reorientation "
+                        f"({fraction:.2%} of the pixels changed)",
+                        {"changed_fraction": round(fraction, 6), "bit_identical": identical,
+                         "reorientation_deg":
+                         round(turned, 3),
+                         "unchanged_max_fraction": cfg.unchanged_max_fraction})
+            stem = measure_stem(image)
+            if stem is None or stem.length_px < cfg.min_stem_length_px:
+                continue
+            predicted = predicted_stem_deg(view, azimuth_deg, tilt_deg,
+                                           self.image_y_signs[view], self.entry_side)
+            diff = angle_difference_deg(stem.angle_deg, predicted)
+            if abs(diff) > cfg.stem_tolerance_deg:
+                return Violation(
+                    "stem_direction", view,
+                    f"the tool's stem in the {view}-image points at {stem.angle_deg:.1f} deg, "
+                    f"the commanded orientation (azimuth {azimuth_deg:.1f}, tilt "
+                    f"{tilt_deg:.1f} deg) predicts {predicted:.1f} deg (tolerance "
+                    f"{cfg.stem_tolerance_deg:g} deg)",
+                    {"predicted_stem_deg": round(predicted, 3),
+                     "seen_stem_deg": round(stem.angle_deg, 3),
+                     "difference_deg": round(diff, 3),
+                     "stem_tolerance_deg": cfg.stem_tolerance_deg})
+        return None
+
+    def accept(self, frames: tuple[Any, Any], azimuth_deg: float, tilt_deg: float) -> None:
+        """Remember an accepted pair as the previous pose's."""
+        self.previous = frames
+        self.previous_orientation = (float(azimuth_deg), float(tilt_deg))
+
+    def check_servo(self, commanded_mm: np.ndarray, before_mm: np.ndarray,
+                    after_mm: np.ndarray) -> Violation | None:
+        """The residual's change after a servo move against the commanded correction."""
+        cfg = self.config
+        c = np.asarray(commanded_mm, float)
+        m = np.asarray(after_mm, float) - np.asarray(before_mm, float)
+        size = float(np.linalg.norm(c))
+        if size < cfg.servo_min_correction_mm:
+            return None
+        error = float(np.linalg.norm(m - c))
+        limit = cfg.servo_rel_tolerance * size + cfg.servo_abs_tolerance_mm
+        if float(m @ c) > 0 and error <= limit:
+            return None
+        return Violation(
+            "servo_shift", "x+y",
+            f"after a servo move of ({c[0] * 1000:.1f}, {c[1] * 1000:.1f}, {c[2] * 1000:.1f}) "
+            f"um the images moved by ({m[0] * 1000:.1f}, {m[1] * 1000:.1f}, "
+            f"{m[2] * 1000:.1f}) um (off by {error * 1000:.1f} um, limit {limit * 1000:.1f} um)",
+            {"commanded_mm": [round(float(v), 6) for v in c],
+             "measured_mm": [round(float(v), 6) for v in m],
+             "error_mm": round(error, 6), "limit_mm": round(limit, 6)})
+
+
+def _stem_picture(image: np.ndarray, label: str, predicted: float | None) -> np.ndarray:
+    """A 4x downscaled BGR copy of ``image`` with the seen (green) and predicted (red) stem
+    directions drawn from the silhouette's centroid."""
+    small = cv2.resize(image, (max(image.shape[1] // 4, 1), max(image.shape[0] // 4, 1)),
+                       interpolation=cv2.INTER_AREA)
+    out = cv2.cvtColor(small, cv2.COLOR_GRAY2BGR)
+    stem = measure_stem(image)
+    if stem is not None:
+        c = np.array(stem.centroid_px) / 4
+        length = max(out.shape[:2]) / 3
+        for angle, colour in ((stem.angle_deg, (0, 200, 0)), (predicted, (0, 0, 255))):
+            if angle is None:
+                continue
+            d = np.array([math.cos(math.radians(angle)), math.sin(math.radians(angle))])
+            p0 = tuple(int(v) for v in c)
+            p1 = tuple(int(v) for v in c + d * length)
+            cv2.line(out, p0, p1, colour, 2, cv2.LINE_AA)
+    cv2.putText(out, label, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 128, 0), 1,
+                cv2.LINE_AA)
+    return out
+
+
+def violation_images(violation: Violation, pose_name: str, previous: tuple[Any, Any] | None,
+                     frames: tuple[Any, Any]) -> dict[str, np.ndarray]:
+    """The offending image pair for the report: the previous pose's frame and this one, of
+    the offending view (both views for a servo violation)."""
+    views = ("x", "y") if violation.view not in ("x", "y") else (violation.view,)
+    predicted = violation.figures.get("predicted_stem_deg")
+    out: dict[str, np.ndarray] = {}
+    for view in views:
+        i = 0 if view == "x" else 1
+        if previous is not None:
+            out[f"motion_{pose_name}_{view}_previous"] = _stem_picture(
+                np.asarray(previous[i].image), f"{pose_name} {view}: previous pose", None)
+        out[f"motion_{pose_name}_{view}_current"] = _stem_picture(
+            np.asarray(frames[i].image), f"{pose_name} {view}: this grab", predicted)
+    return out
+
+
+def _error(job: Any, violation: Violation, pose: int, pose_name: str,
+           previous: tuple[Any, Any] | None, frames: tuple[Any, Any]) -> ImageDoesNotFollowRobot:
+    images = violation_images(violation, pose_name, previous, frames)
+    job.report_images.update(images)
+    details = {"pose": pose, "view": violation.view, "check": violation.check,
+               "predicted_stem_deg": violation.figures.get("predicted_stem_deg"),
+               "seen_stem_deg": violation.figures.get("seen_stem_deg"),
+               "figures": violation.figures, "report_images": sorted(images)}
+    exc = ImageDoesNotFollowRobot(
+        f"{job.name}: image does not follow the robot at pose {pose}, {violation.view}-camera: "
+        f"{violation.message} (after one retry)", details=details)
+    exc.report_images = images  # type: ignore[attr-defined]
+    return exc
+
+
+# --- the hooks the jobs call -----------------------------------------------------------------
+async def grab_following(job: Any, pose: int, azimuth_deg: float, tilt_deg: float,
+                         pose_name: str | None = None) -> tuple[Any, Any]:
+    """``job.grab_pair()`` checked against the commanded orientation (retry once, then 305).
+
+    ``job``: a procedure job (pivotd/procedure/jobs/base.py) with ``motion`` (MotionChecker),
+    ``grab_pair`` and ``report_images``."""
+    from pivotd.procedure.worker import run_in_vision_worker
+
+    checker: MotionChecker = job.motion
+    name = pose_name or f"pose{pose:02d}"
+    frames = await job.grab_pair()
+    if not checker.config.enabled:
+        return frames
+    violation = await run_in_vision_worker(checker.check_pair, frames, azimuth_deg, tilt_deg)
+    if violation is not None:
+        log.warning("%s: %s; grabbing again in %g s", job.name, violation.message,
+                    checker.config.retry_wait_s)
+        await asyncio.sleep(checker.config.retry_wait_s)
+        frames = await job.grab_pair()
+        violation = await run_in_vision_worker(checker.check_pair, frames, azimuth_deg,
+                                               tilt_deg)
+        if violation is not None:
+            raise _error(job, violation, pose, name, checker.previous, frames)
+    checker.accept(frames, azimuth_deg, tilt_deg)
+    return frames
+
+
+async def check_servo_shift(job: Any, pose: int, iteration: int, commanded_mm: np.ndarray,
+                            before_mm: np.ndarray, after_mm: np.ndarray,
+                            frames: tuple[Any, Any], regrab: Any) -> tuple[Any, Any] | None:
+    """The servo check after a servo move; on a violation wait, call ``regrab()`` (an async
+    callable returning a tuple whose first item is the frames and last the residual, mm)
+    once and check again; 305 if it still fails. Returns regrab()'s tuple after a successful
+    retry, None when the first check passed."""
+    checker: MotionChecker = job.motion
+    if not checker.config.enabled:
+        return None
+    violation = checker.check_servo(commanded_mm, before_mm, after_mm)
+    if violation is None:
+        return None
+    log.warning("%s: pose %d servo %d: %s; grabbing again in %g s", job.name, pose, iteration,
+                violation.message, checker.config.retry_wait_s)
+    await asyncio.sleep(checker.config.retry_wait_s)
+    again = await regrab()
+    violation = checker.check_servo(commanded_mm, before_mm, again[-1])
+    if violation is not None:
+        raise _error(job, violation, pose, f"pose{pose:02d}_it{iteration}", (frames[0], frames[1]),
+                     again[0])
+    return again
