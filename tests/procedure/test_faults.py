@@ -101,9 +101,11 @@ def test_camera_faults_the_vision_copes_with(fault: dict[str, Any]) -> None:
     # at pose 7 the measured tip area reaches the frame edge: 401
     ({"kind": "second_tool"}, 401),
     # the second tool appears in the x camera's view from its 6th frame on (pose 4): that
-    # view follows it, the servo moves the pose by about 1.6 mm and the solve no longer fits
-    # the earlier poses: the quality gate refuses the result (RMS about 0.8 mm > 10 um)
-    ({"kind": "second_tool", "camera": "x", "from_grab": 6}, 403),
+    # view follows it and the servo moves the pose by about 1.3 mm; the image after that move
+    # does not shift as commanded (x+z off by about 0.8 mm): the image does not follow the
+    # robot, 305 (i13a's servo-shift check; before it the quality gate refused the result
+    # at the end, 403)
+    ({"kind": "second_tool", "camera": "x", "from_grab": 6}, 305),
 ])
 def test_second_tool_ends_the_job_with_its_code(fault: dict[str, Any], code: int) -> None:
     rig = make_rig(camera_faults=[fault])

@@ -1,0 +1,162 @@
+"""The image must follow the motion (pivotd/procedure/motion_check.py): the pure checks on
+rendered frames, and faults that used to end in a wrong success ending in 305 on the
+simulated cell: a stale frame (the previous pose's image under a fresh frame counter), a
+frozen camera, a camera looking at a dummy image."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from pivotd.errors import ImageDoesNotFollowRobot
+from pivotd.kinematics import reorient_about_point
+from pivotd.procedure.config import ProcedureConfig
+from pivotd.procedure.jobs import make_job
+from pivotd.procedure.motion_check import (
+    MotionCheckConfig,
+    MotionChecker,
+    changed_fraction,
+    measure_stem,
+    predicted_stem_deg,
+)
+from pivotd.protocols import Frame
+from tests.procedure.simcell import make_rig
+
+ORIENTATIONS = [(0.0, 0.0), (30.0, 20.0), (120.0, 45.0), (-90.0, 10.0), (180.0, 30.0),
+                (-150.0, 40.0)]
+
+
+@pytest.fixture(scope="module")
+def rendered() -> dict[tuple[float, float], dict[str, np.ndarray]]:
+    rig = make_rig()
+    tcp = rig.cell.true_tcp_mm
+    out = {}
+    for az, tilt in ORIENTATIONS:
+        joints = reorient_about_point(tcp, np.zeros(3), az, tilt, rig.cell.geometry)
+        out[(az, tilt)] = {v: rig.cell.render_view(v, joints).image for v in "xy"}
+    return out
+
+
+def _frames(images: dict[str, np.ndarray], seq: int = 1) -> tuple[Frame, Frame]:
+    return (Frame(images["x"], 0.0, "x", 1.0, seq, seq),
+            Frame(images["y"], 0.0, "y", 1.0, seq, seq))
+
+
+def test_stem_direction_is_measured_within_a_degree(rendered) -> None:
+    for (az, tilt), images in rendered.items():
+        for view in "xy":
+            stem = measure_stem(images[view])
+            assert stem is not None and stem.length_px > 1000
+            error = stem.angle_deg - predicted_stem_deg(view, az, tilt)
+            assert abs(error) < 1.2, (az, tilt, view, stem.angle_deg)
+
+
+def test_a_frame_of_another_pose_is_refused_with_the_angles(rendered) -> None:
+    checker = MotionChecker(MotionCheckConfig())
+    assert checker.check_pair(_frames(rendered[(30.0, 20.0)]), 30.0, 20.0) is None
+    violation = checker.check_pair(_frames(rendered[(0.0, 0.0)]), 30.0, 20.0)
+    assert violation is not None and violation.check == "stem_direction"
+    assert violation.view == "x"
+    assert violation.figures["predicted_stem_deg"] == pytest.approx(17.5, abs=0.1)
+    assert abs(violation.figures["seen_stem_deg"]) < 1.0
+
+
+def test_unchanged_frames_after_a_reorientation_are_refused(rendered) -> None:
+    checker = MotionChecker(MotionCheckConfig(stem_tolerance_deg=45.0))  # only this check
+    first = _frames(rendered[(180.0, 30.0)])
+    checker.accept(first, 180.0, 30.0)
+    # bit-identical (a repeated buffer)
+    v = checker.check_pair(first, 175.0, 30.0)
+    assert v is not None and v.check == "unchanged_frame" and v.figures["bit_identical"]
+    # nearly identical: the same scene with fresh sensor noise
+    rng = np.random.default_rng(1)
+    noisy = {k: np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
+             for k, img in rendered[(180.0, 30.0)].items()}
+    v = checker.check_pair(_frames(noisy), 175.0, 30.0)
+    assert v is not None and v.check == "unchanged_frame" and not v.figures["bit_identical"]
+    assert v.figures["changed_fraction"] <= 0.0005
+    # a really moved pose passes; no reorientation (a servo move, a repeat) is not judged
+    assert checker.check_pair(_frames(rendered[(-150.0, 40.0)]), -150.0, 40.0) is None
+    assert checker.check_pair(first, 180.0, 30.0) is None
+    assert changed_fraction(rendered[(0.0, 0.0)]["x"], rendered[(30.0, 20.0)]["x"]) > 0.01
+
+
+def test_servo_shift_must_follow_the_commanded_correction() -> None:
+    checker = MotionChecker(MotionCheckConfig())
+    before = np.array([0.020, -0.015, 0.010])
+    commanded = -before
+    assert checker.check_servo(commanded, before, before * 0.02) is None  # landed
+    assert checker.check_servo(commanded, before, before * 0.4) is None  # 60 % of it
+    stale = checker.check_servo(commanded, before, before + 1e-4)  # the image did not move
+    assert stale is not None and stale.check == "servo_shift"
+    wrong_sign = checker.check_servo(commanded, before, 2 * before)
+    assert wrong_sign is not None
+    assert checker.check_servo(np.array([0.001, 0, 0]), np.zeros(3), np.zeros(3)) is None
+
+
+def _expect_305(rig, job_id: int = 1) -> ImageDoesNotFollowRobot:
+    job = make_job(job_id, rig.tool, rig.robot, rig.cameras, rig.setup, ProcedureConfig())
+    with pytest.raises(ImageDoesNotFollowRobot) as info:
+        asyncio.run(job.run(lambda p: None))
+    assert rig.robot_is_stopped()
+    exc = info.value
+    assert exc.code == 305
+    assert exc.details["pose"] >= 1 and exc.details["view"] in ("x", "y", "x+y")
+    # the offending pair is in the error and in the job's report images
+    images = exc.report_images  # type: ignore[attr-defined]
+    assert images and set(images) <= set(job.report_images)
+    assert any(name.endswith("_current") for name in images)
+    return exc
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault", [
+    {"kind": "repeat_previous"},  # every frame shows the previous rest pose
+    {"kind": "repeat_previous", "camera": "y", "from_grab": 3},
+    {"kind": "frozen", "from_grab": 2},  # the camera stops updating after the reference
+])
+def test_stale_and_frozen_frames_end_in_305_never_a_success(fault) -> None:
+    rig = make_rig(camera_faults=[fault])
+    exc = _expect_305(rig)
+    assert exc.details["check"] in ("stem_direction", "unchanged_frame", "servo_shift")
+    if exc.details["check"] == "stem_direction":
+        assert exc.details["predicted_stem_deg"] is not None
+        assert exc.details["seen_stem_deg"] is not None
+
+
+@pytest.mark.slow
+def test_a_camera_looking_at_a_dummy_image_ends_in_305(tmp_path) -> None:
+    """Both cameras replay one recorded frame pair of the reference pose (a dummy image)."""
+    import cv2
+
+    from pivotd.registry import DriverContext, create_driver
+
+    rig = make_rig()
+    joints = reorient_about_point(rig.cell.true_tcp_mm, np.zeros(3), 0.0, 0.0,
+                                  rig.cell.geometry)
+    cameras = []
+    for view in "xy":
+        path = tmp_path / f"dummy-{view}.png"
+        cv2.imwrite(str(path), rig.cell.render_view(view, joints).image)
+        cameras.append(create_driver("camera", view, {"driver": "folder", "files": [str(path)],
+                                                      "loop": True},
+                                     DriverContext(key_path=f"cameras.{view}")))
+
+    async def open_all() -> None:
+        for cam in cameras:
+            await cam.open()
+
+    asyncio.run(open_all())
+    rig.cameras = tuple(cameras)  # type: ignore[assignment]
+    exc = _expect_305(rig)
+    # the plan's pose 2 is tilt 0 at another azimuth: a spin about the tool's own axis, which
+    # a symmetric tool's image does not show; pose 3 (tilt 45 deg) is the first one judged
+    assert exc.details["pose"] == 3
+
+
+@pytest.mark.slow
+def test_the_verify_job_refuses_a_stale_camera_too() -> None:
+    rig = make_rig(camera_faults=[{"kind": "repeat_previous"}])
+    _expect_305(rig, job_id=2)
