@@ -61,9 +61,10 @@ class Proc:
         self.out_path = folder / f"{name}.out"
         self.err_path = folder / f"{name}.err"
         self.proc: subprocess.Popen[bytes] | None = None
+        self.extra_env: dict[str, str] = {}  # e.g. PYLON_CAMEMU for the pylon emulator
 
     def start(self) -> Proc:
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", **self.extra_env)
         env.pop("NOTIFY_SOCKET", None)
         with open(self.out_path, "ab") as out, open(self.err_path, "ab") as err:
             self.proc = subprocess.Popen(self.args, cwd=REPO, stdout=out, stderr=err,

@@ -1,0 +1,99 @@
+"""Fresh frames end to end (issue 13): `pivotd sim-cell --frames-dir` feeding the pylon camera
+emulator, `pivotd run` with the ``basler`` driver on the emulator and the ``modbus-tcp`` robot
+driver, the PLC over Modbus TCP (pivotd's PlcClient).
+
+Before the fix this cell ended Complete with the nominal TCP: every grab right after
+in-position returned the frame from before the move. Now the basler driver starts the
+emulator's acquisition only once the feeder has written a frame whose render began after the
+grab's not_before (the robot in position), so the calibration finds the true TCP; and with
+the scene's camera fault ``repeat_previous`` (the feeder writes the previous rest pose's frame,
+under a fresh file time) the job fails with 305 "image does not follow the robot", never a
+success.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from pivotd import plc_client as plc
+
+from .e2e_support import (
+    FEEDER_SCENE,
+    DaemonProc,
+    SimCellProc,
+    error_um,
+    run,
+    true_tcp_mm,
+    write_daemon_config,
+)
+
+pytest.importorskip("pypylon")
+pytestmark = pytest.mark.slow
+
+MAX_ERROR_UM = 10.0  # as tests/e2e/test_calibration.py (1024 x 1024 frames)
+CALIBRATION_TIMEOUT_S = 120.0
+EMULATOR_SERIALS = {"x": "0815-0000", "y": "0815-0001"}
+
+
+def _basler_config(folder: Path, sim: SimCellProc) -> Path:
+    path = write_daemon_config(folder, sim.robot_port, frames_dir=sim.frames_dir)
+    config: dict[str, Any] = yaml.safe_load(path.read_text())
+    assert sim.frames_dir is not None
+    config["cameras"] = {
+        view: {"driver": "basler", "serial_number": EMULATOR_SERIALS[view],
+               "emulator_image_folder": str(sim.frames_dir / view), "grab_timeout_s": 5.0}
+        for view in ("x", "y")}
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    return path
+
+
+def _cell(folder: Path, scene: Path) -> Iterator[tuple[SimCellProc, DaemonProc]]:
+    procs: list[Any] = []
+    try:
+        sim = SimCellProc(folder, scene)
+        procs.append(sim)
+        sim.start()
+        daemon = DaemonProc(folder, _basler_config(folder, sim))
+        daemon.extra_env = {"PYLON_CAMEMU": "2"}
+        procs.append(daemon)
+        daemon.start()
+        yield sim, daemon
+    finally:
+        for proc in reversed(procs):
+            proc.stop()
+
+
+async def _calibrate(daemon: DaemonProc) -> plc.PlcResult:
+    async with daemon.client() as client:
+        await client.check_map()
+        await client.reset()
+        seq = await client.start(plc.JOB_PIVOT, 1)
+        return await client.wait_done(seq, timeout_s=CALIBRATION_TIMEOUT_S, check=False)
+
+
+def test_basler_emulator_fed_by_sim_cell_gives_the_true_tcp(tmp_path: Path) -> None:
+    for _sim, daemon in _cell(tmp_path, FEEDER_SCENE):
+        result = run(_calibrate(daemon), timeout=CALIBRATION_TIMEOUT_S + 30)
+        truth = true_tcp_mm(FEEDER_SCENE)
+        assert result.code == 0, daemon.log()[-3000:]
+        error = error_um(result.tcp_mm, truth)
+        # the stale-frame failure reported the nominal (0, 0, -120): 670 um off
+        assert error <= MAX_ERROR_UM, (result.tcp_mm, truth, error)
+        assert "image does not follow the robot" not in daemon.log()
+
+
+def test_stale_frames_from_the_feeder_fail_with_305_never_a_success(tmp_path: Path) -> None:
+    scene: dict[str, Any] = yaml.safe_load(FEEDER_SCENE.read_text())
+    scene["camera_faults"] = [{"kind": "repeat_previous"}]
+    stale_scene = tmp_path / "feeder-stale.yaml"
+    stale_scene.write_text(yaml.safe_dump(scene, sort_keys=False))
+    for _sim, daemon in _cell(tmp_path, stale_scene):
+        result = run(_calibrate(daemon), timeout=CALIBRATION_TIMEOUT_S + 30)
+        assert result.code == 305, (result, daemon.log()[-3000:])
+        log = daemon.log()
+        assert "image does not follow the robot at pose" in log
