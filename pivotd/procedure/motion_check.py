@@ -16,8 +16,9 @@ Per pose and view:
    The measurement needs ``min_stem_length_px`` of visible stem; a shorter one is not judged.
 2. **Unchanged frame.** After a commanded reorientation of the tool axis of at least
    ``min_reorientation_deg`` (a spin about the tool's own axis, a change of azimuth at tilt
-   0, is not one: a symmetric tool looks the same), a frame bit-identical or nearly identical to the previous pose's
-   frame of the same camera is refused: nearly identical = fewer than
+   0, is not one: a symmetric tool looks the same), a frame bit-identical or nearly
+   identical to the previous pose's frame of the same camera is refused: nearly identical =
+   fewer than
    ``unchanged_max_fraction`` of the pixels of the 8x area-downscaled frames differ by more
    than ``UNCHANGED_GREY`` DN (sensor noise averages out in the downscale; a tool rotated by a
    degree moves the silhouette's edge over thousands of such pixels).
