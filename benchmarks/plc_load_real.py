@@ -22,9 +22,19 @@ written -> whole answer read, in the clients' process. Printed per round and ove
 p50/p95/p99/max, ratio p99(jobs)/p99(idle) and p99(jobs)/target, the load average and the CPU
 time each process used per phase.
 
+With ``--embedded`` (issue 12 part 6) there is no sim-cell: `pivotd run` holds the whole
+simulated cell (``sim`` robot and cameras on ``--scene``), as with the default config;
+``--embedded processes`` renders the cameras' frames in the cell's render worker processes
+(``sim.render_processes: true``, the default), ``--embedded threads`` on render threads in the
+daemon's process (``false``, as before), ``--embedded both`` measures threads (the baseline)
+then processes in the same run and prints the ratios of the two. The render processes' CPU
+is shown as ``renderers``.
+
 Run: .venv/bin/python benchmarks/plc_load_real.py [--clients 20] [--rate 20] [--seconds 20]
      [--rounds 3] [--scene tests/e2e/scenes/small-frames.yaml] [--sim-cpus 1]
-Exit status 1 when the round-trip p99 during calibrations (all samples) misses 5 ms.
+     [--embedded {processes,threads,both}]
+Exit status 1 when the round-trip p99 during calibrations (all samples; with --embedded both:
+of the render processes) misses 5 ms.
 """
 
 from __future__ import annotations
@@ -71,9 +81,60 @@ def clients_process(conn: Any) -> None:
 
 
 def cpu_s(pid: int) -> float:
-    """utime + stime of ``pid`` (s), from /proc."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    """utime + stime of ``pid`` (s), from /proc (0 once it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def children_cpu_s(pid: int) -> float:
+    """utime + stime (s) of the live child processes of ``pid`` (the render workers)."""
+    total = 0.0
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            total += (int(fields[11]) + int(fields[12])) / CLK_TCK
+    return total
+
+
+class _Renderers:
+    """The daemon's child processes, for the CPU line."""
+
+    name = "renderers"
+
+    def __init__(self, daemon: DaemonProc) -> None:
+        self.daemon = daemon
+
+    @property
+    def pid(self) -> int:
+        return -1
+
+
+def _cpu(proc: Any) -> float:
+    if isinstance(proc, _Renderers):
+        return children_cpu_s(proc.daemon.pid)
+    return cpu_s(proc.pid)
+
+
+def embedded_config(folder: Path, scene: Path, render_processes: bool) -> Path:
+    """The default config's cell (sim robot, sim cameras on ``scene``) in `pivotd run`."""
+    import yaml
+
+    path = write_daemon_config(folder, 0, frames_dir=None, sim_scene=scene,
+                               name=f"pivotd-{'processes' if render_processes else 'threads'}"
+                               ".yaml")
+    config = yaml.safe_load(path.read_text())
+    config["robot"] = {"driver": "sim"}
+    config["sim"] = {"scene": str(scene), "render_processes": render_processes}
+    config["state_dir"] = str(folder / ("state-processes" if render_processes
+                                        else "state-threads"))
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    return path
 
 
 class Calibrations:
@@ -112,47 +173,35 @@ async def jobs_phase(port: int, conn: Any, request: tuple) -> tuple[list[float],
     return rtt, jobs
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--clients", type=int, default=20)
-    parser.add_argument("--rate", type=float, default=20.0, help="polls per second per client")
-    parser.add_argument("--seconds", type=float, default=20.0, help="per phase")
-    parser.add_argument("--rounds", type=int, default=3, help="idle/calibration phase pairs")
-    parser.add_argument("--scene", type=Path, default=DEFAULT_SCENE)
-    parser.add_argument("--sim-cpus", default=None, metavar="LIST",
-                        help="also pin the sim-cell to these CPUs (taskset -c LIST, e.g. 1): "
-                        "its renderer then cannot take the daemon's CPUs, as the cell's "
-                        "hardware does not")
-    parser.add_argument("--keep", action="store_true", help="keep the work folder")
-    args = parser.parse_args()
-
-    folder = Path(tempfile.mkdtemp(prefix="pivotd-plc-load-real-"))
-    ctx = mp.get_context("spawn")
-    ours, theirs = ctx.Pipe()
-    clients = ctx.Process(target=clients_process, args=(theirs,), daemon=True)
+def measure(args: argparse.Namespace, folder: Path, ours: Any, mode: str) -> dict[str, Any]:
+    """One cell (``mode``: "sim-cell", "processes" or "threads"), ``args.rounds`` rounds of
+    an idle and a calibrations phase; the round trips and figures."""
     procs: list[Any] = []
     phases: dict[str, list[float]] = {"idle": [], "jobs": []}
     rounds: list[tuple[str, dict[str, float], str]] = []
     calibrations: list[tuple[plc.PlcResult, float]] = []
-    load_before = os.getloadavg()
     try:
-        sim = SimCellProc(folder, args.scene)
-        sim.args = ["nice", "-n", "10", *sim.args]
-        if args.sim_cpus is not None:
-            sim.args = ["taskset", "-c", args.sim_cpus, *sim.args]
-        procs.append(sim)
-        sim.start()
-        assert sim.frames_dir is not None
-        config = write_daemon_config(folder, sim.robot_port, frames_dir=sim.frames_dir)
-        daemon = DaemonProc(folder, config)
+        if mode == "sim-cell":
+            sim = SimCellProc(folder, args.scene)
+            sim.args = ["nice", "-n", "10", *sim.args]
+            if args.sim_cpus is not None:
+                sim.args = ["taskset", "-c", args.sim_cpus, *sim.args]
+            procs.append(sim)
+            sim.start()
+            assert sim.frames_dir is not None
+            config = write_daemon_config(folder, sim.robot_port, frames_dir=sim.frames_dir)
+        else:
+            config = embedded_config(folder, args.scene, mode == "processes")
+        daemon = DaemonProc(folder, config, name=f"daemon-{mode}")
         procs.append(daemon)
         daemon.start()
-        clients.start()
+        if mode == "processes":
+            procs.append(_Renderers(daemon))
         time.sleep(1.0)
         for k in range(1, args.rounds + 1):
             for phase in ("idle", "jobs"):
                 request = ("run", daemon.plc_port, args.clients, args.rate, args.seconds)
-                cpu0 = {p.name: cpu_s(p.pid) for p in procs}
+                cpu0 = {p.name: _cpu(p) for p in procs}
                 t0 = time.monotonic()
                 if phase == "idle":
                     ours.send(request)
@@ -164,38 +213,26 @@ def main() -> int:
                     failed = sum(1 for r, _ in jobs.results if not r.ok)
                     extra = f" ({len(jobs.results)} calibrations, {failed} failed)"
                 wall = time.monotonic() - t0
-                cpu = ", ".join(f"{name} {100 * (cpu_s(p.pid) - cpu0[name]) / wall:.0f} %"
-                                for p in procs for name in [p.name])
+                cpu = ", ".join(f"{p.name} {100 * (_cpu(p) - cpu0[p.name]) / wall:.0f} %"
+                                for p in procs)
                 phases[phase] += rtt
-                rounds.append((f"round {k} {phase}{extra}", _stats(rtt),
+                rounds.append((f"{mode} round {k} {phase}{extra}", _stats(rtt),
                                f"CPU {cpu}, load avg {os.getloadavg()[0]:.2f}"))
                 print(f"{rounds[-1][0]}: p99 {rounds[-1][1]['p99']:.2f} ms; {rounds[-1][2]}",
                       flush=True)
-        ours.send("quit")
-        clients.join(10)
     finally:
-        if clients.is_alive():
-            clients.terminate()
         for proc in reversed(procs):
-            proc.stop()
-        if not args.keep:
-            shutil.rmtree(folder, ignore_errors=True)
-    load_after = os.getloadavg()
+            if not isinstance(proc, _Renderers):
+                proc.stop()
+    return {"phases": phases, "rounds": rounds, "calibrations": calibrations}
 
+
+def report(args: argparse.Namespace, mode: str, figures: dict[str, Any]) -> dict[str, float]:
+    """Print one cell's figures; the all-samples stats during calibrations."""
     truth = true_tcp_mm(args.scene)
-    print(f"PLC server load during real pivot calibrations: {args.clients} clients x "
-          f"{args.rate:g} Hz, {args.rounds} rounds of {args.seconds:g} s idle + "
-          f"{args.seconds:g} s during calibrations; status block (16 regs) and result block "
-          f"(23 regs) alternately; scene {args.scene.name}"
-          + (f"; sim-cell pinned to CPU {args.sim_cpus}" if args.sim_cpus else ""))
-    print("  processes: `pivotd run` (modbus-tcp robot, folder cameras: the daemon's own work "
-          "only); `pivotd sim-cell` at nice +10 (robot controller + frame renderer: on a real "
-          "cell the robot controller and the cameras have their own CPUs); the PLC clients; "
-          "this driver (PlcClient handshake)")
-    print(f"  machine: {os.cpu_count()} CPUs, load average (1/5/15 min) "
-          f"{'/'.join(f'{v:.2f}' for v in load_before)} before, "
-          f"{'/'.join(f'{v:.2f}' for v in load_after)} after")
+    calibrations = figures["calibrations"]
     good = [(r, s) for r, s in calibrations if r.ok]
+    print(f" {mode}:")
     if calibrations:
         walls = [s for _, s in calibrations]
         codes = [str(r.code) for r, _ in calibrations if not r.ok]
@@ -204,18 +241,86 @@ def main() -> int:
               + f"; {statistics.median(walls):.1f} s each (median)"
               + (f"; TCP error vs truth max "
                  f"{max(error_um(r.tcp_mm, truth) for r, _ in good):.1f} um" if good else ""))
-    print(" round trip (client side):")
-    for label, s, cpu in rounds:
-        print(_line(label.split(" (")[0], s) + f"  [{cpu}]")
-    idle, during = _stats(phases["idle"]), _stats(phases["jobs"])
+    print("  round trip (client side):")
+    for label, stats, cpu in figures["rounds"]:
+        print(_line(label.split(" (")[0], stats) + f"  [{cpu}]")
+    idle, during = _stats(figures["phases"]["idle"]), _stats(figures["phases"]["jobs"])
     print(_line("all idle (baseline)", idle))
     print(_line("all during calibrations", during))
-    median_p99 = statistics.median(s["p99"] for label, s, _ in rounds if " jobs" in label)
+    median_p99 = statistics.median(s["p99"] for label, s, _ in figures["rounds"]
+                                   if " jobs" in label)
     print(f"  median over rounds of the p99 during calibrations: {median_p99:.2f} ms")
     print(f"  ratio p99 during calibrations / idle: {during['p99'] / idle['p99']:.2f}")
     print(f"  ratio p99 during calibrations / target {TARGET_P99_S * 1e3:.0f} ms: "
           f"{during['p99'] / (TARGET_P99_S * 1e3):.2f}")
-    return 0 if during["p99"] <= TARGET_P99_S * 1e3 else 1
+    walls = [s for _, s in calibrations]
+    return {**during, "cycle_s": statistics.median(walls) if walls else float("nan")}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--clients", type=int, default=20)
+    parser.add_argument("--rate", type=float, default=20.0, help="polls per second per client")
+    parser.add_argument("--seconds", type=float, default=20.0, help="per phase")
+    parser.add_argument("--rounds", type=int, default=3, help="idle/calibration phase pairs")
+    parser.add_argument("--scene", type=Path, default=DEFAULT_SCENE)
+    parser.add_argument("--sim-cpus", default=None, metavar="LIST",
+                        help="also pin the sim-cell to these CPUs (taskset -c LIST, e.g. 1): "
+                        "its renderer then cannot take the daemon's CPUs, as the cell's "
+                        "hardware does not")
+    parser.add_argument("--embedded", choices=("processes", "threads", "both"), default=None,
+                        help="the simulated cell inside `pivotd run` (default config's cell) "
+                        "instead of a sim-cell process; its cameras render in worker "
+                        "processes, in threads, or both one after the other")
+    parser.add_argument("--keep", action="store_true", help="keep the work folder")
+    args = parser.parse_args()
+    modes = (["sim-cell"] if args.embedded is None else
+             ["threads", "processes"] if args.embedded == "both" else [args.embedded])
+
+    folder = Path(tempfile.mkdtemp(prefix="pivotd-plc-load-real-"))
+    ctx = mp.get_context("spawn")
+    ours, theirs = ctx.Pipe()
+    clients = ctx.Process(target=clients_process, args=(theirs,), daemon=True)
+    load_before = os.getloadavg()
+    results: dict[str, dict[str, Any]] = {}
+    try:
+        clients.start()
+        for mode in modes:
+            results[mode] = measure(args, folder, ours, mode)
+        ours.send("quit")
+        clients.join(10)
+    finally:
+        if clients.is_alive():
+            clients.terminate()
+        if not args.keep:
+            shutil.rmtree(folder, ignore_errors=True)
+    load_after = os.getloadavg()
+
+    print(f"PLC server load during real pivot calibrations: {args.clients} clients x "
+          f"{args.rate:g} Hz, {args.rounds} rounds of {args.seconds:g} s idle + "
+          f"{args.seconds:g} s during calibrations; status block (16 regs) and result block "
+          f"(23 regs) alternately; scene {args.scene.name}"
+          + (f"; sim-cell pinned to CPU {args.sim_cpus}" if args.sim_cpus else ""))
+    if args.embedded is None:
+        print("  processes: `pivotd run` (modbus-tcp robot, folder cameras: the daemon's own "
+              "work only); `pivotd sim-cell` at nice +10 (robot controller + frame renderer: "
+              "on a real cell the robot controller and the cameras have their own CPUs); the "
+              "PLC clients; this driver (PlcClient handshake)")
+    else:
+        print("  processes: `pivotd run` holding the simulated cell (sim robot and cameras; "
+              "threads: frames rendered on threads of the daemon's process; processes: in "
+              "one render process per camera at nice +10); the PLC clients; this driver")
+    print(f"  machine: {os.cpu_count()} CPUs, load average (1/5/15 min) "
+          f"{'/'.join(f'{v:.2f}' for v in load_before)} before, "
+          f"{'/'.join(f'{v:.2f}' for v in load_after)} after")
+    during = {mode: report(args, mode, figures) for mode, figures in results.items()}
+    if len(during) == 2:
+        t, p = during["threads"], during["processes"]
+        print(f"  render processes / render threads (baseline, same run): p99 "
+              f"{p['p99'] / t['p99']:.2f}, p95 {p['p95'] / t['p95']:.2f}, calibration wall "
+              f"time {p['cycle_s'] / t['cycle_s']:.2f}")
+    final = during[modes[-1]]
+    return 0 if final["p99"] <= TARGET_P99_S * 1e3 else 1
 
 
 if __name__ == "__main__":

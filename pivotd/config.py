@@ -106,9 +106,12 @@ class PlcConfig:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """The in-process simulated cell. ``scene``: scene file (relative to the config file)."""
+    """The in-process simulated cell. ``scene``: scene file (relative to the config file).
+    ``render_processes``: render the sim cameras' frames in worker processes, off the
+    daemon's event-loop process (pivotd/drivers/sim/render_worker.py; default true)."""
 
     scene: Path | None = None
+    render_processes: bool = True
 
 
 @dataclass(frozen=True)
@@ -338,11 +341,16 @@ def config_from_mapping(data: Any, source: Path | None = None) -> PivotdConfig:
     if not isinstance(sim_raw, Mapping):
         raise ConfigError(f"sim: expected a mapping, got {sim_raw!r}")
     for key in sim_raw:
-        if key != "scene":
-            raise ConfigError(f"sim.{key}: unknown key (known here: scene)")
+        if key not in ("scene", "render_processes"):
+            raise ConfigError(f"sim.{key}: unknown key (known here: scene, render_processes)")
     scene = sim_raw.get("scene")
+    render_processes = sim_raw.get("render_processes", True)
+    if not isinstance(render_processes, bool):
+        raise ConfigError(f"sim.render_processes: expected true or false, got "
+                          f"{render_processes!r}")
     kwargs["sim"] = SimConfig(
-        scene=None if scene is None else _resolve_path(scene, "sim.scene", base)
+        scene=None if scene is None else _resolve_path(scene, "sim.scene", base),
+        render_processes=render_processes,
     )
     kwargs["cell"] = from_mapping(CellConfig, data.get("cell"), "cell")
     if "tools" in data:

@@ -33,7 +33,10 @@ def open_sim_cell(config: PivotdConfig) -> Any:
         raise ConfigError("sim.scene: required when a driver is sim")
     from pivotd.drivers.sim.world import SimCell
 
-    return SimCell.from_file(config.sim.scene)
+    cell = SimCell.from_file(config.sim.scene)
+    if config.sim.render_processes:  # the cameras' renderer off the event loop's process
+        cell.start_render_workers()
+    return cell
 
 
 def _context(config: PivotdConfig, key_path: str, sim_cell: Any) -> DriverContext:

@@ -197,6 +197,8 @@ async def _demo(args: argparse.Namespace) -> int:
             shutil.rmtree(out, ignore_errors=True)  # our own, still empty
         raise CliError(f"--tool {args.tool}: not in the config's tool table "
                        f"({', '.join(str(t) for t in sorted(config.tools))})")
+    if config.sim.render_processes:  # i13a: the cameras' renderer off the loop's process
+        cell.start_render_workers()
     setup_logging(config.logging.level)
     print(f"pivotd demo: scene {scene_path.name} (tool {scene.tool.name!r}, seed {scene.seed}, "
           f"time x{cell.clock.time_scale:g})", flush=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
 import time
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 from camera_support import Backend, rendered_frame, run
 
-from pivotd.errors import CameraError, CameraTimeout
+from pivotd.errors import CameraError, CameraTimeout, StaleFrame
 from pivotd.protocols import Camera, Frame
 
 
@@ -98,3 +99,75 @@ def test_timeout_raises_camera_timeout_within_the_timeout(backend: Backend) -> N
     elapsed = run(scenario())
     # Slack for a loaded 2-core CI machine; a driver ignoring the timeout takes >= 0.7 s here.
     assert timeout_s * 0.9 <= elapsed <= timeout_s + 0.35, elapsed
+
+
+# --- fresh frames (issue 13): not_before, frame ids ------------------------------------------
+def _fresh_overrides(backend: Backend) -> dict:
+    # the folder camera judges a file's age only with only_after_grab (a folder of fixed test
+    # images has none); the other backends always do
+    return {"only_after_grab": True} if backend.driver == "folder" else {}
+
+
+def test_grab_triggers_after_not_before_and_says_so(backend: Backend) -> None:
+    async def scenario() -> list[tuple[Frame, float, float]]:
+        camera = backend.make("x", **_fresh_overrides(backend))
+        await camera.open()
+        loop = asyncio.get_running_loop()
+        try:
+            out = []
+            for i in range(2):
+                not_before = time.monotonic() + 0.2
+                if backend.feed is not None:  # the scene after not_before
+                    loop.call_later(0.25, backend.feed, "x", rendered_frame(10 + i))
+                frame = await camera.grab(timeout_s=2.0, not_before=not_before)
+                out.append((frame, not_before, time.monotonic()))
+            return out
+        finally:
+            await camera.close()
+
+    results = run(scenario())
+    for i, (frame, not_before, returned) in enumerate(results):
+        assert frame.not_before == not_before
+        assert returned >= not_before
+        if backend.feed is not None:
+            np.testing.assert_array_equal(frame.image, rendered_frame(10 + i))
+    ids = [frame.frame_id for frame, _, _ in results]
+    assert all(i is None for i in ids) or all(b > a for a, b in zip(ids, ids[1:], strict=False))
+
+
+def test_a_frame_from_before_not_before_is_never_returned(fed_backend: Backend) -> None:
+    backend = fed_backend
+    assert backend.feed is not None
+
+    async def scenario() -> np.ndarray:
+        camera = backend.make("y", **_fresh_overrides(backend))
+        await camera.open()
+        try:
+            backend.feed("y", rendered_frame(4))  # the robot before the move
+            await asyncio.sleep(0.05)
+            not_before = time.monotonic()  # the robot reports in position
+            asyncio.get_running_loop().call_later(0.3, backend.feed, "y", rendered_frame(9))
+            return (await camera.grab(timeout_s=2.0, not_before=not_before)).image
+        finally:
+            await camera.close()
+
+    np.testing.assert_array_equal(run(scenario()), rendered_frame(9))
+
+
+def test_only_frames_from_before_not_before_time_out_as_stale_or_timeout(
+        fed_backend: Backend) -> None:
+    backend = fed_backend
+    assert backend.feed is not None
+
+    async def scenario() -> None:
+        camera = backend.make("x", **_fresh_overrides(backend))
+        await camera.open()
+        try:
+            backend.feed("x", rendered_frame(2))
+            await asyncio.sleep(0.05)
+            with pytest.raises((CameraTimeout, StaleFrame)):
+                await camera.grab(timeout_s=0.4, not_before=time.monotonic())
+        finally:
+            await camera.close()
+
+    run(scenario())

@@ -63,7 +63,8 @@ def _with_devices(data: dict) -> dict:
         ({"state_dir": "$PIVOTD_TEST_UNSET_VAR/x"},
          "state_dir: environment variable PIVOTD_TEST_UNSET_VAR is not set"),
         ({"robot": {"driver": "sim"}}, "sim.scene: required when a driver is sim"),
-        ({"sim": {"scene": "x.yaml", "seed": 1}}, "sim.seed: unknown key (known here: scene)"),
+        ({"sim": {"scene": "x.yaml", "seed": 1}},
+         "sim.seed: unknown key (known here: scene, render_processes)"),
         ({"cell": {"cameras": {"y": {"image_y_sign": -1}}}, "vision": {"y_image_y_sign": 1}},
          "vision.y_image_y_sign: 1 disagrees with cell.cameras.y.image_y_sign -1 "
          "(set it in cell.cameras only)"),

@@ -29,7 +29,6 @@ Config (``cameras.<name>``)::
 from __future__ import annotations
 
 import asyncio
-import functools
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -127,10 +126,9 @@ class SimCamera:
             await clock.sleep(delay)
         time_s = clock.now()
         joints = self.cell.controller.true_joints  # the exposure instant
-        render = functools.partial(self.cell.render_frame, self.view, faults, joints=joints,
-                                   grab_number=number, time_s=time_s)
-        frame = await asyncio.get_running_loop().run_in_executor(
-            self.cell.render_executor(), render)
+        # in the cell's render process per view when started (render_worker.py), else threads
+        frame = await self.cell.render_frame_async(self.view, faults, joints=joints,
+                                                   grab_number=number, time_s=time_s)
         frame = self.cell.stale_frames.deliver(
             self.view, joints, frame, {f.kind for f in faults if f.kind in STALE_FAULTS})
         if self.transfer_s > 0:

@@ -28,7 +28,9 @@ pixel; image x follows robot +z.
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
+import functools
 import threading
 import time
 from collections import OrderedDict
@@ -176,6 +178,7 @@ class SimCell:
         self.stale_frames = StaleFrames()
         self._servers: list[Any] = []
         self._pool: ThreadPoolExecutor | None = None
+        self._render_workers: Any = None  # RenderWorkers once started (render_worker.py)
 
     # --- construction ---------------------------------------------------------------------
     @classmethod
@@ -298,6 +301,37 @@ class SimCell:
                                         grab_number=number, time_s=time_s, pause_clock=False)
         return {v: self.stale_frames.deliver(v, joints, f.result(), stale[v]).image
                 for v, f in futures.items()}
+
+    def start_render_workers(self) -> None:
+        """Render the sim cameras' frames in one worker process per view from now on
+        (pivotd/drivers/sim/render_worker.py); idempotent."""
+        if self._render_workers is None:
+            from pivotd.drivers.sim.render_worker import RenderWorkers
+
+            self._render_workers = RenderWorkers(self.scene)
+
+    @property
+    def render_workers(self) -> Any:
+        """The RenderWorkers, None when frames render on this process's threads."""
+        return self._render_workers
+
+    async def render_frame_async(self, view: str, faults: Sequence[CameraFault] = (), *,
+                                 joints: Joints, grab_number: int = 0,
+                                 time_s: float) -> CellFrame:
+        """:meth:`render_frame` awaited: in the view's render process when they are started,
+        else on the render threads; simulated time stands still meanwhile (own clock)."""
+        image_faults = tuple(f for f in faults if f.kind in IMAGE_FAULTS)
+        workers = self._render_workers
+        if workers is None:
+            render = functools.partial(self.render_frame, view, image_faults, joints=joints,
+                                       grab_number=grab_number, time_s=time_s)
+            return await asyncio.get_running_loop().run_in_executor(self._executor(), render)
+        if self.time_source is not None:
+            with self.time_source.paused():
+                return await workers.render(view, image_faults, joints,
+                                            grab_number=grab_number, time_s=time_s)
+        return await workers.render(view, image_faults, joints, grab_number=grab_number,
+                                    time_s=time_s)
 
     def render_executor(self) -> ThreadPoolExecutor:
         """The cell's render threads (below the event loop's priority)."""
@@ -548,6 +582,9 @@ class SimCell:
         if self._pool is not None:
             self._pool.shutdown(wait=False)
             self._pool = None
+        workers, self._render_workers = self._render_workers, None
+        if workers is not None:
+            workers.stop()
 
     def __repr__(self) -> str:
         where = f" from {self.source}" if self.source else ""
