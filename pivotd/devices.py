@@ -33,7 +33,10 @@ def open_sim_cell(config: PivotdConfig) -> Any:
         raise ConfigError("sim.scene: required when a driver is sim")
     from pivotd.drivers.sim.world import SimCell
 
-    return SimCell.from_file(config.sim.scene)
+    cell = SimCell.from_file(config.sim.scene)
+    if config.sim.render_processes:  # the cameras' renderer off the event loop's process
+        cell.start_render_workers()
+    return cell
 
 
 def _context(config: PivotdConfig, key_path: str, sim_cell: Any) -> DriverContext:
@@ -87,10 +90,11 @@ class HealthTrackedCamera:
     async def close(self) -> None:
         await self._camera.close()
 
-    async def grab(self, timeout_s: float | None = None) -> Frame:
+    async def grab(self, timeout_s: float | None = None,
+                   not_before: float | None = None) -> Frame:
         """Grab through the driver; None uses the driver's configured grab timeout."""
         try:
-            frame = await self._camera.grab(timeout_s)
+            frame = await self._camera.grab(timeout_s, not_before=not_before)
         except CameraConnectionLost:
             self._flags[self.name] = False
             raise

@@ -28,7 +28,9 @@ pixel; image x follows robot +z.
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
+import functools
 import threading
 import time
 from collections import OrderedDict
@@ -50,7 +52,15 @@ from pivotd.drivers.sim.render import (
     ViewTruth,
     render_view,
 )
-from pivotd.drivers.sim.scene import IMAGE_FAULTS, VIEWS, CameraFault, Scene, load_scene
+from pivotd.drivers.sim.scene import (
+    IMAGE_FAULTS,
+    STALE_FAULTS,
+    VIEWS,
+    CameraFault,
+    Scene,
+    load_scene,
+)
+from pivotd.drivers.sim.stale import StaleFrames
 from pivotd.joints import Joints
 from pivotd.kinematics import forward
 from pivotd.threads import background_executor
@@ -164,8 +174,11 @@ class SimCell:
         self._grabs = {v: 0 for v in VIEWS}
         self._fault_base = {v: 0 for v in VIEWS}
         self.camera_faults: tuple[CameraFault, ...] = tuple(scene.camera_faults)
+        # repeat_previous / frozen: what each camera delivered (pivotd/drivers/sim/stale.py)
+        self.stale_frames = StaleFrames()
         self._servers: list[Any] = []
         self._pool: ThreadPoolExecutor | None = None
+        self._render_workers: Any = None  # RenderWorkers once started (render_worker.py)
 
     # --- construction ---------------------------------------------------------------------
     @classmethod
@@ -279,12 +292,46 @@ class SimCell:
     def _render_feed(self, joints: Joints, time_s: float) -> dict[str, np.ndarray]:
         pool = self._executor()
         futures = {}
+        stale: dict[str, set[str]] = {}
         for view in VIEWS:
             number, active = self.next_grab(view)
             image_faults = tuple(f for f in active if f.kind in IMAGE_FAULTS)
+            stale[view] = {f.kind for f in active if f.kind in STALE_FAULTS}
             futures[view] = pool.submit(self.render_frame, view, image_faults, joints=joints,
                                         grab_number=number, time_s=time_s, pause_clock=False)
-        return {v: f.result().image for v, f in futures.items()}
+        return {v: self.stale_frames.deliver(v, joints, f.result(), stale[v]).image
+                for v, f in futures.items()}
+
+    def start_render_workers(self) -> None:
+        """Render the sim cameras' frames in one worker process per view from now on
+        (pivotd/drivers/sim/render_worker.py); idempotent."""
+        if self._render_workers is None:
+            from pivotd.drivers.sim.render_worker import RenderWorkers
+
+            self._render_workers = RenderWorkers(self.scene)
+
+    @property
+    def render_workers(self) -> Any:
+        """The RenderWorkers, None when frames render on this process's threads."""
+        return self._render_workers
+
+    async def render_frame_async(self, view: str, faults: Sequence[CameraFault] = (), *,
+                                 joints: Joints, grab_number: int = 0,
+                                 time_s: float) -> CellFrame:
+        """:meth:`render_frame` awaited: in the view's render process when they are started,
+        else on the render threads; simulated time stands still meanwhile (own clock)."""
+        image_faults = tuple(f for f in faults if f.kind in IMAGE_FAULTS)
+        workers = self._render_workers
+        if workers is None:
+            render = functools.partial(self.render_frame, view, image_faults, joints=joints,
+                                       grab_number=grab_number, time_s=time_s)
+            return await asyncio.get_running_loop().run_in_executor(self._executor(), render)
+        if self.time_source is not None:
+            with self.time_source.paused():
+                return await workers.render(view, image_faults, joints,
+                                            grab_number=grab_number, time_s=time_s)
+        return await workers.render(view, image_faults, joints, grab_number=grab_number,
+                                    time_s=time_s)
 
     def render_executor(self) -> ThreadPoolExecutor:
         """The cell's render threads (below the event loop's priority)."""
@@ -535,6 +582,9 @@ class SimCell:
         if self._pool is not None:
             self._pool.shutdown(wait=False)
             self._pool = None
+        workers, self._render_workers = self._render_workers, None
+        if workers is not None:
+            workers.stop()
 
     def __repr__(self) -> str:
         where = f" from {self.source}" if self.source else ""
