@@ -67,6 +67,19 @@ class VisionConfig:
     centre; ``min_score``: a winner whose normalised fit value (-1..1) is below this is refused
     (VisionError), as is a view where no method's circle is plausible.
 
+    Sphere arc (issue 14, :mod:`pivotd.vision.arc`): with ``arc_selection`` (default) the
+    methods choose from the spherical arc between the tangent points instead of the tip area.
+    ``arc_search_factor``: the outline searched reaches this many tip radii from the tip point
+    (2.05: up to +-180 deg of arc, a ball on a thin stem), at most ``arc_search_max_px``.
+    ``tip_radius_px``: the tool table's tip radius times PPMM (a prior; None: estimated).
+    ``arc_consensus_px`` / ``arc_consensus_pixel_edges_px``: inlier distance of the consensus
+    circle; ``arc_noise_k``, ``arc_min_band_px``: on-circle band k sigma (at least the floor);
+    ``arc_gap_px``: gaps (dust) bridged; ``arc_min_run_deg``: shortest arc; ``arc_flank_px``:
+    outline beyond an arc end fitted by a line; ``arc_tangent_px`` (pixel edges:
+    ``arc_tangent_pixel_edges_px``): a line this close to tangent is a tangent flank;
+    ``arc_corner_guard_px``: arc length left out before a corner; ``arc_prior_tolerance``:
+    relative radius range about ``tip_radius_px``.
+
     Circle fit: ``lm_max_iterations`` of Levenberg-Marquardt, started from the Hyper fit.
 
     Fit value (Eq. 98-102): ``fit_ring_px`` (N, px) width of the reward band around the
@@ -109,6 +122,21 @@ class VisionConfig:
     plausible_centre_factor: float = 0.5
     plausible_min_arc_deg: float = 40.0
     min_score: float = 0.0
+    arc_selection: bool = True
+    arc_search_factor: float = 2.05
+    arc_search_max_px: float = 640.0
+    tip_radius_px: float | None = None
+    arc_consensus_px: float = 0.6
+    arc_consensus_pixel_edges_px: float = 1.5
+    arc_noise_k: float = 4.0
+    arc_min_band_px: float = 0.06
+    arc_gap_px: float = 14.0
+    arc_min_run_deg: float = 6.0
+    arc_flank_px: float = 18.0
+    arc_tangent_px: float = 0.6
+    arc_tangent_pixel_edges_px: float = 1.5
+    arc_corner_guard_px: float = 4.0
+    arc_prior_tolerance: float = 0.3
     lm_max_iterations: int = 20
     fit_ring_px: float = 6.0
     fit_grid_margin_px: int = 12
@@ -153,9 +181,27 @@ class VisionConfig:
             raise ValueError("tip_area_px must be > 0")
         if not self.min_tilt_deg <= self.max_tilt_deg:
             raise ValueError("min_tilt_deg must be <= max_tilt_deg")
+        if self.tip_radius_px is not None and not self.tip_radius_px > 0:
+            raise ValueError(f"tip_radius_px must be > 0 px, got {self.tip_radius_px}")
+        if not 1.0 <= self.arc_search_factor <= 2.5:
+            raise ValueError("arc_search_factor must be within 1..2.5 tip radii, "
+                             f"got {self.arc_search_factor}")
         lo, hi = self.plausible_radius_factor
         if not 0 < lo < hi:
             raise ValueError(f"plausible_radius_factor must be (0 < low < high), got {(lo, hi)}")
+
+    def arc_settings(self):
+        """The :class:`pivotd.vision.arc.ArcSettings` for the configured edge kind."""
+        from pivotd.vision.arc import ArcSettings
+
+        pixel = self.edges == "pixel"
+        return ArcSettings(
+            consensus_px=self.arc_consensus_pixel_edges_px if pixel else self.arc_consensus_px,
+            noise_k=self.arc_noise_k, min_band_px=self.arc_min_band_px, gap_px=self.arc_gap_px,
+            min_run_deg=self.arc_min_run_deg, flank_px=self.arc_flank_px,
+            tangent_px=self.arc_tangent_pixel_edges_px if pixel else self.arc_tangent_px,
+            corner_guard_px=self.arc_corner_guard_px,
+            prior_tolerance=self.arc_prior_tolerance, seed=self.ransac_seed)
 
     def fit_inlier_px_for(self) -> float:
         """The sphere-inlier distance (px) for the configured edge kind."""

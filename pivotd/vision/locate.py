@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from pivotd.errors import DegenerateFit, VisionError
+from pivotd.vision.arc import SphereArc, find_sphere_arc, polar_deg
 from pivotd.vision.circlefit import circle_rms, geometric_fit, hyper_fit
 from pivotd.vision.config import VisionConfig
 from pivotd.vision.contour import tip_area, tip_point, tool_contour
@@ -39,39 +41,104 @@ def _check_angles(azimuth_deg: float, tilt_deg: float, cfg: VisionConfig) -> Non
                           f"{cfg.min_tilt_deg:g}..{cfg.max_tilt_deg:g} deg")
 
 
-def adaptive_tip_area(contour: np.ndarray, tip: np.ndarray, cfg: VisionConfig) -> float:
-    """Tip-area distance (px): ``tip_area_px``, shrunk to ``tip_area_radius_factor`` times
-    the tip radius for small tips (estimated by two Hyper fits on the pixel contour), so that a
-    small ball on a cone or stem does not bring the body's flanks into the tip area."""
+def tip_radius_estimate(contour: np.ndarray, tip: np.ndarray, cfg: VisionConfig
+                        ) -> tuple[float, float]:
+    """(tip-area distance px, radius estimate px) from two Hyper fits on the pixel contour.
+
+    The distance is ``tip_area_px``, shrunk to ``tip_area_radius_factor`` times the radius for
+    small tips (so a small ball's body flanks stay out of the tip area)."""
     area = cfg.tip_area_px
-    if cfg.tip_area_radius_factor is None:
-        return area
+    radius = area / 1.39
     for _ in range(2):
         near = contour[tip_area(contour, tip, area)]
         try:
             radius = hyper_fit(near).r
         except DegenerateFit:
-            return area
+            return area, radius
+        if cfg.tip_area_radius_factor is None:
+            return area, radius
         area = min(cfg.tip_area_px, cfg.tip_area_radius_factor * radius)
-    return max(area, 8.0)
+    return max(area, 8.0), radius
+
+
+def adaptive_tip_area(contour: np.ndarray, tip: np.ndarray, cfg: VisionConfig) -> float:
+    """Tip-area distance (px), see :func:`tip_radius_estimate`."""
+    return tip_radius_estimate(contour, tip, cfg)[0]
 
 
 @dataclass(frozen=True)
 class TipArea:
     """The tip-area edge points of one view (oriented so that the tool enters from the
-    right): ``points`` (N x 2 image px, ordered along the arc), ``tip`` (the tip point of the
-    edge points), ``area_px`` (the tip-area distance used) and ``inside`` (N x 2 points ->
-    bool, True inside the tool silhouette)."""
+    right): ``points`` (N x 2 image px, ordered along the contour), ``tip`` (the tip point of
+    the edge points), ``area_px`` (the tip-area distance used) and ``inside`` (N x 2 points ->
+    bool, True inside the tool silhouette). ``outline``: the edge points (M x 2, ordered
+    along the contour) of the whole searched outline around the tip (``arc_search_factor``
+    radii; the tip area when the arc selection is off); ``radius_px``: the radius estimate."""
 
     points: np.ndarray
     tip: np.ndarray
     area_px: float
     inside: Callable[[np.ndarray], np.ndarray]
+    outline: np.ndarray | None = None
+    radius_px: float = 0.0
+
+
+def _contiguous_run(pix: np.ndarray, tip_index: int, distance_px: float,
+                    stop: np.ndarray | None = None) -> np.ndarray:
+    """Indices of the contour run around ``tip_index`` within ``distance_px`` of it (the walk
+    stops at the first point farther away, or flagged in ``stop``, on each side), in contour
+    order."""
+    n = len(pix)
+    far = np.hypot(*(pix - pix[tip_index]).T) > distance_px
+    if stop is not None:
+        far = far | stop
+    order = (np.arange(n) + tip_index - n // 2) % n  # the tip in the middle
+    far = far[order]
+    mid = n // 2
+    after = np.flatnonzero(far[mid:])
+    before = np.flatnonzero(far[:mid])
+    hi = mid + (int(after[0]) - 1 if after.size else n - 1 - mid)
+    lo = int(before[-1]) + 1 if before.size else 0
+    return order[lo:hi + 1]
+
+
+def _order_along(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Order of ``points`` along the ordered polyline ``path`` (nearest vertex, then the
+    position along the local direction); points nearest an end vertex are dropped (-1)."""
+    tree = cKDTree(path)
+    _, j = tree.query(points)
+    nxt = path[np.minimum(j + 1, len(path) - 1)]
+    prv = path[np.maximum(j - 1, 0)]
+    d = nxt - prv
+    t = ((points - path[j]) * d).sum(axis=1) / np.maximum((d * d).sum(axis=1), 1e-12)
+    key = j + np.clip(t, -0.5, 0.5)
+    order = np.argsort(key, kind="stable")
+    inner = (j[order] > 0) & (j[order] < len(path) - 1)
+    return order[inner]
+
+
+def _roi_box(tip: np.ndarray, body_dir: tuple[float, float], along_px: float,
+             across_px: float, margin: float, w: int, h: int) -> tuple[int, int, int, int]:
+    """The image bounding box of the rectangle from the tip point ``along_px`` along the body
+    direction and ``across_px`` to either side of the axis, plus ``margin``, clipped to the
+    image (every tool point the arc search needs lies there: the tip is the extreme point
+    against the body direction)."""
+    bx, by = body_dir
+    corners_a = np.array([0.0, along_px, 0.0, along_px])
+    corners_c = np.array([-across_px, -across_px, across_px, across_px])
+    xs = tip[0] + corners_a * bx - corners_c * by
+    ys = tip[1] + corners_a * by + corners_c * bx
+    x0 = max(int(xs.min() - margin), 0)
+    y0 = max(int(ys.min() - margin), 0)
+    x1 = min(int(xs.max() + margin) + 1, w)
+    y1 = min(int(ys.max() + margin) + 1, h)
+    return x0, y0, x1, y1
 
 
 def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
                     cfg: VisionConfig) -> TipArea:
-    """Tip-area edge points, tip point, tip-area distance and the inside-the-tool lookup.
+    """Tip-area edge points, the searched outline, tip point, tip-area distance and the
+    inside-the-tool lookup.
 
     ``grey`` must already be oriented so that the tool enters from the right.
     """
@@ -85,11 +152,18 @@ def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
     edge = cfg.border_margin_px + f
     if tip0[0] < edge or tip0[1] < edge or tip0[0] > w - 1 - edge or tip0[1] > h - 1 - edge:
         raise VisionError(f"tip touching the image border at ({tip0[0]:.0f}, {tip0[1]:.0f}) px")
-    reach = cfg.tip_area_px + cfg.roi_margin_px + f
-    x0 = max(int(tip0[0] - reach), 0)
-    y0 = max(int(tip0[1] - reach), 0)
-    x1 = min(int(tip0[0] + reach) + 1, w)
-    y1 = min(int(tip0[1] + reach) + 1, h)
+    search = across = cfg.tip_area_px
+    if cfg.arc_selection:
+        hint = cfg.tip_radius_px
+        if hint is None:
+            _, hint = tip_radius_estimate(contour, tip0, cfg)
+        # 10 % over the coarse estimate: the search must hold the whole arc; across the axis
+        # the sphere reaches r, the flank fit beyond a tangent point needs arc_flank_px more
+        search = max(min(cfg.arc_search_factor * 1.1 * hint + 2 * f, cfg.arc_search_max_px),
+                     cfg.tip_area_px)
+        across = max(min(1.1 * hint + 2 * cfg.arc_flank_px + 2 * f, search), cfg.tip_area_px)
+    x0, y0, x1, y1 = _roi_box(tip0, body_dir, search + f, across + f, cfg.roi_margin_px + f,
+                              w, h)
     roi = grey[y0:y1, x0:x1]
     mask = segment(roi, cfg.blur_ksize, cfg.opening_ksize)
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -106,30 +180,50 @@ def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
         raise VisionError("no tool found in the tip region")
     tool_mask = np.zeros_like(mask)
     cv2.drawContours(tool_mask, [best], -1, 255, thickness=cv2.FILLED)
-    pix = best[:, 0, :].astype(float)
-    tip_pix = tip_point(pix, body_dir)
-    area_px = adaptive_tip_area(pix, tip_pix, cfg)
-    in_tip = tip_area(pix, tip_pix, area_px)
-    pix_tip = pix[in_tip]
-    gx = pix_tip[:, 0] + x0
-    gy = pix_tip[:, 1] + y0
+    pix_all = best[:, 0, :].astype(float)
+    along = pix_all[:, 0] * body_dir[0] + pix_all[:, 1] * body_dir[1]
+    tip_index = int(np.argmin(along))
+    tip_pix = pix_all[tip_index]
+    area_px, radius = tip_radius_estimate(pix_all, tip_pix, cfg)
+    if cfg.arc_selection:
+        r_search = cfg.tip_radius_px if cfg.tip_radius_px is not None else radius
+        search = max(min(cfg.arc_search_factor * r_search + 4.0, search), area_px)
+    else:
+        search = area_px
+    rh, rw = mask.shape
+    on_roi_edge = ((pix_all[:, 0] <= 1) | (pix_all[:, 1] <= 1) | (pix_all[:, 0] >= rw - 2)
+                   | (pix_all[:, 1] >= rh - 2))
+    on_roi_edge &= ~(((pix_all[:, 0] + x0) >= w - 2) & (x1 == w))  # the real right border
+    pix = pix_all[_contiguous_run(pix_all, tip_index, search, on_roi_edge)]
+    gx = pix[:, 0] + x0
+    gy = pix[:, 1] + y0
     m = cfg.border_margin_px
-    if (gx <= m).any() or (gy <= m).any() or (gx >= w - 1 - m).any() or (gy >= h - 1 - m).any():
+    near_border = (gx <= m) | (gy <= m) | (gx >= w - 1 - m) | (gy >= h - 1 - m)
+    in_tip_pix = tip_area(pix, tip_pix, area_px)
+    if near_border[in_tip_pix].any():
         raise VisionError("tip touching the image border: the tip area reaches the frame edge")
+    if near_border.any():
+        # the searched outline reaches the frame edge farther out: keep the run around the tip
+        run = _contiguous_run(np.where(near_border[:, None], np.inf, pix),
+                              int(np.argmin(pix @ np.asarray(body_dir))), search)
+        pix = pix[np.sort(run)]
     if cfg.edges == "pixel":
-        pts = pix_tip
+        outline = pix
     else:
         band = np.zeros(mask.shape, np.uint8)
-        band[pix_tip[:, 1].astype(int), pix_tip[:, 0].astype(int)] = 1
+        band[pix[:, 1].astype(int), pix[:, 0].astype(int)] = 1
         band = cv2.dilate(band, np.ones((7, 7), np.uint8)).astype(bool)
-        pts = subpixel_edges(roi, tool_mask, band, cfg.subpixel_blur_sigma_px)
-        if len(pts) < 8:
+        sub = subpixel_edges(roi, tool_mask, band, cfg.subpixel_blur_sigma_px)
+        if len(sub) < 8:
             raise VisionError("no sub-pixel edge found in the tip region")
-        tip_sub = tip_point(pts, body_dir)
-        pts = pts[tip_area(pts, tip_sub, area_px)]
-    # order along the arc: the coordinate across the tool axis is monotonic on the tip cap
-    across = -pts[:, 0] * body_dir[1] + pts[:, 1] * body_dir[0]
-    pts = pts[np.argsort(across, kind="stable")] + np.array([x0, y0], dtype=float)
+        outline = sub[_order_along(sub, pix)]
+        if len(outline) < 8:
+            raise VisionError("no sub-pixel edge found in the tip region")
+    tip_sub = tip_point(outline, body_dir)
+    pts = outline[tip_area(outline, tip_sub, area_px)]
+    offset = np.array([x0, y0], dtype=float)
+    pts = pts + offset
+    outline = outline + offset
     tip = tip_point(pts, body_dir)
 
     def inside(q: np.ndarray) -> np.ndarray:
@@ -137,7 +231,7 @@ def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
         iy = np.clip(np.rint(q[:, 1] - y0).astype(int), 0, tool_mask.shape[0] - 1)
         return tool_mask[iy, ix] > 0
 
-    return TipArea(pts, tip, float(area_px), inside)
+    return TipArea(pts, tip, float(area_px), inside, outline, float(radius))
 
 
 def implausible(circle: Circle, selected: np.ndarray, area: TipArea,
@@ -180,6 +274,31 @@ def implausible(circle: Circle, selected: np.ndarray, area: TipArea,
 _IMPLAUSIBLE = "implausible circle: "
 
 
+def select_arc(area: TipArea, body_dir: tuple[float, float], cfg: VisionConfig
+               ) -> tuple[np.ndarray, np.ndarray | None, tuple[tuple[float, float], ...],
+                          tuple[tuple[str, str], ...], Circle]:
+    """The points the methods choose from: (points N x 2 px, their indices into
+    ``area.outline`` or None, arcs (start, end) deg from the tip direction, how each arc end
+    was found, the geometric circle fit to all of the points).
+
+    With ``arc_selection`` the spherical arc(s) between the tangent points
+    (:func:`pivotd.vision.arc.find_sphere_arc`); if no circular arc is found there (a shape
+    the arc model does not know) the tip area, its ends marked "tip-area"."""
+    if cfg.arc_selection and area.outline is not None:
+        try:
+            arc: SphereArc = find_sphere_arc(area.outline, area.tip, body_dir, area.radius_px,
+                                             cfg.tip_radius_px, cfg.arc_settings())
+        except (DegenerateFit, np.linalg.LinAlgError):
+            pass
+        else:
+            index = np.flatnonzero(arc.mask)
+            return area.outline[index], index, arc.arcs_deg, arc.ends, arc.circle
+    pts = area.points
+    rough = geometric_fit(pts, max_iterations=cfg.lm_max_iterations)
+    phi = polar_deg(pts[[0, -1]], rough, body_dir)
+    return pts, None, ((float(phi[0]), float(phi[1])),), (("tip-area", "tip-area"),), rough
+
+
 def _bottom(circle: Circle) -> tuple[float, float]:
     return (circle.cx - circle.r, circle.cy)
 
@@ -206,10 +325,16 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
     except ValueError as exc:
         raise VisionError(str(exc)) from None
     area = find_tip_points(grey, body_dir, cfg)
-    pts = area.points
-    rough = geometric_fit(pts, max_iterations=cfg.lm_max_iterations)
+    pts, outline_index, arcs_deg, arc_ends, rough = select_arc(area, body_dir, cfg)
+    if outline_index is not None and cfg.tip_area_radius_factor is not None:
+        # the arc's circle is a better radius scale than the tip-area estimate (which a long
+        # stem spoils): the plausibility range follows it
+        area = replace(area, area_px=float(np.clip(cfg.tip_area_radius_factor * rough.r, 8.0,
+                                                   cfg.tip_area_px)))
     tip = TipData(points=pts, body_dir=body_dir, rough=rough, inside=area.inside,
-                  pixel_edges=cfg.edges == "pixel")
+                  pixel_edges=cfg.edges == "pixel",
+                  outline=area.outline if outline_index is not None else None,
+                  outline_index=outline_index)
     results: dict[str, MethodResult] = {}
     refused: list[tuple[float, str, str]] = []  # (fit value, name, why) of implausible circles
     for name in cfg.methods:
@@ -257,4 +382,6 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
     return ViewMeasurement(
         view=view, centre_px=winner.circle.centre_px, bottom_px=winner.bottom_px,
         radius_px=winner.circle.r, method=winner.name, methods=results,
-        tip_points_px=tip_points, image_shape=(h, w), entry_side=cfg.entry_side)
+        tip_points_px=tip_points, image_shape=(h, w), entry_side=cfg.entry_side,
+        arcs_deg=tuple((-b, -a) for a, b in arcs_deg[::-1]) if flip else arcs_deg,
+        arc_ends=tuple((b, a) for a, b in arc_ends[::-1]) if flip else arc_ends)

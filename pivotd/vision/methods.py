@@ -29,7 +29,9 @@ class TipData:
     ``points``: N x 2, ordered along the contour. ``body_dir``: unit vector tip -> body.
     ``rough``: the geometric circle fit to all points. ``inside``: maps N x 2 points to a
     bool array, True inside the tool silhouette. ``pixel_edges``: the points are the pixel
-    contour (thesis) rather than sub-pixel edges.
+    contour (thesis) rather than sub-pixel edges. ``outline`` (M x 2 px, ordered) and
+    ``outline_index`` (N indices of ``points`` into it): the whole searched outline, for the
+    curvature over the whole outline (Program 9); None: the points are all there is.
     """
 
     points: np.ndarray
@@ -37,6 +39,8 @@ class TipData:
     rough: Circle
     inside: Callable[[np.ndarray], np.ndarray]
     pixel_edges: bool = False
+    outline: np.ndarray | None = None
+    outline_index: np.ndarray | None = None
 
 
 def _polar(tip: TipData) -> tuple[np.ndarray, np.ndarray]:

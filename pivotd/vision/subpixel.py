@@ -29,16 +29,24 @@ def _background_plane(roi: np.ndarray, tool_mask: np.ndarray) -> tuple[np.ndarra
     near = cv2.dilate(sub_mask, kernel)
     inner = cv2.erode(sub_mask, kernel)
     sub = roi[::step, ::step].astype(np.float32)
-    ys, xs = np.nonzero(near == 0)
-    if ys.size < 50:
+    bg = cv2.findNonZero((near == 0).view(np.uint8))
+    if bg is None or bg.size < 100:
         raise VisionError("tip ROI has almost no background: cannot normalise the edge")
+    # at most ~6000 background samples: a plane needs no more (findNonZero: numpy's nonzero
+    # costs ~1 ms on an ROI this size)
+    bg = bg.reshape(-1, 2)
+    bg = bg[:: max(len(bg) // 6000, 1)]
+    xs, ys = bg[:, 0], bg[:, 1]
     vals = sub[ys, xs]
     design = np.column_stack([np.ones(xs.size), xs * step - w / 2.0, ys * step - h / 2.0])
     coef = np.linalg.solve(design.T @ design, design.T @ vals)
     if coef[0] <= 1.0:
         raise VisionError("tip ROI background is black: no backlight")
-    iy, ix = np.nonzero(inner)
-    if iy.size:
+    deep = cv2.findNonZero(inner)
+    if deep is not None:
+        deep = deep.reshape(-1, 2)
+        deep = deep[:: max(len(deep) // 3000, 1)]
+        ix, iy = deep[:, 0], deep[:, 1]
         plane_in = coef[0] + coef[1] * (ix * step - w / 2.0) + coef[2] * (iy * step - h / 2.0)
         tool_level = float(np.median(sub[iy, ix] / plane_in))
     else:
@@ -81,7 +89,11 @@ def subpixel_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
     img = roi.astype(np.float32)
     if blur_sigma_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
-    by, bx = np.nonzero(band)
+    found = cv2.findNonZero(band.view(np.uint8))
+    if found is None:
+        return np.empty((0, 2))
+    found = found.reshape(-1, 2)  # (N, 1, 2) or (N, 2) by OpenCV version
+    bx, by = found[:, 0], found[:, 1]
     row_gain = coef[2] * (np.arange(h) - h / 2.0)
 
     def field_at(yy: np.ndarray, xx: np.ndarray) -> np.ndarray:

@@ -80,7 +80,11 @@ class ViewMeasurement:
     the circle's extreme point towards the tip along image x ((cx - r, cy) for a tool entering
     from the right). ``method``: the winner; ``methods``: every method's result by name.
     ``tip_points_px``: the tip-area edge points (N x 2, image px) the methods chose from.
-    ``tip_direction``: unit image vector from the tool body towards the tip.
+    ``arcs_deg``: the spherical arc(s) between the tangent points the methods chose from,
+    (start, end) deg from the tip direction, positive from image +x towards image +y;
+    ``arc_ends``: per arc how its ends were found ("tangent": the foot of a tangent flank,
+    "corner": a stem, flat or junction, "search": the searched outline ended, "tip-area": no
+    arc found, the tip area was used).
     """
 
     view: str
@@ -92,6 +96,17 @@ class ViewMeasurement:
     tip_points_px: np.ndarray = field(repr=False, compare=False)
     image_shape: tuple[int, int] = (0, 0)
     entry_side: str = "right"
+    arcs_deg: tuple[tuple[float, float], ...] = ()
+    arc_ends: tuple[tuple[str, str], ...] = ()
+
+    @property
+    def arc_deg(self) -> tuple[float, float] | None:
+        """(start, end) polar angle (deg) about the centre, from the tip direction (positive
+        from image +x towards image +y), of the arc the methods chose from: the first arc's
+        start to the last arc's end (a wear flat splits the arc in two, see ``arcs_deg``)."""
+        if not self.arcs_deg:
+            return None
+        return (self.arcs_deg[0][0], self.arcs_deg[-1][1])
 
     def as_dict(self) -> dict:
         """JSON-ready form: centre_px, bottom_px, radius_px, method and every method;
@@ -101,6 +116,9 @@ class ViewMeasurement:
             "bottom_px": list(self.bottom_px),
             "radius_px": self.radius_px,
             "method": self.method,
+            "arc_deg": self.arc_deg,
+            "arcs_deg": [list(a) for a in self.arcs_deg],
+            "arc_ends": [list(e) for e in self.arc_ends],
             "methods": {
                 name: {
                     "centre_px": None if m.circle is None else [m.circle.cx, m.circle.cy],

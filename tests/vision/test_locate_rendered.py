@@ -62,14 +62,20 @@ def test_each_method_alone_on_a_stylus(name: str) -> None:
         assert err(m.centre_px, rv.truth.centre_px) < 0.05
 
 
-def test_raw_data_is_biased_by_a_cone_flank_and_selection_fixes_it() -> None:
+def test_raw_data_is_biased_by_a_cone_flank_and_the_arc_selection_fixes_it() -> None:
     pair = render_pair(ToolShape(body="cone"), (0.0, 0.0, 0.0), 30.0, 35.0, REALISTIC,
                        rng=np.random.default_rng(4))
-    m = locate(pair[0].image, "x", 30.0, 35.0)
     truth = pair[0].truth.centre_px
+    # the tip area (no arc selection) holds flank points: raw data is biased by them
+    m = locate(pair[0].image, "x", 30.0, 35.0, VisionConfig(arc_selection=False))
     assert err(m.methods["raw"].centre_px, truth) > 1.0      # the flank is not on the sphere
     assert err(m.methods["curvature"].centre_px, truth) < 0.05
     assert err(m.centre_px, truth) < 0.05
+    # between the tangent points every method, raw included, sees the sphere only
+    m = locate(pair[0].image, "x", 30.0, 35.0)
+    for name, result in m.methods.items():
+        assert err(result.centre_px, truth) < 0.05, name
+    assert m.arc_ends == (("tangent", "tangent"),)
 
 
 def test_subpixel_position_sweep() -> None:
@@ -168,10 +174,13 @@ def test_wear_flat_is_rejected_by_the_selection() -> None:
     pair = render_pair(ToolShape(wear_flat_mm=0.02), (0.0, 0.0, 0.0), 20.0, 30.0,
                        ImagingConditions(), rng=np.random.default_rng(0))
     for view, rv in zip(("x", "y"), pair, strict=True):
-        m = locate(rv.image, view, 20.0, 30.0)
         truth = rv.truth.centre_px
+        m = locate(rv.image, view, 20.0, 30.0, VisionConfig(arc_selection=False))
         assert err(m.methods["raw"].centre_px, truth) > 2.0  # a 7 px deep flat biases raw data
         assert err(m.centre_px, truth) < 0.06
+        m = locate(rv.image, view, 20.0, 30.0)  # the flat is outside both arcs
+        assert err(m.methods["raw"].centre_px, truth) < 0.05
+        assert err(m.centre_px, truth) < 0.05
 
 
 def test_cameras_slightly_off_the_robot_axes() -> None:

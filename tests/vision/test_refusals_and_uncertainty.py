@@ -54,18 +54,24 @@ def mirrored_view(second_object: bool = True) -> np.ndarray:
 
 
 # --- 1. implausible circles, the entry side, the score floor -------------------------------
-def test_tiny_tip_on_a_stem_is_refused_not_located_at_25000_px() -> None:
+def test_tiny_tip_on_a_stem_is_located_by_its_arc_or_refused_never_at_25000_px() -> None:
     rv = tiny_tip_view()
     assert rv.truth.radius_px == pytest.approx(35.98, abs=0.01)
-    # without the plausibility checks the winner is a ~25,600 px circle far outside the frame
+    # the sphere arc between the stem corners: located exactly
+    m = locate(rv.image, "x", 30.0, 40.0)
+    assert err(m.centre_px, rv.truth.centre_px) < 0.02
+    assert m.arc_ends == (("corner", "corner"),)
+    assert 120.0 < m.arc_deg[0] < 150.0 and -150.0 < m.arc_deg[1] < -120.0
+    # from the tip area (no arc selection), without the plausibility checks the winner is a
+    # ~25,600 px circle far outside the frame; with them it is refused
     lax = VisionConfig(plausible_radius_factor=(1e-6, 1e6), plausible_centre_factor=1e6,
-                       plausible_min_arc_deg=0.0, min_score=-2.0)
+                       plausible_min_arc_deg=0.0, min_score=-2.0, arc_selection=False)
     garbage = locate(rv.image, "x", 30.0, 40.0, lax)
-    assert garbage.radius_px > 20000 and garbage.centre_px[0] < -10000
-    assert garbage.methods[garbage.method].score < -0.9
-    with pytest.raises(VisionError, match=r"no plausible tip circle in view x .*radius 25\d{3}\.\d "
+    assert garbage.radius_px > 5000 and garbage.centre_px[0] < -2000
+    assert garbage.methods[garbage.method].score < -0.5
+    with pytest.raises(VisionError, match=r"no plausible tip circle in view x .*radius \d{4,5}\.\d "
                                           r"px outside 0.4..4 x the tip area \(250 px\)"):
-        locate(rv.image, "x", 30.0, 40.0)
+        locate(rv.image, "x", 30.0, 40.0, VisionConfig(arc_selection=False))
 
 
 def test_mirrored_tool_with_a_block_on_the_entry_border_is_refused() -> None:

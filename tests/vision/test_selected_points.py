@@ -55,24 +55,32 @@ def test_the_cone_flanks_are_left_out_by_the_winner() -> None:
     pair = render_pair(ToolShape(body="cone"), (0.02, -0.01, 0.0), 250.0, 10.0, REALISTIC,
                        rng=np.random.default_rng(5))
     for view, rv in zip(("x", "y"), pair, strict=True):
-        m = locate(rv.image, view, 250.0, 10.0)
         truth, r = rv.truth.centre_px, rv.truth.radius_px
+        # from the tip area (no arc selection) the raw data holds flank points
+        m = locate(rv.image, view, 250.0, 10.0, VisionConfig(arc_selection=False))
         assert _distance_to(m.methods["raw"].selected_px, truth, r).max() > 2.0  # the flanks
         for name in (m.method, "ransac", "curvature"):
             assert _distance_to(m.methods[name].selected_px, truth, r).max() < 1.0, name
+        # between the tangent points there are none, for any method
+        m = locate(rv.image, view, 250.0, 10.0)
+        assert _distance_to(m.tip_points_px, truth, r).max() < 0.5
 
 
 def test_a_wear_flat_is_left_out_of_the_selected_points() -> None:
     pair = render_pair(ToolShape(wear_flat_mm=0.02), (0.0, 0.0, 0.0), 20.0, 30.0,
                        ImagingConditions(), rng=np.random.default_rng(0))
     for view, rv in zip(("x", "y"), pair, strict=True):
-        m = locate(rv.image, view, 20.0, 30.0)
         truth, r = rv.truth.centre_px, rv.truth.radius_px
+        m = locate(rv.image, view, 20.0, 30.0, VisionConfig(arc_selection=False))
         raw = _distance_to(m.methods["raw"].selected_px, truth, r)
         assert raw.max() > 4.0  # the flat's points, a few px inside the true circle
         kept = _distance_to(m.methods[m.method].selected_px, truth, r)
         assert kept.max() < 1.0, kept.max()  # the winner kept none of them
         assert m.methods[m.method].n_points < len(m.tip_points_px)
+        # the arc selection splits the arc at the flat's corners: two arcs, no flat point
+        m = locate(rv.image, view, 20.0, 30.0)
+        assert len(m.arcs_deg) == 2 and m.arc_ends[0][1] == m.arc_ends[1][0] == "corner"
+        assert _distance_to(m.tip_points_px, truth, r).max() < 0.5
 
 
 def test_left_entry_points_are_in_the_original_image() -> None:

@@ -133,13 +133,6 @@ def bad_cases(images) -> list[tuple[list[str], str]]:
     cv2.imwrite(str(small), np.full((100, 120), 225, np.uint8))
     junk = d / "junk.png"
     junk.write_bytes(b"not a png at all")
-    # a 0.1 mm tip on a 0.05 mm stem at azimuth 30, tilt 40: no plausible circle (was
-    # located at r 25,821 px, centre (-13903, 21950))
-    tiny = d / "tiny_tip.png"
-    shape = ToolShape(tip_radius_mm=0.1, body="stylus", body_radius_mm=0.05)
-    cv2.imwrite(str(tiny), render_view(shape, (0, 0, 0), tool_axis(30, 40), CameraModel("x"),
-                                       ImagingConditions(second_object=True),
-                                       rng=np.random.default_rng(0)).image)
     # the tool entering from the left (mirrored), with the default entry side "right": the
     # dark block then touches the right border (was located at its corner, r 65 px)
     mirrored = d / "mirrored.png"
@@ -150,9 +143,6 @@ def bad_cases(images) -> list[tuple[list[str], str]]:
         cv2.imwrite(str(path), np.ascontiguousarray(rv.image[:, ::-1]))
     base = ["--azimuth", "45", "--tilt", "30"]
     return [
-        (["locate", "--x-image", str(tiny), "--y-image", images["cur_y"],
-          "--azimuth", "30", "--tilt", "40"],
-         "tiny_tip.png: no plausible tip circle in view x"),
         (["locate", "--x-image", str(mirrored), "--y-image", images["cur_y"],
           "--azimuth", "0", "--tilt", "20"], "mirrored.png: no plausible tip circle in view x"),
         (["locate", "--x-image", str(mirrored_plain), "--y-image", images["cur_y"],
