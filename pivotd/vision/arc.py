@@ -54,7 +54,7 @@ class ArcSettings:
     """Parameters of :func:`find_sphere_arc` (px unless named otherwise); see the module doc."""
 
     consensus_px: float = 0.6
-    consensus_trials: int = 96
+    consensus_trials: int = 64
     noise_k: float = 4.0
     min_band_px: float = 0.06
     gap_px: float = 14.0
@@ -121,8 +121,8 @@ def consensus_circle(points: np.ndarray, tip: np.ndarray, body_dir: tuple[float,
     """
     if len(points) < 8:
         raise DegenerateFit(f"sphere arc: {len(points)} outline points")
-    # at most ~500 points decide the consensus (edge points are ~0.7 px apart: plenty)
-    points = points[:: max(len(points) // 500, 1)]
+    # at most ~300 points decide the consensus (edge points are ~0.7 px apart: plenty)
+    points = points[:: max(len(points) // 300, 1)]
     n = len(points)
     rng = np.random.default_rng(s.seed)
     step = np.hypot(*np.diff(points, axis=0).T)
@@ -166,16 +166,10 @@ def _runs(on: np.ndarray, arclen: np.ndarray, gap_px: float) -> list[tuple[int, 
     idx = np.flatnonzero(on)
     if idx.size == 0:
         return []
-    runs = []
-    start = prev = int(idx[0])
-    for i in idx[1:]:
-        i = int(i)
-        if arclen[i] - arclen[prev] > gap_px:
-            runs.append((start, prev))
-            start = i
-        prev = i
-    runs.append((start, prev))
-    return runs
+    breaks = np.flatnonzero(np.diff(arclen[idx]) > gap_px)
+    starts = np.concatenate([[idx[0]], idx[breaks + 1]])
+    stops = np.concatenate([idx[breaks], [idx[-1]]])
+    return [(int(a), int(b)) for a, b in zip(starts, stops, strict=True)]
 
 
 def _line_fit(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:

@@ -52,7 +52,9 @@ class VisionConfig:
       subsample size, C, kernel gamma (on the angle scaled to [-1, 1]) and epsilon (px).
     * ``ransac_iterations``, ``ransac_threshold_px``, ``ransac_threshold_pixel_edges_px``,
       ``ransac_seed``: RANSAC circle trials, inlier distance (px) for sub-pixel and pixel edges,
-      and the seed of its (deterministic) sampling.
+      and the seed of its (deterministic) sampling; ``ransac_batch`` trials are drawn at a time
+      until the best circle has (1 - ``ransac_outlier_fraction``) n inliers (Program 4's
+      consensus stop) or ``ransac_iterations`` are spent.
     * ``curvature_step``: index offset n of the Menger curvature triples;
       ``curvature_range`` / ``curvature_range_pixel_edges``: accepted curvature relative to
       1/r of the raw fit for sub-pixel / pixel edges (pixel edges are noisier);
@@ -78,7 +80,8 @@ class VisionConfig:
     outline beyond an arc end fitted by a line; ``arc_tangent_px`` (pixel edges:
     ``arc_tangent_pixel_edges_px``): a line this close to tangent is a tangent flank;
     ``arc_corner_guard_px``: arc length left out before a corner; ``arc_prior_tolerance``:
-    relative radius range about ``tip_radius_px``.
+    relative radius range about ``tip_radius_px``; ``arc_max_points``: the arc's points are
+    thinned evenly to at most this many for the methods.
 
     Circle fit: ``lm_max_iterations`` of Levenberg-Marquardt, started from the Hyper fit.
 
@@ -110,7 +113,9 @@ class VisionConfig:
     svr_c: float = 10.0
     svr_gamma: float = 4.0
     svr_epsilon_px: float = 0.05
-    ransac_iterations: int = 64
+    ransac_iterations: int = 128
+    ransac_batch: int = 16
+    ransac_outlier_fraction: float = 0.1
     ransac_threshold_px: float = 0.3
     ransac_threshold_pixel_edges_px: float = 1.0
     ransac_seed: int = 0
@@ -137,6 +142,7 @@ class VisionConfig:
     arc_tangent_pixel_edges_px: float = 1.5
     arc_corner_guard_px: float = 4.0
     arc_prior_tolerance: float = 0.3
+    arc_max_points: int = 600
     lm_max_iterations: int = 20
     fit_ring_px: float = 6.0
     fit_grid_margin_px: int = 12
@@ -181,6 +187,11 @@ class VisionConfig:
             raise ValueError("tip_area_px must be > 0")
         if not self.min_tilt_deg <= self.max_tilt_deg:
             raise ValueError("min_tilt_deg must be <= max_tilt_deg")
+        if not 0.0 <= self.ransac_outlier_fraction < 1.0:
+            raise ValueError("ransac_outlier_fraction must be within 0..1, got "
+                             f"{self.ransac_outlier_fraction}")
+        if self.ransac_batch < 1 or self.ransac_iterations < 1:
+            raise ValueError("ransac_batch and ransac_iterations must be >= 1")
         if self.tip_radius_px is not None and not self.tip_radius_px > 0:
             raise ValueError(f"tip_radius_px must be > 0 px, got {self.tip_radius_px}")
         if not 1.0 <= self.arc_search_factor <= 2.5:

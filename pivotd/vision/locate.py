@@ -184,11 +184,13 @@ def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
     along = pix_all[:, 0] * body_dir[0] + pix_all[:, 1] * body_dir[1]
     tip_index = int(np.argmin(along))
     tip_pix = pix_all[tip_index]
-    area_px, radius = tip_radius_estimate(pix_all, tip_pix, cfg)
     if cfg.arc_selection:
-        r_search = cfg.tip_radius_px if cfg.tip_radius_px is not None else radius
-        search = max(min(cfg.arc_search_factor * r_search + 4.0, search), area_px)
+        # the coarse estimate sizes the search; the arc's own circle replaces it later
+        radius = float(hint)
+        area_px = (cfg.tip_area_px if cfg.tip_area_radius_factor is None else
+                   float(np.clip(cfg.tip_area_radius_factor * radius, 8.0, cfg.tip_area_px)))
     else:
+        area_px, radius = tip_radius_estimate(pix_all, tip_pix, cfg)
         search = area_px
     rh, rw = mask.shape
     on_roi_edge = ((pix_all[:, 0] <= 1) | (pix_all[:, 1] <= 1) | (pix_all[:, 0] >= rw - 2)
@@ -292,6 +294,10 @@ def select_arc(area: TipArea, body_dir: tuple[float, float], cfg: VisionConfig
             pass
         else:
             index = np.flatnonzero(arc.mask)
+            # at most arc_max_points, evenly along the arc: neighbouring edge points (~0.7 px
+            # apart under a ~1.5 px blur) are correlated, so more cost time and add little
+            index = index[np.unique(np.linspace(0, len(index) - 1, min(len(index),
+                                                cfg.arc_max_points)).round().astype(int))]
             return area.outline[index], index, arc.arcs_deg, arc.ends, arc.circle
     pts = area.points
     rough = geometric_fit(pts, max_iterations=cfg.lm_max_iterations)

@@ -140,23 +140,46 @@ def _circles_through(p1: np.ndarray, p2: np.ndarray, p3: np.ndarray):
     return ux, uy, np.hypot(ax - ux, ay - uy), ok
 
 
-def select_ransac(tip: TipData, cfg: VisionConfig) -> np.ndarray:
-    """RANSAC circle: the inliers of the 3-point circle with the most inliers (seeded),
-    refined once by a geometric fit to them."""
-    pts = tip.points
+def ransac_consensus(pts: np.ndarray, threshold_px: float, cfg: VisionConfig
+                     ) -> tuple[np.ndarray, int, bool]:
+    """Program 4: (inliers of the best 3-point circle, trials drawn, consensus reached).
+
+    Trials are drawn in batches of ``ransac_batch`` until the best circle has at least
+    t = ceil((1 - ``ransac_outlier_fraction``) n) inliers (the consensus stop: t is "a function
+    of the estimate of the number of gross errors") or ``ransac_iterations`` trials are spent;
+    then, as Program 4 line 18 allows, the largest inlier set found is used. Deliberate
+    differences: each triple takes one point from each third of the arc (well-conditioned
+    circles; the thesis draws any three), and the sampling is seeded (deterministic)."""
     n = len(pts)
-    thr = cfg.ransac_threshold_pixel_edges_px if tip.pixel_edges else cfg.ransac_threshold_px
     rng = np.random.default_rng(cfg.ransac_seed)
-    # spread the triples over the arc (one point per third) for well-conditioned circles
     thirds = np.array_split(np.arange(n), 3)
-    k = cfg.ransac_iterations
-    idx = [t[rng.integers(0, len(t), k)] for t in thirds]
-    ux, uy, r, ok = _circles_through(pts[idx[0]], pts[idx[1]], pts[idx[2]])
-    dist = np.abs(np.hypot(pts[None, :, 0] - ux[:, None], pts[None, :, 1] - uy[:, None])
-                  - r[:, None])
-    counts = np.where(ok, (dist <= thr).sum(axis=1), -1)
-    best = int(np.argmax(counts))
-    inliers = dist[best] <= thr
+    need = math.ceil((1.0 - cfg.ransac_outlier_fraction) * n)
+    best_count, best_inl = -1, np.zeros(n, dtype=bool)
+    drawn = 0
+    while drawn < cfg.ransac_iterations:
+        k = min(cfg.ransac_batch, cfg.ransac_iterations - drawn)
+        drawn += k
+        idx = [t[rng.integers(0, len(t), k)] for t in thirds]
+        ux, uy, r, ok = _circles_through(pts[idx[0]], pts[idx[1]], pts[idx[2]])
+        dist = np.abs(np.hypot(pts[None, :, 0] - ux[:, None], pts[None, :, 1] - uy[:, None])
+                      - r[:, None])
+        counts = np.where(ok, (dist <= threshold_px).sum(axis=1), -1)
+        b = int(np.argmax(counts))
+        if counts[b] > best_count:
+            best_count, best_inl = int(counts[b]), dist[b] <= threshold_px
+        if best_count >= need:
+            return best_inl, drawn, True
+    return best_inl, drawn, False
+
+
+def select_ransac(tip: TipData, cfg: VisionConfig) -> np.ndarray:
+    """RANSAC circle (Program 4, see :func:`ransac_consensus`), refined once by a geometric
+    fit to its inliers with the band tightened to ``selection_k`` robust std."""
+    pts = tip.points
+    thr = cfg.ransac_threshold_pixel_edges_px if tip.pixel_edges else cfg.ransac_threshold_px
+    if len(pts) < 6:
+        return np.ones(len(pts), dtype=bool)
+    inliers, _, _ = ransac_consensus(pts, thr, cfg)
     # refine: refit on the inliers and tighten the band to 3 robust std of their residuals
     # (a 3-point circle is noisy; a tangent flank stays within a fixed band for a while)
     if inliers.sum() >= 4:
@@ -174,16 +197,15 @@ def select_ransac(tip: TipData, cfg: VisionConfig) -> np.ndarray:
     return inliers
 
 
-def select_curvature(tip: TipData, cfg: VisionConfig) -> np.ndarray:
-    """Curvature thresholding (Program 9): signed Menger curvature of (i - n, i, i + n),
-    negative when the triple's centroid is outside the tool; points whose curvature and that
-    of their k neighbours on each side lie in ``curvature_range`` / r are kept."""
-    pts = tip.points
+def signed_menger_curvature(pts: np.ndarray, step: int,
+                            inside: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """Signed Menger curvature (1/px) of every point of an ordered outline from the triple
+    (i - step, i, i + step); negative when the triple's centroid lies outside the tool
+    (Program 9 lines 1-7); NaN where the triple leaves the outline."""
     n = len(pts)
-    step = min(cfg.curvature_step, max((n - 1) // 4, 1))
-    good = np.zeros(n, dtype=bool)
+    out = np.full(n, np.nan)
     if n < 2 * step + 1:
-        return good
+        return out
     a = pts[: n - 2 * step]
     b = pts[step: n - step]
     c = pts[2 * step:]
@@ -193,17 +215,34 @@ def select_curvature(tip: TipData, cfg: VisionConfig) -> np.ndarray:
     lca = np.hypot(*(a - c).T)
     curvature = 2.0 * np.abs(cross) / np.maximum(lab * lbc * lca, 1e-12)
     centroid = (a + b + c) / 3.0
-    curvature = np.where(tip.inside(centroid), curvature, -curvature)
+    out[step: n - step] = np.where(inside(centroid), curvature, -curvature)
+    return out
+
+
+def select_curvature(tip: TipData, cfg: VisionConfig) -> np.ndarray:
+    """Curvature thresholding (Program 9) over the whole searched outline: signed Menger
+    curvature of (i - n, i, i + n) along the outline, so the triples of the arc's first and
+    last points reach into the body beyond it (computed on the arc alone, the first and last
+    n points could never be selected); a point is kept if its curvature and that of its k
+    outline neighbours on each side lie in ``curvature_range`` / r, and it is one of the
+    arc's points (Program 9 line 23's tip-area test)."""
     lo, hi = cfg.curvature_range_pixel_edges if tip.pixel_edges else cfg.curvature_range
     inv_r = 1.0 / tip.rough.r
-    ok = (curvature > lo * inv_r) & (curvature < hi * inv_r)
-    good[step: n - step] = ok
+    if tip.outline is not None and tip.outline_index is not None:
+        outline, index = tip.outline, tip.outline_index
+    else:
+        outline, index = tip.points, np.arange(len(tip.points))
+    n = len(outline)
+    step = min(cfg.curvature_step, max((n - 1) // 4, 1))
+    curvature = signed_menger_curvature(outline, step, tip.inside)
+    with np.errstate(invalid="ignore"):
+        good = (curvature > lo * inv_r) & (curvature < hi * inv_r)
     kk = cfg.curvature_neighbours
     if kk > 0:
         # a point is kept only if its k neighbours on each side are good too
         run = np.convolve(good.astype(int), np.ones(2 * kk + 1, dtype=int), mode="same")
         good = run == 2 * kk + 1
-    return good
+    return good[index]
 
 
 def select_raw(tip: TipData, cfg: VisionConfig) -> np.ndarray:
