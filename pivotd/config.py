@@ -126,8 +126,8 @@ class PlcConfig:
     rtu: RtuSlaveConfig | None = None
     unit_ids: Literal["any", "device_id"] = "any"
     plain_tcp: bool = True
-    max_connections: int = field(default=16, metadata={"min": 1, "max": 1000})
-    max_connections_per_address: int = field(default=4, metadata={"min": 1, "max": 1000})
+    max_connections: int = field(default=16, metadata={"min": 1, "max": 100000})
+    max_connections_per_address: int = field(default=4, metadata={"min": 1, "max": 100000})
     idle_timeout_s: float = field(default=60.0, metadata={"min": 0.1, "max": 86400.0})
     frame_timeout_s: float = field(default=5.0, metadata={"min": 0.05, "max": 600.0})
     tls: PlcTlsConfig | None = None
