@@ -218,6 +218,31 @@ async def frames_part(port: int, total: int, connections: int, seed: int) -> Cou
     return counts
 
 
+def pymodbus_server(conn: Any) -> None:
+    """Baseline: pymodbus 3.16.1's own ModbusTcpServer with the same constant words (a
+    SimDevice of 77 registers, 16-20 writable), in a child process; sends its port."""
+    import logging
+
+    from pymodbus.server import ModbusTcpServer
+    from pymodbus.simulator import DataType, SimData, SimDevice
+
+    logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
+    values = [0] * 77
+    values[0], values[14], values[15] = 2, 0x47F1, 0x2000
+
+    async def run() -> None:
+        device = SimDevice(id=0, simdata=[SimData(0, count=77, values=values,
+                                                  datatype=DataType.REGISTERS)])
+        server = ModbusTcpServer(device, address=("127.0.0.1", 0))
+        await server.serve_forever(background=True)
+        conn.send(server.transport.sockets[0].getsockname()[1])
+        while not conn.poll():
+            await asyncio.sleep(0.1)
+        await server.shutdown()
+
+    asyncio.run(run())
+
+
 # --- parts 2 and 3: the flood -------------------------------------------------------------------
 STATUS_READ = adu(1, struct.pack(">BHH", 3, 0, 16))
 
@@ -355,6 +380,8 @@ def main() -> int:
     parser.add_argument("--clients", type=int, default=100,
                         help="new clients measured before the flood (baseline)")
     parser.add_argument("--seed", type=int, default=12)
+    parser.add_argument("--baseline-frames", type=int, default=10_000,
+                        help="frames against pymodbus 3.16.1's own server (0: skip)")
     args = parser.parse_args()
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
     resource.setrlimit(resource.RLIMIT_NOFILE, (min(hard, 8192), hard))  # the flooder's own
@@ -376,6 +403,22 @@ def main() -> int:
               f"wrong {counts.wrong}")
         failed |= bool(counts.lost or counts.duplicated or counts.wrong)
         failed |= counts.sent < args.frames or counts.checked != counts.sent
+        if args.baseline_frames:
+            parent, child = mp.Pipe()
+            server = mp.Process(target=pymodbus_server, args=(child,), daemon=True)
+            server.start()
+            port = parent.recv()
+            try:
+                base = asyncio.run(frames_part(port, args.baseline_frames, args.connections,
+                                               args.seed))
+            finally:
+                parent.send("stop")
+                server.join(10)
+                if server.is_alive():
+                    server.kill()
+            print(f"baseline, the same clients against pymodbus 3.16.1's ModbusTcpServer: "
+                  f"{base.sent} sent, answers checked {base.checked}, lost {base.lost}, "
+                  f"duplicated {base.duplicated}, wrong {base.wrong}")
 
         for name, extra in (("flood", []),
                             ("emfile", ["--set", "plc.max_connections=5000", "--set",
