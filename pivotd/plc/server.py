@@ -43,6 +43,7 @@ from pivotd.errors import PlcServerError
 from pivotd.plc import mbap
 from pivotd.plc.pdu import (
     ALL_RIGHTS,
+    DEVICE_FAILURE,
     GATEWAY_TARGET_FAILED,
     WRITE_FUNCTIONS,
     Refusal,
@@ -448,7 +449,10 @@ class PlcServer:
         try:
             await self._read_frames(reader, queue, peer, worker)
         finally:
-            if not worker.done():
+            if worker.done() and not worker.cancelled() and worker.exception() is not None:
+                # the worker ended on a broken socket (reset, a client that stopped reading)
+                log.debug("PLC server: %s: %r", peer, worker.exception())
+            elif not worker.done():
                 try:
                     await asyncio.wait_for(queue.put(None), self.limits.idle_timeout_s)
                     await asyncio.wait_for(asyncio.shield(worker), self.limits.idle_timeout_s)
@@ -486,7 +490,15 @@ class PlcServer:
             buffer += data
             frames, error = mbap.take_frames(buffer)
             for frame in frames:
-                await queue.put(frame)
+                if queue.full():
+                    # backpressure: stop reading until the worker has room (or has died)
+                    put = asyncio.ensure_future(queue.put(frame))
+                    await asyncio.wait({put, worker}, return_when=asyncio.FIRST_COMPLETED)
+                    if not put.done():
+                        put.cancel()
+                        return
+                else:
+                    queue.put_nowait(frame)
             if error is not None:
                 # the frames before the bad header are still answered (the worker drains
                 # the queue), then the connection closes: MBAP cannot re-synchronise
@@ -523,7 +535,15 @@ class PlcServer:
                              "(plc.unit_ids: device_id, plc.device_id %d)%s", peer,
                              frame.unit_id, self.device_id, _held(held))
             else:
-                answer = await handle_pdu(frame.pdu, self.registers, rights, refused)
+                try:
+                    answer = await handle_pdu(frame.pdu, self.registers, rights, refused)
+                except Exception:
+                    # a bug behind the registers must not cost the client its answer
+                    ok, held = self._write_log.allow(("failure", peer.host))
+                    if ok:
+                        log.exception("PLC server: request from %s failed; answered "
+                                      "exception 04%s", peer, _held(held))
+                    answer = exception_pdu(frame.pdu[0], DEVICE_FAILURE)
             writer.write(mbap.encode(frame.transaction_id, frame.unit_id, answer))
             if queue.empty():
                 # a client that stops reading its answers is closed after the idle timeout

@@ -259,3 +259,46 @@ def test_idle_and_slow_frames_are_closed() -> None:
                 r.close()
 
     run(body())
+
+
+def test_a_client_that_never_reads_is_closed_and_others_are_served() -> None:
+    async def body() -> None:
+        async with cell(limits=ServerLimits(idle_timeout_s=0.5)) as c:
+            hog = await RawClient.connect(c.server.port)
+            request = adu(1, fc3(0, 76))
+            hog.writer.write(request * 20000)  # ~240 kB of answers it never reads
+            other = await RawClient.connect(c.server.port, source="127.0.0.2")
+            for i in range(20):
+                await other.send(adu(i, fc3(0, 1)))
+                assert (await other.answer())[0] == i
+            t0 = time.monotonic()
+            while c.server.connection_count > 2 and time.monotonic() - t0 < 5:
+                await asyncio.sleep(0.05)
+            assert c.server.connection_count == 2  # the fixture's client and `other`
+            hog.writer.transport.abort()
+            other.close()
+
+    run(body())
+
+
+def test_a_failure_behind_the_registers_answers_04() -> None:
+    class Broken:
+        def read_registers(self, address: int, count: int) -> list[int]:
+            raise RuntimeError("bug")
+
+        async def write_registers(self, address: int, values: list[int]) -> int:
+            return 0
+
+    async def body() -> None:
+        server = PlcServer(Broken(), port=0)
+        await server.start()
+        try:
+            raw = await RawClient.connect(server.port)
+            await raw.send(adu(1, fc3(0, 1)) + adu(2, fc6(16, 1)))
+            assert await raw.answer() == (1, 1, bytes([0x83, 4]))
+            assert await raw.answer() == (2, 1, fc6(16, 1))
+            raw.close()
+        finally:
+            await server.stop()
+
+    run(body())
