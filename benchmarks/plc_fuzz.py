@@ -140,7 +140,7 @@ class Counts:
 
 
 async def connection_worker(port: int, source: str, frames: int, rng: random.Random,
-                            counts: Counts) -> None:
+                            counts: Counts, timeout: float) -> None:
     tid = 0
     reader = writer = None
     done = 0
@@ -179,11 +179,13 @@ async def connection_worker(port: int, source: str, frames: int, rng: random.Ran
         answered: set[int] = set()
         for expected_tid, (_pdu, expected) in zip(tids, batch, strict=True):
             try:
-                header = await asyncio.wait_for(reader.readexactly(7), 5.0)
+                header = await asyncio.wait_for(reader.readexactly(7), timeout)
                 got_tid, _, length, _ = struct.unpack(">HHHB", header)
-                body = await asyncio.wait_for(reader.readexactly(length - 1), 5.0)
+                body = await asyncio.wait_for(reader.readexactly(length - 1), timeout)
             except (asyncio.IncompleteReadError, TimeoutError, ConnectionError):
                 counts.lost += len(tids) - len(answered)
+                writer.close()  # out of step: a fresh connection for the next batch
+                writer = reader = None
                 break
             if got_tid != expected_tid:
                 if got_tid in answered:
@@ -195,7 +197,7 @@ async def connection_worker(port: int, source: str, frames: int, rng: random.Ran
             counts.checked += 1
             if expected is not None and body != expected:
                 counts.wrong += 1
-        if malformed:
+        if malformed and reader is not None:
             try:
                 rest = await asyncio.wait_for(reader.read(100), 5.0)
             except (TimeoutError, ConnectionError):
@@ -209,11 +211,12 @@ async def connection_worker(port: int, source: str, frames: int, rng: random.Ran
         writer.close()
 
 
-async def frames_part(port: int, total: int, connections: int, seed: int) -> Counts:
+async def frames_part(port: int, total: int, connections: int, seed: int,
+                      timeout: float = 5.0) -> Counts:
     counts = Counts()
     per = total // connections + 1
     await asyncio.gather(*(connection_worker(port, f"127.0.1.{k + 1}", per,
-                                             random.Random(seed + k), counts)
+                                             random.Random(seed + k), counts, timeout)
                            for k in range(connections)))
     return counts
 
@@ -380,7 +383,7 @@ def main() -> int:
     parser.add_argument("--clients", type=int, default=100,
                         help="new clients measured before the flood (baseline)")
     parser.add_argument("--seed", type=int, default=12)
-    parser.add_argument("--baseline-frames", type=int, default=10_000,
+    parser.add_argument("--baseline-frames", type=int, default=5_000,
                         help="frames against pymodbus 3.16.1's own server (0: skip)")
     args = parser.parse_args()
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
@@ -410,13 +413,14 @@ def main() -> int:
             port = parent.recv()
             try:
                 base = asyncio.run(frames_part(port, args.baseline_frames, args.connections,
-                                               args.seed))
+                                               args.seed, timeout=0.5))
             finally:
                 parent.send("stop")
                 server.join(10)
                 if server.is_alive():
                     server.kill()
-            print(f"baseline, the same clients against pymodbus 3.16.1's ModbusTcpServer: "
+            print(f"baseline, the same clients against pymodbus 3.16.1's ModbusTcpServer "
+                  f"(answer timeout 0.5 s, a fresh connection after a loss): "
                   f"{base.sent} sent, answers checked {base.checked}, lost {base.lost}, "
                   f"duplicated {base.duplicated}, wrong {base.wrong}")
 
