@@ -225,3 +225,51 @@ class PlcServerError(ProtocolError):
     """The PLC Modbus server cannot listen (address in use, bad host, serial port missing)."""
 
     code = 604
+
+
+# --- appended by the motion guard (issue 11: pivotd/procedure/motion.py) --------------------
+class RobotHeartbeatLost(RobotError):
+    """The controller's HEARTBEAT register stopped advancing: the controller is frozen or its
+    link is stuck (noticed within a second, not at the move timeout)."""
+
+    code = 207
+
+
+class RobotNotReady(RobotError):
+    """Before a move the controller was not connected, not READY, still MOVING, faulted or
+    e-stopped; nothing was sent."""
+
+    code = 208
+
+
+class RobotBusy(RobotError):
+    """Another pivotd process (a running ``pivotd run`` of the same state dir) holds the
+    robot; the commissioning command did not move it."""
+
+    code = 209
+
+
+class NonFiniteValue(SafetyError):
+    """A NaN or infinite value where a move, a joint reading, a TCP estimate, a residual or
+    the stored camera transform needs a number; nothing was sent."""
+
+    code = 507
+
+
+class MoveTooLong(SafetyError):
+    """A move longer than its kind's limit (``safety.max_move.<kind>``); never sent."""
+
+    code = 508
+
+
+class KeepInViolation(SafetyError):
+    """The tip would leave ``safety.keep_in`` somewhere along the path; never sent."""
+
+    code = 509
+
+
+class KeepOutViolation(SafetyError):
+    """The flange or the tool would touch a ``safety.keep_out`` box along the path; never
+    sent."""
+
+    code = 510

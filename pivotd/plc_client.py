@@ -105,8 +105,21 @@ RESETTING, COMPLETING, COMPLETE = 15, 16, 17
 
 CMD_RESET, CMD_START, CMD_STOP, CMD_HOLD, CMD_UNHOLD, CMD_ABORT, CMD_CLEAR = 1, 2, 3, 4, 5, 8, 9
 
-# JOB register
-JOB_PIVOT, JOB_VERIFY, JOB_CAMERA_TO_ROBOT, JOB_REPEATABILITY = 1, 2, 3, 4
+# JOB register values: read from the job classes (pivotd.procedure.jobs), the one table;
+# resolved on first use so that importing the client stays light
+_JOB_CONSTANTS = {"JOB_PIVOT": "PivotCalibrationJob", "JOB_VERIFY": "VerifyJob",
+                  "JOB_CAMERA_TO_ROBOT": "CameraToRobotJob",
+                  "JOB_REPEATABILITY": "RepeatabilityJob"}
+
+
+def __getattr__(name: str) -> int:
+    if name in _JOB_CONSTANTS:
+        from pivotd.procedure import jobs
+
+        value = int(getattr(jobs, _JOB_CONSTANTS[name]).number)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # --- word conversions (ABCD) --------------------------------------------------------------------
@@ -572,4 +585,4 @@ class PlcClient:
 
     async def calibrate(self, tool: int, **kwargs: Any) -> PlcResult:
         """A pivot calibration (JOB 1) of ``tool``; see :meth:`run_job`."""
-        return await self.run_job(JOB_PIVOT, tool, **kwargs)
+        return await self.run_job(__getattr__("JOB_PIVOT"), tool, **kwargs)

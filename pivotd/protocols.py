@@ -30,6 +30,23 @@ class RobotStatus:
     estop: bool
 
 
+@dataclass(frozen=True)
+class ControllerLimits:
+    """What the controller reports about itself at connect (robot register map, limits
+    group): its joint limits (mm, deg), its axes' speed at speed fraction 1 (mm/s, deg/s) and
+    its comm timeout (s without a HEARTBEAT_IN change before it halts a move; 0: off).
+
+    A driver that read them exposes them as ``controller_limits`` (None before connect or
+    when the controller does not report them); the motion guard uses the intersection with
+    the configured limits and converts its speed caps with the speeds."""
+
+    lower: Joints
+    upper: Joints
+    max_speed_mm_s: float
+    max_speed_deg_s: float
+    comm_timeout_s: float = 0.0
+
+
 @runtime_checkable
 class Robot(Protocol):
     """A 5-axis robot (x, y, z mm; azimuth, tilt deg)."""

@@ -162,6 +162,7 @@ async def _demo(args: argparse.Namespace) -> int:
     from pivotd.drivers.sim.world import SimCell
     from pivotd.errors import CliError
     from pivotd.plc_client import PlcClient, PlcClientError
+    from pivotd.procedure.jobs import PivotCalibrationJob
 
     scene_path = _scene_path(args.scene)
     if not args.time_scale >= 0:
@@ -227,7 +228,7 @@ async def _demo(args: argparse.Namespace) -> int:
                   f"state {status.state_name}", flush=True)
             await plc.reset()
             sim_started = cell.clock.now()
-            seq = await plc.start(plc_client.JOB_PIVOT, args.tool)
+            seq = await plc.start(PivotCalibrationJob.number, args.tool)
             print(f"PLC: Start pivot calibration of tool {args.tool} (CMD_SEQ {seq})",
                   flush=True)
             result = await plc.wait_done(seq, timeout_s=args.timeout,

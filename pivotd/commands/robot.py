@@ -1,14 +1,24 @@
-"""`pivotd robot status|joints|move`: check the configured robot before the first calibration.
+"""`pivotd robot status|joints|move|reset-fault`: check the configured robot before the first
+calibration.
 
     pivotd robot status --config F
     pivotd robot joints --config F
-    pivotd robot move --config F --x 10 --tilt 20 [--speed 0.2] [--timeout 60]
+    pivotd robot move --config F --x 10 --tilt 20 [--speed 0.2] [--timeout 60] [--tool 1]
+    pivotd robot reset-fault --config F
 
 Uses the robot driver and settings of the daemon config (``robot:``), connects, does one thing
 and prints one line (or one error line on stderr, exit 2). ``move`` starts from the actual
-joints: axes not given keep their current value; the target is checked against the driver's
-joint limits before anything is sent. Lengths mm, angles deg; ``--speed`` is a fraction of the
-controller's maximum speed (0 < speed <= 1).
+joints: axes not given keep their current value; the move goes through the motion guard
+(pivotd.procedure.motion, docs/safety.md) as a "manual" move: the joint limits (config and
+controller), ``calibration.safety.max_move.manual``, the keep-in and keep-out zones along the
+whole path with the nominal TCP of ``--tool`` (default: the lowest tool number), the speed
+caps and the controller's readiness - before anything is sent. ``reset-fault`` clears a
+latched controller fault (and the simulated e-stop) once its cause is fixed.
+
+``move`` and ``reset-fault`` take the robot lock of the config's state dir
+(pivotd.daemon.robot_lock): while a ``pivotd run`` of that state dir holds the robot they
+refuse with error 209 and move nothing. Lengths mm, angles deg; ``--speed`` is a fraction of
+the controller's maximum speed (0 < speed <= 1), capped further by the guard.
 """
 
 from __future__ import annotations
@@ -26,7 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="robot_command", metavar="ACTION", required=True)
     for name, text in (("status", "print the controller's status bits"),
                        ("joints", "print the actual joints (mm, deg)"),
-                       ("move", "move to a joint position and wait until in position")):
+                       ("move", "move to a joint position and wait until in position"),
+                       ("reset-fault", "clear a latched controller fault (after its cause)")):
         p = sub.add_parser(name, help=text, description=text)
         p.add_argument("--config", metavar="FILE", default=None,
                        help="daemon config file (default: the embedded config/pivotd.yaml)")
@@ -41,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                            help="fraction of the maximum speed, 0 < speed <= 1 (default 0.2)")
             p.add_argument("--timeout", type=float, default=60.0, metavar="S",
                            help="in-position timeout in s (default 60)")
+            p.add_argument("--tool", type=int, default=None, metavar="N",
+                           help="the mounted tool (its nominal TCP is checked against the "
+                           "zones; default: the lowest tool number)")
 
 
 def _fmt(joints: Any) -> str:
@@ -66,24 +80,55 @@ def run(args: argparse.Namespace) -> int:
 
 
 async def _run(config: Any, args: argparse.Namespace) -> str:
+    from pivotd.daemon.robot_lock import RobotLock
     from pivotd.devices import open_robot, open_sim_cell
 
-    sim_cell = open_sim_cell(config) if config.robot.get("driver") == "sim" else None
-    robot = open_robot(config, sim_cell)
+    lock = None
+    if args.robot_command in ("move", "reset-fault"):
+        # refuse before connecting: a running daemon owns the link and the robot
+        lock = RobotLock(config.state_dir, f"pivotd robot {args.robot_command}")
+        lock.acquire()
     try:
-        await robot.connect()
+        sim_cell = open_sim_cell(config) if config.robot.get("driver") == "sim" else None
+        robot = open_robot(config, sim_cell)
         try:
-            return await _act(robot, config.robot.get("driver", "?"), args)
+            await robot.connect()
+            try:
+                return await _act(robot, config, args)
+            finally:
+                await robot.close()
         finally:
-            await robot.close()
+            if sim_cell is not None:
+                await sim_cell.stop()
     finally:
-        if sim_cell is not None:
-            await sim_cell.stop()
+        if lock is not None:
+            lock.release()
 
 
-async def _act(robot: Any, driver: str, args: argparse.Namespace) -> str:
-    from pivotd.errors import RobotConnectionLost
+def guard_for(config: Any, robot: Any, tool_id: int | None = None) -> Any:
+    """The motion guard of a commissioning move: the config's safety limits, the driver's
+    joint limits, the cell's reference point and geometry, the tool's nominal TCP."""
+    from pivotd.errors import CliError
+    from pivotd.kinematics import DEFAULT_LIMITS
+    from pivotd.procedure.motion import MotionGuard
+    from pivotd.procedure.safety import SafetyGuard
 
+    if tool_id is None:
+        tool_id = min(config.tools)
+    if tool_id not in config.tools:
+        raise CliError(f"--tool {tool_id}: not in the config's tools "
+                       f"({', '.join(str(t) for t in sorted(config.tools))})")
+    limits = getattr(robot, "limits", None) or DEFAULT_LIMITS
+    cal = config.calibration
+    guard = SafetyGuard(cal.safety, limits, config.cell.reference_point_mm,
+                        config.tools[tool_id].nominal_tcp_mm, config.cell.geometry)
+    return MotionGuard(robot, guard, speed=1.0, move_timeout_s=cal.move_timeout_s)
+
+
+async def _act(robot: Any, config: Any, args: argparse.Namespace) -> str:
+    from pivotd.errors import RobotConnectionLost, RobotError
+
+    driver = config.robot.get("driver", "?")
     if args.robot_command == "status":
         s = await robot.status()
         if not s.connected:
@@ -95,7 +140,18 @@ async def _act(robot: Any, driver: str, args: argparse.Namespace) -> str:
                 f"fault code {s.fault_code}")
     if args.robot_command == "joints":
         return f"robot ({driver}): {_fmt(await robot.read_joints())}"
-    actual = await robot.read_joints()
+    if args.robot_command == "reset-fault":
+        reset = getattr(robot, "reset_fault", None)
+        if reset is None:
+            raise RobotError(f"robot ({driver}): the driver cannot reset faults")
+        await reset()
+        s = await robot.status()
+        return (f"robot ({driver}): fault reset; "
+                f"{'ready' if s.ready else 'not ready'}, fault code {s.fault_code}")
+    guard = guard_for(config, robot, args.tool)
+    guard.speed = args.speed
+    guard.move_timeout_s = args.timeout
+    actual = await guard.read_joints()
     target = actual.replace(**{a: getattr(args, a) for a in AXES if getattr(args, a) is not None})
-    reached = await robot.move_to(target, speed=args.speed, timeout_s=args.timeout)
-    return f"robot ({driver}): moved to {_fmt(reached)}"
+    reached = await guard.move(target, "manual")
+    return f"robot ({driver}): moved to {_fmt(reached)} (speed {guard.last_speed:.3g})"

@@ -373,8 +373,9 @@ def residual_series(record: Mapping[str, Any]) -> tuple[list[str], dict[str, lis
     has nothing per pose.
     """
     details = record.get("details") or {}
+    series_kind = _report_series(record)
     poses = details.get("poses")
-    if isinstance(poses, list) and poses:
+    if series_kind == "pose_residuals" and isinstance(poses, list) and poses:
         labels = [str(p.get("pose", i + 1)) for i, p in enumerate(poses)]
         series: dict[str, list[float | None]] = {}
         for k, axis in enumerate("xyz"):
@@ -389,7 +390,8 @@ def residual_series(record: Mapping[str, Any]) -> tuple[list[str], dict[str, lis
         return labels, series, title
     points = details.get("points")
     matrix = details.get("matrix")
-    if isinstance(points, list) and points and matrix is not None:
+    if series_kind == "fit_residuals" and isinstance(points, list) and points \
+            and matrix is not None:
         m = np.asarray(matrix, dtype=float)
         cam = np.array([p["camera_px"] for p in points], dtype=float)
         rob = np.array([p["robot_mm"] for p in points], dtype=float)
@@ -399,7 +401,7 @@ def residual_series(record: Mapping[str, Any]) -> tuple[list[str], dict[str, lis
         return ([str(i + 1) for i in range(len(points))], series,
                 f"camera-to-robot tool {record.get('tool_id', '')}: affine fit residual")
     pairs = details.get("pairs")
-    if isinstance(pairs, list) and pairs:
+    if series_kind == "centre_deviations" and isinstance(pairs, list) and pairs:
         data = np.asarray(pairs, dtype=float)
         mean = data.mean(axis=0)
         std_um = details.get("std_um")
@@ -414,6 +416,18 @@ def residual_series(record: Mapping[str, Any]) -> tuple[list[str], dict[str, lis
         return ([str(i + 1) for i in range(len(data))], series,
                 f"repeatability tool {record.get('tool_id', '')}: centre - mean")
     return [], {}, ""
+
+
+def _report_series(record: Mapping[str, Any]) -> str:
+    """The job class's ``report_series`` for the record's ``job_id`` ("" if unknown): the
+    record says which job it is; the shape of its details does not decide."""
+    from pivotd.procedure.jobs import JOB_CLASSES
+
+    try:
+        cls = JOB_CLASSES.get(int(record.get("job_id") or 0))
+    except (TypeError, ValueError):
+        return ""
+    return cls.report_series if cls is not None else ""
 
 
 def _slug(text: str) -> str:

@@ -137,7 +137,11 @@ class _ToolState:
 
     @staticmethod
     def _note(tcp: dict[int, tuple[float, float, float]], record: dict[str, Any]) -> None:
-        if record.get("job_id") == 1 and record.get("code") == 0 and record.get("tcp_mm"):
+        from pivotd.procedure.jobs import JOB_CLASSES
+
+        cls = JOB_CLASSES.get(record.get("job_id"))  # type: ignore[arg-type]
+        if cls is not None and cls.sets_tool_tcp and record.get("code") == 0 \
+                and record.get("tcp_mm"):
             try:
                 x, y, z = (float(v) for v in record["tcp_mm"])
             except (TypeError, ValueError):
@@ -184,6 +188,7 @@ class Service:
         self._last_heartbeat = -1
         self._last_status = ""
         self.reports_written: list[Path] = []
+        self.robot_lock: Any = None
 
     # --- job factory --------------------------------------------------------------------
     def _maker(self) -> MakeJob:
@@ -271,6 +276,11 @@ class Service:
         self.notifier.status("loading the calibration code")
         self._maker()
         _preload_vision()
+        # one owner of the robot: `pivotd robot move` refuses while this daemon holds it
+        from pivotd.daemon.robot_lock import RobotLock
+
+        self.robot_lock = RobotLock(config.state_dir, "pivotd run")
+        self.robot_lock.acquire()
         self.notifier.status("connecting devices")
         opener = self.device_opener or open_devices
         self.devices = opener(config)
@@ -394,6 +404,8 @@ class Service:
                 log.warning("PLC server stop: %s", exc or "timeout")
         if self.devices is not None:
             await self.devices.close_all(timeout_s=2.0)
+        if self.robot_lock is not None:
+            self.robot_lock.release()
         log.info("stopped")
 
     def request_stop(self) -> None:

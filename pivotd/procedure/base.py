@@ -13,12 +13,22 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-JOB_NAMES: dict[int, str] = {
-    1: "pivot-calibration",
-    2: "verify",
-    3: "camera-to-robot-calibration",
-    4: "repeatability",
-}
+
+def job_names() -> dict[int, str]:
+    """PLC job number -> job name, read from the job classes (pivotd.procedure.jobs
+    JOB_CLASSES: each class carries its ``number`` and ``name``)."""
+    from pivotd.procedure.jobs import JOB_CLASSES
+
+    return {number: cls.name for number, cls in JOB_CLASSES.items()}
+
+
+def __getattr__(name: str) -> Any:
+    # JOB_NAMES is derived from the job classes, which import this module: built on first use
+    if name == "JOB_NAMES":
+        names = job_names()
+        globals()["JOB_NAMES"] = names
+        return names
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)

@@ -34,12 +34,114 @@ def _f(default: object, doc: str, **bounds: float) -> object:
     return field(default=default, metadata=meta)
 
 
+#: The hard envelope no config can exceed (docs/safety.md). Joint limits, the reference
+#: point, the keep-in and keep-out zones must lie inside it; a tool's nominal TCP must be a
+#: plausible rod length; speeds cannot be set above these.
+ENVELOPE_LINEAR_MM = 1000.0
+ENVELOPE_AZIMUTH_DEG = 360.0
+ENVELOPE_TILT_DEG = (-5.0, 90.0)
+MIN_TOOL_LENGTH_MM = 5.0
+MAX_TOOL_LENGTH_MM = 500.0
+ENVELOPE_SPEED_MM_S = 250.0
+ENVELOPE_SPEED_DEG_S = 180.0
+
+MOVE_KINDS = ("approach", "reorient", "servo", "grid", "retreat", "manual")
+
+
+@dataclass(frozen=True)
+class ZoneBox:
+    """An axis-aligned box in the robot base frame (mm), e.g. a camera body or a backlight."""
+
+    name: str = _f("box", "a label for messages and logs")
+    min_mm: tuple[float, float, float] = _f(
+        (0.0, 0.0, 0.0), "lower corner (x, y, z), base frame (mm)",
+        min=-ENVELOPE_LINEAR_MM, max=ENVELOPE_LINEAR_MM)
+    max_mm: tuple[float, float, float] = _f(
+        (0.0, 0.0, 0.0), "upper corner (x, y, z), base frame (mm)",
+        min=-ENVELOPE_LINEAR_MM, max=ENVELOPE_LINEAR_MM)
+
+    def validate(self) -> None:
+        for axis, lo, hi in zip("xyz", self.min_mm, self.max_mm, strict=True):
+            if not lo < hi:
+                raise ConfigError(f"min_mm: {axis} {lo} must be below max_mm {axis} {hi}")
+
+
+@dataclass(frozen=True)
+class KeepIn:
+    """Where the tool's tip (nominal TCP) may be, base frame (mm): a box (``min_mm`` ..
+    ``max_mm``) or a sphere (``centre_mm``, ``radius_mm``)."""
+
+    shape: Literal["box", "sphere"] = _f("box", "box or sphere", choices=("box", "sphere"))
+    min_mm: tuple[float, float, float] = _f(
+        (-45.0, -45.0, -20.0), "box: lower corner (x, y, z), base frame (mm)",
+        min=-ENVELOPE_LINEAR_MM, max=ENVELOPE_LINEAR_MM)
+    max_mm: tuple[float, float, float] = _f(
+        (45.0, 45.0, 150.0), "box: upper corner (x, y, z), base frame (mm)",
+        min=-ENVELOPE_LINEAR_MM, max=ENVELOPE_LINEAR_MM)
+    centre_mm: tuple[float, float, float] = _f(
+        (0.0, 0.0, 0.0), "sphere: centre, base frame (mm)",
+        min=-ENVELOPE_LINEAR_MM, max=ENVELOPE_LINEAR_MM)
+    radius_mm: float = _f(40.0, "sphere: radius (mm)", min=1.0, max=ENVELOPE_LINEAR_MM)
+
+    def validate(self) -> None:
+        if self.shape == "box":
+            for axis, lo, hi in zip("xyz", self.min_mm, self.max_mm, strict=True):
+                if not lo < hi:
+                    raise ConfigError(f"min_mm: {axis} {lo} must be below max_mm {axis} {hi}")
+
+    def contains(self, point: tuple[float, float, float] | list[float], margin: float = 0.0
+                 ) -> bool:
+        """True if ``point`` is inside, at least ``margin`` mm from the boundary."""
+        p = [float(v) for v in point]
+        if self.shape == "sphere":
+            d = sum((a - b) ** 2 for a, b in zip(p, self.centre_mm, strict=True)) ** 0.5
+            return d <= self.radius_mm - margin
+        return all(lo + margin <= v <= hi - margin
+                   for v, lo, hi in zip(p, self.min_mm, self.max_mm, strict=True))
+
+
+#: the simulated cell's obstacles (config/scenes/default.yaml ``obstacles``) grown by 2 mm:
+#: the x camera on -y and its backlight on +y, the y camera on -x and its backlight on +x
+SIM_CELL_KEEP_OUT: tuple[ZoneBox, ...] = (
+    ZoneBox("camera x", (-37.0, -252.0, -37.0), (37.0, -68.0, 37.0)),
+    ZoneBox("backlight x", (-42.0, 58.0, -37.0), (42.0, 77.0, 37.0)),
+    ZoneBox("camera y", (-252.0, -37.0, -37.0), (-68.0, 37.0, 37.0)),
+    ZoneBox("backlight y", (58.0, -42.0, -37.0), (77.0, 42.0, 37.0)),
+)
+
+
+@dataclass(frozen=True)
+class MoveLength:
+    """Longest move of one kind: linear axes' 3-D travel (mm) and rotary travel (deg,
+    |d azimuth| + |d tilt|)."""
+
+    mm: float = _f(100.0, "longest linear travel (mm)", min=0.0, max=2 * ENVELOPE_LINEAR_MM)
+    deg: float = _f(90.0, "longest rotary travel, |d azimuth| + |d tilt| (deg)",
+                    min=0.0, max=1080.0)
+
+
+@dataclass(frozen=True)
+class MoveLengths:
+    """Per move kind the longest move (mm, deg). Servo moves are also bounded by
+    ``max_step_mm``; servo and grid moves never rotate."""
+
+    approach: MoveLength = _f(MoveLength(400.0, 720.0), "first approach and its descent")
+    reorient: MoveLength = _f(MoveLength(250.0, 200.0), "reorientation about the pivot")
+    servo: MoveLength = _f(MoveLength(2.5, 0.0), "servo correction (linear only)")
+    grid: MoveLength = _f(MoveLength(10.0, 0.0), "camera-to-robot grid move (linear only)")
+    retreat: MoveLength = _f(MoveLength(200.0, 0.0), "retreat / lift (linear only)")
+    manual: MoveLength = _f(MoveLength(400.0, 720.0), "`pivotd robot move` (commissioning)")
+
+
 @dataclass(frozen=True)
 class SafetyLimits:
     """Limits checked before every move; a move outside them is never sent (5xx errors).
 
-    The robot's joint limits (robot config) are checked as well; these are tighter limits of
-    the procedure.
+    The robot's joint limits (robot config, intersected with the limits the controller
+    reports at connect) are checked as well; these are tighter limits of the procedure.
+    ``keep_in`` / ``keep_out`` are in the robot base frame (mm); the defaults describe the
+    simulated cell (config/scenes/default.yaml), a real cell must give its own
+    (docs/safety.md).
     """
 
     max_tilt_deg: float = _f(
@@ -54,6 +156,41 @@ class SafetyLimits:
         6, "most servo moves at one pose before the job fails", min=1, max=100)
     job_timeout_s: float = _f(
         600.0, "longest a job may run, wall clock (s)", min=1.0, max=86400.0)
+    keep_in: KeepIn = _f(KeepIn(), "where the tip (nominal TCP) may be along every path")
+    keep_out: tuple[ZoneBox, ...] = _f(
+        SIM_CELL_KEEP_OUT, "boxes the flange and the tool never touch (cameras, backlights, "
+        "fixtures); base frame (mm)")
+    clearance_mm: float = _f(
+        3.0, "the flange and the tool keep at least this far from every keep-out box (mm)",
+        min=0.0, max=100.0)
+    max_move: MoveLengths = _f(MoveLengths(), "longest move per kind (mm, deg)")
+    max_speed_mm_s: float = _f(
+        50.0, "fastest linear axis speed commanded (mm/s)", min=0.1, max=ENVELOPE_SPEED_MM_S)
+    max_speed_deg_s: float = _f(
+        30.0, "fastest rotary axis speed commanded (deg/s)", min=0.1,
+        max=ENVELOPE_SPEED_DEG_S)
+    near_reference_mm: float = _f(
+        20.0, "a move whose tip comes within this distance of the reference point (mm) is "
+        "near the cameras and runs at the near_speed caps", min=0.0, max=500.0)
+    near_speed_mm_s: float = _f(
+        20.0, "linear axis speed cap near the cameras (mm/s)", min=0.1,
+        max=ENVELOPE_SPEED_MM_S)
+    near_speed_deg_s: float = _f(
+        20.0, "rotary axis speed cap near the cameras (deg/s)", min=0.1,
+        max=ENVELOPE_SPEED_DEG_S)
+    approach_clearance_mm: float = _f(
+        10.0, "a job's first approach stops this far above (base +z) its first pose, then "
+        "descends (mm)", min=0.0, max=200.0)
+    descent_speed_mm_s: float = _f(
+        5.0, "speed of that descent (mm/s)", min=0.1, max=ENVELOPE_SPEED_MM_S)
+
+    def validate(self) -> None:
+        if self.near_speed_mm_s > self.max_speed_mm_s:
+            raise ConfigError(f"near_speed_mm_s: {self.near_speed_mm_s} is above "
+                              f"max_speed_mm_s {self.max_speed_mm_s}")
+        if self.near_speed_deg_s > self.max_speed_deg_s:
+            raise ConfigError(f"near_speed_deg_s: {self.near_speed_deg_s} is above "
+                              f"max_speed_deg_s {self.max_speed_deg_s}")
 
 
 @dataclass(frozen=True)
@@ -196,6 +333,17 @@ class ProcedureConfig:
             raise ConfigError(
                 f"reestimate_after_poses: {self.reestimate_after_poses} is above poses "
                 f"{self.poses}")
+        grid = self.camera_to_robot
+        half_diag = (grid.points_per_axis - 1) / 2.0 * grid.step_mm * 3 ** 0.5
+        if not half_diag <= self.safety.max_deviation_mm:
+            raise ConfigError(
+                f"camera_to_robot: the grid ({grid.points_per_axis} points x "
+                f"{grid.step_mm} mm) reaches {half_diag:.3f} mm from the reference point, "
+                f"beyond safety.max_deviation_mm {self.safety.max_deviation_mm}")
+        if not half_diag * 2 <= self.safety.max_move.grid.mm:
+            raise ConfigError(
+                f"camera_to_robot: grid moves up to {2 * half_diag:.3f} mm are longer than "
+                f"safety.max_move.grid.mm {self.safety.max_move.grid.mm}")
         for name in ("camera_to_robot", "repeatability"):
             tilt = getattr(self, name).tilt_deg
             if tilt > self.safety.max_tilt_deg:

@@ -1,30 +1,39 @@
-"""The safety guard of the calibration jobs: every move is checked before it is sent.
+"""The safety checks of every move (pure): what :class:`pivotd.procedure.motion.MotionGuard`
+asks before it sends anything. docs/safety.md lists them with their defaults.
 
-Checks (each a :class:`pivotd.errors.SafetyError` subclass with its 5xx code):
+Checks, in this order (each a :class:`pivotd.errors.SafetyError` subclass with its 5xx code):
 
 ===  ==========================  ======================================================
-501  JointLimitExceeded          a target axis outside the robot's joint limits
-502  TiltLimitExceeded           a target tilt above ``safety.max_tilt_deg`` (imaging)
-503  StepLimitExceeded           a servo correction longer than ``safety.max_step_mm``
-504  DeviationLimitExceeded      the tool's nominal pivot at the target farther than
-                                 ``safety.max_deviation_mm`` from the cell's reference point
-505  ServoIterationsExceeded     more than ``safety.max_servo_iterations`` servo moves at
-                                 one pose
 506  JobTimeout                  the job running longer than ``safety.job_timeout_s``
+507  NonFiniteValue              a NaN/inf in the target or the start joints
+501  JointLimitExceeded          a target axis outside the joint limits (config intersected
+                                 with the controller's own)
+502  TiltLimitExceeded           a target tilt above ``safety.max_tilt_deg`` (job moves)
+503  StepLimitExceeded           a servo correction longer than ``safety.max_step_mm``
+508  MoveTooLong                 longer than ``safety.max_move.<kind>`` (mm or deg)
+504  DeviationLimitExceeded      the tool's nominal pivot at the target farther than
+                                 ``safety.max_deviation_mm`` from the reference point
+                                 (moves at the reference: reorient, servo, grid)
+509  KeepInViolation             the tip (nominal TCP) leaving ``safety.keep_in`` anywhere
+                                 on the joint-space path
+510  KeepOutViolation            the flange or the tool segment touching a
+                                 ``safety.keep_out`` box (grown by ``clearance_mm``)
+505  ServoIterationsExceeded     more than ``safety.max_servo_iterations`` servo moves at
+                                 one pose (checked by the job before the move)
 ===  ==========================  ======================================================
+
+Every comparison is written ``not (value <= limit)`` so that NaN and +-inf fail it.
 
 The deviation check uses the tool's *nominal* TCP, a fixed physical point on the tool: the
 true tip is within a millimetre or so of it, so a ball about the reference point bounds where
-the tip can go whatever the running TCP estimate says.
-
-:class:`GuardedRobot` wraps a :class:`pivotd.protocols.Robot`: ``move`` checks, then sends,
-and counts the moves it sent; ``stop_quietly`` stops the robot without raising.
+the tip can go whatever the running TCP estimate says. The path checks use it for the same
+reason.
 """
 
 from __future__ import annotations
 
-import asyncio
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,37 +45,91 @@ from pivotd.errors import (
     DeviationLimitExceeded,
     JobTimeout,
     JointLimitExceeded,
+    KeepInViolation,
+    KeepOutViolation,
+    MoveTooLong,
+    NonFiniteValue,
     ServoIterationsExceeded,
     StepLimitExceeded,
     TiltLimitExceeded,
 )
-from pivotd.joints import Joints
+from pivotd.joints import AXIS_NAMES, Joints
 from pivotd.kinematics import IDEAL_GEOMETRY, RobotGeometry, RobotLimits, pivot_position
 from pivotd.procedure.config import SafetyLimits
-from pivotd.protocols import Robot
+from pivotd.procedure.path import (
+    MAX_SAMPLE_STEP_MM,
+    first_true,
+    points_outside_keep_in_box,
+    points_outside_sphere,
+    sample_path,
+    segments_hit_box,
+)
 
 log = logging.getLogger("pivotd.procedure")
 
-MoveKind = Literal["approach", "reorient", "servo", "grid"]
+MoveKind = Literal["approach", "reorient", "servo", "grid", "retreat", "manual"]
+#: kinds that move the tool about the reference point: the deviation limit applies
+AT_REFERENCE_KINDS = frozenset({"reorient", "servo", "grid"})
+#: kinds a calibration job sends: the imaging tilt limit applies (manual: joint limits only)
+JOB_KINDS = frozenset({"approach", "reorient", "servo", "grid", "retreat"})
+#: rotation allowed in a "linear only" move (deg): float noise of a replace() of x, y, z
+LINEAR_ONLY_DEG = 1e-9
 
 
 @dataclass(frozen=True)
 class MoveCheck:
     """What the guard computed for an accepted move (for logs and tests).
 
-    step_mm: 3-D length of the linear part of the move from the current joints (mm);
-    deviation_mm: distance of the nominal pivot at the target from the reference point (mm).
+    step_mm: 3-D length of the linear part of the move (mm); rotation_deg: |d azimuth| +
+    |d tilt| (deg); deviation_mm: distance of the nominal pivot at the target from the
+    reference point (mm); samples: path samples checked; near_mm: closest approach of the tip
+    to the reference point along the path (mm).
     """
 
     step_mm: float
     deviation_mm: float
+    rotation_deg: float = 0.0
+    samples: int = 0
+    near_mm: float = math.inf
+
+
+def finite_joints(joints: Joints, what: str) -> Joints:
+    """``joints`` if every axis is finite, else NonFiniteValue naming the axes."""
+    bad = [n for n, v in zip(AXIS_NAMES, joints.as_array(), strict=True) if not math.isfinite(v)]
+    if bad:
+        raise NonFiniteValue(f"{what}: {', '.join(f'{n}={getattr(joints, n)}' for n in bad)} "
+                             "is not a finite number")
+    return joints
+
+
+def finite_vector(values: np.ndarray | tuple[float, ...] | list[float], what: str
+                  ) -> np.ndarray:
+    """``values`` as a float array if every element is finite, else NonFiniteValue."""
+    arr = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise NonFiniteValue(f"{what}: {np.array2string(arr, precision=4)} holds a NaN or an "
+                             "infinity")
+    return arr
+
+
+def intersect_limits(a: RobotLimits, b: RobotLimits | None) -> RobotLimits:
+    """The tighter of two joint limit boxes per axis (``b`` None: ``a``)."""
+    if b is None:
+        return a
+    lo = np.maximum(a.lower.as_array(), b.lower.as_array())
+    hi = np.minimum(a.upper.as_array(), b.upper.as_array())
+    if not np.all(lo <= hi):
+        raise JointLimitExceeded("the configured joint limits and the controller's do not "
+                                 "overlap on every axis")
+    return RobotLimits(Joints.from_array(lo), Joints.from_array(hi))
 
 
 class SafetyGuard:
-    """Checks move targets against the joint limits and the procedure's safety limits.
+    """Checks moves against the joint limits, the procedure's limits and the zones.
 
     reference_point_mm: the cell's reference point (base frame, mm); nominal_tcp_mm: the tool's
     nominal TCP (flange frame, mm); clock: seconds, monotonic (injectable for tests).
+    ``joint_limits`` may be narrowed later to the controller's (:meth:`narrow_limits`).
     """
 
     def __init__(
@@ -80,11 +143,20 @@ class SafetyGuard:
     ) -> None:
         self.limits = limits
         self.joint_limits = joint_limits
-        self.reference_point_mm = np.asarray(reference_point_mm, dtype=float)
-        self.nominal_tcp_mm = np.asarray(nominal_tcp_mm, dtype=float)
+        self.reference_point_mm = finite_vector(reference_point_mm, "reference point")
+        self.nominal_tcp_mm = finite_vector(nominal_tcp_mm, "nominal TCP")
         self.geometry = geometry
         self.clock = clock
         self.started_at: float | None = None
+        self.paths_checked = 0
+        self.samples_checked = 0
+        grow = limits.clearance_mm + MAX_SAMPLE_STEP_MM / 2
+        self._keep_out = [(b.name, np.asarray(b.min_mm, float) - grow,
+                           np.asarray(b.max_mm, float) + grow) for b in limits.keep_out]
+
+    def narrow_limits(self, controller_limits: RobotLimits | None) -> None:
+        """Use the intersection of the configured and the controller's joint limits."""
+        self.joint_limits = intersect_limits(self.joint_limits, controller_limits)
 
     def start(self) -> None:
         """Start the job clock (the timeout counts from here)."""
@@ -97,7 +169,7 @@ class SafetyGuard:
     def check_time(self) -> None:
         """JobTimeout if the job has run longer than its timeout."""
         elapsed = self.elapsed_s()
-        if elapsed > self.limits.job_timeout_s:
+        if not elapsed <= self.limits.job_timeout_s:
             raise JobTimeout(
                 f"job timeout: running {elapsed:.1f} s, longer than safety.job_timeout_s "
                 f"{self.limits.job_timeout_s:g} s")
@@ -105,78 +177,88 @@ class SafetyGuard:
     def check_iterations(self, pose_index: int, servo_moves: int) -> None:
         """ServoIterationsExceeded if servo move number ``servo_moves`` (1-based) at pose
         ``pose_index`` (1-based) would exceed the limit; call before sending it."""
-        if servo_moves > self.limits.max_servo_iterations:
+        if not servo_moves <= self.limits.max_servo_iterations:
             raise ServoIterationsExceeded(
                 f"servo at pose {pose_index}: move {servo_moves} would exceed "
                 f"safety.max_servo_iterations {self.limits.max_servo_iterations}")
 
+    # --- the checks -------------------------------------------------------------------------
     def check_target(self, target: Joints, current: Joints | None, kind: MoveKind) -> MoveCheck:
-        """Raise the first violated limit's error for a move from ``current`` to ``target``."""
+        """Raise the first violated limit's error for a move from ``current`` to ``target``
+        (``current`` None: only the end point is checked: a job never moves without knowing
+        where it starts; see MotionGuard)."""
+        lim = self.limits
         self.check_time()
+        finite_joints(target, f"{kind} move target")
+        if current is not None:
+            finite_joints(current, f"{kind} move: the robot's reported joints")
         problems = self.joint_limits.violations(target)
         if problems:
             raise JointLimitExceeded(f"{kind} move refused, joint limit: " + "; ".join(problems))
-        if target.tilt > self.limits.max_tilt_deg:
+        if kind in JOB_KINDS and not target.tilt <= lim.max_tilt_deg:
             raise TiltLimitExceeded(
                 f"{kind} move refused: tilt {target.tilt:.3f} deg is above the imaging limit "
-                f"safety.max_tilt_deg {self.limits.max_tilt_deg:g} deg")
-        step = 0.0
+                f"safety.max_tilt_deg {lim.max_tilt_deg:g} deg")
+        step = rotation = 0.0
         if current is not None:
-            step = float(np.linalg.norm(target.as_array()[:3] - current.as_array()[:3]))
-        if kind == "servo" and step > self.limits.max_step_mm:
+            dq = target.as_array() - current.as_array()
+            step = float(np.linalg.norm(self.geometry.linear_matrix() @ dq[:3]))
+            rotation = float(abs(dq[3]) + abs(dq[4]))
+        if kind == "servo" and not step <= lim.max_step_mm:
             raise StepLimitExceeded(
                 f"servo move refused: correction step {step:.4f} mm is longer than "
-                f"safety.max_step_mm {self.limits.max_step_mm:g} mm")
+                f"safety.max_step_mm {lim.max_step_mm:g} mm")
+        longest = getattr(lim.max_move, kind)
+        if not step <= longest.mm:
+            raise MoveTooLong(f"{kind} move refused: {step:.3f} mm of linear travel is more "
+                              f"than safety.max_move.{kind}.mm {longest.mm:g} mm")
+        if not rotation <= max(longest.deg, LINEAR_ONLY_DEG):
+            raise MoveTooLong(f"{kind} move refused: {rotation:.3f} deg of rotation is more "
+                              f"than safety.max_move.{kind}.deg {longest.deg:g} deg")
         tip = pivot_position(target, self.nominal_tcp_mm, self.geometry)
         deviation = float(np.linalg.norm(tip - self.reference_point_mm))
-        if deviation > self.limits.max_deviation_mm:
+        if kind in AT_REFERENCE_KINDS and not deviation <= lim.max_deviation_mm:
             raise DeviationLimitExceeded(
                 f"{kind} move refused: the nominal pivot would be {deviation:.4f} mm from the "
                 f"reference point, more than safety.max_deviation_mm "
-                f"{self.limits.max_deviation_mm:g} mm")
-        return MoveCheck(step, deviation)
+                f"{lim.max_deviation_mm:g} mm")
+        samples, near = self.check_path(target, current if current is not None else target,
+                                        kind)
+        return MoveCheck(step, deviation, rotation, samples, near)
 
-
-class GuardedRobot:
-    """A robot whose every move passes the guard first; counts the moves it sent.
-
-    ``current`` is the last joints the robot reported (after connect, read_joints or a move).
-    """
-
-    def __init__(self, robot: Robot, guard: SafetyGuard, speed: float = 1.0,
-                 move_timeout_s: float = 30.0) -> None:
-        self.robot = robot
-        self.guard = guard
-        self.speed = speed
-        self.move_timeout_s = move_timeout_s
-        self.moves_sent = 0
-        self.current: Joints | None = None
-
-    async def read_joints(self) -> Joints:
-        """The robot's actual joints (also stored as ``current``)."""
-        self.current = await self.robot.read_joints()
-        return self.current
-
-    async def move(self, target: Joints, kind: MoveKind) -> Joints:
-        """Check ``target`` (raises a SafetyError, nothing sent), then move; return the
-        reported joints after the move."""
-        if self.current is None:
-            await self.read_joints()
-        check = self.guard.check_target(target, self.current, kind)
-        log.debug("%s move to %s (step %.4f mm, deviation %.4f mm)", kind, target,
-                  check.step_mm, check.deviation_mm)
-        self.moves_sent += 1
-        # the robot may be anywhere after a failed move: forget the position until re-read
-        self.current = None
-        reached = await self.robot.move_to(target, speed=self.speed,
-                                           timeout_s=self.move_timeout_s)
-        self.current = reached
-        return reached
-
-    async def stop_quietly(self) -> None:
-        """Stop the robot; never raises (a lost link cannot be stopped through it, and the
-        error that ended the job is the one to report). Shielded from cancellation."""
+    def check_path(self, target: Joints, current: Joints, kind: str) -> tuple[int, float]:
+        """Keep-in and keep-out along the joint-space line current -> target; returns the
+        number of samples and the tip's closest approach to the reference point (mm)."""
+        lim = self.limits
         try:
-            await asyncio.shield(self.robot.stop())
-        except BaseException as exc:  # noqa: BLE001 - best effort by design
-            log.warning("stopping the robot failed: %s", exc)
+            path = sample_path(current, target, self.nominal_tcp_mm, self.geometry)
+        except ValueError as exc:
+            raise MoveTooLong(f"{kind} move refused: {exc}") from exc
+        self.paths_checked += 1
+        self.samples_checked += len(path.s)
+        keep = lim.keep_in
+        margin = MAX_SAMPLE_STEP_MM / 2
+        if keep.shape == "sphere":
+            out = points_outside_sphere(path.tip, np.asarray(keep.centre_mm, float),
+                                        keep.radius_mm - margin)
+        else:
+            out = points_outside_keep_in_box(path.tip, np.asarray(keep.min_mm, float) + margin,
+                                             np.asarray(keep.max_mm, float) - margin)
+        i = first_true(out)
+        if i is not None:
+            p = path.tip[i]
+            raise KeepInViolation(
+                f"{kind} move refused: the tip would leave safety.keep_in at "
+                f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm, {100 * path.s[i]:.0f} % along the "
+                "path")
+        for name, lo, hi in self._keep_out:
+            hit = segments_hit_box(path.flange, path.tip, lo, hi)
+            i = first_true(hit)
+            if i is not None:
+                p = path.flange[i]
+                raise KeepOutViolation(
+                    f"{kind} move refused: the tool would touch keep-out {name!r} (with "
+                    f"{lim.clearance_mm:g} mm clearance) {100 * path.s[i]:.0f} % along the "
+                    f"path, flange at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm")
+        near = float(np.min(np.linalg.norm(path.tip - self.reference_point_mm, axis=1)))
+        return len(path.s), near

@@ -23,7 +23,7 @@ from pivotd.protocols import Frame, RobotStatus
 @dataclass
 class FakeRobot:
     name: str = "fake-robot"
-    joints: Joints = field(default_factory=Joints)
+    joints: Joints = field(default_factory=lambda: Joints(0.0, 0.0, 120.0))
     moves: list[Joints] = field(default_factory=list)
     stops: int = 0
     fault_on_move: int = 0  # move N raises RobotFault (1-based); 0 off

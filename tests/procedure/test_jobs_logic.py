@@ -15,11 +15,10 @@ from pivotd.procedure.config import ProcedureConfig, QualityGate, RepeatabilityS
 from pivotd.procedure.jobs import (
     CellSetup,
     ToolSetup,
+    JOB_CLASSES,
     baseline_config,
-    cell_setup,
     grid_offsets,
     make_job,
-    tool_setup,
 )
 from tests.procedure.fakes import FakeCell, TruthMeasurer
 
@@ -43,7 +42,10 @@ def test_exact_vision_gives_the_exact_tcp_with_few_pairs() -> None:
     cell, result, progress = _pivot(ProcedureConfig(), misalignment_deg=1.0, ppmm=361.5)
     error_um = (np.asarray(result.tcp_mm) - TRUE) * 1000
     assert np.linalg.norm(error_um) < 0.3
-    assert result.image_pairs == 10 and result.robot_moves == 10
+    # lift + pre-pose + slow descent, 7 reorientations (one split in two to keep the tool
+    # clear of the backlight), 2 servo moves
+    assert result.image_pairs == 10 and result.robot_moves == 13
+    assert result.details["moves"] == {"retreat": 1, "approach": 2, "reorient": 8, "servo": 2}
     assert [p["servo_moves"] for p in result.details["poses"]] == [0, 1, 1, 0, 0, 0, 0, 0]
     # a report overlay per grabbed image: 10 pairs, 20 overlays, the servo iterations apart
     assert len(result.report_images) == 20
@@ -81,17 +83,36 @@ def test_quality_gate_refuses_with_its_code() -> None:
     assert info.value.code == 403
 
 
-def test_make_job_adapters() -> None:
+def test_make_job_takes_the_real_types_only() -> None:
     with pytest.raises(ValueError):
         make_job(9, ToolSetup(1, NOMINAL), None, (None, None), SETUP, ProcedureConfig(),
                  measurer=object())  # type: ignore[arg-type]
-    tool = tool_setup({"id": 3, "nominal_tcp_mm": [0, 0, -100], "tcp_mm": None})
-    assert tool == ToolSetup(3, (0.0, 0.0, -100.0), None)
-    cell = cell_setup({"reference_point_mm": [1, 2, 3], "ppmm": 300.0, "image_y_sign_y": -1})
-    assert cell.reference_point_mm == (1.0, 2.0, 3.0)
-    assert cell.mapping.ppmm == 300.0 and cell.mapping.image_y_sign_y == -1
+    cell = FakeCell(TRUE)
+    # the alias shims are gone: a mapping is not a tool or a cell
+    with pytest.raises(TypeError, match="ToolSetup"):
+        make_job(1, {"id": 3, "nominal_tcp_mm": [0, 0, -100]}, cell.robot,  # type: ignore
+                 cell.cameras, SETUP, ProcedureConfig(), measurer=TruthMeasurer(cell))
+    with pytest.raises(TypeError, match="CellSetup"):
+        make_job(1, ToolSetup(1, NOMINAL), cell.robot, cell.cameras,
+                 {"reference_point_mm": [1, 2, 3], "ppmm": 300.0},  # type: ignore[arg-type]
+                 ProcedureConfig(), measurer=TruthMeasurer(cell))
     with pytest.raises(CalibrationError):
-        cell_setup({"ppmm": 300.0})
+        make_job(1, ToolSetup(1, NOMINAL), cell.robot, cell.cameras[:1], SETUP,
+                 ProcedureConfig(), measurer=TruthMeasurer(cell))
+
+
+def test_each_job_class_carries_its_plc_number_name_and_series() -> None:
+    from pivotd import plc_client
+    from pivotd.procedure.base import JOB_NAMES
+
+    assert {n: c.name for n, c in JOB_CLASSES.items()} == JOB_NAMES == {
+        1: "pivot-calibration", 2: "verify", 3: "camera-to-robot-calibration",
+        4: "repeatability"}
+    assert [JOB_CLASSES[n].report_series for n in (1, 2, 3, 4)] == [
+        "pose_residuals", "pose_residuals", "fit_residuals", "centre_deviations"]
+    assert (plc_client.JOB_PIVOT, plc_client.JOB_VERIFY, plc_client.JOB_CAMERA_TO_ROBOT,
+            plc_client.JOB_REPEATABILITY) == (1, 2, 3, 4)
+    assert [n for n, c in JOB_CLASSES.items() if c.sets_tool_tcp] == [1]
 
 
 def test_grid_offsets() -> None:
@@ -108,7 +129,7 @@ def test_a_job_can_run_again_from_a_clean_state() -> None:
     first = asyncio.run(job.run(lambda p: None))
     second = asyncio.run(job.run(lambda p: None))
     assert second.image_pairs <= first.image_pairs == 10
-    assert second.robot_moves <= first.robot_moves == 10
+    assert second.robot_moves <= first.robot_moves == 13
     assert np.allclose(first.tcp_mm, second.tcp_mm, atol=1e-6)
 
 

@@ -20,7 +20,8 @@ from pivotd.joints import Joints
 from pivotd.kinematics import RobotLimits
 from pivotd.procedure.config import ProcedureConfig, SafetyLimits, VerifySettings
 from pivotd.procedure.jobs import CellSetup, ToolSetup, make_job
-from pivotd.procedure.safety import GuardedRobot, SafetyGuard
+from pivotd.procedure.motion import MotionGuard
+from pivotd.procedure.safety import SafetyGuard
 from tests.procedure.fakes import FakeCell, FakeRobot, TruthMeasurer
 from tests.procedure.simcell import Rig, make_rig
 
@@ -50,7 +51,7 @@ def test_guard_passes_a_move_inside_every_limit() -> None:
 def test_each_limit_trips_before_the_move_is_sent(target: Joints, limits: SafetyLimits,
                                                   error: type, code: int) -> None:
     robot = FakeRobot(joints=Joints(0, 0, 120.0))
-    guarded = GuardedRobot(robot, _guard(limits))
+    guarded = MotionGuard(robot, _guard(limits))
     with pytest.raises(error) as info:
         asyncio.run(guarded.move(target, "servo"))
     assert info.value.code == code
@@ -60,7 +61,7 @@ def test_each_limit_trips_before_the_move_is_sent(target: Joints, limits: Safety
 
 def test_step_limit_applies_to_servo_moves_only() -> None:
     robot = FakeRobot(joints=Joints(0, 0, 120.0))
-    guarded = GuardedRobot(robot, _guard(SafetyLimits(max_step_mm=0.01)))
+    guarded = MotionGuard(robot, _guard(SafetyLimits(max_step_mm=0.01)))
     asyncio.run(guarded.move(Joints(0.3, 0.0, 120.0), "reorient"))
     assert len(robot.moves) == 1
 

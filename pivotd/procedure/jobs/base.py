@@ -14,7 +14,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
@@ -24,11 +24,7 @@ from pivotd.calibration.camera_transform import (
 )
 from pivotd.errors import (
     JobTimeout,
-    JointLimitExceeded,
     PivotdError,
-    RobotEStop,
-    RobotFault,
-    RobotLimitError,
 )
 from pivotd.joints import Joints
 from pivotd.kinematics import (
@@ -36,14 +32,14 @@ from pivotd.kinematics import (
     IDEAL_GEOMETRY,
     RobotGeometry,
     RobotLimits,
-    reorient_about_point,
 )
 from pivotd.procedure.base import JobResult, Progress, ProgressCallback
 from pivotd.procedure.config import ProcedureConfig
 from pivotd.procedure.frames import check_frame
 from pivotd.procedure.measure import PairMeasurer, PairShift, ViewCircle
+from pivotd.procedure.motion import MotionGuard, linear_move
 from pivotd.procedure.overlay import make_overlay
-from pivotd.procedure.safety import GuardedRobot, SafetyGuard
+from pivotd.procedure.safety import SafetyGuard, finite_vector
 from pivotd.procedure.worker import run_in_vision_worker
 from pivotd.protocols import Camera, Frame, Robot
 
@@ -101,10 +97,26 @@ class _Counters:
     grab_s: float = 0.0
 
 
-class _JobBase(abc.ABC):
-    """Shared machinery: guard, grabbing, measuring, progress and the failure path."""
+#: what the report plots for a job (pivotd.daemon.reports.residual_series): the residual
+#: per pose, the affine fit's residual per grid point, the centre deviation per image pair
+ReportSeries = Literal["pose_residuals", "fit_residuals", "centre_deviations"]
 
-    name = "job"
+
+class CalibrationJob(abc.ABC):
+    """Shared machinery: the motion guard, grabbing, measuring, progress, the failure path.
+
+    Each job class names itself: ``number`` (the PLC's JOB register value), ``name`` (logs,
+    history records, reports) and ``report_series`` (what its report plots); the job table
+    (``pivotd.procedure.jobs.JOB_CLASSES``), ``JOB_NAMES``, the PLC client's job constants,
+    the service's job factory and the reports all read these.
+    ``sets_tool_tcp``: a successful run is the tool's calibrated TCP (the verify job checks
+    the newest one).
+    """
+
+    number: ClassVar[int] = 0
+    name: ClassVar[str] = "job"
+    report_series: ClassVar[ReportSeries] = "pose_residuals"
+    sets_tool_tcp: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -117,15 +129,22 @@ class _JobBase(abc.ABC):
         stored_transform: CameraToRobot | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        if not isinstance(tool, ToolSetup):
+            raise TypeError(f"{self.name}: tool must be a ToolSetup, got {type(tool).__name__}")
+        if not isinstance(cell, CellSetup):
+            raise TypeError(f"{self.name}: cell must be a CellSetup, got {type(cell).__name__}")
         self.tool = tool
         self.cameras = cameras
         self.cell = cell
         self.config = config
         self.measurer = measurer
+        if stored_transform is not None:
+            # a NaN in the stored transform would turn every residual into NaN
+            finite_vector(stored_transform.matrix, "stored camera-to-robot transform")
         self.stored_transform = stored_transform
         self.guard = SafetyGuard(config.safety, cell.joint_limits, cell.reference_point_mm,
                                  tool.nominal_tcp_mm, cell.geometry, clock)
-        self.robot = GuardedRobot(robot, self.guard, config.speed, config.move_timeout_s)
+        self.robot = MotionGuard(robot, self.guard, config.speed, config.move_timeout_s)
         self.counters = _Counters()
         self.report_images: dict[str, Any] = {}
         self.report_pairs_omitted = 0
@@ -139,8 +158,9 @@ class _JobBase(abc.ABC):
 
     def residual_mm(self, shift: PairShift) -> np.ndarray:
         """The pivot's displacement from the reference (base mm) for an image-pair shift."""
-        return np.asarray(self.mapping.camera_to_robot_delta(
-            shift.x.shift_px, shift.y.shift_px, shift.z_weight_x, self.cell.y_scale), float)
+        return finite_vector(self.mapping.camera_to_robot_delta(
+            shift.x.shift_px, shift.y.shift_px, shift.z_weight_x, self.cell.y_scale),
+            "residual from the images")
 
     # --- driver calls ---------------------------------------------------------------------
     async def grab_pair(self) -> tuple[Frame, Frame]:
@@ -179,27 +199,24 @@ class _JobBase(abc.ABC):
         return await self._vision(self.measurer.locate, frames, azimuth, tilt)
 
     async def check_robot_ready(self) -> None:
-        """RobotEStop / RobotFault before the first move if the controller reports one."""
-        status = await self.robot.robot.status()
-        if status.estop:
-            raise RobotEStop(f"{self.name}: the robot's e-stop is active; not starting")
-        if status.fault:
-            raise RobotFault(f"{self.name}: the robot reports fault {status.fault_code}; "
-                             "not starting")
+        """RobotEStop / RobotFault / RobotNotReady before the first move (MotionGuard)."""
+        await self.robot.check_ready(f"{self.name}: not starting")
+
+    async def approach(self, tcp_mm: np.ndarray, point_mm: np.ndarray, azimuth: float,
+                       tilt: float) -> Joints:
+        """The job's first move: pre-pose above ``point_mm``, then the slow descent."""
+        return await self.robot.approach(tcp_mm, point_mm, azimuth, tilt)
 
     async def move_to_pivot(self, tcp_mm: np.ndarray, point_mm: np.ndarray, azimuth: float,
-                            tilt: float, kind: str) -> Joints:
-        """Put the TCP estimate ``tcp_mm`` at ``point_mm`` with the given orientation."""
-        try:
-            target = reorient_about_point(tcp_mm, point_mm, azimuth, tilt, self.cell.geometry)
-        except RobotLimitError as exc:  # pragma: no cover - reorient without limits never raises
-            raise JointLimitExceeded(str(exc)) from exc
-        return await self.robot.move(target, kind)  # type: ignore[arg-type]
+                            tilt: float, kind: str = "reorient") -> Joints:
+        """Put the TCP estimate ``tcp_mm`` at ``point_mm`` with the given orientation
+        (through as many guarded segments as the zones need)."""
+        return await self.robot.move_about_pivot(tcp_mm, point_mm, azimuth, tilt,
+                                                 kind)  # type: ignore[arg-type]
 
     def linear_move(self, joints: Joints, delta_base_mm: np.ndarray) -> Joints:
         """Joints that displace the flange by delta_base_mm (base frame) with the linear axes."""
-        dq = np.linalg.solve(self.cell.geometry.linear_matrix(), delta_base_mm)
-        return joints.replace(x=joints.x + dq[0], y=joints.y + dq[1], z=joints.z + dq[2])
+        return linear_move(joints, delta_base_mm, self.cell.geometry)
 
     def report(self, percent: int, pose_index: int, pose_count: int, iteration: int = 0,
                residual: np.ndarray | None = None, message: str = "") -> None:
@@ -230,6 +247,7 @@ class _JobBase(abc.ABC):
         self.report_images = {}
         self.report_pairs_omitted = 0
         self.robot.moves_sent = 0
+        self.robot.moves_by_kind = {}
         self.robot.current = None
         self.guard.start()
         log.info("%s: tool %d started", self.name, self.tool.tool_id)
@@ -260,6 +278,7 @@ class _JobBase(abc.ABC):
                  self.guard.elapsed_s(), self.counters.image_pairs, self.robot.moves_sent)
         if self.report_pairs_omitted:
             result.details.setdefault("report_pairs_omitted", self.report_pairs_omitted)
+        result.details.setdefault("moves", dict(self.robot.moves_by_kind))
         result.details.setdefault("timing_s", {
             "elapsed": round(self.guard.elapsed_s(), 4),
             "vision": round(self.counters.vision_s, 4),

@@ -20,7 +20,7 @@ from pivotd.kinematics import (
 )
 from pivotd.procedure.base import JobResult
 from pivotd.procedure.jobs.base import (
-    _JobBase,
+    CalibrationJob,
     _vec,
 )
 
@@ -36,7 +36,7 @@ def grid_offsets(step_mm: float, points_per_axis: int) -> np.ndarray:
     return g[order]
 
 
-class CameraToRobotJob(_JobBase):
+class CameraToRobotJob(CalibrationJob):
     """Job 3: the camera-to-robot transform (thesis Eq. 50-54, 95).
 
     The tool at the reference point (tilt ``camera_to_robot.tilt_deg``), the reference pair,
@@ -47,7 +47,9 @@ class CameraToRobotJob(_JobBase):
     ``camera_to_robot.max_rms_mm`` (403), is the result's ``camera_to_robot``.
     """
 
+    number = 3
     name = "camera-to-robot-calibration"
+    report_series = "fit_residuals"
 
     async def _run(self) -> JobResult:
         cfg = self.config.camera_to_robot
@@ -56,7 +58,7 @@ class CameraToRobotJob(_JobBase):
         az = self.config.planner.reference_azimuth_deg
         offsets = grid_offsets(cfg.step_mm, cfg.points_per_axis)
         count = len(offsets)
-        j_ref = await self.move_to_pivot(tcp, ref_point, az, cfg.tilt_deg, "approach")
+        j_ref = await self.approach(tcp, ref_point, az, cfg.tilt_deg)
         frames = await self.grab_pair()
         ref_circles = await self.take_reference(frames, az, cfg.tilt_deg)
         self.keep_overlay("grid_reference", frames, ref_circles, (None, None))

@@ -27,7 +27,7 @@ from pivotd.kinematics import (
 )
 from pivotd.procedure.base import JobResult
 from pivotd.procedure.jobs.base import (
-    _JobBase,
+    CalibrationJob,
     _vec,
 )
 from pivotd.procedure.measure import PairShift, ViewCircle, finite_or_none
@@ -106,7 +106,7 @@ def _pairwise_update(poses: Sequence[_PoseRecord], tcp_mm: np.ndarray,
     return tcp_mm + dc
 
 
-class PivotCalibrationJob(_JobBase):
+class PivotCalibrationJob(CalibrationJob):
     """Job 1: the pivot (TCP) calibration.
 
     1. Reference pose: tilt 0 at the planner's reference azimuth with the tool's nominal TCP at
@@ -131,7 +131,10 @@ class PivotCalibrationJob(_JobBase):
     trustworthy as corrections.
     """
 
+    number = 1
     name = "pivot-calibration"
+    report_series = "pose_residuals"
+    sets_tool_tcp = True
 
     async def _run(self) -> JobResult:
         cfg = self.config
@@ -155,7 +158,7 @@ class PivotCalibrationJob(_JobBase):
         # 1. reference pose and pair
         ref_az, ref_tilt = plan[0]
         self.report(2, 1, k_total, message="moving to the reference pose")
-        j_ref = await self.move_to_pivot(tcp, ref_point, ref_az, ref_tilt, "approach")
+        j_ref = await self.approach(tcp, ref_point, ref_az, ref_tilt)
         frames = await self.grab_pair()
         ref_circles = await self.take_reference(frames, ref_az, ref_tilt)
         self.keep_overlay("pose01_reference", frames, ref_circles, (None, None))

@@ -9,14 +9,14 @@ import numpy as np
 
 from pivotd.procedure.base import JobResult
 from pivotd.procedure.jobs.base import (
-    _JobBase,
+    CalibrationJob,
     _vec,
 )
 
 log = logging.getLogger("pivotd.procedure")
 
 
-class RepeatabilityJob(_JobBase):
+class RepeatabilityJob(CalibrationJob):
     """Job 4: N image pairs at one pose, no motion in between (thesis 8.1.2, Tables 1-2).
 
     Reports per camera the circle centres and radii of every pair, their means, and the 6x6
@@ -25,13 +25,15 @@ class RepeatabilityJob(_JobBase):
     mean in mm.
     """
 
+    number = 4
     name = "repeatability"
+    report_series = "centre_deviations"
 
     async def _run(self) -> JobResult:
         cfg = self.config.repeatability
         tcp = self.tool.best_tcp_mm
         ref_point = np.asarray(self.cell.reference_point_mm, dtype=float)
-        await self.move_to_pivot(tcp, ref_point, cfg.azimuth_deg, cfg.tilt_deg, "approach")
+        await self.approach(tcp, ref_point, cfg.azimuth_deg, cfg.tilt_deg)
         rows = []
         methods: list[dict[str, str]] = []
         for i in range(1, cfg.pairs + 1):

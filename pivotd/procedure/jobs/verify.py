@@ -16,7 +16,7 @@ from pivotd.kinematics import (
 )
 from pivotd.procedure.base import JobResult
 from pivotd.procedure.jobs.base import (
-    _JobBase,
+    CalibrationJob,
     _vec,
 )
 from pivotd.procedure.jobs.pivot import _pairwise_update, _PoseRecord
@@ -24,7 +24,7 @@ from pivotd.procedure.jobs.pivot import _pairwise_update, _PoseRecord
 log = logging.getLogger("pivotd.procedure")
 
 
-class VerifyJob(_JobBase):
+class VerifyJob(CalibrationJob):
     """Job 2: measure how far the stored TCP is off, without a calibration.
 
     Reference pose (tilt 0) with the stored TCP at the reference point, the reference pair;
@@ -34,7 +34,9 @@ class VerifyJob(_JobBase):
     Fails with VerifyFailed (404) if any offset exceeds ``verify.max_offset_mm``.
     """
 
+    number = 2
     name = "verify"
+    report_series = "pose_residuals"
 
     async def _run(self) -> JobResult:
         cfg = self.config.verify
@@ -42,7 +44,7 @@ class VerifyJob(_JobBase):
         ref_point = np.asarray(self.cell.reference_point_mm, dtype=float)
         count = len(cfg.orientations_deg) + 1
         ref_az = self.config.planner.reference_azimuth_deg
-        j_ref = await self.move_to_pivot(stored, ref_point, ref_az, 0.0, "approach")
+        j_ref = await self.approach(stored, ref_point, ref_az, 0.0)
         frames = await self.grab_pair()
         ref_circles = await self.take_reference(frames, ref_az, 0.0)
         self.keep_overlay("verify01_reference", frames, ref_circles, (None, None))

@@ -1,0 +1,278 @@
+"""The motion guard: the one place in pivotd that moves a robot (docs/safety.md).
+
+Every command that can move the robot - the four jobs, ``pivotd robot move``, the approach,
+any retreat - goes through :class:`MotionGuard`; nothing else calls a driver's ``move_to``
+(tests/procedure/test_motion_guard.py greps the code base for it). The drivers' own limit
+checks stay as a second layer, the controller's own limits and safety as the third.
+
+Before a move, in this order:
+
+1. the controller's status: connected, READY, not MOVING, no fault, no e-stop
+   (RobotNotReady 208, RobotFault 203, RobotEStop 204) - nothing is sent otherwise;
+2. the joints the robot reports now, finite (NonFiniteValue 507): the path starts there;
+3. :meth:`pivotd.procedure.safety.SafetyGuard.check_target`: the target, the joint limits
+   (the config's intersected with what the controller reported at connect), tilt, step,
+   length per move kind, deviation, and the whole joint-space path against the keep-in and
+   keep-out zones;
+4. the speed: ``calibration.speed`` capped by ``safety.max_speed_mm_s`` / ``max_speed_deg_s``
+   (per axis, physical units, converted with the controller's reported axis speeds, or the
+   hard envelope's when it reports none: slower, never faster), by the ``near_speed`` caps
+   when the tip comes within ``near_reference_mm`` of the reference point, and by
+   ``descent_speed_mm_s`` for the approach's final descent.
+
+After the move the reported joints must be finite too (the robot is stopped otherwise).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from pivotd.errors import (
+    JointLimitExceeded,
+    KeepInViolation,
+    KeepOutViolation,
+    RobotEStop,
+    RobotFault,
+    RobotLimitError,
+    RobotNotReady,
+    SafetyError,
+)
+from pivotd.joints import Joints
+from pivotd.kinematics import RobotLimits, pivot_position, reorient_about_point
+from pivotd.procedure.config import ENVELOPE_SPEED_DEG_S, ENVELOPE_SPEED_MM_S
+from pivotd.procedure.safety import (
+    MoveCheck,
+    MoveKind,
+    SafetyGuard,
+    finite_joints,
+    finite_vector,
+)
+from pivotd.protocols import ControllerLimits, Robot
+
+log = logging.getLogger("pivotd.procedure")
+
+#: a reorientation whose direct path leaves a zone is split in half at most this many times
+#: (2**5 = 32 segments): each half swings the tip far less (the deviation shrinks ~4x)
+MAX_SPLIT_DEPTH = 5
+#: smallest speed fraction ever sent (the controller accepts (0, 1])
+MIN_SPEED_FRACTION = 1e-4
+
+
+def controller_joint_limits(robot: Robot) -> RobotLimits | None:
+    """The joint limits the driver read from the controller at connect, if any."""
+    limits: ControllerLimits | None = getattr(robot, "controller_limits", None)
+    if limits is None:
+        return None
+    try:
+        return RobotLimits(limits.lower, limits.upper)
+    except ValueError as exc:
+        raise RobotNotReady(f"the controller reports unusable joint limits: {exc}") from exc
+
+
+class MotionGuard:
+    """The robot behind the guard: ``move`` checks, then sends, and counts the moves sent.
+
+    ``current`` is the last joints the robot reported (after read_joints or a move); None
+    after a failed move (the robot may be anywhere: read again before the next one).
+    """
+
+    def __init__(self, robot: Robot, guard: SafetyGuard, speed: float = 1.0,
+                 move_timeout_s: float = 30.0) -> None:
+        self.robot = robot
+        self.guard = guard
+        self.speed = speed
+        self.move_timeout_s = move_timeout_s
+        self.moves_sent = 0
+        self.moves_by_kind: dict[str, int] = {}
+        self.current: Joints | None = None
+        self.last_check: MoveCheck | None = None
+        self.last_speed: float | None = None
+        self._limits_narrowed = False
+
+    # --- state ------------------------------------------------------------------------------
+    def _narrow_limits(self) -> None:
+        if not self._limits_narrowed:
+            self.guard.narrow_limits(controller_joint_limits(self.robot))
+            self._limits_narrowed = True
+
+    async def check_ready(self, what: str = "move") -> None:
+        """RobotNotReady / RobotFault / RobotEStop unless the controller is connected, READY,
+        not MOVING, without fault and e-stop."""
+        status = await self.robot.status()
+        if status.estop:
+            raise RobotEStop(f"{what}: the robot's e-stop is active; nothing sent")
+        if status.fault:
+            raise RobotFault(f"{what}: the robot reports fault {status.fault_code}; nothing "
+                             "sent (pivotd robot reset-fault, or the PLC's Clear)")
+        if not status.connected:
+            raise RobotNotReady(f"{what}: the robot controller is not connected; nothing sent")
+        if not status.ready:
+            raise RobotNotReady(f"{what}: the robot controller is not READY; nothing sent")
+        if status.moving:
+            raise RobotNotReady(f"{what}: the robot is still moving; nothing sent")
+
+    async def read_joints(self) -> Joints:
+        """The robot's actual joints (also stored as ``current``); NonFiniteValue if the
+        controller reports a NaN or an infinity."""
+        self.current = None
+        joints = finite_joints(await self.robot.read_joints(), "the robot's reported joints")
+        self.current = joints
+        return joints
+
+    # --- speed --------------------------------------------------------------------------------
+    def speed_fraction(self, check: MoveCheck, cap_mm_s: float | None = None) -> float:
+        """The speed fraction for a checked move (see the module docstring, step 4)."""
+        lim = self.guard.limits
+        reported: ControllerLimits | None = getattr(self.robot, "controller_limits", None)
+        vmax_mm = ENVELOPE_SPEED_MM_S
+        vmax_deg = ENVELOPE_SPEED_DEG_S
+        if reported is not None and reported.max_speed_mm_s > 0 and \
+                reported.max_speed_deg_s > 0 and math.isfinite(reported.max_speed_mm_s) and \
+                math.isfinite(reported.max_speed_deg_s):
+            vmax_mm, vmax_deg = reported.max_speed_mm_s, reported.max_speed_deg_s
+        mm_s, deg_s = lim.max_speed_mm_s, lim.max_speed_deg_s
+        if check.near_mm <= lim.near_reference_mm:
+            mm_s, deg_s = min(mm_s, lim.near_speed_mm_s), min(deg_s, lim.near_speed_deg_s)
+        if cap_mm_s is not None:
+            mm_s = min(mm_s, cap_mm_s)
+        fraction = min(self.speed, mm_s / vmax_mm, deg_s / vmax_deg, 1.0)
+        return max(fraction, MIN_SPEED_FRACTION)
+
+    # --- moves --------------------------------------------------------------------------------
+    async def move(self, target: Joints, kind: MoveKind, cap_mm_s: float | None = None
+                   ) -> Joints:
+        """Check ``target`` (raises, nothing sent), then move; return the reported joints."""
+        self._narrow_limits()
+        await self.check_ready(f"{kind} move")
+        current = await self.read_joints()
+        check = self.guard.check_target(target, current, kind)
+        speed = self.speed_fraction(check, cap_mm_s)
+        log.debug("%s move to %s (step %.4f mm, %.3f deg, deviation %.4f mm, %d path samples,"
+                  " speed %.4f)", kind, target, check.step_mm, check.rotation_deg,
+                  check.deviation_mm, check.samples, speed)
+        self.moves_sent += 1
+        self.moves_by_kind[kind] = self.moves_by_kind.get(kind, 0) + 1
+        self.last_check, self.last_speed = check, speed
+        # the robot may be anywhere after a failed move: forget the position until re-read
+        self.current = None
+        reached = await self.robot.move_to(target, speed=speed, timeout_s=self.move_timeout_s)
+        try:
+            finite_joints(reached, f"{kind} move: the joints reported after the move")
+        except SafetyError:
+            await self.stop_quietly()
+            raise
+        self.current = reached
+        return reached
+
+    def about_pivot(self, tcp_mm: np.ndarray, point_mm: np.ndarray, azimuth: float,
+                    tilt: float, near: Joints | None = None) -> Joints:
+        """Joints putting the TCP estimate ``tcp_mm`` at ``point_mm`` (base, mm) with the
+        given orientation; the azimuth is taken +-360 deg where that is a shorter turn from
+        ``near`` and within the joint limits."""
+        tcp = finite_vector(tcp_mm, "TCP estimate")
+        point = finite_vector(point_mm, "pivot point")
+        if not (math.isfinite(azimuth) and math.isfinite(tilt)):
+            raise JointLimitExceeded(f"orientation ({azimuth}, {tilt}) deg is not finite")
+        candidates = [azimuth]
+        if near is not None:
+            candidates = sorted((azimuth + k for k in (-360.0, 0.0, 360.0)),
+                                key=lambda a: abs(a - near.azimuth))
+        last: Joints | None = None
+        for a in candidates:
+            try:
+                joints = reorient_about_point(tcp, point, a, tilt, self.guard.geometry)
+            except RobotLimitError as exc:  # pragma: no cover - no limits given
+                raise JointLimitExceeded(str(exc)) from exc
+            last = joints
+            if self.guard.joint_limits.contains(joints):
+                return joints
+        assert last is not None
+        return last
+
+    def plan_about_pivot(self, start: Joints, tcp_mm: np.ndarray, point_mm: np.ndarray,
+                         azimuth: float, tilt: float, kind: MoveKind) -> list[Joints]:
+        """Waypoints from ``start`` to the orientation about ``point_mm``: the direct move if
+        its path passes the guard, else halves (orientation and pivot interpolated, each
+        reoriented about the pivot) up to MAX_SPLIT_DEPTH times. Every segment is checked here;
+        :meth:`move` checks each again before sending it."""
+        tcp = finite_vector(tcp_mm, "TCP estimate")
+        start_point = pivot_position(start, tcp, self.guard.geometry)
+        end = self.about_pivot(tcp, point_mm, azimuth, tilt, start)
+
+        def plan(a: Joints, b: Joints, pa: np.ndarray, pb: np.ndarray, depth: int
+                 ) -> list[Joints]:
+            try:
+                self.guard.check_target(b, a, kind)
+                return [b]
+            except (KeepInViolation, KeepOutViolation):
+                if depth >= MAX_SPLIT_DEPTH:
+                    raise
+            pm = 0.5 * (pa + pb)
+            mid = reorient_about_point(tcp, pm, 0.5 * (a.azimuth + b.azimuth),
+                                       0.5 * (a.tilt + b.tilt), self.guard.geometry)
+            return plan(a, mid, pa, pm, depth + 1) + plan(mid, b, pm, pb, depth + 1)
+
+        return plan(start, end, start_point, finite_vector(point_mm, "pivot point"), 0)
+
+    async def move_about_pivot(self, tcp_mm: np.ndarray, point_mm: np.ndarray, azimuth: float,
+                               tilt: float, kind: MoveKind) -> Joints:
+        """Put the TCP estimate at ``point_mm`` with the orientation, through as many guarded
+        segments as the zones need (plan_about_pivot)."""
+        self._narrow_limits()
+        start = self.current if self.current is not None else await self.read_joints()
+        waypoints = self.plan_about_pivot(start, tcp_mm, point_mm, azimuth, tilt, kind)
+        if len(waypoints) > 1:
+            log.info("%s move split into %d segments to keep the path inside the zones", kind,
+                     len(waypoints))
+        reached = start
+        for w in waypoints:
+            reached = await self.move(w, kind)
+        return reached
+
+    async def approach(self, tcp_mm: np.ndarray, point_mm: np.ndarray, azimuth: float,
+                       tilt: float) -> Joints:
+        """A job's first move: lift straight up if the tip is below the pre-pose, go to the
+        pre-pose ``approach_clearance_mm`` above the first pose (base +z), then descend at
+        ``descent_speed_mm_s``. Returns the reported joints at the first pose."""
+        self._narrow_limits()
+        lim = self.guard.limits
+        g = self.guard.geometry
+        start = await self.read_joints()
+        point = finite_vector(point_mm, "pivot point")
+        target = self.about_pivot(tcp_mm, point, azimuth, tilt, start)
+        up = np.array([0.0, 0.0, lim.approach_clearance_mm])
+        if lim.approach_clearance_mm > 0.0:
+            nominal = self.guard.nominal_tcp_mm
+            tip_now = pivot_position(start, nominal, g)
+            tip_pre = pivot_position(target, nominal, g) + up
+            rise = tip_pre[2] - tip_now[2]
+            if rise > 1e-6:
+                await self.move(_linear(start, np.array([0.0, 0.0, rise]), g), "retreat")
+            await self.move_about_pivot(tcp_mm, point + up, azimuth, tilt, "approach")
+            target = self.about_pivot(tcp_mm, point, azimuth, tilt, self.current)
+        return await self.move(target, "approach", cap_mm_s=lim.descent_speed_mm_s)
+
+    async def stop_quietly(self) -> None:
+        """Stop the robot; never raises (a lost link cannot be stopped through it, and the
+        error that ended the job is the one to report). Shielded from cancellation."""
+        try:
+            await asyncio.shield(self.robot.stop())
+        except BaseException as exc:  # noqa: BLE001 - best effort by design
+            log.warning("stopping the robot failed: %s", exc)
+
+
+def _linear(joints: Joints, delta_base_mm: np.ndarray, geometry) -> Joints:  # noqa: ANN001
+    dq = np.linalg.solve(geometry.linear_matrix(), delta_base_mm)
+    return joints.replace(x=joints.x + dq[0], y=joints.y + dq[1], z=joints.z + dq[2])
+
+
+def linear_move(joints: Joints, delta_base_mm: Sequence[float] | np.ndarray,
+                geometry) -> Joints:  # noqa: ANN001
+    """Joints that displace the flange by ``delta_base_mm`` (base frame) with the linear axes
+    only (NonFiniteValue for a NaN/inf displacement)."""
+    return _linear(joints, finite_vector(delta_base_mm, "linear displacement"), geometry)
