@@ -123,6 +123,20 @@ def points_outside_keep_in_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarra
     return ~np.all((points >= lo) & (points <= hi), axis=-1)
 
 
+def distance_outside_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(N,) how far each point is outside [lo, hi] (0 inside; NaN: +inf), mm."""
+    gap = np.maximum(np.maximum(lo - points, points - hi), 0.0)
+    d = np.linalg.norm(gap, axis=-1)
+    return np.where(np.isfinite(d), d, np.inf)
+
+
+def distance_outside_sphere(points: np.ndarray, centre: np.ndarray, radius: float
+                            ) -> np.ndarray:
+    """(N,) how far each point is outside the ball (0 inside; NaN: +inf), mm."""
+    d = np.maximum(np.linalg.norm(points - centre, axis=-1) - radius, 0.0)
+    return np.where(np.isfinite(d), d, np.inf)
+
+
 def points_outside_sphere(points: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
     """(N,) True where a point is not within ``radius`` of ``centre``; NaN counts outside."""
     d = np.linalg.norm(points - centre, axis=-1)

@@ -58,9 +58,9 @@ from pivotd.kinematics import IDEAL_GEOMETRY, RobotGeometry, RobotLimits, pivot_
 from pivotd.procedure.config import SafetyLimits
 from pivotd.procedure.path import (
     MAX_SAMPLE_STEP_MM,
+    distance_outside_box,
+    distance_outside_sphere,
     first_true,
-    points_outside_keep_in_box,
-    points_outside_sphere,
     sample_path,
     segments_hit_box,
 )
@@ -239,16 +239,20 @@ class SafetyGuard:
         keep = lim.keep_in
         margin = MAX_SAMPLE_STEP_MM / 2
         if keep.shape == "sphere":
-            out = points_outside_sphere(path.tip, np.asarray(keep.centre_mm, float),
-                                        keep.radius_mm - margin)
+            outside = distance_outside_sphere(path.tip, np.asarray(keep.centre_mm, float),
+                                              keep.radius_mm - margin)
         else:
-            out = points_outside_keep_in_box(path.tip, np.asarray(keep.min_mm, float) + margin,
-                                             np.asarray(keep.max_mm, float) - margin)
-        i = first_true(out)
+            outside = distance_outside_box(path.tip, np.asarray(keep.min_mm, float) + margin,
+                                           np.asarray(keep.max_mm, float) - margin)
+        # A path inside stays inside. A robot found outside the keep-in (power-on, moved by
+        # hand) may only come back: no sample farther out than where it starts.
+        allowed = 0.0 if outside[0] <= 0.0 else float(outside[0]) + 1e-6
+        i = first_true(~(outside <= allowed))
         if i is not None:
             p = path.tip[i]
+            where = "leave" if allowed == 0.0 else "go farther outside"
             raise KeepInViolation(
-                f"{kind} move refused: the tip would leave safety.keep_in at "
+                f"{kind} move refused: the tip would {where} safety.keep_in at "
                 f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm, {100 * path.s[i]:.0f} % along the "
                 "path")
         for name, lo, hi in self._keep_out:

@@ -48,6 +48,11 @@ def test_default_map_matches_the_documented_layout() -> None:
         "actual_x": 10, "actual_y": 12, "actual_z": 14, "actual_azimuth": 16, "actual_tilt": 18,
         "target_x": 32, "target_y": 34, "target_z": 36, "target_azimuth": 38, "target_tilt": 40,
         "speed": 42, "command": 44, "seq": 45, "heartbeat_in": 46,
+        "limit_lower_x": 64, "limit_lower_y": 66, "limit_lower_z": 68,
+        "limit_lower_azimuth": 70, "limit_lower_tilt": 72, "limit_upper_x": 74,
+        "limit_upper_y": 76, "limit_upper_z": 78, "limit_upper_azimuth": 80,
+        "limit_upper_tilt": 82, "max_speed_mm_s": 84, "max_speed_deg_s": 86,
+        "comm_timeout_s": 88,
     }
     with open("docs/robot-register-map.md", encoding="utf-8") as fh:
         doc = fh.read()

@@ -87,7 +87,8 @@ def test_move_outside_limits_is_one_error_line_and_nothing_written(
         served: ServedController, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["robot", "move", *served.args(), "--tilt", "75"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["pivotd robot: joint limit: tilt 75.0000 deg is above the upper limit "
+    assert err == ["pivotd robot: manual move refused, joint limit: tilt 75.0000 deg is above "
+                   "the upper limit "
                    "61.0000 deg"]
     assert served.controller.writes_received == 0
 

@@ -10,6 +10,7 @@ import time
 import pytest
 
 from pivotd.drivers.robot.modbus import ModbusTcpRobot
+from pivotd.drivers.sim.controller import FAULT_CODE_COMM_LOST
 from pivotd.errors import (
     RobotConnectionLost,
     RobotFault,
@@ -38,7 +39,7 @@ def test_dropped_connection_mid_move_surfaces_and_driver_reconnects(kind: str) -
     expected = RobotConnectionLost if kind == "modbus-tcp" else RobotTimeout
 
     async def body() -> None:
-        async with rig(kind, controller_settings(time_per_move_s=2.0)) as r:
+        async with rig(kind, controller_settings(time_per_move_s=60.0)) as r:
             arm(r, drop_connection_after_requests=3, drop_silence_s=0.2)
             t0 = time.monotonic()
             with pytest.raises(expected):
@@ -47,10 +48,17 @@ def test_dropped_connection_mid_move_surfaces_and_driver_reconnects(kind: str) -
             assert r.endpoint is not None and r.endpoint.faults is not None
             assert r.endpoint.faults.dropped == 1
             assert r.controller.moves_accepted == 1  # the move itself went out once
-            await asyncio.sleep(0.25)  # RTU: the silence ends
-            # reconnects on the next call; the move goes on on the controller meanwhile
+            # the link is gone for longer than the controller's comm_timeout_s (0.5 s): it
+            # halts the move by itself and latches fault 20 (HEARTBEAT_IN not changing)
+            await asyncio.sleep(0.6)
+            # reconnects on the next call
             status = await r.robot.status()
             assert status.connected
+            assert status.fault and status.fault_code == FAULT_CODE_COMM_LOST
+            assert r.controller.comm_trips == 1
+            record = r.controller.move_log[-1]
+            assert record.end_reason == "comm" and record.end_fraction < 1.0
+            await r.robot.reset_fault()
             actual = await r.robot.move_to(TARGET, timeout_s=5.0)
             assert actual.x == pytest.approx(5.0, abs=0.006)
             assert r.robot.connections == 2

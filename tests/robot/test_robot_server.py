@@ -91,7 +91,7 @@ def test_read_every_status_register() -> None:
         home = Joints(1.25, -2.5, 3.75, 45.0, 10.5)
         async with served(home=home) as (controller, client, _):
             regs = await status_block(client)
-            assert regs[0] == MAP_VERSION == 0x0100
+            assert regs[0] == MAP_VERSION == 0x0101
             assert regs[2] == 0b101  # ready, in position
             assert regs[3:8] == [0, 0, 0, 0, 0]  # ack, done, fault, reject, moves
             assert regs[8:10] == [0x47F1, 0x2000]  # TEST_FLOAT 123456.0 in ABCD

@@ -43,16 +43,18 @@ from pivotd.errors import (
     RobotError,
     RobotEStop,
     RobotFault,
+    RobotHeartbeatLost,
     RobotLimitError,
     RobotRefused,
     RobotTimeout,
 )
 from pivotd.joints import AXIS_NAMES, Joints
 from pivotd.kinematics import RobotLimits
-from pivotd.protocols import RobotStatus
+from pivotd.protocols import ControllerLimits, RobotStatus
 
 from .register_map import (
     COMMAND_REGISTERS,
+    LIMIT_REGISTERS,
     TEST_FLOAT,
     RegisterMap,
     joints_from_values,
@@ -94,6 +96,13 @@ class _CommonSettings:
         "doc": "at connect, read TEST_FLOAT (123456.0) to check the word order"})
     register_map: dict[str, Any] = field(default_factory=dict, metadata={
         "doc": "overrides of the default register map (pivotd/drivers/robot/register_map.py)"})
+    heartbeat_timeout_s: float = field(default=0.8, metadata={
+        "min": 0.05, "max": 60.0, "doc": "the controller's HEARTBEAT unchanged this long "
+        "(real s) is a frozen controller: error 207 (give its heartbeat period x 3 at least)"})
+    read_controller_limits: bool = field(default=True, metadata={
+        "doc": "at connect, read the limits group (joint limits, axis speeds, comm timeout); "
+        "false for a controller without it (the guard then assumes the hard envelope's "
+        "speeds and the configured limits only)"})
 
     def validate(self) -> None:
         if self.reconnect_max_s < self.reconnect_min_s:
@@ -181,6 +190,9 @@ class _ModbusRobot(abc.ABC):
         self._closed = True
         self._verified = False
         self._spans = register_map.read_spans(POLLED_REGISTERS)
+        self.controller_limits: ControllerLimits | None = None
+        self._hb_out = 0  # what the driver writes to HEARTBEAT_IN on every poll
+        self._hb_seen: tuple[int, float] | None = None  # (controller HEARTBEAT, when changed)
         self.requests_sent = 0  # Modbus requests sent (tests and diagnostics)
         self.connections = 0  # successful connects; > 1 means the driver reconnected
 
@@ -212,6 +224,28 @@ class _ModbusRobot(abc.ABC):
                     "check register_map.word_order and the addresses"
                 )
             self._verified = True
+        self._hb_seen = None
+        if self.settings.read_controller_limits:
+            await self._read_controller_limits()
+
+    async def _read_controller_limits(self) -> None:
+        """The limits group (register map LIMIT_REGISTERS) -> ``controller_limits``; a
+        controller answering an exception (no such registers) leaves it None, logged."""
+        try:
+            v = await self._read_values(LIMIT_REGISTERS, self.map.read_spans(LIMIT_REGISTERS))
+        except RobotRefused as exc:
+            log.warning("robot %s: the controller does not report its limits (%s); using the "
+                        "configured limits and the envelope's speeds", self.name, exc)
+            self.controller_limits = None
+            return
+        lower = Joints.from_array(v[f"limit_lower_{a}"] for a in AXIS_NAMES)
+        upper = Joints.from_array(v[f"limit_upper_{a}"] for a in AXIS_NAMES)
+        self.controller_limits = ControllerLimits(
+            lower, upper, float(v["max_speed_mm_s"]), float(v["max_speed_deg_s"]),
+            float(v["comm_timeout_s"]))
+        log.info("robot %s: controller limits lower %s upper %s, %.3g mm/s, %.3g deg/s, comm "
+                 "timeout %.3g s", self.name, lower, upper, v["max_speed_mm_s"],
+                 v["max_speed_deg_s"], v["comm_timeout_s"])
 
     async def close(self) -> None:
         """Close the link; safe to call twice."""
@@ -344,7 +378,22 @@ class _ModbusRobot(abc.ABC):
 
     # --- the Robot protocol -------------------------------------------------------------------
     async def _poll(self) -> dict[str, float]:
-        return await self._read_values(POLLED_REGISTERS, self._spans)
+        """One status poll: write HEARTBEAT_IN (the controller halts a move when it stops
+        changing), read the status group, check that the controller's HEARTBEAT advances
+        (RobotHeartbeatLost 207 within ``heartbeat_timeout_s``, not at the move timeout)."""
+        self._hb_out = self._hb_out % 0xFFFF + 1
+        await self._write_values({"heartbeat_in": self._hb_out})
+        values = await self._read_values(POLLED_REGISTERS, self._spans)
+        loop = asyncio.get_running_loop()
+        now = loop.time()
+        beat = int(values["heartbeat"])
+        if self._hb_seen is None or beat != self._hb_seen[0]:
+            self._hb_seen = (beat, now)
+        elif now - self._hb_seen[1] > self.settings.heartbeat_timeout_s:
+            raise RobotHeartbeatLost(
+                f"robot {self.name!r}: the controller's HEARTBEAT has stayed {beat} for "
+                f"{now - self._hb_seen[1]:.2f} s: controller frozen")
+        return values
 
     def _bits(self, values: Mapping[str, float]) -> dict[str, bool]:
         word = int(values["status"])
@@ -369,7 +418,7 @@ class _ModbusRobot(abc.ABC):
         down or the controller does not answer. Modbus exception answers raise RobotRefused."""
         try:
             values = await self._poll()
-        except (RobotConnectionLost, RobotTimeout) as exc:
+        except (RobotConnectionLost, RobotTimeout, RobotHeartbeatLost) as exc:
             log.debug("robot %s: status: %s", self.name, exc)
             return RobotStatus(connected=False, ready=False, moving=False, in_position=False,
                                fault=False, fault_code=0, estop=False)
@@ -448,7 +497,15 @@ class _ModbusRobot(abc.ABC):
         extra["speed"] = speed
         seq = await self._command(self.map.cmd_move, extra)
         while True:
-            values = await self._poll()
+            try:
+                values = await self._poll()
+            except RobotHeartbeatLost:
+                try:
+                    await self.stop()
+                except RobotError as exc:
+                    log.warning("robot %s: stop after a frozen heartbeat failed: %s",
+                                self.name, exc)
+                raise
             bits = self._bits(values)
             self._raise_state(values, bits, f"move seq {seq}")
             if int(values["done_seq"]) == seq and bits["in_position"]:

@@ -37,7 +37,7 @@ _STRUCT: dict[str, tuple[str, int]] = {
     "float32": (">f", 2),
 }
 
-MAP_VERSION = 0x0100
+MAP_VERSION = 0x0101  # 1.1: the limits group (controller limits, speeds, comm timeout)
 TEST_FLOAT = 123456.0  # registers 0x47F1 0x2000 in ABCD: integrators check word order with it
 
 
@@ -76,6 +76,15 @@ STATUS_REGISTERS: tuple[str, ...] = (
     "moves_accepted", "test_float",
     "actual_x", "actual_y", "actual_z", "actual_azimuth", "actual_tilt",
 )
+#: what the controller reports about itself (read once at connect; read-only): joint limits,
+#: axis speeds at speed fraction 1 and the comm timeout of its HEARTBEAT_IN watchdog
+LIMIT_REGISTERS: tuple[str, ...] = (
+    "limit_lower_x", "limit_lower_y", "limit_lower_z", "limit_lower_azimuth",
+    "limit_lower_tilt", "limit_upper_x", "limit_upper_y", "limit_upper_z",
+    "limit_upper_azimuth", "limit_upper_tilt", "max_speed_mm_s", "max_speed_deg_s",
+    "comm_timeout_s",
+)
+STATUS_REGISTERS = STATUS_REGISTERS + LIMIT_REGISTERS
 COMMAND_REGISTERS: tuple[str, ...] = (
     "target_x", "target_y", "target_z", "target_azimuth", "target_tilt",
     "speed", "command", "seq", "heartbeat_in",
@@ -111,6 +120,19 @@ class RegisterMap:
     actual_z: RegisterSpec = _reg(14, "float32")
     actual_azimuth: RegisterSpec = _reg(16, "float32")
     actual_tilt: RegisterSpec = _reg(18, "float32")
+    limit_lower_x: RegisterSpec = _reg(64, "float32")
+    limit_lower_y: RegisterSpec = _reg(66, "float32")
+    limit_lower_z: RegisterSpec = _reg(68, "float32")
+    limit_lower_azimuth: RegisterSpec = _reg(70, "float32")
+    limit_lower_tilt: RegisterSpec = _reg(72, "float32")
+    limit_upper_x: RegisterSpec = _reg(74, "float32")
+    limit_upper_y: RegisterSpec = _reg(76, "float32")
+    limit_upper_z: RegisterSpec = _reg(78, "float32")
+    limit_upper_azimuth: RegisterSpec = _reg(80, "float32")
+    limit_upper_tilt: RegisterSpec = _reg(82, "float32")
+    max_speed_mm_s: RegisterSpec = _reg(84, "float32")
+    max_speed_deg_s: RegisterSpec = _reg(86, "float32")
+    comm_timeout_s: RegisterSpec = _reg(88, "float32")
     target_x: RegisterSpec = _reg(32, "float32")
     target_y: RegisterSpec = _reg(34, "float32")
     target_z: RegisterSpec = _reg(36, "float32")

@@ -37,6 +37,11 @@ class SimClock:
         """Simulated seconds since the clock was created."""
         return (self._monotonic() - self._start) * self._time_scale
 
+    def real_now(self) -> float:
+        """Real (wall-clock, monotonic) seconds of the clock's source: what comm timeouts
+        count in (a link is real time, whatever the simulation's speed)."""
+        return self._monotonic()
+
     def to_real(self, sim_seconds: float) -> float:
         """Real (wall-clock) seconds that ``sim_seconds`` simulated seconds take."""
         return max(0.0, sim_seconds) / self._time_scale

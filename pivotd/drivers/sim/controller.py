@@ -72,6 +72,9 @@ STATUS_ESTOP = 1 << 4
 STATUS_REJECTED = 1 << 5
 
 FAULT_CODE_ESTOP = 1  # fault code reported while the e-stop is active
+#: fault code of the comm watchdog: HEARTBEAT_IN unchanged for comm_timeout_s during a move
+#: (docs/robot-register-map.md); the move halted where it was
+FAULT_CODE_COMM_LOST = 20
 
 
 class ControllerRefusal(Exception):
@@ -125,6 +128,11 @@ class RobotFaults:
         "min": 0, "doc": "move N halts at fault_at_fraction with the e-stop bit; 0 = off"})
     fault_at_fraction: float = field(default=0.5, metadata={
         "min": 0.0, "max": 1.0, "doc": "where on the path a fault or e-stop strikes"})
+    freeze_heartbeat_move: int = field(default=0, metadata={
+        "min": 0, "doc": "from move N on the HEARTBEAT register stops advancing (a frozen "
+        "controller CPU; motion goes on); 0 = off"})
+    nan_joints_move: int = field(default=0, metadata={
+        "min": 0, "doc": "from move N on the reported (encoder) joints read NaN; 0 = off"})
 
 
 @dataclass(frozen=True)
@@ -165,6 +173,10 @@ class ControllerSettings:
         "min": 0.0, "max": 1.0, "doc": "step of the reported azimuth, tilt; 0 = exact"})
     heartbeat_period_s: float = field(default=0.1, metadata={
         "min": 1e-3, "max": 60.0, "doc": "the HEARTBEAT register counts up once per period"})
+    comm_timeout_s: float = field(default=0.5, metadata={
+        "min": 0.0, "max": 60.0, "doc": "a move halts with fault 20 when HEARTBEAT_IN has not "
+        "changed for this long (REAL seconds; armed by the first HEARTBEAT_IN write after "
+        "power-on; 0 = off). Reported in the COMM_TIMEOUT_S register"})
     seed: int | None = field(default=None, metadata={
         "doc": "seed of the repeatability noise; null = the scene's seed (or random)"})
     geometry: RobotGeometry = field(default_factory=RobotGeometry, metadata={
@@ -216,6 +228,38 @@ class ControllerSnapshot:
             if flag:
                 bits |= bit
         return bits
+
+
+@dataclass
+class MoveRecord:
+    """One accepted MOVE as the controller executed it (the oracle's input).
+
+    ``start``: true joints when accepted; ``target``: the commanded target; ``planned_end``:
+    where the axes were going (target rounded + repeatability noise); ``t_start`` / ``t_end``:
+    simulated s (``t_end`` None while moving); ``end_fraction``: how far along the straight
+    joint-space line the axes got (1 = arrived); ``end_reason``: arrived, stop, fault, estop,
+    comm (HEARTBEAT_IN watchdog), stall, superseded (a new MOVE), reset.
+    """
+
+    number: int
+    seq: int
+    t_start: float
+    start: tuple[float, ...]
+    target: tuple[float, ...]
+    planned_end: tuple[float, ...]
+    speed: float
+    t_end: float | None = None
+    end_fraction: float | None = None
+    end_reason: str = ""
+
+    def as_json(self) -> dict[str, object]:
+        return {"move": self.number, "seq": self.seq, "t_start_s": round(self.t_start, 6),
+                "t_end_s": None if self.t_end is None else round(self.t_end, 6),
+                "start": [round(v, 6) for v in self.start],
+                "target": [round(v, 6) for v in self.target],
+                "planned_end": [round(v, 6) for v in self.planned_end],
+                "speed": self.speed, "end_fraction": self.end_fraction,
+                "end_reason": self.end_reason}
 
 
 @dataclass
@@ -337,9 +381,18 @@ class SimRobotController:
         self.faults = self.settings.faults
         self._fault_move_base = 0  # moves accepted before the armed faults were set
         self.writes_received = 0
+        self.heartbeats_received = 0
         self.writes_refused = 0
         self.moves_accepted = 0
         self.targets_written: list[Joints] = []
+        # every accepted MOVE, as executed (the oracle reads it); bounded like a ring
+        self.move_log: list[MoveRecord] = []
+        self.move_log_limit = 100_000
+        self._record: MoveRecord | None = None
+        # comm watchdog (real seconds): armed by the first HEARTBEAT_IN write
+        self._hb_in_changed_real: float | None = None
+        self._frozen_heartbeat: int | None = None
+        self.comm_trips = 0
 
     # --- faults on demand ------------------------------------------------------------------
     def set_faults(self, faults: RobotFaults) -> None:
@@ -354,14 +407,14 @@ class SimRobotController:
             raise ValueError(f"fault code must be 2..65535, got {code}")
         with self._lock:
             self._advance()
-            self._halt()
+            self._halt("fault")
             self._fault_code = int(code)
 
     def trigger_estop(self) -> None:
         """Press the e-stop: motion halts, e-stop bit set (released by a RESET_FAULT command)."""
         with self._lock:
             self._advance()
-            self._halt()
+            self._halt("estop")
             self._estop = True
 
     # --- reading ----------------------------------------------------------------------------
@@ -383,7 +436,6 @@ class SimRobotController:
         """The complete reported state now."""
         with self._lock:
             self._advance()
-            s = self.settings
             moving = self._motion is not None and not self._motion.arrived
             fault = self._fault_code != 0
             return ControllerSnapshot(
@@ -399,13 +451,26 @@ class SimRobotController:
                 fault_code=self._fault_code if not self._estop or fault else FAULT_CODE_ESTOP,
                 ack_seq=self._ack_seq,
                 done_seq=self._done_seq,
-                heartbeat=int(self.clock.now() / s.heartbeat_period_s) & 0xFFFF,
+                heartbeat=self._heartbeat(),
                 target=self._target,
                 speed=self._speed,
                 command=self._command,
                 cmd_seq=self._cmd_seq,
                 heartbeat_in=self._heartbeat_in,
             )
+
+    def _heartbeat(self) -> int:
+        f = self.faults
+        live = int(self.clock.now() / self.settings.heartbeat_period_s) & 0xFFFF
+        if f.freeze_heartbeat_move and self._fault_number() >= f.freeze_heartbeat_move:
+            if self._frozen_heartbeat is None:
+                self._frozen_heartbeat = live
+            return self._frozen_heartbeat
+        return live
+
+    def _fault_number(self) -> int:
+        """Moves accepted since the armed faults were set (the faults' move numbering)."""
+        return self.moves_accepted - self._fault_move_base
 
     # --- writing ----------------------------------------------------------------------------
     def check_write(
@@ -447,7 +512,12 @@ class SimRobotController:
         """
         with self._lock:
             self._advance()
-            self.writes_received += 1
+            if heartbeat_in is not None and target is None and speed is None \
+                    and command is None and seq is None:
+                # the client's keep-alive (every poll): counted apart from the real writes
+                self.heartbeats_received += 1
+            else:
+                self.writes_received += 1
             try:
                 self.check_write(
                     target=target, speed=speed, command=command, seq=seq,
@@ -464,6 +534,8 @@ class SimRobotController:
             if command is not None:
                 self._command = int(command)
             if heartbeat_in is not None:
+                if self._hb_in_changed_real is None or int(heartbeat_in) != self._heartbeat_in:
+                    self._hb_in_changed_real = self.clock.real_now()
                 self._heartbeat_in = int(heartbeat_in)
             if seq is not None and seq != self._cmd_seq:
                 self._cmd_seq = int(seq)
@@ -472,10 +544,26 @@ class SimRobotController:
     # --- internals (call with the lock held) ------------------------------------------------
     def _reported(self) -> np.ndarray:
         s = self.settings
+        f = self.faults
+        if f.nan_joints_move and self._fault_number() >= f.nan_joints_move:
+            return np.full(5, np.nan)
         return _quantise(self._true, s.encoder_resolution_mm, s.encoder_resolution_deg)
 
-    def _halt(self) -> None:
+    def _close_record(self, reason: str, t_end: float, fraction: float) -> None:
+        r = self._record
+        if r is not None and r.t_end is None:
+            r.t_end, r.end_fraction, r.end_reason = float(t_end), float(fraction), reason
+        self._record = None
+
+    def _halt(self, reason: str = "stop") -> None:
         """Freeze the axes where they are; the move in progress never completes."""
+        m = self._motion
+        if m is not None and not m.arrived:
+            now = self.clock.now()
+            fraction = m.fraction_at(now)
+            if m.stop_at_fraction is not None:
+                fraction = min(fraction, m.stop_at_fraction)
+            self._close_record(reason, now, fraction)
         self._motion = None
         self._in_position = False
 
@@ -492,11 +580,11 @@ class SimRobotController:
                 return
             self._start_move(seq)
         elif command == Command.STOP:
-            self._halt()
+            self._halt("stop")
             self._done_seq = seq
         elif command == Command.RESET_FAULT:
             if self._motion is not None:
-                self._halt()
+                self._halt("reset")
             self._fault_code = 0
             self._estop = False
             self._done_seq = seq
@@ -526,8 +614,16 @@ class SimRobotController:
             k = int(np.argmax(times))
             duration = times[k]
             profile = _trapezoid_profile(float(delta[k]), float(vmax[k]), float(acc[k]), duration)
+        if self._motion is not None and not self._motion.arrived:
+            self._halt("superseded")
         motion = _Motion(seq=seq, number=number, start=start, end=end, t0=now,
                          duration=duration, profile=profile)
+        self._record = MoveRecord(self.moves_accepted, seq, now, tuple(float(v) for v in start),
+                                  tuple(float(v) for v in self._target.as_array()),
+                                  tuple(float(v) for v in end), float(speed))
+        self.move_log.append(self._record)
+        if len(self.move_log) > self.move_log_limit:
+            del self.move_log[: len(self.move_log) - self.move_log_limit]
         f = self.faults
         if f.stall_move and number == f.stall_move:
             motion.stop_at_fraction, motion.stop_kind = f.stall_fraction, "stall"
@@ -539,19 +635,48 @@ class SimRobotController:
         self._in_position = False
         self._advance()
 
+    def _comm_trip_time(self, m: _Motion) -> float | None:
+        """Simulated time at which the comm watchdog halts motion ``m``, or None."""
+        timeout = self.settings.comm_timeout_s
+        if timeout <= 0.0 or self._hb_in_changed_real is None or m.arrived:
+            return None
+        late_real = self.clock.real_now() - (self._hb_in_changed_real + timeout)
+        if late_real < 0.0:
+            return None
+        t_trip = max(m.t0, self.clock.now() - self.clock.to_sim(late_real))
+        if t_trip >= m.t0 + m.duration:
+            return None  # the axes had arrived before the link went quiet: nothing to halt
+        return t_trip
+
     def _advance(self) -> None:
         """Bring the state up to clock.now()."""
         m = self._motion
         if m is None:
             return
         now = self.clock.now()
+        t_comm = self._comm_trip_time(m)
+        if t_comm is not None:
+            s_comm = m.fraction_at(t_comm)
+            if m.stop_at_fraction is not None:
+                s_comm = min(s_comm, m.stop_at_fraction)
+            self._true = m.position_at_fraction(s_comm)
+            self._close_record("comm", t_comm, s_comm)
+            self._motion = None
+            self._in_position = False
+            self._fault_code = FAULT_CODE_COMM_LOST
+            self.comm_trips += 1
+            return
         if m.stop_at_fraction is not None:
             t_stop = m.time_of_fraction(m.stop_at_fraction)
             if now >= t_stop:
                 self._true = m.position_at_fraction(m.stop_at_fraction)
                 if m.stop_kind == "stall":
                     # The axes hang here, still "moving", and never report in position.
+                    if self._record is not None and self._record.end_fraction is None:
+                        self._record.end_fraction = m.stop_at_fraction
+                        self._record.end_reason = "stall"
                     return
+                self._close_record(m.stop_kind, t_stop, m.stop_at_fraction)
                 self._halt()
                 if m.stop_kind == "fault":
                     self._fault_code = self.faults.fault_code
@@ -560,6 +685,8 @@ class SimRobotController:
                 return
         if now >= m.t0 + m.duration:
             self._true = m.end.copy()
+            if not m.arrived:
+                self._close_record("arrived", m.t0 + m.duration, 1.0)
             m.arrived = True
             if now >= m.t0 + m.duration + self.settings.settle_s:
                 self._in_position = True

@@ -27,13 +27,14 @@ from pivotd.errors import (
     RobotConnectionLost,
     RobotEStop,
     RobotFault,
+    RobotHeartbeatLost,
     RobotLimitError,
     RobotRefused,
     RobotTimeout,
 )
 from pivotd.joints import Joints
 from pivotd.kinematics import RobotLimits
-from pivotd.protocols import RobotStatus
+from pivotd.protocols import ControllerLimits, RobotStatus
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,10 @@ class SimRobotSettings:
         "min": 0.01, "max": 60.0, "doc": "wait for the acknowledgement, real seconds"})
     poll_interval_s: float = field(default=0.005, metadata={
         "min": 0.0005, "max": 10.0, "doc": "status poll period, real seconds"})
+    heartbeat_timeout_s: float = field(default=0.8, metadata={
+        "min": 0.05, "max": 60.0, "doc": "the controller's HEARTBEAT unchanged this long "
+        "(real seconds, at least 3 heartbeat periods of the simulated clock) is a frozen "
+        "controller: error 207"})
 
 
 class SimRobot:
@@ -68,6 +73,9 @@ class SimRobot:
         self._connected = False
         self._seq = 0
         self._lock = asyncio.Lock()
+        self.controller_limits: ControllerLimits | None = None
+        self._hb_out = 0  # what we write to HEARTBEAT_IN
+        self._hb_seen: tuple[int, float] | None = None  # (controller HEARTBEAT, when changed)
 
     @classmethod
     def from_config(cls, name: str, settings: Mapping[str, Any], context: Any = None
@@ -85,7 +93,35 @@ class SimRobot:
 
     async def connect(self) -> None:
         self._connected = True
+        self._hb_seen = None
         self._seq = self.controller.snapshot().cmd_seq
+        cs = self.controller.settings
+        self.controller_limits = ControllerLimits(
+            cs.limits.lower, cs.limits.upper, cs.max_speed_mm_s, cs.max_speed_deg_s,
+            cs.comm_timeout_s)
+
+    def _heartbeat_timeout_s(self) -> float:
+        clock = self.controller.clock
+        return max(self.settings.heartbeat_timeout_s,
+                   3.0 * clock.to_real(self.controller.settings.heartbeat_period_s))
+
+    def _poll(self) -> ControllerSnapshot:
+        """One status poll: write HEARTBEAT_IN (the controller's comm watchdog), read the
+        state, check that the controller's HEARTBEAT advances (RobotHeartbeatLost)."""
+        self._hb_out = self._hb_out % 0xFFFF + 1
+        try:
+            self.controller.write(heartbeat_in=self._hb_out)
+        except ControllerRefusal as exc:  # pragma: no cover - 1..65535 is always valid
+            raise RobotRefused(f"robot {self.name!r}: heartbeat refused: {exc}") from exc
+        snap = self.controller.snapshot()
+        now = self.controller.clock.real_now()
+        if self._hb_seen is None or snap.heartbeat != self._hb_seen[0]:
+            self._hb_seen = (snap.heartbeat, now)
+        elif now - self._hb_seen[1] > self._heartbeat_timeout_s():
+            raise RobotHeartbeatLost(
+                f"robot {self.name!r}: the controller's HEARTBEAT has stayed "
+                f"{snap.heartbeat} for {now - self._hb_seen[1]:.2f} s: controller frozen")
+        return snap
 
     async def close(self) -> None:
         self._connected = False
@@ -101,7 +137,10 @@ class SimRobot:
     async def status(self) -> RobotStatus:
         if not self._connected:
             return RobotStatus(False, False, False, False, False, 0, False)
-        s = self.controller.snapshot()
+        try:
+            s = self._poll()
+        except RobotHeartbeatLost:
+            return RobotStatus(False, False, False, False, False, 0, False)
         return RobotStatus(connected=True, ready=s.ready, moving=s.moving,
                            in_position=s.in_position, fault=s.fault, fault_code=s.fault_code,
                            estop=s.estop)
@@ -140,7 +179,11 @@ class SimRobot:
         async with self._lock:
             seq = self._command(Command.MOVE, target=target, speed=float(speed))
         while True:
-            snap = self.controller.snapshot()
+            try:
+                snap = self._poll()
+            except RobotHeartbeatLost:
+                await self._stop_quietly()
+                raise
             self._raise_state(snap, f"move seq {seq}")
             if snap.done_seq == seq and snap.in_position:
                 return snap.reported
@@ -152,6 +195,12 @@ class SimRobot:
                 raise RobotTimeout(f"robot {self.name!r}: move seq {seq} not in position "
                                    f"within {limit:g} s")
             await asyncio.sleep(self.settings.poll_interval_s)
+
+    async def _stop_quietly(self) -> None:
+        try:
+            await self.stop()
+        except Exception:  # noqa: BLE001 - the error being raised is the one to report
+            pass
 
     async def stop(self) -> None:
         self._check_link()

@@ -234,9 +234,15 @@ class RobotModbusServer:
             "seq": snap.cmd_seq,
             "heartbeat_in": snap.heartbeat_in,
         }
+        settings = self.controller.settings
+        values["max_speed_mm_s"] = settings.max_speed_mm_s
+        values["max_speed_deg_s"] = settings.max_speed_deg_s
+        values["comm_timeout_s"] = settings.comm_timeout_s
         for axis in AXIS_NAMES:
             values[f"actual_{axis}"] = getattr(snap.reported, axis)
             values[f"target_{axis}"] = getattr(snap.target, axis)
+            values[f"limit_lower_{axis}"] = getattr(settings.limits.lower, axis)
+            values[f"limit_upper_{axis}"] = getattr(settings.limits.upper, axis)
         image: dict[int, int] = {}
         for name, value in values.items():
             spec = self.map.spec(name)
@@ -244,6 +250,10 @@ class RobotModbusServer:
                 regs = self.map.encode(name, value)
             except ValueError:
                 regs = [0] * spec.count  # a value the configured type cannot hold
+                if spec.datatype == "float32" and value != value:
+                    # a NaN reading (fault nan_joints_move) goes out as a NaN, not as 0.0
+                    regs = [0x7FC0, 0x0000] if self.map.word_order_of(name) == "big" \
+                        else [0x0000, 0x7FC0]
             for i, r in enumerate(regs):
                 image[spec.address + i] = r
         return image
