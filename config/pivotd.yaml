@@ -42,3 +42,23 @@ logging:
 # state_dir: results history and the camera-to-robot transform. Default: $STATE_DIRECTORY
 # (systemd StateDirectory=), else $XDG_STATE_HOME/pivotd, else ~/.local/state/pivotd.
 # report_dir: one folder per calibration. Default: <state_dir>/reports.
+
+# Motion safety (docs/safety.md): every move's whole path is checked before it is sent.
+# The zones are the simulated cell's (scenes/default.yaml `obstacles`, grown by 2 mm);
+# a real cell MUST describe its own cameras, backlights and fixtures here.
+calibration:
+  safety:
+    keep_in: {shape: box, min_mm: [-45.0, -45.0, -20.0], max_mm: [45.0, 45.0, 150.0]}  # tip
+    keep_out:                           # flange and tool never touch these (base frame)
+      - {name: camera x, min_mm: [-37.0, -252.0, -37.0], max_mm: [37.0, -68.0, 37.0]}
+      - {name: backlight x, min_mm: [-42.0, 58.0, -37.0], max_mm: [42.0, 77.0, 37.0]}
+      - {name: camera y, min_mm: [-252.0, -37.0, -37.0], max_mm: [-68.0, 37.0, 37.0]}
+      - {name: backlight y, min_mm: [58.0, -42.0, -37.0], max_mm: [77.0, 42.0, 37.0]}
+    clearance_mm: 3.0                   # extra distance kept from every keep-out box
+    max_speed_mm_s: 50.0                # per linear axis
+    max_speed_deg_s: 30.0               # per rotary axis
+    near_reference_mm: 20.0             # tip this close to the reference: near the cameras
+    near_speed_mm_s: 20.0
+    near_speed_deg_s: 20.0
+    approach_clearance_mm: 10.0         # first approach: pre-pose this far above, then down
+    descent_speed_mm_s: 5.0

@@ -362,6 +362,10 @@ def config_from_mapping(data: Any, source: Path | None = None) -> PivotdConfig:
     )
     kwargs["logging"] = from_mapping(LoggingConfig, data.get("logging"), "logging")
     config = PivotdConfig(**kwargs)
+    # issue 11: a cell the motion guard could never run safely fails here, with its key
+    from pivotd.procedure.bounds import check_config_bounds
+
+    check_config_bounds(config)
     if config.uses_sim():
         if config.sim.scene is None:
             raise ConfigError("sim.scene: required when a driver is sim")

@@ -13,6 +13,9 @@ robot:
   driver: modbus-tcp
   host: 192.168.10.20
   port: 502
+  limits:                       # the robot's travel (the guard also reads the controller's)
+    lower: {x: -50.0, y: -50.0, z: 0.0, azimuth: -360.0, tilt: -1.0}
+    upper: {x: 500.0, y: 400.0, z: 400.0, azimuth: 360.0, tilt: 61.0}
 
 cameras:
   x:
@@ -42,7 +45,15 @@ calibration:                    # the jobs (pivotd/procedure/config.py); every k
   poses: 8
   servo_tolerance_mm: 0.010
   quality: {max_rms_mm: 0.010, max_distance_mm: 0.025}
-  safety: {max_tilt_deg: 50.0, max_step_mm: 1.5, job_timeout_s: 300.0}
+  safety:                       # motion safety (docs/safety.md)
+    max_tilt_deg: 50.0
+    max_step_mm: 1.5
+    job_timeout_s: 300.0
+    # the tip stays in this box (base frame mm); measure the cell and list what the tool
+    # must never touch (cameras, backlights, fixtures) under keep_out, e.g.
+    #   - {name: camera x, min_mm: [x, y, z], max_mm: [x, y, z]}
+    keep_in: {shape: box, min_mm: [205.0, 135.0, 75.0], max_mm: [295.0, 225.0, 245.0]}
+    keep_out: []
 
 vision:                         # the image pipeline (pivotd/vision/config.py); every key optional
   entry_side: right             # the tool enters the images from the right, tip pointing left

@@ -70,3 +70,13 @@ cameras:
       vignetting: 0.08     # this camera's lens falls off a little more
 
 camera_faults: []          # none; see scenes/camera-faults.yaml
+
+obstacles:                 # what is solid in the cell (base frame, mm): the safety oracle
+  boxes:                   # telecentric lenses 70 mm from the reference, backlights at 60 mm
+    - {name: camera x, min_mm: [-35.0, -250.0, -35.0], max_mm: [35.0, -70.0, 35.0]}
+    - {name: backlight x, min_mm: [-40.0, 60.0, -35.0], max_mm: [40.0, 75.0, 35.0]}
+    - {name: camera y, min_mm: [-250.0, -35.0, -35.0], max_mm: [-70.0, 35.0, 35.0]}
+    - {name: backlight y, min_mm: [60.0, -40.0, -35.0], max_mm: [75.0, 40.0, 35.0]}
+  keep_in_min_mm: [-50.0, -50.0, -30.0]   # where the tip may physically be
+  keep_in_max_mm: [50.0, 50.0, 160.0]
+  max_tilt_deg: 61.0

@@ -62,6 +62,19 @@ POLL_ROBOT_STATES = RELOADABLE_STATES | {State.HELD}
 #: Config sections that need a restart to change.
 RESTART_SECTIONS = ("plc", "robot", "cameras", "sim", "state_dir")
 
+#: Sections that decide what the robot may do (issue 11): a reload changing any of them is
+#: taken only in these states, after the same validation as at start-up
+MOTION_SECTIONS = ("cell", "tools", "calibration.safety", "robot")
+MOTION_RELOAD_STATES = frozenset({State.STOPPED, State.IDLE})
+
+
+def _section(config: PivotdConfig, name: str) -> Any:
+    value: Any = config
+    for part in name.split("."):
+        value = getattr(value, part)
+    return value
+
+
 DEFAULT_JOB_FACTORY = "pivotd.procedure.jobs:make_job"
 
 #: ``make_job(job_id, tool, robot, cameras, cell, config, stored_transform=None,
@@ -285,6 +298,12 @@ class Service:
         opener = self.device_opener or open_devices
         self.devices = opener(config)
         await self.devices.connect_all()
+        from pivotd.procedure.bounds import report_controller_limits
+
+        robot_limits = getattr(self.devices.robot, "limits", None)
+        if robot_limits is not None:
+            report_controller_limits(robot_limits,
+                                     getattr(self.devices.robot, "controller_limits", None))
         log.info("devices connected: robot %s, cameras %s", config.robot["driver"],
                  ", ".join(f"{n} {c['driver']}" for n, c in config.cameras.items()))
         self.store = ResultStore(config.state_dir)
@@ -366,9 +385,19 @@ class Service:
             return
         self.notifier.reloading()
         try:
+            # the same validation as at start-up (bounds of the cell, tools and safety too)
             new = load_config(source, self.overrides)
         except PivotdError as exc:
             log.error("reload failed, keeping the running config: %s", exc)
+            self.notifier.ready(self._status_text())
+            return
+        motion = [name for name in MOTION_SECTIONS if _section(new, name) !=
+                  _section(self.config, name)]
+        if motion and self.core.state not in MOTION_RELOAD_STATES:
+            # what the robot may do changes only with the cell at rest (issue 11)
+            log.warning("reload refused in %s: %s changed, which is taken only in Stopped or "
+                        "Idle; keeping the running config", self.core.state.name,
+                        ", ".join(motion))
             self.notifier.ready(self._status_text())
             return
         for section in RESTART_SECTIONS:

@@ -100,6 +100,19 @@ class KeepIn:
                    for v, lo, hi in zip(p, self.min_mm, self.max_mm, strict=True))
 
 
+#: the default keep-in about the reference point r when ``safety.keep_in`` is not given:
+#: [r - lower, r + upper] per axis (mm): the cameras' working gap and the space above it
+DEFAULT_KEEP_IN_MM = ((45.0, 45.0, 20.0), (45.0, 45.0, 150.0))
+
+
+def keep_in_about(reference_point_mm: tuple[float, float, float] | list[float]) -> KeepIn:
+    """The default keep-in box about the reference point (DEFAULT_KEEP_IN_MM)."""
+    lo, hi = DEFAULT_KEEP_IN_MM
+    r = [float(v) for v in reference_point_mm]
+    return KeepIn("box", tuple(a - b for a, b in zip(r, lo, strict=True)),  # type: ignore
+                  tuple(a + b for a, b in zip(r, hi, strict=True)))  # type: ignore[arg-type]
+
+
 #: the simulated cell's obstacles (config/scenes/default.yaml ``obstacles``) grown by 2 mm:
 #: the x camera on -y and its backlight on +y, the y camera on -x and its backlight on +x
 SIM_CELL_KEEP_OUT: tuple[ZoneBox, ...] = (
@@ -139,9 +152,9 @@ class SafetyLimits:
 
     The robot's joint limits (robot config, intersected with the limits the controller
     reports at connect) are checked as well; these are tighter limits of the procedure.
-    ``keep_in`` / ``keep_out`` are in the robot base frame (mm); the defaults describe the
-    simulated cell (config/scenes/default.yaml), a real cell must give its own
-    (docs/safety.md).
+    ``keep_in`` / ``keep_out`` are in the robot base frame (mm); the shipped config
+    (config/pivotd.yaml) gives the simulated cell's (config/scenes/default.yaml), a real cell
+    must describe its own (docs/safety.md).
     """
 
     max_tilt_deg: float = _f(
@@ -156,10 +169,12 @@ class SafetyLimits:
         6, "most servo moves at one pose before the job fails", min=1, max=100)
     job_timeout_s: float = _f(
         600.0, "longest a job may run, wall clock (s)", min=1.0, max=86400.0)
-    keep_in: KeepIn = _f(KeepIn(), "where the tip (nominal TCP) may be along every path")
+    keep_in: KeepIn | None = _f(
+        None, "where the tip (nominal TCP) may be along every path; null: the box "
+        "DEFAULT_KEEP_IN_MM about cell.reference_point_mm")
     keep_out: tuple[ZoneBox, ...] = _f(
-        SIM_CELL_KEEP_OUT, "boxes the flange and the tool never touch (cameras, backlights, "
-        "fixtures); base frame (mm)")
+        (), "boxes the flange and the tool never touch (cameras, backlights, fixtures); base "
+        "frame (mm). Empty: none known (logged at start-up; describe them for a real cell)")
     clearance_mm: float = _f(
         3.0, "the flange and the tool keep at least this far from every keep-out box (mm)",
         min=0.0, max=100.0)

@@ -55,7 +55,7 @@ from pivotd.errors import (
 )
 from pivotd.joints import AXIS_NAMES, Joints
 from pivotd.kinematics import IDEAL_GEOMETRY, RobotGeometry, RobotLimits, pivot_position
-from pivotd.procedure.config import SafetyLimits
+from pivotd.procedure.config import SafetyLimits, keep_in_about
 from pivotd.procedure.path import (
     MAX_SAMPLE_STEP_MM,
     distance_outside_box,
@@ -148,6 +148,7 @@ class SafetyGuard:
         self.geometry = geometry
         self.clock = clock
         self.started_at: float | None = None
+        self.keep_in = limits.keep_in or keep_in_about(tuple(self.reference_point_mm))
         self.paths_checked = 0
         self.samples_checked = 0
         grow = limits.clearance_mm + MAX_SAMPLE_STEP_MM / 2
@@ -236,7 +237,7 @@ class SafetyGuard:
             raise MoveTooLong(f"{kind} move refused: {exc}") from exc
         self.paths_checked += 1
         self.samples_checked += len(path.s)
-        keep = lim.keep_in
+        keep = self.keep_in
         margin = MAX_SAMPLE_STEP_MM / 2
         if keep.shape == "sphere":
             outside = distance_outside_sphere(path.tip, np.asarray(keep.centre_mm, float),

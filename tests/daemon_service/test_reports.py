@@ -149,7 +149,7 @@ def test_residual_plot_bars_follow_the_values() -> None:
 
 
 def test_residual_series_of_a_pivot_record() -> None:
-    record = {"job": "pivot-calibration", "tool_id": 3, "details": {
+    record = {"job_id": 1, "job": "pivot-calibration", "tool_id": 3, "details": {
         "poses": [{"pose": 1, "residual_mm": [0, 0, 0]},
                   {"pose": 2, "residual_mm": [0.002, -0.001, 0.0005]}],
         "solution": {"distances_mm": [0.001, 0.003]}}}
@@ -166,22 +166,30 @@ def test_residual_series_of_camera_to_robot_and_repeatability() -> None:
     m = np.hstack([np.eye(3) / 360.0, np.zeros((3, 1))])
     cam = np.array([[360.0, 0, 0], [0, 720.0, 0]])
     rob = cam @ m[:, :3].T + np.array([[0.001, 0, 0], [0, 0, -0.002]])
-    record = {"tool_id": 1, "details": {"matrix": m.tolist(), "points": [
+    record = {"job_id": 3, "tool_id": 1, "details": {"matrix": m.tolist(), "points": [
         {"camera_px": c.tolist(), "robot_mm": r.tolist()} for c, r in zip(cam, rob, strict=True)]}}
     _, series, _ = residual_series(record)
     assert series["fit residual x"] == pytest.approx([1.0, 0.0])
     assert series["fit residual z"] == pytest.approx([0.0, -2.0])
     pairs = [[10, 20, 180, 30, 40, 180], [12, 20, 180, 30, 44, 180]]
-    rep = {"tool_id": 1, "details": {"pairs": pairs, "std_px": [1.0], "std_um": [2.78]}}
+    rep = {"job_id": 4, "tool_id": 1, "details": {"pairs": pairs, "std_px": [1.0],
+                                                  "std_um": [2.78]}}
     _, series, _ = residual_series(rep)
     assert series["x-image cx"] == pytest.approx([-2.78, 2.78])
     assert series["y-image cy"] == pytest.approx([-5.56, 5.56])
     assert residual_series({"details": {}}) == ([], {}, "")
+    # the record's job decides, not the shape of its details: a repeatability record with
+    # a "points" list is still plotted as centre deviations, an unknown job not at all
+    rep_with_points = {**rep, "details": {**rep["details"], "points": record["details"]["points"],
+                                          "matrix": m.tolist()}}
+    assert list(residual_series(rep_with_points)[1]) == [
+        "x-image cx", "x-image cy", "y-image cx", "y-image cy"]
+    assert residual_series({**record, "job_id": 99}) == ([], {}, "")
 
 
 def test_write_report_folder(tmp_path: Path) -> None:
     grey = np.full((120, 160), 200, np.uint8)
-    record = {"seq": 7, "code": 0, "job": "pivot-calibration", "tool_id": 2,
+    record = {"seq": 7, "code": 0, "job_id": 1, "job": "pivot-calibration", "tool_id": 2,
               "time": 1797271873, "tcp_mm": [0.1, 0.2, -120.0],
               "details": {"poses": [{"pose": 1, "residual_mm": [0.001, 0, 0]}],
                           "value": np.float64(1.5)}}

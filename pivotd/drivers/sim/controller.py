@@ -672,9 +672,7 @@ class SimRobotController:
                 self._true = m.position_at_fraction(m.stop_at_fraction)
                 if m.stop_kind == "stall":
                     # The axes hang here, still "moving", and never report in position.
-                    if self._record is not None and self._record.end_fraction is None:
-                        self._record.end_fraction = m.stop_at_fraction
-                        self._record.end_reason = "stall"
+                    self._close_record("stall", t_stop, m.stop_at_fraction)
                     return
                 self._close_record(m.stop_kind, t_stop, m.stop_at_fraction)
                 self._halt()

@@ -18,6 +18,8 @@ Sections (every key optional; the defaults are a realistic, perfect-enough cell)
   their ``imaging`` conditions (blur, noise, vignetting, dust, a second large object);
   ``cameras.imaging`` is common to both, ``cameras.<view>.imaging`` overrides it key by key.
 * ``camera_faults``: a list of faults the simulated cameras produce on demand.
+* ``obstacles``: the cameras, backlights and fixtures as solid boxes and the tip's physical
+  keep-in (base frame, mm), judged by the safety oracle (pivotd/drivers/sim/oracle.py).
 
 The daemon never reads a scene: its config holds only nominal values.
 """
@@ -32,6 +34,7 @@ from typing import Any, Literal
 
 from pivotd.configtools import from_mapping, load_yaml
 from pivotd.drivers.sim.controller import ControllerSettings
+from pivotd.drivers.sim.oracle import ObstaclesSection
 from pivotd.drivers.sim.render import CameraModel, ImagingConditions, ToolShape
 from pivotd.errors import ConfigError
 from pivotd.joints import AXIS_NAMES
@@ -340,6 +343,9 @@ class Scene:
     mounted: str | None = _f(None, "the mounted tool by name in tools (instead of tool)")
     cameras: CamerasSection = _f(CamerasSection(), "the x and y cameras")
     camera_faults: tuple[CameraFault, ...] = _f((), "camera faults on demand")
+    # issue 11: the cell's solid obstacles and physical keep-in, for the safety oracle
+    obstacles: ObstaclesSection = _f(ObstaclesSection(), "cameras, backlights, fixtures "
+                                     "(base frame mm) and the tip's physical keep-in")
 
     def validate(self) -> None:
         if self.mounted is not None and self.mounted not in self.tools:

@@ -43,6 +43,7 @@ import numpy as np
 
 from pivotd.drivers.sim.clock import SimClock
 from pivotd.drivers.sim.controller import SimRobotController
+from pivotd.drivers.sim.oracle import SafetyOracle
 from pivotd.drivers.sim.render import (
     CameraModel,
     ImagingConditions,
@@ -193,6 +194,12 @@ class SimCell:
         """Where the tool's pivot (tip sphere centre) truly is, base frame (mm, shape (3,))."""
         pose = self.true_pose(joints)
         return pose[:3, :3] @ self.true_tcp_mm + pose[:3, 3]
+
+    def oracle(self) -> SafetyOracle:
+        """The safety oracle of this cell: the scene's obstacles, the controller's limits,
+        the true geometry and the mounted tool's true TCP (pivotd/drivers/sim/oracle.py)."""
+        return SafetyOracle(self.scene.obstacles, self.controller.settings.limits,
+                            self.geometry, self.tool.true_tcp_mm)
 
     def true_axis(self, joints: Joints | None = None) -> np.ndarray:
         """True tool axis (unit, from the tip towards the flange: the flange z axis), base."""
