@@ -13,9 +13,9 @@ from pivotd.calibration.camera_transform import NominalCameraMapping
 from pivotd.errors import CalibrationError, QualityGateFailed, VerifyFailed
 from pivotd.procedure.config import ProcedureConfig, QualityGate, RepeatabilitySettings
 from pivotd.procedure.jobs import (
+    JOB_CLASSES,
     CellSetup,
     ToolSetup,
-    JOB_CLASSES,
     baseline_config,
     grid_offsets,
     make_job,
