@@ -15,6 +15,11 @@ per thing it serves, flushed, then ``ready``::
 
 and on SIGTERM ``stopped after 12.500 s on the simulated clock (time_scale 1)``.
 
+With ``--oracle-log F`` every MOVE the controller accepted is appended to ``F`` as one JSON
+line once it ends (start joints, target, planned end, how far it got and why it ended) with
+the safety oracle's verdict (pivotd/drivers/sim/oracle.py: ``safe``, ``problems``,
+``samples``); on stop it prints ``oracle N moves, U unsafe``.
+
 The truth line is for people comparing a calibration with the scene; the daemon never sees it.
 SIGTERM or SIGINT stop it cleanly (exit 0). A bad scene or argument exits 2 with one line.
 """
@@ -50,6 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "ImageFilename folders)")
     parser.add_argument("--frame-interval", type=float, default=0.1, metavar="S",
                         help="pause between rendered frame pairs, real seconds (default 0.1)")
+    parser.add_argument("--oracle-log", default=None, metavar="F",
+                        help="append every executed move with the safety oracle's verdict to "
+                        "F as JSON lines")
 
 
 def _say(line: str) -> None:
@@ -88,6 +96,8 @@ async def _serve(args: argparse.Namespace) -> int:
     for signum in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(signum, stop.set)
     feeder_task: asyncio.Task[None] | None = None
+    oracle_task: asyncio.Task[None] | None = None
+    oracle_log: _OracleLog | None = None
     try:
         try:
             if args.robot_serial is not None:
@@ -118,6 +128,14 @@ async def _serve(args: argparse.Namespace) -> int:
             for view, folder in folders.items():
                 _say(f"frames {view} {folder}")
             feeder_task = asyncio.create_task(feeder.run(args.frame_interval, stop))
+        if args.oracle_log is not None:
+            try:
+                oracle_log = _OracleLog(cell, Path(args.oracle_log))
+            except OSError as exc:
+                raise CliError(f"--oracle-log {args.oracle_log}: {exc.strerror or exc}") \
+                    from exc
+            oracle_task = asyncio.create_task(oracle_log.run(stop))
+            _say(f"oracle log {args.oracle_log}")
         _say("ready")
         await stop.wait()
     finally:
@@ -130,10 +148,60 @@ async def _serve(args: argparse.Namespace) -> int:
             except (TimeoutError, asyncio.CancelledError):
                 feeder_task.cancel()
         await cell.stop()
+        if oracle_task is not None and oracle_log is not None:
+            await oracle_task
+            oracle_log.flush(final=True)
+            _say(f"oracle {oracle_log.moves} moves, {oracle_log.unsafe} unsafe")
     clock = cell.clock
     _say(f"stopped after {clock.now():.3f} s on the simulated clock "
          f"(time_scale {clock.time_scale:g})")
     return 0
+
+
+class _OracleLog:
+    """Appends the controller's finished moves with the oracle's verdicts as JSON lines."""
+
+    def __init__(self, cell: object, path: object) -> None:
+        from pathlib import Path
+
+        self.cell = cell
+        self.oracle = cell.oracle()  # type: ignore[attr-defined]
+        self.path = Path(path)  # type: ignore[arg-type]
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.path.open("a", encoding="utf-8").close()
+        self.written = 0
+        self.moves = 0
+        self.unsafe = 0
+
+    def flush(self, final: bool = False) -> None:
+        import json
+
+        log = self.cell.controller.move_log  # type: ignore[attr-defined]
+        lines = []
+        while self.written < len(log):
+            record = log[self.written]
+            if record.t_end is None and not final:
+                break
+            verdict = self.oracle.judge_record(record)
+            self.moves += 1
+            self.unsafe += 0 if verdict.safe else 1
+            lines.append(json.dumps({**record.as_json(), "safe": verdict.safe,
+                                     "problems": list(verdict.problems),
+                                     "samples": verdict.samples}))
+            self.written += 1
+        if lines:
+            with self.path.open("a", encoding="utf-8") as fh:
+                fh.write("\n".join(lines) + "\n")
+
+    async def run(self, stop: object) -> None:
+        import asyncio
+
+        while not stop.is_set():  # type: ignore[attr-defined]
+            self.flush()
+            try:
+                await asyncio.wait_for(stop.wait(), 0.1)  # type: ignore[attr-defined]
+            except TimeoutError:
+                pass
 
 
 def run(args: argparse.Namespace) -> int:
