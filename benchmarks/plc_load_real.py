@@ -13,7 +13,7 @@ Three kinds of process on 127.0.0.1, each started in its own process group on fr
   process, each polling at R Hz (default 20), alternating the status block (0-15) and the
   result block (32-54), their polls spread evenly over the period.
 
-This process drives the jobs with pivotd.plc_client.PlcClient, as a PLC program does: Reset,
+This process drives the jobs with pivotd.plc.client.PlcClient, as a PLC program does: Reset,
 Start job 1 tool 1, wait for DONE_SEQ, again, back to back.
 
 Per round: an idle phase (daemon ready, no job) then a phase of the same length during
@@ -57,7 +57,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 from plc_load import TARGET_P99_S, _clients, _line, _stats  # noqa: E402
 
-from pivotd import plc_client as plc  # noqa: E402
+from pivotd.plc import client as plc  # noqa: E402
 from tests.e2e.e2e_support import (  # noqa: E402
     DaemonProc,
     SimCellProc,

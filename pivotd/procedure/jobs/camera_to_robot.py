@@ -20,7 +20,7 @@ from pivotd.kinematics import (
 )
 from pivotd.procedure.base import JobResult
 from pivotd.procedure.jobs.base import (
-    _JobBase,
+    CalibrationJob,
     _vec,
 )
 from pivotd.procedure.motion_check import grab_following  # i13a: image follows the motion
@@ -37,7 +37,7 @@ def grid_offsets(step_mm: float, points_per_axis: int) -> np.ndarray:
     return g[order]
 
 
-class CameraToRobotJob(_JobBase):
+class CameraToRobotJob(CalibrationJob):
     """Job 3: the camera-to-robot transform (thesis Eq. 50-54, 95).
 
     The tool at the reference point (tilt ``camera_to_robot.tilt_deg``), the reference pair,
@@ -48,7 +48,9 @@ class CameraToRobotJob(_JobBase):
     ``camera_to_robot.max_rms_mm`` (403), is the result's ``camera_to_robot``.
     """
 
+    number = 3
     name = "camera-to-robot-calibration"
+    report_series = "fit_residuals"
 
     async def _run(self) -> JobResult:
         cfg = self.config.camera_to_robot
@@ -57,7 +59,7 @@ class CameraToRobotJob(_JobBase):
         az = self.config.planner.reference_azimuth_deg
         offsets = grid_offsets(cfg.step_mm, cfg.points_per_axis)
         count = len(offsets)
-        j_ref = await self.move_to_pivot(tcp, ref_point, az, cfg.tilt_deg, "approach")
+        j_ref = await self.approach(tcp, ref_point, az, cfg.tilt_deg)
         frames = await grab_following(self, 1, az, cfg.tilt_deg, "grid_reference")  # i13a
         ref_circles = await self.take_reference(frames, az, cfg.tilt_deg)
         self.keep_overlay("grid_reference", frames, ref_circles, (None, None))
