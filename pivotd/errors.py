@@ -225,3 +225,39 @@ class PlcServerError(ProtocolError):
     """The PLC Modbus server cannot listen (address in use, bad host, serial port missing)."""
 
     code = 604
+
+
+# --- trustworthy results (issue 13, i13b): 103-104, 405-409 ----------------------------------
+class StateDirNotWritable(StateError):
+    """The state directory cannot be written (read-only, missing permission, full): found at
+    start-up and before every job, before the robot moves."""
+
+    code = 103
+
+
+class HistoryWriteFailed(StateError):
+    """A result could not be appended to the history (disk full, I/O error); the history was
+    trimmed back to its last complete record, so nothing earlier is lost."""
+
+    code = 104
+
+
+class ImplausiblePoses(CalibrationError):
+    """The poses cannot determine the TCP reliably: rotation spread too small or the system
+    too poorly conditioned (quality.min_rotation_spread_deg, quality.max_condition_number)."""
+
+    code = 405
+
+
+class ImplausibleResiduals(CalibrationError):
+    """The residuals have a structure no real tip can give: identical residuals after large
+    reorientations (frames that do not follow the robot) or an exact fit."""
+
+    code = 406
+
+
+class UncertaintyUnknown(CalibrationError):
+    """No uncertainty can be given for the result (no degrees of freedom left, non-finite
+    figures), so it is not reported as a success."""
+
+    code = 407

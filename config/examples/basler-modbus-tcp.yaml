@@ -41,7 +41,7 @@ tools:
 calibration:                    # the jobs (pivotd/procedure/config.py); every key optional
   poses: 8
   servo_tolerance_mm: 0.010
-  quality: {max_rms_mm: 0.010, max_distance_mm: 0.025}
+  quality: {max_u95_mm: 0.050}
   safety: {max_tilt_deg: 50.0, max_step_mm: 1.5, job_timeout_s: 300.0}
 
 vision:                         # the image pipeline (pivotd/vision/config.py); every key optional

@@ -418,6 +418,8 @@ class DaemonCore:
             "job": JOB_NAMES.get(self._job_id, str(self._job_id)),
             "tool_id": self._tool_id,
             "tcp_mm": None,
+            "tcp_sigma_mm": None,
+            "tcp_u95_mm": None,
             "pivot_mm": None,
             "rms_mm": None,
             "max_mm": None,
@@ -432,6 +434,9 @@ class DaemonCore:
         if result is not None:
             record.update(
                 tcp_mm=list(result.tcp_mm) if result.tcp_mm is not None else None,
+                tcp_sigma_mm=(list(result.tcp_sigma_mm) if result.tcp_sigma_mm is not None
+                              else None),
+                tcp_u95_mm=result.tcp_u95_mm,
                 pivot_mm=list(result.pivot_mm) if result.pivot_mm is not None else None,
                 rms_mm=result.rms_mm,
                 max_mm=result.max_mm,

@@ -60,6 +60,10 @@ class JobResult:
     camera_to_robot: Any = None
     # images and overlays for the report folder: name -> uint8 image (greyscale or BGR)
     report_images: dict[str, Any] = field(default_factory=dict)
+    # the TCP's uncertainty (pivotd/calibration/uncertainty.py): 1 sigma per flange axis and
+    # the 95 % bound on the 3-D error, mm; None when the job does not measure a TCP
+    tcp_sigma_mm: tuple[float, float, float] | None = None
+    tcp_u95_mm: float | None = None
 
 
 class Job(Protocol):

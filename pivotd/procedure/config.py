@@ -12,7 +12,7 @@ Example (YAML, every key optional)::
       servo_tolerance_mm: 0.010
       difference_mode: bottom
       reestimate_after_poses: 4
-      quality: {max_rms_mm: 0.010, max_distance_mm: 0.025}
+      quality: {max_u95_mm: 0.050}
       safety: {max_tilt_deg: 50, max_step_mm: 2.5, job_timeout_s: 300}
 """
 
@@ -58,10 +58,15 @@ class SafetyLimits:
 
 @dataclass(frozen=True)
 class QualityGate:
-    """Acceptance of a TCP solution (pivot job); a failure is error 403 (or 402 if degenerate).
+    """Acceptance of a TCP solution (pivot job); pivotd/calibration/plausibility.py.
 
-    ``max_rms_mm`` is the per-pose 3-D RMS of |R_i tcp + t_i - pivot| over the
-    residual-corrected poses; ``max_distance_mm`` the largest of those distances.
+    The gate is expressed against what the process needs: ``max_u95_mm``, the largest accepted
+    95 % bound on the 3-D TCP error (from the solve's covariance scaled by the observed
+    residuals, pivotd/calibration/uncertainty.py); above it: error 403. Plausibility: rotation
+    spread and conditioning of the poses (405), identical residuals after reorientation (406),
+    no uncertainty (407); rank deficiency stays 402. ``max_rms_mm`` / ``max_distance_mm``
+    (per-pose 3-D RMS of |R_i tcp + t_i - pivot| and the largest distance) are optional extra
+    limits, off by default: a fixed RMS says little about the TCP's error on a real robot.
     """
 
     singular_value_threshold: float = _f(
@@ -69,10 +74,46 @@ class QualityGate:
         min=0.0, max=10.0)
     min_rotation_spread_deg: float = _f(
         15.0, "smallest accepted rotation spread of the poses (deg)", min=0.0, max=120.0)
-    max_rms_mm: float = _f(
-        0.010, "largest accepted per-pose 3-D RMS residual (mm)", min=0.0, max=10.0)
-    max_distance_mm: float = _f(
-        0.025, "largest accepted single-pose residual distance (mm)", min=0.0, max=10.0)
+    max_u95_mm: float = _f(
+        0.050, "largest accepted 95 % bound on the 3-D TCP error (mm): what the process "
+        "needs (the realistic scene gives ~0.01-0.02)", min=0.0, max=10.0)
+    max_condition_number: float = _f(
+        100.0, "largest accepted condition number of the stacked system (the 8-pose plan "
+        "gives ~3)", min=1.0, max=1e6)
+    min_residual_spread_mm: float = _f(
+        5e-5, "the measured residuals of the reoriented poses must differ by at least this "
+        "(mm; identical residuals mean frames that do not follow the robot)",
+        min=0.0, max=0.01)
+    reorientation_deg: float = _f(
+        10.0, "a pose this far (deg) from the reference counts as reoriented for the residual "
+        "check", min=0.0, max=180.0)
+    max_rms_mm: float | None = _f(
+        None, "optional: largest accepted per-pose 3-D RMS residual (mm); null: off",
+        min=0.0, max=10.0)
+    max_distance_mm: float | None = _f(
+        None, "optional: largest accepted single-pose residual distance (mm); null: off",
+        min=0.0, max=10.0)
+
+
+@dataclass(frozen=True)
+class UncertaintySettings:
+    """How the pivot job states the uncertainty of its TCP (pivotd/calibration/uncertainty.py).
+
+    The statistical part comes from the solve's covariance scaled by the observed residuals;
+    ``systematic_u95_mm`` is the error no residual can show (GUM type B): the image
+    pipeline's bias along the tool axis, validated on the simulated cell by
+    benchmarks/calibration.py (largest TCP error 2 um with a robot whose error the encoders
+    see), combined in quadrature. ``weighted``: also estimate the robot's unobserved rotary
+    error as a second noise component and weight the poses by it (generalised least squares;
+    off: plain least squares).
+    """
+
+    systematic_u95_mm: float = _f(
+        0.002, "95 % bound of the error the residuals cannot show (mm; the vision's validated "
+        "bias)", min=0.0, max=1.0)
+    weighted: bool = _f(
+        True, "estimate the rotary-axis error from the residuals and weight the poses by it")
+    confidence: float = _f(0.95, "confidence of the bound tcp_u95_mm", min=0.5, max=0.999)
 
 
 @dataclass(frozen=True)
@@ -144,8 +185,10 @@ class ProcedureConfig:
     servo_tolerance_mm: float = _f(
         0.010, "servo tolerance on every axis (mm; thesis: 10 um)", min=0.0005, max=1.0)
     correct_within_mm: float = _f(
-        0.010, "residual (per axis, mm) accepted without moving and corrected in the solve; "
-        "at least servo_tolerance_mm", min=0.0005, max=1.0)
+        0.030, "residual (per axis, mm) accepted without moving and corrected in the solve; "
+        "at least servo_tolerance_mm (30 um: a robot whose unobserved repeatability is ~5 um "
+        "cannot servo every axis into 10 um reliably, scenes/realistic.yaml)",
+        min=0.0005, max=1.0)
     residual_correction: bool = _f(
         True, "correct each pose by its measured residual in the solve")
     difference_mode: Literal["bottom", "centre"] = _f(
@@ -166,6 +209,8 @@ class ProcedureConfig:
     move_timeout_s: float = _f(30.0, "longest single move (s)", min=0.1, max=600.0)
     grab_timeout_s: float = _f(2.0, "longest single grab (s)", min=0.05, max=60.0)
     quality: QualityGate = field(default_factory=QualityGate, metadata={"doc": "quality gate"})
+    uncertainty: UncertaintySettings = field(
+        default_factory=UncertaintySettings, metadata={"doc": "uncertainty of the TCP"})
     planner: PlannerSettings = field(default_factory=PlannerSettings,
                                      metadata={"doc": "orientation planning"})
     camera_to_robot: CameraToRobotSettings = field(

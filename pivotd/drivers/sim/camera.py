@@ -115,7 +115,7 @@ class SimCamera:
                     f"camera answers after {delay:g} s, grab {number})")
             await clock.sleep(delay)
         time_s = clock.now()
-        joints = self.cell.controller.true_joints  # the exposure instant
+        joints = self.cell.flange_joints  # the exposure instant (unobserved error included)
         render = functools.partial(self.cell.render_frame, self.view, faults, joints=joints,
                                    grab_number=number, time_s=time_s)
         frame = await asyncio.get_running_loop().run_in_executor(

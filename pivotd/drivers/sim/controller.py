@@ -340,6 +340,10 @@ class SimRobotController:
         self.writes_refused = 0
         self.moves_accepted = 0
         self.targets_written: list[Joints] = []
+        # called with (move number, start true joints, commanded goal) as (5,) arrays when a
+        # move starts (the goal: the target after command rounding, before the noise):
+        # the simulated cell's unobserved robot error (pivotd/drivers/sim/unobserved.py)
+        self.move_observers: list[Callable[[int, np.ndarray, np.ndarray], None]] = []
 
     # --- faults on demand ------------------------------------------------------------------
     def set_faults(self, faults: RobotFaults) -> None:
@@ -537,6 +541,8 @@ class SimRobotController:
             motion.stop_at_fraction, motion.stop_kind = f.fault_at_fraction, "estop"
         self._motion = motion
         self._in_position = False
+        for observer in self.move_observers:
+            observer(self.moves_accepted, start.copy(), goal.copy())
         self._advance()
 
     def _advance(self) -> None:

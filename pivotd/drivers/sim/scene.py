@@ -11,7 +11,9 @@ Sections (every key optional; the defaults are a realistic, perfect-enough cell)
 * ``reference_mm``: where the two camera views cross, robot base frame (mm).
 * ``robot``: the simulated controller's :class:`pivotd.drivers.sim.controller.ControllerSettings`
   (limits, motion times, repeatability, resolution, ``faults``) plus ``geometry``: small
-  kinematic offsets of the true robot that the daemon does not know.
+  kinematic offsets of the true robot that the daemon does not know, plus the error its
+  encoders do not see (:class:`pivotd.drivers.sim.unobserved.UnobservedRobotError`:
+  ``unobserved_repeatability_mm/_deg``, ``backlash_mm/_deg``, ``thermal_drift_*``).
 * ``tool``: the mounted tool (its true TCP is ``tool.true_tcp_mm``, flange -> pivot, mm);
   or ``tools`` (a library of named tools) with ``mounted: <name>``.
 * ``cameras``: ``x`` and ``y`` (the renderer's CameraModel: PPMM, size, misalignment) and
@@ -33,6 +35,7 @@ from typing import Any, Literal
 from pivotd.configtools import from_mapping, load_yaml
 from pivotd.drivers.sim.controller import ControllerSettings
 from pivotd.drivers.sim.render import CameraModel, ImagingConditions, ToolShape
+from pivotd.drivers.sim.unobserved import UnobservedRobotError
 from pivotd.errors import ConfigError
 from pivotd.joints import AXIS_NAMES
 from pivotd.kinematics import FixedOffset, RobotGeometry
@@ -125,9 +128,13 @@ def _robot_section_class() -> type:
     frozen = bool(getattr(params, "frozen", True))
 
     @dataclass(frozen=frozen)
-    class RobotSection(ControllerSettings):  # type: ignore[misc, valid-type]
+    class RobotSection(ControllerSettings, UnobservedRobotError):  # type: ignore[misc, valid-type]
         geometry: GeometrySection = _f(  # type: ignore[assignment]
             GeometrySection(), "small kinematic offsets of the true robot (unknown to pivotd)")
+
+        def validate(self) -> None:
+            ControllerSettings.validate(self)
+            UnobservedRobotError.validate(self)
 
         def controller_settings(self) -> ControllerSettings:
             """The ControllerSettings, with ``geometry`` as a RobotGeometry."""

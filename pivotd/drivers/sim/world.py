@@ -3,7 +3,8 @@
 :class:`SimCell` holds the scene (pivotd/drivers/sim/scene.py), one :class:`SimClock`, the simulated
 controller and the two cameras' models. What the cameras see is always the tool at the robot's
 TRUE pose: the controller's ``true_joints`` (repeatability noise and command rounding
-included) through the TRUE kinematic chain (``robot.geometry``) with the TRUE TCP
+included) plus the error its encoders do not see (``flange_joints``, unobserved.py), through
+the TRUE kinematic chain (``robot.geometry``) with the TRUE TCP
 (``tool.true_tcp_mm``), never the reported joints or the nominal values the daemon holds.
 
 Frames are rendered by :func:`pivotd.drivers.sim.render.render_view`. Rendering a 2448x2048
@@ -51,6 +52,7 @@ from pivotd.drivers.sim.render import (
     render_view,
 )
 from pivotd.drivers.sim.scene import IMAGE_FAULTS, VIEWS, CameraFault, Scene, load_scene
+from pivotd.drivers.sim.unobserved import UnobservedErrorModel, UnobservedRobotError
 from pivotd.joints import Joints
 from pivotd.kinematics import forward
 from pivotd.threads import background_executor
@@ -150,6 +152,11 @@ class SimCell:
         self.geometry = scene.robot.geometry.geometry()
         self.controller = SimRobotController(
             scene.robot.controller_settings(), self.clock, seed=robot_seed)
+        # issue 13.3: the robot's error its encoders do not see (pivotd/drivers/sim/unobserved.py)
+        self.unobserved = UnobservedErrorModel(
+            UnobservedRobotError.from_section(scene.robot), self.geometry, self.clock.now,
+            np.random.SeedSequence(scene.seed).spawn(2 + len(VIEWS))[-1])
+        self.controller.move_observers.append(self.unobserved.on_move)
         self.tool = scene.tool
         self.tool_shape = scene.tool.shape()
         self.camera_models: dict[str, CameraModel] = {v: scene.camera_model(v) for v in VIEWS}
@@ -180,6 +187,13 @@ class SimCell:
 
     # --- truth ----------------------------------------------------------------------------
     @property
+    def flange_joints(self) -> Joints:
+        """Where the flange truly is, as joints: the controller's true joints plus the error
+        its encoders do not see (``robot.unobserved_*``, backlash, thermal drift). What the
+        cameras see; equal to ``controller.true_joints`` when those keys are 0."""
+        return self.unobserved.apply(self.controller.true_joints)
+
+    @property
     def true_tcp_mm(self) -> np.ndarray:
         """The mounted tool's true TCP, flange -> pivot, flange frame (mm, shape (3,))."""
         return np.array(self.tool.true_tcp_mm, dtype=float)
@@ -187,7 +201,7 @@ class SimCell:
     def true_pose(self, joints: Joints | None = None) -> np.ndarray:
         """True flange pose (4x4, flange -> base, mm) at ``joints`` (default: the robot's
         true joints now) through the true geometry."""
-        return forward(self.controller.true_joints if joints is None else joints, self.geometry)
+        return forward(self.flange_joints if joints is None else joints, self.geometry)
 
     def true_pivot_mm(self, joints: Joints | None = None) -> np.ndarray:
         """Where the tool's pivot (tip sphere centre) truly is, base frame (mm, shape (3,))."""
@@ -228,7 +242,7 @@ class SimCell:
         (pivot projection, px); for out_of_view it is still where the tip would be."""
         _check_view(view)
         if joints is None:
-            joints = self.controller.true_joints
+            joints = self.flange_joints
         frame = self.render_frame(view, faults, joints=joints, noise=noise)
         truth = frame.truth if frame.truth is not None else self._truth_only(view, joints)
         return RenderedView(image=frame.image, truth=truth)
@@ -239,7 +253,7 @@ class SimCell:
 
     def render_pair(self) -> dict[str, np.ndarray]:
         """Both cameras' images at the same instant (a simultaneous trigger): {"x", "y"}."""
-        joints = self.controller.true_joints
+        joints = self.flange_joints
         pool = self._executor()
         futures = {v: pool.submit(self.render_view, v, joints) for v in VIEWS}
         return {v: f.result().image for v, f in futures.items()}
@@ -248,7 +262,7 @@ class SimCell:
         """One frame of camera ``view`` as a camera delivers it: counts the grab and applies
         the armed image faults (or ``faults`` if given, without looking at the schedule)."""
         time_s = self.clock.now()
-        joints = self.controller.true_joints
+        joints = self.flange_joints
         number, active = self.next_grab(view)
         if faults is not None:
             active = tuple(faults)
@@ -269,10 +283,10 @@ class SimCell:
         if before.moving or not before.in_position:
             return {}
         time_s = self.clock.now()
-        joints = self.controller.true_joints
+        joints = self.flange_joints
         frames = self._render_feed(joints, time_s)
         after = self.controller.snapshot()
-        if after.moving or not after.in_position or self.controller.true_joints != joints:
+        if after.moving or not after.in_position or self.flange_joints != joints:
             return {}
         return frames
 
@@ -316,7 +330,7 @@ class SimCell:
         if time_s is None:
             time_s = self.clock.now()
         if joints is None:
-            joints = self.controller.true_joints
+            joints = self.flange_joints
         if pause_clock and self.time_source is not None:
             with self.time_source.paused():
                 return self._render_frame(view, faults, joints, noise, grab_number, time_s)

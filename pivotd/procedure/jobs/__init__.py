@@ -130,5 +130,7 @@ def baseline_config(config: ProcedureConfig) -> ProcedureConfig:
     is relaxed to the servo tolerance, the accuracy the plain procedure can reach."""
     b = config.thesis_baseline()
     tol = config.servo_tolerance_mm
-    return replace(b, quality=replace(b.quality, max_rms_mm=max(b.quality.max_rms_mm, 2 * tol),
-                                      max_distance_mm=max(b.quality.max_distance_mm, 4 * tol)))
+    q = b.quality  # the optional RMS limits (off by default) relaxed if set
+    return replace(b, quality=replace(
+        q, max_rms_mm=None if q.max_rms_mm is None else max(q.max_rms_mm, 2 * tol),
+        max_distance_mm=None if q.max_distance_mm is None else max(q.max_distance_mm, 4 * tol)))

@@ -14,11 +14,10 @@ from typing import Any
 import numpy as np
 
 from pivotd.calibration.planner import plan_orientations
+from pivotd.calibration.plausibility import check_solution
 from pivotd.calibration.tcp import TcpOptions, TcpSolution, solve_tcp
-from pivotd.errors import (
-    DegenerateFit,
-    QualityGateFailed,
-)
+from pivotd.calibration.uncertainty import TcpUncertainty, estimate_with_uncertainty
+from pivotd.errors import DegenerateFit
 from pivotd.joints import Joints
 from pivotd.kinematics import (
     RobotGeometry,
@@ -202,8 +201,9 @@ class PivotCalibrationJob(_JobBase):
                          self.name, k, how, *tcp)
 
         # 4. final solve and quality gate
-        solution = self._solve(records, use_residuals)
-        gate = self._quality_gate(solution)
+        solution = self._solve(records, use_residuals, final=True)
+        # issue 13.4-5 (i13b): uncertainty, plausibility and the gate on its 95 % bound
+        solution, uncertainty, gate = self._quality_gate(solution, records)
         details = {
             "mode": cfg.difference_mode,
             "residual_correction": use_residuals,
@@ -213,6 +213,7 @@ class PivotCalibrationJob(_JobBase):
             "estimates": estimates,
             "solution": solution.to_json_dict(),
             "quality_gate": gate,
+            "uncertainty": uncertainty.to_json_dict(),
             "mapping": "calibrated" if self.stored_transform is not None else "nominal",
         }
         return JobResult(
@@ -222,19 +223,22 @@ class PivotCalibrationJob(_JobBase):
             rms_mm=float(solution.rms_3d_mm), max_mm=float(solution.max_distance_mm),
             poses_used=solution.poses_used, image_pairs=self.counters.image_pairs,
             robot_moves=self.robot.moves_sent, details=details,
+            tcp_sigma_mm=uncertainty.sigma_mm, tcp_u95_mm=uncertainty.u95_mm,
             report_images=self.report_images)
 
-    def _options(self) -> TcpOptions:
+    def _options(self, final: bool = False) -> TcpOptions:
         q = self.config.quality
+        # the final solve leaves the rotation spread to the plausibility check (error 405)
         return TcpOptions(singular_value_threshold=q.singular_value_threshold,
-                          min_rotation_spread_deg=q.min_rotation_spread_deg)
+                          min_rotation_spread_deg=0.0 if final else q.min_rotation_spread_deg)
 
     def _solve(self, records: Sequence[_PoseRecord], use_residuals: bool,
-               reject: str | None = None) -> TcpSolution:
+               reject: str | None = None, final: bool = False) -> TcpSolution:
         poses = np.stack([r.pose for r in records])
         residuals = np.stack([r.residual_mm for r in records]) if use_residuals else None
         return solve_tcp(poses, residuals, method=self.config.tcp_method,
-                         reject=reject or self.config.outlier_rejection, options=self._options())
+                         reject=reject or self.config.outlier_rejection,
+                         options=self._options(final))
 
     def _update_estimate(self, records: Sequence[_PoseRecord], tcp: np.ndarray,
                          pivot: np.ndarray, use_residuals: bool
@@ -254,21 +258,18 @@ class PivotCalibrationJob(_JobBase):
             return new_tcp, new_pivot, "update"
         return tcp, pivot, ""
 
-    def _quality_gate(self, sol: TcpSolution) -> dict[str, Any]:
-        q = self.config.quality
-        gate = {"rms_3d_mm": round(sol.rms_3d_mm, 6), "max_rms_mm": q.max_rms_mm,
-                "max_distance_mm": round(sol.max_distance_mm, 6),
-                "max_distance_limit_mm": q.max_distance_mm,
-                "rotation_spread_deg": round(sol.rotation_spread_deg, 4),
-                "min_rotation_spread_deg": q.min_rotation_spread_deg,
-                "smallest_singular_value": round(float(sol.singular_values[-1]), 6),
-                "singular_value_threshold": q.singular_value_threshold}
-        if sol.rms_3d_mm > q.max_rms_mm:
-            raise QualityGateFailed(
-                f"quality gate: RMS {sol.rms_3d_mm * 1000:.2f} um is above quality.max_rms_mm "
-                f"{q.max_rms_mm * 1000:g} um")
-        if sol.max_distance_mm > q.max_distance_mm:
-            raise QualityGateFailed(
-                f"quality gate: largest pose distance {sol.max_distance_mm * 1000:.2f} um is "
-                f"above quality.max_distance_mm {q.max_distance_mm * 1000:g} um")
-        return gate
+    def _quality_gate(self, sol: TcpSolution, records: Sequence[_PoseRecord]
+                      ) -> tuple[TcpSolution, TcpUncertainty, dict[str, Any]]:
+        """Hook into pivotd/calibration (i13b): the uncertainty of the solution (weighted by
+        the estimated pose noise, pivotd/calibration/uncertainty.py), then the plausibility
+        checks and the gate on its 95 % bound (403/405/406/407 with reasons)."""
+        u = self.config.uncertainty
+        poses = np.stack([r.pose for r in records])
+        residuals = np.stack([r.residual_mm for r in records])
+        sol, uncertainty = estimate_with_uncertainty(
+            sol, poses, residuals if self.config.residual_correction else None,
+            [r.joints for r in records], self.cell.geometry, u.weighted, u.confidence,
+            u.systematic_u95_mm)
+        gate = check_solution(sol, poses, residuals, uncertainty, self.config.quality)
+        assert uncertainty is not None  # check_solution raises 407 otherwise
+        return sol, uncertainty, gate

@@ -1,0 +1,257 @@
+"""Uncertainty benchmark: is the reported 95 % bound on the TCP error honest? (issue 13.4)
+
+    .venv/bin/python benchmarks/uncertainty.py [--runs-per-case 9] [--seed 13]
+                                               [--scenes default realistic thesis-like]
+                                               [--time-scale 200] [--json]
+
+Cases: each scene (config/scenes/<name>.yaml) x the four tool shapes (stylus, cone, cylinder,
+needle), ``--runs-per-case`` runs each (default 9: 3 x 4 x 9 = 108 calibrations). Per run a
+fresh scene seed (image noise, dust, the robot's unobserved error draws) and a true TCP drawn
+off the nominal (0, 0, -120) mm as benchmarks/calibration.py does (0.1-0.5 mm across, 0.2-1.0
+mm along). Every move takes 0.3 s simulated (``time_per_move_s``). The pivot job runs in
+process (pivotd.procedure.jobs.make_job with the sim robot and cameras, as
+benchmarks/calibration.py), with the default ProcedureConfig except quality.max_u95_mm = 10
+mm: every solution is kept, so the bound is tested on all of them, not only on those the gate
+would pass (with the default gate 0.05 mm the thesis-like runs end in error 403).
+
+Figures:
+  * coverage: share of runs whose true 3-D TCP error |tcp - true| is inside the reported
+    tcp_u95_mm (target 95 +- 3 % over all runs; per scene for information);
+  * mean and RMS true error and mean reported u95 per scene; per-pose LSQ mean distance (the
+    thesis' "mean error", Table 4: 36-138 um on its real cell);
+  * error relative to the Cramer-Rao bound: RMS true error / sqrt(mean trace CRB), with the
+    CRB of each run's pose set (pivotd.calibration.uncertainty.cramer_rao_tcp_mm2) for the
+    noise the scene injects: per pose the vision noise (sigma_v, the pooled residual sigma of
+    the default-scene runs of the same tool shape, where the robot error is seen by the
+    encoders) plus the unobserved robot error propagated through the pose's Jacobian
+    (linear sigma and backlash (b/2)^2 per linear axis, rotary sigma and (b/2)^2 per rotary
+    axis, and the thermal drift's spread over the job, (rate T)^2 / 12 along its direction).
+    Target <= 1.2x. Backlash and drift are not random noise, so the CRB with their variances
+    is an approximation.
+Exit status 1 when a target is missed or a run failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import copy
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from pivotd.calibration.camera_transform import NominalCameraMapping  # noqa: E402
+from pivotd.calibration.uncertainty import cramer_rao_tcp_mm2, pivot_jacobians  # noqa: E402
+from pivotd.configtools import load_yaml  # noqa: E402
+from pivotd.drivers.sim.camera import SimCamera  # noqa: E402
+from pivotd.drivers.sim.robot_driver import SimRobot  # noqa: E402
+from pivotd.drivers.sim.scene import scene_from_mapping  # noqa: E402
+from pivotd.drivers.sim.world import SimCell  # noqa: E402
+from pivotd.joints import Joints  # noqa: E402
+from pivotd.kinematics import forward  # noqa: E402
+from pivotd.procedure.config import ProcedureConfig, QualityGate  # noqa: E402
+from pivotd.procedure.jobs import CellSetup, ToolSetup, make_job  # noqa: E402
+from pivotd.resources import scenes_dir  # noqa: E402
+
+NOMINAL_TCP_MM = (0.0, 0.0, -120.0)
+NOMINAL_PPMM = 359.774
+SHAPES = ("stylus", "cone", "cylinder", "needle")
+SCENES = ("default", "realistic", "thesis-like")
+MOVE_S = 0.3
+TARGETS = {"coverage_low": 0.92, "coverage_high": 0.98, "crb_ratio": 1.2}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    scene: str
+    shape: str
+    true_tcp_mm: tuple[float, float, float]
+    seed: int
+
+
+def run_specs(scenes: list[str], per_case: int, seed: int) -> list[RunSpec]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(per_case):
+        for scene in scenes:
+            for shape in SHAPES:
+                across = rng.uniform(0.1, 0.5)
+                angle = rng.uniform(0.0, 2 * math.pi)
+                along = rng.uniform(0.2, 1.0) * rng.choice([-1.0, 1.0])
+                tcp = (float(across * math.cos(angle)), float(across * math.sin(angle)),
+                       float(NOMINAL_TCP_MM[2] - along))
+                out.append(RunSpec(scene, shape, tcp, int(rng.integers(1, 2**31 - 1))))
+    return out
+
+
+def build_cell(spec: RunSpec, time_scale: float) -> SimCell:
+    data: dict[str, Any] = copy.deepcopy(load_yaml(scenes_dir() / f"{spec.scene}.yaml"))
+    data["seed"] = spec.seed
+    data["time_scale"] = time_scale
+    data["robot"].update({"time_per_move_s": MOVE_S, "settle_s": 0.0})
+    data["tool"].update({"name": spec.shape, "body": spec.shape,
+                         "true_tcp_mm": list(spec.true_tcp_mm)})
+    if spec.shape != "stylus":
+        data["tool"].pop("body_radius_mm", None)
+    return SimCell.from_scene(scene_from_mapping(data))
+
+
+def pose_covariances(cell: SimCell, joints: list[Joints], duration_s: float,
+                     vision_sigma_mm: float) -> np.ndarray:
+    """Per-pose covariance (mm^2, base frame) of the pivot position the scene's noise gives."""
+    r = cell.scene.robot
+    tcp = cell.true_tcp_mm
+    geometry = cell.geometry
+    lin_var = r.unobserved_repeatability_mm ** 2 + (r.backlash_mm / 2) ** 2 + vision_sigma_mm ** 2
+    rot_var = r.unobserved_repeatability_deg ** 2 + (r.backlash_deg / 2) ** 2
+    d = np.asarray(r.thermal_drift_direction, float)
+    d = d / np.linalg.norm(d) if np.linalg.norm(d) > 0 else d
+    drift_len = r.thermal_drift_um_per_min * 1e-3 / 60.0 * duration_s
+    drift_cov = np.outer(d, d) * drift_len ** 2 / 12.0
+    jac = pivot_jacobians(joints, tcp, geometry)  # mm per deg
+    out = [lin_var * np.eye(3) + drift_cov + rot_var * J @ J.T for J in jac]
+    return np.array(out)
+
+
+async def run_once(spec: RunSpec, config: ProcedureConfig, time_scale: float) -> dict[str, Any]:
+    cell = build_cell(spec, time_scale)
+    robot = SimRobot("robot", cell.controller)
+    cameras = (SimCamera("x", cell, "x"), SimCamera("y", cell, "y"))
+    await robot.connect()
+    for cam in cameras:
+        await cam.open()
+    setup = CellSetup((0.0, 0.0, 0.0), NominalCameraMapping(NOMINAL_PPMM),
+                      joint_limits=cell.controller.settings.limits)
+    job = make_job(1, ToolSetup(1, NOMINAL_TCP_MM), robot, cameras, setup, config)
+    sim_t0 = cell.clock.now()
+    started = time.perf_counter()
+    try:
+        result = await job.run(lambda p: None)
+    except Exception as exc:  # noqa: BLE001 - a failed run is a figure too
+        await cell.stop()
+        return {"ok": False, "spec": spec.__dict__,
+                "error": f"{type(exc).__name__} {getattr(exc, 'code', '')}: {exc}"}
+    wall = time.perf_counter() - started
+    sim_duration = cell.clock.now() - sim_t0
+    await cell.stop()
+    err = np.asarray(result.tcp_mm) - cell.true_tcp_mm
+    poses = result.details["poses"]
+    joints = [Joints.from_array(np.asarray(p["joints"], float)) for p in poses]
+    sol = result.details["solution"]
+    return {
+        "ok": True, "spec": spec.__dict__, "cell": cell, "joints": joints,
+        "sim_duration_s": sim_duration,
+        "error_mm": float(np.linalg.norm(err)), "error_xyz_mm": err.tolist(),
+        "u95_mm": float(result.tcp_u95_mm), "sigma_mm": list(result.tcp_sigma_mm),
+        "residual_sigma_mm": result.details["uncertainty"]["residual_sigma_mm"],
+        "mean_distance_mm": sol["mean_distance_mm"], "max_distance_mm": sol["max_distance_mm"],
+        "condition_number": sol["condition_number"], "wall_s": wall,
+        "pairs": result.image_pairs,
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--runs-per-case", type=int, default=9)
+    parser.add_argument("--seed", type=int, default=13)
+    parser.add_argument("--scenes", nargs="+", default=list(SCENES))
+    parser.add_argument("--time-scale", type=float, default=200.0)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    if "default" not in args.scenes:
+        parser.error("the default scene is needed (it measures the vision noise for the CRB)")
+    config = ProcedureConfig(quality=QualityGate(max_u95_mm=10.0))
+    specs = run_specs(args.scenes, args.runs_per_case, args.seed)
+    # the default scene first: its residuals give the vision noise per shape
+    specs.sort(key=lambda s: args.scenes.index(s.scene) if s.scene != "default" else -1)
+    runs: list[dict[str, Any]] = []
+    started = time.perf_counter()
+    print(f"{'#':>4} {'scene':>11} {'shape':>8} {'err um':>8} {'u95 um':>8} {'in':>3} "
+          f"{'mean d um':>9} {'wall s':>6}")
+    for i, spec in enumerate(specs, 1):
+        r = asyncio.run(run_once(spec, config, args.time_scale))
+        runs.append(r)
+        if r["ok"]:
+            inside = r["error_mm"] <= r["u95_mm"]
+            print(f"{i:>4} {spec.scene:>11} {spec.shape:>8} {r['error_mm'] * 1e3:>8.2f} "
+                  f"{r['u95_mm'] * 1e3:>8.2f} {'y' if inside else 'N':>3} "
+                  f"{r['mean_distance_mm'] * 1e3:>9.2f} {r['wall_s']:>6.1f}", flush=True)
+        else:
+            print(f"{i:>4} {spec.scene:>11} {spec.shape:>8} FAILED {r['error']}", flush=True)
+    elapsed = time.perf_counter() - started
+
+    # vision noise per shape: pooled residual sigma of the default-scene runs
+    vision: dict[str, float] = {}
+    for shape in SHAPES:
+        s = [r["residual_sigma_mm"] for r in runs
+             if r["ok"] and r["spec"]["scene"] == "default" and r["spec"]["shape"] == shape]
+        vision[shape] = float(np.sqrt(np.mean(np.square(s)))) if s else 0.0
+    for r in runs:
+        if not r["ok"]:
+            continue
+        cov = pose_covariances(r["cell"], r["joints"], r["sim_duration_s"],
+                               vision[r["spec"]["shape"]])
+        poses = np.stack([forward(j) for j in r["joints"]])
+        crb = cramer_rao_tcp_mm2(poses, cov)
+        r["crb_rms_mm"] = float(math.sqrt(np.trace(crb)))
+        del r["cell"], r["joints"]
+
+    ok = [r for r in runs if r["ok"]]
+    summary: dict[str, Any] = {"runs": len(runs), "failed": len(runs) - len(ok),
+                               "elapsed_s": round(elapsed, 1), "vision_sigma_um":
+                               {k: round(v * 1e3, 4) for k, v in vision.items()}}
+    print()
+    print(f"{'scene':>11} {'runs':>5} {'coverage':>9} {'mean err um':>11} {'rms err um':>10} "
+          f"{'mean u95 um':>11} {'LSQ mean d um':>13} {'CRB rms um':>10} {'err/CRB':>8}")
+    per_scene = {}
+    for scene in args.scenes + ["all"]:
+        rs = [r for r in ok if scene == "all" or r["spec"]["scene"] == scene]
+        if not rs:
+            continue
+        err = np.array([r["error_mm"] for r in rs])
+        u95 = np.array([r["u95_mm"] for r in rs])
+        crb = np.array([r["crb_rms_mm"] for r in rs])
+        d = np.array([r["mean_distance_mm"] for r in rs])
+        row = {
+            "runs": len(rs), "coverage": float(np.mean(err <= u95)),
+            "mean_error_um": float(err.mean() * 1e3),
+            "rms_error_um": float(np.sqrt(np.mean(err ** 2)) * 1e3),
+            "mean_u95_um": float(u95.mean() * 1e3),
+            "lsq_mean_distance_um": float(d.mean() * 1e3),
+            "lsq_mean_distance_range_um": [float(d.min() * 1e3), float(d.max() * 1e3)],
+            "crb_rms_um": float(np.sqrt(np.mean(crb ** 2)) * 1e3),
+        }
+        row["error_over_crb"] = row["rms_error_um"] / row["crb_rms_um"]
+        per_scene[scene] = row
+        print(f"{scene:>11} {row['runs']:>5} {row['coverage'] * 100:>8.1f}% "
+              f"{row['mean_error_um']:>11.2f} {row['rms_error_um']:>10.2f} "
+              f"{row['mean_u95_um']:>11.2f} {row['lsq_mean_distance_um']:>13.2f} "
+              f"{row['crb_rms_um']:>10.2f} {row['error_over_crb']:>8.2f}")
+    summary["scenes"] = per_scene
+    overall = per_scene.get("all", {})
+    # the CRB target is judged where the robot's noise dominates: on the default cell the
+    # error is the vision's ~1 um systematic bias (not noise), which no estimator can beat
+    worst_crb = max((v["error_over_crb"] for k, v in per_scene.items()
+                     if k not in ("all", "default")), default=math.inf)
+    coverage = overall.get("coverage", 0.0)
+    met = (TARGETS["coverage_low"] <= coverage <= TARGETS["coverage_high"]
+           and worst_crb <= TARGETS["crb_ratio"] and summary["failed"] == 0)
+    print(f"\ncoverage {coverage * 100:.1f} % (target 95 +- 3 %), worst error/CRB "
+          f"{worst_crb:.2f} (target <= 1.2; scenes with robot error), {summary['failed']} failed, "
+          f"{elapsed:.0f} s: targets {'met' if met else 'MISSED'}")
+    print(f"vision noise per coordinate (default scene, um): {summary['vision_sigma_um']}")
+    if args.json:
+        print(json.dumps({"summary": summary, "runs": runs}, default=str))
+    return 0 if met else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

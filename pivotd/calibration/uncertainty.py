@@ -1,0 +1,337 @@
+"""An honest uncertainty of a solved TCP (issue 13.4). Pure functions, no I/O; mm unless a
+name says otherwise; flange frame.
+
+Model. The stacked solve (pivotd/calibration/tcp.py) is linear least squares: each pose gives
+R_i c + t_i - p = e_i with e_i the pose's unexplained error (the robot's unobserved positioning
+error, the vision's noise, backlash, drift). With the e_i independent, zero-mean and of equal
+variance sigma^2 per coordinate, the TCP estimate has covariance sigma^2 M, M the TCP block of
+(A^T A)^-1 (Gauss-Markov). sigma is not known in advance: it is estimated from the observed
+residuals, s^2 = sum |r_i|^2 / (3N - 6) with nu = 3N - 6 degrees of freedom, the scaling the
+solver already applies to ``tcp_covariance_um``. Where a job repeats poses (the same pose
+measured more than once), their spread gives a second estimate of the per-coordinate noise;
+the larger of the two is used (a spread larger than the residuals say means noise the
+residuals average away; a smaller one cannot lower what the residuals show).
+
+Bound. The 3-D TCP error d has |d|^2 = sigma^2 sum_k lambda_k z_k^2 (lambda_k the eigenvalues
+of M, z_k standard normal). Using the estimate s instead of sigma, the pivotal quantity
+|d|^2 / s^2 = (sum_k lambda_k z_k^2) / (chi^2_nu / nu) has a distribution that depends on the
+lambda_k and nu only; its 95 % quantile q gives ``u95 = s sqrt(q)``, a bound that holds with
+95 % probability whatever the true sigma (the small-sample analogue of the chi-square
+ellipsoid, for the length of the error rather than a region). q has no closed form (a
+weighted sum of chi-squares over a chi-square); it is computed here by a seeded Monte-Carlo
+over 2^17 draws (quantile error < 0.5 %), deterministic for the same input. A per-axis sigma
+is s sqrt(M_kk) (1 sigma, no small-sample widening: it is a standard deviation, not a bound).
+
+Why not the chi-square ellipsoid radius sqrt(lambda_max chi^2_3(0.95)) or s * 2.8: the first
+covers far more than 95 % when M is elongated, the second ignores that s is itself uncertain
+with 18 degrees of freedom (8 poses), which alone makes a 2-sigma-like bound cover ~91 %.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+#: Monte-Carlo draws for the quantile of the bound (2^17)
+BOUND_DRAWS = 1 << 17
+#: its seed: the bound is a deterministic function of its inputs
+BOUND_SEED = 20261217
+
+
+@dataclass(frozen=True)
+class TcpUncertainty:
+    """The uncertainty of one TCP solution (flange frame, mm).
+
+    sigma_mm: 1-sigma per axis x, y, z; covariance_mm2: 3x3; u95_mm: 95 % bound on the 3-D
+    error |tcp - true|; noise_sigma_mm: the per-coordinate pose noise estimate used (s);
+    dof: its degrees of freedom; source: "residuals" or "repeats" (which estimate was the
+    larger); residual_sigma_mm / repeat_sigma_mm: both estimates (None if not available).
+    """
+
+    sigma_mm: tuple[float, float, float]
+    covariance_mm2: tuple[tuple[float, ...], ...]
+    u95_mm: float
+    confidence: float
+    noise_sigma_mm: float
+    dof: int
+    source: str
+    residual_sigma_mm: float
+    repeat_sigma_mm: float | None = None
+    systematic_u95_mm: float = 0.0
+    statistical_u95_mm: float = 0.0
+    estimator: str = "least squares"
+    rotary_ratio: float = 0.0
+
+    def to_json_dict(self) -> dict[str, Any]:
+        return {
+            "tcp_sigma_mm": [round(v, 9) for v in self.sigma_mm],
+            "tcp_u95_mm": round(self.u95_mm, 9),
+            "confidence": self.confidence,
+            "tcp_covariance_mm2": [[float(f"{v:.6e}") for v in row]
+                                   for row in self.covariance_mm2],
+            "noise_sigma_mm": round(self.noise_sigma_mm, 9),
+            "dof": self.dof,
+            "source": self.source,
+            "residual_sigma_mm": round(self.residual_sigma_mm, 9),
+            "statistical_u95_mm": round(self.statistical_u95_mm, 9),
+            "systematic_u95_mm": self.systematic_u95_mm,
+            "estimator": self.estimator,
+            "rotary_variance_ratio_mm2_per_deg2": float(f"{self.rotary_ratio:.4g}"),
+            "repeat_sigma_mm": (None if self.repeat_sigma_mm is None
+                                else round(self.repeat_sigma_mm, 9)),
+            "definition": "u95: 95 % bound on the 3-D TCP error: the solve's covariance scaled "
+                          "by the residuals (weighted chi-square over chi-square quantile), "
+                          "combined in quadrature with the systematic allowance",
+        }
+
+
+@functools.lru_cache(maxsize=1)
+def _draws() -> tuple[np.ndarray, np.random.Generator]:
+    rng = np.random.default_rng(BOUND_SEED)
+    z2 = rng.standard_normal((BOUND_DRAWS, 3)) ** 2
+    return z2, rng
+
+
+@functools.lru_cache(maxsize=256)
+def _chi2_over_nu(nu: int) -> np.ndarray:
+    rng = np.random.default_rng(BOUND_SEED + nu)
+    return rng.chisquare(nu, BOUND_DRAWS) / nu
+
+
+def norm_bound_factor(eigenvalues: np.ndarray, dof: int | None,
+                      confidence: float = 0.95) -> float:
+    """q**0.5 with q the ``confidence`` quantile of (sum_k lambda_k z_k^2) / (chi^2_nu / nu)
+    (module docstring); dof None or 0: sigma known (no chi-square in the denominator)."""
+    lam = np.clip(np.asarray(eigenvalues, dtype=float), 0.0, None)
+    if lam.shape != (3,) or not np.all(np.isfinite(lam)):
+        raise ValueError(f"expected 3 finite eigenvalues, got {eigenvalues!r}")
+    z2, _ = _draws()
+    q = z2 @ lam
+    if dof:
+        q = q / _chi2_over_nu(int(dof))
+    return float(math.sqrt(float(np.quantile(q, confidence))))
+
+
+#: the 95 % quantile of the length of a standard normal 3-vector (chi with 3 dof)
+CHI3_95 = 2.7955
+
+
+def tcp_uncertainty(solution: Any, repeat_sigma_mm: float | None = None,
+                    repeat_dof: int = 0, confidence: float = 0.95,
+                    systematic_u95_mm: float = 0.0) -> TcpUncertainty | None:
+    """The uncertainty of a :class:`pivotd.calibration.tcp.TcpSolution` (least squares).
+
+    ``repeat_sigma_mm`` (per coordinate, mm) with ``repeat_dof`` degrees of freedom: the
+    spread of repeated poses where the job has any. ``systematic_u95_mm``: a 95 % bound of
+    the error no residual can show (GUM type B: the imaging pipeline's validated bias),
+    combined in quadrature. Returns None when it cannot be known (no degrees of freedom
+    left, non-finite figures): the caller must then not claim a bound.
+    """
+    dof = int(3 * solution.poses_used - 6)
+    if dof <= 0:
+        return None
+    cov_um2 = np.asarray(solution.tcp_covariance_um, dtype=float)
+    if cov_um2.shape != (3, 3) or not np.all(np.isfinite(cov_um2)):
+        return None
+    ss_mm2 = float(solution.rms_per_coordinate_mm) ** 2 * 3 * solution.poses_used
+    s2 = ss_mm2 / dof
+    if not math.isfinite(s2) or s2 <= 0:
+        return None
+    # M = (A^T A)^-1 TCP block: the solver's covariance divided by its own s^2
+    M = cov_um2 * 1e-6 / s2
+    return _bound(M, math.sqrt(s2), dof, repeat_sigma_mm, repeat_dof, confidence,
+                  systematic_u95_mm, "least squares", 0.0)
+
+
+def _bound(M: np.ndarray, s_res: float, dof: int, repeat_sigma: float | None,
+           repeat_dof: int, confidence: float, systematic_u95_mm: float, estimator: str,
+           ratio: float) -> TcpUncertainty:
+    source, s, nu = "residuals", s_res, dof
+    if repeat_sigma is not None and math.isfinite(repeat_sigma) and repeat_dof > 0 \
+            and repeat_sigma > s:
+        source, s, nu = "repeats", float(repeat_sigma), int(repeat_dof)
+    M = 0.5 * (M + M.T)
+    cov_stat = s * s * M
+    lam = np.linalg.eigvalsh(M)
+    stat = float(s * norm_bound_factor(lam, nu, confidence))
+    sys95 = max(float(systematic_u95_mm), 0.0)
+    # the systematic allowance as an isotropic per-axis sigma with the same 95 % length
+    cov = cov_stat + np.eye(3) * (sys95 / CHI3_95) ** 2
+    sigma = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    return TcpUncertainty(
+        sigma_mm=tuple(float(v) for v in sigma),  # type: ignore[arg-type]
+        covariance_mm2=tuple(tuple(float(v) for v in row) for row in cov),
+        u95_mm=float(math.hypot(stat, sys95)), confidence=confidence, noise_sigma_mm=float(s),
+        dof=int(nu), source=source, residual_sigma_mm=float(s_res),
+        repeat_sigma_mm=None if repeat_sigma is None else float(repeat_sigma),
+        systematic_u95_mm=sys95, statistical_u95_mm=stat, estimator=estimator,
+        rotary_ratio=float(ratio))
+
+
+# --- weighted fit: the robot's rotary error as a second variance component --------------------
+#: candidate ratios b/a (mm^2 per deg^2 over mm^2, i.e. deg^-2) of the variance components
+RATIO_GRID = np.concatenate([[0.0], np.logspace(-3, 6, 73)])
+
+
+@dataclass(frozen=True)
+class WeightedFit:
+    """The TCP from generalised least squares with the estimated pose noise model (flange
+    frame mm): tcp_mm, pivot_mm, ratio b/a, the per-coordinate isotropic sigma sqrt(a) (mm),
+    M (the TCP block of (sum A_i^T W_i A_i)^-1, W_i = (I + ratio J_i J_i^T)^-1), dof."""
+
+    tcp_mm: np.ndarray
+    pivot_mm: np.ndarray
+    ratio: float
+    sigma_mm: float
+    M: np.ndarray
+    dof: int
+
+
+def pivot_jacobians(joints: Any, tcp_mm: np.ndarray, geometry: Any) -> np.ndarray:
+    """(N, 3, 2): d(pivot position, base mm) / d(azimuth, tilt deg) at each joint position
+    (a sequence of pivotd.joints.Joints) for the TCP ``tcp_mm``, by central differences."""
+    from pivotd.joints import Joints
+    from pivotd.kinematics import forward
+
+    c = np.asarray(tcp_mm, dtype=float)
+    out = np.zeros((len(joints), 3, 2))
+    h = 1e-3  # deg
+    for i, j in enumerate(joints):
+        q = j.as_array()
+        for k in range(2):
+            a, b = q.copy(), q.copy()
+            a[3 + k] += h
+            b[3 + k] -= h
+            Ta = forward(Joints.from_array(a), geometry)
+            Tb = forward(Joints.from_array(b), geometry)
+            out[i, :, k] = ((Ta[:3, :3] @ c + Ta[:3, 3]) - (Tb[:3, :3] @ c + Tb[:3, 3])) / (2 * h)
+    return out
+
+
+def _gls(P: np.ndarray, J: np.ndarray, ratio: float) -> tuple[np.ndarray, float, float, np.ndarray]:
+    """GLS of the stacked system with C_i = I + ratio J_i J_i^T: (x (6,), weighted SS,
+    sum log det C_i, the normal matrix)."""
+    N = np.zeros((6, 6))
+    rhs = np.zeros(6)
+    W = []
+    logdet = 0.0
+    for Pi, Ji in zip(P, J, strict=True):
+        C = np.eye(3) + ratio * (Ji @ Ji.T)
+        Wi = np.linalg.inv(C)
+        logdet += float(np.linalg.slogdet(C)[1])
+        A = np.hstack([Pi[:3, :3], -np.eye(3)])
+        N += A.T @ Wi @ A
+        rhs += A.T @ Wi @ (-Pi[:3, 3])
+        W.append(Wi)
+    x = np.linalg.solve(N, rhs)
+    ss = 0.0
+    for Pi, Wi in zip(P, W, strict=True):
+        r = Pi[:3, :3] @ x[:3] + Pi[:3, 3] - x[3:]
+        ss += float(r @ Wi @ r)
+    return x, ss, logdet, N
+
+
+def variance_component_fit(poses: np.ndarray, jacobians: np.ndarray) -> WeightedFit | None:
+    """Fit the TCP with the pose noise C_i = a I + b J_i J_i^T (a: isotropic, mm^2; b: the
+    robot's unobserved rotary error, deg^2, through the pose's Jacobian J_i), a and b
+    estimated from the residuals by restricted maximum likelihood over the ratio b/a
+    (RATIO_GRID). ``poses`` (N, 4, 4) are the residual-corrected poses actually used.
+
+    Why: a robot's unobserved azimuth / tilt error moves the tip by L x angle across the tool
+    axis only, much more at large tilts than at the reference pose. Plain least squares
+    weights every pose alike and then loses up to half of the achievable accuracy (benchmarks
+    /uncertainty.py: ~2x the Cramer-Rao bound on the thesis-like cell); weighting by the
+    estimated noise of each pose reaches the bound. With no rotary error the ratio is 0 and
+    the fit is ordinary least squares. None when there are too few poses (3N - 7 < 1).
+    """
+    P = np.asarray(poses, dtype=float)
+    J = np.asarray(jacobians, dtype=float)
+    n = P.shape[0]
+    dof = 3 * n - 6
+    if dof - 1 < 1:
+        return None
+    best: tuple[float, float] | None = None
+    for ratio in RATIO_GRID:
+        try:
+            x, ss, logdet, N = _gls(P, J, float(ratio))
+        except np.linalg.LinAlgError:
+            continue
+        if not (ss > 0 and math.isfinite(ss)):
+            continue
+        # REML profile log-likelihood (up to a constant)
+        ll = -0.5 * dof * math.log(ss / dof) - 0.5 * logdet - 0.5 * float(np.linalg.slogdet(N)[1])
+        if best is None or ll > best[0]:
+            best = (ll, float(ratio))
+    if best is None:
+        return None
+    ratio = best[1]
+    x, ss, _, N = _gls(P, J, ratio)
+    a = ss / (dof - (1 if ratio > 0 else 0))
+    M = np.linalg.inv(N)[:3, :3]
+    return WeightedFit(tcp_mm=x[:3], pivot_mm=x[3:], ratio=ratio, sigma_mm=math.sqrt(a), M=M,
+                       dof=dof - (1 if ratio > 0 else 0))
+
+
+def weighted_uncertainty(fit: WeightedFit, confidence: float = 0.95,
+                         systematic_u95_mm: float = 0.0, repeat_sigma_mm: float | None = None,
+                         repeat_dof: int = 0) -> TcpUncertainty:
+    """The uncertainty of a :class:`WeightedFit` (as :func:`tcp_uncertainty`)."""
+    return _bound(fit.M, fit.sigma_mm, fit.dof, repeat_sigma_mm, repeat_dof, confidence,
+                  systematic_u95_mm, "weighted least squares (variance components)"
+                  if fit.ratio > 0 else "least squares", fit.ratio)
+
+
+def estimate_with_uncertainty(solution: Any, poses: np.ndarray, residuals_mm: np.ndarray | None,
+                              joints: Any, geometry: Any, weighted: bool = True,
+                              confidence: float = 0.95, systematic_u95_mm: float = 0.0
+                              ) -> tuple[Any, TcpUncertainty | None]:
+    """The TCP solution to report and its uncertainty.
+
+    ``solution``: the least-squares TcpSolution of ``poses`` (N, 4, 4, uncorrected) with the
+    measured ``residuals_mm`` (N, 3) or None; ``joints``: the N reported joint positions (for
+    the rotary Jacobians, ``geometry`` the daemon's kinematics). With ``weighted``, the
+    variance-component fit replaces the TCP and pivot when it finds a rotary noise component
+    (the solution's other figures stay those of least squares, ``method`` says so).
+    """
+    if not weighted:
+        return solution, tcp_uncertainty(solution, confidence=confidence,
+                                         systematic_u95_mm=systematic_u95_mm)
+    import dataclasses
+
+    P = np.array(poses, dtype=float)
+    if residuals_mm is not None:
+        P[:, :3, 3] -= np.asarray(residuals_mm, dtype=float)
+    used = np.asarray(solution.used_mask, dtype=bool)
+    if used.shape != (P.shape[0],):
+        used = np.ones(P.shape[0], dtype=bool)
+    J = pivot_jacobians([j for j, u in zip(joints, used, strict=True) if u],
+                        solution.tcp_mm, geometry)
+    try:
+        fit = variance_component_fit(P[used], J)
+    except np.linalg.LinAlgError:
+        fit = None
+    if fit is None or not np.all(np.isfinite(fit.M)) or fit.ratio == 0.0:
+        return solution, tcp_uncertainty(solution, confidence=confidence,
+                                         systematic_u95_mm=systematic_u95_mm)
+    refined = dataclasses.replace(solution, tcp_mm=fit.tcp_mm, pivot_mm=fit.pivot_mm,
+                                  method=f"{solution.method}+weighted")
+    return refined, weighted_uncertainty(fit, confidence, systematic_u95_mm)
+
+
+def cramer_rao_tcp_mm2(poses: np.ndarray, pose_covariances_mm2: np.ndarray) -> np.ndarray:
+    """The Cramer-Rao bound (3x3, mm^2) of the TCP for flange poses ``poses`` (N, 4, 4) whose
+    pivot positions carry independent Gaussian errors of covariance ``pose_covariances_mm2``
+    (N, 3, 3; base frame): the TCP block of (sum_i A_i^T C_i^-1 A_i)^-1 with A_i = [R_i  -I].
+    For this linear Gaussian model it is the covariance of the best (generalised least
+    squares) estimator; used by benchmarks/uncertainty.py."""
+    P = np.asarray(poses, dtype=float)
+    C = np.asarray(pose_covariances_mm2, dtype=float)
+    F = np.zeros((6, 6))
+    for Pi, Ci in zip(P, C, strict=True):
+        A = np.hstack([Pi[:3, :3], -np.eye(3)])
+        F += A.T @ np.linalg.inv(Ci) @ A
+    return np.linalg.inv(F)[:3, :3]
