@@ -14,9 +14,9 @@ Three parts in this one process, talking over loopback Modbus TCP as on a real c
 At the end it prints the TCP read from the PLC registers beside the scene's true TCP (which
 the daemon never sees) and the error in um, and where the report folder is. Exit 0 when the
 calibration succeeded within ``--max-error-um`` of the truth, 1 otherwise, 2 for bad input.
-``--json``: one object on the last line, ``{"tcp_mm", "true_tcp_mm", "error_um", "poses",
-"image_pairs", "robot_moves", "sim_time_s", "rms_mm", ...}`` (lengths mm, errors um, sim_time_s
-simulated seconds of the calibration).
+``--json``: one object on the last line, ``{"tcp_mm", "tcp_u95_mm", "tcp_sigma_mm",
+"true_tcp_mm", "error_um", "poses", "image_pairs", "robot_moves", "sim_time_s", "rms_mm",
+...}`` (lengths mm, errors um, sim_time_s simulated seconds of the calibration).
 
 The simulated clock runs ``--time-scale`` times faster than real time (default 20): moves and
 settling take less wall time, every reported duration is still simulated seconds. The clock
@@ -262,6 +262,13 @@ async def _demo(args: argparse.Namespace) -> int:
         "robot_moves": int(record.get("robot_moves") or 0),
         "sim_time_s": round(sim_time, 3),
         "rms_mm": round(float(result.rms_mm), 6) if math.isfinite(result.rms_mm) else None,
+        # the reported uncertainty (issue 13.4): 95 % bound on the 3-D TCP error, 1 sigma per
+        # flange axis; None when the record has none
+        "tcp_u95_mm": _rounded(record.get("tcp_u95_mm")),
+        "tcp_sigma_mm": ([_rounded(v) for v in record["tcp_sigma_mm"]]
+                         if isinstance(record.get("tcp_sigma_mm"), list) else None),
+        "error_within_u95": (bool(error_um / 1000.0 <= record["tcp_u95_mm"])
+                             if isinstance(record.get("tcp_u95_mm"), (int, float)) else None),
         "max_mm": round(float(result.max_mm), 6) if math.isfinite(result.max_mm) else None,
         "time_scale": cell.clock.time_scale,
         "wall_time_s": round(wall, 2),
@@ -271,6 +278,11 @@ async def _demo(args: argparse.Namespace) -> int:
     fmt = ", ".join
     print(f"TCP      ({fmt(f'{v:9.4f}' for v in tcp)}) mm  (PLC registers 36-41)")
     print(f"true TCP ({fmt(f'{v:9.4f}' for v in true_tcp)}) mm  (scene {scene_path.name})")
+    u95 = summary["tcp_u95_mm"]
+    sigma = summary["tcp_sigma_mm"]
+    print("u95      " + (f"{u95 * 1000:.2f} um (tcp_u95_mm {u95:.6f}: 95 % bound on the TCP "
+                         f"error; 1 sigma x/y/z {', '.join(f'{v * 1000:.2f}' for v in sigma)} um)"
+                         if u95 is not None and sigma else "n/a"))
     print(f"error    {error_um:.2f} um; RMS {result.rms_mm * 1000:.2f} um, max "
           f"{result.max_mm * 1000:.2f} um over {result.poses_used} poses")
     print(f"cost     {summary['image_pairs']} image pairs, {summary['robot_moves']} robot moves, "
@@ -285,6 +297,15 @@ async def _demo(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     sys.stdout.flush()
     return 0 if ok else 1
+
+
+def _rounded(value: Any, digits: int = 6) -> float | None:
+    """A finite number rounded, else None."""
+    import math
+
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+        return round(float(value), digits)
+    return None
 
 
 def _record(service: Any, seq: int) -> dict[str, Any]:

@@ -391,6 +391,10 @@ class DaemonCore:
 
     async def _run_job(self, job: Job, generation: int) -> None:
         try:
+            # i13b: the result must be storable before the robot moves (error 103)
+            check = getattr(self.result_store, "check_writable", None)
+            if check is not None:
+                await asyncio.get_running_loop().run_in_executor(None, check)
             result = await job.run(self._on_progress)
         except asyncio.CancelledError:
             log.info("job %s cancelled", JOB_NAMES.get(self._job_id, self._job_id))

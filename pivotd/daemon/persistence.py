@@ -12,8 +12,10 @@ fsync of the directory), so a reader sees the old or the new transform, never ha
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
+import math
 import os
 import tempfile
 import threading
@@ -23,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from pivotd.errors import StateError
+from pivotd.errors import HistoryWriteFailed, StateDirNotWritable, StateError
 
 log = logging.getLogger("pivotd.persistence")
 
@@ -32,20 +34,34 @@ TRANSFORM_FILE = "camera_to_robot.json"
 
 
 def _jsonable(value: Any) -> Any:
-    """Numpy arrays and scalars, tuples and dataclass-like values as plain JSON values."""
+    """Any value as plain JSON: numpy arrays and scalars, tuples, paths; every non-finite
+    number (float or numpy NaN / inf) becomes None, an unknown object its str(). So a record
+    can always be written with ``allow_nan=False``: a NaN in a good job's figures must never
+    turn the job into error 1 (issue 13.7)."""
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return [_jsonable(v) for v in value.tolist()]
     if isinstance(value, np.generic):
-        return value.item()
+        return _jsonable(value.item())
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
+    if isinstance(value, (list, tuple, set, frozenset)):
         return [_jsonable(v) for v in value]
     if isinstance(value, Path):
         return str(value)
-    if isinstance(value, float) and value != value:
-        return None  # NaN is not JSON
-    return value
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, int):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    to_json = getattr(value, "to_json_dict", None)
+    if callable(to_json):
+        return _jsonable(to_json())
+    try:
+        number = float(value)  # Decimal, Fraction, ...
+    except (TypeError, ValueError):
+        return str(value)
+    return number if math.isfinite(number) else None
 
 
 def fsync_dir(path: Path) -> None:
@@ -155,8 +171,17 @@ class ResultStore:
         if isinstance(tool, int) and not isinstance(tool, bool):
             self._last[tool] = record
 
+    #: the write and fsync calls used by append (tests inject faults: a full disk, EIO)
+    _write = staticmethod(os.write)
+    _fsync = staticmethod(os.fsync)
+
     def append(self, record: dict[str, Any]) -> dict[str, Any]:
-        """Append one record (made JSON-ready), flushed and fsynced; returns what was written."""
+        """Append one record (made JSON-ready), flushed and fsynced; returns what was written.
+
+        A failed write (a full disk: ENOSPC after part of the line, EIO, a failed fsync)
+        truncates the file back to its size before the append, so no fragment is left for
+        the next record to be glued to (which the next start-up would then cut off as torn,
+        losing a result the PLC had seen); raises HistoryWriteFailed (104)."""
         clean = _jsonable(record)
         if not isinstance(clean, dict) or not isinstance(clean.get("tool_id"), int):
             raise ValueError("a result record is a mapping with an integer tool_id")
@@ -164,19 +189,84 @@ class ResultStore:
         with self._lock:
             new = not self.results_path.exists()
             # O_APPEND: each write lands at the end even if another process appended meanwhile
-            fd = os.open(self.results_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o640)
             try:
-                payload = line.encode("utf-8")
-                written = 0
-                while written < len(payload):
-                    written += os.write(fd, payload[written:])
-                os.fsync(fd)
+                fd = os.open(self.results_path, os.O_RDWR | os.O_APPEND | os.O_CREAT, 0o640)
+            except OSError as exc:
+                raise HistoryWriteFailed(
+                    f"{self.results_path}: cannot open for appending ({exc.strerror})") from exc
+            try:
+                size = self._cut_fragment(fd)
+                try:
+                    payload = line.encode("utf-8")
+                    written = 0
+                    while written < len(payload):
+                        n = self._write(fd, payload[written:])
+                        if n <= 0:
+                            raise OSError(errno.EIO, "write returned 0")
+                        written += n
+                    self._fsync(fd)
+                except OSError as exc:
+                    self._trim(fd, size)
+                    raise HistoryWriteFailed(
+                        f"{self.results_path}: the result of job {clean.get('job')!r} (seq "
+                        f"{clean.get('seq')}) could not be stored ({exc.strerror or exc}); the "
+                        "history was trimmed back to its last complete record") from exc
             finally:
                 os.close(fd)
             if new:
                 fsync_dir(self.state_dir)
             self._last[clean["tool_id"]] = clean
         return clean
+
+    def _cut_fragment(self, fd: int) -> int:
+        """The file's size once a last line without its newline (a fragment a failed trim or
+        a crash left; never acknowledged) is moved to results.jsonl.torn and cut off."""
+        size = os.fstat(fd).st_size
+        if size == 0 or os.pread(fd, 1, size - 1) == b"\n":
+            return size
+        tail_start = max(size - (1 << 20), 0)
+        tail = os.pread(fd, size - tail_start, tail_start)
+        cut = tail_start + tail.rfind(b"\n") + 1 if b"\n" in tail else tail_start
+        fragment = os.pread(fd, size - cut, cut)
+        log.warning("%s: a %d-byte fragment without newline at the end moved to %s.torn",
+                    self.results_path, len(fragment), self.results_path.name)
+        with open(self.results_path.with_suffix(".jsonl.torn"), "ab") as f:
+            f.write(fragment + b"\n")
+        os.ftruncate(fd, cut)
+        self.torn_lines += 1
+        return cut
+
+    def _trim(self, fd: int, size: int) -> None:
+        """Cut the file back to ``size`` bytes after a failed append (truncation frees space,
+        so it works on a full disk too)."""
+        try:
+            os.ftruncate(fd, size)
+            os.fsync(fd)
+        except OSError:
+            log.exception("%s: could not trim back to %d bytes after a failed append; the "
+                          "fragment is cut off at the next start", self.results_path, size)
+
+    def check_writable(self) -> None:
+        """Prove the state directory can be written now (a probe file created, written,
+        fsynced and removed): at start-up and before every job, so a read-only or full
+        state dir is found before the robot moves. Raises StateDirNotWritable (103)."""
+        probe = self.state_dir / f".pivotd-write-probe-{os.getpid()}"
+        try:
+            fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o640)
+            try:
+                os.write(fd, b"probe\n")
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+            os.unlink(probe)
+        except OSError as exc:
+            try:
+                probe.unlink()
+            except OSError:
+                pass
+            raise StateDirNotWritable(
+                f"state_dir {self.state_dir}: not writable ({exc.strerror or exc}); results "
+                "could not be stored, so no job is started") from exc
 
     def last_results(self) -> dict[int, dict[str, Any]]:
         """The last record per tool id (a copy)."""

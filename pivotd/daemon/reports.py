@@ -24,7 +24,7 @@ import json
 import logging
 import re
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -474,3 +474,53 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
     atomic_write_text(folder / "summary.json",
                       json.dumps(summary, indent=1, allow_nan=False, default=str) + "\n")
     return folder
+
+
+#: summary.json of a report folder that a killed daemon left unfinished, completed at start-up
+INCOMPLETE_MARK = "incomplete"
+
+
+def recover_incomplete_reports(report_dir: str | Path,
+                               records: Iterable[Mapping[str, Any]] = ()) -> list[Path]:
+    """Finish or mark the report folders a killed daemon left without ``summary.json``
+    (called at start-up; issue 13.7). A folder whose job is in the history (``records``:
+    the same folder name from its time, job and tool) gets that record as its summary with
+    ``"recovered": true``; one whose job never finished (killed mid-job: no record) gets a
+    summary with ``"incomplete": true`` and the files it holds. Returns the folders fixed."""
+    base = Path(report_dir)
+    if not base.is_dir():
+        return []
+    by_name: dict[str, Mapping[str, Any]] = {}
+    for record in records:
+        try:
+            name = report_folder_name(float(record.get("time") or 0),
+                                      str(record.get("job", "job")),
+                                      int(record.get("tool_id") or 0))
+        except (TypeError, ValueError):
+            continue
+        by_name.setdefault(name, record)  # the first job of that second: reports get -2, -3
+    fixed = []
+    for folder in sorted(p for p in base.iterdir() if p.is_dir()):
+        if (folder / "summary.json").exists():
+            continue
+        files = sorted(f.name for f in folder.iterdir()
+                       if f.is_file() and not f.name.startswith("."))
+        stem = re.sub(r"-\d+$", "", folder.name) if folder.name not in by_name else folder.name
+        record = by_name.get(folder.name) or by_name.get(stem)
+        if record is not None:
+            summary = {"report": folder.name, "files": files, "recovered": True,
+                       **_jsonable(dict(record))}
+        else:
+            summary = {"report": folder.name, "files": files, INCOMPLETE_MARK: True,
+                       "code": None, "message": "the daemon stopped before this job ended "
+                       "(killed or power lost): no result; the images it had are kept"}
+        try:
+            atomic_write_text(folder / "summary.json",
+                              json.dumps(summary, indent=1, allow_nan=False) + "\n")
+        except OSError as exc:
+            log.warning("report %s: cannot finish it at start-up (%s)", folder.name, exc)
+            continue
+        log.warning("report %s: %s at start-up", folder.name,
+                    "finished from the history" if record is not None else "marked incomplete")
+        fixed.append(folder)
+    return fixed

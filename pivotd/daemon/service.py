@@ -43,7 +43,7 @@ from pivotd.daemon.logs import setup_logging
 from pivotd.daemon.packml import State
 from pivotd.daemon.persistence import ResultStore
 from pivotd.daemon.plc import PlcServer, SerialSettings
-from pivotd.daemon.reports import write_report
+from pivotd.daemon.reports import recover_incomplete_reports, write_report
 from pivotd.daemon.sdnotify import Notifier, watchdog_interval_s
 from pivotd.devices import Devices, open_devices
 from pivotd.errors import ConfigError, PivotdError
@@ -271,13 +271,19 @@ class Service:
         self.notifier.status("loading the calibration code")
         self._maker()
         _preload_vision()
+        # issue 13.7 (i13b): a state dir that cannot be written is found now (error 103),
+        # before any device is opened or moved; report folders a killed daemon left
+        # unfinished are finished from the history or marked incomplete
+        self.store = ResultStore(config.state_dir)
+        self.store.check_writable()
+        await asyncio.get_running_loop().run_in_executor(
+            None, recover_incomplete_reports, self.config.report_dir, self.store.records())
         self.notifier.status("connecting devices")
         opener = self.device_opener or open_devices
         self.devices = opener(config)
         await self.devices.connect_all()
         log.info("devices connected: robot %s, cameras %s", config.robot["driver"],
                  ", ".join(f"{n} {c['driver']}" for n, c in config.cameras.items()))
-        self.store = ResultStore(config.state_dir)
         if self.store.torn_lines:
             log.warning("results history had a torn last line (a crash during a write); "
                         "repaired, %d records kept", self.store.records_read)
