@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "check-config": "pivotd.commands.check_config",
     "run": "pivotd.commands.run",
     "demo": "pivotd.commands.demo",
+    "results": "pivotd.commands.results",
 }
 
 

@@ -171,9 +171,13 @@ class ResultStore:
         if isinstance(tool, int) and not isinstance(tool, bool):
             self._last[tool] = record
 
-    #: the write and fsync calls used by append (tests inject faults: a full disk, EIO)
-    _write = staticmethod(os.write)
-    _fsync = staticmethod(os.fsync)
+    # the write and fsync calls of append, looked up at call time (tests inject faults: a
+    # full disk after part of a line, EIO, a failed fsync)
+    def _write(self, fd: int, data: bytes) -> int:
+        return os.write(fd, data)
+
+    def _fsync(self, fd: int) -> None:
+        os.fsync(fd)
 
     def append(self, record: dict[str, Any]) -> dict[str, Any]:
         """Append one record (made JSON-ready), flushed and fsynced; returns what was written.

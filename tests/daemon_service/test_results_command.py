@@ -1,0 +1,90 @@
+"""`pivotd results`: the history as a table / JSON / CSV and the last good TCP per tool."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import pytest
+
+from pivotd.cli import main
+from pivotd.daemon.persistence import ResultStore
+
+T0 = 1_797_033_600  # 2026-12-12 00:00 UTC
+
+
+def history(tmp_path: Path) -> Path:
+    store = ResultStore(tmp_path)
+    rows = [
+        dict(seq=1, code=0, job="pivot-calibration", tool_id=1, tcp_mm=[0.1, 0.2, -120.0],
+             rms_mm=0.001, time=T0),  # an old record: no u95
+        dict(seq=2, code=0, job="pivot-calibration", tool_id=2, tcp_mm=[0.3, 0.0, -110.0],
+             tcp_u95_mm=0.012, tcp_sigma_mm=[0.003, 0.003, 0.004], rms_mm=0.004,
+             time=T0 + 86400),
+        dict(seq=3, code=0, job="pivot-calibration", tool_id=1, tcp_mm=[0.11, 0.21, -120.1],
+             tcp_u95_mm=0.015, rms_mm=0.005, time=T0 + 2 * 86400),
+        dict(seq=4, code=403, job="pivot-calibration", tool_id=1, tcp_mm=None,
+             message="quality gate: 95 % bound 80 um above 50 um", time=T0 + 3 * 86400),
+        dict(seq=5, code=0, job="verify", tool_id=1, tcp_mm=None, rms_mm=0.002,
+             time=T0 + 4 * 86400),
+    ]
+    for r in rows:
+        store.append(r)
+    with open(store.results_path, "ab") as f:
+        f.write(b'{"seq": 6, "tool')  # a torn line: skipped, not repaired by a reader
+    return tmp_path
+
+
+def run(capsys, *argv: str) -> tuple[int, str]:
+    code = main(["results", *argv])
+    return code, capsys.readouterr().out
+
+
+def test_table_shows_every_record_and_the_last_good_tcp(tmp_path: Path, capsys) -> None:
+    state = history(tmp_path)
+    size = (state / "results.jsonl").stat().st_size
+    code, out = run(capsys, "--state-dir", str(state))
+    assert code == 0
+    lines = out.splitlines()
+    assert lines[1].split()[:3] == ["time", "(UTC)", "seq"]
+    assert "2026-12-12 00:00:00  1    pivot-calibration  1" in out
+    assert "0.0150" in out and "n/a" in out  # u95 where it exists, n/a otherwise
+    assert "403" in out and "quality gate" in out
+    assert "tool 1: (0.1100, 0.2100, -120.1000) mm, u95 0.0150 mm" in out  # seq 3, not 4/5
+    assert "tool 2: (0.3000, 0.0000, -110.0000) mm, u95 0.0120 mm" in out
+    assert (state / "results.jsonl").stat().st_size == size  # read-only
+
+
+def test_tool_and_since_filter_but_last_good_stays(tmp_path: Path, capsys) -> None:
+    state = history(tmp_path)
+    code, out = run(capsys, "--state-dir", str(state), "--tool", "1", "--since",
+                    "2026-12-15", "--json")
+    d = json.loads(out)
+    assert [r["seq"] for r in d["records"]] == [4, 5]
+    assert d["last_good"]["1"]["seq"] == 3 and list(d["last_good"]) == ["1"]
+
+
+def test_csv(tmp_path: Path, capsys) -> None:
+    state = history(tmp_path)
+    code, out = run(capsys, "--state-dir", str(state), "--csv")
+    rows = list(csv.DictReader(io.StringIO(out)))
+    assert [r["seq"] for r in rows] == ["1", "2", "3", "4", "5"]
+    assert [r["last_good"] for r in rows] == ["0", "1", "1", "0", "0"]
+    assert rows[2]["tcp_u95_mm"] == "0.015" and rows[0]["tcp_u95_mm"] == ""
+
+
+def test_bad_date_and_missing_state_dir_are_one_line_exit_2(tmp_path: Path, capsys) -> None:
+    assert main(["results", "--state-dir", str(tmp_path), "--since", "yesterday"]) == 2
+    assert "--since 'yesterday': not a date" in capsys.readouterr().err
+    assert main(["results", "--state-dir", str(tmp_path / "none")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("text, expected", [("2026-12-12", T0), ("2026-12-12T01:00", T0 + 3600),
+                                            (str(T0), T0)])
+def test_since_formats(text: str, expected: float) -> None:
+    from pivotd.commands.results import parse_since
+
+    assert parse_since(text) == expected
