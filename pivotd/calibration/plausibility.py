@@ -12,7 +12,9 @@ A solution that fails raises the documented error with the reason; none is ever 
   tip imaged afresh after a reorientation never gives the same offset twice to 50 nm: the
   camera's noise alone moves it by ~0.1 um or more. Identical offsets mean the frames did not
   follow the robot (a stale or frozen frame, a dummy image) - the 0.67 mm wrong "success"
-  of issue 13. Also an exact fit (RMS 0 over more poses than unknowns) is refused.
+  of issue 13. Also any two reoriented poses with residuals equal to 1 nm (the same frame
+  measured twice: a frozen camera from some pose on) and an exact fit (RMS 0 over more poses
+  than unknowns) are refused.
 * 407 :class:`UncertaintyUnknown`: no uncertainty can be computed.
 * 403 :class:`QualityGateFailed`: the 95 % bound on the TCP error is above ``max_u95_mm``
   (what the process needs), or an optional RMS / distance limit is exceeded.
@@ -37,6 +39,9 @@ from pivotd.errors import (
 DEFAULT_MIN_RESIDUAL_SPREAD_MM = 5e-5
 #: poses this far apart in rotation (deg) count as a large reorientation
 DEFAULT_REORIENTATION_DEG = 10.0
+#: two reoriented poses whose residuals agree to this (mm, 1 nm) saw the same frame: a real
+#: camera's noise (~0.1 um per coordinate) gives such a pair once in ~10^7
+IDENTICAL_RESIDUAL_MM = 1e-6
 
 
 def residual_spread_mm(residuals_mm: np.ndarray) -> float:
@@ -45,6 +50,20 @@ def residual_spread_mm(residuals_mm: np.ndarray) -> float:
     if r.shape[0] == 0:
         return 0.0
     return float(np.linalg.norm(r - r.mean(axis=0), axis=1).max())
+
+
+def _identical_pair(P: np.ndarray, res: np.ndarray, min_deg: float) -> tuple[int, int] | None:
+    """The first pair of poses (not the reference) at least ``min_deg`` apart whose residuals
+    agree to IDENTICAL_RESIDUAL_MM, or None."""
+    n = P.shape[0]
+    for i in range(1, n):
+        if not np.any(res[i]):
+            continue  # an exact zero is the reference convention, not a measurement
+        angles = rotation_angles_deg(P[i, :3, :3], P[i + 1:, :3, :3])
+        for k, j in enumerate(range(i + 1, n)):
+            if angles[k] >= min_deg and np.linalg.norm(res[i] - res[j]) < IDENTICAL_RESIDUAL_MM:
+                return i, j
+    return None
 
 
 def check_solution(solution: TcpSolution, poses: np.ndarray, residuals_mm: np.ndarray | None,
@@ -97,6 +116,14 @@ def check_solution(solution: TcpSolution, poses: np.ndarray, residuals_mm: np.nd
                     f"({mean[0]:.2f}, {mean[1]:.2f}, {mean[2]:.2f}) um to within "
                     f"{spread * 1e6:.1f} nm: the images do not follow the robot (stale or "
                     "frozen frames?)", details={"quality_gate": figures})
+        pair = _identical_pair(P, res, gate.reorientation_deg)
+        if pair is not None:
+            i, j = pair
+            raise ImplausibleResiduals(
+                f"implausible residuals: poses {i + 1} and {j + 1}, "
+                f">= {gate.reorientation_deg:g} deg apart, measured the same offset to 1 nm "
+                f"({', '.join(f'{v * 1000:.3f}' for v in res[i])} um): the same frame twice, "
+                "the images do not follow the robot", details={"quality_gate": figures})
     if solution.poses_used * 3 > 6 and solution.rms_3d_mm <= 0.0:
         raise ImplausibleResiduals(
             f"implausible residuals: an exact fit (RMS 0) of {solution.poses_used} poses",

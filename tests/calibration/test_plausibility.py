@@ -113,3 +113,12 @@ def test_no_uncertainty_is_407() -> None:
 def test_residual_spread() -> None:
     assert residual_spread_mm(np.array([[1.0, 0, 0], [1.0, 0, 0]])) == 0.0
     assert residual_spread_mm(np.array([[0.0, 0, 0], [2.0, 0, 0]])) == pytest.approx(1.0)
+
+
+def test_a_frozen_camera_from_some_pose_on_is_refused() -> None:
+    """From pose 5 on every frame is pose 4's: residuals 5.. equal pose 4's exactly."""
+    P, res = noisy(poses(), 0.003)
+    res[4:] = res[3]
+    with pytest.raises(ImplausibleResiduals, match="poses 4 and 5") as exc:
+        check(P, res)
+    assert exc.value.code == 406
