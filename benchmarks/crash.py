@@ -7,7 +7,8 @@ config/scenes/fast.yaml: real pivot calibrations, 8 poses, every image rendered 
 a state dir and a report dir that persist across restarts. A PLC client (pivotd.plc_client,
 in this process) runs pivot calibrations of tool 1 back to back (Reset or Clear + Reset, Start,
 wait DONE_SEQ) and polls the result block every 20 ms, noting every (RESULT_SEQ, RESULT_CODE)
-it sees. At a random moment (uniform in 0..``--max-delay`` s after the daemon is ready) the
+it sees. At a random moment (uniform in 0..``--max-delay`` s after the daemon is ready; by
+default 1.5 times the measured duration of one calibration) the
 daemon's process group gets SIGKILL, then it is started again on the same state dir; that is
 one kill. Each restart is checked:
 
@@ -175,6 +176,10 @@ def main() -> int:
                         help="kill at a uniform random moment 0..S s after ready (default: "
                              "the measured duration of one calibration, so the kills cover "
                              "every phase of a job: moves, grabs, solve, store, report)")
+    parser.add_argument("--delay-factor", type=float, default=1.5,
+                        help="without --max-delay: kill within this many calibration "
+                             "durations after ready (default 1.5: some kills after a finished "
+                             "job, so the PLC has results to lose)")
     parser.add_argument("--keep", action="store_true", help="keep the work folder")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
@@ -190,7 +195,7 @@ def main() -> int:
     proc = start_daemon(config, folder, 0)
     wait_ready(folder, 0, proc)
     job_s = asyncio.run(one_job(port))
-    max_delay = args.max_delay or job_s
+    max_delay = args.max_delay or args.delay_factor * job_s
     print(f"one calibration: {job_s:.1f} s wall; kills at 0..{max_delay:.1f} s after ready",
           flush=True)
     for n in range(1, args.kills + 1):
