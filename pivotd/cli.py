@@ -30,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "demo": "pivotd.commands.demo",
     "status": "pivotd.commands.status",
     "plc": "pivotd.commands.plc",
+    "results": "pivotd.commands.results",
 }
 
 

@@ -125,7 +125,7 @@ class SimCamera:
                     f"camera answers after {delay:g} s, grab {number})")
             await clock.sleep(delay)
         time_s = clock.now()
-        joints = self.cell.controller.true_joints  # the exposure instant
+        joints = self.cell.flange_joints  # the exposure instant (unobserved error included)
         # in the cell's render process per view when started (render_worker.py), else threads
         frame = await self.cell.render_frame_async(self.view, faults, joints=joints,
                                                    grab_number=number, time_s=time_s)
