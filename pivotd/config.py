@@ -346,7 +346,8 @@ def config_from_mapping(data: Any, source: Path | None = None) -> PivotdConfig:
     )
     kwargs["cell"] = from_mapping(CellConfig, data.get("cell"), "cell")
     if "tools" in data:
-        kwargs["tools"] = _tools(data["tools"])
+        kwargs["tools"] = _tools(_tool_keys_as_text(data["tools"])
+                                 if isinstance(data["tools"], Mapping) else data["tools"])
     kwargs["vision"] = _vision(data.get("vision"))
     kwargs["calibration"] = _calibration(data.get("calibration"))
     kwargs["vision"] = _vision_with_cell_signs(kwargs["vision"], data.get("vision"),
@@ -367,6 +368,12 @@ def config_from_mapping(data: Any, source: Path | None = None) -> PivotdConfig:
             raise ConfigError("sim.scene: required when a driver is sim")
         if not config.sim.scene.is_file():
             raise ConfigError(f"sim.scene: {config.sim.scene}: no such file")
+    if "tools" not in kwargs:
+        # no invented default tool: calibrating a tool nobody described is a confident wrong
+        # answer waiting to happen
+        raise ConfigError("tools: required key is missing (the tool table, e.g. "
+                          "tools: {1: {name: stylus, nominal_tcp_mm: [0, 0, -120], "
+                          "tip_radius_mm: 0.5}})")
     return config
 
 
@@ -375,7 +382,24 @@ def _normalise_tool_keys(data: dict[str, Any]) -> None:
     # use strings throughout until validation so both address the same tool.
     tools = data.get("tools")
     if isinstance(tools, dict):
-        data["tools"] = {str(k): v for k, v in tools.items()}
+        data["tools"] = _tool_keys_as_text(tools)
+
+
+def _tool_keys_as_text(tools: Mapping[Any, Any]) -> dict[str, Any]:
+    """The tool table with text keys; two keys that name the same id (``1`` and ``'1'``, or
+    ``1`` and ``01``) are refused instead of the last silently winning."""
+    out: dict[str, Any] = {}
+    given: dict[str, Any] = {}
+    for key, tool in tools.items():
+        text = str(key).strip()
+        canonical = str(int(text)) if re.fullmatch(r"[0-9]+", text) else text
+        if canonical in given:
+            raise ConfigError(
+                f"tools.{canonical}: tool id given twice (as {given[canonical]!r} and {key!r}); "
+                "keep one")
+        given[canonical] = key
+        out[canonical] = tool
+    return out
 
 
 def load_config(path: str | Path, overrides: Sequence[str] = ()) -> PivotdConfig:

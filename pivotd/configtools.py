@@ -15,6 +15,7 @@ tuple[X, Y, Z] (fixed length), list[X], dict[str, X], nested dataclasses, and ``
 from __future__ import annotations
 
 import dataclasses
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -163,7 +164,11 @@ def from_mapping(cls: type[T], data: Any, path: str = "") -> T:
     try:
         obj = cls(**kwargs)
     except (ValueError, TypeError) as exc:
-        raise ConfigError(f"{path or '(top level)'}: {exc}") from exc
+        # a message that starts with a key of the dataclass ("lower.x: ...") continues the path
+        msg = str(exc)
+        if path and re.match(r"[A-Za-z_][\w.\[\]]*: ", msg):
+            raise ConfigError(f"{path}.{msg}") from exc
+        raise ConfigError(f"{path or '(top level)'}: {msg}") from exc
     validate = getattr(obj, "validate", None)
     if callable(validate):
         try:
@@ -173,6 +178,52 @@ def from_mapping(cls: type[T], data: Any, path: str = "") -> T:
             prefixed = f"{path}.{msg}" if path and not msg.startswith(path) else msg
             raise ConfigError(prefixed) from exc
     return obj
+
+
+def _scalar_key(node: Any) -> Any:
+    """A mapping key node as YAML constructs it (``01``, ``0x1`` and ``1`` are all 1), or None
+    for a complex key (not used in our files; not compared)."""
+    import yaml
+
+    if not isinstance(node, yaml.ScalarNode):
+        return None
+    try:
+        return yaml.SafeLoader("").construct_object(node, deep=True)
+    except yaml.YAMLError:
+        return None
+
+
+def _duplicate_key(node: Any, path: str = "") -> tuple[str, int, int] | None:
+    """The first key given twice in one mapping of the composed YAML: (key path, line of the
+    repeat, line of the first), 1-based; None when every key is unique.
+
+    PyYAML keeps the last of two equal keys silently (a second ``1:`` under ``tools:`` would
+    replace the first without a word); the YAML spec says keys are unique, so we refuse it.
+    Merge keys (``<<``) are not compared: overriding a merged key is what they are for.
+    """
+    import yaml
+
+    if isinstance(node, yaml.MappingNode):
+        seen: dict[Any, int] = {}
+        for key_node, value_node in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = _scalar_key(key_node)
+            name = key_node.value if isinstance(key_node, yaml.ScalarNode) else "?"
+            sub = _join(path, str(name))
+            if key is not None:
+                if key in seen:
+                    return sub, key_node.start_mark.line + 1, seen[key]
+                seen[key] = key_node.start_mark.line + 1
+            found = _duplicate_key(value_node, sub)
+            if found:
+                return found
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            found = _duplicate_key(item, _join(path, i))
+            if found:
+                return found
+    return None
 
 
 def load_yaml(path: str | Path) -> Any:
@@ -185,6 +236,11 @@ def load_yaml(path: str | Path) -> Any:
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from exc
     try:
+        duplicate = _duplicate_key(yaml.compose(text, Loader=yaml.SafeLoader))
+        if duplicate is not None:
+            key, line, first = duplicate
+            raise ConfigError(f"{key}: given twice in {p} (lines {first} and {line}); "
+                              "the second would silently replace the first: keep one")
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)

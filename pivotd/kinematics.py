@@ -144,8 +144,12 @@ class RobotLimits:
     def __post_init__(self) -> None:
         lo, hi = self.lower.as_array(), self.upper.as_array()
         for name, a, b in zip(AXIS_NAMES, lo, hi, strict=True):
-            if not (np.isfinite(a) and np.isfinite(b)) or a > b:
-                raise ValueError(f"joint limits of {name}: lower {a} must be <= upper {b}")
+            if not (np.isfinite(a) and np.isfinite(b)):
+                raise ValueError(f"lower.{name}, upper.{name}: {a:g}, {b:g}: limits must be "
+                                 "finite numbers")
+            if a > b:
+                raise ValueError(f"lower.{name}: {a:g} is above upper.{name} {b:g} (the joint "
+                                 f"limits of {name} are inverted: lower must be <= upper)")
 
     def violations(self, joints: Joints) -> list[str]:
         """One message per axis outside its limits (empty if inside)."""

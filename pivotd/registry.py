@@ -50,14 +50,17 @@ class DriverContext:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def driver_class(kind: str, driver: str, device: str = "") -> type:
-    """The class registered for ``driver`` of ``kind`` ("robot" or "camera"), imported lazily."""
+def driver_class(kind: str, driver: str, device: str = "", key_path: str = "") -> type:
+    """The class registered for ``driver`` of ``kind`` ("robot" or "camera"), imported lazily.
+
+    ``key_path``: where the device sits in the config (``cameras.x``), for the error line."""
     table = BACKENDS.get(kind)
     if table is None:
         raise ConfigError(f"unknown device kind {kind!r}")
     if driver not in table:
         known = ", ".join(sorted(table))
-        raise ConfigError(f"{kind} {device!r}: unknown driver {driver!r} (known: {known})")
+        where = f"{key_path}.driver" if key_path else f"{kind} {device!r}"
+        raise ConfigError(f"{where}: unknown driver {driver!r} (known: {known})")
     module_name, class_name = table[driver]
     try:
         module = importlib.import_module(module_name)
@@ -79,6 +82,6 @@ def create_driver(
     driver = settings.get("driver")
     if not isinstance(driver, str):
         raise ConfigError(f"{ctx.key_path}.driver: missing or not a string")
-    cls = driver_class(kind, driver, name)
+    cls = driver_class(kind, driver, name, ctx.key_path)
     rest = {k: v for k, v in settings.items() if k != "driver"}
     return cls.from_config(name, rest, ctx)

@@ -1,7 +1,8 @@
 """`pivotd check-config FILE [--set key.path=value ...]`: validate a daemon config.
 
-Validates every section and builds (without connecting) the robot and camera drivers, so each
-driver checks its own keys. Prints ``ok`` and a summary, or one line naming the key path and
+Validates every section, checks what ``pivotd run`` checks before it starts (state_dir and
+report_dir writable, the PLC and the robot not the same address: pivotd.preflight) and builds
+(without connecting) the robot and camera drivers, so each driver checks its own keys. Prints ``ok`` and a summary, or one line naming the key path and
 the reason (exit 2).
 """
 
@@ -25,7 +26,10 @@ def run(args: argparse.Namespace) -> int:
     from pivotd.config import default_config_path, load_config
 
     path = args.file or default_config_path()
+    from pivotd.preflight import check_environment
+
     config = load_config(path, args.overrides)
+    check_environment(config)
     if not args.no_drivers:
         from pivotd.devices import open_cameras, open_robot, open_sim_cell
 

@@ -356,7 +356,10 @@ class Service:
             return
         self.notifier.reloading()
         try:
+            from pivotd.preflight import check_writable_dir
+
             new = load_config(source, self.overrides)
+            check_writable_dir(new.report_dir, "report_dir")
         except PivotdError as exc:
             log.error("reload failed, keeping the running config: %s", exc)
             self.notifier.ready(self._status_text())
@@ -404,7 +407,8 @@ class Service:
 
     async def run(self) -> int:
         """Start, serve until SIGTERM/SIGINT, stop; the exit code: 0 clean stop (also when
-        stopped during start-up), 1 start-up failed or the main loop failed."""
+        stopped during start-up), 2 a config error found at start-up, 1 start-up failed
+        otherwise or the main loop failed."""
         loop = asyncio.get_running_loop()
         loop.add_signal_handler(signal.SIGTERM, self.request_stop)
         loop.add_signal_handler(signal.SIGINT, self.request_stop)
@@ -427,6 +431,12 @@ class Service:
             try:
                 starting.result()
             except Exception as exc:
+                if isinstance(exc, ConfigError):
+                    # a config mistake the preflight could not see: restarting will not help
+                    log.error("config error %d: %s", exc.code, exc)
+                    self.notifier.status(f"config error {exc.code}: {exc}")
+                    await self.stop()
+                    return 2
                 if isinstance(exc, PivotdError):
                     log.error("start failed (error %d): %s", exc.code, exc)
                     self.notifier.status(f"start failed: error {exc.code}: {exc}")
@@ -456,8 +466,14 @@ class Service:
 def run_service(config_path: str | Path, overrides: Sequence[str] = (),
                 job_factory: str | None = None) -> int:
     """Load the config (ConfigError: exit 2 through the CLI), set up logging, run the loop."""
+    from pivotd.preflight import check_environment
+
+    # Every config mistake is found here, before the first log line and before any device is
+    # opened: ConfigError -> one line, exit 2 (systemd: RestartPreventExitStatus=2).
     config = load_config(config_path, overrides)
-    setup_logging(config.logging.level)
+    check_environment(config)
     maker = load_job_maker(job_factory) if job_factory else None
-    service = Service(config, overrides, job_maker=maker)
+    devices = open_devices(config)  # builds the drivers (their own keys), connects nothing
+    setup_logging(config.logging.level)
+    service = Service(config, overrides, job_maker=maker, device_opener=lambda _config: devices)
     return asyncio.run(service.run())

@@ -16,7 +16,8 @@ from pivotd.cli import main
 def write_config(tmp_path: Path, cameras: dict) -> Path:
     # The robot is not built by `camera grab`; a non-sim driver avoids needing a scene.
     path = tmp_path / "pivotd.yaml"
-    path.write_text(yaml.safe_dump({"robot": {"driver": "modbus-tcp"}, "cameras": cameras}))
+    path.write_text(yaml.safe_dump({"robot": {"driver": "modbus-tcp"}, "cameras": cameras,
+                                    "tools": {1: {"name": "stylus"}}}))
     return path
 
 

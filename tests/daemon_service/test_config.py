@@ -20,6 +20,7 @@ EXAMPLES = sorted((REPO / "config" / "examples").glob("*.yaml"))
 REAL_DEVICES = {
     "robot": {"driver": "modbus-tcp", "host": "127.0.0.1"},
     "cameras": {"x": {"driver": "folder"}, "y": {"driver": "folder"}},
+    "tools": {1: {"name": "stylus"}},
 }
 
 
@@ -83,6 +84,7 @@ def test_paths_resolve_relative_to_the_config_file(tmp_path: Path, monkeypatch) 
     cfg_file.write_text(
         "robot: {driver: sim}\ncameras: {x: {driver: sim}, y: {driver: folder}}\n"
         "sim: {scene: scenes/s.yaml}\nstate_dir: st\nreport_dir: $PIVOTD_TEST_BASE/rep\n"
+        "tools: {1: {name: a}}\n"
     )
     cfg = load_config(cfg_file)
     assert cfg.sim.scene == tmp_path / "scenes" / "s.yaml"

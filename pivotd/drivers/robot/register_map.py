@@ -4,12 +4,12 @@ The default map is the one the simulated controller serves; a real controller wi
 addresses, types, scaling or word order is described by overrides in the driver config::
 
     register_map:
-      word_order: little            # CDAB for every 32-bit register
+      word_order: CDAB              # low word first for every 32-bit register (= little)
       actual_x: {address: 200, datatype: int32, scale: 0.001}   # encoder in um -> mm
 
 Every register is a :class:`RegisterSpec`. Engineering value = raw value x ``scale`` (mm, deg,
 fraction of the maximum speed, plain counts); 32-bit values span two registers, ``word_order``
-"big" = ABCD (high word first, the default), "little" = CDAB. Bytes within a register are always
+ABCD (= "big", high word first, the default) or CDAB (= "little", low word first). Bytes within a register are always
 big-endian (Modbus). Pure functions only: no sockets.
 """
 
@@ -27,7 +27,16 @@ from pivotd.errors import ConfigError
 from pivotd.joints import AXIS_NAMES, Joints
 
 DataTypeName = Literal["uint16", "int16", "uint32", "int32", "float32"]
-WordOrder = Literal["big", "little"]
+#: ABCD = "big" (high word first), CDAB = "little" (low word first); both spellings are
+#: accepted in a config, the map holds the big/little form.
+WordOrder = Literal["ABCD", "CDAB", "big", "little"]
+_CANONICAL_ORDER: dict[str, str] = {"ABCD": "big", "CDAB": "little", "big": "big",
+                                    "little": "little"}
+
+
+def canonical_word_order(order: str | None) -> Any:
+    """``big`` / ``little`` for any accepted spelling (ABCD, CDAB, big, little); None stays."""
+    return None if order is None else _CANONICAL_ORDER[order]
 
 _STRUCT: dict[str, tuple[str, int]] = {
     "uint16": (">H", 1),
@@ -50,7 +59,10 @@ class RegisterSpec:
     datatype: DataTypeName = field(default="uint16", metadata={"doc": "register data type"})
     scale: float = field(default=1.0, metadata={"doc": "engineering value = raw x scale"})
     word_order: WordOrder | None = field(default=None, metadata={
-        "doc": "32-bit word order; null = the map's word_order"})
+        "doc": "32-bit word order: ABCD (= big) or CDAB (= little); null = the map's"})
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "word_order", canonical_word_order(self.word_order))
 
     @property
     def count(self) -> int:
@@ -91,7 +103,8 @@ class RegisterMap:
     """
 
     word_order: WordOrder = field(default="big", metadata={
-        "doc": "word order of every 32-bit register without its own (big = ABCD)"})
+        "doc": "word order of every 32-bit register without its own: ABCD (= big, the "
+        "default) or CDAB (= little)"})
     max_read_gap: int = field(default=8, metadata={
         "min": 0, "max": 100, "doc": "read unused registers between wanted ones if the gap is at "
         "most this many (0 for controllers that refuse reads of undefined registers)"})
@@ -129,6 +142,9 @@ class RegisterMap:
     cmd_move: int = field(default=1, metadata={"min": 0, "max": 65535})
     cmd_stop: int = field(default=2, metadata={"min": 0, "max": 65535})
     cmd_reset_fault: int = field(default=3, metadata={"min": 0, "max": 65535})
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "word_order", canonical_word_order(self.word_order))
 
     def validate(self) -> None:
         """No two registers overlap; the status bits are distinct; command codes distinct."""
@@ -238,7 +254,7 @@ def encode_value(spec: RegisterSpec, value: float, word_order: WordOrder = "big"
         except struct.error as exc:
             raise ValueError(f"{value} does not fit a {spec.datatype}") from exc
     regs = [int.from_bytes(data[i:i + 2], "big") for i in range(0, 2 * count, 2)]
-    if count == 2 and word_order == "little":
+    if count == 2 and canonical_word_order(word_order) == "little":
         regs.reverse()
     return regs
 
@@ -249,7 +265,7 @@ def decode_value(spec: RegisterSpec, registers: list[int], word_order: WordOrder
     if len(registers) != count:
         raise ValueError(f"{spec.datatype} needs {count} registers, got {len(registers)}")
     regs = list(registers)
-    if count == 2 and word_order == "little":
+    if count == 2 and canonical_word_order(word_order) == "little":
         regs.reverse()
     data = b"".join(int(r & 0xFFFF).to_bytes(2, "big") for r in regs)
     raw = struct.unpack(fmt, data)[0]

@@ -1,0 +1,134 @@
+"""Everything a config must pass before the daemon opens a device or logs a line.
+
+``pivotd check-config`` and ``pivotd run`` both call :func:`check_environment` after
+:func:`pivotd.config.load_config` and then build (without connecting) the drivers, so a mistake
+is one line naming the key and exit 2 (a config error: systemd's ``RestartPreventExitStatus=2``
+then does not restart the daemon), never ``start failed`` after the start-up log.
+
+What the config's own validation cannot see, checked here:
+
+- ``state_dir`` and ``report_dir`` must be writable directories (or creatable: their nearest
+  existing parent writable) for the user running the command;
+- the PLC server and the robot must not be the same endpoint: ``plc.host:plc.port`` equal to
+  ``robot.host:robot.port`` (a Modbus TCP robot), or ``plc.rtu.port`` the serial device of a
+  Modbus RTU robot.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import socket
+import tempfile
+from pathlib import Path
+
+from pivotd.config import PivotdConfig
+from pivotd.errors import ConfigError, StateError
+
+#: Addresses a server bound to every interface listens on.
+_WILDCARDS = {"0.0.0.0", "::", ""}
+
+
+def check_writable_dir(path: Path, key: str) -> None:
+    """``path`` is a directory this process can create files in, or can be created.
+
+    A real probe file, not ``os.access`` alone: ACLs, read-only mounts (systemd's
+    ProtectSystem=strict) and root's privileges all make ``access()`` answer differently from
+    what a write does. Nothing is left behind. Raises StateError (a ConfigError) naming ``key``.
+    """
+    p = Path(path)
+    if p.exists():
+        if not p.is_dir():
+            raise StateError(f"{key}: {p} exists and is not a directory")
+        try:
+            with tempfile.NamedTemporaryFile(dir=p, prefix=".pivotd-write-check-"):
+                pass
+        except OSError as exc:
+            raise StateError(
+                f"{key}: {p} is not writable for user {_user()} ({exc.strerror or exc}); "
+                "fix its owner or permissions, or point the key at a writable directory"
+            ) from None
+        return
+    parent = p.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    problem = f"{parent} is not a directory"
+    if parent.is_dir():
+        try:  # a probe directory in the nearest existing parent, removed at once
+            os.rmdir(tempfile.mkdtemp(dir=parent, prefix=".pivotd-write-check-"))
+            return
+        except OSError as exc:
+            problem = f"{parent} is not writable for user {_user()} ({exc.strerror or exc})"
+    raise StateError(f"{key}: {p} does not exist and cannot be created: {problem}; create it, "
+                     "or point the key at a writable directory")
+
+
+def _user() -> str:
+    try:
+        import pwd
+
+        return pwd.getpwuid(os.geteuid()).pw_name
+    except (ImportError, KeyError):
+        return str(os.geteuid())
+
+
+def _local_addresses() -> set[str]:
+    """This machine's own addresses (best effort: loopback plus what its name resolves to)."""
+    out = {"127.0.0.1", "::1", "localhost"}
+    try:
+        for info in socket.getaddrinfo(socket.gethostname(), None):
+            out.add(str(info[4][0]))
+    except OSError:
+        pass
+    return out
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def same_tcp_endpoint(server_host: str, server_port: int, client_host: str,
+                      client_port: int) -> bool:
+    """True if a client connecting to ``client_host:client_port`` would reach the server bound
+    to ``server_host:server_port`` on this machine (port 0: a free port, never a clash)."""
+    if server_port == 0 or server_port != client_port:
+        return False
+    if server_host == client_host:
+        return True
+    if _is_loopback(server_host) and _is_loopback(client_host):
+        return True
+    if server_host in _WILDCARDS:
+        return _is_loopback(client_host) or client_host in _local_addresses()
+    return False
+
+
+def check_endpoints(config: PivotdConfig) -> None:
+    """The PLC server and the robot must not be the same address (the daemon would talk to
+    itself: the robot's registers would be the PLC image)."""
+    robot = config.robot
+    plc = config.plc
+    driver = robot.get("driver")
+    if driver == "modbus-tcp":
+        host, port = str(robot.get("host", "")), robot.get("port", 502)
+        if isinstance(port, int) and same_tcp_endpoint(plc.host, plc.port, host, port):
+            raise ConfigError(
+                f"robot.port: the robot {host}:{port} is the PLC server's own address "
+                f"(plc.host {plc.host}, plc.port {plc.port}); give the robot controller's "
+                "address, or move the PLC server to another port")
+    if driver == "modbus-rtu" and plc.rtu is not None:
+        if os.path.realpath(str(robot.get("port", ""))) == os.path.realpath(plc.rtu.port):
+            raise ConfigError(
+                f"robot.port: the robot's serial device {robot.get('port')} is also plc.rtu.port;"
+                " the PLC and the robot need a serial line each")
+
+
+def check_environment(config: PivotdConfig) -> None:
+    """What the config's own validation cannot see: endpoints, writable directories."""
+    check_endpoints(config)
+    check_writable_dir(config.state_dir, "state_dir")
+    check_writable_dir(config.report_dir, "report_dir")
