@@ -2,8 +2,8 @@
 
 Validates every section, checks what ``pivotd run`` checks before it starts (state_dir and
 report_dir writable, the PLC and the robot not the same address: pivotd.preflight) and builds
-(without connecting) the robot and camera drivers, so each driver checks its own keys. Prints ``ok`` and a summary, or one line naming the key path and
-the reason (exit 2).
+(without connecting) the robot and camera drivers, so each driver checks its own keys.
+Prints ``ok`` and a summary, or one line naming the key path and the reason (exit 2).
 """
 
 from __future__ import annotations

@@ -9,8 +9,8 @@ addresses, types, scaling or word order is described by overrides in the driver 
 
 Every register is a :class:`RegisterSpec`. Engineering value = raw value x ``scale`` (mm, deg,
 fraction of the maximum speed, plain counts); 32-bit values span two registers, ``word_order``
-ABCD (= "big", high word first, the default) or CDAB (= "little", low word first). Bytes within a register are always
-big-endian (Modbus). Pure functions only: no sockets.
+ABCD (= "big", high word first, the default) or CDAB (= "little", low word first). Bytes
+within a register are always big-endian (Modbus). Pure functions only: no sockets.
 """
 
 from __future__ import annotations
