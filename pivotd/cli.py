@@ -3,7 +3,9 @@
 Each command module defines ``HELP`` (one line), ``add_arguments(parser)`` and
 ``run(args) -> int``. Modules import their heavy dependencies inside ``run`` so that
 ``pivotd --help`` stays fast. A :class:`pivotd.errors.PivotdError` (or ``CliError``) escaping
-``run`` is printed as one line on stderr with exit code 2, never as a traceback.
+``run`` is printed as one line on stderr with exit code 2, never as a traceback. A reader that
+closes the pipe (``pivotd check-config | head -1``) ends the command quietly (exit 141, as
+SIGPIPE would), for every command.
 """
 
 from __future__ import annotations
@@ -86,12 +88,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     # the drivers turn each into one typed error, which is the one line a command prints.
     logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
     try:
-        return int(run(args) or 0)
+        code = int(run(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, inside the handler, not at exit
+        return code
     except PivotdError as exc:
         print(f"pivotd {args.command}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        return _closed_pipe()
+
+
+#: Exit status after the reader of our output went away (``pivotd ... | head``): what a
+#: process killed by SIGPIPE reports to the shell (128 + 13).
+CLOSED_PIPE_EXIT = 141
+
+
+def _closed_pipe() -> int:
+    """The reader closed stdout: no traceback, and no second error when Python flushes
+    stdout at exit (point it at /dev/null, as the Python docs' SIGPIPE note suggests)."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    return CLOSED_PIPE_EXIT
 
 
 if __name__ == "__main__":

@@ -132,3 +132,42 @@ def check_environment(config: PivotdConfig) -> None:
     check_endpoints(config)
     check_writable_dir(config.state_dir, "state_dir")
     check_writable_dir(config.report_dir, "report_dir")
+
+
+def check_listen_address(host: str, port: int, key: str = "plc") -> None:
+    """Bind ``host:port`` once and release it, so a PLC port that is taken (or not allowed)
+    is one line naming the address and the fix instead of the Modbus library's generic words.
+
+    The server binds right after this; a program that takes the port in between still fails
+    there (with the server's own message). Raises PlcServerError (exit 1: a port in use may be
+    free at the next start, so systemd's restart is right).
+    """
+    import errno
+
+    from pivotd.errors import PlcServerError
+
+    if port == 0:
+        return
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        # asyncio's servers set SO_REUSEADDR too: a port in TIME_WAIT is not "in use"
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                raise PlcServerError(
+                    f"{key}.port: {host}:{port} is already in use by another program (another "
+                    f"pivotd? `ss -ltnp 'sport = :{port}'` shows which): stop it or set "
+                    f"{key}.port to a free port") from None
+            if exc.errno == errno.EACCES:
+                raise PlcServerError(
+                    f"{key}.port: {host}:{port}: permission denied (ports below 1024 need "
+                    "CAP_NET_BIND_SERVICE, which systemd/pivotd.service grants): run under the "
+                    f"unit or set {key}.port to 1024 or above") from None
+            if exc.errno == errno.EADDRNOTAVAIL:
+                raise PlcServerError(
+                    f"{key}.host: {host} is not an address of this machine (yet?): use one of "
+                    "its addresses, or 0.0.0.0 for every interface") from None
+            raise PlcServerError(f"{key}: cannot listen on {host}:{port} "
+                                 f"({exc.strerror or exc})") from None

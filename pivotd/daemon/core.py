@@ -60,6 +60,11 @@ from pivotd.procedure.base import JOB_NAMES, Job, JobResult, Progress
 
 log = logging.getLogger(__name__)
 
+#: A refused PLC write's reason is logged at most once per this many seconds (s).
+REFUSAL_LOG_INTERVAL_S = 10.0
+_COMMANDS = "valid: " + ", ".join(f"{c.value} {c.name.capitalize()}" for c in Command)
+_JOBS = "known: " + ", ".join(f"{k} {v}" for k, v in sorted(JOB_NAMES.items()))
+
 #: ERROR_CODE / RESULT_CODE for an exception that is not a PivotdError (a bug in a job).
 INTERNAL_ERROR_CODE = 1
 
@@ -139,6 +144,7 @@ class DaemonCore:
         self._machine = packml.StateMachine()
         self._generation = 0  # bumped by every state change a command causes
         self._rejected = False
+        self._refusals_logged: dict[str, float] = {}
         self._shutting_down = False
         self._watchdog_tripped = False
         self._last_heartbeat_in_change = time.monotonic()
@@ -227,26 +233,31 @@ class DaemonCore:
         """Validate and apply a PLC write to 16-20; 0, or exception code 2 / 3 (no change)."""
         end = address + len(values)
         if not values or address < reg.HEARTBEAT_IN or end > reg.TOOL_ID + 1:
-            return 2
+            return self._refuse(2, f"write to registers {address}-{end - 1}: only "
+                                f"{reg.HEARTBEAT_IN}-{reg.TOOL_ID} are writable")
         block = self.image.read(reg.HEARTBEAT_IN, len(reg.WRITABLE))
         written = range(address, end)
         for i, value in enumerate(values):
             if not 0 <= value <= 0xFFFF:
-                return 3
+                return self._refuse(3, f"register {address + i}: {value} is not a 16-bit value")
             block[address + i - reg.HEARTBEAT_IN] = value
         heartbeat, code, seq, job_id, tool_id = block
         if reg.CMD_CODE in written and code != 0 and not packml.is_command(code):
-            return 3
+            return self._refuse(3, f"CMD_CODE {code} is not a command ({_COMMANDS})")
         if reg.JOB in written and job_id != 0 and job_id not in JOB_NAMES:
-            return 3
+            return self._refuse(3, f"JOB {job_id} is not a job ({_JOBS})")
         if reg.TOOL_ID in written and tool_id != 0 and tool_id not in self.tool_ids:
-            return 3
+            return self._refuse(3, f"TOOL_ID {tool_id} is not configured (configured tools: "
+                                f"{self._tools_text()}; add it under tools: in the config)")
         new_command = reg.CMD_SEQ in written and seq != self.image[reg.CMD_SEQ]
         if new_command:
             if not packml.is_command(code):
-                return 3
+                return self._refuse(3, f"CMD_SEQ {seq} with CMD_CODE {code}, which is not a "
+                                    f"command ({_COMMANDS})")
             if code == Command.START and (job_id not in JOB_NAMES or tool_id not in self.tool_ids):
-                return 3
+                return self._refuse(3, f"Start (CMD_SEQ {seq}) of JOB {job_id} TOOL_ID {tool_id}:"
+                                    f" Start needs a job ({_JOBS}) and a configured tool "
+                                    f"(configured tools: {self._tools_text()})")
         # accepted: store the words, then act on them
         if heartbeat != self.image[reg.HEARTBEAT_IN]:
             self._heartbeat_in_changed()
@@ -257,6 +268,22 @@ class DaemonCore:
         if new_command:
             self.command(Command(code), seq, job_id, tool_id)
         return 0
+
+    def _tools_text(self) -> str:
+        return ", ".join(str(t) for t in sorted(self.tool_ids)) or "none"
+
+    def _refuse(self, exception_code: int, reason: str) -> int:
+        """Log why a PLC write gets a Modbus exception (the PLC only sees the number); the
+        same reason again within REFUSAL_LOG_INTERVAL_S is not repeated (a PLC retrying in a
+        tight loop must not flood the journal)."""
+        now = time.monotonic()
+        last = self._refusals_logged.get(reason)
+        if last is None or now - last >= REFUSAL_LOG_INTERVAL_S:
+            self._refusals_logged[reason] = now
+            if len(self._refusals_logged) > 64:
+                self._refusals_logged = {reason: now}
+            log.info("PLC write refused with Modbus exception %02d: %s", exception_code, reason)
+        return exception_code
 
     # --- commands -----------------------------------------------------------------------
     def command(self, command: int, seq: int, job_id: int = 0, tool_id: int = 0) -> bool:
@@ -274,12 +301,18 @@ class DaemonCore:
         elif not packml.allowed(self.state, command):
             reject_code = CommandNotAllowed.code
         if reject_code:
+            allowed_here = [c.name.capitalize() for c in Command
+                            if packml.allowed(self.state, c)]
             log.warning(
-                "PLC command %s (seq %d) rejected in %s: error %d",
+                "PLC command %s (seq %d) rejected in %s: error %d (%s)",
                 command.name,
                 seq,
                 self.state.name,
                 reject_code,
+                "shutting down" if reject_code == ShuttingDown.code
+                else "the PLC heartbeat watchdog has expired: change HEARTBEAT_IN"
+                if reject_code == PlcWatchdogExpired.code
+                else "allowed in this state: " + (", ".join(allowed_here) or "none"),
             )
             self._rejected = True
             # A latched job error (1xx-5xx) outranks the rejection: the PLC must still read why

@@ -299,6 +299,9 @@ class Service:
         serial = None if rtu is None else SerialSettings(
             port=rtu.port, baudrate=rtu.baudrate, parity=rtu.parity, stopbits=rtu.stopbits,
             device_id=config.plc.device_id)
+        from pivotd.preflight import check_listen_address
+
+        check_listen_address(config.plc.host, config.plc.port)  # a taken port: one clear line
         self.plc = PlcServer(self.core, host=config.plc.host, port=config.plc.port,
                              allow=config.plc.allow or None, serial=serial)
         await self.plc.start()

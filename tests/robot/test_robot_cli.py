@@ -113,7 +113,9 @@ def test_unreachable_controller_is_one_error_line(capsys: pytest.CaptureFixture[
                  "--set", "robot.host=127.0.0.1", "--set", f"robot.port={port}",
                  "--set", "robot.timeout_s=0.3"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and f"127.0.0.1:{port} unreachable" in err[0]
+    assert err == [f"pivotd robot: robot 'robot': cannot connect to 127.0.0.1:{port}: check "
+                   "that the controller is on and reachable and that robot.host and robot.port "
+                   "are right"]
 
 
 def test_unreachable_controller_is_one_line_from_the_real_command() -> None:
@@ -134,4 +136,5 @@ def test_unreachable_controller_is_one_line_from_the_real_command() -> None:
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1, done.stderr
-    assert f"127.0.0.1:{port} unreachable" in lines[0]
+    assert f"cannot connect to 127.0.0.1:{port}: check that the controller" in lines[0]
+    assert "next attempt" not in lines[0] and "lost" not in lines[0]

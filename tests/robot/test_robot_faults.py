@@ -161,5 +161,41 @@ def test_wrong_unit_id_is_refused_with_code_4() -> None:
                 await r.robot.connect()
             assert info.value.exception_code == 4
             assert r.controller.writes_received == 0
+            assert str(info.value).endswith(
+                "controller answered Modbus exception 4 (server device failure): is "
+                "robot.device_id (2) the controller's unit id? A unit id nobody serves is often "
+                "answered this way")
 
     run(body())
+
+
+@pytest.mark.parametrize("kind", ["modbus-rtu"])
+def test_wrong_rtu_unit_id_hints_at_device_id(kind: str) -> None:
+    """On RS-485 a wrong unit id is answered with exception 4 by the simulated controller, or
+    not at all by a real one: either way the line names robot.device_id."""
+    async def body() -> None:
+        async with rig(kind, driver_settings={"device_id": 9}, connect=False) as r:
+            with pytest.raises((RobotRefused, RobotConnectionLost, RobotTimeout)) as info:
+                await r.robot.connect()
+            assert "robot.device_id (9)" in str(info.value)
+            assert "lost" not in str(info.value)
+
+    run(body())
+
+
+def test_never_answered_versus_lost_after_answers() -> None:
+    """"lost" only for a link that worked; a controller that never answered is a setup
+    problem and the line says which keys to check."""
+    robot = ModbusTcpRobot.from_config("robot", {"host": "10.1.2.3", "port": 1502,
+                                                 "timeout_s": 0.3})
+    assert str(robot._unreachable()) == (
+        "robot 'robot': cannot connect to 10.1.2.3:1502: check that the controller is on and "
+        "reachable and that robot.host and robot.port are right")
+    assert robot._no_answer("read 1 registers at 45") == (
+        "robot 'robot': read 1 registers at 45: no answer from 10.1.2.3:1502 within 0.3 s and "
+        "none since the start: check robot.device_id (1)")
+    robot.connections, robot.answers = 1, 5
+    assert str(robot._unreachable()) == (
+        "robot 'robot': connection to 10.1.2.3:1502 lost and not back yet; the driver "
+        "reconnects by itself (every 2 s at most): check the cable and the controller")
+    assert robot._no_answer("read") == "robot 'robot': read: no answer within 0.3 s"

@@ -152,11 +152,37 @@ def _settings(cls: type[T], name: str, settings: Mapping[str, Any], key_path: st
     return from_mapping(cls, dict(settings), path)
 
 
+#: What a Modbus exception code from the controller means, and what to check (the hint names
+#: the config key). Codes: Modbus Application Protocol V1.1b3, section 7.
+MODBUS_EXCEPTIONS: dict[int, tuple[str, str]] = {
+    1: ("illegal function", "does the controller support this function code? "
+        "(robot.register_map.status_function)"),
+    2: ("illegal data address", "check the addresses in robot.register_map "
+        "(docs/robot-register-map.md)"),
+    3: ("illegal data value", "check robot.register_map datatypes and scales"),
+    4: ("server device failure", "is robot.device_id ({device_id}) the controller's unit id? "
+        "A unit id nobody serves is often answered this way"),
+    6: ("server device busy", "the controller is busy; try again"),
+    10: ("gateway path unavailable", "is robot.device_id ({device_id}) right for the gateway?"),
+    11: ("gateway target device failed to respond",
+          "is robot.device_id ({device_id}) the controller's unit id behind the gateway?"),
+}
+
+
+def exception_text(code: int | None, device_id: int) -> str:
+    """``Modbus exception 4 (server device failure): is robot.device_id (7) ...``."""
+    meaning, hint = MODBUS_EXCEPTIONS.get(int(code or 0), ("", ""))
+    text = f"Modbus exception {code}" + (f" ({meaning})" if meaning else "")
+    return text + (f": {hint.format(device_id=device_id)}" if hint else "")
+
+
 class _ModbusRobot(abc.ABC):
     """Shared implementation; see the module docstring. Use ModbusTcpRobot / ModbusRtuRobot."""
 
     kind = "modbus"
     settings_class: type[_CommonSettings] = _CommonSettings
+    #: The config keys that say where the controller is (for "cannot connect" messages).
+    address_keys = "robot.host and robot.port are right"
 
     @classmethod
     def from_config(cls, name: str, settings: Mapping[str, Any], context: Any = None) -> Any:
@@ -183,6 +209,8 @@ class _ModbusRobot(abc.ABC):
         self._spans = register_map.read_spans(POLLED_REGISTERS)
         self.requests_sent = 0  # Modbus requests sent (tests and diagnostics)
         self.connections = 0  # successful connects; > 1 means the driver reconnected
+        self.answers = 0  # good answers received; 0: the controller has never answered
+        self._connect_error = ""  # why the last connect attempt failed (for the message)
 
     # --- to be provided by the transport subclasses -----------------------------------------
     @abc.abstractmethod
@@ -209,7 +237,8 @@ class _ModbusRobot(abc.ABC):
             if not math.isclose(value, TEST_FLOAT, rel_tol=1e-6):
                 raise RobotRefused(
                     f"robot {self.name!r}: TEST_FLOAT reads {value:g}, not {TEST_FLOAT:g}: "
-                    "check register_map.word_order and the addresses"
+                    "check robot.register_map.word_order (ABCD or CDAB) and "
+                    "robot.register_map.test_float"
                 )
             self._verified = True
 
@@ -239,10 +268,7 @@ class _ModbusRobot(abc.ABC):
             wait = self._next_attempt - loop.time()
             if wait > 0:
                 if loop.time() + wait >= deadline:
-                    raise RobotConnectionLost(
-                        f"robot {self.name!r}: {self._where()} unreachable "
-                        f"(next attempt in {wait:.2f} s)"
-                    )
+                    raise self._unreachable()
                 await asyncio.sleep(wait)
             self._drop_client()
             client = self._make_client()
@@ -251,6 +277,9 @@ class _ModbusRobot(abc.ABC):
                 ok = await asyncio.wait_for(client.connect(), remaining)
             except (TimeoutError, OSError) as exc:
                 log.debug("robot %s: connect failed: %s", self.name, exc)
+                self._connect_error = (exc.strerror if isinstance(exc, OSError) and exc.strerror
+                                       else "timed out" if isinstance(exc, TimeoutError)
+                                       else str(exc))
                 ok = False
             if ok and client.connected:
                 if self.connections:
@@ -264,7 +293,33 @@ class _ModbusRobot(abc.ABC):
             self._next_attempt = loop.time() + self._backoff
             self._backoff = min(max(self._backoff * 2.0, 0.01), self.settings.reconnect_max_s)
             if loop.time() >= deadline:
-                raise RobotConnectionLost(f"robot {self.name!r}: {self._where()} unreachable")
+                raise self._unreachable()
+
+    def _unreachable(self) -> RobotConnectionLost:
+        """The error when no link could be made before the deadline: a controller never
+        reached since start is a setup problem (name the keys), a lost one a link problem."""
+        why = f" ({self._connect_error})" if self._connect_error else ""
+        if self.connections == 0:
+            return RobotConnectionLost(
+                f"robot {self.name!r}: cannot connect to {self._where()}{why}: check that the "
+                f"controller is on and reachable and that {self.address_keys}")
+        return RobotConnectionLost(
+            f"robot {self.name!r}: connection to {self._where()} lost{why} and not back yet; "
+            f"the driver reconnects by itself (every {self.settings.reconnect_max_s:g} s at "
+            "most): check the cable and the controller")
+
+    def _no_answer(self, what: str) -> str:
+        """The message when a request got no answer: a controller that never answered is most
+        likely the wrong unit id or serial settings."""
+        if self.answers == 0:
+            return (f"robot {self.name!r}: {what}: no answer from {self._where()} within "
+                    f"{self.settings.timeout_s:g} s and none since the start: check "
+                    f"robot.device_id ({self.settings.device_id}){self.answer_keys}")
+        return (f"robot {self.name!r}: {what}: no answer within "
+                f"{self.settings.timeout_s:g} s")
+
+    #: Settings besides device_id that make a controller silent (RTU: baudrate, parity).
+    answer_keys = ""
 
     async def _request(self, what: str, call: Callable[[Any], Awaitable[Any]]) -> Any:
         """Run one Modbus request on the owned link; map every failure to a typed error."""
@@ -286,21 +341,22 @@ class _ModbusRobot(abc.ABC):
                 lost = not client.connected
                 # Close either way: a late answer must not be matched to the next request.
                 self._drop_client()
-                if lost:
+                if lost and self.answers:
                     raise RobotConnectionLost(
                         f"robot {self.name!r}: {what}: connection to {self._where()} lost"
                     ) from exc
-                raise RobotTimeout(
-                    f"robot {self.name!r}: {what}: no answer within "
-                    f"{self.settings.timeout_s:g} s"
-                ) from exc
+                if lost:  # it never answered: not a lost link, a silent controller
+                    raise RobotConnectionLost(self._no_answer(what)) from exc
+                raise RobotTimeout(self._no_answer(what)) from exc
             if response is None or response.isError():
                 code = getattr(response, "exception_code", None)
                 err = RobotRefused(
-                    f"robot {self.name!r}: {what}: controller answered Modbus exception {code}"
+                    f"robot {self.name!r}: {what}: controller answered "
+                    f"{exception_text(code, self.settings.device_id)}"
                 )
                 err.exception_code = code  # type: ignore[attr-defined]
                 raise err
+            self.answers += 1
             return response
 
     async def _read_values(
@@ -522,6 +578,8 @@ class ModbusRtuRobot(_ModbusRobot):
 
     kind = "modbus-rtu"
     settings_class = ModbusRtuSettings
+    address_keys = "robot.port (the serial device) is right"
+    answer_keys = ", robot.baudrate, robot.parity, robot.stopbits and the RS-485 wiring"
 
     def __init__(self, name: str, settings: ModbusRtuSettings,
                  register_map: RegisterMap | None = None) -> None:
