@@ -1,4 +1,5 @@
-"""`pivotd demo [--scene F] [--json]`: a whole pivot calibration on the simulated cell.
+"""`pivotd demo [--scene F] [--out DIR] [--json]`: a whole pivot calibration on the simulated
+cell.
 
 Three parts in this one process, talking over loopback Modbus TCP as on a real cell:
 
@@ -12,7 +13,11 @@ Three parts in this one process, talking over loopback Modbus TCP as on a real c
   follows STATE / PROGRESS / POSE_INDEX and reads the result block when DONE_SEQ says so.
 
 At the end it prints the TCP read from the PLC registers beside the scene's true TCP (which
-the daemon never sees) and the error in um, and where the report folder is. Exit 0 when the
+the daemon never sees) and the error in um, where the report folder is (its index.html shows
+everything) and the output folder (``--out DIR``, default a new
+``~/.local/state/pivotd/demo/<time>`` folder, or under ``$XDG_STATE_HOME``; kept). A failed
+calibration prints its reason and report too, and the demo's PLC recovers the daemon as a PLC
+should: Clear from Aborted, then Reset. Exit 0 when the
 calibration succeeded within ``--max-error-um`` of the truth, 1 otherwise, 2 for bad input.
 ``--json``: one object on the last line, ``{"tcp_mm", "true_tcp_mm", "error_um", "poses",
 "image_pairs", "robot_moves", "sim_time_s", "rms_mm", ...}`` (lengths mm, errors um, sim_time_s
@@ -49,8 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true",
                         help="print one JSON object with the figures on the last line")
     parser.add_argument("--out", metavar="DIR", default=None,
-                        help="state and report folder (default: a new folder under the "
-                             "system temp dir, printed)")
+                        help="state and report folder (default: a new folder "
+                             "$XDG_STATE_HOME/pivotd/demo/<time>, i.e. "
+                             "~/.local/state/pivotd/demo/<time>; named at the end)")
     parser.add_argument("--tool", type=int, default=1, metavar="ID",
                         help="tool id of the config's tool table (default 1)")
     parser.add_argument("--time-scale", type=float, default=DEFAULT_TIME_SCALE, metavar="X",
@@ -74,13 +80,37 @@ def _scene_path(arg: str | None) -> Path:
     return path.resolve()
 
 
+def default_demo_root() -> Path:
+    """Where demo runs keep their output: ``$XDG_STATE_HOME/pivotd/demo``, else
+    ``~/.local/state/pivotd/demo`` (the XDG base directory spec's state home). Never the
+    system temp dir: the reports are what a person wants to look at afterwards."""
+    import os
+
+    xdg = os.environ.get("XDG_STATE_HOME")
+    base = Path(xdg) if xdg and Path(xdg).is_absolute() else Path.home() / ".local" / "state"
+    return base / "pivotd" / "demo"
+
+
 def _out_dir(arg: str | None) -> Path:
-    import tempfile
+    """``--out DIR`` (created), or a new ``<demo root>/<YYYYmmdd-HHMMSS>[-n]`` folder."""
+    import time
 
     from pivotd.errors import CliError
 
     if arg is None:
-        return Path(tempfile.mkdtemp(prefix="pivotd-demo-"))
+        root = default_demo_root()
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        for n in range(1, 1000):
+            path = root / (stamp if n == 1 else f"{stamp}-{n}")
+            try:
+                path.mkdir(parents=True, exist_ok=False)
+                return path
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                raise CliError(f"cannot create the demo folder {path} ({exc.strerror}): give "
+                               "--out DIR") from exc
+        raise CliError(f"{root}: too many demo folders for {stamp}; give --out DIR")
     path = Path(arg).resolve()
     try:
         path.mkdir(parents=True, exist_ok=True)
@@ -127,10 +157,14 @@ def _ready_notifier() -> Any:
 
 
 class _ProgressPrinter:
-    """Prints a line whenever STATE, POSE_INDEX or PROGRESS changes."""
+    """Prints a line whenever STATE, POSE_INDEX or PROGRESS changes.
 
-    def __init__(self, started: float) -> None:
+    Poses are numbered from 1 as POSE_INDEX, the journal and the report files (pose01...)
+    number them; POSE_INDEX 0 (before the first pose) is shown as "-"."""
+
+    def __init__(self, started: float, poses: int | None = None) -> None:
         self.started = started
+        self.poses = poses
         self.last: tuple[int, int, int] | None = None
 
     def __call__(self, status: Any) -> None:
@@ -140,8 +174,23 @@ class _ProgressPrinter:
         if key == self.last:
             return
         self.last = key
+        pose = "-" if status.pose_index == 0 else str(status.pose_index)
+        if self.poses and status.pose_index:
+            pose += f"/{self.poses}"
         print(f"  {time.monotonic() - self.started:5.1f} s  {status.state_name:<10} "
-              f"pose {status.pose_index:<2}  {status.progress:3d} %", flush=True)
+              f"pose {pose:<5}  {status.progress:3d} %", flush=True)
+
+
+async def _to_idle(plc: Any) -> Any:
+    """Bring the daemon to Idle as docs/plc-register-map.md says: Aborted needs Clear (then
+    it is Stopped), Stopped and Complete need Reset."""
+    from pivotd import plc_client
+
+    status = await plc.read_status()
+    if status.state == plc_client.ABORTED:
+        print(f"PLC: Clear (state Aborted, error {status.error_code})", flush=True)
+        await plc.clear()
+    return await plc.reset()
 
 
 async def _demo(args: argparse.Namespace) -> int:
@@ -225,17 +274,20 @@ async def _demo(args: argparse.Namespace) -> int:
             status = await plc.check_map()
             print(f"PLC: map version {status.map_version}, TEST_FLOAT {status.test_float:g}, "
                   f"state {status.state_name}", flush=True)
-            await plc.reset()
+            await _to_idle(plc)
             sim_started = cell.clock.now()
             seq = await plc.start(plc_client.JOB_PIVOT, args.tool)
             print(f"PLC: Start pivot calibration of tool {args.tool} (CMD_SEQ {seq})",
                   flush=True)
-            result = await plc.wait_done(seq, timeout_s=args.timeout,
-                                         on_progress=_ProgressPrinter(started), check=False)
+            result = await plc.wait_done(
+                seq, timeout_s=args.timeout, check=False,
+                on_progress=_ProgressPrinter(started, config.calibration.poses))
             sim_time = cell.clock.now() - sim_started
             if not result.ok:
-                failure = f"the calibration failed with error {result.code}"
-            await plc.reset()
+                record = _record(service, seq)
+                failure = (f"the calibration failed with error {result.code}: "
+                           f"{record.get('message') or 'see the report'}")
+            await _to_idle(plc)  # a failed job left it Aborted: Clear, then Reset
     except PlcClientError as exc:
         failure = str(exc)
     finally:
@@ -245,14 +297,19 @@ async def _demo(args: argparse.Namespace) -> int:
     wall = time.monotonic() - started
     if code != 0 and not failure:
         failure = f"the daemon exited with {code}"
+    report = service.reports_written[-1] if service.reports_written else None
     if result is None or not result.ok:
+        if report is not None:
+            print(f"report   {report}")
+            print(f"         {report / 'index.html'} (open in a browser)")
+        print(f"output   {out}")
+        sys.stdout.flush()
         print(f"pivotd demo: {failure}", file=sys.stderr)
         return 1
 
     record = _record(service, result.seq)
     tcp = np.asarray(result.tcp_mm, dtype=float)
     error_um = float(np.linalg.norm(tcp - true_tcp) * 1000.0)
-    report = service.reports_written[-1] if service.reports_written else None
     summary = {
         "tcp_mm": [round(float(v), 6) for v in tcp],
         "true_tcp_mm": [float(v) for v in true_tcp],
@@ -267,6 +324,7 @@ async def _demo(args: argparse.Namespace) -> int:
         "wall_time_s": round(wall, 2),
         "report": str(report) if report else None,
         "state_dir": str(out / "state"),
+        "out": str(out),
     }
     fmt = ", ".join
     print(f"TCP      ({fmt(f'{v:9.4f}' for v in tcp)}) mm  (PLC registers 36-41)")
@@ -277,6 +335,9 @@ async def _demo(args: argparse.Namespace) -> int:
           f"{sim_time:.1f} s on the simulated clock at x{cell.clock.time_scale:g}, "
           f"{wall:.1f} s wall")
     print(f"report   {report}")
+    if report is not None:
+        print(f"         {report / 'index.html'} (open in a browser)")
+    print(f"output   {out} (state/ and reports/ of this run; kept)")
     ok = error_um <= args.max_error_um
     if not ok:
         print(f"pivotd demo: error {error_um:.2f} um is above --max-error-um "

@@ -39,6 +39,7 @@ import numpy as np
 from pivotd.config import PivotdConfig, load_config
 from pivotd.daemon import plc as reg
 from pivotd.daemon.core import DaemonCore
+from pivotd.daemon.journal import job_result_line
 from pivotd.daemon.logs import setup_logging
 from pivotd.daemon.packml import State
 from pivotd.daemon.persistence import ResultStore
@@ -223,15 +224,17 @@ class Service:
                 None, self.store.save_transform, np.asarray(transform.matrix), meta)
             self.stored_transform = transform
             log.info("camera-to-robot transform stored (RMS %.2f um)", meta["rms_mm"] * 1000)
+        folder: Path | None = None
         try:
             folder = await loop.run_in_executor(
                 None, write_report, self.config.report_dir, record, result)
+            self.reports_written.append(folder)
         except Exception:  # a report is secondary: the result stands
             log.exception("report for %s tool %s not written", record.get("job"),
                           record.get("tool_id"))
-            return
-        self.reports_written.append(folder)
-        log.info("report: %s", folder)
+        # the one line per job a person reads in the journal (pivotd.daemon.journal)
+        log.log(logging.INFO if record.get("code") == 0 else logging.ERROR, "%s",
+                job_result_line(record, folder))
 
     def on_state(self, old: State, new: State) -> None:
         # the core logs the change; systemd's STATUS follows it

@@ -49,7 +49,7 @@ def _history(cell: CrossCell) -> list[dict]:
 
 
 def _reports(cell: CrossCell) -> list[Path]:
-    return [Path(p) for p in re.findall(r"report: (\S+)", cell.daemon.log())]
+    return [Path(p) for p in re.findall(r"; report (\S+)", cell.daemon.log())]
 
 
 async def _calibrate(client: PlcClient, tool: int = 1) -> tuple[int, plc.PlcResult, list]:
