@@ -9,10 +9,13 @@ with
   points each data-selection method kept, a legend with every method's fit value and the
   winner, the winning circle and its bottom, the reference circle and its bottom; a plain
   array (greyscale or BGR) is written as it is;
-* ``residuals.png``: per pose the residual components (um) and, for a TCP solve, the per-pose
-  3-D distance (:func:`residual_series` picks them from the record, :func:`residual_plot`
-  draws them with OpenCV);
-* ``summary.json``: the result record (as stored in the history) plus the list of files.
+  with a header (tool, pose, this image's status, PASS / FAIL of the job) and a mm scale bar
+  (:mod:`pivotd.daemon.report_context`); a failed job's folder holds the pictures it took
+  before it failed;
+* ``residuals.png``: the job's figures with their quality limits, labelled
+  (:mod:`pivotd.daemon.report_plot`);
+* ``summary.json``: the result record (as stored in the history) plus the list of files;
+* ``index.html``: one page showing all of it (:mod:`pivotd.daemon.report_html`).
 
 Drawing helpers are pure: numpy arrays in, a new BGR uint8 array out. Image coordinates are
 px, x right, y down (OpenCV).
@@ -32,6 +35,7 @@ import cv2
 import numpy as np
 
 from pivotd.daemon.persistence import _jsonable, atomic_write_text
+from pivotd.daemon.report_context import FIT_EXPLAINED, OverlayContext
 from pivotd.procedure.overlay import OverlayImage
 
 log = logging.getLogger("pivotd.reports")
@@ -42,9 +46,6 @@ CIRCLE = (0, 200, 0)
 REFERENCE = (0, 0, 230)
 TEXT = (20, 20, 20)
 PANEL_TEXT = (235, 235, 235)
-SERIES_COLOURS: tuple[tuple[int, int, int], ...] = (
-    (200, 80, 0), (0, 150, 0), (0, 0, 200), (0, 140, 220), (160, 0, 160), (120, 120, 0),
-)
 #: each data-selection method's colour on the overlays (a method not listed: FALLBACK_COLOURS)
 METHOD_COLOURS: dict[str, tuple[int, int, int]] = {
     "poly": (255, 0, 255), "bayes": (0, 230, 255), "svr": (255, 255, 0),
@@ -154,7 +155,8 @@ def _zoom(record: OverlayImage, dim: np.ndarray, size: int) -> np.ndarray | None
     return out
 
 
-def draw_overlay(record: OverlayImage) -> np.ndarray:
+def draw_overlay(record: OverlayImage, context: OverlayContext | None = None,
+                 max_enlarge: float | None = None) -> np.ndarray:
     """The report picture of one image (BGR uint8), pure: a legend panel on the left, then the
     crop, dimmed (``DIM``, so that the colours stand out on the backlit background), with what
     the vision did drawn on it sub-pixel (cv2 shift):
@@ -171,7 +173,14 @@ def draw_overlay(record: OverlayImage) -> np.ndarray:
     The panel: the title; per method its colour, fit value (``fit_label``) and kept points,
     the winner marked; the line styles; the radius, the bottom and bottom - reference (px);
     and a ``ZOOM`` x magnified view around the bottom point (pixels, edge points, both
-    circles), where a sub-pixel residual is visible.
+    circles), where a sub-pixel residual is visible; what the fit value means
+    (:data:`pivotd.daemon.report_context.FIT_EXPLAINED`).
+
+    ``context`` (the report writer's, from the record): a header above both with the tool,
+    the pose (azimuth, tilt), what happened with this image and a PASS / FAIL mark of the job,
+    and a mm scale bar on the image (from the view's px per mm). The image is enlarged
+    (up to ``max_enlarge``, default :data:`MAX_ENLARGE`; 1: never) when it is shorter than the
+    panel, so no empty area sits below it.
     """
     crop = np.asarray(record.image)
     if crop.dtype != np.uint8:
@@ -181,36 +190,54 @@ def draw_overlay(record: OverlayImage) -> np.ndarray:
     ch, cw = crop.shape[:2]
     dim = np.clip(crop.astype(np.float32) * DIM, 0, 255).astype(np.uint8)
     zoom = _zoom(record, dim, PANEL_WIDTH - 16)
-    view = cv2.cvtColor(dim, cv2.COLOR_GRAY2BGR)  # frame px -> these px by tf
     ox, oy = record.origin_px
-    k = float(record.scale)
 
-    def tf(points: Any) -> np.ndarray:
-        p = np.asarray(points, dtype=float).reshape(-1, 2)
-        return np.column_stack([(p[:, 0] - ox) * k, (p[:, 1] - oy) * k])
+    def draw_view(factor: float) -> tuple[np.ndarray, float]:
+        """The crop enlarged by ``factor`` with the measurement drawn; (image, px per frame
+        px)."""
+        k = float(record.scale) * factor
+        if factor != 1.0:
+            # nearest: the pixels stay pixels (a person judging an edge sees the real ones;
+            # the PNG stays small)
+            big = cv2.resize(dim, (int(round(cw * factor)), int(round(ch * factor))),
+                             interpolation=cv2.INTER_NEAREST)
+        else:
+            big = dim
+        view = cv2.cvtColor(big, cv2.COLOR_GRAY2BGR)  # frame px -> these px by tf
 
-    centre = None if record.circle_px is None else tf(record.circle_px[:2])[0]
-    radius = int(round(DOT_RADIUS_PX * _SCALE))
-    for i, m in enumerate(record.methods):
-        pts = tf(m.selected_px)
-        if not len(pts):
-            continue
-        if centre is not None:
-            d = pts - centre
-            norm = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
-            pts = pts + d / norm[:, None] * lane_offset_px(i)
-        colour = method_colour(m.name, i)
-        for q in pts:
-            cv2.circle(view, _fixed(q), radius, colour, -1, cv2.LINE_AA, _SHIFT)
-    for circle, bottom, colour, tilted, dash in (
-            (record.circle_px, record.bottom_px, CIRCLE, False, 0.0),
-            (record.reference_px, record.reference_bottom_px, REFERENCE, True, 6.0)):
-        if circle is not None:
-            _draw_circle(view, tf(circle[:2])[0], float(circle[2]) * k,
-                         None if bottom is None else tf(bottom)[0], colour, tilted, 9.0, dash)
-    if record.contour_px is not None and len(record.contour_px) >= 2:
-        poly = np.round(tf(record.contour_px) * _SCALE).astype(np.int32)
-        cv2.polylines(view, [poly.reshape(-1, 1, 2)], False, CONTOUR, 1, cv2.LINE_AA, _SHIFT)
+        def tf(points: Any) -> np.ndarray:
+            # frame px -> crop px c = (p - origin) scale -> enlarged (c + 0.5) factor - 0.5
+            # (cv2.resize maps pixel centres so)
+            p = np.asarray(points, dtype=float).reshape(-1, 2)
+            c = np.column_stack([(p[:, 0] - ox), (p[:, 1] - oy)]) * float(record.scale)
+            return (c + 0.5) * factor - 0.5
+
+        centre = None if record.circle_px is None else tf(record.circle_px[:2])[0]
+        radius = int(round(DOT_RADIUS_PX * _SCALE))
+        for i, m in enumerate(record.methods):
+            pts = tf(m.selected_px)
+            if not len(pts):
+                continue
+            if centre is not None:
+                d = pts - centre
+                norm = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+                pts = pts + d / norm[:, None] * lane_offset_px(i)
+            colour = method_colour(m.name, i)
+            for q in pts:
+                cv2.circle(view, _fixed(q), radius, colour, -1, cv2.LINE_AA, _SHIFT)
+        for circle, bottom, colour, tilted, dash in (
+                (record.circle_px, record.bottom_px, CIRCLE, False, 0.0),
+                (record.reference_px, record.reference_bottom_px, REFERENCE, True, 6.0)):
+            if circle is not None:
+                _draw_circle(view, tf(circle[:2])[0], float(circle[2]) * k,
+                             None if bottom is None else tf(bottom)[0], colour, tilted, 9.0,
+                             dash)
+        if record.contour_px is not None and len(record.contour_px) >= 2:
+            poly = np.round(tf(record.contour_px) * _SCALE).astype(np.int32)
+            cv2.polylines(view, [poly.reshape(-1, 1, 2)], False, CONTOUR, 1, cv2.LINE_AA,
+                          _SHIFT)
+        return view, k
+
     # the legend panel
     out = np.full((1000 + (0 if zoom is None else zoom.shape[0]), PANEL_WIDTH, 3), 40, np.uint8)
     grey_text = (180, 180, 180)
@@ -235,7 +262,10 @@ def draw_overlay(record: OverlayImage) -> np.ndarray:
         _text(out, "* winner; dots outside the edge: kept", 8, y, grey_text, 0.38)
         y += 15
         _text(out, "points, one lane per method (first: inner)", 8, y, grey_text, 0.38)
-        y += 12
+        y += 15
+        for line in _wrap(FIT_EXPLAINED.get(record.fit_label, ""), 44):
+            _text(out, line, 8, y, (210, 200, 150), 0.36)
+            y += 13
     y += 14
     styles = []
     if record.contour_px is not None:
@@ -269,151 +299,104 @@ def draw_overlay(record: OverlayImage) -> np.ndarray:
         zh, zw = zoom.shape[:2]
         out[y:y + zh, 8:8 + zw] = zoom
         y += zh
-    height = max(ch, y + 10)
-    picture = np.full((height, PANEL_WIDTH + cw, 3), 40, np.uint8)
-    picture[:, :PANEL_WIDTH] = out[:height]
-    picture[:ch, PANEL_WIDTH:] = view
-    return picture
+    panel_h = y + 10
+    # enlarge a crop shorter than the panel (no empty area below it), at most MAX_ENLARGE x
+    limit = MAX_ENLARGE if max_enlarge is None else max(1.0, float(max_enlarge))
+    factor = 1.0 if ch >= panel_h else min(limit, panel_h / ch)
+    view, k = draw_view(factor)
+    vh, vw = view.shape[:2]
+    if context is not None and context.ppmm:
+        _scale_bar(view, k * float(context.ppmm))
+    height = max(vh, panel_h)
+    if vh < height:  # only when even MAX_ENLARGE x is too short: fill with the image's edge
+        view = cv2.copyMakeBorder(view, 0, height - vh, 0, 0, cv2.BORDER_REPLICATE)
+    picture = np.full((height, PANEL_WIDTH + vw, 3), 40, np.uint8)
+    picture[:, :PANEL_WIDTH] = out[:height] if out.shape[0] >= height else np.vstack(
+        [out, np.full((height - out.shape[0], PANEL_WIDTH, 3), 40, np.uint8)])
+    picture[:, PANEL_WIDTH:] = view
+    if context is None:
+        return picture
+    return np.vstack([_header(context, picture.shape[1]), picture])
 
 
-def _nice_step(span: float, ticks: int = 5) -> float:
-    raw = span / max(ticks, 1)
-    magnitude = 10 ** np.floor(np.log10(raw)) if raw > 0 else 1.0
-    for m in (1, 2, 2.5, 5, 10):
-        if raw <= m * magnitude:
+
+#: largest enlargement of a crop shorter than the legend panel
+MAX_ENLARGE = 4.0
+#: height of the header band above a report picture (px)
+HEADER_HEIGHT = 62
+PASS_COLOUR = (60, 170, 60)
+FAIL_COLOUR = (40, 40, 210)
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, width) if text else []
+
+
+def _nice_length_mm(max_mm: float) -> float:
+    """The longest 1-2-5 length (mm) not above ``max_mm``."""
+    if max_mm <= 0:
+        return 0.0
+    magnitude = 10.0 ** np.floor(np.log10(max_mm))
+    for m in (5.0, 2.0, 1.0):
+        if m * magnitude <= max_mm:
             return float(m * magnitude)
-    return float(10 * magnitude)
+    return float(magnitude)
 
 
-def residual_plot(
-    labels: Sequence[str],
-    series: Mapping[str, Sequence[float | None]],
-    title: str = "",
-    unit: str = "um",
-    size: tuple[int, int] = (900, 480),
-) -> np.ndarray:
-    """A grouped bar chart (BGR uint8, ``size`` = (width, height) px) drawn with OpenCV.
-
-    ``labels``: one per group (pose); ``series``: name -> one value per group (None: missing),
-    in ``unit``. The value axis spans 0 and every value, with round tick steps.
-    """
-    width, height = size
-    out = np.full((height, width, 3), 255, np.uint8)
-    left, right, top, bottom = 70, 20, 40, 50
-    names = list(series)
-    values = np.array([[np.nan if v is None else float(v) for v in series[n]] for n in names],
-                      dtype=float).reshape(len(names), -1)
-    n_groups = max(len(labels), values.shape[1] if values.size else 0)
-    finite = values[np.isfinite(values)]
-    lo = min(0.0, float(finite.min())) if finite.size else 0.0
-    hi = max(0.0, float(finite.max())) if finite.size else 1.0
-    if hi - lo < 1e-12:
-        hi = lo + 1.0
-    step = _nice_step(hi - lo)
-    lo = np.floor(lo / step) * step
-    hi = np.ceil(hi / step) * step
-    plot_h = height - top - bottom
-    plot_w = width - left - right
-
-    def y_of(v: float) -> int:
-        return int(round(top + (hi - v) / (hi - lo) * plot_h))
-
-    # grid and value axis
-    for k in range(int(round((hi - lo) / step)) + 1):
-        v = lo + k * step
-        y = y_of(v)
-        cv2.line(out, (left, y), (width - right, y), (225, 225, 225), 1)
-        cv2.putText(out, f"{v:g}", (5, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, TEXT, 1,
-                    cv2.LINE_AA)
-    cv2.line(out, (left, y_of(0.0)), (width - right, y_of(0.0)), (90, 90, 90), 1)
-    cv2.line(out, (left, top), (left, height - bottom), (90, 90, 90), 1)
-    cv2.putText(out, unit, (5, top - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45, TEXT, 1, cv2.LINE_AA)
-    if title:
-        cv2.putText(out, title, (left, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.6, TEXT, 1, cv2.LINE_AA)
-    # bars
-    if n_groups:
-        group_w = plot_w / n_groups
-        bar_w = max(1.0, 0.8 * group_w / max(len(names), 1))
-        for g in range(n_groups):
-            x0 = left + g * group_w + 0.1 * group_w
-            for s in range(len(names)):
-                v = values[s, g] if g < values.shape[1] else np.nan
-                if not np.isfinite(v):
-                    continue
-                xa = int(round(x0 + s * bar_w))
-                xb = max(xa + 1, int(round(x0 + (s + 1) * bar_w)) - 1)
-                ya, yb = sorted((y_of(0.0), y_of(float(v))))
-                colour = SERIES_COLOURS[s % len(SERIES_COLOURS)]
-                cv2.rectangle(out, (xa, ya), (xb, max(yb, ya + 1)), colour, -1)
-            if g < len(labels):
-                cx = int(round(left + (g + 0.5) * group_w))
-                text = str(labels[g])
-                (tw, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)
-                cv2.putText(out, text, (cx - tw // 2, height - bottom + 16),
-                            cv2.FONT_HERSHEY_SIMPLEX, 0.4, TEXT, 1, cv2.LINE_AA)
-    # legend
-    x = left
-    for s, name in enumerate(names):
-        colour = SERIES_COLOURS[s % len(SERIES_COLOURS)]
-        cv2.rectangle(out, (x, height - 20), (x + 12, height - 8), colour, -1)
-        cv2.putText(out, name, (x + 16, height - 9), cv2.FONT_HERSHEY_SIMPLEX, 0.45, TEXT, 1,
-                    cv2.LINE_AA)
-        x += 30 + 9 * len(name)
-    return out
+def _scale_bar(view: np.ndarray, px_per_mm: float) -> None:
+    """A mm scale bar at the view's bottom left: a round length about a quarter of its width,
+    white with a dark outline, labelled."""
+    h, w = view.shape[:2]
+    length_mm = _nice_length_mm(0.3 * w / px_per_mm)
+    if length_mm <= 0:
+        return
+    length_px = int(round(length_mm * px_per_mm))
+    x0, y0 = 12, h - 14
+    label = f"{length_mm:g} mm"
+    (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+    cv2.rectangle(view, (x0 - 6, y0 - th - 16), (x0 + max(length_px, tw) + 6, y0 + 8),
+                  (30, 30, 30), -1)
+    cv2.rectangle(view, (x0, y0 - 3), (x0 + length_px, y0 + 3), (255, 255, 255), -1)
+    for x in (x0, x0 + length_px):
+        cv2.line(view, (x, y0 - 7), (x, y0 + 7), (255, 255, 255), 1)
+    cv2.putText(view, label, (x0, y0 - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
+                cv2.LINE_AA)
 
 
-def residual_series(record: Mapping[str, Any]) -> tuple[list[str], dict[str, list[float | None]],
-                                                        str]:
-    """(labels, series in um, title) for a job's record, from its ``details``.
+def _fitted_text(out: np.ndarray, text: str, x: int, y: int, room_px: int, scale: float,
+                 colour: tuple[int, int, int]) -> None:
+    """``text`` at (x, y), made smaller (down to 0.38) to fit ``room_px``, then shortened."""
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    while scale > 0.38 and cv2.getTextSize(text, font, scale, 1)[0][0] > room_px:
+        scale -= 0.04
+    while len(text) > 4 and cv2.getTextSize(text, font, scale, 1)[0][0] > room_px:
+        text = text[:-4] + "..."
+    cv2.putText(out, text, (x, y), font, scale, colour, 1, cv2.LINE_AA)
 
-    Pivot calibration / verify: per pose the residual x, y, z (the pivot's remaining offset
-    from the reference, base frame) and, when a TCP solve is present, its per-pose 3-D
-    distance. Camera-to-robot: per grid point the affine fit's residual (robot - mapped camera
-    point). Repeatability: per pair the centre deviations from the mean. Empty when the record
-    has nothing per pose.
-    """
-    details = record.get("details") or {}
-    poses = details.get("poses")
-    if isinstance(poses, list) and poses:
-        labels = [str(p.get("pose", i + 1)) for i, p in enumerate(poses)]
-        series: dict[str, list[float | None]] = {}
-        for k, axis in enumerate("xyz"):
-            series[f"residual {axis}"] = [
-                None if p.get("residual_mm") is None else 1000.0 * float(p["residual_mm"][k])
-                for p in poses
-            ]
-        distances = (details.get("solution") or {}).get("distances_mm")
-        if isinstance(distances, list) and len(distances) == len(poses):
-            series["solve distance"] = [1000.0 * float(d) for d in distances]
-        title = f"{record.get('job', '')} tool {record.get('tool_id', '')}: residual per pose"
-        return labels, series, title
-    points = details.get("points")
-    matrix = details.get("matrix")
-    if isinstance(points, list) and points and matrix is not None:
-        m = np.asarray(matrix, dtype=float)
-        cam = np.array([p["camera_px"] for p in points], dtype=float)
-        rob = np.array([p["robot_mm"] for p in points], dtype=float)
-        residual = rob - (cam @ m[:, :3].T + m[:, 3])
-        series = {f"fit residual {axis}": [1000.0 * float(v) for v in residual[:, k]]
-                  for k, axis in enumerate("xyz")}
-        return ([str(i + 1) for i in range(len(points))], series,
-                f"camera-to-robot tool {record.get('tool_id', '')}: affine fit residual")
-    pairs = details.get("pairs")
-    if isinstance(pairs, list) and pairs:
-        data = np.asarray(pairs, dtype=float)
-        mean = data.mean(axis=0)
-        std_um = details.get("std_um")
-        std_px = details.get("std_px")
-        um_per_px = 1.0
-        if std_um and std_px and float(std_px[0]) > 0:
-            um_per_px = float(std_um[0]) / float(std_px[0])
-        names = ["x-image cx", "x-image cy", "y-image cx", "y-image cy"]
-        cols = [0, 1, 3, 4]
-        series = {n: [float((row[c] - mean[c]) * um_per_px) for row in data]
-                  for n, c in zip(names, cols, strict=True)}
-        return ([str(i + 1) for i in range(len(data))], series,
-                f"repeatability tool {record.get('tool_id', '')}: centre - mean")
-    return [], {}, ""
+
+def _header(context: OverlayContext, width: int) -> np.ndarray:
+    """The band above a report picture: tool and pose, this image's status, PASS / FAIL."""
+    band = np.full((HEADER_HEIGHT, width, 3), 250, np.uint8)
+    badge_w = 0
+    if context.verdict is not None:
+        colour = PASS_COLOUR if context.verdict else FAIL_COLOUR
+        word = "PASS" if context.verdict else "FAIL"
+        badge_w = 190
+        x0 = width - badge_w - 8
+        cv2.rectangle(band, (x0, 8), (width - 8, HEADER_HEIGHT - 8), colour, -1)
+        cv2.putText(band, word, (x0 + 10, 36), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (255, 255, 255),
+                    2, cv2.LINE_AA)
+        cv2.putText(band, context.verdict_text[:24], (x0 + 10, HEADER_HEIGHT - 14),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+    room = width - badge_w - 24
+    first = " | ".join(t for t in (context.tool, context.pose) if t)
+    _fitted_text(band, first, 10, 24, room, 0.6, TEXT)
+    if context.status:
+        _fitted_text(band, context.status, 10, 48, room, 0.5, (70, 70, 70))
+    cv2.line(band, (0, HEADER_HEIGHT - 1), (width, HEADER_HEIGHT - 1), (200, 200, 200), 1)
+    return band
 
 
 def _slug(text: str) -> str:
@@ -433,13 +416,25 @@ def _write_png(path: Path, image: np.ndarray) -> None:
     path.write_bytes(buf.tobytes())
 
 
-def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any = None) -> Path:
-    """Write one calibration's report folder; returns its path.
+def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any = None, *,
+                 images: Mapping[str, Any] | None = None,
+                 tool_names: Mapping[int, str] | None = None,
+                 ppmm: Mapping[str, float] | None = None) -> Path:
+    """Write one job's report folder; returns its path.
 
     ``record``: the result record stored in the history (job, tool_id, time, code, details, ...);
-    ``result``: the :class:`pivotd.procedure.base.JobResult` (None for a failed job: then the
-    folder holds the summary only). Two reports in the same second get ``-2``, ``-3`` suffixes.
+    ``result``: the :class:`pivotd.procedure.base.JobResult` (None for a failed job);
+    ``images``: the pictures of a failed job (what it kept until it failed; a result's own
+    ``report_images`` are used otherwise); ``tool_names`` (tool id -> name) and ``ppmm`` (view
+    -> px per mm, the scale bar) for the pictures' headers. Two reports in the same second get
+    ``-2``, ``-3`` suffixes. The folder: one PNG per picture, ``residuals.png``
+    (:mod:`pivotd.daemon.report_plot`), ``summary.json`` and ``index.html``
+    (:mod:`pivotd.daemon.report_html`), which shows all of it in a browser.
     """
+    from pivotd.daemon.report_context import overlay_context
+    from pivotd.daemon.report_html import write_index
+    from pivotd.daemon.report_plot import residual_figure
+
     base = Path(report_dir)
     base.mkdir(parents=True, exist_ok=True)
     name = report_folder_name(float(record.get("time") or time.time()),
@@ -454,11 +449,14 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
             folder = base / f"{name}-{n}"
             n += 1
     files: list[str] = []
-    images = getattr(result, "report_images", None) or {}
+    if images is None:
+        images = getattr(result, "report_images", None) or {}
     for image_name, image in images.items():
         try:
             if isinstance(image, OverlayImage):
-                picture = draw_overlay(image)
+                context = overlay_context(str(image_name), record, tool_names, ppmm,
+                                          image.pose_deg)
+                picture = draw_overlay(image, context)
             else:
                 picture = np.asarray(image)
             file_name = f"{_slug(str(image_name))}.png"
@@ -466,11 +464,16 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
             files.append(file_name)
         except (ValueError, cv2.error) as exc:
             log.warning("report %s: image %s not written (%s)", folder.name, image_name, exc)
-    labels, series, title = residual_series(record)
-    if series:
-        _write_png(folder / "residuals.png", residual_plot(labels, series, title))
+    try:
+        plot = residual_figure(record)
+    except Exception as exc:  # a plot is secondary: the rest of the report stands
+        log.warning("report %s: residuals.png not drawn (%s)", folder.name, exc)
+        plot = None
+    if plot is not None:
+        _write_png(folder / "residuals.png", plot)
         files.append("residuals.png")
-    summary = {"report": folder.name, "files": files, **_jsonable(dict(record))}
+    summary = {"report": folder.name, "files": files + ["index.html"], **_jsonable(dict(record))}
     atomic_write_text(folder / "summary.json",
                       json.dumps(summary, indent=1, allow_nan=False, default=str) + "\n")
+    write_index(folder, summary, tool_names)
     return folder

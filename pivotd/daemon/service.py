@@ -25,6 +25,7 @@ report folder (pivotd.daemon.reports) before the PLC sees RESULT_SEQ/DONE_SEQ.
 from __future__ import annotations
 
 import asyncio
+import functools
 import importlib
 import logging
 import signal
@@ -153,7 +154,10 @@ def _preload_vision() -> None:
     """Import what the first job would otherwise import on the event loop."""
     import importlib
 
-    for name in ("pivotd.vision", "pivotd.procedure.vision_measurer"):
+    # the report's plot library too: importing it in the report thread would hold the GIL
+    # for a good part of a second while the PLC waits
+    for name in ("pivotd.vision", "pivotd.procedure.vision_measurer",
+                 "matplotlib.backends.backend_agg", "matplotlib.figure"):
         try:
             importlib.import_module(name)
         except ImportError as exc:  # a custom job factory may not need them
@@ -185,6 +189,7 @@ class Service:
         self._last_heartbeat = -1
         self._last_status = ""
         self.reports_written: list[Path] = []
+        self._last_job: Job | None = None
 
     # --- job factory --------------------------------------------------------------------
     def _maker(self) -> MakeJob:
@@ -201,11 +206,12 @@ class Service:
         tool = config.tool(tool_id)
         setup = ToolSetup(tool_id, tool.nominal_tcp_mm,
                           self.tools.calibrated_tcp_mm.get(tool_id))
-        return self._maker()(
+        self._last_job = self._maker()(
             job_id, setup, self.devices.robot, self.devices.cameras,
             cell_setup(config, self.devices.robot), config.calibration,
             stored_transform=self.stored_transform, vision_config=config.vision,
         )
+        return self._last_job
 
     async def on_result(self, record: dict[str, Any], result: JobResult | None) -> None:
         """After the history append, before the PLC sees the result: transform + report."""
@@ -225,9 +231,15 @@ class Service:
             self.stored_transform = transform
             log.info("camera-to-robot transform stored (RMS %.2f um)", meta["rms_mm"] * 1000)
         folder: Path | None = None
+        # a failed job has no result: its report holds the pictures it took until it failed
+        images = None if result is not None else getattr(self._last_job, "report_images", None)
+        cam = self.config.cell.cameras
+        report = functools.partial(
+            write_report, images=images, ppmm={"x": cam.x.ppmm, "y": cam.y.ppmm},
+            tool_names={tid: t.name for tid, t in self.config.tools.items()})
         try:
-            folder = await loop.run_in_executor(
-                None, write_report, self.config.report_dir, record, result)
+            folder = await loop.run_in_executor(None, report, self.config.report_dir, record,
+                                                result)
             self.reports_written.append(folder)
         except Exception:  # a report is secondary: the result stands
             log.exception("report for %s tool %s not written", record.get("job"),

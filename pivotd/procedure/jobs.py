@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import abc
 import asyncio
+import dataclasses
 import functools
 import logging
 import time
@@ -236,9 +237,12 @@ class _JobBase(abc.ABC):
         if len(self.report_images) >= 2 * MAX_REPORT_PAIRS:
             self.report_pairs_omitted += 1
             return
+        # the robot's last known joints: the picture names its pose even for a failed job
+        joints = getattr(self.robot, "current", None)
+        pose = None if joints is None else (float(joints.azimuth), float(joints.tilt))
         for view, frame, circle, ref in zip("xy", frames, circles, reference, strict=True):
-            self.report_images[f"{name}_{view}"] = make_overlay(frame.image, circle, ref,
-                                                                f"{name} {view}-image")
+            self.report_images[f"{name}_{view}"] = dataclasses.replace(
+                make_overlay(frame.image, circle, ref, f"{name} {view}-image"), pose_deg=pose)
 
     # --- the run wrapper --------------------------------------------------------------------
     async def run(self, progress: ProgressCallback) -> JobResult:

@@ -40,7 +40,7 @@ class OverlayImage:
     ``reference_px`` / ``reference_bottom_px`` the reference's. ``fit_label`` says what the
     fit values are ("own fit": of the tip area against the method's circle; "fit vs
     reference": of the translated contour against the reference, which picks the winner of a
-    difference)."""
+    difference). ``pose_deg``: the robot's (azimuth, tilt) in deg when it was taken."""
 
     image: np.ndarray = field(repr=False, compare=False)
     origin_px: tuple[float, float] = (0.0, 0.0)
@@ -54,6 +54,8 @@ class OverlayImage:
     reference_px: tuple[float, float, float] | None = None
     reference_bottom_px: tuple[float, float] | None = None
     fit_label: str = "own fit"
+    #: (azimuth, tilt) deg of the robot when the image was taken (None: unknown)
+    pose_deg: tuple[float, float] | None = None
 
 
 def _grey(image: np.ndarray) -> np.ndarray:

@@ -13,13 +13,10 @@ from pivotd.daemon.reports import (
     CIRCLE,
     PANEL_WIDTH,
     REFERENCE,
-    SERIES_COLOURS,
     draw_overlay,
     lane_offset_px,
     method_colour,
     report_folder_name,
-    residual_plot,
-    residual_series,
     write_report,
 )
 from pivotd.drivers.sim.render import ImagingConditions, ToolShape, render_pair
@@ -55,7 +52,7 @@ def test_overlay_draws_each_method_on_its_lane_outside_the_true_edge(located) ->
                      "poly")
     record = make_overlay(image, _circle(m), ref, "pose02 x-image")
     before = record.image.copy()
-    out = draw_overlay(record)
+    out = draw_overlay(record, max_enlarge=1.0)  # 1 px per frame px: the geometry below
     assert np.array_equal(record.image, before)  # pure: the record is untouched
     ch, cw = record.image.shape
     assert out.dtype == np.uint8 and out.shape[1] == PANEL_WIDTH + cw and out.shape[0] >= ch
@@ -119,67 +116,20 @@ def test_overlay_without_measurement_details_and_thumbnail() -> None:
     circle = ViewCircle((200.0, 150.0), (160.0, 150.0), 40.0, "raw", {"raw": 0.9})
     record = make_overlay(grey, circle)
     assert record.methods == (MethodOverlay("raw", 0.9),) and record.contour_px is None
-    out = draw_overlay(record)
+    out = draw_overlay(record, max_enlarge=1.0)
     ox, oy = record.origin_px
     assert _colour_at(out, int(PANEL_WIDTH + 240 - ox), int(150 - oy), CIRCLE)
     thumb = make_overlay(np.zeros((400, 800), np.uint8), None)
     assert thumb.image.shape == (100, 200) and thumb.scale == 0.25
-    assert draw_overlay(thumb).shape[1] == PANEL_WIDTH + 200
+    assert draw_overlay(thumb, max_enlarge=1.0).shape[1] == PANEL_WIDTH + 200
     bgr = draw_overlay(OverlayImage(np.zeros((50, 60, 3), np.uint8), reference_px=(30, 25, 10),
-                                    reference_bottom_px=(20, 25)))
+                                    reference_bottom_px=(20, 25)), max_enlarge=1.0)
     assert _colour_at(bgr, PANEL_WIDTH + 39, 26, REFERENCE, 1)  # a dash at angle 0
 
 
-def test_residual_plot_bars_follow_the_values() -> None:
-    img = residual_plot(["1", "2"], {"a": [5.0, -5.0], "b": [None, 2.0]}, "t", size=(400, 300))
-    assert img.shape == (300, 400, 3)
-    a = np.all(img == SERIES_COLOURS[0], axis=2)
-    b = np.all(img == SERIES_COLOURS[1], axis=2)
-    ys, xs = np.nonzero(a[:, :200])
-    ys2, _ = np.nonzero(a[:, 200:])
-    legend_row = 300 - 20
-    bar1 = ys[ys < legend_row - 2]
-    bar2 = ys2[ys2 < legend_row - 2]
-    # +5 above, -5 below the zero line (both bars end on it), equally long
-    assert bar1.max() == bar2.min()
-    assert bar1.min() < bar1.max() < bar2.max()
-    assert abs((bar1.max() - bar1.min()) - (bar2.max() - bar2.min())) <= 1
-    by, bx = np.nonzero(b[: legend_row - 2])
-    assert bx.min() > 200  # series b has no value in group 1
-
-
-def test_residual_series_of_a_pivot_record() -> None:
-    record = {"job": "pivot-calibration", "tool_id": 3, "details": {
-        "poses": [{"pose": 1, "residual_mm": [0, 0, 0]},
-                  {"pose": 2, "residual_mm": [0.002, -0.001, 0.0005]}],
-        "solution": {"distances_mm": [0.001, 0.003]}}}
-    labels, series, title = residual_series(record)
-    assert labels == ["1", "2"]
-    assert series["residual x"] == pytest.approx([0.0, 2.0])
-    assert series["residual y"] == pytest.approx([0.0, -1.0])
-    assert series["residual z"] == pytest.approx([0.0, 0.5])
-    assert series["solve distance"] == pytest.approx([1.0, 3.0])
-    assert title == "pivot-calibration tool 3: residual per pose"
-
-
-def test_residual_series_of_camera_to_robot_and_repeatability() -> None:
-    m = np.hstack([np.eye(3) / 360.0, np.zeros((3, 1))])
-    cam = np.array([[360.0, 0, 0], [0, 720.0, 0]])
-    rob = cam @ m[:, :3].T + np.array([[0.001, 0, 0], [0, 0, -0.002]])
-    record = {"tool_id": 1, "details": {"matrix": m.tolist(), "points": [
-        {"camera_px": c.tolist(), "robot_mm": r.tolist()} for c, r in zip(cam, rob, strict=True)]}}
-    _, series, _ = residual_series(record)
-    assert series["fit residual x"] == pytest.approx([1.0, 0.0])
-    assert series["fit residual z"] == pytest.approx([0.0, -2.0])
-    pairs = [[10, 20, 180, 30, 40, 180], [12, 20, 180, 30, 44, 180]]
-    rep = {"tool_id": 1, "details": {"pairs": pairs, "std_px": [1.0], "std_um": [2.78]}}
-    _, series, _ = residual_series(rep)
-    assert series["x-image cx"] == pytest.approx([-2.78, 2.78])
-    assert series["y-image cy"] == pytest.approx([-5.56, 5.56])
-    assert residual_series({"details": {}}) == ([], {}, "")
-
-
 def test_write_report_folder(tmp_path: Path) -> None:
+    from pivotd.daemon.report_context import overlay_context
+
     grey = np.full((120, 160), 200, np.uint8)
     record = {"seq": 7, "code": 0, "job": "pivot-calibration", "tool_id": 2,
               "time": 1797271873, "tcp_mm": [0.1, 0.2, -120.0],
@@ -189,23 +139,25 @@ def test_write_report_folder(tmp_path: Path) -> None:
     result = JobResult(job="pivot-calibration", tool_id=2,
                        report_images={"pose01_x": overlay,
                                       "pose01 y/odd": np.zeros((10, 10, 3), np.uint8)})
-    folder = write_report(tmp_path / "rep", record, result)
+    folder = write_report(tmp_path / "rep", record, result, ppmm={"x": 360.0},
+                          tool_names={2: "cone"})
     assert folder.name == report_folder_name(1797271873, "pivot-calibration", 2)
     assert folder.name == "20261214-181113-pivot-calibration-tool2"
     assert sorted(p.name for p in folder.iterdir()) == [
-        "pose01-y-odd.png", "pose01_x.png", "residuals.png", "summary.json"]
+        "index.html", "pose01-y-odd.png", "pose01_x.png", "residuals.png", "summary.json"]
     written = cv2.imread(str(folder / "pose01_x.png"))
-    assert np.array_equal(written, draw_overlay(overlay))
-    ox, oy = (int(v) for v in overlay.origin_px)
-    assert _colour_at(written, PANEL_WIDTH + 110 - ox, 60 - oy, CIRCLE)  # right of the centre
+    context = overlay_context("pose01_x", record, {2: "cone"}, {"x": 360.0})
+    assert np.array_equal(written, draw_overlay(overlay, context))
     assert cv2.imread(str(folder / "pose01-y-odd.png")).shape == (10, 10, 3)  # as it is
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["seq"] == 7 and summary["details"]["value"] == 1.5
-    assert summary["files"] == ["pose01_x.png", "pose01-y-odd.png", "residuals.png"]
-    # the same second again: a new folder, not an overwrite; a failure: summary only
+    assert summary["files"] == ["pose01_x.png", "pose01-y-odd.png", "residuals.png",
+                                "index.html"]
+    # the same second again: a new folder, not an overwrite; a failure without pictures:
+    # the summary and its page
     second = write_report(tmp_path / "rep", {**record, "code": 403, "details": {}}, None)
     assert second.name == folder.name + "-2"
-    assert [p.name for p in second.iterdir()] == ["summary.json"]
+    assert sorted(p.name for p in second.iterdir()) == ["index.html", "summary.json"]
 
 
 @pytest.mark.slow
@@ -239,10 +191,12 @@ def test_pivot_calibration_on_the_sim_cell_writes_one_overlay_per_image(tmp_path
     assert {"pose02_it0_x", "pose02_it1_x"} <= set(images)  # pose 2 needs one servo move
     files = sorted(p.name for p in folder.glob("*.png"))
     assert files == sorted([f"{n}.png" for n in images] + ["residuals.png"])
-    # bounded: each overlay is a crop, about 0.2 MB; the report under 0.25 MB per image
+    assert (folder / "index.html").is_file()
+    # bounded: each overlay is a crop (enlarged to the legend's height, at most 4x), about
+    # 0.3 MB; the report under 0.4 MB per image (+ the plot and the page)
     sizes = {p.name: p.stat().st_size for p in folder.iterdir()}
-    assert max(v for k, v in sizes.items() if k.startswith("pose")) < 250_000
-    assert sum(sizes.values()) < 250_000 * len(images) + 100_000  # 20 images: about 3.6 MB
+    assert max(v for k, v in sizes.items() if k.startswith("pose")) < 400_000
+    assert sum(sizes.values()) < 400_000 * len(images) + 300_000  # 20 images: about 6.5 MB
     for name in images:
         rec = result.report_images[name]
         assert isinstance(rec, OverlayImage), name
@@ -256,7 +210,7 @@ def test_pivot_calibration_on_the_sim_cell_writes_one_overlay_per_image(tmp_path
         assert (rec.reference_px is None) == (pose == 1)
         assert all(len(m.selected_px) > 100 for m in rec.methods)
         png = cv2.imread(str(folder / f"{name}.png"))
-        assert png.shape[0] < 700 and png.shape[1] < PANEL_WIDTH + 500
+        assert png.shape[0] < 900 and png.shape[1] < PANEL_WIDTH + 800
         for m in rec.methods:  # every method's legend swatch and its lane on the image
             assert _mask(png[:, 8:21], method_colour(m.name), 5).all(axis=1).sum() >= 10, name
             assert _mask(png[:, PANEL_WIDTH:], method_colour(m.name), 12).sum() > 200, name
