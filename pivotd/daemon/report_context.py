@@ -116,7 +116,7 @@ def overlay_context(image_name: str, record: Mapping[str, Any],
     elif pose_deg is not None:
         pose = f"azimuth {pose_deg[0]:.2f} deg, tilt {pose_deg[1]:.2f} deg"
     if m and m.group("reference") and not status:
-        status = "reference image: the other images are measured against this one"
+        status = "reference image: the later images are measured against it"
     if not status and verdict is False:
         status = ("taken before the job failed: " + str(record.get("message") or "")).strip()
     return OverlayContext(tool=tool_text(record, tool_names), pose=pose, status=status,
@@ -127,7 +127,7 @@ def overlay_context(image_name: str, record: Mapping[str, Any],
 def _status(kind: str, index: int, m: re.Match[str], entry: Mapping[str, Any] | None,
             details: Mapping[str, Any]) -> str:
     if m.group("reference"):
-        return "reference image: the other images are measured against this one"
+        return "reference image: the later images are measured against it"
     if entry is None:
         return ""
     band = _f(details.get("correct_within_mm"))

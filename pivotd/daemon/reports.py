@@ -323,7 +323,7 @@ def draw_overlay(record: OverlayImage, context: OverlayContext | None = None,
 #: largest enlargement of a crop shorter than the legend panel
 MAX_ENLARGE = 4.0
 #: height of the header band above a report picture (px)
-HEADER_HEIGHT = 62
+HEADER_HEIGHT = 84
 PASS_COLOUR = (60, 170, 60)
 FAIL_COLOUR = (40, 40, 210)
 
@@ -377,24 +377,30 @@ def _fitted_text(out: np.ndarray, text: str, x: int, y: int, room_px: int, scale
 
 
 def _header(context: OverlayContext, width: int) -> np.ndarray:
-    """The band above a report picture: tool and pose, this image's status, PASS / FAIL."""
+    """The band above a report picture: the tool, the pose, this image's status (up to two
+    lines) and PASS / FAIL of the job."""
     band = np.full((HEADER_HEIGHT, width, 3), 250, np.uint8)
     badge_w = 0
     if context.verdict is not None:
         colour = PASS_COLOUR if context.verdict else FAIL_COLOUR
         word = "PASS" if context.verdict else "FAIL"
-        badge_w = 190
+        badge_w = 160
         x0 = width - badge_w - 8
         cv2.rectangle(band, (x0, 8), (width - 8, HEADER_HEIGHT - 8), colour, -1)
-        cv2.putText(band, word, (x0 + 10, 36), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (255, 255, 255),
+        cv2.putText(band, word, (x0 + 10, 40), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (255, 255, 255),
                     2, cv2.LINE_AA)
-        cv2.putText(band, context.verdict_text[:24], (x0 + 10, HEADER_HEIGHT - 14),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+        _fitted_text(band, context.verdict_text, x0 + 10, HEADER_HEIGHT - 18, badge_w - 16,
+                     0.4, (255, 255, 255))
     room = width - badge_w - 24
-    first = " | ".join(t for t in (context.tool, context.pose) if t)
-    _fitted_text(band, first, 10, 24, room, 0.6, TEXT)
-    if context.status:
-        _fitted_text(band, context.status, 10, 48, room, 0.5, (70, 70, 70))
+    _fitted_text(band, context.tool, 10, 20, room, 0.55, TEXT)
+    _fitted_text(band, context.pose, 10, 40, room, 0.5, TEXT)
+    status = context.status
+    chars = max(20, room // 8)
+    lines = _wrap(status, chars)[:2] if status else []
+    if len(_wrap(status, chars)) > 2:
+        lines[-1] += " ..."
+    for i, line in enumerate(lines):
+        _fitted_text(band, line, 10, 58 + 16 * i, room, 0.42, (70, 70, 70))
     cv2.line(band, (0, HEADER_HEIGHT - 1), (width, HEADER_HEIGHT - 1), (200, 200, 200), 1)
     return band
 

@@ -72,7 +72,7 @@ def test_overlay_context_names_tool_pose_and_status() -> None:
                             "accepted")
     assert final.tool == "tool 1" and final.ppmm == 250.0
     ref = overlay_context("pose01_reference_x", PIVOT_RECORD)
-    assert ref.status == "reference image: the other images are measured against this one"
+    assert ref.status == "reference image: the later images are measured against it"
     # a failed job has no pose list: the pose comes from the joints kept with the image
     failed = {"code": 202, "tool_id": 1, "message": "robot 'robot': move seq 3 not in position",
               "details": {}}
