@@ -25,6 +25,7 @@ report folder (pivotd.daemon.reports) before the PLC sees RESULT_SEQ/DONE_SEQ.
 from __future__ import annotations
 
 import asyncio
+import functools
 import importlib
 import logging
 import signal
@@ -38,6 +39,7 @@ import numpy as np
 
 from pivotd.config import PivotdConfig, load_config
 from pivotd.daemon.core import DaemonCore
+from pivotd.daemon.journal import job_result_line
 from pivotd.daemon.logs import setup_logging
 from pivotd.daemon.packml import State
 from pivotd.daemon.persistence import ResultStore
@@ -169,7 +171,10 @@ def _preload_vision() -> None:
     """Import what the first job would otherwise import on the event loop."""
     import importlib
 
-    for name in ("pivotd.vision", "pivotd.procedure.vision_measurer"):
+    # the report's plot library too: importing it in the report thread would hold the GIL
+    # for a good part of a second while the PLC waits
+    for name in ("pivotd.vision", "pivotd.procedure.vision_measurer",
+                 "matplotlib.backends.backend_agg", "matplotlib.figure"):
         try:
             importlib.import_module(name)
         except ImportError as exc:  # a custom job factory may not need them
@@ -202,6 +207,7 @@ class Service:
         self._last_status = ""
         self.reports_written: list[Path] = []
         self.robot_lock: Any = None
+        self._last_job: Job | None = None
 
     # --- job factory --------------------------------------------------------------------
     def _maker(self) -> MakeJob:
@@ -218,11 +224,12 @@ class Service:
         tool = config.tool(tool_id)
         setup = ToolSetup(tool_id, tool.nominal_tcp_mm,
                           self.tools.calibrated_tcp_mm.get(tool_id))
-        return self._maker()(
+        self._last_job = self._maker()(
             job_id, setup, self.devices.robot, self.devices.cameras,
             cell_setup(config, self.devices.robot), config.calibration,
             stored_transform=self.stored_transform, vision_config=config.vision,
         )
+        return self._last_job
 
     async def on_result(self, record: dict[str, Any], result: JobResult | None) -> None:
         """After the history append, before the PLC sees the result: transform + report."""
@@ -241,15 +248,23 @@ class Service:
                 None, self.store.save_transform, np.asarray(transform.matrix), meta)
             self.stored_transform = transform
             log.info("camera-to-robot transform stored (RMS %.2f um)", meta["rms_mm"] * 1000)
+        folder: Path | None = None
+        # a failed job has no result: its report holds the pictures it took until it failed
+        images = None if result is not None else getattr(self._last_job, "report_images", None)
+        cam = self.config.cell.cameras
+        report = functools.partial(
+            write_report, images=images, ppmm={"x": cam.x.ppmm, "y": cam.y.ppmm},
+            tool_names={tid: t.name for tid, t in self.config.tools.items()})
         try:
-            folder = await loop.run_in_executor(
-                None, write_report, self.config.report_dir, record, result)
+            folder = await loop.run_in_executor(None, report, self.config.report_dir, record,
+                                                result)
+            self.reports_written.append(folder)
         except Exception:  # a report is secondary: the result stands
             log.exception("report for %s tool %s not written", record.get("job"),
                           record.get("tool_id"))
-            return
-        self.reports_written.append(folder)
-        log.info("report: %s", folder)
+        # the one line per job a person reads in the journal (pivotd.daemon.journal)
+        log.log(logging.INFO if record.get("code") == 0 else logging.ERROR, "%s",
+                job_result_line(record, folder))
 
     def on_state(self, old: State, new: State) -> None:
         # the core logs the change; systemd's STATUS follows it
@@ -330,6 +345,9 @@ class Service:
             on_result=self.on_result, on_state=self.on_state, safe_stop=devices.stop_robot,
         )
         await self.core.start()
+        from pivotd.preflight import check_listen_address
+
+        check_listen_address(config.plc.host, config.plc.port)  # a taken port: one clear line
         self.plc = PlcServer.from_config(self.core, config.plc)
         await self.plc.start()
         log.info("ready: PLC server on %s, state %s", self.plc.addresses(),
@@ -386,8 +404,10 @@ class Service:
             return
         self.notifier.reloading()
         try:
-            # the same validation as at start-up (bounds of the cell, tools and safety too)
+            from pivotd.preflight import check_writable_dir
+
             new = load_config(source, self.overrides)
+            check_writable_dir(new.report_dir, "report_dir")
         except PivotdError as exc:
             log.error("reload failed, keeping the running config: %s", exc)
             self.notifier.ready(self._status_text())
@@ -446,7 +466,8 @@ class Service:
 
     async def run(self) -> int:
         """Start, serve until SIGTERM/SIGINT, stop; the exit code: 0 clean stop (also when
-        stopped during start-up), 1 start-up failed or the main loop failed."""
+        stopped during start-up), 2 a config error found at start-up, 1 start-up failed
+        otherwise or the main loop failed."""
         loop = asyncio.get_running_loop()
         loop.add_signal_handler(signal.SIGTERM, self.request_stop)
         loop.add_signal_handler(signal.SIGINT, self.request_stop)
@@ -469,6 +490,12 @@ class Service:
             try:
                 starting.result()
             except Exception as exc:
+                if isinstance(exc, ConfigError):
+                    # a config mistake the preflight could not see: restarting will not help
+                    log.error("config error %d: %s", exc.code, exc)
+                    self.notifier.status(f"config error {exc.code}: {exc}")
+                    await self.stop()
+                    return 2
                 if isinstance(exc, PivotdError):
                     log.error("start failed (error %d): %s", exc.code, exc)
                     self.notifier.status(f"start failed: error {exc.code}: {exc}")
@@ -498,8 +525,14 @@ class Service:
 def run_service(config_path: str | Path, overrides: Sequence[str] = (),
                 job_factory: str | None = None) -> int:
     """Load the config (ConfigError: exit 2 through the CLI), set up logging, run the loop."""
+    from pivotd.preflight import check_environment
+
+    # Every config mistake is found here, before the first log line and before any device is
+    # opened: ConfigError -> one line, exit 2 (systemd: RestartPreventExitStatus=2).
     config = load_config(config_path, overrides)
-    setup_logging(config.logging.level)
+    check_environment(config)
     maker = load_job_maker(job_factory) if job_factory else None
-    service = Service(config, overrides, job_maker=maker)
+    devices = open_devices(config)  # builds the drivers (their own keys), connects nothing
+    setup_logging(config.logging.level)
+    service = Service(config, overrides, job_maker=maker, device_opener=lambda _config: devices)
     return asyncio.run(service.run())
