@@ -13,7 +13,7 @@ setup(
     packages=[*find_packages(include=["pivotd", "pivotd.*"]), "pivotd.defaults"],
     package_dir={"pivotd.defaults": "config"},
     package_data={
-        "pivotd": ["py.typed"],
+        "pivotd": ["py.typed", "web/static/*"],
         "pivotd.defaults": ["*.yaml", "scenes/*.yaml", "examples/*.yaml"],
     },
     include_package_data=False,

@@ -21,6 +21,8 @@ Sections
 validated by ``pivotd.vision.config.VisionConfig`` and ``pivotd.procedure.config.ProcedureConfig``
 (their image y signs follow ``cell.cameras``).
 ``state_dir``, ``report_dir``, ``logging``.
+``http``: the read-only status page, JSON API and Prometheus ``/metrics`` (null: off).
+``mqtt``: publishing state, progress and results to an MQTT broker (absent or null: off).
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ CAMERA_NAMES: tuple[str, ...] = ("x", "y")
 
 SECTIONS: tuple[str, ...] = (
     "plc", "robot", "cameras", "sim", "cell", "tools", "vision", "calibration",
-    "state_dir", "report_dir", "logging",
+    "state_dir", "report_dir", "logging", "http", "mqtt",
 )
 
 
@@ -135,6 +137,8 @@ class CellConfig:
     nominal camera mapping, and the robot's kinematic chain (ideal unless measured)."""
 
     reference_point_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: the cell's name on the status page, in metrics and in MQTT topics ("": the host name)
+    name: str = ""
     cameras: CellCameras = field(default_factory=CellCameras)
     geometry: RobotGeometry = field(default_factory=RobotGeometry)
 
@@ -151,6 +155,91 @@ class ToolConfig:
 @dataclass(frozen=True)
 class LoggingConfig:
     level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+
+
+def _check_allow(allow: tuple[str, ...]) -> None:
+    for i, address in enumerate(allow):
+        try:
+            ipaddress.ip_network(address, strict=False)
+        except ValueError:
+            raise ConfigError(f"allow[{i}]: {address!r} is not an IP address or network") from None
+
+
+def _check_host(host: str) -> None:
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        if not re.fullmatch(r"[A-Za-z0-9.-]+", host):
+            raise ConfigError(f"host: {host!r} is not an IP address or host name") from None
+
+
+@dataclass(frozen=True)
+class TlsFiles:
+    """TLS for a listener: PEM certificate chain and key; with ``client_ca`` clients must
+    present a certificate signed by it (mutual TLS). Relative paths: to the config file."""
+
+    cert: Path
+    key: Path
+    client_ca: Path | None = None
+
+
+@dataclass(frozen=True)
+class HttpConfig:
+    """The read-only status page, its JSON API and Prometheus ``/metrics`` (pivotd.web).
+
+    ``port`` 0 binds a free port (tests; the bound port is logged). ``allow``: client IP
+    addresses or networks accepted (empty: any), as ``plc.allow``. ``tls``: serve HTTPS.
+    """
+
+    host: str = "127.0.0.1"
+    port: int = field(default=8020, metadata={"min": 0, "max": 65535})
+    allow: tuple[str, ...] = ()
+    tls: TlsFiles | None = None
+
+    def validate(self) -> None:
+        _check_allow(self.allow)
+        _check_host(self.host)
+
+
+@dataclass(frozen=True)
+class MqttTls:
+    """TLS to the broker: ``ca`` verifies the broker (None: the system's CAs); ``cert`` and
+    ``key``: a client certificate (instead of, or with, username/password)."""
+
+    ca: Path | None = None
+    cert: Path | None = None
+    key: Path | None = None
+
+    def validate(self) -> None:
+        if (self.cert is None) != (self.key is None):
+            raise ConfigError("cert, key: a client certificate needs both")
+
+
+@dataclass(frozen=True)
+class MqttConfig:
+    """Publishing to an MQTT broker (pivotd.web.mqtt; needs the ``mqtt`` extra, paho-mqtt).
+
+    ``topic_prefix`` ("": ``pivotd/<cell name>``). ``buffer_max``: results kept (on disk in
+    the state dir) while the broker is away; beyond it the oldest are dropped and logged.
+    """
+
+    host: str = "127.0.0.1"
+    port: int = field(default=1883, metadata={"min": 1, "max": 65535})
+    tls: MqttTls | None = None
+    username: str | None = None
+    password: str | None = None
+    client_id: str = ""
+    topic_prefix: str = ""
+    keepalive_s: int = field(default=30, metadata={"min": 5, "max": 3600})
+    buffer_max: int = field(default=10000, metadata={"min": 1, "max": 1000000})
+
+    def validate(self) -> None:
+        _check_host(self.host)
+        if any(c in self.topic_prefix for c in "+#\0") or self.topic_prefix.endswith("/"):
+            raise ConfigError(f"topic_prefix: {self.topic_prefix!r} must not contain + or # "
+                              "or end with /")
+        if self.password is not None and self.username is None:
+            raise ConfigError("password: needs a username")
 
 
 @dataclass(frozen=True)
@@ -176,7 +265,16 @@ class PivotdConfig:
     state_dir: Path = field(default_factory=lambda: default_state_dir())
     report_dir: Path = field(default_factory=lambda: default_state_dir() / "reports")
     logging: LoggingConfig = field(default_factory=LoggingConfig)
+    http: HttpConfig | None = field(default_factory=HttpConfig)
+    mqtt: MqttConfig | None = None
     source: Path | None = None
+
+    @property
+    def cell_name(self) -> str:
+        """``cell.name``, else the host name."""
+        import socket
+
+        return self.cell.name or socket.gethostname()
 
     @property
     def config_dir(self) -> Path:
@@ -218,6 +316,15 @@ class PivotdConfig:
             lines.append(
                 f"tool {tid} {t.name!r}: nominal tcp ({tcp}) mm, tip radius {t.tip_radius_mm:g} mm"
             )
+        if self.http is None:
+            lines.append("http: off")
+        else:
+            lines.append(f"http: {'https' if self.http.tls else 'http'}://{self.http.host}:"
+                         f"{self.http.port}/ (status page, /metrics)"
+                         + (f", allow {', '.join(self.http.allow)}" if self.http.allow else ""))
+        if self.mqtt is not None:
+            lines.append(f"mqtt: {self.mqtt.host}:{self.mqtt.port}"
+                         + (" tls" if self.mqtt.tls else ""))
         lines.append(f"state dir: {self.state_dir}")
         lines.append(f"report dir: {self.report_dir}")
         return lines
@@ -361,6 +468,11 @@ def config_from_mapping(data: Any, source: Path | None = None) -> PivotdConfig:
         state_dir / "reports" if report is None else _resolve_path(report, "report_dir", base)
     )
     kwargs["logging"] = from_mapping(LoggingConfig, data.get("logging"), "logging")
+    if "http" in data:  # present and null: the status page is off
+        kwargs["http"] = (None if data["http"] is None
+                          else from_mapping(HttpConfig, data["http"], "http"))
+    if data.get("mqtt") is not None:
+        kwargs["mqtt"] = from_mapping(MqttConfig, data["mqtt"], "mqtt")
     config = PivotdConfig(**kwargs)
     if config.uses_sim():
         if config.sim.scene is None:

@@ -225,3 +225,31 @@ class PlcServerError(ProtocolError):
     """The PLC Modbus server cannot listen (address in use, bad host, serial port missing)."""
 
     code = 604
+
+
+# --- 7xx observability (status page, metrics, MQTT): never stop a calibration -------------
+class ObservabilityError(PivotdError):
+    """A window into the daemon (status page, metrics, MQTT) failed; calibration goes on."""
+
+    code = 700
+
+
+class StatusPageError(ObservabilityError):
+    """The status page / metrics listener cannot serve (address in use, bad TLS files); the
+    daemon runs on without it."""
+
+    code = 700
+
+
+class MqttUnavailable(ObservabilityError):
+    """MQTT is configured but paho-mqtt (the ``mqtt`` extra) is not installed, or its TLS
+    files cannot be read; nothing is published."""
+
+    code = 701
+
+
+class MqttBufferOverflow(ObservabilityError):
+    """The MQTT buffer (``mqtt.buffer_max`` results) is full while the broker is away; the
+    oldest buffered result was dropped (it stays in the results history)."""
+
+    code = 702

@@ -155,6 +155,11 @@ class DaemonCore:
         self._tasks: set[asyncio.Task[Any]] = set()
         self._background: list[asyncio.Task[None]] = []
         self._state_changed = asyncio.Event()
+        # read-only observers (pivotd.web): the running job (its overlays), a progress hook,
+        # the number of watchdog trips since start
+        self.job: Job | None = None
+        self.on_progress: Callable[[Progress], None] | None = None
+        self.watchdog_trips = 0
         self.image.set_u16(reg.STATE, self._machine.state)
         self._refresh_status()
 
@@ -170,6 +175,15 @@ class DaemonCore:
     @property
     def error_code(self) -> int:
         return self.image[reg.ERROR_CODE]
+
+    @property
+    def watchdog_tripped(self) -> bool:
+        return self._watchdog_tripped
+
+    @property
+    def last_by_tool(self) -> dict[int, dict[str, Any]]:
+        """Each tool's newest record (a copy of the mapping; records are not copied)."""
+        return dict(self._last_by_tool)
 
     def status_bits(self) -> int:
         return self.image[reg.STATUS_BITS]
@@ -384,6 +398,7 @@ class DaemonCore:
             return
         if not self._current(generation):
             return
+        self.job = job
         self._complete(generation)  # Starting/Unholding -> Execute
         self._job_task = asyncio.get_running_loop().create_task(
             self._run_job(job, generation), name=f"job-{self._job_id}-tool-{self._tool_id}"
@@ -407,6 +422,11 @@ class DaemonCore:
     def _on_progress(self, progress: Progress) -> None:
         self.image.set_u16(reg.PROGRESS, max(0, min(100, int(progress.percent))))
         self.image.set_u16(reg.POSE_INDEX, max(0, int(progress.pose_index)))
+        if self.on_progress is not None:
+            try:
+                self.on_progress(progress)
+            except Exception:
+                log.exception("on_progress hook failed")
 
     def _record(self, code: int, message: str, result: JobResult | None) -> dict[str, Any]:
         now = time.time()
@@ -598,6 +618,7 @@ class DaemonCore:
                 continue
             log.error("PLC heartbeat unchanged for %.2f s: watchdog expired", stale)
             self._watchdog_tripped = True
+            self.watchdog_trips += 1
             self.image.set_u16(reg.ERROR_CODE, PlcWatchdogExpired.code)
             if packml.allowed(self.state, Command.HOLD):
                 self._transition(packml.next_state(self.state, Command.HOLD))

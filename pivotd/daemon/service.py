@@ -60,7 +60,7 @@ RELOADABLE_STATES = frozenset({State.STOPPED, State.IDLE, State.COMPLETE, State.
 #: States in which the main loop polls the robot's status (no job is moving it).
 POLL_ROBOT_STATES = RELOADABLE_STATES | {State.HELD}
 #: Config sections that need a restart to change.
-RESTART_SECTIONS = ("plc", "robot", "cameras", "sim", "state_dir")
+RESTART_SECTIONS = ("plc", "robot", "cameras", "sim", "state_dir", "http", "mqtt")
 
 DEFAULT_JOB_FACTORY = "pivotd.procedure.jobs:make_job"
 
@@ -184,6 +184,7 @@ class Service:
         self._last_heartbeat = -1
         self._last_status = ""
         self.reports_written: list[Path] = []
+        self.observability: Any = None  # pivotd.web.wiring.Observability (page, metrics, MQTT)
 
     # --- job factory --------------------------------------------------------------------
     def _maker(self) -> MakeJob:
@@ -229,13 +230,18 @@ class Service:
         except Exception:  # a report is secondary: the result stands
             log.exception("report for %s tool %s not written", record.get("job"),
                           record.get("tool_id"))
-            return
-        self.reports_written.append(folder)
-        log.info("report: %s", folder)
+            folder = None
+        if folder is not None:
+            self.reports_written.append(folder)
+            log.info("report: %s", folder)
+        if self.observability is not None:
+            self.observability.result(record, folder)
 
     def on_state(self, old: State, new: State) -> None:
         # the core logs the change; systemd's STATUS follows it
         self._notify_status()
+        if self.observability is not None:
+            self.observability.state_changed(old, new)
 
     def _status_text(self) -> str:
         core = self.core
@@ -252,6 +258,9 @@ class Service:
             text += f"; error {core.error_code}"
         if self.plc is not None:
             text += f"; PLC {self.plc.host}:{self.plc.port}"
+        url = getattr(self.observability, "url", None)
+        if url:
+            text += f"; page {url}"
         return text
 
     def _notify_status(self) -> None:
@@ -299,9 +308,16 @@ class Service:
         serial = None if rtu is None else SerialSettings(
             port=rtu.port, baudrate=rtu.baudrate, parity=rtu.parity, stopbits=rtu.stopbits,
             device_id=config.plc.device_id)
-        self.plc = PlcServer(self.core, host=config.plc.host, port=config.plc.port,
+        from pivotd.web import wiring  # status page, /metrics, MQTT (pivotd.web)
+
+        plc_hooks = wiring.plc_hooks()
+        self.plc = PlcServer(wiring.counting_registers(self.core, plc_hooks),
+                             host=config.plc.host, port=config.plc.port,
                              allow=config.plc.allow or None, serial=serial)
         await self.plc.start()
+        self.observability = await wiring.start_observability(
+            config, self.core, devices, self.store, self.plc, plc_hooks)
+        self.core.on_progress = self.observability.progress
         log.info("ready: PLC server on %s:%d, state %s", config.plc.host, self.plc.port,
                  self.core.state.name)
         self._last_status = self._status_text()
@@ -369,7 +385,8 @@ class Service:
             plc=self.config.plc, robot=self.config.robot, cameras=self.config.cameras,
             sim=self.config.sim, cell=new.cell, tools=new.tools, vision=new.vision,
             calibration=new.calibration, state_dir=self.config.state_dir,
-            report_dir=new.report_dir, logging=new.logging, source=new.source)
+            report_dir=new.report_dir, logging=new.logging, http=self.config.http,
+            mqtt=self.config.mqtt, source=new.source)
         self.core.tool_ids = frozenset(self.config.tools)
         setup_logging(self.config.logging.level)
         log.info("config reloaded from %s: tools %s", source,
@@ -387,6 +404,11 @@ class Service:
                 log.error("the job did not stop in time; closing anyway")
         if self.devices is not None:
             await self.devices.stop_robot(timeout_s=2.0)
+        if self.observability is not None:
+            try:
+                await asyncio.wait_for(self.observability.stop(), 3.0)
+            except (TimeoutError, Exception) as exc:  # closing goes on regardless
+                log.warning("status page / MQTT stop: %s", exc or "timeout")
         if self.plc is not None:
             try:
                 await asyncio.wait_for(self.plc.stop(), 2.0)

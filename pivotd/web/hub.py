@@ -1,0 +1,441 @@
+"""The read-only view of a running daemon that the status page, /metrics and MQTT share.
+
+:class:`StatusHub` reads the core (PackML state, register image, the running job), the devices'
+health flags, the PLC server's client count (through a hook, see :class:`PlcHooks`) and the
+results history; it never writes to any of them. It is fed by three hooks of the service:
+``state_changed`` (every PackML transition), ``progress`` (the core's ``on_progress``) and
+``result`` (after the history append and the report folder), and a 4 Hz ticker that notices
+what has no hook (device health, PLC clients, the watchdog). Listeners (SSE clients, MQTT, the
+metrics) get ``(kind, payload)`` events: ``status`` (a whole snapshot, schema
+``pivotd.status/1``), ``state``, ``progress`` and ``result`` (a result summary, schema
+``pivotd.result/1``).
+
+Everything runs on the daemon's event loop; snapshot building is a few dict look-ups so it
+costs the PLC server nothing measurable (benchmarks/plc_load_real.py, docs/benchmarks.md).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import re
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pivotd.daemon import plc as reg
+from pivotd.daemon.packml import State
+from pivotd.web.errortable import error_info
+
+log = logging.getLogger("pivotd.web")
+
+STATUS_SCHEMA = "pivotd.status/1"
+RESULT_SCHEMA = "pivotd.result/1"
+#: history points kept per tool for the drift plot and /api/results
+HISTORY_PER_TOOL = 2000
+TICK_S = 0.25
+#: a report id is a report folder's name (pivotd.daemon.reports.report_folder_name)
+REPORT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
+
+Listener = Callable[[str, dict[str, Any]], None]
+
+
+@dataclass
+class PlcHooks:
+    """What the hub reads about the PLC server, and the request counters it keeps.
+
+    ``client_count``: the number of connected Modbus clients (None: unknown). The PLC
+    server's requests reach the core through :class:`CountingRegisters`, which counts them
+    here; a PLC server that knows more (its own exception answers, accepted connections)
+    may call :meth:`note_exception` / :meth:`note_connection` itself.
+    """
+
+    client_count: Callable[[], int | None] = lambda: None
+    requests: dict[str, int] = field(default_factory=lambda: {"read": 0, "write": 0})
+    exceptions: dict[int, int] = field(default_factory=dict)
+    connections: int = 0
+
+    def note_exception(self, code: int) -> None:
+        self.exceptions[int(code)] = self.exceptions.get(int(code), 0) + 1
+
+    def note_connection(self) -> None:
+        self.connections += 1
+
+
+class CountingRegisters:
+    """The core's register access as the PLC server sees it, counting every request.
+
+    A read or write that reaches the core is one request; a write the core answers with a
+    Modbus exception code (02, 03) is counted under that code. Requests the PLC server
+    refuses before the core (an unsupported function code) are not seen here.
+    """
+
+    def __init__(self, core: Any, hooks: PlcHooks) -> None:
+        self._core = core
+        self._hooks = hooks
+
+    def read_registers(self, address: int, count: int) -> list[int]:
+        self._hooks.requests["read"] += 1
+        return self._core.read_registers(address, count)
+
+    async def write_registers(self, address: int, values: list[int]) -> int:
+        self._hooks.requests["write"] += 1
+        code = await self._core.write_registers(address, values)
+        if code:
+            self._hooks.note_exception(code)
+        return code
+
+    def __getattr__(self, item: str) -> Any:
+        return getattr(self._core, item)
+
+
+def default_client_count(plc: Any) -> Callable[[], int | None]:
+    """The connected-client count of a PLC server: its ``client_count()`` if it has one,
+    else pymodbus' ``active_connections`` of the TCP listener (pivotd.daemon.plc today)."""
+
+    def count() -> int | None:
+        if plc is None:
+            return None
+        own = getattr(plc, "client_count", None)
+        if callable(own):
+            return int(own())
+        tcp = getattr(plc, "_tcp", None)
+        active = getattr(tcp, "active_connections", None)
+        return len(active) if active is not None else None
+
+    return count
+
+
+def _finite(value: Any) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _triple(value: Any) -> list[float | None] | None:
+    if not isinstance(value, (list, tuple)) or len(value) != 3:
+        return None
+    out = [_finite(v) for v in value]
+    return out if any(v is not None for v in out) else None
+
+
+def result_summary(record: Mapping[str, Any], report: str | None = None) -> dict[str, Any]:
+    """The JSON-ready summary of one history record (schema ``pivotd.result/1``; lengths mm,
+    time unix s). ``tcp_sigma_mm`` / ``tcp_u95_mm`` are None when the record has none."""
+    details = record.get("details") if isinstance(record.get("details"), Mapping) else {}
+    code = int(record.get("code") or 0)
+    tcp = _triple(record.get("tcp_mm"))
+    if tcp is None and record.get("job_id") == 2:
+        tcp = _triple(details.get("measured_tcp_mm"))  # a failed verify still measured it
+    u95 = _finite(record.get("tcp_u95_mm"))
+    return {
+        "schema": RESULT_SCHEMA,
+        "seq": int(record.get("seq") or 0),
+        "tool_id": int(record.get("tool_id") or 0),
+        "job_id": int(record.get("job_id") or 0),
+        "job": str(record.get("job") or ""),
+        "code": code,
+        "ok": code == 0,
+        "message": str(record.get("message") or ""),
+        "error": None if code == 0 else error_info(code),
+        "time": _finite(record.get("time")),
+        "duration_s": _finite(record.get("duration_s")),
+        "tcp_mm": tcp,
+        "tcp_sigma_mm": _triple(record.get("tcp_sigma_mm")),
+        "tcp_u95_mm": u95,
+        "pivot_mm": _triple(record.get("pivot_mm")),
+        "rms_mm": _finite(record.get("rms_mm")),
+        "max_mm": _finite(record.get("max_mm")),
+        "max_offset_mm": _finite(details.get("max_offset_mm")),
+        "poses_used": int(record.get("poses_used") or 0),
+        "image_pairs": int(record.get("image_pairs") or 0),
+        "robot_moves": int(record.get("robot_moves") or 0),
+        "simulated": bool(record.get("simulated")),
+        "report": report,
+    }
+
+
+class StatusHub:
+    """The daemon's live status for the page, the API, /metrics and MQTT (read-only).
+
+    Args:
+        core: the DaemonCore (state, register image, ``job``, ``watchdog_trips``).
+        devices: :class:`pivotd.devices.Devices` (``robot_ok``, ``camera_ok``).
+        history: the records of the results history, oldest first (at start-up).
+        report_dir: the report folders' directory (``/api/reports/<id>``).
+        plc: the PLC hooks (client count, request counters).
+        cell, version, config_hash, plc_address: shown as they are.
+    """
+
+    def __init__(self, core: Any, devices: Any, history: Iterable[Mapping[str, Any]], *,
+                 report_dir: Path, plc: PlcHooks | None = None, cell: str = "",
+                 version: str = "", config_hash: str = "", plc_address: str = "",
+                 watchdog_s: float | None = None) -> None:
+        self.core = core
+        self.devices = devices
+        self.report_dir = Path(report_dir)
+        self.plc = plc or PlcHooks()
+        self.cell = cell
+        self.version = version
+        self.config_hash = config_hash
+        self.plc_address = plc_address
+        self.watchdog_s = watchdog_s
+        self.started = time.time()
+        self._history: dict[int, deque[dict[str, Any]]] = {}
+        self._last: dict[int, dict[str, Any]] = {}
+        self._last_good: dict[int, dict[str, Any]] = {}
+        self._last_report: str | None = None
+        self._progress: dict[str, Any] = {}
+        self._listeners: list[Listener] = []
+        self._signature: tuple[Any, ...] | None = None
+        self._task: asyncio.Task[None] | None = None
+        self.state_since = time.time()
+        for record in history:
+            self._remember(record, None)
+        self._last_report = self._newest_report_folder()
+
+    # --- listeners ----------------------------------------------------------------------
+    def add_listener(self, listener: Listener) -> None:
+        self._listeners.append(listener)
+
+    def remove_listener(self, listener: Listener) -> None:
+        if listener in self._listeners:
+            self._listeners.remove(listener)
+
+    def _emit(self, kind: str, payload: dict[str, Any]) -> None:
+        for listener in list(self._listeners):
+            try:
+                listener(kind, payload)
+            except Exception:  # one bad listener must not stop the others or the core
+                log.exception("status listener failed on %s", kind)
+
+    # --- hooks (called by the service / core) -------------------------------------------
+    def state_changed(self, old: State, new: State) -> None:
+        self.state_since = time.time()
+        if new in (State.STARTING, State.RESETTING):
+            self._progress = {}
+        self._emit("state", {"old": old.name.capitalize(), "state": new.name.capitalize(),
+                             "code": int(new), "time": self.state_since})
+        self._push_status()
+
+    def progress(self, progress: Any) -> None:
+        self._progress = {
+            "job": getattr(progress, "job", ""),
+            "percent": int(getattr(progress, "percent", 0)),
+            "pose_index": int(getattr(progress, "pose_index", 0)),
+            "pose_count": int(getattr(progress, "pose_count", 0)),
+            "iteration": int(getattr(progress, "iteration", 0)),
+            "residual_mm": _triple(getattr(progress, "residual_mm", None)),
+            "message": str(getattr(progress, "message", "")),
+        }
+        self._emit("progress", {"time": time.time(), **self._progress})
+        self._push_status()
+
+    def result(self, record: Mapping[str, Any], report_folder: Path | None) -> None:
+        report = report_folder.name if report_folder is not None else None
+        if report is not None:
+            self._last_report = report
+        summary = self._remember(record, report)
+        self._emit("result", summary)
+        self._push_status()
+
+    # --- history ------------------------------------------------------------------------
+    def _remember(self, record: Mapping[str, Any], report: str | None) -> dict[str, Any]:
+        summary = result_summary(record, report)
+        tool = summary["tool_id"]
+        self._history.setdefault(tool, deque(maxlen=HISTORY_PER_TOOL)).append(summary)
+        previous = self._last.get(tool)
+        if previous is None or (summary["time"] or 0) >= (previous["time"] or 0):
+            self._last[tool] = summary
+        if summary["ok"]:
+            self._last_good[tool] = summary
+        return summary
+
+    def tools(self) -> list[int]:
+        known = set(self._history) | set(getattr(self.core, "tool_ids", ()))
+        return sorted(t for t in known if t)
+
+    def results(self, tool: int) -> list[dict[str, Any]]:
+        """Every kept summary of ``tool``, oldest first."""
+        return list(self._history.get(tool, ()))
+
+    def last_result(self, tool: int) -> dict[str, Any] | None:
+        return self._last.get(tool)
+
+    def last_good(self, tool: int) -> dict[str, Any] | None:
+        return self._last_good.get(tool)
+
+    def calibrations(self, tool: int) -> list[dict[str, Any]]:
+        """The tool's successful pivot calibrations (job 1, code 0) with a TCP, oldest first."""
+        return [s for s in self._history.get(tool, ())
+                if s["job_id"] == 1 and s["ok"] and s["tcp_mm"] is not None]
+
+    # --- images ----------------------------------------------------------------------------
+    def _newest_report_folder(self) -> str | None:
+        try:
+            folders = [p for p in self.report_dir.iterdir() if p.is_dir()]
+        except OSError:
+            return None
+        if not folders:
+            return None
+        return max(folders, key=lambda p: (p.stat().st_mtime, p.name)).name
+
+    def live_images(self) -> tuple[str, dict[str, Any]] | None:
+        """The running (or last) job's newest image pair: (key, {"x": image, "y": image}),
+        the images as the job keeps them (OverlayImage or arrays); None without images."""
+        job = getattr(self.core, "job", None)
+        images = getattr(job, "report_images", None)
+        if not images:
+            return None
+        names = list(images)
+        for name in reversed(names):
+            if name.endswith("_x") and f"{name[:-2]}_y" in images:
+                stem = name[:-2]
+                key = f"job{id(job):x}-{len(names)}-{stem}"
+                return key, {"x": images[name], "y": images[f"{stem}_y"], "name": stem}
+        return None
+
+    def report_images(self, report: str) -> dict[str, str]:
+        """{"x": file, "y": file} of a report folder's newest pair (by file name order)."""
+        folder = self.report_path(report)
+        if folder is None:
+            return {}
+        files = sorted(p.name for p in folder.glob("*_x.png"))
+        for name in reversed(files):
+            mate = name[:-6] + "_y.png"
+            if (folder / mate).is_file():
+                return {"x": name, "y": mate}
+        return {}
+
+    def report_path(self, report: str) -> Path | None:
+        """The folder of report ``report``, or None (unknown, or not a plain folder name:
+        path traversal is impossible because only a single safe name is ever joined)."""
+        if not isinstance(report, str) or not REPORT_ID.fullmatch(report) or ".." in report:
+            return None
+        base = self.report_dir.resolve()
+        folder = (base / report).resolve()
+        if folder.parent != base or not folder.is_dir():
+            return None
+        return folder
+
+    def image_info(self) -> dict[str, Any] | None:
+        live = self.live_images()
+        if live is not None:
+            key, pair = live
+            return {"source": "job", "key": key, "name": pair["name"],
+                    "x": f"/api/image/x.png?key={key}", "y": f"/api/image/y.png?key={key}"}
+        if self._last_report:
+            files = self.report_images(self._last_report)
+            if files:
+                base = f"/api/reports/{self._last_report}/files/"
+                return {"source": "report", "key": f"report-{self._last_report}",
+                        "name": files["x"][:-6], "report": self._last_report,
+                        "x": base + files["x"], "y": base + files["y"]}
+        return None
+
+    # --- snapshot ---------------------------------------------------------------------------
+    def health(self) -> dict[str, Any]:
+        devices = self.devices
+        camera_ok = dict(getattr(devices, "camera_ok", {}) or {})
+        try:
+            clients = self.plc.client_count()
+        except Exception:
+            clients = None
+        return {
+            "robot": bool(getattr(devices, "robot_ok", False)),
+            "camera_x": bool(camera_ok.get("x", False)),
+            "camera_y": bool(camera_ok.get("y", False)),
+            "plc_clients": clients,
+            "watchdog": {
+                "enabled": self.watchdog_s is not None,
+                "timeout_s": self.watchdog_s,
+                "tripped": bool(getattr(self.core, "watchdog_tripped", False)),
+                "trips": int(getattr(self.core, "watchdog_trips", 0)),
+            },
+        }
+
+    def snapshot(self) -> dict[str, Any]:
+        """The whole status (schema ``pivotd.status/1``): what /api/status returns and what
+        every SSE ``status`` event carries."""
+        core = self.core
+        image = core.image
+        state = State(core.state)
+        error = int(core.error_code)
+        active = state in (State.STARTING, State.EXECUTE, State.COMPLETING, State.HOLDING,
+                           State.HELD, State.UNHOLDING)
+        job_id = image[reg.ACTIVE_JOB]
+        from pivotd.procedure.base import JOB_NAMES
+
+        return {
+            "schema": STATUS_SCHEMA,
+            "cell": self.cell,
+            "version": self.version,
+            "config_hash": self.config_hash,
+            "time": time.time(),
+            "started": self.started,
+            "simulated": bool(getattr(core, "simulated", False)),
+            "state": {"code": int(state), "name": state.name.capitalize(),
+                      "since": self.state_since},
+            "error": {"code": error, **(error_info(error) if error else
+                                         {"name": "", "meaning": "no error"})},
+            "job": {
+                "active": active,
+                "job_id": job_id,
+                "job": JOB_NAMES.get(job_id, ""),
+                "tool_id": image[reg.ACTIVE_TOOL],
+                "progress_percent": image[reg.PROGRESS],
+                "pose_index": image[reg.POSE_INDEX],
+                "pose_count": self._progress.get("pose_count"),
+                "iteration": self._progress.get("iteration"),
+                "residual_mm": self._progress.get("residual_mm"),
+                "message": self._progress.get("message", ""),
+            },
+            "health": self.health(),
+            "plc": {"address": self.plc_address},
+            "image": self.image_info(),
+            "tools": [
+                {"tool_id": t, "last": self._last.get(t), "last_good": self._last_good.get(t)}
+                for t in self.tools()
+            ],
+        }
+
+    def _signature_now(self) -> tuple[Any, ...]:
+        core = self.core
+        health = self.health()
+        info = self.image_info()
+        return (int(core.state), int(core.error_code), core.image[reg.PROGRESS],
+                core.image[reg.POSE_INDEX], health["robot"], health["camera_x"],
+                health["camera_y"], health["plc_clients"], health["watchdog"]["tripped"],
+                info["key"] if info else None)
+
+    def _push_status(self) -> None:
+        self._signature = self._signature_now()
+        if self._listeners:
+            self._emit("status", self.snapshot())
+
+    # --- ticker -----------------------------------------------------------------------------
+    def start(self) -> None:
+        self._task = asyncio.get_running_loop().create_task(self._tick(), name="status-hub")
+
+    async def stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
+            self._task = None
+
+    async def _tick(self) -> None:
+        while True:
+            await asyncio.sleep(TICK_S)
+            try:
+                if self._signature_now() != self._signature:
+                    self._push_status()
+            except Exception:
+                log.exception("status tick failed")
