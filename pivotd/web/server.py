@@ -37,7 +37,7 @@ from typing import Any
 
 from aiohttp import web
 
-from pivotd.web.hub import REPORT_ID, StatusHub
+from pivotd.web.hub import StatusHub
 from pivotd.web.metrics import CONTENT_TYPE as METRICS_CONTENT_TYPE
 from pivotd.web.metrics import Metrics
 from pivotd.web.statediagram import state_diagram_svg
@@ -245,7 +245,7 @@ class StatusServer:
         base = self.hub.report_dir
         try:
             names = sorted((p.name for p in base.iterdir()
-                            if p.is_dir() and REPORT_ID.fullmatch(p.name)), reverse=True)
+                            if self.hub.report_path(p.name) is not None), reverse=True)
         except OSError:
             names = []
         return _json({"reports": names[:100]})

@@ -1,0 +1,247 @@
+"""The status page's HTTP side in process: JSON API, path-traversal safety, read-only, allow
+list, SSE, and /metrics values and names (own registry)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+from aiohttp import ClientSession
+from prometheus_client.parser import text_string_to_metric_families
+
+from pivotd.daemon.packml import State
+from pivotd.web.hub import PlcHooks, StatusHub
+from pivotd.web.metrics import Metrics
+from pivotd.web.server import StatusServer
+from tests.web.web_support import StubCore, StubDevices, record
+
+T0 = 1_800_000_000.0
+
+
+def _hub(tmp_path: Path, history: list[dict[str, Any]] | None = None) -> StatusHub:
+    reports = tmp_path / "reports"
+    reports.mkdir(exist_ok=True)
+    hooks = PlcHooks(client_count=lambda: 3)
+    return StatusHub(StubCore(), StubDevices(), history or [], report_dir=reports, plc=hooks,
+                     cell="cell-7", version="9.9", config_hash="abc123", plc_address="x:1")
+
+
+def _serve(hub: StatusHub, scenario: Any, **kwargs: Any) -> Any:
+    async def main() -> Any:
+        server = StatusServer(hub, Metrics(hub), host="127.0.0.1", port=0, **kwargs)
+        await server.start()
+        try:
+            async with ClientSession() as session:
+                return await scenario(session, f"http://127.0.0.1:{server.port}")
+        finally:
+            await server.stop()
+
+    return asyncio.run(main())
+
+
+def _history() -> list[dict[str, Any]]:
+    return [
+        record(1, 1, 0, [0.2, -0.1, -120.5], T0, tcp_sigma_mm=[0.001, 0.002, 0.003],
+               tcp_u95_mm=0.008),
+        record(1, 2, 0, [0.2004, -0.1, -120.5], T0 + 100,
+               details={"max_offset_mm": 0.0012}),
+        record(1, 1, 0, [0.203, -0.096, -120.512], T0 + 200, tcp_sigma_mm=None,
+               tcp_u95_mm=None),
+        record(1, 2, 404, None, T0 + 300,
+               details={"max_offset_mm": 0.09, "measured_tcp_mm": [0.29, -0.1, -120.5]}),
+        record(2, 1, 402, None, T0 + 50),
+    ]
+
+
+def test_status_results_and_read_only(tmp_path: Path) -> None:
+    hub = _hub(tmp_path, _history())
+    hub.core.state = State.EXECUTE
+    hub.core.error_code = 404
+
+    async def scenario(s: ClientSession, base: str) -> None:
+        async with s.get(base + "/api/status") as r:
+            assert r.status == 200
+            status = await r.json()
+        assert status["schema"] == "pivotd.status/1"
+        assert status["state"] == {"code": 6, "name": "Execute", "since": status["state"]["since"]}
+        assert status["error"]["code"] == 404 and status["error"]["name"] == "VerifyFailed"
+        assert "verify job measured the stored TCP" in status["error"]["meaning"]
+        assert status["health"]["camera_y"] is False and status["health"]["plc_clients"] == 3
+        tools = {t["tool_id"]: t for t in status["tools"]}
+        # last = newest record (the failed verify), last good = newest code-0 record
+        assert tools[1]["last"]["code"] == 404 and tools[1]["last"]["tcp_mm"] == [0.29, -0.1,
+                                                                                   -120.5]
+        assert tools[1]["last_good"]["time"] == T0 + 200
+        assert tools[2]["last_good"] is None
+        async with s.get(base + "/api/results?tool=1") as r:
+            body = await r.json()
+        results = body["tools"][0]["results"]
+        assert [x["job_id"] for x in results] == [1, 2, 1, 2]
+        assert results[0]["tcp_u95_mm"] == 0.008 and results[2]["tcp_u95_mm"] is None
+        assert results[0]["tcp_sigma_mm"] == [0.001, 0.002, 0.003]
+        for bad, code in (("abc", 400), ("0", 400), ("70000", 400), ("1;2", 400),
+                          ("999", 404)):
+            async with s.get(base + "/api/results", params={"tool": bad}) as r:
+                assert r.status == code, bad
+                assert "error" in await r.json()
+        for method in ("POST", "PUT", "DELETE", "PATCH"):
+            async with s.request(method, base + "/api/status", data=b"{}") as r:
+                assert r.status == 405, method
+        async with s.get(base + "/") as r:
+            page = await r.text()
+            assert r.headers["Content-Security-Policy"].startswith("default-src 'self'")
+        assert 'id="st-Execute"' in page and "<script src=\"/static/app.js\"" in page
+        assert "http" not in page.split("<body>")[1].replace("http://www.w3.org", "")
+
+    _serve(hub, scenario)
+
+
+def test_reports_are_safe_against_path_traversal(tmp_path: Path) -> None:
+    hub = _hub(tmp_path)
+    folder = hub.report_dir / "20260101-000000-pivot-calibration-tool1"
+    folder.mkdir()
+    (folder / "summary.json").write_text(json.dumps({"report": folder.name, "code": 0}))
+    (folder / "pose01_x.png").write_bytes(b"\x89PNG fake")
+    secret = tmp_path / "secret.json"
+    secret.write_text('{"secret": 1}')
+    (tmp_path / "summary.json").write_text('{"secret": 2}')
+    (hub.report_dir / "escape").symlink_to(tmp_path)  # a link out of the report dir
+
+    async def scenario(s: ClientSession, base: str) -> None:
+        async with s.get(f"{base}/api/reports/{folder.name}") as r:
+            assert r.status == 200 and (await r.json())["report"] == folder.name
+        async with s.get(f"{base}/api/reports/{folder.name}/files/pose01_x.png") as r:
+            assert r.status == 200 and r.content_type == "image/png"
+        attacks = ["..", "%2e%2e", "..%2f..%2fsecret.json", "%2e%2e%2fsecret.json",
+                   "escape", "..%5csecret.json", "%2fetc%2fpasswd", ".hidden", "a%00b"]
+        for attack in attacks:
+            async with s.get(f"{base}/api/reports/{attack}") as r:
+                text = await r.text()
+                assert r.status in (400, 404), attack
+                assert "secret" not in text, attack
+        for attack in ["..%2fsummary.json", "summary.json", "%2e%2e%2f%2e%2e%2fsecret.json",
+                       "pose01_x.png%00.txt"]:
+            async with s.get(f"{base}/api/reports/{folder.name}/files/{attack}") as r:
+                assert r.status in (400, 404), attack
+        async with s.get(f"{base}/api/reports/escape/files/pose01_x.png") as r:
+            assert r.status == 404
+        async with s.get(f"{base}/api/reports") as r:
+            assert (await r.json())["reports"] == [folder.name]
+
+    _serve(hub, scenario)
+
+
+def test_allow_list_refuses_other_addresses(tmp_path: Path) -> None:
+    hub = _hub(tmp_path)
+
+    async def scenario(s: ClientSession, base: str) -> None:
+        for path in ("/", "/api/status", "/metrics", "/api/events"):
+            async with s.get(base + path) as r:
+                assert r.status == 403, path
+
+    _serve(hub, scenario, allow=("10.0.0.0/8",))
+
+    async def allowed(s: ClientSession, base: str) -> None:
+        async with s.get(base + "/api/status") as r:
+            assert r.status == 200
+
+    _serve(hub, allowed, allow=("10.0.0.0/8", "127.0.0.1"))
+
+
+def test_sse_pushes_state_changes_and_results(tmp_path: Path) -> None:
+    hub = _hub(tmp_path)
+
+    async def scenario(s: ClientSession, base: str) -> list[tuple[str, Any]]:
+        events: list[tuple[str, Any]] = []
+        async with s.get(base + "/api/events") as r:
+            assert r.headers["Content-Type"].startswith("text/event-stream")
+
+            async def read_until(kind: str) -> None:
+                name = None
+                while True:
+                    line = (await r.content.readline()).decode().rstrip("\n")
+                    if line.startswith("event: "):
+                        name = line[7:]
+                    elif line.startswith("data: "):
+                        events.append((name, json.loads(line[6:])))
+                        if name == kind:
+                            return
+
+            await asyncio.wait_for(read_until("status"), 5)
+            hub.core.state = State.STARTING
+            hub.state_changed(State.IDLE, State.STARTING)
+            await asyncio.wait_for(read_until("state"), 5)
+            hub.result(record(1, 1, 0, [0.1, 0.2, -120.0], T0, tcp_u95_mm=0.004), None)
+            await asyncio.wait_for(read_until("result"), 5)
+        return events
+
+    events = _serve(hub, scenario)
+    kinds = [k for k, _ in events]
+    assert kinds[0] == "status" and events[0][1]["state"]["name"] == "Idle"
+    state = next(p for k, p in events if k == "state")
+    assert (state["old"], state["state"]) == ("Idle", "Starting")
+    result = next(p for k, p in events if k == "result")
+    assert result["schema"] == "pivotd.result/1" and result["tcp_u95_mm"] == 0.004
+
+
+def _samples(text: str) -> dict[tuple[str, tuple[tuple[str, str], ...]], float]:
+    out = {}
+    for family in text_string_to_metric_families(text):
+        for s in family.samples:
+            out[(s.name, tuple(sorted(s.labels.items())))] = s.value
+    return out
+
+
+def test_metrics_values_and_names(tmp_path: Path) -> None:
+    hub = _hub(tmp_path, _history())
+    metrics = Metrics(hub)
+    hub.plc.requests["read"] += 5
+    hub.plc.note_exception(3)
+    hub.core.watchdog_trips = 2
+    hub.result(record(1, 1, 0, [0.204, -0.095, -120.515], T0 + 400,
+                      tcp_sigma_mm=[0.001, 0.001, 0.002], tcp_u95_mm=0.006,
+                      duration_s=42.0, image_pairs=17, robot_moves=21), None)
+    text = metrics.generate().decode()
+    s = _samples(text)
+    key = lambda name, **labels: (name, tuple(sorted(labels.items())))  # noqa: E731
+    assert s[key("pivotd_calibrations_total", job="pivot-calibration", code="0",
+                 tool="1")] == 1
+    assert s[key("pivotd_job_duration_seconds_sum", job="pivot-calibration")] == 42.0
+    assert s[key("pivotd_job_duration_seconds_bucket", job="pivot-calibration",
+                 le="30.0")] == 0
+    assert s[key("pivotd_job_duration_seconds_bucket", job="pivot-calibration",
+                 le="60.0")] == 1
+    assert s[key("pivotd_job_image_pairs_sum", job="pivot-calibration")] == 17
+    assert s[key("pivotd_job_robot_moves_sum", job="pivot-calibration")] == 21
+    assert s[key("pivotd_tcp_mm", tool="1", axis="z")] == -120.515
+    assert s[key("pivotd_tcp_u95_mm", tool="1")] == 0.006
+    assert s[key("pivotd_tcp_sigma_mm", tool="1", axis="z")] == 0.002
+    # change against the previous good pivot calibration (T0+200), not against the verify
+    d = (0.204 - 0.203, -0.095 + 0.096, -120.515 + 120.512)
+    assert s[key("pivotd_tcp_change_mm", tool="1")] == pytest.approx(math.hypot(*d))
+    assert s[key("pivotd_tcp_change_axis_mm", tool="1", axis="x")] == pytest.approx(0.001)
+    assert s[key("pivotd_plc_requests_total", kind="read")] == 5
+    assert s[key("pivotd_plc_exceptions_total", code="03")] == 1
+    assert s[key("pivotd_plc_clients")] == 3
+    assert s[key("pivotd_plc_watchdog_trips_total")] == 2
+    assert s[key("pivotd_robot_up")] == 1 and s[key("pivotd_camera_ok", camera="y")] == 0
+    assert s[key("pivotd_info", version="9.9", config_hash="abc123", cell="cell-7")] == 1
+    assert s[key("pivotd_state")] == int(State.IDLE)
+    # tool 2 has no good calibration: no TCP series for it (absent, not 0)
+    assert not any(n == "pivotd_tcp_mm" and ("tool", "2") in labels for n, labels in s)
+    # every family is ours, on our own registry (nothing of the default registry: no
+    # python_gc_*/process_* collectors)
+    names = {f.name for f in text_string_to_metric_families(text)}
+    assert all(n.startswith("pivotd_") for n in names), names
+
+
+def test_u95_absent_is_not_exported(tmp_path: Path) -> None:
+    hub = _hub(tmp_path, [record(1, 1, 0, [0.2, -0.1, -120.5], T0)])
+    s = _samples(Metrics(hub).generate().decode())
+    assert ("pivotd_tcp_mm", (("axis", "x"), ("tool", "1"))) in s
+    assert not any(n == "pivotd_tcp_u95_mm" for n, _ in s)
+    assert not any(n == "pivotd_tcp_change_mm" for n, _ in s)  # one calibration: no change
