@@ -3,20 +3,21 @@
 Names follow the Prometheus conventions: ``pivotd_`` prefix, the base unit in the name
 (``_seconds``; lengths in ``_mm`` because every interface of pivotd speaks millimetres),
 ``_total`` for counters; labels only from small fixed sets (job name, result code, tool id,
-axis, camera, request kind). What is counted since the daemon started (the counters) and what
+axis, camera, request kind). The job's label is ``job_type``, not ``job``: Prometheus sets
+``job`` (and ``instance``) on every scraped series itself. What is counted since the daemon started (the counters) and what
 is read at scrape time (the gauges of :class:`_LiveCollector`):
 
 =============================================  ==========================================
-pivotd_calibrations_total{job,code,tool}        finished jobs by result code (0 = good)
-pivotd_job_duration_seconds{job}                histogram of job durations
-pivotd_job_image_pairs{job}                     histogram of image pairs per job
-pivotd_job_robot_moves{job}                     histogram of robot moves per job
+pivotd_calibrations_total{job_type,code,tool}      finished jobs by result code (0 = good)
+pivotd_job_duration_seconds{job_type}              histogram of job durations
+pivotd_job_image_pairs{job_type}                   histogram of image pairs per job
+pivotd_job_robot_moves{job_type}                   histogram of robot moves per job
 pivotd_tcp_mm{tool,axis}                        last good pivot calibration's TCP (flange)
 pivotd_tcp_u95_mm{tool}                         its 95 % bound (only when the record has one)
 pivotd_tcp_sigma_mm{tool,axis}                  its 1-sigma per axis (only when known)
 pivotd_tcp_change_mm{tool}                      3-D TCP change vs the previous calibration
 pivotd_tcp_change_axis_mm{tool,axis}            the same per axis (new - previous)
-pivotd_last_result_timestamp_seconds{tool,job}  unix time of the last result
+pivotd_last_result_timestamp_seconds{tool,job_type}  unix time of the last result
 pivotd_plc_requests_total{kind}                 PLC reads / writes that reached the core
 pivotd_plc_exceptions_total{code}               Modbus exception answers to PLC writes
 pivotd_plc_clients                              PLC clients connected now
@@ -116,7 +117,7 @@ class _LiveCollector(Collector):
                                         labels=["tool", "axis"])
         when = GaugeMetricFamily("pivotd_last_result_timestamp_seconds",
                                  "Unix time of the last result per tool and job",
-                                 labels=["tool", "job"])
+                                 labels=["tool", "job_type"])
         for tool in hub.tools():
             label = str(tool)
             calibrations = hub.calibrations(tool)
@@ -162,15 +163,15 @@ class Metrics:
         r = self.registry
         self.calibrations = Counter(
             "pivotd_calibrations", "Finished jobs by job, result code (0 = good) and tool",
-            ["job", "code", "tool"], registry=r)
+            ["job_type", "code", "tool"], registry=r)
         self.duration = Histogram(
-            "pivotd_job_duration_seconds", "Job duration (Start to result), s", ["job"],
+            "pivotd_job_duration_seconds", "Job duration (Start to result), s", ["job_type"],
             buckets=DURATION_BUCKETS_S, registry=r)
         self.image_pairs = Histogram(
-            "pivotd_job_image_pairs", "Image pairs grabbed per job", ["job"],
+            "pivotd_job_image_pairs", "Image pairs grabbed per job", ["job_type"],
             buckets=COUNT_BUCKETS, registry=r)
         self.robot_moves = Histogram(
-            "pivotd_job_robot_moves", "Robot moves sent per job", ["job"],
+            "pivotd_job_robot_moves", "Robot moves sent per job", ["job_type"],
             buckets=COUNT_BUCKETS, registry=r)
         info = Gauge("pivotd_info", "Daemon version, config hash and cell name (always 1)",
                      ["version", "config_hash", "cell"], registry=r)

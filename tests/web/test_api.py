@@ -208,15 +208,15 @@ def test_metrics_values_and_names(tmp_path: Path) -> None:
     text = metrics.generate().decode()
     s = _samples(text)
     key = lambda name, **labels: (name, tuple(sorted(labels.items())))  # noqa: E731
-    assert s[key("pivotd_calibrations_total", job="pivot-calibration", code="0",
+    assert s[key("pivotd_calibrations_total", job_type="pivot-calibration", code="0",
                  tool="1")] == 1
-    assert s[key("pivotd_job_duration_seconds_sum", job="pivot-calibration")] == 42.0
-    assert s[key("pivotd_job_duration_seconds_bucket", job="pivot-calibration",
+    assert s[key("pivotd_job_duration_seconds_sum", job_type="pivot-calibration")] == 42.0
+    assert s[key("pivotd_job_duration_seconds_bucket", job_type="pivot-calibration",
                  le="30.0")] == 0
-    assert s[key("pivotd_job_duration_seconds_bucket", job="pivot-calibration",
+    assert s[key("pivotd_job_duration_seconds_bucket", job_type="pivot-calibration",
                  le="60.0")] == 1
-    assert s[key("pivotd_job_image_pairs_sum", job="pivot-calibration")] == 17
-    assert s[key("pivotd_job_robot_moves_sum", job="pivot-calibration")] == 21
+    assert s[key("pivotd_job_image_pairs_sum", job_type="pivot-calibration")] == 17
+    assert s[key("pivotd_job_robot_moves_sum", job_type="pivot-calibration")] == 21
     assert s[key("pivotd_tcp_mm", tool="1", axis="z")] == -120.515
     assert s[key("pivotd_tcp_u95_mm", tool="1")] == 0.006
     assert s[key("pivotd_tcp_sigma_mm", tool="1", axis="z")] == 0.002
