@@ -4,8 +4,8 @@ Names follow the Prometheus conventions: ``pivotd_`` prefix, the base unit in th
 (``_seconds``; lengths in ``_mm`` because every interface of pivotd speaks millimetres),
 ``_total`` for counters; labels only from small fixed sets (job name, result code, tool id,
 axis, camera, request kind). The job's label is ``job_type``, not ``job``: Prometheus sets
-``job`` (and ``instance``) on every scraped series itself. What is counted since the daemon started (the counters) and what
-is read at scrape time (the gauges of :class:`_LiveCollector`):
+``job`` (and ``instance``) on every scraped series itself. What is counted since the daemon
+started (the counters) and what is read at scrape time (the gauges of :class:`_LiveCollector`):
 
 =============================================  ==========================================
 pivotd_calibrations_total{job_type,code,tool}      finished jobs by result code (0 = good)
