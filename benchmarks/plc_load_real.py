@@ -22,8 +22,14 @@ written -> whole answer read, in the clients' process. Printed per round and ove
 p50/p95/p99/max, ratio p99(jobs)/p99(idle) and p99(jobs)/target, the load average and the CPU
 time each process used per phase.
 
+``--http off|on|watched`` (issue 15): the status page off (``http: null``), on with nobody
+looking, or on and watched: one browser-like client holding the SSE stream open (fetching the
+results and both overlay PNGs as the page does on every event) and a Prometheus-like scraper
+reading /metrics and /api/status every second, in their own process.
+
 Run: .venv/bin/python benchmarks/plc_load_real.py [--clients 20] [--rate 20] [--seconds 20]
      [--rounds 3] [--scene tests/e2e/scenes/small-frames.yaml] [--sim-cpus 1]
+     [--http off|on|watched]
 Exit status 1 when the round-trip p99 during calibrations (all samples) misses 5 ms.
 """
 
@@ -68,6 +74,58 @@ def clients_process(conn: Any) -> None:
             return
         _, port, clients, rate, seconds = msg
         conn.send(asyncio.run(_clients(port, clients, rate, seconds)))
+
+
+def watcher_process(url: str, stop: Any, counts: Any) -> None:
+    """The page and Prometheus (``--http watched``): an SSE reader that fetches what the page
+    fetches on each event, and a 1 s scrape of /metrics and /api/status."""
+    import json
+
+    import aiohttp
+
+    async def page(session: aiohttp.ClientSession) -> None:
+        image_key = None
+        async with session.get(url + "api/events") as r:
+            kind = None
+            async for raw in r.content:
+                line = raw.decode().rstrip("\n")
+                if line.startswith("event: "):
+                    kind = line[7:]
+                elif line.startswith("data: "):
+                    counts[0] += 1
+                    data = json.loads(line[6:])
+                    if kind == "result":
+                        async with session.get(url + f"api/results?tool={data['tool_id']}") \
+                                as rr:
+                            await rr.read()
+                    elif kind == "status" and data.get("image") and \
+                            data["image"]["key"] != image_key:
+                        image_key = data["image"]["key"]
+                        for view in ("x", "y"):
+                            async with session.get(url + data["image"][view].lstrip("/")) \
+                                    as ri:
+                                await ri.read()
+                if stop.is_set():
+                    return
+
+    async def scrape(session: aiohttp.ClientSession) -> None:
+        while not stop.is_set():
+            for path in ("metrics", "api/status"):
+                async with session.get(url + path) as r:
+                    await r.read()
+                counts[1] += 1
+            await asyncio.sleep(1.0)
+
+    async def main() -> None:
+        async with aiohttp.ClientSession() as session:
+            tasks = [asyncio.ensure_future(page(session)), asyncio.ensure_future(scrape(session))]
+            while not stop.is_set():
+                await asyncio.sleep(0.2)
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+
+    asyncio.run(main())
 
 
 def cpu_s(pid: int) -> float:
@@ -123,6 +181,8 @@ def main() -> int:
                         help="also pin the sim-cell to these CPUs (taskset -c LIST, e.g. 1): "
                         "its renderer then cannot take the daemon's CPUs, as the cell's "
                         "hardware does not")
+    parser.add_argument("--http", choices=("off", "on", "watched"), default="off",
+                        help="status page off / on / on with a page and a 1 s scraper open")
     parser.add_argument("--keep", action="store_true", help="keep the work folder")
     args = parser.parse_args()
 
@@ -144,9 +204,20 @@ def main() -> int:
         sim.start()
         assert sim.frames_dir is not None
         config = write_daemon_config(folder, sim.robot_port, frames_dir=sim.frames_dir)
-        daemon = DaemonProc(folder, config)
+        http = ["http=null"] if args.http == "off" else ["http.port=0"]
+        daemon = DaemonProc(folder, config, overrides=http)
         procs.append(daemon)
         daemon.start()
+        if args.http == "watched":
+            import re
+
+            match = re.search(r"status page on (http://\S+/)", daemon.log())
+            assert match, "the daemon did not log its status page"
+            watch_stop = ctx.Event()
+            watch_counts = ctx.Array("l", 2)
+            watcher = ctx.Process(target=watcher_process,
+                                  args=(match.group(1), watch_stop, watch_counts), daemon=True)
+            watcher.start()
         clients.start()
         time.sleep(1.0)
         for k in range(1, args.rounds + 1):
@@ -174,6 +245,13 @@ def main() -> int:
         ours.send("quit")
         clients.join(10)
     finally:
+        if args.http == "watched" and "watcher" in locals():
+            watch_stop.set()
+            watcher.join(5)
+            if watcher.is_alive():
+                watcher.terminate()
+            print(f"  watcher: {watch_counts[0]} SSE events read, {watch_counts[1]} "
+                  "scrapes of /metrics and /api/status")
         if clients.is_alive():
             clients.terminate()
         for proc in reversed(procs):
@@ -187,7 +265,8 @@ def main() -> int:
           f"{args.rate:g} Hz, {args.rounds} rounds of {args.seconds:g} s idle + "
           f"{args.seconds:g} s during calibrations; status block (16 regs) and result block "
           f"(23 regs) alternately; scene {args.scene.name}"
-          + (f"; sim-cell pinned to CPU {args.sim_cpus}" if args.sim_cpus else ""))
+          + (f"; sim-cell pinned to CPU {args.sim_cpus}" if args.sim_cpus else "")
+          + f"; status page {args.http}")
     print("  processes: `pivotd run` (modbus-tcp robot, folder cameras: the daemon's own work "
           "only); `pivotd sim-cell` at nice +10 (robot controller + frame renderer: on a real "
           "cell the robot controller and the cameras have their own CPUs); the PLC clients; "

@@ -25,6 +25,7 @@ sim:
   scene: scenes/default.yaml
 
 cell:
+  name: ""                              # shown on the status page, in metrics and MQTT topics; "": host name
   reference_point_mm: [0.0, 0.0, 0.0]   # where the two views cross, robot base frame
   cameras:                              # nominal mapping: image x follows robot +z
     x: {ppmm: 359.774, image_y_sign: 1}  # image y follows robot x times the sign
@@ -38,6 +39,25 @@ tools:
 
 logging:
   level: INFO
+
+# The read-only status page, its JSON API and Prometheus /metrics (docs/status-page.md).
+# http: null turns it off. allow/tls as for the PLC port.
+http:
+  host: 127.0.0.1       # loopback only; 0.0.0.0 to let the plant network see it
+  port: 8020
+  allow: []             # client addresses/networks accepted; empty: any that can reach it
+  # tls: {cert: /etc/pivotd/page.crt, key: /etc/pivotd/page.key, client_ca: null}
+
+# Publishing state, progress and results to an MQTT broker (docs/fleet.md); off unless set.
+# Needs the mqtt extra: pip install 'pivotd[mqtt]'.
+# mqtt:
+#   host: broker.plant.local
+#   port: 8883
+#   tls: {ca: /etc/pivotd/plant-ca.crt, cert: /etc/pivotd/cell.crt, key: /etc/pivotd/cell.key}
+#   username: null
+#   password: null
+#   topic_prefix: ""    # "": pivotd/<cell name>
+#   buffer_max: 10000   # results kept on disk while the broker is away
 
 # state_dir: results history and the camera-to-robot transform. Default: $STATE_DIRECTORY
 # (systemd StateDirectory=), else $XDG_STATE_HOME/pivotd, else ~/.local/state/pivotd.

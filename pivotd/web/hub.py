@@ -327,7 +327,9 @@ class StatusHub:
         live = self.live_images()
         if live is not None:
             key, pair = live
-            return {"source": "job", "key": key, "name": pair["name"],
+            running = State(self.core.state) in (State.EXECUTE, State.COMPLETING,
+                                                  State.HOLDING, State.HELD, State.UNHOLDING)
+            return {"source": "job", "key": key, "name": pair["name"], "running": running,
                     "x": f"/api/image/x.png?key={key}", "y": f"/api/image/y.png?key={key}"}
         if self._last_report:
             files = self.report_images(self._last_report)

@@ -39,7 +39,9 @@ class Daemon:
             args += ["--config", str(config)]
         else:
             args += ["--set", f"sim.scene={FAST_SCENE}"]
-        args += ["--set", "plc.port=0", "--set", f"state_dir={tmp / 'state'}", *extra]
+        # http.port=0: a free port for the status page (8020 may be another daemon's)
+        args += ["--set", "plc.port=0", "--set", "http.port=0",
+                 "--set", f"state_dir={tmp / 'state'}", *extra]
         if fake_jobs:
             args += ["--job-factory", FAKE_FACTORY]
         full_env = dict(os.environ)

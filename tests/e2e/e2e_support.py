@@ -195,6 +195,7 @@ def write_daemon_config(folder: Path, robot_port: int, *, frames_dir: Path | Non
         cameras = {view: {"driver": "sim"} for view in ("x", "y")}
     config: dict[str, Any] = {
         "plc": {"host": "127.0.0.1", "port": 0},
+        "http": {"host": "127.0.0.1", "port": 0},  # the status page on a free port
         "robot": {"driver": "modbus-tcp", "host": "127.0.0.1", "port": robot_port,
                   "timeout_s": 1.0, "reconnect_max_s": 0.5},
         "cameras": cameras,

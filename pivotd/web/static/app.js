@@ -56,13 +56,15 @@
 
   function renderImage(s) {
     const im = s.image;
-    if (!im || im.key === imageKey) return;
+    if (!im) return;
+    const label = im.name + (im.source === "report" ? " (report " + im.report + ")" : (im.running ? " (running job)" : " (last job)"));
+    text("image-name", label);
+    if (im.key === imageKey) return;
     imageKey = im.key;
     $("img-x").src = im.x;
     $("img-y").src = im.y;
     $("img-x").alt = "x camera: " + im.name;
     $("img-y").alt = "y camera: " + im.name;
-    text("image-name", im.name + (im.source === "report" ? " (report " + im.report + ")" : " (running job)"));
   }
 
   function renderResults(s) {
