@@ -23,8 +23,8 @@ most ``mqtt.buffer_max`` results wait; beyond that the oldest is dropped from th
 logged (error 702) - it stays in the results history. A result may arrive twice (QoS 1: a
 PUBACK lost with the connection); its ``seq`` and ``time`` identify it.
 
-The event loop only puts work on a queue; one worker thread owns the buffer and the paho
-client calls, paho's own thread does the network.
+The event loop builds the payloads (it owns the hub) and puts them on a queue; one worker
+thread owns the buffer and the paho client calls; paho's own thread does the network.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ from typing import Any
 
 import paho.mqtt.client as mqtt
 
+from pivotd.daemon.plc import ACTIVE_TOOL
 from pivotd.errors import MqttBufferOverflow, MqttUnavailable
 from pivotd.web.server import dumps
 
@@ -162,6 +163,9 @@ class MqttPublisher:
         self._queue: queue.Queue[tuple[Any, ...]] = queue.Queue()
         self._mids: dict[int, int] = {}  # paho message id -> buffer id
         self._worker: threading.Thread | None = None
+        # the birth's payloads, kept up to date by the event loop (read by the worker)
+        self._info = ""
+        self._state = ""
         self.client = self._make_client(config_dir or Path.cwd())
 
     # --- client -----------------------------------------------------------------------------
@@ -192,6 +196,11 @@ class MqttPublisher:
 
     def start(self) -> None:
         """Connect in the background (a broker that is away is retried every 1-10 s)."""
+        self._info = dumps({
+            "schema": INFO_SCHEMA, "cell": self.cell, "version": self.hub.version,
+            "config_hash": self.hub.config_hash, "started": self.hub.started,
+            "topic_prefix": self.prefix})
+        self._state = self._state_payload(None)
         self.hub.add_listener(self._on_event)
         self._worker = threading.Thread(target=self._work, name="mqtt-publisher", daemon=True)
         self._worker.start()
@@ -237,10 +246,19 @@ class MqttPublisher:
                     properties: Any) -> None:
         self._queue.put(("ack", mid))
 
-    # --- hub events (event loop thread): only queue them -----------------------------------
+    # --- hub events (event loop thread): build the payload, queue it ---------------------
     def _on_event(self, kind: str, payload: dict[str, Any]) -> None:
-        if kind in ("state", "progress", "result"):
-            self._queue.put((kind, payload))
+        p = self.prefix
+        if kind == "state":
+            self._state = self._state_payload(payload)
+            self._queue.put(("publish", f"{p}/state", self._state, 1, True))
+        elif kind == "progress":
+            body = dumps({"schema": PROGRESS_SCHEMA, "cell": self.cell,
+                          "tool_id": self.hub.core.image[ACTIVE_TOOL], **payload})
+            self._queue.put(("progress", f"{p}/progress", body))
+        elif kind == "result":
+            summary = dict(payload, cell=self.cell)
+            self._queue.put(("result", f"{p}/result/{summary['tool_id']}", dumps(summary)))
 
     # --- worker thread -----------------------------------------------------------------------
     def _publish(self, topic: str, payload: str, qos: int, retain: bool) -> int | None:
@@ -276,22 +294,15 @@ class MqttPublisher:
         p = self.prefix
         if kind == "birth":
             self._publish(f"{p}/status", ONLINE, 1, True)
-            self._publish(f"{p}/info", dumps({
-                "schema": INFO_SCHEMA, "cell": self.cell, "version": self.hub.version,
-                "config_hash": self.hub.config_hash, "started": self.hub.started,
-                "topic_prefix": p}), 1, True)
-            self._publish(f"{p}/state", self._state_payload(None), 1, True)
-        elif kind == "state":
-            self._publish(f"{p}/state", self._state_payload(op[1]), 1, True)
+            self._publish(f"{p}/info", self._info, 1, True)
+            self._publish(f"{p}/state", self._state, 1, True)
+        elif kind == "publish":
+            self._publish(op[1], op[2], op[3], op[4])
         elif kind == "progress":
             if self.connected.is_set():  # stale progress is worth nothing later
-                self._publish(f"{p}/progress", dumps({
-                    "schema": PROGRESS_SCHEMA, "cell": self.cell,
-                    "tool_id": self.hub.snapshot()["job"]["tool_id"], **op[1]}), 0, False)
+                self._publish(op[1], op[2], 0, False)
         elif kind == "result":
-            summary = dict(op[1], cell=self.cell)
-            item = self.buffer.add(f"{p}/result/{summary['tool_id']}", dumps(summary))
-            self._send_buffered(item)
+            self._send_buffered(self.buffer.add(op[1], op[2]))
         elif kind == "resend":
             if op[1]["add"] in self.buffer.pending:
                 self._send_buffered(op[1])

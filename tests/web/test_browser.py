@@ -111,6 +111,19 @@ def test_page_follows_a_calibration_live(tmp_path: Path) -> None:
         driver.save_screenshot(str(shot))
         assert shot.stat().st_size > 20000
         if os.environ.get("PIVOTD_UPDATE_SCREENSHOTS"):
+            # for the docs: a short history (verify, calibration, verify) on the drift plot
+            seq = 3
+            for job in (2, 1, 2):
+                daemon.command(1, seq)
+                daemon.wait_state(4)
+                daemon.command(2, seq + 1, job=job, tool=1)
+                daemon.wait_state(17, 9, timeout=90)
+                seq += 2
+            wait_for(lambda: len(driver.find_elements(
+                "css selector", "#drift-1 svg .ver-ok, #drift-1 svg .ver-bad")) >= 6, 30,
+                "verify marks")
+            driver.set_window_size(1280, 1900)
+            driver.save_screenshot(str(shot))
             images = REPO / "docs" / "images"
             images.mkdir(exist_ok=True)
             shutil.copy(shot, images / "status-page.png")
