@@ -189,6 +189,11 @@ class StatusHub:
         self._history: dict[int, deque[dict[str, Any]]] = {}
         self._last: dict[int, dict[str, Any]] = {}
         self._last_good: dict[int, dict[str, Any]] = {}
+        # per tool: the last two good pivot calibrations, the last result time per job, the
+        # serialised /api/results body (so /metrics and the page cost O(1), not O(history))
+        self._calibrations: dict[int, deque[dict[str, Any]]] = {}
+        self._last_time: dict[int, dict[str, float]] = {}
+        self._results_json: dict[int, bytes] = {}
         self._last_report: str | None = None
         self._progress: dict[str, Any] = {}
         self._listeners: list[Listener] = []
@@ -254,6 +259,11 @@ class StatusHub:
             self._last[tool] = summary
         if summary["ok"]:
             self._last_good[tool] = summary
+        if summary["job_id"] == 1 and summary["ok"] and summary["tcp_mm"] is not None:
+            self._calibrations.setdefault(tool, deque(maxlen=2)).append(summary)
+        if summary["time"] is not None:
+            self._last_time.setdefault(tool, {})[summary["job"]] = summary["time"]
+        self._results_json.pop(tool, None)
         return summary
 
     def tools(self) -> list[int]:
@@ -271,9 +281,50 @@ class StatusHub:
         return self._last_good.get(tool)
 
     def calibrations(self, tool: int) -> list[dict[str, Any]]:
-        """The tool's successful pivot calibrations (job 1, code 0) with a TCP, oldest first."""
-        return [s for s in self._history.get(tool, ())
-                if s["job_id"] == 1 and s["ok"] and s["tcp_mm"] is not None]
+        """The tool's last two successful pivot calibrations (job 1, code 0) with a TCP,
+        oldest first (what the TCP and TCP-change metrics need)."""
+        return list(self._calibrations.get(tool, ()))
+
+    def last_times(self, tool: int) -> dict[str, float]:
+        """{job name: unix time of the tool's last result of that job}."""
+        return dict(self._last_time.get(tool, {}))
+
+    def results_json(self, tool: int) -> bytes:
+        """/api/results' entry for ``tool``, serialised once per new result of the tool
+        (2000 records take milliseconds to serialise: not on every page load)."""
+        body = self._results_json.get(tool)
+        if body is None:
+            body = self._serialise(self._results_doc(tool))
+            self._results_json[tool] = body
+        return body
+
+    async def results_json_async(self, tool: int) -> bytes:
+        """:meth:`results_json` with the serialisation in a worker thread (the loop only
+        copies the list; the summaries are never changed once made)."""
+        body = self._results_json.get(tool)
+        if body is None:
+            doc = self._results_doc(tool)
+            body = await asyncio.get_running_loop().run_in_executor(None, self._serialise, doc)
+            if self._results_doc_version(tool) == doc["_version"]:
+                self._results_json[tool] = body
+        return body
+
+    def _results_doc(self, tool: int) -> dict[str, Any]:
+        return {"tool_id": tool, "last": self._last.get(tool),
+                "last_good": self._last_good.get(tool),
+                "results": list(self._history.get(tool, ())),
+                "_version": self._results_doc_version(tool)}
+
+    def _results_doc_version(self, tool: int) -> int:
+        history = self._history.get(tool)
+        return 0 if not history else id(history[-1])
+
+    @staticmethod
+    def _serialise(doc: dict[str, Any]) -> bytes:
+        import json
+
+        doc = {k: v for k, v in doc.items() if k != "_version"}
+        return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
 
     # --- images ----------------------------------------------------------------------------
     def _newest_report_folder(self) -> str | None:

@@ -121,11 +121,7 @@ class _LiveCollector(Collector):
         for tool in hub.tools():
             label = str(tool)
             calibrations = hub.calibrations(tool)
-            last_by_job: dict[str, float] = {}
-            for summary in hub.results(tool):
-                if summary["time"] is not None:
-                    last_by_job[summary["job"]] = summary["time"]
-            for job, t in sorted(last_by_job.items()):
+            for job, t in sorted(hub.last_times(tool).items()):
                 when.add_metric([label, job], t)
             if not calibrations:
                 continue

@@ -237,9 +237,11 @@ class StatusServer:
             tools = [int(raw)]
             if tools[0] not in self.hub.tools():
                 return _error(404, f"tool {raw}: no such tool and no results")
-        return _json({"tools": [{
-            "tool_id": t, "last": self.hub.last_result(t), "last_good": self.hub.last_good(t),
-            "results": self.hub.results(t)} for t in tools]})
+        # summaries are JSON-clean already (result_summary); each tool's part is cached
+        parts = [await self.hub.results_json_async(t) for t in tools]
+        body = b'{"tools":[' + b",".join(parts) + b"]}"
+        return web.Response(body=body, content_type="application/json",
+                            headers={"Cache-Control": "no-store"})
 
     async def reports(self, request: web.Request) -> web.Response:
         base = self.hub.report_dir
