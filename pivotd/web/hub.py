@@ -194,6 +194,7 @@ class StatusHub:
         self._calibrations: dict[int, deque[dict[str, Any]]] = {}
         self._last_time: dict[int, dict[str, float]] = {}
         self._results_json: dict[int, bytes] = {}
+        self._report_pairs: dict[str, dict[str, str]] = {}
         self._last_report: str | None = None
         self._progress: dict[str, Any] = {}
         self._listeners: list[Listener] = []
@@ -352,16 +353,23 @@ class StatusHub:
         return None
 
     def report_images(self, report: str) -> dict[str, str]:
-        """{"x": file, "y": file} of a report folder's newest pair (by file name order)."""
+        """{"x": file, "y": file} of a report folder's newest pair (by file name order);
+        remembered per report (a finished report folder does not change)."""
+        cached = self._report_pairs.get(report)
+        if cached is not None:
+            return cached
         folder = self.report_path(report)
         if folder is None:
             return {}
+        pair: dict[str, str] = {}
         files = sorted(p.name for p in folder.glob("*_x.png"))
         for name in reversed(files):
             mate = name[:-6] + "_y.png"
             if (folder / mate).is_file():
-                return {"x": name, "y": mate}
-        return {}
+                pair = {"x": name, "y": mate}
+                break
+        self._report_pairs = {report: pair}
+        return pair
 
     def report_path(self, report: str) -> Path | None:
         """The folder of report ``report``, or None (unknown, or not a plain folder name:

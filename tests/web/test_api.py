@@ -245,3 +245,32 @@ def test_u95_absent_is_not_exported(tmp_path: Path) -> None:
     assert ("pivotd_tcp_mm", (("axis", "x"), ("tool", "1"))) in s
     assert not any(n == "pivotd_tcp_u95_mm" for n, _ in s)
     assert not any(n == "pivotd_tcp_change_mm" for n, _ in s)  # one calibration: no change
+
+
+def test_image_after_a_restart_comes_from_the_newest_report(tmp_path: Path) -> None:
+    hub_dir = tmp_path / "reports"
+    hub_dir.mkdir()
+    for name, stamp in (("20260101-000000-verify-tool1", 1), ("20260102-000000-verify-tool1", 2)):
+        folder = hub_dir / name
+        folder.mkdir()
+        for f in ("verify01_x.png", "verify01_y.png", "verify02_x.png", "residuals.png"):
+            (folder / f).write_bytes(b"\x89PNG " + name.encode() + f.encode())
+        import os
+
+        os.utime(folder, (stamp, stamp))
+    hub = _hub(tmp_path)  # no job has run since the start
+    info = hub.image_info()
+    newest = "20260102-000000-verify-tool1"
+    assert info["source"] == "report" and info["report"] == newest
+    # the newest complete pair (verify02 has no y image)
+    assert info["x"] == f"/api/reports/{newest}/files/verify01_x.png"
+    assert info["y"] == f"/api/reports/{newest}/files/verify01_y.png"
+
+    async def scenario(s: ClientSession, base: str) -> None:
+        async with s.get(base + "/api/image/y.png") as r:
+            assert r.status == 200 and r.url.path == info["y"]
+            assert await r.read() == b"\x89PNG " + newest.encode() + b"verify01_y.png"
+        async with s.get(base + "/api/image/z.png") as r:
+            assert r.status == 404
+
+    _serve(hub, scenario)
