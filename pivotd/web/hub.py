@@ -38,6 +38,9 @@ RESULT_SCHEMA = "pivotd.result/1"
 #: history points kept per tool for the drift plot and /api/results
 HISTORY_PER_TOOL = 2000
 TICK_S = 0.25
+#: during a job the live image pair shown changes at most this often (s): each new pair costs
+#: an overlay drawing per view; the page needs no more (the job's last pair is always shown)
+LIVE_IMAGE_MIN_S = 2.0
 #: a report id is a report folder's name (pivotd.daemon.reports.report_folder_name)
 REPORT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
 
@@ -195,6 +198,7 @@ class StatusHub:
         self._last_time: dict[int, dict[str, float]] = {}
         self._results_json: dict[int, bytes] = {}
         self._report_pairs: dict[str, dict[str, str]] = {}
+        self._live: tuple[float, str, dict[str, Any]] | None = None  # (time, key, pair) shown
         self._last_report: str | None = None
         self._progress: dict[str, Any] = {}
         self._listeners: list[Listener] = []
@@ -305,7 +309,10 @@ class StatusHub:
         body = self._results_json.get(tool)
         if body is None:
             doc = self._results_doc(tool)
-            body = await asyncio.get_running_loop().run_in_executor(None, self._serialise, doc)
+            from pivotd.web.server import web_executor
+
+            body = await asyncio.get_running_loop().run_in_executor(
+                web_executor(), self._serialise, doc)
             if self._results_doc_version(tool) == doc["_version"]:
                 self._results_json[tool] = body
         return body
@@ -339,18 +346,31 @@ class StatusHub:
 
     def live_images(self) -> tuple[str, dict[str, Any]] | None:
         """The running (or last) job's newest image pair: (key, {"x": image, "y": image}),
-        the images as the job keeps them (OverlayImage or arrays); None without images."""
+        the images as the job keeps them (OverlayImage or arrays); None without images.
+        While the job runs, a newer pair replaces the one shown after LIVE_IMAGE_MIN_S."""
         job = getattr(self.core, "job", None)
         images = getattr(job, "report_images", None)
         if not images:
             return None
         names = list(images)
+        newest = None
         for name in reversed(names):
             if name.endswith("_x") and f"{name[:-2]}_y" in images:
                 stem = name[:-2]
                 key = f"job{id(job):x}-{len(names)}-{stem}"
-                return key, {"x": images[name], "y": images[f"{stem}_y"], "name": stem}
-        return None
+                newest = key, {"x": images[name], "y": images[f"{stem}_y"], "name": stem}
+                break
+        if newest is None:
+            return None
+        now = time.monotonic()
+        running = State(self.core.state) in (State.EXECUTE, State.HOLDING, State.UNHOLDING)
+        shown = self._live
+        if (shown is not None and running and shown[1].startswith(f"job{id(job):x}-")
+                and newest[0] != shown[1] and now - shown[0] < LIVE_IMAGE_MIN_S):
+            return shown[1], shown[2]
+        if shown is None or newest[0] != shown[1]:
+            self._live = (now, newest[0], newest[1])
+        return newest
 
     def report_images(self, report: str) -> dict[str, str]:
         """{"x": file, "y": file} of a report folder's newest pair (by file name order);

@@ -291,7 +291,7 @@ class StatusServer:
         png = self._png_cache.get((key, view))
         if png is None:
             loop = asyncio.get_running_loop()
-            png = await loop.run_in_executor(None, _render_png, pair[view])
+            png = await loop.run_in_executor(web_executor(), _render_png, pair[view])
             self._png_cache = {k: v for k, v in self._png_cache.items() if k[0] == key}
             self._png_cache[(key, view)] = png
         return web.Response(body=png, content_type="image/png",
@@ -335,6 +335,20 @@ class StatusServer:
             closing.cancel()
             self.hub.remove_listener(listener)
         return response
+
+
+_executor: Any = None
+
+
+def web_executor() -> Any:
+    """One worker thread below the event loop's priority (pivotd.threads) for the page's
+    heavier work: drawing overlays, serialising long histories."""
+    global _executor
+    if _executor is None:
+        from pivotd.threads import background_executor
+
+        _executor = background_executor(1, "pivotd-web")
+    return _executor
 
 
 def _sse(kind: str, payload: Any, retry_ms: int | None = None) -> bytes:
