@@ -32,7 +32,12 @@ is shown as ``renderers``.
 
 Run: .venv/bin/python benchmarks/plc_load_real.py [--clients 20] [--rate 20] [--seconds 20]
      [--rounds 3] [--scene tests/e2e/scenes/small-frames.yaml] [--sim-cpus 1]
-     [--embedded {processes,threads,both}]
+     [--embedded {processes,threads,both}] [--http off|on|watched]
+``--http off|on|watched`` (issue 15): the status page off (``http: null``), on with nobody
+looking, or on and watched: one browser-like client holding the SSE stream open (fetching the
+results and both overlay PNGs as the page does on every event) and a Prometheus-like scraper
+reading /metrics and /api/status every second, in their own process.
+
 Exit status 1 when the round-trip p99 during calibrations (all samples; with --embedded both:
 of the render processes) misses 5 ms.
 """
@@ -78,6 +83,110 @@ def clients_process(conn: Any) -> None:
             return
         _, port, clients, rate, seconds = msg
         conn.send(asyncio.run(_clients(port, clients, rate, seconds)))
+
+
+def watcher_process(url: str, stop: Any, counts: Any) -> None:
+    """The page and Prometheus (``--http watched``): an SSE reader that fetches what the page
+    fetches on each event, and a 1 s scrape of /metrics and /api/status."""
+    import json
+
+    import aiohttp
+
+    async def page(session: aiohttp.ClientSession) -> None:
+        image_key = None
+        async with session.get(url + "api/events") as r:
+            kind = None
+            async for raw in r.content:
+                line = raw.decode().rstrip("\n")
+                if line.startswith("event: "):
+                    kind = line[7:]
+                elif line.startswith("data: "):
+                    counts[0] += 1
+                    data = json.loads(line[6:])
+                    if kind == "result":
+                        async with session.get(url + f"api/results?tool={data['tool_id']}") \
+                                as rr:
+                            await rr.read()
+                    elif kind == "status" and data.get("image") and \
+                            data["image"]["key"] != image_key:
+                        image_key = data["image"]["key"]
+                        for view in ("x", "y"):
+                            async with session.get(url + data["image"][view].lstrip("/")) \
+                                    as ri:
+                                await ri.read()
+                if stop.is_set():
+                    return
+
+    async def scrape(session: aiohttp.ClientSession) -> None:
+        while not stop.is_set():
+            for path in ("metrics", "api/status"):
+                async with session.get(url + path) as r:
+                    await r.read()
+                counts[1] += 1
+            await asyncio.sleep(1.0)
+
+    async def main() -> None:
+        async with aiohttp.ClientSession() as session:
+            tasks = [asyncio.ensure_future(page(session)), asyncio.ensure_future(scrape(session))]
+            while not stop.is_set():
+                await asyncio.sleep(0.2)
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+
+    asyncio.run(main())
+
+
+def watcher_process(url: str, stop: Any, counts: Any) -> None:
+    """The page and Prometheus (``--http watched``): an SSE reader that fetches what the page
+    fetches on each event, and a 1 s scrape of /metrics and /api/status."""
+    import json
+
+    import aiohttp
+
+    async def page(session: aiohttp.ClientSession) -> None:
+        image_key = None
+        async with session.get(url + "api/events") as r:
+            kind = None
+            async for raw in r.content:
+                line = raw.decode().rstrip("\n")
+                if line.startswith("event: "):
+                    kind = line[7:]
+                elif line.startswith("data: "):
+                    counts[0] += 1
+                    data = json.loads(line[6:])
+                    if kind == "result":
+                        async with session.get(url + f"api/results?tool={data['tool_id']}") \
+                                as rr:
+                            await rr.read()
+                    elif kind == "status" and data.get("image") and \
+                            data["image"]["key"] != image_key:
+                        image_key = data["image"]["key"]
+                        for view in ("x", "y"):
+                            async with session.get(url + data["image"][view].lstrip("/")) \
+                                    as ri:
+                                await ri.read()
+                if stop.is_set():
+                    return
+
+    async def scrape(session: aiohttp.ClientSession) -> None:
+        while not stop.is_set():
+            for path in ("metrics", "api/status"):
+                async with session.get(url + path) as r:
+                    await r.read()
+                counts[1] += 1
+            await asyncio.sleep(1.0)
+
+    async def main() -> None:
+        async with aiohttp.ClientSession() as session:
+            tasks = [asyncio.ensure_future(page(session)), asyncio.ensure_future(scrape(session))]
+            while not stop.is_set():
+                await asyncio.sleep(0.2)
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+
+    asyncio.run(main())
 
 
 def cpu_s(pid: int) -> float:
@@ -192,9 +301,21 @@ def measure(args: argparse.Namespace, folder: Path, ours: Any, mode: str) -> dic
             config = write_daemon_config(folder, sim.robot_port, frames_dir=sim.frames_dir)
         else:
             config = embedded_config(folder, args.scene, mode == "processes")
-        daemon = DaemonProc(folder, config, name=f"daemon-{mode}")
+        http = ["http=null"] if args.http == "off" else ["http.port=0"]
+        daemon = DaemonProc(folder, config, overrides=http, name=f"daemon-{mode}")
         procs.append(daemon)
         daemon.start()
+        if args.http == "watched":
+            import re
+
+            match = re.search(r"status page on (http://\S+/)", daemon.log())
+            assert match, "the daemon did not log its status page"
+            ctx = mp.get_context("spawn")
+            watch_stop = ctx.Event()
+            watch_counts = ctx.Array("l", 2)
+            watcher = ctx.Process(target=watcher_process,
+                                  args=(match.group(1), watch_stop, watch_counts), daemon=True)
+            watcher.start()
         if mode == "processes":
             procs.append(_Renderers(daemon))
         time.sleep(1.0)
@@ -221,6 +342,13 @@ def measure(args: argparse.Namespace, folder: Path, ours: Any, mode: str) -> dic
                 print(f"{rounds[-1][0]}: p99 {rounds[-1][1]['p99']:.2f} ms; {rounds[-1][2]}",
                       flush=True)
     finally:
+        if args.http == "watched" and "watcher" in locals():
+            watch_stop.set()
+            watcher.join(5)
+            if watcher.is_alive():
+                watcher.terminate()
+            print(f"  watcher: {watch_counts[0]} SSE events read, {watch_counts[1]} "
+                  "scrapes of /metrics and /api/status")
         for proc in reversed(procs):
             if not isinstance(proc, _Renderers):
                 proc.stop()
@@ -272,6 +400,8 @@ def main() -> int:
                         help="the simulated cell inside `pivotd run` (default config's cell) "
                         "instead of a sim-cell process; its cameras render in worker "
                         "processes, in threads, or both one after the other")
+    parser.add_argument("--http", choices=("off", "on", "watched"), default="off",
+                        help="status page off / on / on with a page and a 1 s scraper open")
     parser.add_argument("--keep", action="store_true", help="keep the work folder")
     args = parser.parse_args()
     modes = (["sim-cell"] if args.embedded is None else
@@ -300,7 +430,8 @@ def main() -> int:
           f"{args.rate:g} Hz, {args.rounds} rounds of {args.seconds:g} s idle + "
           f"{args.seconds:g} s during calibrations; status block (16 regs) and result block "
           f"(23 regs) alternately; scene {args.scene.name}"
-          + (f"; sim-cell pinned to CPU {args.sim_cpus}" if args.sim_cpus else ""))
+          + (f"; sim-cell pinned to CPU {args.sim_cpus}" if args.sim_cpus else "")
+          + f"; status page {args.http}")
     if args.embedded is None:
         print("  processes: `pivotd run` (modbus-tcp robot, folder cameras: the daemon's own "
               "work only); `pivotd sim-cell` at nice +10 (robot controller + frame renderer: "

@@ -62,7 +62,7 @@ RELOADABLE_STATES = frozenset({State.STOPPED, State.IDLE, State.COMPLETE, State.
 #: States in which the main loop polls the robot's status (no job is moving it).
 POLL_ROBOT_STATES = RELOADABLE_STATES | {State.HELD}
 #: Config sections that need a restart to change.
-RESTART_SECTIONS = ("plc", "robot", "cameras", "sim", "state_dir")
+RESTART_SECTIONS = ("plc", "robot", "cameras", "sim", "state_dir", "http", "mqtt")
 
 #: Sections that decide what the robot may do (issue 11): a reload changing any of them is
 #: taken only in these states, after the same validation as at start-up
@@ -208,6 +208,7 @@ class Service:
         self.reports_written: list[Path] = []
         self.robot_lock: Any = None
         self._last_job: Job | None = None
+        self.observability: Any = None  # pivotd.web.wiring.Observability (page, metrics, MQTT)
 
     # --- job factory --------------------------------------------------------------------
     def _maker(self) -> MakeJob:
@@ -265,10 +266,14 @@ class Service:
         # the one line per job a person reads in the journal (pivotd.daemon.journal)
         log.log(logging.INFO if record.get("code") == 0 else logging.ERROR, "%s",
                 job_result_line(record, folder))
+        if self.observability is not None:
+            self.observability.result(record, folder)
 
     def on_state(self, old: State, new: State) -> None:
         # the core logs the change; systemd's STATUS follows it
         self._notify_status()
+        if self.observability is not None:
+            self.observability.state_changed(old, new)
 
     def _status_text(self) -> str:
         core = self.core
@@ -285,6 +290,9 @@ class Service:
             text += f"; error {core.error_code}"
         if self.plc is not None:
             text += f"; PLC {self.plc.addresses()}"
+        url = getattr(self.observability, "url", None)
+        if url:
+            text += f"; page {url}"
         return text
 
     def _notify_status(self) -> None:
@@ -346,10 +354,16 @@ class Service:
         )
         await self.core.start()
         from pivotd.preflight import check_listen_address
+        from pivotd.web import wiring  # status page, /metrics, MQTT (pivotd.web)
 
         check_listen_address(config.plc.host, config.plc.port)  # a taken port: one clear line
-        self.plc = PlcServer.from_config(self.core, config.plc)
+        plc_hooks = wiring.plc_hooks()
+        self.plc = PlcServer.from_config(wiring.counting_registers(self.core, plc_hooks),
+                                         config.plc)
         await self.plc.start()
+        self.observability = await wiring.start_observability(
+            config, self.core, devices, self.store, self.plc, plc_hooks)
+        self.core.on_progress = self.observability.progress
         log.info("ready: PLC server on %s, state %s", self.plc.addresses(),
                  self.core.state.name)
         self._last_status = self._status_text()
@@ -429,7 +443,8 @@ class Service:
             plc=self.config.plc, robot=self.config.robot, cameras=self.config.cameras,
             sim=self.config.sim, cell=new.cell, tools=new.tools, vision=new.vision,
             calibration=new.calibration, state_dir=self.config.state_dir,
-            report_dir=new.report_dir, logging=new.logging, source=new.source)
+            report_dir=new.report_dir, logging=new.logging, http=self.config.http,
+            mqtt=self.config.mqtt, source=new.source)
         self.core.tool_ids = frozenset(self.config.tools)
         setup_logging(self.config.logging.level)
         log.info("config reloaded from %s: tools %s", source,
@@ -447,6 +462,11 @@ class Service:
                 log.error("the job did not stop in time; closing anyway")
         if self.devices is not None:
             await self.devices.stop_robot(timeout_s=2.0)
+        if self.observability is not None:
+            try:
+                await asyncio.wait_for(self.observability.stop(), 3.0)
+            except (TimeoutError, Exception) as exc:  # closing goes on regardless
+                log.warning("status page / MQTT stop: %s", exc or "timeout")
         if self.plc is not None:
             try:
                 await asyncio.wait_for(self.plc.stop(), 2.0)
