@@ -137,58 +137,6 @@ def watcher_process(url: str, stop: Any, counts: Any) -> None:
     asyncio.run(main())
 
 
-def watcher_process(url: str, stop: Any, counts: Any) -> None:
-    """The page and Prometheus (``--http watched``): an SSE reader that fetches what the page
-    fetches on each event, and a 1 s scrape of /metrics and /api/status."""
-    import json
-
-    import aiohttp
-
-    async def page(session: aiohttp.ClientSession) -> None:
-        image_key = None
-        async with session.get(url + "api/events") as r:
-            kind = None
-            async for raw in r.content:
-                line = raw.decode().rstrip("\n")
-                if line.startswith("event: "):
-                    kind = line[7:]
-                elif line.startswith("data: "):
-                    counts[0] += 1
-                    data = json.loads(line[6:])
-                    if kind == "result":
-                        async with session.get(url + f"api/results?tool={data['tool_id']}") \
-                                as rr:
-                            await rr.read()
-                    elif kind == "status" and data.get("image") and \
-                            data["image"]["key"] != image_key:
-                        image_key = data["image"]["key"]
-                        for view in ("x", "y"):
-                            async with session.get(url + data["image"][view].lstrip("/")) \
-                                    as ri:
-                                await ri.read()
-                if stop.is_set():
-                    return
-
-    async def scrape(session: aiohttp.ClientSession) -> None:
-        while not stop.is_set():
-            for path in ("metrics", "api/status"):
-                async with session.get(url + path) as r:
-                    await r.read()
-                counts[1] += 1
-            await asyncio.sleep(1.0)
-
-    async def main() -> None:
-        async with aiohttp.ClientSession() as session:
-            tasks = [asyncio.ensure_future(page(session)), asyncio.ensure_future(scrape(session))]
-            while not stop.is_set():
-                await asyncio.sleep(0.2)
-            for t in tasks:
-                t.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
-
-    asyncio.run(main())
-
-
 def cpu_s(pid: int) -> float:
     """utime + stime of ``pid`` (s), from /proc (0 once it is gone)."""
     try:
