@@ -46,7 +46,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from pivotd import plc_client as plc  # noqa: E402
+from pivotd.plc import client as plc  # noqa: E402
 
 
 def free_port() -> int:

@@ -184,7 +184,7 @@ class _ProgressPrinter:
 async def _to_idle(plc: Any) -> Any:
     """Bring the daemon to Idle as docs/plc-register-map.md says: Aborted needs Clear (then
     it is Stopped), Stopped and Complete need Reset."""
-    from pivotd import plc_client
+    from pivotd.plc import client as plc_client
 
     status = await plc.read_status()
     if status.state == plc_client.ABORTED:

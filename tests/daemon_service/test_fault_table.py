@@ -362,7 +362,7 @@ def _process_rows(folder: Path) -> list[dict[str, Any]]:
     sys.path.insert(0, str(REPO / "benchmarks"))
     import crash  # benchmarks/crash.py: the process helpers
 
-    from pivotd import plc_client as plc
+    from pivotd.plc import client as plc
 
     rows = []
     for sig in (signal.SIGTERM, signal.SIGKILL):
