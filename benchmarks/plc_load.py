@@ -11,8 +11,10 @@ over the period as independent PLCs are.
 Two figures per request:
 - round trip, client side (request written -> whole answer read): what a PLC sees, including
   the scheduling of two processes on this machine;
-- server time, inside the server process (request bytes handed over by asyncio -> answer
-  written to the socket): what the daemon itself adds.
+- server time, inside the server process (the frame taken from the connection's queue ->
+  answer PDU built by pivotd.plc.pdu.handle_pdu; the write to the socket follows at once):
+  what the daemon's request handling adds. (Before pivotd.plc replaced pymodbus' server it
+  was measured from the bytes received to the answer written, pymodbus' framing included.)
 
 Baseline, same run: the same clients against the same server while it is idle (Stopped, no
 job). Printed per round and over all rounds: p50/p95/p99/max, ratio p99(job)/p99(idle) and
@@ -259,7 +261,7 @@ def main() -> int:
     idle_rtt, jobs_rtt = _stats(phases["idle"]["rtt"]), _stats(phases["jobs"]["rtt"])
     print(_line("all idle (baseline)", idle_rtt))
     print(_line("all during jobs", jobs_rtt))
-    print(" server time (request received -> answer written, server process):")
+    print(" server time (frame dequeued -> answer PDU built, server process):")
     for label, _rtt, server, _jobs in rounds:
         print(_line(label, server))
     idle_srv, jobs_srv = _stats(phases["idle"]["server"]), _stats(phases["jobs"]["server"])
