@@ -65,7 +65,7 @@ async def _calibrate(client: PlcClient, tool: int = 1) -> tuple[int, plc.PlcResu
 def test_pivot_calibration_with_the_plc_client(cross_cell: CrossCell) -> None:
     async def body() -> None:
         async with cross_cell.daemon.client() as client:
-            status = await client.check_map()  # MAP_VERSION 1, TEST_FLOAT 123456.0 (ABCD)
+            status = await client.check_map()  # MAP_VERSION 2, TEST_FLOAT 123456.0 (ABCD)
             assert status.state in (plc.STOPPED, plc.IDLE, plc.COMPLETE)
             # robot ok, camera x ok, camera y ok; no sim driver in this daemon: b5 clear
             assert (status.robot_ok, status.camera_x_ok, status.camera_y_ok) == (True,) * 3
@@ -131,7 +131,7 @@ def _mbpoll_wait(port: int, address: int, value: int, timeout: float) -> list[fl
 def test_pivot_calibration_with_mbpoll_as_the_plc(cross_cell: CrossCell) -> None:
     port = cross_cell.daemon.plc_port
     status = mbpoll_read(port, 0, 16)
-    assert status[0] == 1 and mbpoll_read(port, 14, 1, "4:float") == [123456.0]
+    assert status[0] == 2 and mbpoll_read(port, 14, 1, "4:float") == [123456.0]  # MAP_VERSION 2
     seq = int(mbpoll_read(port, plc.CMD_SEQ, 1)[0])
     if status[plc.STATE] != plc.IDLE:
         seq = plc.next_seq(seq)
@@ -145,7 +145,7 @@ def test_pivot_calibration_with_mbpoll_as_the_plc(cross_cell: CrossCell) -> None
     assert not int(words[plc.STATUS_BITS]) & (1 << plc.BIT_CMD_REJECTED)
     words = _mbpoll_wait(port, plc.DONE_SEQ, seq, CALIBRATION_TIMEOUT_S)
     assert words[plc.ERROR_CODE] == 0
-    raw = [int(v) for v in mbpoll_read(port, plc.RESULT_SEQ, 23)]
+    raw = [int(v) for v in mbpoll_read(port, *plc.RESULT_BLOCK)]  # 32-62
     assert raw[0] == seq and raw[1] == 0 and raw[2:4] == [1, 1]
     floats = mbpoll_read(port, plc.TCP_MM, 8, "4:float")  # -B: ABCD, as documented
     decoded = plc.PlcResult.from_words(raw)
@@ -176,8 +176,10 @@ def test_bad_plc_writes_get_the_documented_exceptions_and_change_nothing(
                 (15, [1], 2),                     # TEST_FLOAT low word
                 (21, [1], 2),                     # reserved, past TOOL_ID
                 (plc.RESULT_SEQ, [new], 2),       # the result block is read-only
-                (54, [1], 2),                     # RESULT_TIME low word, the last register
-                (55, [1], 2),                     # past the map
+                (54, [1], 2),                     # RESULT_TIME low word
+                (62, [1], 2),                     # TCP_U95_MM low word
+                (76, [1], 2),                     # LAST_GOOD_TIME low word, the last register
+                (77, [1], 2),                     # past the map
                 (plc.HEARTBEAT_IN, [1, 1, new, 1, 1, 1], 2),  # 16-21 crosses the end
                 (plc.CMD_CODE, [6, new, 0, 0], 3),   # Suspend is not offered
                 (plc.CMD_CODE, [99, new, 0, 0], 3),  # no such command
@@ -231,7 +233,8 @@ def test_kill_9_during_a_calibration_then_restart(cross_cell: CrossCell) -> None
         async with cross_cell.daemon.client() as client:
             if not any(r.get("code") == 0 for r in _history(cross_cell)):
                 await _calibrate(client)  # this test alone: make a result to lose
-            before_block = await client.read_words(plc.RESULT_SEQ, 23)
+            before_block = await client.read_words(*plc.RESULT_BLOCK)
+            before_good = await client.read_words(*plc.LAST_GOOD_BLOCK)
             await client.reset()
             seq = await client.start(plc.JOB_PIVOT, 1)
             status = await client.read_status()
@@ -240,10 +243,10 @@ def test_kill_9_during_a_calibration_then_restart(cross_cell: CrossCell) -> None
                 assert status.done_seq != seq and time.monotonic() < deadline, str(status)
                 await asyncio.sleep(0.02)
                 status = await client.read_status()
-        return before_block, seq
+        return before_block, before_good, seq
 
     history_before = _history(cross_cell)
-    before_block, seq = run(body(), timeout=180)
+    before_block, before_good, seq = run(body(), timeout=180)
     cross_cell.daemon.kill9()
     assert cross_cell.daemon.proc is not None and cross_cell.daemon.proc.returncode == -9
 
@@ -265,8 +268,9 @@ def test_kill_9_during_a_calibration_then_restart(cross_cell: CrossCell) -> None
             status = await client.read_status()
             assert status.state == plc.STOPPED and status.error_code == 0
             assert status.result_valid
-            block = await client.read_words(plc.RESULT_SEQ, 23)
+            block = await client.read_words(*plc.RESULT_BLOCK)
             assert block == before_block  # the last result, served again word for word
+            assert await client.read_words(*plc.LAST_GOOD_BLOCK) == before_good
             last_ok = [r for r in history if r["tool_id"] == 1][-1]
             result = plc.PlcResult.from_words(block)
             assert (result.seq, result.code, result.time) == (
