@@ -1,5 +1,6 @@
 """pivotd.plc.client against the daemon's real PLC server and DaemonCore (in process, fake
-jobs): every helper and every typed error, with the register contents behind them."""
+jobs): every helper and every typed error, with the register contents behind them, over plain
+Modbus TCP and over Modbus/TCP Security (operator certificate)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ import pytest
 from pivotd.daemon.core import DaemonCore
 from pivotd.errors import RobotFault
 from pivotd.plc import client as plc
-from pivotd.plc.server import PlcServer
+from pivotd.plc import tls
+from pivotd.plc.server import PlcServer, TlsListener
 from tests.daemon_plc.plc_support import PIVOT_MM, TCP_MM, FakeStore, JobFactory
 
 from .e2e_support import run
@@ -21,15 +23,39 @@ from .e2e_support import run
 pytestmark = pytest.mark.slow
 
 
+_PKI: dict[str, tls.CertFiles] = {}
+
+
+def _pki() -> dict[str, tls.CertFiles]:
+    if not _PKI:
+        import tempfile
+        from pathlib import Path
+
+        _PKI.update(tls.make_certs(Path(tempfile.mkdtemp(prefix="pivotd-e2e-pki-"))))
+    return _PKI
+
+
 @asynccontextmanager
-async def daemon(factory: JobFactory, store: FakeStore | None = None
+async def daemon(factory: JobFactory, store: FakeStore | None = None, transport: str = "tcp",
                  ) -> AsyncIterator[plc.PlcClient]:
     core = DaemonCore(factory, tool_ids=[1, 2], result_store=store or FakeStore(),
                       simulated=True)
     await core.start()
-    server = PlcServer(core, host="127.0.0.1", port=0)
+    listener = None
+    if transport == "tls":
+        pki = _pki()
+        context = tls.server_context(pki["server"].cert, pki["server"].key, pki["ca"].cert)
+        listener = TlsListener(context, "127.0.0.1", 0, tls.rights_from_names(
+            tls.DEFAULT_ROLES))
+    server = PlcServer(core, host="127.0.0.1", port=0, tls=listener)
     await server.start()
-    client = plc.PlcClient("127.0.0.1", server.port, poll_s=0.01)
+    if transport == "tls":
+        pki = _pki()
+        client = plc.PlcClient("127.0.0.1", server.tls_port, poll_s=0.01,
+                               tls=tls.client_context(pki["ca"].cert, pki["operator"].cert,
+                                                      pki["operator"].key))
+    else:
+        client = plc.PlcClient("127.0.0.1", server.port, poll_s=0.01)
     try:
         await client.connect()
         yield client
@@ -61,10 +87,11 @@ def test_words_and_sequence_numbers() -> None:
     assert result.as_dict()["max_mm"] is None
 
 
-def test_calibrate_reads_the_result_of_its_own_start() -> None:
+@pytest.mark.parametrize("transport", ["tcp", "tls"])
+def test_calibrate_reads_the_result_of_its_own_start(transport: str) -> None:
     async def body() -> None:
         store = FakeStore()
-        async with daemon(JobFactory(step_s=0.03), store) as client:
+        async with daemon(JobFactory(step_s=0.03), store, transport) as client:
             status = await client.check_map()
             assert (status.state, status.map_version, status.test_float) == (2, 2, 123456.0)
             assert status.simulated and not status.ready
@@ -90,10 +117,11 @@ def test_calibrate_reads_the_result_of_its_own_start() -> None:
     run(body(), timeout=30)
 
 
-def test_typed_errors() -> None:
+@pytest.mark.parametrize("transport", ["tcp", "tls"])
+def test_typed_errors(transport: str) -> None:
     async def body() -> None:
         factory = JobFactory(step_s=0.05)
-        async with daemon(factory) as client:
+        async with daemon(factory, transport=transport) as client:
             with pytest.raises(plc.CommandRejected) as rejected:
                 await client.start(plc.JOB_PIVOT, 1)  # Stopped: Start is not allowed
             assert rejected.value.error_code == 602 and rejected.value.status.cmd_rejected
