@@ -82,3 +82,49 @@ def test_rtu_frames_function_codes_and_noise() -> None:
             await core.shutdown()
 
     run(body())
+
+
+def test_rtu_slave_on_a_pty_with_mbpoll_and_pymodbus() -> None:
+    """The serial-device path (pyserial + the event loop's reader) through a socat pty pair:
+    pymodbus' RTU client and mbpoll as the PLC."""
+    import shutil
+    import subprocess
+
+    from pymodbus.client import AsyncModbusSerialClient
+    from pymodbus.framer import FramerType
+
+    from tests.robot.robot_support import socat_pair
+
+    async def body(pty_a: str, pty_b: str) -> None:
+        core = DaemonCore(JobFactory(), tool_ids=[1], result_store=FakeStore())
+        await core.start()
+        server = PlcServer(core, port=0, serial=SerialSettings(port=pty_b, device_id=2,
+                                                                baudrate=115200))
+        await server.start()
+        client = AsyncModbusSerialClient(pty_a, framer=FramerType.RTU, baudrate=115200,
+                                         timeout=1, retries=0)
+        try:
+            assert await client.connect()
+            rr = await client.read_holding_registers(0, count=16, device_id=2)
+            assert rr.registers[0] == 2 and rr.registers[14:16] == [0x47F1, 0x2000]
+            rr = await client.write_registers(17, [1, 1, 0, 0], device_id=2)
+            assert not rr.isError()
+            assert await core.wait_state(4, timeout=2) == 4
+            rr = await client.write_register(3, 1, device_id=2)
+            assert rr.isError() and rr.exception_code == 2
+            client.close()
+            mbpoll = shutil.which("mbpoll")
+            assert mbpoll, "mbpoll is required (apt-get install -y mbpoll)"
+            done = await asyncio.to_thread(
+                subprocess.run, [mbpoll, "-m", "rtu", "-b", "115200", "-P", "none", "-a", "2",
+                                 "-t", "4:float", "-B", "-0", "-r", "14", "-c", "1", "-1",
+                                 pty_a], capture_output=True, text=True, timeout=10)
+            assert done.returncode == 0, done.stdout + done.stderr
+            assert "[14]: \t123456" in done.stdout
+        finally:
+            client.close()
+            await server.stop()
+            await core.shutdown()
+
+    with socat_pair() as pair:
+        run(body(pair.a, pair.b))
