@@ -29,9 +29,7 @@ from __future__ import annotations
 
 import asyncio
 import errno
-import ipaddress
 import logging
-import math
 import socket
 import ssl
 import time
@@ -41,6 +39,15 @@ from typing import Any, Literal
 
 from pivotd.errors import PlcServerError
 from pivotd.plc import mbap
+from pivotd.plc.guard import (
+    TLS_HANDSHAKE_TIMEOUT_S,
+    AllowList,
+    LogLimiter,
+    ServerLimits,
+    held_text,
+    tls_reason,
+    tune,
+)
 from pivotd.plc.pdu import (
     ALL_RIGHTS,
     DEVICE_FAILURE,
@@ -60,77 +67,10 @@ log = logging.getLogger("pivotd.plc.server")
 MAX_PENDING_REQUESTS = 16
 #: Bytes read from a socket at once.
 READ_CHUNK = 4096
-#: TCP keepalive: first probe after this idle time (s), then every interval, dead after count.
-KEEPALIVE_IDLE_S = 30
-KEEPALIVE_INTERVAL_S = 10
-KEEPALIVE_COUNT = 3
-#: The TLS handshake must be done within this (s).
-TLS_HANDSHAKE_TIMEOUT_S = 10.0
 
 UnitPolicy = Literal["any", "device_id"]
 
 __all__ = ["AllowList", "PlcServer", "SerialSettings", "ServerLimits", "MAX_PENDING_REQUESTS"]
-
-
-class LogLimiter:
-    """At most ``per_interval`` lines per key and ``interval_s``; counts what it held back."""
-
-    def __init__(self, interval_s: float = 60.0, per_interval: int = 1) -> None:
-        self.interval_s = interval_s
-        self.per_interval = per_interval
-        self._windows: dict[Any, tuple[float, int, int]] = {}  # key -> (start, lines, held)
-
-    def allow(self, key: Any) -> tuple[bool, int]:
-        """(log this line?, lines held back since the last one logged for the key)."""
-        now = time.monotonic()
-        start, lines, held = self._windows.get(key, (-math.inf, 0, 0))
-        if now - start >= self.interval_s:
-            self._windows[key] = (now, 1, 0)
-            if len(self._windows) > 4096:  # bounded memory under address floods
-                self._windows = {k: v for k, v in self._windows.items()
-                                 if now - v[0] < self.interval_s}
-            return True, held
-        if lines < self.per_interval:
-            self._windows[key] = (start, lines + 1, 0)
-            return True, held
-        self._windows[key] = (start, lines, held + 1)
-        return False, held + 1
-
-
-def _held(held: int) -> str:
-    return f" ({held} more like it held back)" if held else ""
-
-
-class AllowList:
-    """Client addresses allowed to connect: single addresses or networks ("10.0.0.0/24")."""
-
-    def __init__(self, entries: Iterable[str]) -> None:
-        self.networks = [ipaddress.ip_network(str(e).strip(), strict=False) for e in entries]
-
-    def permits(self, host: str | None) -> bool:
-        if host is None:
-            return False
-        try:
-            address = ipaddress.ip_address(host.split("%", 1)[0])
-        except ValueError:
-            return False
-        # an IPv4 client on a dual-stack socket shows up as ::ffff:a.b.c.d
-        if isinstance(address, ipaddress.IPv6Address) and address.ipv4_mapped is not None:
-            address = address.ipv4_mapped
-        return any(address in network for network in self.networks)
-
-    def __repr__(self) -> str:
-        return f"AllowList({[str(n) for n in self.networks]})"
-
-
-@dataclass(frozen=True)
-class ServerLimits:
-    """Connection limits (see the module docstring); times in s."""
-
-    max_connections: int = 16
-    max_connections_per_address: int = 4
-    idle_timeout_s: float = 60.0
-    frame_timeout_s: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -336,7 +276,7 @@ class PlcServer:
                     hint = " (raise LimitNOFILE or lower plc.max_connections)" \
                         if exc.errno in (errno.EMFILE, errno.ENFILE) else ""
                     log.error("PLC server: accept failed: %s%s%s", exc.strerror or exc, hint,
-                              _held(held))
+                              held_text(held))
                 await asyncio.sleep(0.2)
                 continue
             host, port = str(address[0]), int(address[1])
@@ -347,7 +287,7 @@ class PlcServer:
                 ok, held = self._refused_log.allow((host, reason))
                 if ok:
                     log.warning("PLC server: refused connection from %s: %s%s", host, reason,
-                                _held(held))
+                                held_text(held))
                 else:
                     log.debug("PLC server: refused connection from %s: %s", host, reason)
                 continue
@@ -374,7 +314,7 @@ class PlcServer:
         writer: asyncio.StreamWriter | None = None
         transport: Any = None
         try:
-            _tune(conn)
+            tune(conn)
             reader = asyncio.StreamReader(limit=2 * READ_CHUNK)
             protocol = asyncio.StreamReaderProtocol(reader)
             transport, _ = await loop.connect_accepted_socket(lambda: protocol, sock=conn)
@@ -423,11 +363,11 @@ class PlcServer:
                 ssl_handshake_timeout=TLS_HANDSHAKE_TIMEOUT_S)
         except (ssl.SSLError, ConnectionError, OSError, TimeoutError) as exc:
             self.stats["refused"] += 1
-            reason = _tls_reason(exc)
+            reason = tls_reason(exc)
             ok, held = self._refused_log.allow((peer.host, "tls", str(reason)))
             if ok:
                 log.warning("PLC server: TLS handshake with %s:%d refused: %s%s", peer.host,
-                            peer.port, reason, _held(held))
+                            peer.port, reason, held_text(held))
             transport.abort()
             return None
         ssl_object = new_transport.get_extra_info("ssl_object")
@@ -506,7 +446,7 @@ class PlcServer:
                 ok, held = self._framing_log.allow((peer.host, error.split(" ")[0]))
                 log.log(logging.WARNING if ok else logging.DEBUG,
                         "PLC server: closing %s: not Modbus TCP: %s%s", peer, error,
-                        _held(held))
+                        held_text(held))
                 return
             if buffer and frames:
                 partial_since = time.monotonic()
@@ -520,7 +460,7 @@ class PlcServer:
             ok, held = self._write_log.allow(peer.host)
             if ok:
                 log.info("PLC server: request from %s refused: %s%s", peer,
-                         refusal.describe(), _held(held))
+                         refusal.describe(), held_text(held))
 
         while True:
             frame = await queue.get()
@@ -533,7 +473,7 @@ class PlcServer:
                 if ok:
                     log.info("PLC server: request from %s for unit id %d refused "
                              "(plc.unit_ids: device_id, plc.device_id %d)%s", peer,
-                             frame.unit_id, self.device_id, _held(held))
+                             frame.unit_id, self.device_id, held_text(held))
             else:
                 try:
                     answer = await handle_pdu(frame.pdu, self.registers, rights, refused)
@@ -542,43 +482,9 @@ class PlcServer:
                     ok, held = self._write_log.allow(("failure", peer.host))
                     if ok:
                         log.exception("PLC server: request from %s failed; answered "
-                                      "exception 04%s", peer, _held(held))
+                                      "exception 04%s", peer, held_text(held))
                     answer = exception_pdu(frame.pdu[0], DEVICE_FAILURE)
             writer.write(mbap.encode(frame.transaction_id, frame.unit_id, answer))
             if queue.empty():
                 # a client that stops reading its answers is closed after the idle timeout
                 await asyncio.wait_for(writer.drain(), self.limits.idle_timeout_s)
-
-
-_TLS_REASONS = {
-    "PEER_DID_NOT_RETURN_A_CERTIFICATE": "the client presented no certificate",
-    "CERTIFICATE_VERIFY_FAILED": "client certificate not accepted",
-    "UNSUPPORTED_PROTOCOL": "TLS version below 1.2",
-    "WRONG_VERSION_NUMBER": "not TLS (plain Modbus TCP on the TLS port?)",
-    "HTTP_REQUEST": "not TLS (an HTTP request)",
-}
-
-
-def _tls_reason(exc: BaseException) -> str:
-    """One readable reason for a failed handshake (the OpenSSL verify message when there
-    is one: 'certificate has expired', 'unable to get local issuer certificate', ...)."""
-    verify = getattr(exc, "verify_message", None)
-    reason = str(getattr(exc, "reason", "") or "")
-    text = _TLS_REASONS.get(reason, reason)
-    if verify:
-        return f"client certificate not accepted: {verify}"
-    if isinstance(exc, TimeoutError):
-        return f"handshake not done within {TLS_HANDSHAKE_TIMEOUT_S:g} s"
-    return text or str(exc) or type(exc).__name__
-
-
-def _tune(conn: socket.socket) -> None:
-    """TCP_NODELAY (answers leave at once) and keepalive (dead peers found in ~1 min)."""
-    conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    conn.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
-    for name, value in (("TCP_KEEPIDLE", KEEPALIVE_IDLE_S),
-                        ("TCP_KEEPINTVL", KEEPALIVE_INTERVAL_S),
-                        ("TCP_KEEPCNT", KEEPALIVE_COUNT)):
-        option = getattr(socket, name, None)
-        if option is not None:
-            conn.setsockopt(socket.IPPROTO_TCP, option, value)
