@@ -12,6 +12,13 @@ plc:
                         # `any` to accept every client on another interface knowingly
   device_id: 1          # Modbus unit id
   watchdog_s: null      # PLC heartbeat timeout (s) -> Hold; null: off
+  # unit_ids: any                   # any Modbus unit id; device_id: only device_id (else 0x0B)
+  # max_connections: 16             # PLC clients in all (plain + TLS)
+  # max_connections_per_address: 4
+  # idle_timeout_s: 60              # no request for this long: closed
+  # frame_timeout_s: 5              # a frame must be complete this long after its first byte
+  # tls: {cert: tls/server.pem, key: tls/server.key, ca: tls/ca.pem, port: 802}
+  #                                 # Modbus/TCP Security, see docs/security.md
 
 robot:
   driver: sim
