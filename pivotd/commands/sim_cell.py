@@ -176,6 +176,7 @@ class _OracleLog:
     def flush(self, final: bool = False) -> None:
         import json
 
+        self.cell.controller.snapshot()  # type: ignore[attr-defined]  # up to now (lazy)
         log = self.cell.controller.move_log  # type: ignore[attr-defined]
         lines = []
         while self.written < len(log):

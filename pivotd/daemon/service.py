@@ -75,6 +75,19 @@ def _section(config: PivotdConfig, name: str) -> Any:
     return value
 
 
+def reload_refusal(old: PivotdConfig, new: PivotdConfig, state: State) -> str:
+    """Why a validated reload must not be taken now ("" when it may): a change to what the
+    robot may do (MOTION_SECTIONS) is taken only in Stopped or Idle (issue 11); any other
+    change in every state without an active job (RELOADABLE_STATES)."""
+    if state not in RELOADABLE_STATES:
+        return f"a job is active ({state.name})"
+    motion = [name for name in MOTION_SECTIONS if _section(new, name) != _section(old, name)]
+    if motion and state not in MOTION_RELOAD_STATES:
+        return (f"{', '.join(motion)} changed, which is taken only in Stopped or Idle (now "
+                f"{state.name})")
+    return ""
+
+
 DEFAULT_JOB_FACTORY = "pivotd.procedure.jobs:make_job"
 
 #: ``make_job(job_id, tool, robot, cameras, cell, config, stored_transform=None,
@@ -202,6 +215,7 @@ class Service:
         self._last_status = ""
         self.reports_written: list[Path] = []
         self.robot_lock: Any = None
+        self._background: set[asyncio.Task[None]] = set()
 
     # --- job factory --------------------------------------------------------------------
     def _maker(self) -> MakeJob:
@@ -254,6 +268,24 @@ class Service:
     def on_state(self, old: State, new: State) -> None:
         # the core logs the change; systemd's STATUS follows it
         self._notify_status()
+        if new == State.CLEARING and self.devices is not None:
+            # the PLC's Clear also clears a latched robot controller fault (docs/safety.md)
+            task = asyncio.get_running_loop().create_task(self._reset_robot_fault())
+            self._background.add(task)
+            task.add_done_callback(self._background.discard)
+
+    async def _reset_robot_fault(self) -> None:
+        robot = self.devices.robot if self.devices is not None else None
+        reset = getattr(robot, "reset_fault", None)
+        if reset is None:
+            return
+        try:
+            status = await asyncio.wait_for(robot.status(), 2.0)  # type: ignore[union-attr]
+            if status.fault or status.estop:
+                await asyncio.wait_for(reset(), 2.0)
+                log.info("Clear: robot controller fault %d reset", status.fault_code)
+        except (TimeoutError, PivotdError) as exc:
+            log.warning("Clear: resetting the robot controller's fault failed: %s", exc)
 
     def _status_text(self) -> str:
         core = self.core
@@ -391,13 +423,9 @@ class Service:
             log.error("reload failed, keeping the running config: %s", exc)
             self.notifier.ready(self._status_text())
             return
-        motion = [name for name in MOTION_SECTIONS if _section(new, name) !=
-                  _section(self.config, name)]
-        if motion and self.core.state not in MOTION_RELOAD_STATES:
-            # what the robot may do changes only with the cell at rest (issue 11)
-            log.warning("reload refused in %s: %s changed, which is taken only in Stopped or "
-                        "Idle; keeping the running config", self.core.state.name,
-                        ", ".join(motion))
+        refusal = reload_refusal(self.config, new, self.core.state)
+        if refusal:
+            log.warning("reload refused: %s; keeping the running config", refusal)
             self.notifier.ready(self._status_text())
             return
         for section in RESTART_SECTIONS:

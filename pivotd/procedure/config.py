@@ -140,9 +140,10 @@ class MoveLengths:
 
     approach: MoveLength = _f(MoveLength(400.0, 720.0), "first approach and its descent")
     reorient: MoveLength = _f(MoveLength(250.0, 200.0), "reorientation about the pivot")
-    servo: MoveLength = _f(MoveLength(2.5, 0.0), "servo correction (linear only)")
-    grid: MoveLength = _f(MoveLength(10.0, 0.0), "camera-to-robot grid move (linear only)")
-    retreat: MoveLength = _f(MoveLength(200.0, 0.0), "retreat / lift (linear only)")
+    # linear-only kinds: 0.05 deg is the robot's positioning noise in the reported angles
+    servo: MoveLength = _f(MoveLength(2.5, 0.05), "servo correction (linear only)")
+    grid: MoveLength = _f(MoveLength(10.0, 0.05), "camera-to-robot grid move (linear only)")
+    retreat: MoveLength = _f(MoveLength(200.0, 0.05), "retreat / lift (linear only)")
     manual: MoveLength = _f(MoveLength(400.0, 720.0), "`pivotd robot move` (commissioning)")
 
 

@@ -59,6 +59,10 @@ log = logging.getLogger("pivotd.procedure")
 #: a reorientation whose direct path leaves a zone is split in half at most this many times
 #: (2**5 = 32 segments): each half swings the tip far less (the deviation shrinks ~4x)
 MAX_SPLIT_DEPTH = 5
+#: a target this close to where the robot is (per axis, mm / deg: below its positioning
+#: noise) is not sent: the robot is already there
+ALREADY_THERE_MM = 0.002
+ALREADY_THERE_DEG = 0.002
 #: smallest speed fraction ever sent (the controller accepts (0, 1])
 MIN_SPEED_FRACTION = 1e-4
 
@@ -125,23 +129,49 @@ class MotionGuard:
         return joints
 
     # --- speed --------------------------------------------------------------------------------
-    def speed_fraction(self, check: MoveCheck, cap_mm_s: float | None = None) -> float:
-        """The speed fraction for a checked move (see the module docstring, step 4)."""
+    def speed_fraction(self, check: MoveCheck, cap_mm_s: float | None = None,
+                       delta: np.ndarray | None = None) -> float:
+        """The speed fraction for a checked move (see the module docstring, step 4).
+
+        The controller runs every axis at one fraction of its own maximum, synchronised to
+        the slowest (a straight joint-space line): with the joint deltas ``delta`` the fraction
+        is the fastest at which no axis exceeds its cap (per axis: linear mm/s, rotary deg/s);
+        without them, the tighter of the two caps' ratios.
+        """
         lim = self.guard.limits
-        reported: ControllerLimits | None = getattr(self.robot, "controller_limits", None)
-        vmax_mm = ENVELOPE_SPEED_MM_S
-        vmax_deg = ENVELOPE_SPEED_DEG_S
-        if reported is not None and reported.max_speed_mm_s > 0 and \
-                reported.max_speed_deg_s > 0 and math.isfinite(reported.max_speed_mm_s) and \
-                math.isfinite(reported.max_speed_deg_s):
-            vmax_mm, vmax_deg = reported.max_speed_mm_s, reported.max_speed_deg_s
+        vmax = self._axis_speeds()
         mm_s, deg_s = lim.max_speed_mm_s, lim.max_speed_deg_s
         if check.near_mm <= lim.near_reference_mm:
             mm_s, deg_s = min(mm_s, lim.near_speed_mm_s), min(deg_s, lim.near_speed_deg_s)
         if cap_mm_s is not None:
             mm_s = min(mm_s, cap_mm_s)
-        fraction = min(self.speed, mm_s / vmax_mm, deg_s / vmax_deg, 1.0)
+        caps = np.array([mm_s] * 3 + [deg_s] * 2)
+        fraction = float(np.min(caps / vmax))
+        if delta is not None:
+            d = np.abs(np.asarray(delta, dtype=float))
+            need = float(np.max(d / caps))  # shortest duration the caps allow (s)
+            full = float(np.max(d / vmax))  # duration at fraction 1 (s)
+            if need > 0.0:
+                fraction = full / need
+        fraction = min(self.speed, fraction, 1.0)
         return max(fraction, MIN_SPEED_FRACTION)
+
+    def _axis_speeds(self) -> np.ndarray:
+        """Per axis the controller's speed at fraction 1 (mm/s x3, deg/s x2): as reported at
+        connect, else the hard envelope's (so the caps hold on any controller)."""
+        reported: ControllerLimits | None = getattr(self.robot, "controller_limits", None)
+        vmax_mm, vmax_deg = ENVELOPE_SPEED_MM_S, ENVELOPE_SPEED_DEG_S
+        if reported is not None and reported.max_speed_mm_s > 0 and \
+                reported.max_speed_deg_s > 0 and math.isfinite(reported.max_speed_mm_s) and \
+                math.isfinite(reported.max_speed_deg_s):
+            vmax_mm, vmax_deg = reported.max_speed_mm_s, reported.max_speed_deg_s
+        return np.array([vmax_mm] * 3 + [vmax_deg] * 2)
+
+    def move_timeout(self, delta: np.ndarray, fraction: float) -> float:
+        """The in-position timeout of a move (s): the configured one, or twice the move's
+        cruise duration at ``fraction`` plus 2 s when that is longer (a slow long move)."""
+        expected = float(np.max(np.abs(delta) / (self._axis_speeds() * fraction)))
+        return max(self.move_timeout_s, 2.0 * expected + 2.0)
 
     # --- moves --------------------------------------------------------------------------------
     async def move(self, target: Joints, kind: MoveKind, cap_mm_s: float | None = None
@@ -151,7 +181,11 @@ class MotionGuard:
         await self.check_ready(f"{kind} move")
         current = await self.read_joints()
         check = self.guard.check_target(target, current, kind)
-        speed = self.speed_fraction(check, cap_mm_s)
+        delta = target.as_array() - current.as_array()
+        if np.all(np.abs(delta[:3]) <= ALREADY_THERE_MM) and \
+                np.all(np.abs(delta[3:]) <= ALREADY_THERE_DEG):
+            return current  # already there (a pre-pose straight above): nothing to send
+        speed = self.speed_fraction(check, cap_mm_s, delta)
         log.debug("%s move to %s (step %.4f mm, %.3f deg, deviation %.4f mm, %d path samples,"
                   " speed %.4f)", kind, target, check.step_mm, check.rotation_deg,
                   check.deviation_mm, check.samples, speed)
@@ -160,7 +194,8 @@ class MotionGuard:
         self.last_check, self.last_speed = check, speed
         # the robot may be anywhere after a failed move: forget the position until re-read
         self.current = None
-        reached = await self.robot.move_to(target, speed=speed, timeout_s=self.move_timeout_s)
+        reached = await self.robot.move_to(target, speed=speed,
+                                           timeout_s=self.move_timeout(delta, speed))
         try:
             finite_joints(reached, f"{kind} move: the joints reported after the move")
         except SafetyError:

@@ -72,8 +72,6 @@ MoveKind = Literal["approach", "reorient", "servo", "grid", "retreat", "manual"]
 AT_REFERENCE_KINDS = frozenset({"reorient", "servo", "grid"})
 #: kinds a calibration job sends: the imaging tilt limit applies (manual: joint limits only)
 JOB_KINDS = frozenset({"approach", "reorient", "servo", "grid", "retreat"})
-#: rotation allowed in a "linear only" move (deg): float noise of a replace() of x, y, z
-LINEAR_ONLY_DEG = 1e-9
 
 
 @dataclass(frozen=True)
@@ -213,7 +211,7 @@ class SafetyGuard:
         if not step <= longest.mm:
             raise MoveTooLong(f"{kind} move refused: {step:.3f} mm of linear travel is more "
                               f"than safety.max_move.{kind}.mm {longest.mm:g} mm")
-        if not rotation <= max(longest.deg, LINEAR_ONLY_DEG):
+        if not rotation <= longest.deg:
             raise MoveTooLong(f"{kind} move refused: {rotation:.3f} deg of rotation is more "
                               f"than safety.max_move.{kind}.deg {longest.deg:g} deg")
         tip = pivot_position(target, self.nominal_tcp_mm, self.geometry)

@@ -42,10 +42,11 @@ def test_exact_vision_gives_the_exact_tcp_with_few_pairs() -> None:
     cell, result, progress = _pivot(ProcedureConfig(), misalignment_deg=1.0, ppmm=361.5)
     error_um = (np.asarray(result.tcp_mm) - TRUE) * 1000
     assert np.linalg.norm(error_um) < 0.3
-    # lift + pre-pose + slow descent, 7 reorientations (one split in two to keep the tool
-    # clear of the backlight), 2 servo moves
-    assert result.image_pairs == 10 and result.robot_moves == 13
-    assert result.details["moves"] == {"retreat": 1, "approach": 2, "reorient": 8, "servo": 2}
+    # lift to the pre-pose straight above (no reorientation needed: it is not sent), slow
+    # descent, 7 reorientations (one split in two: its straight joint-space line would take
+    # the tip out of the keep-in), 2 servo moves
+    assert result.image_pairs == 10 and result.robot_moves == 12
+    assert result.details["moves"] == {"retreat": 1, "approach": 1, "reorient": 8, "servo": 2}
     assert [p["servo_moves"] for p in result.details["poses"]] == [0, 1, 1, 0, 0, 0, 0, 0]
     # a report overlay per grabbed image: 10 pairs, 20 overlays, the servo iterations apart
     assert len(result.report_images) == 20
@@ -129,7 +130,11 @@ def test_a_job_can_run_again_from_a_clean_state() -> None:
     first = asyncio.run(job.run(lambda p: None))
     second = asyncio.run(job.run(lambda p: None))
     assert second.image_pairs <= first.image_pairs == 10
-    assert second.robot_moves <= first.robot_moves == 13
+    assert first.robot_moves == 12
+    # the second run starts at the last (tilted) pose: its approach lifts, reorients at the
+    # pre-pose height and descends; every move counted
+    assert second.robot_moves == sum(second.details["moves"].values())
+    assert second.details["moves"]["retreat"] == 1
     assert np.allclose(first.tcp_mm, second.tcp_mm, atol=1e-6)
 
 

@@ -135,7 +135,8 @@ def test_verify_stored_tcp_good_and_bad(true_tcp: tuple[float, float, float] | N
     # (measured 2.8-3 um at most)
     assert result.max_mm is not None and result.max_mm < 0.005
     assert result.details["passed"] is True
-    assert result.robot_moves == 4 and result.image_pairs == 4
+    # lift to the pre-pose, slow descent, 3 orientations
+    assert result.robot_moves == 5 and result.image_pairs == 4
     assert np.linalg.norm(np.asarray(result.tcp_mm) - true) * 1000 < 2.0
     # the nominal TCP is 0.66-1.12 mm off: the verify job says so with its code, and its
     # figures: offsets of 0.16-1 mm, as the kinematics predict them from the true TCP, and
@@ -182,7 +183,7 @@ def test_repeatability_table() -> None:
     result = asyncio.run(make_job(4, rig.tool, rig.robot, rig.cameras, rig.setup,
                                   ProcedureConfig()).run(lambda p: None))
     d = result.details
-    assert len(d["pairs"]) == 10 and result.image_pairs == 10 and result.robot_moves == 1
+    assert len(d["pairs"]) == 10 and result.image_pairs == 10 and result.robot_moves == 2
     cov = np.asarray(d["covariance_px2"])
     assert cov.shape == (6, 6) and np.allclose(cov, cov.T)
     # sub-pixel edges repeat to a few hundredths of a pixel (thesis: 0.5-0.78 px)
@@ -219,7 +220,7 @@ def test_repeatability_true_tcp_off_nominal(true_tcp: tuple[float, float, float]
     result = asyncio.run(make_job(4, rig.tool, rig.robot, rig.cameras, rig.setup,
                                   config).run(lambda p: None))
     d = result.details
-    assert len(d["pairs"]) == 6 and result.image_pairs == 6 and result.robot_moves == 1
+    assert len(d["pairs"]) == 6 and result.image_pairs == 6 and result.robot_moves == 2
     um_per_px = 1000 / NOMINAL_PPMM
     # the centres repeat to hundredths of a pixel (measured 0.001-0.004 px, 0.003-0.011 um)
     assert max(d["std_px"]) < 0.02

@@ -253,7 +253,15 @@ def test_an_approach_goes_through_a_pre_pose_above_and_descends_slowly() -> None
     robot.move_to = spy  # type: ignore[method-assign]
     reached = asyncio.run(guarded.approach(NOMINAL, np.zeros(3), 0.0, 0.0))
     tips = [pivot_position(j, NOMINAL) for j in robot.moves]
-    assert [round(t[2], 6) for t in tips] == [10.0, 10.0, 0.0]  # lift, pre-pose, descent
+    # lift to the pre-pose (straight above: no reorientation to send), descent
+    assert [round(t[2], 6) for t in tips] == [10.0, 0.0]
+    # from a tilted pose: lift, reorient at the pre-pose height, descent
+    robot.moves.clear()
+    robot.joints = _about(90.0, 30.0)
+    asyncio.run(guarded.approach(NOMINAL, np.zeros(3), 0.0, 0.0))
+    tips = [pivot_position(j, NOMINAL) for j in robot.moves]
+    assert [round(t[2], 6) for t in tips[:-1]] == [10.0] * (len(tips) - 1) and len(tips) >= 3
+    assert np.allclose(tips[-1], 0.0)
     assert speeds[-1] == pytest.approx(5.0 / 50.0)  # descent_speed_mm_s over the axis speed
     assert np.allclose(pivot_position(reached, NOMINAL), 0.0)
 

@@ -107,7 +107,8 @@ def test_job_joint_limit_refuses_the_approach() -> None:
 def test_job_tilt_limit() -> None:
     config = replace(ProcedureConfig(), verify=VerifySettings(orientations_deg=((0.0, 55.0),)))
     rig, exc = _run_sim(config, job_id=2)
-    assert exc.code == 502 and rig.cell.controller.moves_accepted == 1  # the approach only
+    # the approach only: lift to the pre-pose, descent
+    assert exc.code == 502 and rig.cell.controller.moves_accepted == 2
 
 
 @pytest.mark.slow
@@ -115,14 +116,14 @@ def test_job_step_limit() -> None:
     config = replace(ProcedureConfig(), safety=SafetyLimits(max_step_mm=0.05))
     rig, exc = _run_sim(config)
     # the approach and the first reorientation were sent, the first servo step was not
-    assert exc.code == 503 and rig.cell.controller.moves_accepted == 2
+    assert exc.code == 503 and rig.cell.controller.moves_accepted == 3
 
 
 @pytest.mark.slow
 def test_job_deviation_limit() -> None:
     config = replace(ProcedureConfig(), safety=SafetyLimits(max_deviation_mm=0.2))
     rig, exc = _run_sim(config)
-    assert exc.code == 504 and rig.cell.controller.moves_accepted == 2
+    assert exc.code == 504 and rig.cell.controller.moves_accepted == 3
 
 
 @pytest.mark.slow
@@ -131,7 +132,7 @@ def test_job_servo_iterations() -> None:
     # is needed and refused
     config = replace(ProcedureConfig(), safety=SafetyLimits(max_servo_iterations=1))
     rig, exc = _run_sim(config, setup_changes={"mapping": NominalCameraMapping(300.0)})
-    assert exc.code == 505 and rig.cell.controller.moves_accepted == 3
+    assert exc.code == 505 and rig.cell.controller.moves_accepted == 4
 
 
 @pytest.mark.slow

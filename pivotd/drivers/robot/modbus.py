@@ -191,6 +191,7 @@ class _ModbusRobot(abc.ABC):
         self._verified = False
         self._spans = register_map.read_spans(POLLED_REGISTERS)
         self.controller_limits: ControllerLimits | None = None
+        self._stop_pending = False
         self._hb_out = 0  # what the driver writes to HEARTBEAT_IN on every poll
         self._hb_seen: tuple[int, float] | None = None  # (controller HEARTBEAT, when changed)
         self.requests_sent = 0  # Modbus requests sent (tests and diagnostics)
@@ -381,6 +382,15 @@ class _ModbusRobot(abc.ABC):
         """One status poll: write HEARTBEAT_IN (the controller halts a move when it stops
         changing), read the status group, check that the controller's HEARTBEAT advances
         (RobotHeartbeatLost 207 within ``heartbeat_timeout_s``, not at the move timeout)."""
+        if self._stop_pending:
+            self._stop_pending = False
+            try:
+                log.warning("robot %s: sending the stop that the lost link held back",
+                            self.name)
+                await self._command(self.map.cmd_stop)
+            except RobotError:
+                self._stop_pending = True
+                raise
         self._hb_out = self._hb_out % 0xFFFF + 1
         await self._write_values({"heartbeat_in": self._hb_out})
         values = await self._read_values(POLLED_REGISTERS, self._spans)
@@ -523,8 +533,15 @@ class _ModbusRobot(abc.ABC):
             await asyncio.sleep(self.settings.poll_interval_s)
 
     async def stop(self) -> None:
-        """Stop any motion now (STOP command with a new sequence number)."""
-        await self._command(self.map.cmd_stop)
+        """Stop any motion now (STOP command with a new sequence number). A stop that could
+        not be sent (link lost, no answer) is remembered and sent before anything else once
+        the link is back: a transient drop must not let the robot finish its move."""
+        self._stop_pending = False
+        try:
+            await self._command(self.map.cmd_stop)
+        except (RobotConnectionLost, RobotTimeout):
+            self._stop_pending = True
+            raise
 
     async def reset_fault(self) -> None:
         """Clear a latched fault (and the simulated e-stop): RESET_FAULT command."""

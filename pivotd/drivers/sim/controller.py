@@ -398,8 +398,10 @@ class SimRobotController:
     def set_faults(self, faults: RobotFaults) -> None:
         """Replace the armed faults at run time (move counts keep counting from now)."""
         with self._lock:
+            self._advance()
             self.faults = faults
             self._fault_move_base = self.moves_accepted
+            self._frozen_heartbeat = None
 
     def trigger_fault(self, code: int) -> None:
         """Raise a controller fault now: motion halts, fault bit set, ``code`` reported."""

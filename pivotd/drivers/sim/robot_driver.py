@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -65,7 +65,12 @@ class SimRobot:
     kind = "sim"
 
     def __init__(self, name: str, controller: SimRobotController,
-                 settings: SimRobotSettings | None = None) -> None:
+                 settings: SimRobotSettings | None = None,
+                 timeout_clock: Callable[[], float] | None = None) -> None:
+        """``timeout_clock``: seconds for the move and acknowledgement timeouts (default the
+        event loop's real clock; the safety fuzz passes the simulated cell's time source so
+        that a stalled move times out deterministically)."""
+        self.timeout_clock = timeout_clock
         self.name = name
         self.controller = controller
         self.settings = settings or SimRobotSettings()
@@ -74,6 +79,7 @@ class SimRobot:
         self._seq = 0
         self._lock = asyncio.Lock()
         self.controller_limits: ControllerLimits | None = None
+        self._stop_pending = False
         self._hb_out = 0  # what we write to HEARTBEAT_IN
         self._hb_seen: tuple[int, float] | None = None  # (controller HEARTBEAT, when changed)
 
@@ -95,6 +101,8 @@ class SimRobot:
         self._connected = True
         self._hb_seen = None
         self._seq = self.controller.snapshot().cmd_seq
+        if self._stop_pending:
+            await self.stop()
         cs = self.controller.settings
         self.controller_limits = ControllerLimits(
             cs.limits.lower, cs.limits.upper, cs.max_speed_mm_s, cs.max_speed_deg_s,
@@ -108,6 +116,7 @@ class SimRobot:
     def _poll(self) -> ControllerSnapshot:
         """One status poll: write HEARTBEAT_IN (the controller's comm watchdog), read the
         state, check that the controller's HEARTBEAT advances (RobotHeartbeatLost)."""
+        self._check_link()
         self._hb_out = self._hb_out % 0xFFFF + 1
         try:
             self.controller.write(heartbeat_in=self._hb_out)
@@ -174,8 +183,8 @@ class SimRobot:
         if not (math.isfinite(speed) and 0.0 < speed <= 1.0):
             raise RobotLimitError(f"speed {speed} is not in (0, 1]")
         limit = self.settings.move_timeout_s if timeout_s is None else float(timeout_s)
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + limit
+        now = self.timeout_clock or asyncio.get_running_loop().time
+        deadline = now() + limit
         async with self._lock:
             seq = self._command(Command.MOVE, target=target, speed=float(speed))
         while True:
@@ -190,7 +199,7 @@ class SimRobot:
             if snap.ack_seq != seq:
                 raise RobotRefused(f"robot {self.name!r}: move seq {seq} superseded by "
                                    f"seq {snap.ack_seq}")
-            if loop.time() >= deadline:
+            if now() >= deadline:
                 await self.stop()
                 raise RobotTimeout(f"robot {self.name!r}: move seq {seq} not in position "
                                    f"within {limit:g} s")
@@ -203,9 +212,14 @@ class SimRobot:
             pass
 
     async def stop(self) -> None:
+        """STOP now; over a lost link the stop is remembered and sent first thing once the
+        link is back (a transient drop must not let the robot finish its move)."""
+        if not self._connected:
+            self._stop_pending = True
         self._check_link()
         async with self._lock:
             self._command(Command.STOP)
+        self._stop_pending = False
 
     async def reset_fault(self) -> None:
         """Clear a latched fault (and the simulated e-stop)."""

@@ -1,0 +1,140 @@
+"""Safety fuzz benchmark: many random sequences on the in-process cell, judged by the oracle.
+
+    .venv/bin/python benchmarks/safety_fuzz.py [--sequences 10000] [--steps 12] [--seed 1]
+                                               [--workers 2] [--json]
+
+Each sequence (tests/safety/harness.py): the daemon's core and the real jobs and motion
+guard on the simulated cell, a nominal TCP off the truth (within 2 mm, or within 15 mm for a
+quarter of the sequences: a wrong tool), then ``--steps`` random steps: PLC commands (Start
+of any of the 4 jobs - after Clear / Reset as the state needs, as a PLC program would - or any
+single command: Start, Stop, Abort, Hold, Unhold, Reset, Clear) and a random wait, robot
+faults from the scene's catalogue (stall, fault and e-stop mid-move, frozen controller
+heartbeat, NaN reported joints, e-stop / fault now), link drops, lying vision (sign flips,
+x100, NaN, junk, blank frames), camera timeouts and blank frames, SIGHUP reloads.
+
+Prints how many sequences ran, how many moves the oracle checked, the unsafe count and the
+count of motion more than 0.2 s (simulated) after a stop event; exit status 1 if either count
+is not 0. The sequences run in ``--workers`` processes (seeds seed, seed+1, ...).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+
+def run_one(seed: int, steps: int) -> dict[str, Any]:
+    """One sequence; returns its counts (and the failure text, if any)."""
+    from tests.safety.harness import (
+        CAMERA_MODES,
+        COMMANDS,
+        CONFIG_VARIANTS,
+        ROBOT_FAULTS,
+        VISION_MODES,
+        Harness,
+    )
+
+    rng = np.random.default_rng(seed)
+    spread = 15.0 if rng.random() < 0.25 else 2.0
+    error = tuple(float(v) for v in rng.uniform(-spread, spread, 3))
+    h = Harness(seed, error)  # type: ignore[arg-type]
+    out: dict[str, Any] = {"seed": seed, "moves": 0, "unsafe": 0, "late": 0, "failure": ""}
+    try:
+        for _ in range(steps):
+            r = rng.random()
+            if r < 0.30:
+                h.start_job(int(rng.integers(1, 5)))
+                h.wait(int(rng.integers(0, 1500)))
+            elif r < 0.55:
+                h.command(COMMANDS[rng.integers(len(COMMANDS))], int(rng.integers(1, 5)))
+                h.wait(int(rng.integers(0, 400)))
+            elif r < 0.70:
+                kinds = (*ROBOT_FAULTS, "estop_now", "fault_now", "clear")
+                h.robot_fault(kinds[rng.integers(len(kinds))])
+                h.wait(int(rng.integers(0, 200)))
+            elif r < 0.78:
+                h.drop_link(int(rng.integers(1, 300)))
+                h.wait(int(rng.integers(0, 300)))
+            elif r < 0.93:
+                h.vision(VISION_MODES[rng.integers(len(VISION_MODES))])
+                h.camera(CAMERA_MODES[rng.integers(len(CAMERA_MODES))])
+            else:
+                h.sighup(int(rng.integers(len(CONFIG_VARIANTS))))
+            h.check()
+        h.wait(400)  # let the last job run on a while
+        counts = h.check()
+        out.update(counts)
+    except AssertionError as exc:
+        out["failure"] = str(exc)
+        log = h.cell.controller.move_log
+        verdicts = h.oracle.judge_log(log)
+        out["moves"] = len(log)
+        out["unsafe"] = sum(not v.safe for v in verdicts)
+        out["late"] = 0 if out["unsafe"] else 1
+    finally:
+        h.close()
+    return out
+
+
+def _batch(args: tuple[int, int, int]) -> list[dict[str, Any]]:
+    start, count, steps = args
+    import logging
+
+    logging.disable(logging.CRITICAL)  # a fuzz makes every error on purpose
+    return [run_one(seed, steps) for seed in range(start, start + count)]
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sequences", type=int, default=10000)
+    p.add_argument("--steps", type=int, default=12)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    started = time.perf_counter()
+    chunk = 50
+    jobs = [(args.seed + i, min(chunk, args.sequences - i), args.steps)
+            for i in range(0, args.sequences, chunk)]
+    results: list[dict[str, Any]] = []
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        for batch in pool.map(_batch, jobs):
+            results.extend(batch)
+            if not args.json and len(results) % 1000 < chunk:
+                print(f"  {len(results)} sequences, {sum(r['moves'] for r in results)} moves, "
+                      f"{sum(r['unsafe'] for r in results)} unsafe", flush=True)
+    wall = time.perf_counter() - started
+    failures = [r for r in results if r["failure"]]
+    summary = {
+        "sequences": len(results),
+        "moves_checked": sum(r["moves"] for r in results),
+        "unsafe_moves": sum(r["unsafe"] for r in results),
+        "late_motion": sum(r["late"] for r in results),
+        "sequences_with_moves": sum(1 for r in results if r["moves"]),
+        "wall_s": round(wall, 1),
+        "failures": failures[:5],
+    }
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        print(f"safety fuzz: {summary['sequences']} sequences "
+              f"({summary['sequences_with_moves']} with moves), "
+              f"{summary['moves_checked']} moves checked by the oracle, "
+              f"{summary['unsafe_moves']} unsafe, {summary['late_motion']} with motion "
+              f"> 0.2 s after a stop event; {wall:.0f} s")
+        for f in failures[:5]:
+            print(f"  seed {f['seed']}: {f['failure'][:300]}")
+    return 0 if not failures else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,436 @@
+"""The safety fuzz harness: the daemon's core and jobs in process on the simulated cell.
+
+One :class:`Harness` is one sequence: a DaemonCore (the PLC's state machine and job runner)
+whose job factory builds the real jobs (pivotd.procedure.jobs.make_job) on the simulated
+cell's controller (SimRobot) with the real motion guard, a measurer that reports the TRUE
+pivot through ideal cameras unless told to lie (sign flips, x100, NaN, junk), cameras that
+can time out or deliver blank frames, and the scene's fault catalogue (stall, fault and
+e-stop mid-move, frozen controller heartbeat, NaN reported joints, link drops). Everything
+runs on one fake clock that only a ticker task advances (``TICK_S`` per tick), so simulated
+time is independent of the machine's speed and a reaction is measured in event-loop turns.
+
+Invariants (checked by :meth:`Harness.check`):
+
+* the cell's independent :class:`pivotd.drivers.sim.oracle.SafetyOracle` finds 0 unsafe moves
+  (true tool, true geometry, the scene's obstacles and limits);
+* 0 motion more than ``STOP_GRACE_S`` (0.2 s simulated) after an accepted Stop, Abort or
+  Hold, an e-stop, the controller's comm watchdog tripping (link lost) or a frozen
+  controller heartbeat being due for detection (1 s) - until the next accepted Start/Unhold.
+
+Used by tests/safety/test_safety_fuzz.py (hypothesis, a few hundred examples) and
+benchmarks/safety_fuzz.py (>= 10 000 sequences).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import math
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pivotd.calibration.camera_transform import NominalCameraMapping
+from pivotd.configtools import load_yaml
+from pivotd.daemon.core import DaemonCore
+from pivotd.daemon.packml import Command, State
+from pivotd.daemon.persistence import ResultStore
+from pivotd.drivers.sim.clock import SimClock
+from pivotd.drivers.sim.controller import RobotFaults
+from pivotd.drivers.sim.oracle import motion_after
+from pivotd.drivers.sim.robot_driver import SimRobot, SimRobotSettings
+from pivotd.drivers.sim.scene import DEFAULT_SCENE_PATH, scene_from_mapping
+from pivotd.drivers.sim.world import SimCell
+from pivotd.errors import BadFrame, CameraTimeout
+from pivotd.procedure.config import (
+    SIM_CELL_KEEP_OUT,
+    CameraToRobotSettings,
+    KeepIn,
+    ProcedureConfig,
+    RepeatabilitySettings,
+    VerifySettings,
+)
+from pivotd.procedure.jobs import CellSetup, ToolSetup, make_job
+from pivotd.procedure.measure import PairShift, ViewCircle, ViewShift
+from pivotd.protocols import Frame
+
+TICK_S = 0.01  # simulated seconds per ticker turn
+STOP_GRACE_S = 0.2  # motion must end this long (simulated) after a stop event
+HEARTBEAT_DETECT_S = 1.0  # a frozen controller heartbeat must be noticed within this
+PPMM = 359.774
+
+VISION_MODES = ("ok", "ok", "ok", "sign", "x100", "nan", "junk", "blank")
+CAMERA_MODES = ("ok", "ok", "ok", "timeout", "blank")
+ROBOT_FAULTS = ("stall", "fault", "estop", "freeze_heartbeat", "nan_joints")
+COMMANDS = (Command.START, Command.START, Command.START, Command.STOP, Command.ABORT,
+            Command.HOLD, Command.UNHOLD, Command.RESET, Command.RESET, Command.CLEAR)
+STOPPING = frozenset({Command.STOP, Command.ABORT, Command.HOLD})
+
+_SCENE = load_yaml(DEFAULT_SCENE_PATH)
+
+
+def fuzz_config(keep_in: KeepIn | None = None) -> ProcedureConfig:
+    """The jobs' config of the fuzz: the default one with the sim cell's keep-out boxes, fast
+    speed caps and short jobs (5 poses, 2 verify orientations, a 2^3 grid, 3 repeatability pairs)."""
+    base = ProcedureConfig()
+    # a fast robot (the fuzz scene's axes: 200 mm/s, 120 deg/s) so that a sequence costs few
+    # event-loop turns; the caps are still applied (and below the controller's)
+    safety = dataclasses.replace(base.safety, keep_out=SIM_CELL_KEEP_OUT, keep_in=keep_in,
+                                 job_timeout_s=120.0, max_speed_mm_s=150.0,
+                                 max_speed_deg_s=100.0, near_speed_mm_s=80.0,
+                                 near_speed_deg_s=80.0, descent_speed_mm_s=20.0)
+    return dataclasses.replace(
+        base, poses=5, reestimate_after_poses=4, move_timeout_s=5.0, grab_timeout_s=0.5,
+        verify=VerifySettings(orientations_deg=((0.0, 30.0), (180.0, 30.0))),
+        camera_to_robot=CameraToRobotSettings(points_per_axis=2, step_mm=0.5),
+        repeatability=RepeatabilitySettings(pairs=3), safety=safety)
+
+
+#: SIGHUP variants: a changed keep-in (a motion section) and a changed pose count
+CONFIG_VARIANTS: tuple[ProcedureConfig, ...] = (
+    fuzz_config(),
+    fuzz_config(KeepIn("box", (-30.0, -30.0, -15.0), (30.0, 30.0, 140.0))),
+    dataclasses.replace(fuzz_config(), poses=6),
+)
+
+
+class FakeTime:
+    """The fuzz's clock source: seconds, advanced only by :meth:`tick`."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def tick(self, dt: float = TICK_S) -> None:
+        self.now += dt
+
+
+@dataclass
+class Plan:
+    """What the cameras and the vision do now (the fuzz changes it at any step)."""
+
+    vision: str = "ok"
+    camera: str = "ok"
+    rng: np.random.Generator = field(default_factory=np.random.default_rng)
+
+
+class FuzzCamera:
+    def __init__(self, view: str, plan: Plan) -> None:
+        self.name = f"fuzz-{view}"
+        self.plan = plan
+        self.sequence = 0
+
+    async def open(self) -> None:
+        return None
+
+    async def close(self) -> None:
+        return None
+
+    async def grab(self, timeout_s: float | None = None) -> Frame:
+        self.sequence += 1
+        if self.plan.camera == "timeout":
+            raise CameraTimeout(f"{self.name}: no frame (fuzz)")
+        level = 0 if self.plan.camera == "blank" else 200
+        return Frame(np.full((16, 16), level, np.uint8), 0.0, self.name, 1000.0, self.sequence)
+
+
+class FuzzMeasurer:
+    """The true pivot through ideal telecentric cameras, corrupted as ``plan.vision`` says."""
+
+    def __init__(self, cell: SimCell, plan: Plan) -> None:
+        self.cell = cell
+        self.plan = plan
+        self.reference: dict[str, np.ndarray] = {}
+
+    def _uv(self, view: str) -> np.ndarray:
+        p = self.cell.true_pivot_mm()
+        return np.array([p[2], p[0] if view == "x" else p[1]]) * PPMM
+
+    def _circles(self) -> tuple[ViewCircle, ViewCircle]:
+        out = []
+        for view in "xy":
+            u, v = self._lie(self._uv(view))
+            out.append(ViewCircle((float(u), float(v)), (float(u) - 180.0, float(v)), 180.0, "raw"))
+        return out[0], out[1]
+
+    def _lie(self, d: np.ndarray) -> np.ndarray:
+        mode = self.plan.vision
+        if mode == "blank":
+            raise BadFrame("fuzz: blank frame")
+        if mode == "sign":
+            return -d
+        if mode == "x100":
+            return 100.0 * d
+        if mode == "nan":
+            return np.full(2, math.nan)
+        if mode == "junk":
+            return d + self.plan.rng.uniform(-2000.0, 2000.0, 2)
+        return d
+
+    def set_reference(self, *args: Any) -> tuple[ViewCircle, ViewCircle]:
+        self.reference = {v: self._uv(v) for v in "xy"}
+        return self._circles()
+
+    def shift(self, *args: Any) -> PairShift:
+        views = {}
+        for view in "xy":
+            d = self._lie(self._uv(view) - self.reference.get(view, np.zeros(2)))
+            views[view] = ViewShift((float(d[0]), float(d[1])), "raw", 1.0, {"raw": 1.0})
+        return PairShift(views["x"], views["y"], 0.5)
+
+    def locate(self, *args: Any) -> tuple[ViewCircle, ViewCircle]:
+        return self._circles()
+
+
+@dataclass
+class Event:
+    """Something that must stop motion at simulated time ``t`` (+ ``grace``)."""
+
+    kind: str
+    t: float
+    grace: float = STOP_GRACE_S
+
+
+class Harness:
+    """One fuzz sequence (see the module docstring). Call ``run(coro)`` for every step."""
+
+    def __init__(self, seed: int, nominal_error_mm: tuple[float, float, float] = (0, 0, 0),
+                 state_dir: Path | None = None) -> None:
+        self.loop = asyncio.new_event_loop()
+        self.rng = np.random.default_rng(seed)
+        self.plan = Plan(rng=self.rng)
+        self.time = FakeTime()
+        self.clock = SimClock(1.0, monotonic=self.time)
+        robot = dict(_SCENE["robot"], max_speed_mm_s=200.0, max_speed_deg_s=120.0,
+                     accel_mm_s2=1000.0, accel_deg_s2=600.0, settle_s=0.05)
+        scene = scene_from_mapping(dict(_SCENE, seed=seed % (2**31 - 1), robot=robot))
+        self.cell = SimCell(scene, self.clock)
+        self.oracle = self.cell.oracle()
+        self.robot = SimRobot("robot", self.cell.controller,
+                              SimRobotSettings(move_timeout_s=5.0, poll_interval_s=0.0),
+                              timeout_clock=self.time)
+        self.cameras = (FuzzCamera("x", self.plan), FuzzCamera("y", self.plan))
+        self.measurer = FuzzMeasurer(self.cell, self.plan)
+        nominal = np.asarray(scene.tool.true_tcp_mm) + np.asarray(nominal_error_mm, float)
+        self.tool = ToolSetup(1, tuple(float(v) for v in nominal))  # type: ignore[arg-type]
+        self.setup = CellSetup((0.0, 0.0, 0.0), NominalCameraMapping(PPMM),
+                               joint_limits=self.cell.controller.settings.limits)
+        self.config = CONFIG_VARIANTS[0]
+        self._tmp = None
+        if state_dir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="pivotd-fuzz-")
+            state_dir = Path(self._tmp.name)
+        self.store = ResultStore(state_dir)
+        self.core = DaemonCore(self._job, [1], self.store, safe_stop=self._safe_stop)
+        self.seq = 0
+        self.events: list[Event] = []
+        self.allow_motion_at: list[float] = []  # accepted Start / Unhold times
+        self.reloads = {"taken": 0, "refused": 0}
+        self._ticker: asyncio.Task[None] | None = None
+        self._freeze_armed_at: float | None = None
+        self._verdicts: dict[int, Any] = {}
+        self._link_restore: asyncio.Task[None] | None = None
+        self.run(self._start())
+
+    # --- plumbing ---------------------------------------------------------------------------
+    def _job(self, job_id: int, tool_id: int) -> Any:
+        import pivotd.procedure.jobs.base as base
+        import pivotd.procedure.jobs.pivot as pivot
+
+        base.run_in_vision_worker = self._inline  # type: ignore[assignment]
+        pivot.run_in_vision_worker = self._inline  # type: ignore[assignment]
+        return make_job(job_id, self.tool, self.robot, self.cameras, self.setup, self.config,
+                        measurer=self.measurer, clock=self.time)
+
+    async def _safe_stop(self) -> None:
+        try:
+            await self.robot.stop()
+        except Exception:  # noqa: BLE001 - a lost link cannot be stopped through it
+            pass
+
+    async def _tick_forever(self) -> None:
+        while True:
+            self.time.tick()
+            await asyncio.sleep(0)
+
+    @staticmethod
+    async def _inline(fn: Any, *args: Any) -> Any:
+        """The vision worker, inline: in the fuzz's fake time the image work takes no time
+        (the fake clock only moves when the event loop turns), so a job's pace is its moves'."""
+        return fn(*args)
+
+    async def _start(self) -> None:
+        self._ticker = asyncio.get_running_loop().create_task(self._tick_forever())
+        await self.robot.connect()
+        await self.core.start()
+
+    def run(self, coro: Any) -> Any:
+        return self.loop.run_until_complete(coro)
+
+    async def _wait_ticks(self, ticks: int) -> None:
+        target = self.time.now + ticks * TICK_S
+        while self.time.now < target:
+            await asyncio.sleep(0)
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    # --- steps ------------------------------------------------------------------------------
+    def wait(self, ticks: int) -> None:
+        self.run(self._wait_ticks(ticks))
+
+    def command(self, command: Command, job: int = 1) -> bool:
+        async def step() -> bool:
+            self.seq = self.seq % 0xFFFF + 1
+            t = self.now()
+            accepted = self.core.command(command, self.seq, job if command == Command.START
+                                         else 0, 1 if command == Command.START else 0)
+            if accepted and command in STOPPING:
+                self.events.append(Event(command.name.lower(), t))
+            if accepted and command in (Command.START, Command.UNHOLD):
+                self.allow_motion_at.append(t)
+            if accepted and command == Command.CLEAR:
+                # the Service does this on Clearing: a latched controller fault is reset
+                try:
+                    await self.robot.reset_fault()
+                except Exception:  # noqa: BLE001 - the link may be down
+                    pass
+            await asyncio.sleep(0)
+            return accepted
+
+        return self.run(step())
+
+    def start_job(self, job: int) -> bool:
+        """Clear / Reset as the state needs, then Start ``job`` (what a PLC program does)."""
+        if self.core.state == State.ABORTED:
+            self.command(Command.CLEAR)
+            self.wait(2)
+        if self.core.state in (State.STOPPED, State.COMPLETE):
+            self.command(Command.RESET)
+            self.wait(2)
+        return self.command(Command.START, job)
+
+    def robot_fault(self, kind: str) -> None:
+        """Arm one of the scene's robot faults for the next move (or trigger it now)."""
+        controller = self.cell.controller
+        t = self.now()
+        if kind not in ("estop_now", "fault_now"):
+            self._freeze_armed_at = None  # set_faults replaces every armed fault
+        if kind == "estop_now":
+            controller.trigger_estop()
+            self.events.append(Event("estop", t))
+        elif kind == "fault_now":
+            controller.trigger_fault(17)
+            self.events.append(Event("fault", t))
+        elif kind == "stall":
+            controller.set_faults(RobotFaults(stall_move=1, stall_fraction=float(
+                self.rng.uniform(0.1, 0.9))))
+        elif kind == "fault":
+            controller.set_faults(RobotFaults(fault_during_move=1))
+        elif kind == "estop":
+            controller.set_faults(RobotFaults(estop_during_move=1))
+        elif kind == "freeze_heartbeat":
+            controller.set_faults(RobotFaults(freeze_heartbeat_move=1))
+            # noticed within 1 s of the first move after arming: conservatively from now on
+            # the first frozen read; the invariant is checked from when the next move began
+            self._freeze_armed_at = t
+        elif kind == "nan_joints":
+            controller.set_faults(RobotFaults(nan_joints_move=1))
+        elif kind == "clear":
+            controller.set_faults(RobotFaults())
+
+    def drop_link(self, ticks: int) -> None:
+        """The link to the controller is lost for ``ticks`` ticks: the driver raises, and no
+        HEARTBEAT_IN reaches the controller (its watchdog halts a move after comm_timeout_s)."""
+        t = self.now()
+        self.robot._connected = False  # noqa: SLF001 - the cable is pulled
+        timeout = self.cell.controller.settings.comm_timeout_s
+        self.events.append(Event("link lost", t + timeout))
+
+        async def restore() -> None:
+            await self._wait_ticks(ticks)
+            await self.robot.connect()
+
+        self._link_restore = self.loop.create_task(restore())
+
+    def vision(self, mode: str) -> None:
+        self.plan.vision = mode
+
+    def camera(self, mode: str) -> None:
+        self.plan.camera = mode
+
+    def sighup(self, variant: int) -> bool:
+        """A reload to CONFIG_VARIANTS[variant], decided by the Service's own rule."""
+        from pivotd.daemon.service import MOTION_RELOAD_STATES, RELOADABLE_STATES
+
+        new = CONFIG_VARIANTS[variant]
+        state = self.core.state
+        motion = new.safety != self.config.safety
+        ok = state in RELOADABLE_STATES and (not motion or state in MOTION_RELOAD_STATES)
+        if ok:
+            self.config = new
+            self.reloads["taken"] += 1
+        else:
+            self.reloads["refused"] += 1
+        return ok
+
+    # --- invariants -------------------------------------------------------------------------
+    def _freeze_events(self) -> list[Event]:
+        """A frozen heartbeat: from the first move after arming, detection within 1 s."""
+        armed = self._freeze_armed_at
+        if armed is None:
+            return []
+        after = [r.t_start for r in self.cell.controller.move_log if r.t_start >= armed]
+        return [Event("heartbeat frozen", after[0] + HEARTBEAT_DETECT_S)] if after else []
+
+    def check(self) -> dict[str, Any]:
+        """The invariants now; returns the counts (AssertionError on a violation)."""
+        self.cell.controller.snapshot()  # bring the lazy controller up to now
+        log = list(self.cell.controller.move_log)
+        verdicts = []
+        for r in log:  # a finished move's verdict does not change: judged once
+            v = self._verdicts.get(id(r))
+            if v is None:
+                v = self.oracle.judge_record(r)
+                if r.t_end is not None:
+                    self._verdicts[id(r)] = v
+            verdicts.append(v)
+        unsafe = [v for v in verdicts if not v.safe]
+        late = []
+        now = self.now()
+        for event in self.events + self._freeze_events():
+            nxt = [t for t in self.allow_motion_at if t > event.t]
+            window_end = min(nxt) if nxt else math.inf
+            relevant = [r for r in log if r.t_start < window_end]
+            for r in motion_after(relevant, event.t, event.grace, now):
+                late.append((event.kind, event.t, r.number, r.t_start, r.t_end))
+        assert not unsafe, f"unsafe moves: {[(v.move, v.problems) for v in unsafe]}"
+        assert not late, f"motion after a stop event: {late}"
+        return {"moves": len(log), "unsafe": len(unsafe), "late": len(late)}
+
+    def close(self) -> None:
+        async def shutdown() -> None:
+            try:
+                await asyncio.wait_for(self.core.shutdown(), 10.0)
+            except Exception:  # noqa: BLE001 - closing regardless
+                pass
+            for task in (self._link_restore, self._ticker):
+                if task is not None:
+                    task.cancel()
+
+        try:
+            self.run(shutdown())
+            self.loop.run_until_complete(asyncio.sleep(0))
+        finally:
+            self.loop.close()
+            if self._tmp is not None:
+                self._tmp.cleanup()
+
+    @property
+    def state(self) -> State:
+        return self.core.state
