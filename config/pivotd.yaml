@@ -48,13 +48,13 @@ logging:
 # a real cell MUST describe its own cameras, backlights and fixtures here.
 calibration:
   safety:
-    keep_in: {shape: box, min_mm: [-45.0, -45.0, -20.0], max_mm: [45.0, 45.0, 150.0]}  # tip
+    keep_in: {shape: box, min_mm: [-44.0, -44.0, -19.0], max_mm: [44.0, 44.0, 149.0]}  # tip
     keep_out:                           # flange and tool never touch these (base frame)
       - {name: camera x, min_mm: [-37.0, -252.0, -37.0], max_mm: [37.0, -68.0, 37.0]}
       - {name: backlight x, min_mm: [-42.0, 58.0, -37.0], max_mm: [42.0, 77.0, 37.0]}
       - {name: camera y, min_mm: [-252.0, -37.0, -37.0], max_mm: [-68.0, 37.0, 37.0]}
       - {name: backlight y, min_mm: [58.0, -42.0, -37.0], max_mm: [77.0, 42.0, 37.0]}
-    clearance_mm: 3.0                   # extra distance kept from every keep-out box
+    clearance_mm: 4.0                   # kept from every keep-out box (docs/safety.md)
     max_speed_mm_s: 50.0                # per linear axis
     max_speed_deg_s: 30.0               # per rotary axis
     near_reference_mm: 20.0             # tip this close to the reference: near the cameras

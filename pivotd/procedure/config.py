@@ -73,10 +73,10 @@ class KeepIn:
 
     shape: Literal["box", "sphere"] = _f("box", "box or sphere", choices=("box", "sphere"))
     min_mm: tuple[float, float, float] = _f(
-        (-45.0, -45.0, -20.0), "box: lower corner (x, y, z), base frame (mm)",
+        (-44.0, -44.0, -19.0), "box: lower corner (x, y, z), base frame (mm)",
         min=-ENVELOPE_LINEAR_MM, max=ENVELOPE_LINEAR_MM)
     max_mm: tuple[float, float, float] = _f(
-        (45.0, 45.0, 150.0), "box: upper corner (x, y, z), base frame (mm)",
+        (44.0, 44.0, 149.0), "box: upper corner (x, y, z), base frame (mm)",
         min=-ENVELOPE_LINEAR_MM, max=ENVELOPE_LINEAR_MM)
     centre_mm: tuple[float, float, float] = _f(
         (0.0, 0.0, 0.0), "sphere: centre, base frame (mm)",
@@ -102,7 +102,7 @@ class KeepIn:
 
 #: the default keep-in about the reference point r when ``safety.keep_in`` is not given:
 #: [r - lower, r + upper] per axis (mm): the cameras' working gap and the space above it
-DEFAULT_KEEP_IN_MM = ((45.0, 45.0, 20.0), (45.0, 45.0, 150.0))
+DEFAULT_KEEP_IN_MM = ((44.0, 44.0, 19.0), (44.0, 44.0, 149.0))
 
 
 def keep_in_about(reference_point_mm: tuple[float, float, float] | list[float]) -> KeepIn:
@@ -177,7 +177,7 @@ class SafetyLimits:
         (), "boxes the flange and the tool never touch (cameras, backlights, fixtures); base "
         "frame (mm). Empty: none known (logged at start-up; describe them for a real cell)")
     clearance_mm: float = _f(
-        3.0, "the flange and the tool keep at least this far from every keep-out box (mm)",
+        4.0, "the flange and the tool keep at least this far from every keep-out box (mm)",
         min=0.0, max=100.0)
     max_move: MoveLengths = _f(MoveLengths(), "longest move per kind (mm, deg)")
     max_speed_mm_s: float = _f(

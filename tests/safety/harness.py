@@ -44,7 +44,7 @@ from pivotd.drivers.sim.oracle import motion_after
 from pivotd.drivers.sim.robot_driver import SimRobot, SimRobotSettings
 from pivotd.drivers.sim.scene import DEFAULT_SCENE_PATH, scene_from_mapping
 from pivotd.drivers.sim.world import SimCell
-from pivotd.errors import BadFrame, CameraTimeout
+from pivotd.errors import BadFrame, CameraTimeout, VisionError
 from pivotd.procedure.config import (
     SIM_CELL_KEEP_OUT,
     CameraToRobotSettings,
@@ -148,8 +148,17 @@ class FuzzMeasurer:
         self.reference: dict[str, np.ndarray] = {}
 
     def _uv(self, view: str) -> np.ndarray:
+        """The true pivot in ``view`` (px from the reference point); VisionError when it is
+        outside the camera's field of view: no vision, lying or not, reports a tip it cannot
+        see (this is what stops a job whose nominal TCP is grossly wrong at its reference
+        pair: the guard checks paths with the nominal TCP, good to the field of view)."""
         p = self.cell.true_pivot_mm()
-        return np.array([p[2], p[0] if view == "x" else p[1]]) * PPMM
+        d = p - np.asarray(self.cell.scene.reference_mm, float)
+        uv = np.array([d[2], d[0] if view == "x" else d[1]]) * PPMM
+        model = self.cell.camera_models[view]
+        if abs(uv[0]) > model.width_px / 2 or abs(uv[1]) > model.height_px / 2:
+            raise VisionError(f"fuzz: the tip is outside the {view} camera's field of view")
+        return uv
 
     def _circles(self) -> tuple[ViewCircle, ViewCircle]:
         out = []
@@ -350,7 +359,11 @@ class Harness:
         t = self.now()
         self.robot._connected = False  # noqa: SLF001 - the cable is pulled
         timeout = self.cell.controller.settings.comm_timeout_s
-        self.events.append(Event("link lost", t + timeout))
+        if ticks * TICK_S >= timeout:
+            # no HEARTBEAT_IN for comm_timeout_s: the controller's watchdog must have halted
+            # any motion by then (a shorter glitch is no lost heartbeat: a job that made no
+            # call meanwhile goes on; one that did fails and its stop is sent on reconnect)
+            self.events.append(Event("heartbeat lost", t + timeout))
 
         async def restore() -> None:
             await self._wait_ticks(ticks)
