@@ -10,9 +10,10 @@ Per pose and view:
    the silhouette: the principal axis of the dark region entering the frame) must match the
    direction predicted from the commanded azimuth and tilt
    (:func:`pivotd.vision.projection.projection_angle_deg`) within
-   ``stem_tolerance_deg`` (default 5 deg: the measurement is good to well under 1 deg on the
-   simulated and thesis frames; the camera misalignment and the robot's angular errors add a
-   fraction of a degree; a frame from a pose 5 deg of projected angle away is refused).
+   ``stem_tolerance_deg`` (default 5 deg: the measurement is good to 1.3 deg on the simulated
+   stylus, cone, needle and cylinder frames up to tilt 45 deg, camera misalignment included;
+   the robot's angular errors add a fraction of a degree; a frame from a pose 5 deg of
+   projected angle away is refused).
    The measurement needs ``min_stem_length_px`` of visible stem; a shorter one is not judged.
 2. **Unchanged frame.** After a commanded reorientation of the tool axis of at least
    ``min_reorientation_deg`` (a spin about the tool's own axis, a change of azimuth at tilt
@@ -126,8 +127,13 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
     enters the frame from its border (nothing to judge).
 
     The dark silhouette (Otsu on the 8x area-downscaled frame) that touches the border and is
-    largest is taken; its principal axis is the stem (a ball or cone tip is symmetric about
-    the axis), oriented from the silhouette's centroid towards where it enters the frame."""
+    largest is taken. Its principal axis, oriented from the centroid towards where it enters
+    the frame, is a first direction; a wide body clipped by the frame (a cone) biases it by
+    up to ~13 deg, so it is refined on rings around the tip: the silhouette of a body of
+    revolution is symmetric about the projected axis (telecentric), so the middle of the arc
+    a ring centred on the tip cuts from it lies on the axis. Rings of 0.6 and 0.85 times the
+    tip's distance to the frame edge (wholly inside the frame), the tip re-found along the
+    refined direction, twice."""
     small = _small(image)
     scale = _factor(image)
     h, w = small.shape
@@ -141,7 +147,8 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
             best, best_area = label, int(area)
     if best == 0 or best_area < 20:
         return None
-    ys, xs = np.nonzero(labels == best)
+    inside = labels == best
+    ys, xs = np.nonzero(inside)
     pts = np.column_stack([xs, ys]).astype(float)
     centroid = pts.mean(axis=0)
     centred = pts - centroid
@@ -151,11 +158,59 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
     entry = pts[on_border].mean(axis=0) - centroid
     if float(axis @ entry) < 0:
         axis = -axis
+    for _ in range(2):
+        refined = _ring_direction(inside, pts, axis)
+        if refined is None:
+            break
+        axis = refined
     along = centred @ axis
     length = float(along.max() - along.min()) * scale
     angle = math.degrees(math.atan2(axis[1], axis[0]))
     return StemMeasurement(angle, length, (float(centroid[0] * scale + scale / 2 - 0.5),
                                            float(centroid[1] * scale + scale / 2 - 0.5)))
+
+
+_RING_ANGLES = np.radians(np.arange(0.0, 360.0, 0.25))
+
+
+def _ring_direction(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray | None:
+    """The stem direction from rings around the tip (see measure_stem), None if the tip is
+    too close to the frame edge for a ring or a ring does not cut one clear arc."""
+    h, w = inside.shape
+    along = pts @ axis
+    tip = pts[along <= along.min() + 1.5].mean(axis=0)  # the middle of the tip's cap
+    room = min(tip[0], tip[1], w - 1 - tip[0], h - 1 - tip[1])
+    if room < 12:
+        return None
+    cos, sin = np.cos(_RING_ANGLES), np.sin(_RING_ANGLES)
+    directions = []
+    for fraction in (0.6, 0.85):
+        r = fraction * room
+        xs = np.clip(np.rint(tip[0] + r * cos).astype(int), 0, w - 1)
+        ys = np.clip(np.rint(tip[1] + r * sin).astype(int), 0, h - 1)
+        on = inside[ys, xs]
+        if on.all() or not on.any():
+            return None
+        # the longest circular run of samples inside the silhouette
+        start = int(np.argmin(on))  # an outside sample: runs do not wrap past it
+        rolled = np.roll(on, -start)
+        best_len, best_mid, run = 0, 0.0, 0
+        for i, v in enumerate(np.append(rolled, False)):
+            if v:
+                run += 1
+            elif run:
+                if run > best_len:
+                    best_len, best_mid = run, i - (run + 1) / 2.0
+                run = 0
+        if best_len * 0.25 > 180.0:
+            return None
+        mid = _RING_ANGLES[0] + (best_mid + start) * math.radians(0.25)
+        directions.append(np.array([math.cos(mid), math.sin(mid)]))
+    d = directions[0] + directions[1]
+    n = float(np.hypot(*d))
+    if n < 1e-9 or float(d @ axis) <= 0:
+        return None
+    return d / n
 
 
 def changed_fraction(a: np.ndarray, b: np.ndarray) -> float:

@@ -44,13 +44,32 @@ def _frames(images: dict[str, np.ndarray], seq: int = 1) -> tuple[Frame, Frame]:
             Frame(images["y"], 0.0, "y", 1.0, seq, seq))
 
 
-def test_stem_direction_is_measured_within_a_degree(rendered) -> None:
+def test_stem_direction_is_measured_within_1_5_deg(rendered) -> None:
     for (az, tilt), images in rendered.items():
         for view in "xy":
             stem = measure_stem(images[view])
             assert stem is not None and stem.length_px > 1000
             error = stem.angle_deg - predicted_stem_deg(view, az, tilt)
-            assert abs(error) < 1.2, (az, tilt, view, stem.angle_deg)
+            assert abs(error) < 1.5, (az, tilt, view, stem.angle_deg)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("shape", ["cone", "needle", "cylinder"])
+def test_stem_direction_of_other_tool_shapes(shape: str) -> None:
+    # a cone's silhouette is clipped by the frame: the ring refinement keeps it within 1.5 deg
+    # (the silhouette's principal axis alone was up to 12.7 deg off)
+    from pivotd.drivers.sim.world import SimCell
+    from pivotd.resources import default_scene_path
+
+    cell = SimCell.from_file(default_scene_path().parent / f"{shape}.yaml")
+    tcp = cell.true_tcp_mm
+    for az, tilt in ORIENTATIONS:
+        joints = reorient_about_point(tcp, np.zeros(3), az, tilt, cell.geometry)
+        for view in "xy":
+            stem = measure_stem(cell.render_view(view, joints).image)
+            assert stem is not None
+            error = stem.angle_deg - predicted_stem_deg(view, az, tilt)
+            assert abs(error) < 1.5, (shape, az, tilt, view, stem.angle_deg)
 
 
 def test_a_frame_of_another_pose_is_refused_with_the_angles(rendered) -> None:
