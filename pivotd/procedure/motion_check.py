@@ -58,6 +58,8 @@ log = logging.getLogger("pivotd.procedure.motion")
 UNCHANGED_GREY = 12.0
 #: downscale factor of the unchanged-frame comparison and of the stem measurement
 DOWNSCALE = 8
+#: a silhouette's mean grey must be below this fraction of the rest of the frame's
+SILHOUETTE_CONTRAST = 0.6
 
 
 def _f(default: Any, doc: str, **meta: Any) -> Any:
@@ -148,6 +150,10 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
     if best == 0 or best_area < 20:
         return None
     inside = labels == best
+    # a backlit tool is a dark silhouette: a region barely darker than the rest (vignetting
+    # in the corners of a frame without the tool) is no stem
+    if float(small[inside].mean()) > SILHOUETTE_CONTRAST * float(small[~inside].mean()):
+        return None
     ys, xs = np.nonzero(inside)
     pts = np.column_stack([xs, ys]).astype(float)
     centroid = pts.mean(axis=0)

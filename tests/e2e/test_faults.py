@@ -40,16 +40,21 @@ BASE_SCENE: dict[str, Any] = {
     "cameras": {view: {"width_px": 1024, "height_px": 1024} for view in ("x", "y")},
 }
 
+# The daemon's own sim cameras show the scene's robot at home, not the sim-cell's moving one:
+# from the first reorientation of the tool axis (pose 3) on, the image-follows-the-motion
+# check (305) would refuse them. Cases whose fault strikes later run without that check.
+FOLLOWS_NOT = "calibration.motion_check.enabled=false"
+
 # (case, robot.faults, camera_faults, extra daemon --set, expected error code)
 CASES: list[tuple[str, dict[str, Any], list[dict[str, Any]], list[str], int]] = [
     ("robot-fault", {"fault_during_move": 2, "fault_code": 31}, [], [], 203),
     ("e-stop", {"estop_during_move": 2}, [], [], 204),
-    ("connection-drop", {"drop_connection_after_requests": 40}, [], [], 201),
+    ("connection-drop", {"drop_connection_after_requests": 40}, [], [FOLLOWS_NOT], 201),
     ("move-never-in-position", {"stall_move": 2}, [], ["calibration.move_timeout_s=2"], 202),
     ("modbus-exception", {"exception_code": 4, "exception_function": 16,
                           "exception_after_requests": 0, "exception_count": 0}, [], [], 205),
     ("slow-answers", {"slow_response_s": 3.0, "slow_after_requests": 40, "slow_count": 3},
-     [], [], 202),
+     [], [FOLLOWS_NOT], 202),
     ("camera-timeout", {}, [{"kind": "timeout", "camera": "y", "from_grab": 2, "grabs": 1}],
      [], 302),
     ("camera-lost", {}, [{"kind": "disconnect", "camera": "x", "from_grab": 2, "grabs": 1}],

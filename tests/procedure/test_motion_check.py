@@ -179,3 +179,16 @@ def test_a_camera_looking_at_a_dummy_image_ends_in_305(tmp_path) -> None:
 def test_the_verify_job_refuses_a_stale_camera_too() -> None:
     rig = make_rig(camera_faults=[{"kind": "repeat_previous"}])
     _expect_305(rig, job_id=2)
+
+
+def test_a_frame_without_the_tool_has_no_stem() -> None:
+    rig = make_rig()
+    empty = rig.cell.render_view("x", faults=[_fault("out_of_view")]).image
+    assert measure_stem(empty) is None
+    assert measure_stem(np.full((256, 256), 200, np.uint8)) is None
+
+
+def _fault(kind: str):
+    from pivotd.drivers.sim.scene import CameraFault
+
+    return CameraFault(kind=kind)
