@@ -10,9 +10,10 @@ Per pose and view:
    the silhouette: the principal axis of the dark region entering the frame) must match the
    direction predicted from the commanded azimuth and tilt
    (:func:`pivotd.vision.projection.projection_angle_deg`) within
-   ``stem_tolerance_deg`` (default 5 deg: the measurement is good to well under 1 deg on the
-   simulated and thesis frames; the camera misalignment and the robot's angular errors add a
-   fraction of a degree; a frame from a pose 5 deg of projected angle away is refused).
+   ``stem_tolerance_deg`` (default 5 deg: the measurement is good to 1.3 deg on the simulated
+   stylus, cone, needle and cylinder frames up to tilt 45 deg, camera misalignment included;
+   the robot's angular errors add a fraction of a degree; a frame from a pose 5 deg of
+   projected angle away is refused).
    The measurement needs ``min_stem_length_px`` of visible stem; a shorter one is not judged.
 2. **Unchanged frame.** After a commanded reorientation of the tool axis of at least
    ``min_reorientation_deg`` (a spin about the tool's own axis, a change of azimuth at tilt
@@ -33,7 +34,8 @@ the predicted and seen stem angles and the figures in its ``details`` and the of
 pair (the previous pose's frame and this one, per offending view) in its ``report_images``
 (and in the job's report images).
 
-The measurement functions are pure (numpy arrays in, frozen dataclasses / floats out).
+The measurement functions (pivotd/procedure/stem.py) are pure (numpy arrays in, frozen
+dataclasses / floats out).
 Angles deg, image px (x right, y down), lengths mm.
 """
 
@@ -49,14 +51,22 @@ import cv2
 import numpy as np
 
 from pivotd.errors import ImageDoesNotFollowRobot
-from pivotd.vision.projection import projection_angle_deg
+from pivotd.procedure.stem import (
+    StemMeasurement,
+    angle_difference_deg,
+    changed_fraction,
+    measure_stem,
+    predicted_stem_deg,
+    reorientation_deg,
+)
+
+__all__ = [
+    "MotionCheckConfig", "MotionChecker", "StemMeasurement", "Violation", "changed_fraction",
+    "check_servo_shift", "grab_following", "measure_stem", "predicted_stem_deg",
+]
 
 log = logging.getLogger("pivotd.procedure.motion")
 
-#: a downscaled pixel differing by more than this counts as changed (DN)
-UNCHANGED_GREY = 12.0
-#: downscale factor of the unchanged-frame comparison and of the stem measurement
-DOWNSCALE = 8
 
 
 def _f(default: Any, doc: str, **meta: Any) -> Any:
@@ -93,103 +103,6 @@ class MotionCheckConfig:
         min=0.0, max=1.0)
     retry_wait_s: float = _f(0.5, "wait before the one retry of a violating grab (s)",
                              min=0.0, max=30.0)
-
-
-# --- pure measurements ---------------------------------------------------------------------
-@dataclass(frozen=True)
-class StemMeasurement:
-    """The stem seen in one image: ``angle_deg`` of the tip -> body direction from image +x
-    (towards +y positive), ``length_px`` of the silhouette along it (full-frame px) and the
-    silhouette's centroid (full-frame px)."""
-
-    angle_deg: float
-    length_px: float
-    centroid_px: tuple[float, float]
-
-
-def _factor(image: np.ndarray) -> int:
-    """The downscale factor: DOWNSCALE, less for a small frame (at least 32 px remain)."""
-    return max(1, min(DOWNSCALE, min(image.shape[:2]) // 32))
-
-
-def _small(image: np.ndarray) -> np.ndarray:
-    h, w = image.shape[:2]
-    f = _factor(image)
-    if f == 1:
-        return np.asarray(image, dtype=np.uint8)
-    return cv2.resize(np.asarray(image, dtype=np.uint8), (w // f, h // f),
-                      interpolation=cv2.INTER_AREA)
-
-
-def measure_stem(image: np.ndarray) -> StemMeasurement | None:
-    """The tool's stem direction in a backlit frame (uint8 HxW), or None if no dark region
-    enters the frame from its border (nothing to judge).
-
-    The dark silhouette (Otsu on the 8x area-downscaled frame) that touches the border and is
-    largest is taken; its principal axis is the stem (a ball or cone tip is symmetric about
-    the axis), oriented from the silhouette's centroid towards where it enters the frame."""
-    small = _small(image)
-    scale = _factor(image)
-    h, w = small.shape
-    _, mask = cv2.threshold(small, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    best, best_area = 0, 0
-    for label in range(1, count):
-        x, y, bw, bh, area = stats[label]
-        touches = x == 0 or y == 0 or x + bw >= w or y + bh >= h
-        if touches and area > best_area:
-            best, best_area = label, int(area)
-    if best == 0 or best_area < 20:
-        return None
-    ys, xs = np.nonzero(labels == best)
-    pts = np.column_stack([xs, ys]).astype(float)
-    centroid = pts.mean(axis=0)
-    centred = pts - centroid
-    _, vecs = np.linalg.eigh(centred.T @ centred)
-    axis = vecs[:, -1]
-    on_border = (xs == 0) | (ys == 0) | (xs == w - 1) | (ys == h - 1)
-    entry = pts[on_border].mean(axis=0) - centroid
-    if float(axis @ entry) < 0:
-        axis = -axis
-    along = centred @ axis
-    length = float(along.max() - along.min()) * scale
-    angle = math.degrees(math.atan2(axis[1], axis[0]))
-    return StemMeasurement(angle, length, (float(centroid[0] * scale + scale / 2 - 0.5),
-                                           float(centroid[1] * scale + scale / 2 - 0.5)))
-
-
-def changed_fraction(a: np.ndarray, b: np.ndarray) -> float:
-    """Fraction of the 8x area-downscaled pixels of two frames differing by more than
-    ``UNCHANGED_GREY`` DN (1.0 for frames of different sizes)."""
-    if a.shape != b.shape:
-        return 1.0
-    if np.array_equal(a, b):
-        return 0.0
-    diff = cv2.absdiff(_small(a), _small(b))
-    return float(np.count_nonzero(diff > UNCHANGED_GREY)) / diff.size
-
-
-def angle_difference_deg(a: float, b: float) -> float:
-    """a - b wrapped to (-180, 180] deg."""
-    d = (a - b + 180.0) % 360.0 - 180.0
-    return 180.0 if d == -180.0 else d
-
-
-def predicted_stem_deg(view: str, azimuth_deg: float, tilt_deg: float, image_y_sign: int = 1,
-                       entry_side: str = "right") -> float:
-    """The stem direction (tip -> body) predicted in ``view`` for the commanded orientation."""
-    angle = projection_angle_deg(view, azimuth_deg, tilt_deg, image_y_sign)
-    if entry_side == "left":  # image x follows robot -z: mirror
-        angle = 180.0 - angle
-    return angle_difference_deg(angle, 0.0)
-
-
-def reorientation_deg(a: tuple[float, float], b: tuple[float, float]) -> float:
-    """Angle between the tool axes of two (azimuth, tilt) orientations (deg)."""
-    from pivotd.vision.projection import tool_vector
-
-    va, vb = tool_vector(*a), tool_vector(*b)
-    return math.degrees(math.acos(max(-1.0, min(1.0, float(va @ vb)))))
 
 
 # --- the checker a job holds ---------------------------------------------------------------
