@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/uncertainty.py [--runs-per-case 9] [--seed 13]
                                                [--scenes default realistic thesis-like]
-                                               [--time-scale 200] [--json]
+                                               [--time-scale 1] [--json]
 
 Cases: each scene (config/scenes/<name>.yaml) x the four tool shapes (stylus, cone, cylinder,
 needle), ``--runs-per-case`` runs each (default 9: 3 x 4 x 9 = 108 calibrations). Per run a
@@ -163,7 +163,10 @@ def main() -> int:
     parser.add_argument("--runs-per-case", type=int, default=9)
     parser.add_argument("--seed", type=int, default=13)
     parser.add_argument("--scenes", nargs="+", default=list(SCENES))
-    parser.add_argument("--time-scale", type=float, default=200.0)
+    # real time: the simulated clock runs while the vision computes, so at a faster scale a
+    # job would last many simulated minutes and the scenes' thermal drift (um per simulated
+    # minute) would grow far beyond what a real ~20 s calibration sees
+    parser.add_argument("--time-scale", type=float, default=1.0)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     if "default" not in args.scenes:

@@ -69,7 +69,9 @@ def test_thesis_baseline_servos_to_tolerance_and_is_less_accurate() -> None:
 
 def test_without_the_early_estimate_every_pose_servos() -> None:
     config = replace(ProcedureConfig(), reestimate_after_poses=0, update_before_reestimate=False)
-    _, result, _ = _pivot(config)
+    # a camera's noise (0.05 px): exact-zero residuals at every pose are refused as frames
+    # that do not follow the robot (error 406, pivotd/calibration/plausibility.py)
+    _, result, _ = _pivot(config, noise_px=0.05)
     moves = [p["servo_moves"] for p in result.details["poses"]]
     assert sum(moves) >= 5
 
@@ -102,7 +104,7 @@ def test_grid_offsets() -> None:
 
 def test_a_job_can_run_again_from_a_clean_state() -> None:
     # PackML Unhold runs the held job again from its start
-    cell = FakeCell(TRUE)
+    cell = FakeCell(TRUE, noise_px=0.05)  # a camera's noise (see above)
     job = make_job(1, ToolSetup(1, NOMINAL), cell.robot, cell.cameras, SETUP, ProcedureConfig(),
                    measurer=TruthMeasurer(cell))
     first = asyncio.run(job.run(lambda p: None))
