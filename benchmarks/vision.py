@@ -10,11 +10,19 @@ Prints, in one run and single-threaded:
  (e) repeatability: radial std of the centre over 20 noise realisations of one pose;
  (f) difference: error of the winning shift (by bottom) against the truth, reference at
      tilt 0, current pairs at random azimuth/tilt and position;
- and the same accuracy figures with the thesis's pixel contour (``edges="pixel"``).
+ and the same accuracy figures with the thesis's pixel contour (``edges="pixel"``);
+ (g) the tip-shape sweep (issue 14): every tool of config/scenes/tip-shapes.yaml (tangent
+     cones of 3-30 deg, needle, cylinder, balls of 0.25-1.5 mm on thin stems, a wide body, a
+     worn flat, an out-of-round tip) plus the four classic shapes, tilts 0-50 deg, random
+     azimuths, misaligned cameras, noise, vignetting, dust: centre RMS/max and bottom RMS per
+     shape and over all (targets: centre RMS <= 0.02 px, max <= 0.05 px, bottom RMS <= 0.05 px);
+ (h) images from a renderer independent of the project's (tests/vision/independent_render.py:
+     a pencil profile rasterised by supersampling, tilt 0) over tip radii and cone angles.
 Every pair is rendered with the cameras slightly off the robot axes (``CAMERAS``: 0.2-0.4 deg
 about each base axis); the pipeline is not told.
 
-Run: ``.venv/bin/python benchmarks/vision.py`` (``--quick`` for a smaller set).
+Run: ``.venv/bin/python benchmarks/vision.py`` (``--quick`` for a smaller set, ``--sweep-only``
+for (g) and (h) alone).
 """
 
 from __future__ import annotations
@@ -44,6 +52,8 @@ from pivotd.drivers.sim.render import (  # noqa: E402
 from pivotd.vision import VisionConfig, difference, locate, make_reference  # noqa: E402
 
 SHAPES = ("stylus", "cone", "cylinder", "needle")
+ROOT = Path(__file__).resolve().parents[1]
+TIP_SHAPES_SCENE = ROOT / "config" / "scenes" / "tip-shapes.yaml"
 # the cameras slightly off the robot axes (issue 2): rotations about base x, y, z (deg); the
 # truth comes from the renderer, so the accuracy stays measurable
 CAMERAS = (CameraModel("x", misalignment_deg=(0.3, -0.2, 0.4)),
@@ -146,11 +156,102 @@ def timing(repeats: int, pairs: int) -> tuple[float, float]:
     return float(np.median(t_locate)), float(np.median(t_floor))
 
 
+def sweep_shapes() -> dict[str, ToolShape]:
+    """The issue-14 tip shapes (config/scenes/tip-shapes.yaml) and the four classic ones."""
+    from pivotd.drivers.sim.scene import load_scene
+
+    scene = load_scene(TIP_SHAPES_SCENE)
+    shapes = {name: tool.shape() for name, tool in scene.tools.items()}
+    shapes.update({f"{name} (4 classic)": ToolShape(body=name) for name in SHAPES})
+    return shapes
+
+
+def sweep(cfg: VisionConfig, per_shape: int, seed: int) -> dict[str, dict[str, float]]:
+    """(g): centre and bottom errors per shape over tilts 0-50 deg (evenly, ends included)."""
+    rng = np.random.default_rng(seed)
+    out: dict[str, dict[str, float]] = {}
+    every_c: list[float] = []
+    every_b: list[float] = []
+    round_c: list[float] = []
+    round_b: list[float] = []
+    for name, shape in sweep_shapes().items():
+        c_err, b_err = [], []
+        for tilt in np.linspace(0.0, 50.0, per_shape):
+            az = float(rng.uniform(0.0, 360.0))
+            pivot = rng.uniform(-0.05, 0.05, 3)
+            cond = ImagingConditions(second_object=bool(rng.integers(0, 2)))
+            pair = render_pair(shape, pivot, az, float(tilt), cond, cameras=CAMERAS, rng=rng)
+            for view, rv in zip(("x", "y"), pair, strict=True):
+                m = locate(rv.image, view, az, float(tilt), cfg)
+                c_err.append(float(np.hypot(*np.subtract(m.centre_px, rv.truth.centre_px))))
+                b_err.append(float(np.hypot(*np.subtract(m.bottom_px, rv.truth.bottom_px))))
+        c, b = np.array(c_err), np.array(b_err)
+        out[name] = {"centre_rms": float(np.sqrt((c ** 2).mean())), "centre_max": float(c.max()),
+                     "bottom_rms": float(np.sqrt((b ** 2).mean())), "views": len(c),
+                     "radius_mm": shape.tip_radius_mm}
+        every_c += c_err
+        every_b += b_err
+        if shape.asymmetry == 0.0:
+            round_c += c_err
+            round_b += b_err
+    for label, cc, bb in (("all", every_c, every_b), ("round tips", round_c, round_b)):
+        c, b = np.array(cc), np.array(bb)
+        out[label] = {"centre_rms": float(np.sqrt((c ** 2).mean())),
+                      "centre_max": float(c.max()), "bottom_rms": float(np.sqrt((b ** 2).mean())),
+                      "views": len(c)}
+    return out
+
+
+def independent(cfg: VisionConfig) -> dict[str, float]:
+    """(h): the pencil profile of an independent renderer, tilt 0, over sizes and angles."""
+    sys.path.insert(0, str(ROOT / "tests" / "vision"))
+    from independent_render import pencil_profile, render_side_on
+
+    rng = np.random.default_rng(3)
+    errs, berrs = [], []
+    for r_mm, half, body in ((0.74, 10.0, 1.3), (1.0, 12.0, 2.0), (0.5, 20.0, 1.5),
+                             (0.3, 5.0, 0.6), (1.2, 30.0, 3.0), (0.6, 3.0, 0.8)):
+        for k in range(2):
+            centre = (700.0 + rng.uniform(0, 1), 600.0 + rng.uniform(0, 1))
+            img = render_side_on(pencil_profile(r_mm, half, body), centre, seed=k)
+            m = locate(img, "x", 0.0, 0.0, cfg)
+            errs.append(float(np.hypot(*np.subtract(m.centre_px, centre))))
+            bottom = (centre[0] - r_mm * 359.774, centre[1])
+            berrs.append(float(np.hypot(*np.subtract(m.bottom_px, bottom))))
+    e, b = np.array(errs), np.array(berrs)
+    return {"centre_rms": float(np.sqrt((e ** 2).mean())), "centre_max": float(e.max()),
+            "bottom_rms": float(np.sqrt((b ** 2).mean())), "views": len(e)}
+
+
+def report_sweep(per_shape: int) -> bool:
+    cfg = VisionConfig()
+    res = sweep(cfg, per_shape, seed=17)
+    print(f"(g) tip-shape sweep, tilts 0-50 deg, {per_shape} poses per shape, both views:")
+    print("    shape                r mm   views  centre RMS   max     bottom RMS")
+    for name, r in res.items():
+        rad = f"{r['radius_mm']:5.2f}" if "radius_mm" in r else "     "
+        print(f"    {name[:19]:19s} {rad} {r['views']:6d}   {r['centre_rms']:.4f}   "
+              f"{r['centre_max']:.4f}   {r['bottom_rms']:.4f}")
+    ok = res["round tips"]
+    met = ok["centre_rms"] <= 0.02 and ok["centre_max"] <= 0.05 and ok["bottom_rms"] <= 0.05
+    print(f"    targets (round tips: centre RMS <= 0.02, max <= 0.05, bottom RMS <= 0.05 px): "
+          f"{'met' if met else 'MISSED'}")
+    ind = independent(cfg)
+    print(f"(h) independent renderer (pencil profiles, tilt 0), {ind['views']} views: centre RMS "
+          f"{ind['centre_rms']:.4f} px, max {ind['centre_max']:.4f} px; bottom RMS "
+          f"{ind['bottom_rms']:.4f} px")
+    return met
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer pairs (for a smoke run)")
+    parser.add_argument("--sweep-only", action="store_true", help="only (g) and (h)")
+    parser.add_argument("--per-shape", type=int, default=6, help="poses per shape in (g)")
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    if args.sweep_only:
+        return 0 if report_sweep(3 if args.quick else args.per_shape) else 1
     n_pairs = 8 if args.quick else 40
     t_loc, t_floor = timing(repeats=5 if args.quick else 9, pairs=4 if args.quick else 8)
     print("vision benchmark (single thread, 2448x2048 pairs)")
@@ -169,7 +270,7 @@ def main() -> int:
         dif = difference_accuracy(cfg, n_pairs // 2, seed=13)
         print(f"(f) {label}: difference (bottom shift) error over {dif['views']} views: "
               f"RMS {dif['rms']:.4f} px, max {dif['max']:.4f} px")
-    return 0
+    return 0 if report_sweep(3 if args.quick else args.per_shape) else 1
 
 
 if __name__ == "__main__":

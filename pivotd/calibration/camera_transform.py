@@ -91,12 +91,16 @@ class CameraToRobot(_AffineMapping):
 
     residuals_mm (N, 3): robot point - mapped camera point, per correspondence.
     rms_mm: sqrt(mean |residual|^2) (3-D RMS per point); max_residual_mm: the largest |residual|.
+    ppmm: the measured px/mm of the (x, y) camera (pivotd.calibration.ppmm), None if not
+    measured; y_scale: the ppmm_x / ppmm_y the camera points of the fit were built with.
     """
 
     matrix: np.ndarray
     residuals_mm: np.ndarray
     rms_mm: float
     max_residual_mm: float
+    ppmm: tuple[float, float] | None = None
+    y_scale: float | None = None
 
     @property
     def mm_per_px(self) -> np.ndarray:

@@ -118,8 +118,18 @@ def transform_from_document(document: dict[str, Any] | None) -> Any:
         log.error("stored camera-to-robot transform has shape %s; ignored", matrix.shape)
         return None
     residuals = np.asarray(document.get("residuals_mm") or np.zeros((0, 3)), float).reshape(-1, 3)
+    ppmm = document.get("ppmm_px_per_mm")
+    if ppmm is not None:
+        ppmm_arr = np.asarray(ppmm, dtype=float)
+        if ppmm_arr.shape != (2,) or not np.all(np.isfinite(ppmm_arr)) or np.any(ppmm_arr <= 0):
+            log.error("stored PPMM %r is not two positive numbers; the nominal is used", ppmm)
+            ppmm = None
+        else:
+            ppmm = (float(ppmm_arr[0]), float(ppmm_arr[1]))
+    y_scale = document.get("y_scale")
+    y_scale = float(y_scale) if ppmm is not None and isinstance(y_scale, (int, float)) else None
     return CameraToRobot(matrix, residuals, float(document.get("rms_mm") or 0.0),
-                         float(document.get("max_residual_mm") or 0.0))
+                         float(document.get("max_residual_mm") or 0.0), ppmm, y_scale)
 
 
 @dataclass
@@ -199,11 +209,18 @@ class Service:
         config = self.config
         tool = config.tool(tool_id)
         setup = ToolSetup(tool_id, tool.nominal_tcp_mm,
-                          self.tools.calibrated_tcp_mm.get(tool_id))
+                          self.tools.calibrated_tcp_mm.get(tool_id),
+                          tip_radius_mm=tool.tip_radius_mm)
+        # issue 14: the measured PPMM (stored with the transform) replaces the nominal one,
+        # and the tool table's tip radius becomes the vision's radius prior (px)
+        from pivotd.calibration.ppmm import measured_cell, vision_with_tip_prior
+
+        cell = measured_cell(cell_setup(config, self.devices.robot), self.stored_transform)
         return self._maker()(
             job_id, setup, self.devices.robot, self.devices.cameras,
-            cell_setup(config, self.devices.robot), config.calibration,
-            stored_transform=self.stored_transform, vision_config=config.vision,
+            cell, config.calibration, stored_transform=self.stored_transform,
+            vision_config=vision_with_tip_prior(config.vision, tool.tip_radius_mm,
+                                                cell.mapping.ppmm),
         )
 
     async def on_result(self, record: dict[str, Any], result: JobResult | None) -> None:
@@ -218,7 +235,10 @@ class Service:
                     "seq": record.get("seq"),
                     "rms_mm": float(getattr(transform, "rms_mm", 0.0)),
                     "max_residual_mm": float(getattr(transform, "max_residual_mm", 0.0)),
-                    "residuals_mm": np.asarray(getattr(transform, "residuals_mm", []))}
+                    "residuals_mm": np.asarray(getattr(transform, "residuals_mm", [])),
+                    # issue 14: the measured PPMM of the (x, y) camera, stored with the transform
+                    "ppmm_px_per_mm": getattr(transform, "ppmm", None),
+                    "y_scale": getattr(transform, "y_scale", None)}
             await loop.run_in_executor(
                 None, self.store.save_transform, np.asarray(transform.matrix), meta)
             self.stored_transform = transform

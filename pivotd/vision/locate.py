@@ -154,9 +154,11 @@ def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
         raise VisionError(f"tip touching the image border at ({tip0[0]:.0f}, {tip0[1]:.0f}) px")
     search = across = cfg.tip_area_px
     if cfg.arc_selection:
-        hint = cfg.tip_radius_px
-        if hint is None:
-            _, hint = tip_radius_estimate(contour, tip0, cfg)
+        # the prior and the coarse estimate: the larger sizes the search (a wrong prior must
+        # not cut the arc short)
+        _, hint = tip_radius_estimate(contour, tip0, cfg)
+        if cfg.tip_radius_px is not None:
+            hint = max(hint, cfg.tip_radius_px)
         # 10 % over the coarse estimate: the search must hold the whole arc; across the axis
         # the sphere reaches r, the flank fit beyond a tangent point needs arc_flank_px more
         search = max(min(cfg.arc_search_factor * 1.1 * hint + 2 * f, cfg.arc_search_max_px),
@@ -215,7 +217,7 @@ def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
         band = np.zeros(mask.shape, np.uint8)
         band[pix[:, 1].astype(int), pix[:, 0].astype(int)] = 1
         band = cv2.dilate(band, np.ones((7, 7), np.uint8)).astype(bool)
-        sub = subpixel_edges(roi, tool_mask, band, cfg.subpixel_blur_sigma_px)
+        sub = subpixel_edges(roi, tool_mask, band, cfg.subpixel_blur_sigma_px, mask)
         if len(sub) < 8:
             raise VisionError("no sub-pixel edge found in the tip region")
         outline = sub[_order_along(sub, pix)]
@@ -287,12 +289,17 @@ def select_arc(area: TipArea, body_dir: tuple[float, float], cfg: VisionConfig
     (:func:`pivotd.vision.arc.find_sphere_arc`); if no circular arc is found there (a shape
     the arc model does not know) the tip area, its ends marked "tip-area"."""
     if cfg.arc_selection and area.outline is not None:
-        try:
-            arc: SphereArc = find_sphere_arc(area.outline, area.tip, body_dir, area.radius_px,
-                                             cfg.tip_radius_px, cfg.arc_settings())
-        except (DegenerateFit, np.linalg.LinAlgError):
-            pass
-        else:
+        arc: SphereArc | None = None
+        # with the tool table's radius as a prior first; a prior that does not match the
+        # image (a wrong table entry) must not lose the arc: then without it
+        for prior in dict.fromkeys((cfg.tip_radius_px, None)):
+            try:
+                arc = find_sphere_arc(area.outline, area.tip, body_dir, area.radius_px, prior,
+                                      cfg.arc_settings())
+                break
+            except (DegenerateFit, np.linalg.LinAlgError):
+                continue
+        if arc is not None:
             index = np.flatnonzero(arc.mask)
             # at most arc_max_points, evenly along the arc: neighbouring edge points (~0.7 px
             # apart under a ~1.5 px blur) are correlated, so more cost time and add little

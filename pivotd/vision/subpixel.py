@@ -16,17 +16,20 @@ import numpy as np
 from pivotd.errors import VisionError
 
 
-def _background_plane(roi: np.ndarray, tool_mask: np.ndarray) -> tuple[np.ndarray, float]:
+def _background_plane(roi: np.ndarray, tool_mask: np.ndarray,
+                      dark_mask: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """(plane coefficients c0 + c1 (x - w/2) + c2 (y - h/2) of the background, tool median).
 
-    Estimated on a 3-px subsample: background farther than ~15 px from the tool, tool pixels
-    deeper than ~15 px inside it.
+    Estimated on a 3-px subsample: background farther than ~6 px from the tool and from
+    every other dark region of ``dark_mask`` (a fixture, a second object, dust: they are not
+    backlight), tool pixels deeper than ~6 px inside it.
     """
     h, w = roi.shape
     step = 3
     sub_mask = tool_mask[::step, ::step]
     kernel = np.ones((5, 5), np.uint8)
-    near = cv2.dilate(sub_mask, kernel)
+    dark = sub_mask if dark_mask is None else np.maximum(sub_mask, dark_mask[::step, ::step])
+    near = cv2.dilate(dark, kernel)
     inner = cv2.erode(sub_mask, kernel)
     sub = roi[::step, ::step].astype(np.float32)
     bg = cv2.findNonZero((near == 0).view(np.uint8))
@@ -75,14 +78,14 @@ def iso_crossings(field: np.ndarray, level: float, band: np.ndarray) -> np.ndarr
 
 
 def subpixel_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
-                   blur_sigma_px: float) -> np.ndarray:
+                   blur_sigma_px: float, dark_mask: np.ndarray | None = None) -> np.ndarray:
     """Sub-pixel edge points (N x 2, ROI px) of the tool within ``band`` (bool, ROI shape).
 
     The field is blur(ROI) / plane evaluated only at the band pixels (the plane is smooth,
     so dividing after the small blur equals dividing before it to far below 1e-3 px).
     """
     h, w = roi.shape
-    coef, tool_level = _background_plane(roi, tool_mask)
+    coef, tool_level = _background_plane(roi, tool_mask, dark_mask)
     if not 0.05 < 1.0 - tool_level:
         raise VisionError(f"no contrast in the tip ROI (normalised tool level {tool_level:.2f})")
     level = 0.5 * (1.0 + tool_level)

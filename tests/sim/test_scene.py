@@ -80,8 +80,8 @@ def test_empty_scene_is_the_defaults() -> None:
 
 @pytest.mark.parametrize(("data", "message"), [
     ({"tool": {"colour": "red"}},
-     "tool.colour: unknown key (known here: asymmetry, body, body_radius_mm, "
-     "cone_half_angle_deg, name, tip_radius_mm, tool_id, true_tcp_mm, wear_flat_mm)"),
+     "tool.colour: unknown key (known here: asymmetry, asymmetry_angle_deg, body, "
+     "body_radius_mm, cone_half_angle_deg, name, tip_radius_mm, tool_id, true_tcp_mm, wear_flat_mm)"),
     ({"cameras": {"z": {}}}, "cameras.z: unknown key (known here: imaging, x, y)"),
     ({"robot": {"faults": {"explode": 1}}}, "robot.faults.explode: unknown key"),
     ({"tool": {"tip_radius_mm": 9.0}}, "tool.tip_radius_mm: 9.0 is above the maximum 5.0"),
@@ -105,7 +105,7 @@ def test_empty_scene_is_the_defaults() -> None:
     ({"tool": {"true_tcp_mm": [0.1, 0.2]}}, "tool.true_tcp_mm: expected 3 values, got 2"),
     ({"tool": {"true_tcp_mm": "0 0 -120"}}, "tool.true_tcp_mm: expected a list, got '0 0 -120'"),
     ({"tool": {"body": "spoon"}},
-     "tool.body: 'spoon' is not one of ['stylus', 'cone', 'cylinder', 'needle']"),
+     "tool.body: 'spoon' is not one of ['stylus', 'cone', 'cylinder', 'needle', 'pencil']"),
     ({"tool": {"wear_flat_mm": 0.6}}, "tool.wear_flat_mm: 0.6 must be below tip_radius_mm 0.5"),
     ({"cameras": {"imaging": {"tool_grey": 230}}},
      "cameras.imaging.tool_grey: 230.0 must be below background_grey 225.0 (a backlit "

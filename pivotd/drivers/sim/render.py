@@ -52,11 +52,14 @@ from numpy.typing import ArrayLike
 
 _TILE = 8  # px; edge tiles are rendered per pixel, the others are uniform
 
-BodyKind = Literal["stylus", "cone", "cylinder", "needle"]
+BodyKind = Literal["stylus", "cone", "cylinder", "needle", "pencil"]
+BODY_KINDS: tuple[str, ...] = ("stylus", "cone", "cylinder", "needle", "pencil")
+_CONES = ("cone", "needle", "pencil")
 
 # Shape-dependent defaults, mm / deg (used when the ToolShape field is None).
-_DEFAULT_BODY_RADIUS_MM: dict[str, float] = {"stylus": 0.25, "cone": 1.5, "needle": 0.6}
-_DEFAULT_CONE_HALF_ANGLE_DEG: dict[str, float] = {"cone": 20.0, "needle": 6.0}
+_DEFAULT_BODY_RADIUS_MM: dict[str, float] = {"stylus": 0.25, "cone": 1.5, "needle": 0.6,
+                                             "pencil": 1.3}
+_DEFAULT_CONE_HALF_ANGLE_DEG: dict[str, float] = {"cone": 20.0, "needle": 6.0, "pencil": 10.0}
 
 
 @dataclass(frozen=True)
@@ -72,9 +75,15 @@ class ToolShape:
     * ``"cylinder"``: a rod of the tip's radius with a hemispherical end (body radius ignored).
     * ``"needle"``: a slim cone tangent to the ball (default 6 deg) up to ``body_radius_mm``
       (default 0.6 mm), then a cylinder.
+    * ``"pencil"``: a shallow cone tangent to the ball (default 10 deg) up to
+      ``body_radius_mm`` (default 1.3 mm): a pencil, pen or stylus point (issue 14).
 
+    Any cone half angle (0 < a < 60 deg) and any body radius (narrower than the ball: a stem
+    that meets it in a concave corner; wider: a shoulder) may be given for every kind.
     ``wear_flat_mm``: depth of a flat ground on the tip along the axis (0: none).
-    ``asymmetry``: relative out-of-roundness of the tip (0: a sphere).
+    ``asymmetry``: relative out-of-roundness of the tip (0: a sphere), the projected tip's
+    radius ``r (1 + asymmetry cos 2 (phi - asymmetry_angle_deg))``, phi from the projected
+    axis (0: elongated along the axis, 45: skewed, 90: flattened along it).
     """
 
     tip_radius_mm: float = 0.5
@@ -83,6 +92,23 @@ class ToolShape:
     cone_half_angle_deg: float | None = None
     wear_flat_mm: float = 0.0
     asymmetry: float = 0.0
+    asymmetry_angle_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.body not in BODY_KINDS:
+            raise ValueError(f"unknown tool body {self.body!r}; known: {', '.join(BODY_KINDS)}")
+        if not self.tip_radius_mm > 0:
+            raise ValueError(f"tip_radius_mm must be > 0, got {self.tip_radius_mm}")
+        if self.body_radius_mm is not None and not self.body_radius_mm > 0:
+            raise ValueError(f"body_radius_mm must be > 0, got {self.body_radius_mm}")
+        a = self.cone_half_angle_deg
+        if a is not None and not 0.0 < a < 60.0:
+            raise ValueError(f"cone_half_angle_deg must be within 0..60 deg, got {a}")
+        if not 0.0 <= self.wear_flat_mm < self.tip_radius_mm:
+            raise ValueError(f"wear_flat_mm must be within 0..tip_radius_mm, got "
+                             f"{self.wear_flat_mm}")
+        if not abs(self.asymmetry) < 0.2:
+            raise ValueError(f"asymmetry must be within -0.2..0.2, got {self.asymmetry}")
 
     def resolved_body_radius_mm(self) -> float:
         """The body (shaft) radius in mm after applying the shape's default."""
@@ -94,7 +120,7 @@ class ToolShape:
 
     def resolved_cone_half_angle_deg(self) -> float:
         """The cone half angle in deg after applying the shape's default (0 for no cone)."""
-        if self.body not in ("cone", "needle"):
+        if self.body not in _CONES:
             return 0.0
         if self.cone_half_angle_deg is not None:
             return float(self.cone_half_angle_deg)
@@ -240,6 +266,7 @@ class _Scene:
     radius_px: float
     axis_dir: tuple[float, float]  # unit projected axis in the image
     asymmetry: float
+    asymmetry_angle_rad: float
     flat_offset_px: float | None  # chord distance from the centre, or None
     block: tuple[float, float, float, float] | None  # cx, cy, half width, half height (px)
 
@@ -257,8 +284,13 @@ def _scene_sdf(scene: _Scene, qx: np.ndarray, qy: np.ndarray):
     ny = vy / safe
     radius = scene.radius_px
     if scene.asymmetry != 0.0:
+        # cos 2 (phi - phi0) from the unit normal n and the axis u, phi measured from u
         cos_phi = nx * ux + ny * uy
-        radius = scene.radius_px * (1.0 + scene.asymmetry * (2.0 * cos_phi * cos_phi - 1.0))
+        sin_phi = ux * ny - uy * nx
+        c2, s2 = 2.0 * cos_phi * cos_phi - 1.0, 2.0 * sin_phi * cos_phi
+        p0 = 2.0 * scene.asymmetry_angle_rad
+        radius = scene.radius_px * (1.0 + scene.asymmetry * (c2 * math.cos(p0)
+                                                             + s2 * math.sin(p0)))
     d = dist - radius
     for piece in scene.pieces:
         dp, px, py = _cone_sdf(piece, qx, qy)
@@ -370,7 +402,7 @@ def _build_scene(
     pieces: list[_Cone2D] = []
     if shape.body in ("stylus", "cylinder"):
         pieces.append(piece(0.0, None, body_mm, 0.0))
-    elif shape.body in ("cone", "needle"):
+    elif shape.body in _CONES:
         sin_a = math.sin(math.radians(shape.resolved_cone_half_angle_deg()))
         if body_mm > r_mm and sin_a > 0:
             s1 = (body_mm - r_mm) / sin_a
@@ -388,7 +420,7 @@ def _build_scene(
         w, h = camera.width_px, camera.height_px
         block = (0.08 * w, 0.78 * h, 0.14 * w, 0.12 * h)
     return _Scene(tuple(pieces), (cx, cy), ppmm * r_mm, (float(ux), float(uy)),
-                  float(shape.asymmetry), flat, block)
+                  float(shape.asymmetry), math.radians(shape.asymmetry_angle_deg), flat, block)
 
 
 @lru_cache(maxsize=4)

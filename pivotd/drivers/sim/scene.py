@@ -158,18 +158,23 @@ class ToolSection:
         (0.0, 0.0, -120.0), "true TCP, flange -> pivot (tip sphere centre), flange frame (mm)",
         min=-500.0, max=500.0)
     tip_radius_mm: float = _f(0.5, "radius of the spherical tip (mm)", min=0.05, max=5.0)
-    body: Literal["stylus", "cone", "cylinder", "needle"] = _f(
-        "stylus", "body shape: stylus (ball on a thin stem), cone, cylinder, needle")
+    body: Literal["stylus", "cone", "cylinder", "needle", "pencil"] = _f(
+        "stylus", "body shape: stylus (ball on a thin stem), cone, cylinder, needle, pencil "
+        "(a shallow cone tangent to the ball)")
     body_radius_mm: float | None = _f(
         None, "radius of the shaft (mm); null: the shape's default (stylus 0.25, cone 1.5, "
-        "needle 0.6; a cylinder uses the tip radius)", min=0.01, max=20.0)
+        "needle 0.6, pencil 1.3; a cylinder uses the tip radius)", min=0.01, max=20.0)
     cone_half_angle_deg: float | None = _f(
-        None, "half angle of a cone or needle (deg); null: 20 (cone), 6 (needle)",
-        min=1.0, max=60.0)
+        None, "half angle of a cone, needle or pencil (deg); null: 20 (cone), 6 (needle), "
+        "10 (pencil)", min=1.0, max=59.0)
     wear_flat_mm: float = _f(0.0, "depth of a wear flat on the tip along the axis (mm)",
                              min=0.0, max=1.0)
     asymmetry: float = _f(0.0, "relative out-of-roundness of the tip, r (1 + a cos 2 phi)",
-                          min=-0.2, max=0.2)
+                          min=-0.19, max=0.19)
+    # issue 14: the orientation of the out-of-roundness (the tool-shape keys of the scene)
+    asymmetry_angle_deg: float = _f(
+        0.0, "orientation of the out-of-roundness from the projected axis (deg): "
+        "r (1 + a cos 2 (phi - angle))", min=-180.0, max=180.0)
 
     def validate(self) -> None:
         if self.wear_flat_mm >= self.tip_radius_mm:
@@ -182,7 +187,7 @@ class ToolSection:
         return ToolShape(
             tip_radius_mm=self.tip_radius_mm, body=self.body, body_radius_mm=self.body_radius_mm,
             cone_half_angle_deg=self.cone_half_angle_deg, wear_flat_mm=self.wear_flat_mm,
-            asymmetry=self.asymmetry)
+            asymmetry=self.asymmetry, asymmetry_angle_deg=self.asymmetry_angle_deg)
 
 
 # --- cameras ----------------------------------------------------------------------------------

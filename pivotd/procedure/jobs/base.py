@@ -78,11 +78,13 @@ class ToolSetup:
     """The mounted tool: its id and TCP (flange -> pivot, flange frame, mm).
 
     nominal_tcp_mm starts the pivot calibration; tcp_mm (a stored calibration, if any) is what
-    the verify job checks (the nominal when None)."""
+    the verify job checks (the nominal when None). tip_radius_mm: the tool table's tip radius
+    (the PPMM width cross-check, issue 14; None: unknown)."""
 
     tool_id: int
     nominal_tcp_mm: Vector3
     tcp_mm: Vector3 | None = None
+    tip_radius_mm: float | None = None
 
     @property
     def best_tcp_mm(self) -> np.ndarray:

@@ -4,6 +4,7 @@ moves.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import numpy as np
@@ -12,6 +13,7 @@ from pivotd.calibration.camera_transform import (
     camera_points,
     fit_camera_to_robot,
 )
+from pivotd.calibration.ppmm import measure_grid_ppmm
 from pivotd.errors import (
     QualityGateFailed,
 )
@@ -77,15 +79,22 @@ class CameraToRobotJob(_JobBase):
             cam_pts.append(cam)
             robot_pts.append(rob)
             points.append({"offset_mm": _vec(d), "robot_mm": _vec(rob), "camera_px": _vec(cam, 4),
-                           "vision": shift.as_record()})
+                           "vision": shift.as_record(),
+                           "shift_px": (tuple(shift.x.shift_px), tuple(shift.y.shift_px))})
             self.report(int(100 * i / count), i, count)
+        # issue 14: PPMM (thesis Eq. 94) measured from the grid's robot moves; the camera
+        # points are rebuilt with the measured y_scale before the fit (pivotd.calibration.ppmm)
+        ppmm, cam_pts = measure_grid_ppmm(points, robot_pts, self.tool.tip_radius_mm,
+                                          ref_circles)
         transform = fit_camera_to_robot(np.array(cam_pts), np.array(robot_pts))
+        transform = dataclasses.replace(transform, ppmm=ppmm.ppmm, y_scale=ppmm.y_scale)
         nominal = self.cell.mapping.matrix
         details = {"matrix": [_vec(row, 9) for row in transform.matrix],
                    "nominal_matrix": [_vec(row, 9) for row in nominal],
                    "mm_per_px": _vec(transform.mm_per_px, 9),
                    "rms_mm": round(transform.rms_mm, 6),
                    "max_residual_mm": round(transform.max_residual_mm, 6),
+                   "ppmm": ppmm.as_dict(),
                    "points": points}
         if transform.rms_mm > cfg.max_rms_mm:
             raise QualityGateFailed(
