@@ -165,10 +165,15 @@ def test_camera_to_robot_recovers_the_cameras() -> None:
                                   config).run(lambda p: None))
     transform = result.camera_to_robot
     assert result.poses_used == 8 and result.rms_mm is not None and result.rms_mm < 0.001
-    # x camera at 359.95 px/mm, y camera 359.52: the fitted scales (z averaged over both)
+    # x camera at 359.95 px/mm, y camera 359.52: the PPMM step measures both from the grid's
+    # moves (issue 14), and the y image is expressed in x-image px (y_scale = 359.95 / 359.52)
+    assert transform.ppmm == pytest.approx((359.95, 359.52), rel=3e-4)
+    assert transform.y_scale == pytest.approx(359.95 / 359.52, rel=3e-4)
+    assert result.details["ppmm"]["x"]["ppmm"] == pytest.approx(359.95, rel=3e-4)
+    assert abs(result.details["ppmm"]["y"]["anisotropy"]) < 2e-3
     mm_per_px = transform.mm_per_px
     assert mm_per_px[0] == pytest.approx(1 / 359.95, rel=2e-3)
-    assert mm_per_px[1] == pytest.approx(1 / 359.52, rel=2e-3)
+    assert mm_per_px[1] == pytest.approx(1 / 359.95, rel=2e-3)
     # the calibrated transform then drives a pivot calibration
     job = make_job(1, rig.tool, rig.robot, rig.cameras, rig.setup, ProcedureConfig(),
                    stored_transform=transform)
@@ -204,9 +209,11 @@ def test_camera_to_robot_true_tcp_off_nominal(true_tcp: tuple[float, float, floa
     assert result.poses_used == 8 and result.rms_mm is not None
     assert result.rms_mm * 1000 < 0.5 and result.max_mm is not None and result.max_mm < 0.001
     assert result.details["rms_mm"] == pytest.approx(result.rms_mm, abs=1e-6)
-    # the cameras' true scales, 359.95 and 359.52 px/mm (measured within 1.5e-4)
+    # the cameras' true scales, 359.95 and 359.52 px/mm, measured by the PPMM step; the
+    # transform's y column is in x-image px (the measured y_scale)
+    assert transform.ppmm == pytest.approx((359.95, 359.52), rel=5e-4)
     assert transform.mm_per_px[0] == pytest.approx(1 / 359.95, rel=5e-4)
-    assert transform.mm_per_px[1] == pytest.approx(1 / 359.52, rel=5e-4)
+    assert transform.mm_per_px[1] == pytest.approx(1 / 359.95, rel=5e-4)
     # one overlay per grabbed image: the reference and the 8 grid points (no centre point)
     assert result.image_pairs == 9 and len(result.report_images) == 18
     assert rig.robot_is_stopped()

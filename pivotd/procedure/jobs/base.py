@@ -141,8 +141,10 @@ class _JobBase(abc.ABC):
 
     def residual_mm(self, shift: PairShift) -> np.ndarray:
         """The pivot's displacement from the reference (base mm) for an image-pair shift."""
+        # issue 14: a transform fitted with a measured y_scale (PPMM) is applied with it
+        y_scale = getattr(self.mapping, "y_scale", None) or self.cell.y_scale
         return np.asarray(self.mapping.camera_to_robot_delta(
-            shift.x.shift_px, shift.y.shift_px, shift.z_weight_x, self.cell.y_scale), float)
+            shift.x.shift_px, shift.y.shift_px, shift.z_weight_x, y_scale), float)
 
     # --- driver calls ---------------------------------------------------------------------
     async def grab_pair(self) -> tuple[Frame, Frame]:
