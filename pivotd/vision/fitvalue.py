@@ -8,7 +8,8 @@ contour's points, without full-frame images. Target (values as in the thesis):
 
 * ``100 exp(-t) + 5`` within ``N`` px of the reference contour (Eq. 100, t = distance px);
 * inside the reference circle, a negative plateau ascending towards the centre (Eq. 99),
-  from -101 at ``R = r_ref - N`` to ``-100 / (R - r + 1) - 1`` at ``r = r_ref / 2``;
+  from -101 at ``R = r_ref - N`` to ``-100 / (R - r + 1) - 1`` at ``r = (r_ref - N) / 2``
+  (= R / 2) and flat inside r (the plateau);
 * -105 everywhere else, including outside the ROI (Eq. 101's irrelevant regions).
 
 Only the contour points on the tip sphere (within ``fit_inlier_px`` of the view's winning
@@ -44,7 +45,9 @@ def self_fit(points: np.ndarray, circle: Circle, ring_px: float) -> float:
 
 
 def _eq99(d: np.ndarray, circle: Circle, ring_px: float) -> np.ndarray:
-    """Eq. 99: negative values ascending towards the reference circle's centre, -105 beyond."""
+    """Eq. 99 at distance ``d`` (px) from the reference centre: -101 at R = r_ref - N,
+    ascending linearly to the plateau -100 / (R - r + 1) - 1 at r = (r_ref - N) / 2 and flat
+    inside r; -105 beyond R (then Eq. 100's ring and Eq. 101's regions take over)."""
     r_big = max(circle.r - ring_px, 1.0)
     r_small = 0.5 * r_big
     slope = 100.0 / (r_big - r_small + 1.0)

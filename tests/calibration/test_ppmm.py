@@ -105,7 +105,8 @@ def test_grid_step_rebuilds_the_camera_points_with_the_measured_y_scale() -> Non
     moves = _grid()
     xs = _camera_shifts(moves, 359.95, np.eye(3), "x")
     ys = _camera_shifts(moves, 359.52, np.eye(3), "y")
-    points = [{"shift_px": (tuple(x), tuple(y)), "camera_px": None} for x, y in zip(xs, ys)]
+    points = [{"shift_px": (tuple(x), tuple(y)), "camera_px": None}
+              for x, y in zip(xs, ys, strict=True)]
     cal, cam = measure_grid_ppmm(points, list(moves), None, None)
     assert all("shift_px" not in p for p in points)
     cam = np.asarray(cam)
@@ -133,7 +134,8 @@ def test_stored_ppmm_round_trips_and_replaces_the_nominal(tmp_path) -> None:
     assert measured.y_scale == pytest.approx(359.95 / 359.52)
     # no measurement (an old transform file): the nominal stays
     old = transform_from_document({"transform": np.eye(3, 4).tolist()})
-    assert old.ppmm is None and measured_cell(cell, old) is cell and measured_cell(cell, None) is cell
+    assert old.ppmm is None and measured_cell(cell, old) is cell
+    assert measured_cell(cell, None) is cell
     # a hand-broken PPMM is ignored, not trusted
     broken = transform_from_document({"transform": np.eye(3, 4).tolist(),
                                       "ppmm_px_per_mm": [359.9, -1.0]})
