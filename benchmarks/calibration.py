@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/calibration.py [--scenes 12] [--seed 6] [--time-scale 200]
                                               [--asymmetry 0.001] [--asymmetry-min 0] [--json]
+                                              [--shapes classic|tip-shapes]
 
 Scenes: the default scene (config/scenes/default.yaml) with, per scene, one of 4 tool shapes
 (stylus, cone, cylinder, needle; in turn) and a true TCP drawn off the nominal (0, 0, -120) mm
@@ -10,6 +11,12 @@ sign), a tip out of roundness drawn from ``--asymmetry-min``..``--asymmetry`` an
 scene seed (image noise, dust, robot repeatability 1 um). Every move takes 0.3 s
 (``time_per_move_s: 0.3``, settling included). The cell config is nominal only (PPMM
 359.774 for both cameras, the reference point at the origin), as the daemon's.
+
+``--shapes tip-shapes`` (issue 14): the shapes cycle through the tools of
+config/scenes/tip-shapes.yaml instead (tangent cones of 3-30 deg, the pencil, a needle, a
+cylinder, balls of 0.25 and 1.5 mm on thin stems, a wide body, a worn flat, an out-of-round
+tip: each tool's own radius, body, angle, flat and out-of-roundness; the drawn out-of-roundness
+only where the tool has none).
 
 Procedures, both run on every scene in the same run (fresh cell each):
   * pivotd: residual correction (accept <= 30 um per axis and correct it in the solve), TCP
@@ -59,6 +66,18 @@ EXPOSURE_S = 0.002
 TARGETS = {"error_max_um": 2.0, "error_rms_um": 1.0, "pairs_per_pose": 1.5, "cycle_s": 10.0}
 
 
+TIP_SHAPE_KEYS = ("tip_radius_mm", "body", "body_radius_mm", "cone_half_angle_deg",
+                  "wear_flat_mm", "asymmetry", "asymmetry_angle_deg")
+
+
+def tip_shape_tools() -> dict[str, dict[str, Any]]:
+    """The tools of config/scenes/tip-shapes.yaml, their shape keys only."""
+    tools = load_yaml(Path(__file__).resolve().parents[1] / "config" / "scenes"
+                      / "tip-shapes.yaml")["tools"]
+    return {name: {k: v for k, v in tool.items() if k in TIP_SHAPE_KEYS}
+            for name, tool in tools.items()}
+
+
 @dataclass(frozen=True)
 class SceneSpec:
     index: int
@@ -66,10 +85,11 @@ class SceneSpec:
     true_tcp_mm: tuple[float, float, float]
     asymmetry: float
     seed: int
+    tool_keys: tuple[tuple[str, Any], ...] = ()
 
 
-def scene_specs(count: int, seed: int, max_asymmetry: float, min_asymmetry: float = 0.0
-                ) -> list[SceneSpec]:
+def scene_specs(count: int, seed: int, max_asymmetry: float, min_asymmetry: float = 0.0,
+                shapes: dict[str, dict[str, Any]] | None = None) -> list[SceneSpec]:
     """Seeded scenes: shapes in turn, TCP 0.1-0.5 mm across and 0.2-1.0 mm along."""
     rng = np.random.default_rng(seed)
     out = []
@@ -79,9 +99,17 @@ def scene_specs(count: int, seed: int, max_asymmetry: float, min_asymmetry: floa
         along = rng.uniform(0.2, 1.0) * rng.choice([-1.0, 1.0])
         tcp = (float(across * math.cos(angle)), float(across * math.sin(angle)),
                float(NOMINAL_TCP_MM[2] - along))
-        out.append(SceneSpec(i + 1, SHAPES[i % len(SHAPES)], tcp,
-                             float(rng.uniform(min_asymmetry, max_asymmetry)),
-                             int(rng.integers(1, 2**31 - 1))))
+        asym = float(rng.uniform(min_asymmetry, max_asymmetry))
+        scene_seed = int(rng.integers(1, 2**31 - 1))
+        if shapes is None:
+            out.append(SceneSpec(i + 1, SHAPES[i % len(SHAPES)], tcp, asym, scene_seed))
+        else:
+            name = list(shapes)[i % len(shapes)]
+            keys = dict(shapes[name])
+            if not keys.get("asymmetry"):
+                keys["asymmetry"] = asym
+            out.append(SceneSpec(i + 1, name, tcp, float(keys["asymmetry"]), scene_seed,
+                                 tuple(keys.items())))
     return out
 
 
@@ -90,10 +118,15 @@ def build_cell(spec: SceneSpec, time_scale: float) -> SimCell:
     data["seed"] = spec.seed
     data["time_scale"] = time_scale
     data["robot"].update({"time_per_move_s": MOVE_S, "settle_s": 0.0})
-    data["tool"].update({"name": spec.shape, "body": spec.shape,
-                         "true_tcp_mm": list(spec.true_tcp_mm), "asymmetry": spec.asymmetry})
-    if spec.shape != "stylus":
-        data["tool"].pop("body_radius_mm", None)  # the shape's own default
+    if spec.tool_keys:
+        data["tool"] = {"name": spec.shape, "true_tcp_mm": list(spec.true_tcp_mm),
+                        **dict(spec.tool_keys)}
+    else:
+        data["tool"].update({"name": spec.shape, "body": spec.shape,
+                             "true_tcp_mm": list(spec.true_tcp_mm),
+                             "asymmetry": spec.asymmetry})
+        if spec.shape != "stylus":
+            data["tool"].pop("body_radius_mm", None)  # the shape's own default
     return SimCell.from_scene(scene_from_mapping(data))
 
 
@@ -171,8 +204,11 @@ def main() -> int:
     parser.add_argument("--asymmetry-min", type=float, default=0.0,
                         help="smallest tip out-of-roundness drawn (default 0)")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--shapes", choices=("classic", "tip-shapes"), default="classic",
+                        help="the 4 classic shapes or config/scenes/tip-shapes.yaml's tools")
     args = parser.parse_args()
-    specs = scene_specs(args.scenes, args.seed, args.asymmetry, args.asymmetry_min)
+    specs = scene_specs(args.scenes, args.seed, args.asymmetry, args.asymmetry_min,
+                        tip_shape_tools() if args.shapes == "tip-shapes" else None)
     warm_up(specs[0], args.time_scale)
     procedures = {"pivotd": ProcedureConfig(), "thesis": baseline_config(ProcedureConfig())}
     runs: dict[str, list[dict[str, Any]]] = {name: [] for name in procedures}
@@ -183,7 +219,7 @@ def main() -> int:
         for name, config in procedures.items():
             r = asyncio.run(run_once(spec, config, args.time_scale))
             runs[name].append(r)
-            head = (f"{spec.index:>5} {spec.shape:>8} "
+            head = (f"{spec.index:>5} {spec.shape[:8]:>8} "
                     f"({off[0]:+.3f}, {off[1]:+.3f}, {off[2]:+.3f}) {spec.asymmetry:>6.4f}  "
                     f"{name:>9}")
             if r["ok"]:

@@ -201,7 +201,8 @@ def signed_menger_curvature(pts: np.ndarray, step: int,
                             inside: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
     """Signed Menger curvature (1/px) of every point of an ordered outline from the triple
     (i - step, i, i + step); negative when the triple's centroid lies outside the tool
-    (Program 9 lines 1-7); NaN where the triple leaves the outline."""
+    (Program 9 lines 1-7, the sign made robust, see the comment); NaN where the triple leaves
+    the outline."""
     n = len(pts)
     out = np.full(n, np.nan)
     if n < 2 * step + 1:
@@ -214,8 +215,21 @@ def signed_menger_curvature(pts: np.ndarray, step: int,
     lbc = np.hypot(*(c - b).T)
     lca = np.hypot(*(a - c).T)
     curvature = 2.0 * np.abs(cross) / np.maximum(lab * lbc * lca, 1e-12)
+    # Program 9's sign: negative when the triple's centroid is outside the tool. On sub-pixel
+    # edges a flat triple's centroid lies a fraction of a pixel from the edge, where a
+    # pixel-mask lookup is a coin toss; so the inside test only decides the outline's
+    # orientation (a vote of the clearly curved triples, sagitta > 1 px), and each triple's
+    # sign is its turn against that orientation: the same sign wherever the test is clear.
     centroid = (a + b + c) / 3.0
-    out[step: n - step] = np.where(inside(centroid), curvature, -curvature)
+    turn = np.sign(cross)
+    sagitta = np.abs(cross) / np.maximum(lca, 1e-12)
+    clear = sagitta > 1.0
+    if clear.any():
+        votes = np.where(inside(centroid[clear]), 1.0, -1.0) * turn[clear]
+        orientation = 1.0 if votes.sum() >= 0 else -1.0
+    else:
+        orientation = 1.0 if float(np.where(inside(centroid), 1.0, -1.0) @ turn) >= 0 else -1.0
+    out[step: n - step] = curvature * turn * orientation
     return out
 
 
