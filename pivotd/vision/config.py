@@ -142,7 +142,7 @@ class VisionConfig:
     arc_tangent_pixel_edges_px: float = 1.5
     arc_corner_guard_px: float = 4.0
     arc_prior_tolerance: float = 0.3
-    arc_max_points: int = 600
+    arc_max_points: int = 400
     lm_max_iterations: int = 20
     fit_ring_px: float = 6.0
     fit_grid_margin_px: int = 12

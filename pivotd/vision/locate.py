@@ -303,8 +303,9 @@ def select_arc(area: TipArea, body_dir: tuple[float, float], cfg: VisionConfig
             index = np.flatnonzero(arc.mask)
             # at most arc_max_points, evenly along the arc: neighbouring edge points (~0.7 px
             # apart under a ~1.5 px blur) are correlated, so more cost time and add little
-            index = index[np.unique(np.linspace(0, len(index) - 1, min(len(index),
-                                                cfg.arc_max_points)).round().astype(int))]
+            if len(index) > cfg.arc_max_points:  # increasing: no duplicates
+                index = index[np.linspace(0, len(index) - 1, cfg.arc_max_points).round()
+                              .astype(int)]
             return area.outline[index], index, arc.arcs_deg, arc.ends, arc.circle
     pts = area.points
     rough = geometric_fit(pts, max_iterations=cfg.lm_max_iterations)
@@ -350,11 +351,17 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
                   outline_index=outline_index)
     results: dict[str, MethodResult] = {}
     refused: list[tuple[float, str, str]] = []  # (fit value, name, why) of implausible circles
+    fits: dict[bytes, Circle] = {}  # methods that keep the same points share one fit
     for name in cfg.methods:
         try:
-            keep = REGISTRY[name](tip, cfg)
+            keep = np.asarray(REGISTRY[name](tip, cfg), dtype=bool)
             selected = pts[keep]
-            circle = geometric_fit(selected, start=rough, max_iterations=cfg.lm_max_iterations)
+            key = np.packbits(keep).tobytes()
+            circle = fits.get(key)
+            if circle is None:
+                circle = geometric_fit(selected, start=rough,
+                                       max_iterations=cfg.lm_max_iterations)
+                fits[key] = circle
         except (DegenerateFit, ValueError, np.linalg.LinAlgError) as exc:
             results[name] = MethodResult(name, None, 0, math.nan, -1.0, None, str(exc))
             continue
