@@ -76,11 +76,13 @@ class ToolSetup:
     """The mounted tool: its id and TCP (flange -> pivot, flange frame, mm).
 
     nominal_tcp_mm starts the pivot calibration; tcp_mm (a stored calibration, if any) is what
-    the verify job checks (the nominal when None)."""
+    the verify job checks (the nominal when None). tip_radius_mm: the tool table's tip radius
+    (the PPMM width cross-check, issue 14; None: unknown)."""
 
     tool_id: int
     nominal_tcp_mm: Vector3
     tcp_mm: Vector3 | None = None
+    tip_radius_mm: float | None = None
 
     @property
     def best_tcp_mm(self) -> np.ndarray:
@@ -166,8 +168,10 @@ class CalibrationJob(abc.ABC):
 
     def residual_mm(self, shift: PairShift) -> np.ndarray:
         """The pivot's displacement from the reference (base mm) for an image-pair shift."""
+        # issue 14: a transform fitted with a measured y_scale (PPMM) is applied with it
+        y_scale = getattr(self.mapping, "y_scale", None) or self.cell.y_scale
         return finite_vector(self.mapping.camera_to_robot_delta(
-            shift.x.shift_px, shift.y.shift_px, shift.z_weight_x, self.cell.y_scale),
+            shift.x.shift_px, shift.y.shift_px, shift.z_weight_x, y_scale),
             "residual from the images")
 
     # --- driver calls ---------------------------------------------------------------------
