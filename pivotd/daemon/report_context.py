@@ -26,7 +26,8 @@ FIT_EXPLAINED = {
         "it. It only ranks the methods; the measurement is bottom - reference."),
     "own fit": (
         "own fit: how well the tip edge lies on the method's own circle. 1 = exactly; "
-        "0.9-1 is a clean sphere, below 0.8 look for dust or a wrong tool."),
+        "0.95-1 is usual for a clean tip; clearly lower: the edge is not a clean circle "
+        "(dust, wear, the wrong tool?)."),
 }
 
 
