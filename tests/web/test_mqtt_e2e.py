@@ -10,6 +10,7 @@ arrive, none lost, at most the QoS 1 duplicate each; kill -9 of the daemon: the 
 
 from __future__ import annotations
 
+import getpass
 import json
 import signal
 import subprocess
@@ -35,6 +36,9 @@ class Broker:
         (tmp / "mosq").mkdir()
         self.conf = tmp / "mosquitto.conf"
         self.conf.write_text(
+            # user: started as root, mosquitto would drop to user "mosquitto", which cannot
+            # write its persistence file (the historian's session) into the test's tmp dir
+            f"user {getpass.getuser()}\n"
             f"listener {self.port} 127.0.0.1\nallow_anonymous true\n"
             f"persistence true\npersistence_location {tmp / 'mosq'}/\n"
             "autosave_interval 1\n")
@@ -163,8 +167,14 @@ def test_birth_states_retained_result_buffer_and_last_will(tmp_path: Path) -> No
 
         broker.start()
         expected = [2, 4, 6, 8]  # every Start's CMD_SEQ, in order
-        wait_for(lambda: sorted({r["seq"] for r in historian.results()}) == expected, 60,
-                 "every result after the broker came back")
+        try:
+            wait_for(lambda: sorted({r["seq"] for r in historian.results()}) == expected, 60,
+                     "every result after the broker came back")
+        except AssertionError as exc:
+            seen = [(r["seq"], r["job_id"]) for r in historian.results()]
+            mqtt_log = [line for line in daemon.log().splitlines() if "mqtt" in line.lower()]
+            raise AssertionError(f"{exc}; seen {seen}; buffer {buffer.read_text()}; "
+                                 f"daemon: {mqtt_log}; broker: {broker.log()[-3000:]}") from None
         seqs = [r["seq"] for r in historian.results()]
         assert [s for i, s in enumerate(seqs) if s not in seqs[:i]] == expected, seqs
         assert all(seqs.count(s) <= 2 for s in expected), seqs  # QoS 1: at most a re-send
@@ -179,6 +189,7 @@ def test_birth_states_retained_result_buffer_and_last_will(tmp_path: Path) -> No
         daemon.proc.send_signal(signal.SIGKILL)
         daemon.proc.wait(10)
         wait_for(lambda: historian.on("status")[-1][0] == "offline", 30, "the last will")
+        assert "Error saving" not in broker.log()  # the historian's session was persisted
     finally:
         for sub in (historian, late):
             if sub is not None:
