@@ -274,3 +274,42 @@ def test_image_after_a_restart_comes_from_the_newest_report(tmp_path: Path) -> N
             assert r.status == 404
 
     _serve(hub, scenario)
+
+
+def test_live_image_pair_follows_the_job_at_most_every_interval(tmp_path: Path,
+                                                                  monkeypatch: Any) -> None:
+    import numpy as np
+
+    from pivotd.web import hub as hub_module
+
+    monkeypatch.setattr(hub_module, "LIVE_IMAGE_MIN_S", 0.3)
+    hub = _hub(tmp_path)
+
+    class Job:
+        report_images: dict[str, Any] = {}
+
+    job = Job()
+    job.report_images = {}
+    hub.core.job = job
+    hub.core.state = State.EXECUTE
+    assert hub.image_info() is None
+    grey = np.zeros((8, 8), np.uint8)
+    job.report_images.update(pose01_x=grey, pose01_y=grey)
+    assert hub.image_info()["name"] == "pose01"
+    job.report_images.update(pose02_x=grey, pose02_y=grey, pose03_x=grey)  # 03: no y yet
+    assert hub.image_info()["name"] == "pose01"  # too soon for a new pair
+    import time
+
+    time.sleep(0.35)
+    assert hub.image_info()["name"] == "pose02"  # the newest complete pair
+    job.report_images.update(pose03_y=grey)
+    hub.core.state = State.COMPLETE  # the job ended: its last pair at once
+    info = hub.image_info()
+    assert info["name"] == "pose03" and info["running"] is False
+
+    async def scenario(s: ClientSession, base: str) -> None:
+        async with s.get(base + info["x"]) as r:
+            assert r.status == 200 and r.content_type == "image/png"
+            assert (await r.read())[:4] == b"\x89PNG"
+
+    _serve(hub, scenario)
