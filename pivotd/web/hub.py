@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pivotd.daemon import plc as reg
+from pivotd.plc import registers as reg
 from pivotd.daemon.packml import State
 from pivotd.web.errortable import error_info
 
@@ -98,7 +98,7 @@ class CountingRegisters:
 
 def default_client_count(plc: Any) -> Callable[[], int | None]:
     """The connected-client count of a PLC server: its ``client_count()`` if it has one,
-    else pymodbus' ``active_connections`` of the TCP listener (pivotd.daemon.plc today)."""
+    else the connection count of pivotd.plc.server.PlcServer."""
 
     def count() -> int | None:
         if plc is None:
@@ -109,9 +109,7 @@ def default_client_count(plc: Any) -> Callable[[], int | None]:
         connections = getattr(plc, "connection_count", None)  # pivotd.plc.server.PlcServer
         if isinstance(connections, int):
             return connections
-        tcp = getattr(plc, "_tcp", None)
-        active = getattr(tcp, "active_connections", None)
-        return len(active) if active is not None else None
+        return None
 
     return count
 

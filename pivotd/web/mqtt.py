@@ -42,7 +42,7 @@ from typing import Any
 
 import paho.mqtt.client as mqtt
 
-from pivotd.daemon.plc import ACTIVE_TOOL
+from pivotd.plc.registers import ACTIVE_TOOL
 from pivotd.errors import MqttBufferOverflow, MqttUnavailable
 from pivotd.web.server import dumps
 

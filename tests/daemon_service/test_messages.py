@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from pivotd.daemon import plc as reg
+from pivotd.plc import registers as reg
 from pivotd.daemon.core import DaemonCore
 from pivotd.errors import PlcServerError
 from pivotd.preflight import check_listen_address

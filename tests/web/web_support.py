@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from pivotd.daemon import plc as reg
+from pivotd.plc import registers as reg
 from pivotd.daemon.packml import State
 
 REPO = Path(__file__).resolve().parents[2]
