@@ -125,12 +125,12 @@ def embedded_config(folder: Path, scene: Path, render_processes: bool) -> Path:
     """The default config's cell (sim robot, sim cameras on ``scene``) in `pivotd run`."""
     import yaml
 
-    path = write_daemon_config(folder, 0, frames_dir=None, sim_scene=scene,
+    path = write_daemon_config(folder, 0, frames_dir=None, sim_scene=scene.resolve(),
                                name=f"pivotd-{'processes' if render_processes else 'threads'}"
                                ".yaml")
     config = yaml.safe_load(path.read_text())
     config["robot"] = {"driver": "sim"}
-    config["sim"] = {"scene": str(scene), "render_processes": render_processes}
+    config["sim"] = {"scene": str(scene.resolve()), "render_processes": render_processes}
     config["state_dir"] = str(folder / ("state-processes" if render_processes
                                         else "state-threads"))
     path.write_text(yaml.safe_dump(config, sort_keys=False))
