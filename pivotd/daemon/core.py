@@ -67,6 +67,15 @@ INTERNAL_ERROR_CODE = 1
 CANCEL_TIMEOUT_S = 10.0
 
 
+class _FailureImages:
+    """What a failed job leaves for its report: only ``report_images`` (no result)."""
+
+    camera_to_robot = None
+
+    def __init__(self, images: dict[str, Any]) -> None:
+        self.report_images = images
+
+
 class ResultStore(Protocol):
     def last_results(self) -> dict[int, dict[str, Any]]: ...
 
@@ -473,9 +482,11 @@ class DaemonCore:
             log.error("job failed with error %d: %s", code, exc)
         if self._current(generation):
             details = exc.details if isinstance(exc, PivotdError) else None
-            self._fail(code, str(exc), details)
+            # i13a: a failure's images (305: the offending pair) go into its report
+            self._fail(code, str(exc), details, getattr(exc, "report_images", None))
 
-    def _fail(self, code: int, message: str, details: dict[str, Any] | None = None) -> None:
+    def _fail(self, code: int, message: str, details: dict[str, Any] | None = None,
+              images: dict[str, Any] | None = None) -> None:
         """Abort after a failure: Aborting, safe stop, failure record, ERROR_CODE, Aborted.
         ``details``: the figures behind the failure (a failed verify's offsets, ...), kept in
         the history record."""
@@ -483,16 +494,18 @@ class DaemonCore:
         generation = self._generation
         self.image.set_u16(reg.ERROR_CODE, code)
         self._set_state(State.ABORTING)
-        self._spawn(self._aborting_after_failure(code, message, generation, details))
+        self._spawn(self._aborting_after_failure(code, message, generation, details, images))
 
     async def _aborting_after_failure(self, code: int, message: str, generation: int,
-                                      details: dict[str, Any] | None = None) -> None:
+                                      details: dict[str, Any] | None = None,
+                                      images: dict[str, Any] | None = None) -> None:
         await self._end_job()
         record = self._record(code, message, None)
         if details:
             record["details"] = details
         try:
-            await self._store(record, None)
+            # i13a: the report writer reads report_images of the result it is given
+            await self._store(record, _FailureImages(images) if images else None)
         except Exception:
             log.exception("storing the failure record failed")
         self._publish(record)

@@ -13,6 +13,8 @@ success.
 
 from __future__ import annotations
 
+import json
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -97,3 +99,16 @@ def test_stale_frames_from_the_feeder_fail_with_305_never_a_success(tmp_path: Pa
         assert result.code == 305, (result, daemon.log()[-3000:])
         log = daemon.log()
         assert "image does not follow the robot at pose" in log
+        # the failure's record and report: pose, view, predicted vs seen stem angle and the
+        # offending image pair
+        record = json.loads((tmp_path / "state" / "results.jsonl").read_text().splitlines()[-1])
+        details = record["details"]
+        assert record["code"] == 305 and details["view"] in ("x", "y", "x+y")
+        assert details["pose"] >= 2 and details["check"] in (
+            "stem_direction", "unchanged_frame", "servo_shift")
+        if details["check"] == "stem_direction":
+            assert abs(details["predicted_stem_deg"] - details["seen_stem_deg"]) > 5.0
+        report = Path(re.findall(r"report: (\S+)", log)[-1])
+        pictures = {p.name for p in report.glob("motion_*.png")}
+        assert any(n.endswith("_current.png") for n in pictures), sorted(report.iterdir())
+        assert any(n.endswith("_previous.png") for n in pictures), pictures
