@@ -31,6 +31,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import functools
+import logging
 import threading
 import time
 from collections import OrderedDict
@@ -308,7 +309,11 @@ class SimCell:
         if self._render_workers is None:
             from pivotd.drivers.sim.render_worker import RenderWorkers
 
-            self._render_workers = RenderWorkers(self.scene)
+            try:
+                self._render_workers = RenderWorkers(self.scene)
+            except (OSError, ImportError) as exc:  # no semaphores (/dev/shm) in a sandbox
+                logging.getLogger("pivotd.sim.render").warning(
+                    "simulated cameras render on threads: no render processes (%s)", exc)
 
     @property
     def render_workers(self) -> Any:
