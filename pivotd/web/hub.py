@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pivotd.plc import registers as reg
 from pivotd.daemon.packml import State
+from pivotd.plc import registers as reg
 from pivotd.web.errortable import error_info
 
 log = logging.getLogger("pivotd.web")

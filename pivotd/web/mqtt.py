@@ -42,8 +42,8 @@ from typing import Any
 
 import paho.mqtt.client as mqtt
 
-from pivotd.plc.registers import ACTIVE_TOOL
 from pivotd.errors import MqttBufferOverflow, MqttUnavailable
+from pivotd.plc.registers import ACTIVE_TOOL
 from pivotd.web.server import dumps
 
 log = logging.getLogger("pivotd.mqtt")

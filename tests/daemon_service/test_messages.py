@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from pivotd.plc import registers as reg
 from pivotd.daemon.core import DaemonCore
 from pivotd.errors import PlcServerError
+from pivotd.plc import registers as reg
 from pivotd.preflight import check_listen_address
 from tests.daemon_plc.plc_support import FakeStore, JobFactory, run
 

@@ -13,8 +13,8 @@ from typing import Any
 
 import pytest
 
-from pivotd.plc import registers as reg
 from pivotd.daemon.packml import State
+from pivotd.plc import registers as reg
 
 REPO = Path(__file__).resolve().parents[2]
 FAST_SCENE = REPO / "config" / "scenes" / "fast.yaml"
