@@ -79,7 +79,8 @@ def test_ready_job_report_and_sigterm(daemons, tmp_path: Path) -> None:
     reports = list((tmp_path / "state" / "reports").iterdir())
     assert len(reports) == 1 and reports[0].name.endswith("-pivot-calibration-tool1")
     files = sorted(p.name for p in reports[0].iterdir())
-    assert files == ["pose01_x.png", "pose01_y.png", "residuals.png", "summary.json"]
+    assert files == ["index.html", "pose01_x.png", "pose01_y.png", "residuals.png",
+                     "summary.json"]
     summary = json.loads((reports[0] / "summary.json").read_text())
     assert summary["seq"] == 2 and summary["code"] == 0
 
@@ -196,7 +197,8 @@ def test_bad_config_exits_2_and_busy_port_exits_1(tmp_path: Path) -> None:
     finally:
         busy.close()
     assert proc.returncode == 1, proc.stderr
-    assert f"cannot listen on 127.0.0.1:{port}" in proc.stderr
+    assert (f"start failed (error 604): plc.port: 127.0.0.1:{port} is already in use by "
+            "another program") in proc.stderr
 
 
 def test_sigterm_while_a_device_is_still_connecting(daemons, tmp_path: Path) -> None:
