@@ -166,8 +166,11 @@ def test_embedded_default_is_the_simulated_cell() -> None:
 
 
 @pytest.mark.parametrize("path", [default_config_path(), *EXAMPLES], ids=lambda p: p.name)
-def test_check_config_passes_on_every_shipped_config(path: Path, capsys) -> None:
-    assert main(["check-config", str(path)]) == 0
+def test_check_config_passes_on_every_shipped_config(path: Path, capsys, tmp_path) -> None:
+    # the examples' /var/lib/pivotd is writable only for root or the service's user: that is
+    # the machine's business, checked separately (tests/config), not the file's
+    assert main(["check-config", str(path), "--set", f"state_dir={tmp_path}",
+                 "--set", f"report_dir={tmp_path / 'reports'}"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0] == "ok"
     assert any(line.strip().startswith("plc: modbus tcp") for line in out)
