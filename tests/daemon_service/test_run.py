@@ -83,6 +83,11 @@ def test_ready_job_report_and_sigterm(daemons, tmp_path: Path) -> None:
                      "summary.json"]
     summary = json.loads((reports[0] / "summary.json").read_text())
     assert summary["seq"] == 2 and summary["code"] == 0
+    # the journal's one final line of the job: its result and where the report is
+    final = [line for line in d.log().splitlines() if "(seq 2) ok:" in line]
+    assert final == ["<6>pivotd.service: job pivot-calibration tool 1 (seq 2) ok: TCP (0.1000, "
+                     "0.0100, -120.5000) mm, u95 n/a, RMS 1.10 um, max 2.10 um, 4 poses, "
+                     f"{summary['duration_s']:.1f} s; report {reports[0]}"]
 
     rc, took = d.terminate()
     assert rc == 0, d.log()
