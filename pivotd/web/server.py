@@ -141,6 +141,8 @@ class StatusServer:
         self._runner: web.AppRunner | None = None
         self._closing = asyncio.Event()
         self._png_cache: dict[tuple[str, str], bytes] = {}
+        self._pool: Any = None
+        self._pool_failed = False
         self._page = _static("index.html").decode().replace(
             "<!--STATE_DIAGRAM-->", state_diagram_svg())
         self.app = self._make_app()
@@ -207,6 +209,38 @@ class StatusServer:
         if self._runner is not None:
             await self._runner.cleanup()
             self._runner = None
+        if self._pool is not None:
+            pool, self._pool = self._pool, None
+            await asyncio.get_running_loop().run_in_executor(
+                None, lambda: pool.shutdown(wait=True, cancel_futures=True))
+
+    async def _render(self, image: Any) -> bytes:
+        """An overlay as PNG, drawn in a separate low-priority process: drawing holds the
+        GIL for tens of ms per image, which would delay the PLC answers of this process's
+        event loop (a thread below the loop's priority still takes the GIL from it). If the
+        process cannot be started, the low-priority thread does it."""
+        loop = asyncio.get_running_loop()
+        if self._pool is None and not self._pool_failed:
+            try:
+                import multiprocessing
+                from concurrent.futures import ProcessPoolExecutor
+
+                self._pool = ProcessPoolExecutor(
+                    max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_lower_process_priority)
+            except (OSError, ValueError) as exc:
+                log.warning("overlay renderer process not started (%s); using a thread", exc)
+                self._pool_failed = True
+        if self._pool is not None:
+            try:
+                return await loop.run_in_executor(self._pool, _render_png, image)
+            except Exception as exc:  # BrokenProcessPool, pickling: fall back to the thread
+                if self._closing.is_set():
+                    raise
+                log.warning("overlay renderer process failed (%r); using a thread", exc)
+                self._pool_failed = True
+                self._pool = None
+        return await loop.run_in_executor(web_executor(), _render_png, image)
 
     # --- handlers --------------------------------------------------------------------------
     async def page(self, request: web.Request) -> web.Response:
@@ -290,8 +324,7 @@ class StatusServer:
         key, pair = live
         png = self._png_cache.get((key, view))
         if png is None:
-            loop = asyncio.get_running_loop()
-            png = await loop.run_in_executor(web_executor(), _render_png, pair[view])
+            png = await self._render(pair[view])
             self._png_cache = {k: v for k, v in self._png_cache.items() if k[0] == key}
             self._png_cache[(key, view)] = png
         return web.Response(body=png, content_type="image/png",
@@ -354,6 +387,15 @@ def web_executor() -> Any:
 def _sse(kind: str, payload: Any, retry_ms: int | None = None) -> bytes:
     head = f"retry: {retry_ms}\n" if retry_ms else ""
     return f"{head}event: {kind}\ndata: {dumps(payload)}\n\n".encode()
+
+
+def _lower_process_priority() -> None:
+    import os
+
+    try:
+        os.nice(10)
+    except OSError:
+        pass
 
 
 def _render_png(image: Any) -> bytes:
