@@ -9,8 +9,8 @@ records, the most the hub keeps):
 - ``snapshot+json``: the same, serialised (what /api/status and an SSE event write);
 - ``metrics``: the /metrics body (prometheus-client text format);
 - ``results``: /api/results for one tool (2000 records, serialised);
-- ``overlay png``: drawing one overlay and encoding it as PNG (runs in the executor thread,
-  not on the loop; shown for the GIL time it can take from the loop).
+- ``overlay png``: drawing one overlay and encoding it as PNG (runs in its own process,
+  not on the loop: shown for what one live image costs the machine).
 
 Baseline in the same run: the PLC server's 5 ms p99 target (plc_load.py); the ratio
 handler time / 5 ms says how much of a PLC answer's budget one page request can take.
@@ -81,7 +81,7 @@ def main() -> int:
             "metrics": metrics.generate,
             "results, first (2000)": lambda: (hub._results_json.clear(), hub.results_json(1)),
             "results, cached": lambda: hub.results_json(1),
-            "overlay png (executor)": lambda: _render_png(overlay),
+            "overlay png (own process)": lambda: _render_png(overlay),
         }
         print(f"event-loop time per call, {args.calls} calls each; history 4 tools x 2000 "
               f"records; baseline: the PLC p99 target {TARGET_P99_S * 1e3:.0f} ms")

@@ -10,31 +10,30 @@ metrics) get ``(kind, payload)`` events: ``status`` (a whole snapshot, schema
 ``pivotd.status/1``), ``state``, ``progress`` and ``result`` (a result summary, schema
 ``pivotd.result/1``).
 
-Everything runs on the daemon's event loop; snapshot building is a few dict look-ups so it
-costs the PLC server nothing measurable (benchmarks/plc_load_real.py, docs/benchmarks.md).
+Everything runs on the daemon's event loop, so every read here is O(1) in the history (per-tool
+caches); the figures are in docs/benchmarks.md (benchmarks/web_cost.py, plc_load_real.py).
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
-import math
 import re
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pivotd.daemon import plc as reg
 from pivotd.daemon.packml import State
 from pivotd.web.errortable import error_info
+from pivotd.web.plchooks import PlcHooks
+from pivotd.web.results import _triple, result_summary
 
 log = logging.getLogger("pivotd.web")
 
 STATUS_SCHEMA = "pivotd.status/1"
-RESULT_SCHEMA = "pivotd.result/1"
 #: history points kept per tool for the drift plot and /api/results
 HISTORY_PER_TOOL = 2000
 TICK_S = 0.25
@@ -45,122 +44,6 @@ LIVE_IMAGE_MIN_S = 2.0
 REPORT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
 
 Listener = Callable[[str, dict[str, Any]], None]
-
-
-@dataclass
-class PlcHooks:
-    """What the hub reads about the PLC server, and the request counters it keeps.
-
-    ``client_count``: the number of connected Modbus clients (None: unknown). The PLC
-    server's requests reach the core through :class:`CountingRegisters`, which counts them
-    here; a PLC server that knows more (its own exception answers, accepted connections)
-    may call :meth:`note_exception` / :meth:`note_connection` itself.
-    """
-
-    client_count: Callable[[], int | None] = lambda: None
-    requests: dict[str, int] = field(default_factory=lambda: {"read": 0, "write": 0})
-    exceptions: dict[int, int] = field(default_factory=dict)
-    connections: int = 0
-
-    def note_exception(self, code: int) -> None:
-        self.exceptions[int(code)] = self.exceptions.get(int(code), 0) + 1
-
-    def note_connection(self) -> None:
-        self.connections += 1
-
-
-class CountingRegisters:
-    """The core's register access as the PLC server sees it, counting every request.
-
-    A read or write that reaches the core is one request; a write the core answers with a
-    Modbus exception code (02, 03) is counted under that code. Requests the PLC server
-    refuses before the core (an unsupported function code) are not seen here.
-    """
-
-    def __init__(self, core: Any, hooks: PlcHooks) -> None:
-        self._core = core
-        self._hooks = hooks
-
-    def read_registers(self, address: int, count: int) -> list[int]:
-        self._hooks.requests["read"] += 1
-        return self._core.read_registers(address, count)
-
-    async def write_registers(self, address: int, values: list[int]) -> int:
-        self._hooks.requests["write"] += 1
-        code = await self._core.write_registers(address, values)
-        if code:
-            self._hooks.note_exception(code)
-        return code
-
-    def __getattr__(self, item: str) -> Any:
-        return getattr(self._core, item)
-
-
-def default_client_count(plc: Any) -> Callable[[], int | None]:
-    """The connected-client count of a PLC server: its ``client_count()`` if it has one,
-    else pymodbus' ``active_connections`` of the TCP listener (pivotd.daemon.plc today)."""
-
-    def count() -> int | None:
-        if plc is None:
-            return None
-        own = getattr(plc, "client_count", None)
-        if callable(own):
-            return int(own())
-        tcp = getattr(plc, "_tcp", None)
-        active = getattr(tcp, "active_connections", None)
-        return len(active) if active is not None else None
-
-    return count
-
-
-def _finite(value: Any) -> float | None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None
-
-
-def _triple(value: Any) -> list[float | None] | None:
-    if not isinstance(value, (list, tuple)) or len(value) != 3:
-        return None
-    out = [_finite(v) for v in value]
-    return out if any(v is not None for v in out) else None
-
-
-def result_summary(record: Mapping[str, Any], report: str | None = None) -> dict[str, Any]:
-    """The JSON-ready summary of one history record (schema ``pivotd.result/1``; lengths mm,
-    time unix s). ``tcp_sigma_mm`` / ``tcp_u95_mm`` are None when the record has none."""
-    details = record.get("details") if isinstance(record.get("details"), Mapping) else {}
-    code = int(record.get("code") or 0)
-    tcp = _triple(record.get("tcp_mm"))
-    if tcp is None and record.get("job_id") == 2:
-        tcp = _triple(details.get("measured_tcp_mm"))  # a failed verify still measured it
-    u95 = _finite(record.get("tcp_u95_mm"))
-    return {
-        "schema": RESULT_SCHEMA,
-        "seq": int(record.get("seq") or 0),
-        "tool_id": int(record.get("tool_id") or 0),
-        "job_id": int(record.get("job_id") or 0),
-        "job": str(record.get("job") or ""),
-        "code": code,
-        "ok": code == 0,
-        "message": str(record.get("message") or ""),
-        "error": None if code == 0 else error_info(code),
-        "time": _finite(record.get("time")),
-        "duration_s": _finite(record.get("duration_s")),
-        "tcp_mm": tcp,
-        "tcp_sigma_mm": _triple(record.get("tcp_sigma_mm")),
-        "tcp_u95_mm": u95,
-        "pivot_mm": _triple(record.get("pivot_mm")),
-        "rms_mm": _finite(record.get("rms_mm")),
-        "max_mm": _finite(record.get("max_mm")),
-        "max_offset_mm": _finite(details.get("max_offset_mm")),
-        "poses_used": int(record.get("poses_used") or 0),
-        "image_pairs": int(record.get("image_pairs") or 0),
-        "robot_moves": int(record.get("robot_moves") or 0),
-        "simulated": bool(record.get("simulated")),
-        "report": report,
-    }
 
 
 class StatusHub:

@@ -16,7 +16,8 @@ from typing import Any
 
 from pivotd.daemon.packml import State
 from pivotd.errors import MqttUnavailable, StatusPageError
-from pivotd.web.hub import CountingRegisters, PlcHooks, StatusHub, default_client_count
+from pivotd.web.hub import StatusHub
+from pivotd.web.plchooks import CountingRegisters, PlcHooks, default_client_count
 
 log = logging.getLogger("pivotd.web")
 

@@ -14,8 +14,9 @@ from aiohttp import ClientSession
 from prometheus_client.parser import text_string_to_metric_families
 
 from pivotd.daemon.packml import State
-from pivotd.web.hub import PlcHooks, StatusHub
+from pivotd.web.hub import StatusHub
 from pivotd.web.metrics import Metrics
+from pivotd.web.plchooks import PlcHooks
 from pivotd.web.server import StatusServer
 from tests.web.web_support import StubCore, StubDevices, record
 

@@ -1,0 +1,61 @@
+"""A history record as the page, the API and MQTT show it (schema ``pivotd.result/1``)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from pivotd.web.errortable import error_info
+
+RESULT_SCHEMA = "pivotd.result/1"
+
+
+def _finite(value: Any) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _triple(value: Any) -> list[float | None] | None:
+    if not isinstance(value, (list, tuple)) or len(value) != 3:
+        return None
+    out = [_finite(v) for v in value]
+    return out if any(v is not None for v in out) else None
+
+
+def result_summary(record: Mapping[str, Any], report: str | None = None) -> dict[str, Any]:
+    """The JSON-ready summary of one history record (schema ``pivotd.result/1``; lengths mm,
+    time unix s). ``tcp_sigma_mm`` / ``tcp_u95_mm`` are None when the record has none."""
+    details = record.get("details") if isinstance(record.get("details"), Mapping) else {}
+    code = int(record.get("code") or 0)
+    tcp = _triple(record.get("tcp_mm"))
+    if tcp is None and record.get("job_id") == 2:
+        tcp = _triple(details.get("measured_tcp_mm"))  # a failed verify still measured it
+    u95 = _finite(record.get("tcp_u95_mm"))
+    return {
+        "schema": RESULT_SCHEMA,
+        "seq": int(record.get("seq") or 0),
+        "tool_id": int(record.get("tool_id") or 0),
+        "job_id": int(record.get("job_id") or 0),
+        "job": str(record.get("job") or ""),
+        "code": code,
+        "ok": code == 0,
+        "message": str(record.get("message") or ""),
+        "error": None if code == 0 else error_info(code),
+        "time": _finite(record.get("time")),
+        "duration_s": _finite(record.get("duration_s")),
+        "tcp_mm": tcp,
+        "tcp_sigma_mm": _triple(record.get("tcp_sigma_mm")),
+        "tcp_u95_mm": u95,
+        "pivot_mm": _triple(record.get("pivot_mm")),
+        "rms_mm": _finite(record.get("rms_mm")),
+        "max_mm": _finite(record.get("max_mm")),
+        "max_offset_mm": _finite(details.get("max_offset_mm")),
+        "poses_used": int(record.get("poses_used") or 0),
+        "image_pairs": int(record.get("image_pairs") or 0),
+        "robot_moves": int(record.get("robot_moves") or 0),
+        "simulated": bool(record.get("simulated")),
+        "report": report,
+    }
