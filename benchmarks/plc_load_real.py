@@ -25,7 +25,8 @@ time each process used per phase.
 ``--http off|on|watched`` (issue 15): the status page off (``http: null``), on with nobody
 looking, or on and watched: one browser-like client holding the SSE stream open (fetching the
 results and both overlay PNGs as the page does on every event) and a Prometheus-like scraper
-reading /metrics and /api/status every second, in their own process.
+reading /metrics and /api/status every second, in their own process at nice 19 (on a cell
+the browser and Prometheus run on other machines).
 
 Run: .venv/bin/python benchmarks/plc_load_real.py [--clients 20] [--rate 20] [--seconds 20]
      [--rounds 3] [--scene tests/e2e/scenes/small-frames.yaml] [--sim-cpus 1]
@@ -82,6 +83,10 @@ def watcher_process(url: str, stop: Any, counts: Any) -> None:
     import json
 
     import aiohttp
+
+    # the browser and Prometheus run on other machines, not on the cell PC: keep this stand-in
+    # for them from taking CPU from the daemon and the PLC clients here
+    os.nice(19)
 
     async def page(session: aiohttp.ClientSession) -> None:
         image_key = None
