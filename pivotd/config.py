@@ -137,10 +137,10 @@ class CellConfig:
     nominal camera mapping, and the robot's kinematic chain (ideal unless measured)."""
 
     reference_point_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    #: the cell's name on the status page, in metrics and in MQTT topics ("": the host name)
-    name: str = ""
     cameras: CellCameras = field(default_factory=CellCameras)
     geometry: RobotGeometry = field(default_factory=RobotGeometry)
+    #: the cell's name on the status page, in metrics and in MQTT topics ("": the host name)
+    name: str = ""
 
 
 @dataclass(frozen=True)
