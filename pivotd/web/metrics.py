@@ -81,10 +81,9 @@ class _LiveCollector(Collector):
         for code, n in sorted(hub.plc.exceptions.items()):
             exceptions.add_metric([f"{code:02d}"], float(n))
         yield exceptions
-        if hub.plc.connections:
-            conns = CounterMetricFamily("pivotd_plc_connections", "PLC connections accepted")
-            conns.add_metric([], float(hub.plc.connections))
-            yield conns
+        conns = CounterMetricFamily("pivotd_plc_connections", "PLC connections accepted")
+        conns.add_metric([], float(hub.plc.connections_total))
+        yield conns
         trips = CounterMetricFamily("pivotd_plc_watchdog_trips",
                                     "PLC heartbeat watchdog trips since start")
         trips.add_metric([], float(health["watchdog"]["trips"]))

@@ -16,7 +16,8 @@ from typing import Any
 
 from pivotd.daemon.packml import State
 from pivotd.errors import MqttUnavailable, StatusPageError
-from pivotd.web.hub import CountingRegisters, PlcHooks, StatusHub, default_client_count
+from pivotd.web.hub import StatusHub
+from pivotd.web.plchooks import CountingRegisters, PlcHooks, default_client_count
 
 log = logging.getLogger("pivotd.web")
 
@@ -93,6 +94,7 @@ async def start_observability(config: Any, core: Any, devices: Any, store: Any, 
                               hooks: PlcHooks) -> Observability:
     """Build the hub from the running core, then the page, metrics and MQTT per config."""
     hooks.client_count = default_client_count(plc)
+    hooks.server_stats = getattr(plc, "stats", None)
     plc_address = plc.addresses() if plc is not None else ""
     history = list(store.records()) if store is not None else []
     hub = StatusHub(core, devices, history, report_dir=config.report_dir, plc=hooks,
