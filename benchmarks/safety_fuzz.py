@@ -53,24 +53,24 @@ def run_one(seed: int, steps: int) -> dict[str, Any]:
             r = rng.random()
             if r < 0.30:
                 h.start_job(int(rng.integers(1, 5)))
-                h.wait(int(rng.integers(0, 1500)))
+                h.wait(int(rng.integers(0, 750)))
             elif r < 0.55:
                 h.command(COMMANDS[rng.integers(len(COMMANDS))], int(rng.integers(1, 5)))
-                h.wait(int(rng.integers(0, 400)))
+                h.wait(int(rng.integers(0, 200)))
             elif r < 0.70:
                 kinds = (*ROBOT_FAULTS, "estop_now", "fault_now", "clear")
                 h.robot_fault(kinds[rng.integers(len(kinds))])
-                h.wait(int(rng.integers(0, 200)))
+                h.wait(int(rng.integers(0, 100)))
             elif r < 0.78:
-                h.drop_link(int(rng.integers(1, 300)))
-                h.wait(int(rng.integers(0, 300)))
+                h.drop_link(int(rng.integers(1, 150)))
+                h.wait(int(rng.integers(0, 150)))
             elif r < 0.93:
                 h.vision(VISION_MODES[rng.integers(len(VISION_MODES))])
                 h.camera(CAMERA_MODES[rng.integers(len(CAMERA_MODES))])
             else:
                 h.sighup(int(rng.integers(len(CONFIG_VARIANTS))))
             h.check()
-        h.wait(400)  # let the last job run on a while
+        h.wait(200)  # let the last job run on a while
         counts = h.check()
         out.update(counts)
     except AssertionError as exc:

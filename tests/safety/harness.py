@@ -57,7 +57,7 @@ from pivotd.procedure.jobs import CellSetup, ToolSetup, make_job
 from pivotd.procedure.measure import PairShift, ViewCircle, ViewShift
 from pivotd.protocols import Frame
 
-TICK_S = 0.01  # simulated seconds per ticker turn
+TICK_S = 0.02  # simulated seconds per ticker turn
 STOP_GRACE_S = 0.2  # motion must end this long (simulated) after a stop event
 HEARTBEAT_DETECT_S = 1.0  # a frozen controller heartbeat must be noticed within this
 PPMM = 359.774
@@ -68,6 +68,7 @@ ROBOT_FAULTS = ("stall", "fault", "estop", "freeze_heartbeat", "nan_joints")
 COMMANDS = (Command.START, Command.START, Command.START, Command.STOP, Command.ABORT,
             Command.HOLD, Command.UNHOLD, Command.RESET, Command.RESET, Command.CLEAR)
 STOPPING = frozenset({Command.STOP, Command.ABORT, Command.HOLD})
+RESTING = frozenset({State.STOPPED, State.IDLE, State.COMPLETE, State.ABORTED, State.HELD})
 
 _SCENE = load_yaml(DEFAULT_SCENE_PATH)
 
@@ -285,6 +286,11 @@ class Harness:
         target = self.time.now + ticks * TICK_S
         while self.time.now < target:
             await asyncio.sleep(0)
+            if self.core.state in RESTING and not self.cell.controller.snapshot().moving:
+                # nothing runs and nothing moves: skip the idle time (saves loop turns)
+                await asyncio.sleep(0)
+                if self.core.state in RESTING:
+                    self.time.now = max(self.time.now, target)
 
     def now(self) -> float:
         return self.clock.now()
