@@ -75,7 +75,8 @@ _SCENE = load_yaml(DEFAULT_SCENE_PATH)
 
 def fuzz_config(keep_in: KeepIn | None = None) -> ProcedureConfig:
     """The jobs' config of the fuzz: the default one with the sim cell's keep-out boxes, fast
-    speed caps and short jobs (5 poses, 2 verify orientations, a 2^3 grid, 3 repeatability pairs)."""
+    speed caps and short jobs (5 poses, 2 verify orientations, a 2^3 grid, 3 repeatability
+    pairs)."""
     base = ProcedureConfig()
     # a fast robot (the fuzz scene's axes: 200 mm/s, 120 deg/s) so that a sequence costs few
     # event-loop turns; the caps are still applied (and below the controller's)
