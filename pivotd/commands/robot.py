@@ -26,7 +26,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-HELP = "check the robot: print its status or joints, or move it to a joint position"
+HELP = ("check the robot: print its status or joints, move it to a joint position (through "
+        "the motion guard) or reset a controller fault")
 
 AXES = ("x", "y", "z", "azimuth", "tilt")
 UNITS = {"x": "mm", "y": "mm", "z": "mm", "azimuth": "deg", "tilt": "deg"}

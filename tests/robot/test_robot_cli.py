@@ -28,6 +28,10 @@ class ServedController:
         self.loop = asyncio.new_event_loop()
         self.ready = threading.Event()
         self.port = 0
+        import tempfile
+
+        self._state = tempfile.TemporaryDirectory(prefix="pivotd-robot-cli-")
+        self.state_dir = self._state.name
         self._stop: asyncio.Event | None = None
         self.thread = threading.Thread(target=self._main, daemon=True)
 
@@ -55,8 +59,10 @@ class ServedController:
         self.loop.close()
 
     def args(self) -> list[str]:
+        # a state dir of its own: `robot move` takes the robot lock there
         return ["--set", "robot.driver=modbus-tcp", "--set", "robot.host=127.0.0.1",
-                "--set", f"robot.port={self.port}", "--set", "robot.timeout_s=0.5"]
+                "--set", f"robot.port={self.port}", "--set", "robot.timeout_s=0.5",
+                "--set", f"state_dir={self.state_dir}"]
 
 
 @pytest.fixture

@@ -99,6 +99,9 @@ class _CommonSettings:
     heartbeat_timeout_s: float = field(default=0.8, metadata={
         "min": 0.05, "max": 60.0, "doc": "the controller's HEARTBEAT unchanged this long "
         "(real s) is a frozen controller: error 207 (give its heartbeat period x 3 at least)"})
+    heartbeat_interval_s: float = field(default=0.1, metadata={
+        "min": 0.0, "max": 10.0, "doc": "HEARTBEAT_IN is written with the status poll, at most "
+        "this often (real s; well below the controller's comm timeout, default 0.5 s)"})
     read_controller_limits: bool = field(default=True, metadata={
         "doc": "at connect, read the limits group (joint limits, axis speeds, comm timeout); "
         "false for a controller without it (the guard then assumes the hard envelope's "
@@ -192,6 +195,7 @@ class _ModbusRobot(abc.ABC):
         self._spans = register_map.read_spans(POLLED_REGISTERS)
         self.controller_limits: ControllerLimits | None = None
         self._stop_pending = False
+        self._hb_written = -1e9  # loop time of the last HEARTBEAT_IN write
         self._hb_out = 0  # what the driver writes to HEARTBEAT_IN on every poll
         self._hb_seen: tuple[int, float] | None = None  # (controller HEARTBEAT, when changed)
         self.requests_sent = 0  # Modbus requests sent (tests and diagnostics)
@@ -214,8 +218,12 @@ class _ModbusRobot(abc.ABC):
         async with self._lock:
             await self._ensure_connected(self._deadline())
         # Continue the controller's sequence so that our first command is a new number.
-        seq = await self._read_values(("seq",), self.map.read_spans(("seq",)))
+        seq = await self._read_values(("seq", "heartbeat_in"),
+                                      self.map.read_spans(("seq", "heartbeat_in")))
         self._seq = int(seq["seq"])
+        # continue the controller's HEARTBEAT_IN too: writing the value the last client left
+        # there would not count as a change for its watchdog
+        self._hb_out = int(seq["heartbeat_in"])
         if self.settings.verify_map and not self._verified:
             spans = self.map.read_spans(("test_float",))
             value = (await self._read_values(("test_float",), spans))["test_float"]
@@ -379,8 +387,9 @@ class _ModbusRobot(abc.ABC):
 
     # --- the Robot protocol -------------------------------------------------------------------
     async def _poll(self) -> dict[str, float]:
-        """One status poll: write HEARTBEAT_IN (the controller halts a move when it stops
-        changing), read the status group, check that the controller's HEARTBEAT advances
+        """One status poll: write HEARTBEAT_IN (at most every ``heartbeat_interval_s``: the
+        controller halts a move when it stops changing), read the status group, check that
+        the controller's HEARTBEAT advances
         (RobotHeartbeatLost 207 within ``heartbeat_timeout_s``, not at the move timeout)."""
         if self._stop_pending:
             self._stop_pending = False
@@ -391,10 +400,12 @@ class _ModbusRobot(abc.ABC):
             except RobotError:
                 self._stop_pending = True
                 raise
-        self._hb_out = self._hb_out % 0xFFFF + 1
-        await self._write_values({"heartbeat_in": self._hb_out})
-        values = await self._read_values(POLLED_REGISTERS, self._spans)
         loop = asyncio.get_running_loop()
+        if loop.time() - self._hb_written >= self.settings.heartbeat_interval_s:
+            self._hb_out = self._hb_out % 0xFFFF + 1
+            await self._write_values({"heartbeat_in": self._hb_out})
+            self._hb_written = loop.time()
+        values = await self._read_values(POLLED_REGISTERS, self._spans)
         now = loop.time()
         beat = int(values["heartbeat"])
         if self._hb_seen is None or beat != self._hb_seen[0]:

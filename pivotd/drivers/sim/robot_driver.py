@@ -100,7 +100,9 @@ class SimRobot:
     async def connect(self) -> None:
         self._connected = True
         self._hb_seen = None
-        self._seq = self.controller.snapshot().cmd_seq
+        snap = self.controller.snapshot()
+        self._seq = snap.cmd_seq
+        self._hb_out = snap.heartbeat_in  # continue it: the same value is no heartbeat
         if self._stop_pending:
             await self.stop()
         cs = self.controller.settings
