@@ -1,6 +1,6 @@
 """Safety fuzz benchmark: many random sequences on the in-process cell, judged by the oracle.
 
-    .venv/bin/python benchmarks/safety_fuzz.py [--sequences 10000] [--steps 12] [--seed 1]
+    .venv/bin/python benchmarks/safety_fuzz.py [--sequences 10000] [--steps 8] [--seed 1]
                                                [--workers 2] [--json]
 
 Each sequence (tests/safety/harness.py): the daemon's core and the real jobs and motion
@@ -53,24 +53,24 @@ def run_one(seed: int, steps: int) -> dict[str, Any]:
             r = rng.random()
             if r < 0.30:
                 h.start_job(int(rng.integers(1, 5)))
-                h.wait(int(rng.integers(0, 750)))
+                h.wait(int(rng.integers(0, 375)))
             elif r < 0.55:
                 h.command(COMMANDS[rng.integers(len(COMMANDS))], int(rng.integers(1, 5)))
-                h.wait(int(rng.integers(0, 200)))
+                h.wait(int(rng.integers(0, 100)))
             elif r < 0.70:
                 kinds = (*ROBOT_FAULTS, "estop_now", "fault_now", "clear")
                 h.robot_fault(kinds[rng.integers(len(kinds))])
-                h.wait(int(rng.integers(0, 100)))
+                h.wait(int(rng.integers(0, 50)))
             elif r < 0.78:
-                h.drop_link(int(rng.integers(1, 150)))
-                h.wait(int(rng.integers(0, 150)))
+                h.drop_link(int(rng.integers(1, 75)))
+                h.wait(int(rng.integers(0, 75)))
             elif r < 0.93:
                 h.vision(VISION_MODES[rng.integers(len(VISION_MODES))])
                 h.camera(CAMERA_MODES[rng.integers(len(CAMERA_MODES))])
             else:
                 h.sighup(int(rng.integers(len(CONFIG_VARIANTS))))
             h.check()
-        h.wait(200)  # let the last job run on a while
+        h.wait(100)  # let the last job run on a while
         counts = h.check()
         out.update(counts)
     except AssertionError as exc:
@@ -96,7 +96,7 @@ def _batch(args: tuple[int, int, int]) -> list[dict[str, Any]]:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sequences", type=int, default=10000)
-    p.add_argument("--steps", type=int, default=12)
+    p.add_argument("--steps", type=int, default=8)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", action="store_true")

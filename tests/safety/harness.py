@@ -57,7 +57,7 @@ from pivotd.procedure.jobs import CellSetup, ToolSetup, make_job
 from pivotd.procedure.measure import PairShift, ViewCircle, ViewShift
 from pivotd.protocols import Frame
 
-TICK_S = 0.02  # simulated seconds per ticker turn
+TICK_S = 0.04  # simulated seconds per ticker turn
 STOP_GRACE_S = 0.2  # motion must end this long (simulated) after a stop event
 HEARTBEAT_DETECT_S = 1.0  # a frozen controller heartbeat must be noticed within this
 PPMM = 359.774

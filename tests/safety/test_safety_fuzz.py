@@ -36,26 +36,26 @@ class SafetyMachine(RuleBasedStateMachine):
         self.harness = Harness(seed, error)
 
     @rule(command=st.sampled_from(COMMANDS), job=st.integers(1, 4),
-          ticks=st.integers(0, 200))
+          ticks=st.integers(0, 100))
     def plc_command(self, command: int, job: int, ticks: int) -> None:
         assert self.harness is not None
         self.harness.command(command, job)  # type: ignore[arg-type]
         self.harness.wait(ticks)
 
-    @rule(job=st.integers(1, 4), ticks=st.integers(0, 750))
+    @rule(job=st.integers(1, 4), ticks=st.integers(0, 375))
     def start_job(self, job: int, ticks: int) -> None:
         assert self.harness is not None
         self.harness.start_job(job)
         self.harness.wait(ticks)
 
     @rule(kind=st.sampled_from((*ROBOT_FAULTS, "estop_now", "fault_now", "clear")),
-          ticks=st.integers(0, 100))
+          ticks=st.integers(0, 50))
     def robot_fault(self, kind: str, ticks: int) -> None:
         assert self.harness is not None
         self.harness.robot_fault(kind)
         self.harness.wait(ticks)
 
-    @rule(ticks=st.integers(1, 150), after=st.integers(0, 150))
+    @rule(ticks=st.integers(1, 75), after=st.integers(0, 75))
     def link_drop(self, ticks: int, after: int) -> None:
         assert self.harness is not None
         self.harness.drop_link(ticks)
