@@ -140,3 +140,39 @@ def test_robot_move_refuses_while_a_daemon_holds_the_robot(tmp_path, capsys) -> 
     assert "moved to" in capsys.readouterr().out
     assert main(["robot", "reset-fault", "--set", f"state_dir={state}"]) == 0
     assert "fault reset; ready, fault code 0" in capsys.readouterr().out
+
+
+def test_the_plcs_clear_resets_a_latched_controller_fault() -> None:
+    from pivotd.config import default_config_path, load_config
+    from pivotd.daemon.packml import State
+    from pivotd.daemon.service import Service
+    from pivotd.protocols import RobotStatus
+
+    class _Robot:
+        def __init__(self) -> None:
+            self.fault = True
+            self.resets = 0
+
+        async def status(self) -> RobotStatus:
+            return RobotStatus(True, not self.fault, False, False, self.fault,
+                               20 if self.fault else 0, False)
+
+        async def reset_fault(self) -> None:
+            self.resets += 1
+            self.fault = False
+
+    class _Devices:
+        robot = _Robot()
+
+    async def body() -> int:
+        service = Service(load_config(default_config_path()))
+        service.devices = _Devices()  # type: ignore[assignment]
+        service.on_state(State.ABORTED, State.CLEARING)
+        await asyncio.gather(*service._background)  # noqa: SLF001
+        service.on_state(State.CLEARING, State.STOPPED)  # no reset outside Clearing
+        await asyncio.gather(*service._background)  # noqa: SLF001
+        service.on_state(State.ABORTED, State.CLEARING)  # nothing latched: no reset
+        await asyncio.gather(*service._background)  # noqa: SLF001
+        return _Devices.robot.resets
+
+    assert asyncio.run(body()) == 1
