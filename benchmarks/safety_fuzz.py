@@ -109,9 +109,12 @@ def main() -> int:
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for batch in pool.map(_batch, jobs):
             results.extend(batch)
-            if not args.json and len(results) % 1000 < chunk:
-                print(f"  {len(results)} sequences, {sum(r['moves'] for r in results)} moves, "
-                      f"{sum(r['unsafe'] for r in results)} unsafe", flush=True)
+            if not args.json and len(results) % 500 < chunk:
+                print(f"  {len(results)} sequences, {sum(r['moves'] for r in results)} moves "
+                      f"checked, {sum(r['unsafe'] for r in results)} unsafe, "
+                      f"{sum(r['late'] for r in results)} with late motion, "
+                      f"{sum(1 for r in results if r['failure'])} failed sequences; "
+                      f"{time.perf_counter() - started:.0f} s", flush=True)
     wall = time.perf_counter() - started
     failures = [r for r in results if r["failure"]]
     summary = {
