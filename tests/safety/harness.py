@@ -78,12 +78,12 @@ def fuzz_config(keep_in: KeepIn | None = None) -> ProcedureConfig:
     speed caps and short jobs (5 poses, 2 verify orientations, a 2^3 grid, 3 repeatability
     pairs)."""
     base = ProcedureConfig()
-    # a fast robot (the fuzz scene's axes: 200 mm/s, 120 deg/s) so that a sequence costs few
-    # event-loop turns; the caps are still applied (and below the controller's)
+    # a fast robot (the fuzz scene's axes: 300 mm/s, 200 deg/s) so that a sequence costs few
+    # event-loop turns; the caps are still applied (the envelope's, below the controller's)
     safety = dataclasses.replace(base.safety, keep_out=SIM_CELL_KEEP_OUT, keep_in=keep_in,
-                                 job_timeout_s=120.0, max_speed_mm_s=150.0,
-                                 max_speed_deg_s=100.0, near_speed_mm_s=80.0,
-                                 near_speed_deg_s=80.0, descent_speed_mm_s=20.0)
+                                 job_timeout_s=120.0, max_speed_mm_s=250.0,
+                                 max_speed_deg_s=180.0, near_speed_mm_s=200.0,
+                                 near_speed_deg_s=150.0, descent_speed_mm_s=50.0)
     return dataclasses.replace(
         base, poses=5, reestimate_after_poses=4, move_timeout_s=5.0, grab_timeout_s=0.5,
         verify=VerifySettings(orientations_deg=((0.0, 30.0), (180.0, 30.0))),
@@ -217,8 +217,8 @@ class Harness:
         self.plan = Plan(rng=self.rng)
         self.time = FakeTime()
         self.clock = SimClock(1.0, monotonic=self.time)
-        robot = dict(_SCENE["robot"], max_speed_mm_s=200.0, max_speed_deg_s=120.0,
-                     accel_mm_s2=1000.0, accel_deg_s2=600.0, settle_s=0.05)
+        robot = dict(_SCENE["robot"], max_speed_mm_s=300.0, max_speed_deg_s=200.0,
+                     accel_mm_s2=3000.0, accel_deg_s2=2000.0, settle_s=0.04)
         scene = scene_from_mapping(dict(_SCENE, seed=seed % (2**31 - 1), robot=robot))
         self.cell = SimCell(scene, self.clock)
         self.oracle = self.cell.oracle()
