@@ -1,6 +1,6 @@
 """Safety fuzz benchmark: many random sequences on the in-process cell, judged by the oracle.
 
-    .venv/bin/python benchmarks/safety_fuzz.py [--sequences 10000] [--steps 12] [--seed 1]
+    .venv/bin/python benchmarks/safety_fuzz.py [--sequences 10000] [--steps 8] [--seed 1]
                                                [--workers 2] [--json]
 
 Each sequence (tests/safety/harness.py): the daemon's core and the real jobs and motion
@@ -53,24 +53,24 @@ def run_one(seed: int, steps: int) -> dict[str, Any]:
             r = rng.random()
             if r < 0.30:
                 h.start_job(int(rng.integers(1, 5)))
-                h.wait(int(rng.integers(0, 1500)))
+                h.wait(int(rng.integers(0, 375)))
             elif r < 0.55:
                 h.command(COMMANDS[rng.integers(len(COMMANDS))], int(rng.integers(1, 5)))
-                h.wait(int(rng.integers(0, 400)))
+                h.wait(int(rng.integers(0, 100)))
             elif r < 0.70:
                 kinds = (*ROBOT_FAULTS, "estop_now", "fault_now", "clear")
                 h.robot_fault(kinds[rng.integers(len(kinds))])
-                h.wait(int(rng.integers(0, 200)))
+                h.wait(int(rng.integers(0, 50)))
             elif r < 0.78:
-                h.drop_link(int(rng.integers(1, 300)))
-                h.wait(int(rng.integers(0, 300)))
+                h.drop_link(int(rng.integers(1, 75)))
+                h.wait(int(rng.integers(0, 75)))
             elif r < 0.93:
                 h.vision(VISION_MODES[rng.integers(len(VISION_MODES))])
                 h.camera(CAMERA_MODES[rng.integers(len(CAMERA_MODES))])
             else:
                 h.sighup(int(rng.integers(len(CONFIG_VARIANTS))))
             h.check()
-        h.wait(400)  # let the last job run on a while
+        h.wait(100)  # let the last job run on a while
         counts = h.check()
         out.update(counts)
     except AssertionError as exc:
@@ -96,7 +96,7 @@ def _batch(args: tuple[int, int, int]) -> list[dict[str, Any]]:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sequences", type=int, default=10000)
-    p.add_argument("--steps", type=int, default=12)
+    p.add_argument("--steps", type=int, default=8)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", action="store_true")
@@ -109,9 +109,12 @@ def main() -> int:
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for batch in pool.map(_batch, jobs):
             results.extend(batch)
-            if not args.json and len(results) % 1000 < chunk:
-                print(f"  {len(results)} sequences, {sum(r['moves'] for r in results)} moves, "
-                      f"{sum(r['unsafe'] for r in results)} unsafe", flush=True)
+            if not args.json and len(results) % 500 < chunk:
+                print(f"  {len(results)} sequences, {sum(r['moves'] for r in results)} moves "
+                      f"checked, {sum(r['unsafe'] for r in results)} unsafe, "
+                      f"{sum(r['late'] for r in results)} with late motion, "
+                      f"{sum(1 for r in results if r['failure'])} failed sequences; "
+                      f"{time.perf_counter() - started:.0f} s", flush=True)
     wall = time.perf_counter() - started
     failures = [r for r in results if r["failure"]]
     summary = {

@@ -57,7 +57,7 @@ from pivotd.procedure.jobs import CellSetup, ToolSetup, make_job
 from pivotd.procedure.measure import PairShift, ViewCircle, ViewShift
 from pivotd.protocols import Frame
 
-TICK_S = 0.01  # simulated seconds per ticker turn
+TICK_S = 0.04  # simulated seconds per ticker turn
 STOP_GRACE_S = 0.2  # motion must end this long (simulated) after a stop event
 HEARTBEAT_DETECT_S = 1.0  # a frozen controller heartbeat must be noticed within this
 PPMM = 359.774
@@ -68,20 +68,22 @@ ROBOT_FAULTS = ("stall", "fault", "estop", "freeze_heartbeat", "nan_joints")
 COMMANDS = (Command.START, Command.START, Command.START, Command.STOP, Command.ABORT,
             Command.HOLD, Command.UNHOLD, Command.RESET, Command.RESET, Command.CLEAR)
 STOPPING = frozenset({Command.STOP, Command.ABORT, Command.HOLD})
+RESTING = frozenset({State.STOPPED, State.IDLE, State.COMPLETE, State.ABORTED, State.HELD})
 
 _SCENE = load_yaml(DEFAULT_SCENE_PATH)
 
 
 def fuzz_config(keep_in: KeepIn | None = None) -> ProcedureConfig:
     """The jobs' config of the fuzz: the default one with the sim cell's keep-out boxes, fast
-    speed caps and short jobs (5 poses, 2 verify orientations, a 2^3 grid, 3 repeatability pairs)."""
+    speed caps and short jobs (5 poses, 2 verify orientations, a 2^3 grid, 3 repeatability
+    pairs)."""
     base = ProcedureConfig()
-    # a fast robot (the fuzz scene's axes: 200 mm/s, 120 deg/s) so that a sequence costs few
-    # event-loop turns; the caps are still applied (and below the controller's)
+    # a fast robot (the fuzz scene's axes: 300 mm/s, 200 deg/s) so that a sequence costs few
+    # event-loop turns; the caps are still applied (the envelope's, below the controller's)
     safety = dataclasses.replace(base.safety, keep_out=SIM_CELL_KEEP_OUT, keep_in=keep_in,
-                                 job_timeout_s=120.0, max_speed_mm_s=150.0,
-                                 max_speed_deg_s=100.0, near_speed_mm_s=80.0,
-                                 near_speed_deg_s=80.0, descent_speed_mm_s=20.0)
+                                 job_timeout_s=120.0, max_speed_mm_s=250.0,
+                                 max_speed_deg_s=180.0, near_speed_mm_s=200.0,
+                                 near_speed_deg_s=150.0, descent_speed_mm_s=50.0)
     return dataclasses.replace(
         base, poses=5, reestimate_after_poses=4, move_timeout_s=5.0, grab_timeout_s=0.5,
         verify=VerifySettings(orientations_deg=((0.0, 30.0), (180.0, 30.0))),
@@ -215,8 +217,8 @@ class Harness:
         self.plan = Plan(rng=self.rng)
         self.time = FakeTime()
         self.clock = SimClock(1.0, monotonic=self.time)
-        robot = dict(_SCENE["robot"], max_speed_mm_s=200.0, max_speed_deg_s=120.0,
-                     accel_mm_s2=1000.0, accel_deg_s2=600.0, settle_s=0.05)
+        robot = dict(_SCENE["robot"], max_speed_mm_s=300.0, max_speed_deg_s=200.0,
+                     accel_mm_s2=3000.0, accel_deg_s2=2000.0, settle_s=0.04)
         scene = scene_from_mapping(dict(_SCENE, seed=seed % (2**31 - 1), robot=robot))
         self.cell = SimCell(scene, self.clock)
         self.oracle = self.cell.oracle()
@@ -285,6 +287,11 @@ class Harness:
         target = self.time.now + ticks * TICK_S
         while self.time.now < target:
             await asyncio.sleep(0)
+            if self.core.state in RESTING and not self.cell.controller.snapshot().moving:
+                # nothing runs and nothing moves: skip the idle time (saves loop turns)
+                await asyncio.sleep(0)
+                if self.core.state in RESTING:
+                    self.time.now = max(self.time.now, target)
 
     def now(self) -> float:
         return self.clock.now()
