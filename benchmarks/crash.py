@@ -6,8 +6,8 @@ One `pivotd run` process with the whole simulated cell in process (robot and cam
 config/scenes/fast.yaml: real pivot calibrations, 8 poses, every image rendered and measured),
 a state dir and a report dir that persist across restarts. A PLC client (pivotd.plc_client,
 in this process) runs pivot calibrations of tool 1 back to back (Reset or Clear + Reset, Start,
-wait DONE_SEQ) and polls the result block every 20 ms, noting every (RESULT_SEQ, RESULT_CODE)
-it sees. At a random moment (uniform in 0..``--max-delay`` s after the daemon is ready; by
+wait DONE_SEQ) and polls the result block every 20 ms, noting every (RESULT_SEQ, RESULT_CODE,
+RESULT_TIME) it sees (the identity of a result: sequence numbers start again at a restart). At a random moment (uniform in 0..``--max-delay`` s after the daemon is ready; by
 default 1.5 times the measured duration of one calibration) the
 daemon's process group gets SIGKILL, then it is started again on the same state dir; that is
 one kill. Each restart is checked:
@@ -99,7 +99,7 @@ def kill9(proc: subprocess.Popen[bytes]) -> None:
     proc.wait(timeout=30)
 
 
-async def drive(port: int, seen: set[tuple[int, int]], stop_at: float) -> int:
+async def drive(port: int, seen: set[tuple[int, int, int]], stop_at: float) -> int:
     """Calibrate back to back until ``stop_at`` (monotonic); note every result seen."""
     started = 0
     try:
@@ -115,11 +115,11 @@ async def drive(port: int, seen: set[tuple[int, int]], stop_at: float) -> int:
                 while time.monotonic() < stop_at:
                     result = await client.read_result()
                     if result.seq:
-                        seen.add((result.seq, result.code))
+                        seen.add((result.seq, result.code, result.time))
                     status = await client.read_status()
                     if status.done_seq == seq:
                         result = await client.read_result()
-                        seen.add((result.seq, result.code))
+                        seen.add((result.seq, result.code, result.time))
                         break
                     await asyncio.sleep(0.02)
     except (TimeoutError, plc.PlcClientError, OSError):
@@ -187,8 +187,8 @@ def main() -> int:
     folder = Path(tempfile.mkdtemp(prefix="pivotd-crash-"))
     port = free_port()
     config = write_config(folder, port)
-    seen: set[tuple[int, int]] = set()
-    missing_total: set[tuple[int, int]] = set()
+    seen: set[tuple[int, int, int]] = set()
+    missing_total: set[tuple[int, int, int]] = set()
     mismatched_plc = 0
     started_jobs = 0
     t0 = time.monotonic()
@@ -205,14 +205,16 @@ def main() -> int:
         proc = start_daemon(config, folder, n)
         wait_ready(folder, n, proc)
         state = check_state(folder)
-        stored = {(r.get("seq"), r.get("code")) for r in state["records"]}
+        # a result's identity: (RESULT_SEQ, RESULT_CODE, RESULT_TIME) - the sequence numbers
+        # start again after each restart, so seq alone repeats
+        stored = {(r.get("seq"), r.get("code"), r.get("time")) for r in state["records"]}
         missing = {s for s in seen if s not in stored}
         missing_total |= missing
         view = asyncio.run(plc_view(port))
         newest = max(state["records"], key=lambda r: (r.get("time", 0), r.get("seq", 0)),
                      default=None)
-        if newest is not None and (view.seq, view.code) != (newest.get("seq"),
-                                                           newest.get("code")):
+        if newest is not None and (view.seq, view.code, view.time) != (
+                newest.get("seq"), newest.get("code"), newest.get("time")):
             mismatched_plc += 1
         print(f"kill {n:3d} at {delay:5.2f} s: {len(state['records']):3d} records, "
               f"{len(seen):3d} results seen by the PLC, missing {len(missing)}, invalid "

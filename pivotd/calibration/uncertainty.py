@@ -173,6 +173,14 @@ def _bound(M: np.ndarray, s_res: float, dof: int, repeat_sigma: float | None,
 
 
 # --- weighted fit: the robot's rotary error as a second variance component --------------------
+#: the weighted fit replaces least squares only when the rotary component is unmistakable:
+#: REML likelihood ratio against ratio 0 above the 99.9 % point of the boundary mixture
+#: 0.5 chi2_0 + 0.5 chi2_1 (a variance cannot be negative). A systematic error that varies
+#: with the orientation (an out-of-round tip seen by the vision) can look like a small rotary
+#: noise; weighting by it would amplify that bias (default cell: 1.2 -> 2.0 um), so weak
+#: evidence keeps plain least squares
+MIN_LIKELIHOOD_RATIO = 9.55
+
 #: candidate ratios b/a (mm^2 per deg^2 over mm^2, i.e. deg^-2) of the variance components
 RATIO_GRID = np.concatenate([[0.0], np.logspace(-3, 6, 73)])
 
@@ -189,6 +197,7 @@ class WeightedFit:
     sigma_mm: float
     M: np.ndarray
     dof: int
+    likelihood_ratio: float = 0.0  # 2 (REML at the ratio - REML at ratio 0)
 
 
 def pivot_jacobians(joints: Any, tcp_mm: np.ndarray, geometry: Any) -> np.ndarray:
@@ -255,6 +264,7 @@ def variance_component_fit(poses: np.ndarray, jacobians: np.ndarray) -> Weighted
     if dof - 1 < 1:
         return None
     best: tuple[float, float] | None = None
+    ll_zero = -math.inf
     for ratio in RATIO_GRID:
         try:
             x, ss, logdet, N = _gls(P, J, float(ratio))
@@ -264,6 +274,8 @@ def variance_component_fit(poses: np.ndarray, jacobians: np.ndarray) -> Weighted
             continue
         # REML profile log-likelihood (up to a constant)
         ll = -0.5 * dof * math.log(ss / dof) - 0.5 * logdet - 0.5 * float(np.linalg.slogdet(N)[1])
+        if ratio == 0.0:
+            ll_zero = ll
         if best is None or ll > best[0]:
             best = (ll, float(ratio))
     if best is None:
@@ -273,7 +285,8 @@ def variance_component_fit(poses: np.ndarray, jacobians: np.ndarray) -> Weighted
     a = ss / (dof - (1 if ratio > 0 else 0))
     M = np.linalg.inv(N)[:3, :3]
     return WeightedFit(tcp_mm=x[:3], pivot_mm=x[3:], ratio=ratio, sigma_mm=math.sqrt(a), M=M,
-                       dof=dof - (1 if ratio > 0 else 0))
+                       dof=dof - (1 if ratio > 0 else 0),
+                       likelihood_ratio=2.0 * (best[0] - ll_zero))
 
 
 def weighted_uncertainty(fit: WeightedFit, confidence: float = 0.95,
@@ -295,7 +308,8 @@ def estimate_with_uncertainty(solution: Any, poses: np.ndarray, residuals_mm: np
     measured ``residuals_mm`` (N, 3) or None; ``joints``: the N reported joint positions (for
     the rotary Jacobians, ``geometry`` the daemon's kinematics). With ``weighted``, the
     variance-component fit replaces the TCP and pivot when it finds a rotary noise component
-    (the solution's other figures stay those of least squares, ``method`` says so).
+    beyond doubt (MIN_LIKELIHOOD_RATIO; the solution's other figures stay those of least
+    squares, ``method`` says so).
     """
     if not weighted:
         return solution, tcp_uncertainty(solution, confidence=confidence,
@@ -314,7 +328,8 @@ def estimate_with_uncertainty(solution: Any, poses: np.ndarray, residuals_mm: np
         fit = variance_component_fit(P[used], J)
     except np.linalg.LinAlgError:
         fit = None
-    if fit is None or not np.all(np.isfinite(fit.M)) or fit.ratio == 0.0:
+    if fit is None or not np.all(np.isfinite(fit.M)) or fit.ratio == 0.0 \
+            or fit.likelihood_ratio < MIN_LIKELIHOOD_RATIO:
         return solution, tcp_uncertainty(solution, confidence=confidence,
                                          systematic_u95_mm=systematic_u95_mm)
     refined = dataclasses.replace(solution, tcp_mm=fit.tcp_mm, pivot_mm=fit.pivot_mm,
