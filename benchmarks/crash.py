@@ -7,8 +7,9 @@ config/scenes/fast.yaml: real pivot calibrations, 8 poses, every image rendered 
 a state dir and a report dir that persist across restarts. A PLC client (pivotd.plc_client,
 in this process) runs pivot calibrations of tool 1 back to back (Reset or Clear + Reset, Start,
 wait DONE_SEQ) and polls the result block every 20 ms, noting every (RESULT_SEQ, RESULT_CODE,
-RESULT_TIME) it sees (the identity of a result: sequence numbers start again at a restart). At a random moment (uniform in 0..``--max-delay`` s after the daemon is ready; by
-default 1.5 times the measured duration of one calibration) the
+RESULT_TIME) it sees (the identity of a result: sequence numbers start again at a restart).
+At a random moment (uniform in 0..``--max-delay`` s after the daemon is ready; by default 1.5
+times the measured duration of one calibration) the
 daemon's process group gets SIGKILL, then it is started again on the same state dir; that is
 one kill. Each restart is checked:
 
