@@ -1,7 +1,7 @@
 # A thesis-like cell (issue 13.3): per-pose LSQ errors in the range the thesis reports for
 # its real cell (Table 4: mean 36-138 um, max 95-375 um per calibration). The error is mostly
-# in the rotary axes and is not seen by the encoders (0.03 deg per move, 0.02 deg backlash:
-# ~60 um at a 120 mm tool), with a 10 um command step, 3 um unobserved linear error, 4 um
+# in the rotary axes and is not seen by the encoders (0.06 deg per move, 0.03 deg backlash:
+# ~0.1 mm at a 120 mm tool), with a 10 um command step, 3 um unobserved linear error, 4 um
 # linear backlash and 5 um/min thermal drift. The cameras are the default ones.
 #
 # The default quality gate (quality.max_u95_mm 0.05) REFUSES a calibration on this cell with
@@ -32,9 +32,9 @@ robot:
   encoder_resolution_mm: 0.0001   # reported joints are the true ones rounded to 0.1 um
   encoder_resolution_deg: 0.0001
   unobserved_repeatability_mm: 0.003   # per-move error of x, y, z the encoders do not see
-  unobserved_repeatability_deg: 0.03   # per-move error of azimuth, tilt: ~60 um at the tip
+  unobserved_repeatability_deg: 0.06   # per-move error of azimuth, tilt: ~0.1 mm at the tip
   backlash_mm: 0.004                   # full play of x, y, z (depends on the approach direction)
-  backlash_deg: 0.02                   # full play of azimuth and tilt
+  backlash_deg: 0.03                   # full play of azimuth and tilt
   thermal_drift_um_per_min: 5.0        # the flange grows along thermal_drift_direction
   thermal_drift_direction: [0.0, 0.0, 1.0]
   geometry: {}             # the ideal robot; see scenes/offsets.yaml for kinematic offsets
