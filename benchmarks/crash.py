@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/crash.py [--kills 100] [--seed 3] [--max-delay 10] [--json]
 
 One `pivotd run` process with the whole simulated cell in process (robot and cameras ``sim``,
-config/scenes/fast.yaml: real pivot calibrations, 8 poses, every image rendered and measured),
+config/scenes/fast.yaml with 1024 x 1024 frames: real pivot calibrations, 8 poses, every image
+rendered and measured),
 a state dir and a report dir that persist across restarts. A PLC client (pivotd.plc_client,
 in this process) runs pivot calibrations of tool 1 back to back (Reset or Clear + Reset, Start,
 wait DONE_SEQ) and polls the result block every 20 ms, noting every (RESULT_SEQ, RESULT_CODE,
@@ -56,12 +57,23 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def write_scene(folder: Path) -> Path:
+    """config/scenes/fast.yaml with 1024 x 1024 frames (a real calibration, quicker)."""
+    data = yaml.safe_load((REPO / "config" / "scenes" / "fast.yaml").read_text())
+    for view in ("x", "y"):
+        data.setdefault("cameras", {}).setdefault(view, {}).update(width_px=1024,
+                                                                   height_px=1024)
+    path = folder / "scene.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
 def write_config(folder: Path, port: int) -> Path:
     config = {
         "plc": {"host": "127.0.0.1", "port": port},
         "robot": {"driver": "sim"},
         "cameras": {"x": {"driver": "sim"}, "y": {"driver": "sim"}},
-        "sim": {"scene": str(REPO / "config" / "scenes" / "fast.yaml")},
+        "sim": {"scene": str(write_scene(folder))},
         "tools": {1: {"name": "stylus 1 mm", "nominal_tcp_mm": [0.0, 0.0, -120.0]}},
         "state_dir": str(folder / "state"),
         "report_dir": str(folder / "reports"),
@@ -177,9 +189,9 @@ def main() -> int:
                         help="kill at a uniform random moment 0..S s after ready (default: "
                              "the measured duration of one calibration, so the kills cover "
                              "every phase of a job: moves, grabs, solve, store, report)")
-    parser.add_argument("--delay-factor", type=float, default=1.5,
+    parser.add_argument("--delay-factor", type=float, default=1.2,
                         help="without --max-delay: kill within this many calibration "
-                             "durations after ready (default 1.5: some kills after a finished "
+                             "durations after ready (default 1.2: some kills after a finished "
                              "job, so the PLC has results to lose)")
     parser.add_argument("--keep", action="store_true", help="keep the work folder")
     parser.add_argument("--json", action="store_true")

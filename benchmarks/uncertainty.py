@@ -8,7 +8,8 @@ Cases: each scene (config/scenes/<name>.yaml) x the four tool shapes (stylus, co
 needle), ``--runs-per-case`` runs each (default 9: 3 x 4 x 9 = 108 calibrations). Per run a
 fresh scene seed (image noise, dust, the robot's unobserved error draws) and a true TCP drawn
 off the nominal (0, 0, -120) mm as benchmarks/calibration.py does (0.1-0.5 mm across, 0.2-1.0
-mm along). Every move takes 0.3 s simulated (``time_per_move_s``). The pivot job runs in
+mm along). Every move takes 0.3 s simulated (``time_per_move_s``); frames 2448 x 1024 (the
+scenes' optics and tip, a smaller sensor: ``--full-frames`` for 2448 x 2048). The pivot job runs in
 process (pivotd.procedure.jobs.make_job with the sim robot and cameras, as
 benchmarks/calibration.py), with the default ProcedureConfig except quality.max_u95_mm = 10
 mm: every solution is kept, so the bound is tested on all of them, not only on those the gate
@@ -92,7 +93,7 @@ def run_specs(scenes: list[str], per_case: int, seed: int) -> list[RunSpec]:
     return out
 
 
-def build_cell(spec: RunSpec, time_scale: float) -> SimCell:
+def build_cell(spec: RunSpec, time_scale: float, small_frames: bool = True) -> SimCell:
     data: dict[str, Any] = copy.deepcopy(load_yaml(scenes_dir() / f"{spec.scene}.yaml"))
     data["seed"] = spec.seed
     data["time_scale"] = time_scale
@@ -101,6 +102,11 @@ def build_cell(spec: RunSpec, time_scale: float) -> SimCell:
                          "true_tcp_mm": list(spec.true_tcp_mm)})
     if spec.shape != "stylus":
         data["tool"].pop("body_radius_mm", None)
+    if small_frames:
+        # 2448 x 1024 instead of 2448 x 2048: the same tip (360 px across) at half the
+        # pixels, so >= 100 calibrations fit in 25 min on 2 shared cores
+        for view in ("x", "y"):
+            data["cameras"][view].update(height_px=1024)
     return SimCell.from_scene(scene_from_mapping(data))
 
 
@@ -121,8 +127,9 @@ def pose_covariances(cell: SimCell, joints: list[Joints], duration_s: float,
     return np.array(out)
 
 
-async def run_once(spec: RunSpec, config: ProcedureConfig, time_scale: float) -> dict[str, Any]:
-    cell = build_cell(spec, time_scale)
+async def run_once(spec: RunSpec, config: ProcedureConfig, time_scale: float,
+                   small_frames: bool = True) -> dict[str, Any]:
+    cell = build_cell(spec, time_scale, small_frames)
     robot = SimRobot("robot", cell.controller)
     cameras = (SimCamera("x", cell, "x"), SimCamera("y", cell, "y"))
     await robot.connect()
@@ -167,6 +174,8 @@ def main() -> int:
     # job would last many simulated minutes and the scenes' thermal drift (um per simulated
     # minute) would grow far beyond what a real ~20 s calibration sees
     parser.add_argument("--time-scale", type=float, default=1.0)
+    parser.add_argument("--full-frames", action="store_true",
+                        help="the scenes' 2448 x 2048 frames (default: 2448 x 1024, faster)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     if "default" not in args.scenes:
@@ -180,7 +189,7 @@ def main() -> int:
     print(f"{'#':>4} {'scene':>11} {'shape':>8} {'err um':>8} {'u95 um':>8} {'in':>3} "
           f"{'mean d um':>9} {'wall s':>6}")
     for i, spec in enumerate(specs, 1):
-        r = asyncio.run(run_once(spec, config, args.time_scale))
+        r = asyncio.run(run_once(spec, config, args.time_scale, not args.full_frames))
         runs.append(r)
         if r["ok"]:
             inside = r["error_mm"] <= r["u95_mm"]
