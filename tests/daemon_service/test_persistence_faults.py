@@ -130,3 +130,15 @@ def test_incomplete_report_folders_are_finished_or_marked(tmp_path: Path) -> Non
     assert b["incomplete"] is True and b["code"] is None
     assert json.loads((complete / "summary.json").read_text()) == {"report": "kept"}
     assert recover_incomplete_reports(reports, [done]) == []  # idempotent
+
+
+def test_report_summary_carries_the_uncertainty_and_survives_nan(tmp_path: Path) -> None:
+    from pivotd.daemon.reports import write_report
+
+    record = rec(7, time=1_800_000_000, tcp_mm=[0.1, 0.2, -120.0], tcp_u95_mm=0.0185,
+                 tcp_sigma_mm=[0.0056, 0.0022, 0.0074], rms_mm=np.float64("nan"))
+    folder = write_report(tmp_path / "reports", record)
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["tcp_u95_mm"] == 0.0185
+    assert summary["tcp_sigma_mm"] == [0.0056, 0.0022, 0.0074]
+    assert summary["rms_mm"] is None
