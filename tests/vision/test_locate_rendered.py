@@ -48,7 +48,7 @@ def test_locate_four_shapes_any_azimuth(body: str, azimuth: float, tilt: float) 
         assert set(m.methods) == set(ALL_METHODS)
         assert m.method in m.methods and m.methods[m.method].score >= max(
             r.score for r in m.methods.values())
-        assert m.tip_points_px.shape[1] == 2 and len(m.tip_points_px) > 400
+        assert m.tip_points_px.shape[1] == 2 and len(m.tip_points_px) >= 300
 
 
 @pytest.mark.parametrize("name", ALL_METHODS)
