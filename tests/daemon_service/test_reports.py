@@ -239,10 +239,11 @@ def test_pivot_calibration_on_the_sim_cell_writes_one_overlay_per_image(tmp_path
     assert {"pose02_it0_x", "pose02_it1_x"} <= set(images)  # pose 2 needs one servo move
     files = sorted(p.name for p in folder.glob("*.png"))
     assert files == sorted([f"{n}.png" for n in images] + ["residuals.png"])
-    # bounded: each overlay is a crop, about 0.2 MB; the report under 0.25 MB per image
+    # bounded: each overlay is a crop, about 0.2-0.27 MB (the crop holds the whole sphere arc
+    # the vision used, up to +-150 deg on a ball on a stem: issue 14); under 0.35 MB per image
     sizes = {p.name: p.stat().st_size for p in folder.iterdir()}
-    assert max(v for k, v in sizes.items() if k.startswith("pose")) < 250_000
-    assert sum(sizes.values()) < 250_000 * len(images) + 100_000  # 20 images: about 3.6 MB
+    assert max(v for k, v in sizes.items() if k.startswith("pose")) < 350_000
+    assert sum(sizes.values()) < 350_000 * len(images) + 100_000  # 20 images: about 5 MB
     for name in images:
         rec = result.report_images[name]
         assert isinstance(rec, OverlayImage), name
