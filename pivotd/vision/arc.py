@@ -204,8 +204,14 @@ def _end(points: np.ndarray, arclen: np.ndarray, circle: Circle, run: tuple[int,
         normal_dir = (foot - centre) / max(dist, 1e-12)
         tangent = np.array([-normal_dir[1], normal_dir[0]])
         sgn = np.sign((points[beyond].mean(axis=0) - foot) @ tangent) or 1.0
-        rng = range(run[0], run[1] + 1)
-        along = (points[list(rng)] - foot) @ tangent * sgn  # > 0: past the tangent point
+        along = (points[run[0]:run[1] + 1] - foot) @ tangent * sgn  # > 0: past the tangent
+        # point; only this end's half of the run is judged (the far end of a 180 deg arc
+        # lies on the tangent line's normal too)
+        half = (run[1] - run[0]) // 2
+        if side > 0:
+            along[:half] = -1.0
+        else:
+            along[half + 1:] = -1.0
         inside = np.flatnonzero(along <= 0.0)
         if inside.size == 0:
             return i_end, "tangent"
