@@ -53,7 +53,7 @@ def _circle(m: ViewMeasurement, winner: str | None = None,
     assert won.circle is not None and won.bottom_px is not None
     return ViewCircle((float(won.circle.cx), float(won.circle.cy)),
                       (float(won.bottom_px[0]), float(won.bottom_px[1])), float(won.circle.r),
-                      won.name, fits, m.tip_points_px, _detail(m))
+                      won.name, fits, m.tip_points_px, _detail(m), m.arcs_deg)
 
 
 def _view_shift(d: ViewDifference) -> ViewShift:

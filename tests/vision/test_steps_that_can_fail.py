@@ -122,6 +122,9 @@ def test_the_measurer_weights_z_by_the_z_view() -> None:
         m.set_reference(img, img, 0.0, 0.0)
         shift = m.shift(img, dusty, 0.0, 0.0)
         assert shift.z_weight_x == 1.0
+        # the record names the arc each view used (75 deg each side: a 15 deg cone)
+        arcs = shift.as_record()["x"]["arcs_deg"]
+        assert len(arcs) == 1 and arcs[0] == pytest.approx([75.0, -75.0], abs=1.5)
         shift = m.shift(dusty, img, 0.0, 0.0)
         assert shift.z_weight_x == 0.0
     finally:
