@@ -265,7 +265,11 @@ def find_sphere_arc(outline: np.ndarray, tip: np.ndarray, body_dir: tuple[float,
             ends.append((how_lo, how_hi))
         if mask.sum() < 8:
             raise DegenerateFit("sphere arc: fewer than 8 points on the arc")
-        circle = geometric_fit(pts[mask], start=circle, max_iterations=6)
+        on_arc = pts[mask]
+        # every k-th point (at most ~500): the arc's circle only delimits the arc and starts
+        # the methods' own fits
+        circle = geometric_fit(on_arc[:: max(len(on_arc) // 500, 1)], start=circle,
+                               max_iterations=6)
     phi = polar_deg(pts, circle, body_dir)
     arcs_deg = tuple((float(phi[a]), float(phi[b])) for a, b in arcs)
     return SphereArc(mask, circle, arcs_deg, tuple(ends), float(sigma))

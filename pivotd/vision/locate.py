@@ -105,7 +105,7 @@ def _contiguous_run(pix: np.ndarray, tip_index: int, distance_px: float,
 def _order_along(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     """Order of ``points`` along the ordered polyline ``path`` (nearest vertex, then the
     position along the local direction); points nearest an end vertex are dropped (-1)."""
-    tree = cKDTree(path)
+    tree = cKDTree(path, balanced_tree=False, compact_nodes=False)  # faster to build
     _, j = tree.query(points)
     nxt = path[np.minimum(j + 1, len(path) - 1)]
     prv = path[np.maximum(j - 1, 0)]
