@@ -22,7 +22,8 @@ Procedures, both run on every scene in the same run (fresh cell each):
   * pivotd: residual correction (accept <= 30 um per axis and correct it in the solve), TCP
     estimate updated after every pose and re-solved from pose 4 (ProcedureConfig defaults);
   * thesis (baseline): servo every pose until every axis is within 10 um, no residual
-    correction, no early re-estimate (ProcedureConfig.thesis_baseline()).
+    correction, no early re-estimate (ProcedureConfig.thesis_baseline()). Only the servo
+    policy is the thesis'; the vision, the pose planner and the TCP solver are pivotd's.
 
 Figures: true TCP error (3-D, um) max and RMS over the scenes; image pairs per pose (the
 reference pair included, K = 8); robot moves; cycle time for 8 poses = moves x 0.3 s +
