@@ -247,6 +247,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer pairs (for a smoke run)")
     parser.add_argument("--sweep-only", action="store_true", help="only (g) and (h)")
+    parser.add_argument("--timing-only", action="store_true", help="only (a)-(c)")
     parser.add_argument("--per-shape", type=int, default=6, help="poses per shape in (g)")
     args = parser.parse_args()
     cv2.setNumThreads(1)
@@ -258,6 +259,8 @@ def main() -> int:
     print(f"(a) locate, both views, all six methods: median {t_loc * 1e3:7.2f} ms")
     print(f"(b) floor, blur+Otsu+open+findContours on both full frames: {t_floor * 1e3:7.2f} ms")
     print(f"(c) ratio (a)/(b): {t_loc / t_floor:.3f}  (target <= 1.0)")
+    if args.timing_only:
+        return 0 if t_loc <= t_floor else 1
     for label, cfg in (("sub-pixel edges (default)", VisionConfig()),
                        ("pixel contour (thesis)", VisionConfig(edges="pixel"))):
         acc = accuracy(cfg, n_pairs, seed=11)
