@@ -106,7 +106,7 @@ def main() -> int:
     sep = np.full((cols[0].shape[0], 6, 3), 255, np.uint8)
     out = np.hstack([cols[0], sep, cols[1], sep, cols[2]])
     path = Path(__file__).resolve().parent / "vision-arc.png"
-    cv2.imwrite(str(path), out)
+    cv2.imwrite(str(path), out, [cv2.IMWRITE_PNG_COMPRESSION, 9])
     print(path)
     return 0
 
