@@ -204,8 +204,14 @@ def _end(points: np.ndarray, arclen: np.ndarray, circle: Circle, run: tuple[int,
         normal_dir = (foot - centre) / max(dist, 1e-12)
         tangent = np.array([-normal_dir[1], normal_dir[0]])
         sgn = np.sign((points[beyond].mean(axis=0) - foot) @ tangent) or 1.0
-        rng = range(run[0], run[1] + 1)
-        along = (points[list(rng)] - foot) @ tangent * sgn  # > 0: past the tangent point
+        along = (points[run[0]:run[1] + 1] - foot) @ tangent * sgn  # > 0: past the tangent
+        # point; only this end's half of the run is judged (the far end of a 180 deg arc
+        # lies on the tangent line's normal too)
+        half = (run[1] - run[0]) // 2
+        if side > 0:
+            along[:half] = -1.0
+        else:
+            along[half + 1:] = -1.0
         inside = np.flatnonzero(along <= 0.0)
         if inside.size == 0:
             return i_end, "tangent"
@@ -259,7 +265,11 @@ def find_sphere_arc(outline: np.ndarray, tip: np.ndarray, body_dir: tuple[float,
             ends.append((how_lo, how_hi))
         if mask.sum() < 8:
             raise DegenerateFit("sphere arc: fewer than 8 points on the arc")
-        circle = geometric_fit(pts[mask], start=circle, max_iterations=6)
+        on_arc = pts[mask]
+        # every k-th point (at most ~500): the arc's circle only delimits the arc and starts
+        # the methods' own fits
+        circle = geometric_fit(on_arc[:: max(len(on_arc) // 500, 1)], start=circle,
+                               max_iterations=6)
     phi = polar_deg(pts, circle, body_dir)
     arcs_deg = tuple((float(phi[a]), float(phi[b])) for a, b in arcs)
     return SphereArc(mask, circle, arcs_deg, tuple(ends), float(sigma))
