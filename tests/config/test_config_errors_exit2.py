@@ -71,7 +71,7 @@ LIMITS_INVERTED = ("robot.limits={lower: {x: 5, y: -1, z: -1, azimuth: -1, tilt:
     ("sets", "line"),
     [
         (["robot.speed_cap=1"], "robot.speed_cap: unknown key (known here: ack_timeout_s, "
-         "limits, move_timeout_s, poll_interval_s)"),
+         "heartbeat_timeout_s, limits, move_timeout_s, poll_interval_s)"),
         (["cameras.x.exposure=1"], "cameras.x.exposure: unknown key (known here: "
          "grab_timeout_s, view)"),
         (["robot.driver=modbus"], "robot.driver: unknown driver 'modbus' (known: modbus-rtu, "
@@ -85,7 +85,7 @@ LIMITS_INVERTED = ("robot.limits={lower: {x: 5, y: -1, z: -1, azimuth: -1, tilt:
          "127.0.0.1, plc.port 5020); give the robot controller's address, or move the PLC "
          "server to another port"),
         (["robot={driver: modbus-tcp, host: localhost, port: 502}", "plc.port=502",
-          "plc.host=0.0.0.0"],
+          "plc.host=0.0.0.0", "plc.allow=[127.0.0.1]"],
          "robot.port: the robot localhost:502 is the PLC server's own address (plc.host "
          "0.0.0.0, plc.port 502); give the robot controller's address, or move the PLC server "
          "to another port"),

@@ -221,7 +221,9 @@ def test_tls_config_keys_and_check(pki: dict[str, Path], tmp_path: Path) -> None
     base = {"robot": {"driver": "sim"}, "cameras": {"x": {"driver": "sim"},
                                                      "y": {"driver": "sim"}},
             "sim": {"scene": str(Path(__file__).resolve().parents[2] / "config" / "scenes"
-                                 / "default.yaml")}}
+                                 / "default.yaml")},
+            "tools": {1: {"name": "stylus", "nominal_tcp_mm": [0, 0, -120],
+                          "tip_radius_mm": 0.5}}}
     tls_keys = {"cert": str(pki["server.pem"]), "key": str(pki["server.key"]),
                 "ca": str(pki["ca.pem"])}
     cfg = config_from_mapping({**base, "plc": {"host": "0.0.0.0", "plain_tcp": False,
@@ -249,7 +251,9 @@ def test_safe_defaults_for_non_loopback_binds(tmp_path: Path) -> None:
     base = {"robot": {"driver": "sim"}, "cameras": {"x": {"driver": "sim"},
                                                      "y": {"driver": "sim"}},
             "sim": {"scene": str(Path(__file__).resolve().parents[2] / "config" / "scenes"
-                                 / "default.yaml")}}
+                                 / "default.yaml")},
+            "tools": {1: {"name": "stylus", "nominal_tcp_mm": [0, 0, -120],
+                          "tip_radius_mm": 0.5}}}
     with pytest.raises(ConfigError) as err:
         config_from_mapping({**base, "plc": {"host": "0.0.0.0"}}, tmp_path / "c.yaml")
     assert str(err.value).startswith("plc.allow: plain Modbus TCP on 0.0.0.0 (not loopback)")

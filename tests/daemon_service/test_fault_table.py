@@ -230,9 +230,10 @@ CASES: list[FaultCase] = [
               "(move_timeout_s 1 s)", stall, State.ABORTED, 202,
               overrides=("calibration.move_timeout_s=1",)),
     FaultCase("frozen controller", "robot", "every status read returns the same snapshot "
-              "(heartbeat frozen, 'moving')", frozen_controller, State.ABORTED, 202,
+              "(heartbeat frozen, 'moving')", frozen_controller, State.ABORTED, 207,
               overrides=("calibration.move_timeout_s=1",),
-              note="seen only by the move time-out here; i11 adds the controller heartbeat"),
+              note="the driver sees the controller's HEARTBEAT stand still (within 1 s), "
+                   "before the move time-out"),
     FaultCase("robot link lost: at the command", "robot", "Modbus TCP closed right after the "
               "controller took the move command", link_lost_at_command, State.ABORTED, 201,
               modbus=True),
@@ -256,9 +257,9 @@ CASES: list[FaultCase] = [
     FaultCase("tool out of view", "camera", "y camera: the tool not in the frame",
               camera("out_of_view", "y"), State.ABORTED, 401),
     FaultCase("camera stale / frozen", "camera", "both cameras repeat their last frame from "
-              "the 3rd move on", stale_frames, State.ABORTED, 406,
-              note="found by the residual plausibility check (406) at the solve; i13a's "
-                   "image-follows-the-motion check finds it at the pose"),
+              "the 3rd move on", stale_frames, State.ABORTED, 305,
+              note="found at the pose by the image-follows-the-motion check (305); the "
+                   "residual plausibility check (406) at the solve is the second line"),
     FaultCase("PLC heartbeat lost", "plc", "the PLC stops writing HEARTBEAT_IN "
               "(plc.watchdog_s 1 s)", heartbeat_lost, State.HELD, 601,
               overrides=("plc.watchdog_s=1",)),

@@ -148,7 +148,7 @@ def test_residual_panels_of_a_pivot_calibration() -> None:
 
 
 def test_residual_panels_of_the_other_jobs() -> None:
-    verify = {"details": {"offsets_mm": [0.001, 0.004], "max_offset_limit_mm": 0.005,
+    verify = {"job_id": 2, "details": {"offsets_mm": [0.001, 0.004], "max_offset_limit_mm": 0.005,
                           "rms_offset_mm": 0.0029, "poses": [{"pose": 1}]}}
     (panel,) = residual_panels(verify)
     assert panel.labels == ["2", "3"] and panel.series["offset"] == pytest.approx([1.0, 4.0])
@@ -157,16 +157,24 @@ def test_residual_panels_of_the_other_jobs() -> None:
     m = np.hstack([np.eye(3) / 360.0, np.zeros((3, 1))])
     cam = np.array([[360.0, 0, 0], [0, 720.0, 0]])
     rob = cam @ m[:, :3].T + np.array([[0.001, 0, 0], [0, 0, -0.002]])
-    c2r = {"details": {"matrix": m.tolist(), "rms_mm": 0.0011, "points": [
+    c2r = {"job_id": 3, "details": {"matrix": m.tolist(), "rms_mm": 0.0011, "points": [
         {"camera_px": c.tolist(), "robot_mm": r.tolist()} for c, r in zip(cam, rob, strict=True)]}}
     (panel,) = residual_panels(c2r)
     assert panel.series["x"] == pytest.approx([1.0, 0.0])
     assert panel.series["z"] == pytest.approx([0.0, -2.0])
     pairs = [[10, 20, 180, 30, 40, 180], [12, 20, 180, 30, 44, 180]]
-    (panel,) = residual_panels({"details": {"pairs": pairs, "std_px": [1.0], "std_um": [2.78]}})
+    repeatability = {"job_id": 4, "details": {"pairs": pairs, "std_px": [1.0],
+                                               "std_um": [2.78]}}
+    (panel,) = residual_panels(repeatability)
     assert panel.series["x-image centre x"] == pytest.approx([-2.78, 2.78])
     assert panel.y_label == "deviation (um)"
     assert residual_panels({"details": {}}) == []
+    # the record's job decides, not the shape of its details: a repeatability record that
+    # also holds grid points is plotted as centre deviations, an unknown job not at all
+    mixed = {**repeatability, "details": {**repeatability["details"], **c2r["details"]}}
+    (panel,) = residual_panels(mixed)
+    assert panel.y_label == "deviation (um)"
+    assert residual_panels({**c2r, "job_id": 99}) == []
 
 
 def test_residual_figure_is_drawn() -> None:
