@@ -1,9 +1,10 @@
 # A realistic small 5-axis test robot (issue 13.3): the default cell plus the positioning
 # error its encoders do not see: 5 um / 0.005 deg per move, 3 um backlash on the linear axes,
 # 2 um/min thermal drift of the flange along base z. The default quality gate
-# (quality.max_u95_mm) lets a pivot calibration on this cell pass; its reported 95 % bound
-# covers the true TCP error (benchmarks/uncertainty.py, docs/benchmarks.md).
-# The default simulated cell: what the cell REALLY is (docs/scene.md lists every key).
+# (quality.max_u95_mm) lets a pivot calibration on this cell pass (u95 ~13 um). Known: the
+# reported 95 % bound covers the true TCP error in only ~67 % of runs here, because axes that
+# do not move between poses keep their error (docs/benchmarks.md, "Uncertainty").
+# Below, as the default scene: what the cell REALLY is (docs/scene.md lists every key).
 #
 # The daemon never reads this file: its config (config/pivotd.yaml) holds only nominal values
 # (tool 1 nominal TCP (0, 0, -120) mm, PPMM 359.774, reference point (0, 0, 0)). The truth
