@@ -189,6 +189,9 @@ class MotionGuard:
         log.debug("%s move to %s (step %.4f mm, %.3f deg, deviation %.4f mm, %d path samples,"
                   " speed %.4f)", kind, target, check.step_mm, check.rotation_deg,
                   check.deviation_mm, check.samples, speed)
+        # one turn of the event loop before sending: a Stop / Abort / Hold the PLC sent
+        # meanwhile cancels this job here, before the MOVE is written, not after it
+        await asyncio.sleep(0)
         self.moves_sent += 1
         self.moves_by_kind[kind] = self.moves_by_kind.get(kind, 0) + 1
         self.last_check, self.last_speed = check, speed

@@ -227,8 +227,8 @@ def test_pivot_calibration_on_the_sim_cell_writes_one_overlay_per_image(tmp_path
     rig = make_rig()
     job = make_job(1, rig.tool, rig.robot, rig.cameras, rig.setup, ProcedureConfig())
     result = asyncio.run(job.run(lambda p: None))
-    record = {"job": result.job, "tool_id": result.tool_id, "time": 1797271873, "code": 0,
-              "details": result.details}
+    record = {"job_id": 1, "job": result.job, "tool_id": result.tool_id, "time": 1797271873,
+              "code": 0, "details": result.details}
     folder = write_report(tmp_path, record, result)
     poses = result.details["poses"]
     # one overlay per grabbed image: every servo iteration of a pose has its own pair

@@ -212,16 +212,15 @@ class SafetyOracle:
 
 def motion_after(records: Iterable[object], t_event_s: float, grace_s: float,
                  now_s: float) -> list[object]:
-    """Moves (controller MoveRecords) still moving more than ``grace_s`` (simulated s) after
-    an event at ``t_event_s`` that must stop motion (Stop, Abort, e-stop, lost heartbeat):
-    accepted before the event and ending (or not yet ended at ``now_s``) later than the
-    grace, or accepted after the event."""
+    """Moves (controller MoveRecords) moving more than ``grace_s`` (simulated s) after an
+    event at ``t_event_s`` that must stop motion (Stop, Abort, e-stop, lost heartbeat): any
+    move not ended (or not ended at ``now_s``) by ``t_event_s + grace_s``, whenever it
+    began."""
     late: list[object] = []
     for r in records:
         t0 = r.t_start  # type: ignore[attr-defined]
         t1 = r.t_end if r.t_end is not None else now_s  # type: ignore[attr-defined]
-        if t0 <= t_event_s and t1 > t_event_s + grace_s:
-            late.append(r)
-        elif t0 > t_event_s and t1 > t0:
+        if t1 > t_event_s + grace_s and (t0 <= t_event_s + grace_s or t1 > t0):
+            # still moving after the grace: begun before it, or begun at all after it
             late.append(r)
     return late
