@@ -140,7 +140,10 @@ class MoveLengths:
     ``max_step_mm``; servo and grid moves never rotate."""
 
     approach: MoveLength = _f(MoveLength(400.0, 720.0), "first approach and its descent")
-    reorient: MoveLength = _f(MoveLength(250.0, 200.0), "reorientation about the pivot")
+    # a reorientation may turn the azimuth by up to a full turn: a job that starts where the
+    # last one ended (azimuth 240, reached as 360 at the reference) goes 360 -> 120; the
+    # path itself is checked sample by sample against the zones
+    reorient: MoveLength = _f(MoveLength(250.0, 360.0), "reorientation about the pivot")
     # linear-only kinds: 0.05 deg is the robot's positioning noise in the reported angles
     servo: MoveLength = _f(MoveLength(2.5, 0.05), "servo correction (linear only)")
     grid: MoveLength = _f(MoveLength(10.0, 0.05), "camera-to-robot grid move (linear only)")

@@ -135,8 +135,10 @@ def test_verify_stored_tcp_good_and_bad(true_tcp: tuple[float, float, float] | N
     # (measured 2.8-3 um at most)
     assert result.max_mm is not None and result.max_mm < 0.005
     assert result.details["passed"] is True
-    # lift to the pre-pose, slow descent, 3 orientations
-    assert result.robot_moves == 5 and result.image_pairs == 4
+    # the rig starts with the tip at the reference: lift, to the pre-pose, slow descent, then
+    # 3 orientations
+    assert result.details["moves"] == {"retreat": 1, "approach": 2, "reorient": 3}
+    assert result.robot_moves == 6 and result.image_pairs == 4
     assert np.linalg.norm(np.asarray(result.tcp_mm) - true) * 1000 < 2.0
     # the nominal TCP is 0.66-1.12 mm off: the verify job says so with its code, and its
     # figures: offsets of 0.16-1 mm, as the kinematics predict them from the true TCP, and
@@ -193,8 +195,10 @@ def test_repeatability_table() -> None:
     assert cov.shape == (6, 6) and np.allclose(cov, cov.T)
     # sub-pixel edges repeat to a few hundredths of a pixel (thesis: 0.5-0.78 px)
     assert max(d["std_px"]) < 0.1
+    # both stored rounded to 1e-9 (px^2, um^2): at these tiny variances the rounding of the
+    # px^2 value dominates the tolerance
     assert np.asarray(d["covariance_um2"])[0, 0] == pytest.approx(
-        cov[0, 0] * (1000 / 359.774) ** 2, rel=1e-4)
+        cov[0, 0] * (1000 / 359.774) ** 2, rel=1e-4, abs=1e-9 * (1000 / 359.774) ** 2)
 
 
 @pytest.mark.parametrize("true_tcp", OFF_NOMINAL)
