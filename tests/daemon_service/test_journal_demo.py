@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from pivotd.commands.demo import _out_dir, _ProgressPrinter, default_demo_root
 from pivotd.daemon.journal import job_result_line
@@ -81,8 +82,9 @@ def test_demo_on_a_faulted_scene_clears_and_names_the_report(tmp_path: Path) -> 
     fails, the demo's PLC recovers the daemon with Clear (not Reset, which Aborted refuses) and
     prints the reason and the report, which holds the pictures taken before the failure."""
     config = tmp_path / "pivotd.yaml"
-    shipped = (REPO / "config" / "pivotd.yaml").read_text()
-    config.write_text(shipped + "\ncalibration:\n  move_timeout_s: 2.0\n")
+    shipped = yaml.safe_load((REPO / "config" / "pivotd.yaml").read_text())
+    shipped.setdefault("calibration", {})["move_timeout_s"] = 2.0
+    config.write_text(yaml.safe_dump(shipped))
     out = tmp_path / "demo"
     done = subprocess.run(
         [sys.executable, "-m", "pivotd", "demo", "--config", str(config), "--scene",
