@@ -14,6 +14,7 @@ success.
 from __future__ import annotations
 
 import json
+import math
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -54,13 +55,14 @@ def _basler_config(folder: Path, sim: SimCellProc) -> Path:
     return path
 
 
-def _cell(folder: Path, scene: Path) -> Iterator[tuple[SimCellProc, DaemonProc]]:
+def _cell(folder: Path, scene: Path, overrides: tuple[str, ...] = ()
+          ) -> Iterator[tuple[SimCellProc, DaemonProc]]:
     procs: list[Any] = []
     try:
         sim = SimCellProc(folder, scene)
         procs.append(sim)
         sim.start()
-        daemon = DaemonProc(folder, _basler_config(folder, sim))
+        daemon = DaemonProc(folder, _basler_config(folder, sim), overrides=overrides)
         daemon.extra_env = {"PYLON_CAMEMU": "2"}
         procs.append(daemon)
         daemon.start()
@@ -90,11 +92,16 @@ def test_basler_emulator_fed_by_sim_cell_gives_the_true_tcp(tmp_path: Path) -> N
 
 
 def test_stale_frames_from_the_feeder_fail_with_305_never_a_success(tmp_path: Path) -> None:
+    # every grab returns the image of the pose the robot rested at before the move, as the
+    # Basler emulator did; the job's first move goes straight to the reference (no pre-pose,
+    # whose stale image the vision would refuse first: see the next test), so the reference
+    # pair is the start pose's and every later pair is one pose behind
     scene: dict[str, Any] = yaml.safe_load(FEEDER_SCENE.read_text())
     scene["camera_faults"] = [{"kind": "repeat_previous"}]
     stale_scene = tmp_path / "feeder-stale.yaml"
     stale_scene.write_text(yaml.safe_dump(scene, sort_keys=False))
-    for _sim, daemon in _cell(tmp_path, stale_scene):
+    for _sim, daemon in _cell(tmp_path, stale_scene,
+                              ("calibration.safety.approach_clearance_mm=0",)):
         result = run(_calibrate(daemon), timeout=CALIBRATION_TIMEOUT_S + 30)
         assert result.code == 305, (result, daemon.log()[-3000:])
         log = daemon.log()
@@ -108,7 +115,22 @@ def test_stale_frames_from_the_feeder_fail_with_305_never_a_success(tmp_path: Pa
             "stem_direction", "unchanged_frame", "servo_shift")
         if details["check"] == "stem_direction":
             assert abs(details["predicted_stem_deg"] - details["seen_stem_deg"]) > 5.0
-        report = Path(re.findall(r"report: (\S+)", log)[-1])
+        report = Path(re.findall(r"report:? (\S+)", log)[-1])
         pictures = {p.name for p in report.glob("motion_*.png")}
         assert any(n.endswith("_current.png") for n in pictures), sorted(report.iterdir())
         assert any(n.endswith("_previous.png") for n in pictures), pictures
+
+
+def test_stale_frames_from_the_first_grab_never_give_a_success(tmp_path: Path) -> None:
+    """Stale from the very first grab: the reference pair shows the approach's pre-pose (the
+    tool 10 mm above the reference, its tip out of the view's tip area), which the vision
+    refuses (401) before any motion can be compared; whichever check sees it first, the job
+    fails with a documented error and never reports a TCP."""
+    scene: dict[str, Any] = yaml.safe_load(FEEDER_SCENE.read_text())
+    scene["camera_faults"] = [{"kind": "repeat_previous"}]
+    stale_scene = tmp_path / "feeder-stale-all.yaml"
+    stale_scene.write_text(yaml.safe_dump(scene, sort_keys=False))
+    for _sim, daemon in _cell(tmp_path, stale_scene):
+        result = run(_calibrate(daemon), timeout=CALIBRATION_TIMEOUT_S + 30)
+        assert result.code in (305, 401), (result, daemon.log()[-3000:])
+        assert all(math.isnan(v) for v in result.tcp_mm)
