@@ -233,14 +233,15 @@ class MotionGuard:
         return last
 
     def plan_about_pivot(self, start: Joints, tcp_mm: np.ndarray, point_mm: np.ndarray,
-                         azimuth: float, tilt: float, kind: MoveKind) -> list[Joints]:
+                         azimuth: float, tilt: float, kind: MoveKind,
+                         unwrap: bool = True) -> list[Joints]:
         """Waypoints from ``start`` to the orientation about ``point_mm``: the direct move if
         its path passes the guard, else halves (orientation and pivot interpolated, each
         reoriented about the pivot) up to MAX_SPLIT_DEPTH times. Every segment is checked here;
         :meth:`move` checks each again before sending it."""
         tcp = finite_vector(tcp_mm, "TCP estimate")
         start_point = pivot_position(start, tcp, self.guard.geometry)
-        end = self.about_pivot(tcp, point_mm, azimuth, tilt, start)
+        end = self.about_pivot(tcp, point_mm, azimuth, tilt, start if unwrap else None)
 
         def plan(a: Joints, b: Joints, pa: np.ndarray, pb: np.ndarray, depth: int
                  ) -> list[Joints]:
@@ -258,12 +259,12 @@ class MotionGuard:
         return plan(start, end, start_point, finite_vector(point_mm, "pivot point"), 0)
 
     async def move_about_pivot(self, tcp_mm: np.ndarray, point_mm: np.ndarray, azimuth: float,
-                               tilt: float, kind: MoveKind) -> Joints:
+                               tilt: float, kind: MoveKind, unwrap: bool = True) -> Joints:
         """Put the TCP estimate at ``point_mm`` with the orientation, through as many guarded
         segments as the zones need (plan_about_pivot)."""
         self._narrow_limits()
         start = self.current if self.current is not None else await self.read_joints()
-        waypoints = self.plan_about_pivot(start, tcp_mm, point_mm, azimuth, tilt, kind)
+        waypoints = self.plan_about_pivot(start, tcp_mm, point_mm, azimuth, tilt, kind, unwrap)
         if len(waypoints) > 1:
             log.info("%s move split into %d segments to keep the path inside the zones", kind,
                      len(waypoints))
@@ -282,7 +283,9 @@ class MotionGuard:
         g = self.guard.geometry
         start = await self.read_joints()
         point = finite_vector(point_mm, "pivot point")
-        target = self.about_pivot(tcp_mm, point, azimuth, tilt, start)
+        # the job's own azimuth, not the nearest equivalent: its later poses follow the plan
+        # from there (an approach may turn farther; max_move.approach allows it)
+        target = self.about_pivot(tcp_mm, point, azimuth, tilt)
         up = np.array([0.0, 0.0, lim.approach_clearance_mm])
         if lim.approach_clearance_mm > 0.0:
             nominal = self.guard.nominal_tcp_mm
@@ -291,8 +294,9 @@ class MotionGuard:
             rise = tip_pre[2] - tip_now[2]
             if rise > 1e-6:
                 await self.move(_linear(start, np.array([0.0, 0.0, rise]), g), "retreat")
-            await self.move_about_pivot(tcp_mm, point + up, azimuth, tilt, "approach")
-            target = self.about_pivot(tcp_mm, point, azimuth, tilt, self.current)
+            await self.move_about_pivot(tcp_mm, point + up, azimuth, tilt, "approach",
+                                        unwrap=False)
+            target = self.about_pivot(tcp_mm, point, azimuth, tilt)
         return await self.move(target, "approach", cap_mm_s=lim.descent_speed_mm_s)
 
     async def stop_quietly(self) -> None:

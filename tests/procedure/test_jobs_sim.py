@@ -135,8 +135,10 @@ def test_verify_stored_tcp_good_and_bad(true_tcp: tuple[float, float, float] | N
     # (measured 2.8-3 um at most)
     assert result.max_mm is not None and result.max_mm < 0.005
     assert result.details["passed"] is True
-    # lift to the pre-pose, slow descent, 3 orientations
-    assert result.robot_moves == 5 and result.image_pairs == 4
+    # lift, the pre-pose (the stored TCP is off the nominal: a small move at the pre-pose
+    # height), slow descent, 3 orientations
+    assert result.robot_moves == 6 and result.image_pairs == 4
+    assert result.details["moves"] == {"retreat": 1, "approach": 2, "reorient": 3}
     assert np.linalg.norm(np.asarray(result.tcp_mm) - true) * 1000 < 2.0
     # the nominal TCP is 0.66-1.12 mm off: the verify job says so with its code, and its
     # figures: offsets of 0.16-1 mm, as the kinematics predict them from the true TCP, and
