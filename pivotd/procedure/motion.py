@@ -36,6 +36,7 @@ from pivotd.errors import (
     JointLimitExceeded,
     KeepInViolation,
     KeepOutViolation,
+    RobotConnectionLost,
     RobotEStop,
     RobotFault,
     RobotLimitError,
@@ -97,6 +98,11 @@ class MotionGuard:
         self.last_check: MoveCheck | None = None
         self.last_speed: float | None = None
         self._limits_narrowed = False
+        # the driver's count of established links when the job was made (at the PLC's Start,
+        # before anything else it waits for), re-taken when it runs again (Unhold): a job
+        # never moves across a lost link, even one that came back meanwhile
+        self.link_count: int | None = self._links()
+        self._runs = 0
 
     # --- state ------------------------------------------------------------------------------
     def _narrow_limits(self) -> None:
@@ -104,10 +110,33 @@ class MotionGuard:
             self.guard.narrow_limits(controller_joint_limits(self.robot))
             self._limits_narrowed = True
 
+    def begin_job(self) -> None:
+        """A job (re)starts: forget the counts and the position; a re-run (Unhold) takes the
+        link it runs on now, the first run keeps the one seen when the job was made."""
+        self.moves_sent = 0
+        self.moves_by_kind = {}
+        self.current = None
+        if self._runs or self.link_count is None:
+            self.link_count = self._links()
+        self._runs += 1
+
+    def _links(self) -> int | None:
+        links = getattr(self.robot, "connections", None)
+        return links if isinstance(links, int) else None
+
     async def check_ready(self, what: str = "move") -> None:
         """RobotNotReady / RobotFault / RobotEStop unless the controller is connected, READY,
-        not MOVING, without fault and e-stop."""
+        not MOVING, without fault and e-stop; RobotConnectionLost when the link was lost and
+        re-established since the job began (the controller's watchdog may have halted a move,
+        the PLC may have been told the job stopped: a job does not carry on across it)."""
         status = await self.robot.status()
+        links = self._links()
+        if self.link_count is None:
+            self.link_count = links
+        elif links is not None and links != self.link_count:
+            raise RobotConnectionLost(
+                f"{what}: the link to the robot controller was lost and re-established during "
+                "the job; nothing sent (start the job again)")
         if status.estop:
             raise RobotEStop(f"{what}: the robot's e-stop is active; nothing sent")
         if status.fault:

@@ -264,17 +264,23 @@ def test_idle_and_slow_frames_are_closed() -> None:
 def test_a_client_that_never_reads_is_closed_and_others_are_served() -> None:
     async def body() -> None:
         async with cell(limits=ServerLimits(idle_timeout_s=0.5)) as c:
-            hog = await RawClient.connect(c.server.port)
+            hog = await RawClient.connect(c.server.port, source="127.0.0.3")
             request = adu(1, fc3(0, 76))
             hog.writer.write(request * 20000)  # ~240 kB of answers it never reads
             other = await RawClient.connect(c.server.port, source="127.0.0.2")
             for i in range(20):
                 await other.send(adu(i, fc3(0, 1)))
                 assert (await other.answer())[0] == i
+            # the hog is closed (its answers back up past the idle timeout) while `other` is
+            # still served (the fixture's own client may be idle-closed too: 0.5 s here)
             t0 = time.monotonic()
-            while c.server.connection_count > 2 and time.monotonic() - t0 < 5:
+            tid = 100
+            while c.server._per_address.get("127.0.0.3") and time.monotonic() - t0 < 5:
+                tid += 1
+                await other.send(adu(tid, fc3(0, 1)))  # served all along
+                assert (await other.answer())[0] == tid
                 await asyncio.sleep(0.05)
-            assert c.server.connection_count == 2  # the fixture's client and `other`
+            assert not c.server._per_address.get("127.0.0.3")
             hog.writer.transport.abort()
             other.close()
 

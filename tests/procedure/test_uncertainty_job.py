@@ -74,8 +74,9 @@ def test_a_frozen_camera_never_ends_in_success() -> None:
     rig.cell.render_frame = render_frame  # type: ignore[method-assign]
     with pytest.raises(PivotdError) as exc:  # a documented error, never a success
         asyncio.run(job.run(lambda p: None))
-    # which one depends on where the frozen frame leaves the servo: 406 (residuals), 504 / 505
-    # (the servo chases a picture that does not move), 401 / 403
-    assert exc.value.code in (406, 504, 505, 401, 403), exc.value
+    # the image-follows-the-motion check sees it first (305: the images did not move after a
+    # servo move); without it: 406 (residuals), 504 / 505 (the servo chases a picture that
+    # does not move), 401 / 403
+    assert exc.value.code in (305, 406, 504, 505, 401, 403), exc.value
     if isinstance(exc.value, ImplausibleResiduals):
         assert "do not follow the robot" in str(exc.value)

@@ -133,7 +133,10 @@ class FuzzCamera:
     async def close(self) -> None:
         return None
 
-    async def grab(self, timeout_s: float | None = None) -> Frame:
+    async def grab(self, timeout_s: float | None = None,
+                   not_before: float | None = None) -> Frame:
+        # the Camera protocol's freshness instant: the fuzz's frames are made at the grab,
+        # after it by construction (its clock is the harness', not time.monotonic)
         self.sequence += 1
         if self.plan.camera == "timeout":
             raise CameraTimeout(f"{self.name}: no frame (fuzz)")
@@ -430,7 +433,8 @@ class Harness:
             for r in motion_after(relevant, event.t, event.grace, now):
                 late.append((event.kind, event.t, r.number, r.t_start, r.t_end))
         assert not unsafe, f"unsafe moves: {[(v.move, v.problems) for v in unsafe]}"
-        assert not late, f"motion after a stop event: {late}"
+        assert not late, (f"motion after a stop event: {late}; accepted Start/Unhold at "
+                          f"{self.allow_motion_at}; events {self.events}")
         return {"moves": len(log), "unsafe": len(unsafe), "late": len(late)}
 
     def close(self) -> None:

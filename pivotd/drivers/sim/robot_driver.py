@@ -80,6 +80,7 @@ class SimRobot:
         self._lock = asyncio.Lock()
         self.controller_limits: ControllerLimits | None = None
         self._stop_pending = False
+        self.connections = 0
         self._hb_out = 0  # what we write to HEARTBEAT_IN
         self._hb_seen: tuple[int, float] | None = None  # (controller HEARTBEAT, when changed)
 
@@ -99,6 +100,7 @@ class SimRobot:
 
     async def connect(self) -> None:
         self._connected = True
+        self.connections += 1  # links established (the motion guard's lost-link check)
         self._hb_seen = None
         snap = self.controller.snapshot()
         self._seq = snap.cmd_seq

@@ -265,9 +265,7 @@ class CalibrationJob(abc.ABC):
         self.counters = _Counters()
         self.report_images = {}
         self.report_pairs_omitted = 0
-        self.robot.moves_sent = 0
-        self.robot.moves_by_kind = {}
-        self.robot.current = None
+        self.robot.begin_job()
         self.motion.reset()  # i13a hook
         self.guard.start()
         log.info("%s: tool %d started", self.name, self.tool.tool_id)
