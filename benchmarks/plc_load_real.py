@@ -255,7 +255,10 @@ def measure(args: argparse.Namespace, folder: Path, ours: Any, mode: str) -> dic
         else:
             config = embedded_config(folder, args.scene, mode == "processes")
         http = ["http=null"] if args.http == "off" else ["http.port=0"]
-        daemon = DaemonProc(folder, config, overrides=http, name=f"daemon-{mode}")
+        # the clients all come from 127.0.0.1: above the default per-address cap (4)
+        caps = [f"plc.max_connections={args.clients + 8}",
+                f"plc.max_connections_per_address={args.clients + 8}"]
+        daemon = DaemonProc(folder, config, overrides=[*http, *caps], name=f"daemon-{mode}")
         procs.append(daemon)
         daemon.start()
         if args.http == "watched":
