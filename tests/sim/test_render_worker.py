@@ -68,3 +68,49 @@ def _alive(pid: int) -> bool:
             return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
+
+
+_ORPHAN_SCRIPT = """
+import sys, time
+from pivotd.drivers.sim.render_worker import RenderWorkers
+from pivotd.drivers.sim.scene import scene_from_mapping
+workers = RenderWorkers(scene_from_mapping({scene!r}))
+print(" ".join(str(p) for p in workers.pids().values()), flush=True)
+time.sleep(600)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (exited, not yet reaped by init) is gone too
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_render_processes_end_when_the_daemon_is_killed() -> None:
+    """kill -9 of the process that owns the workers (a daemon killed mid-job) must not leave
+    render processes behind: they notice they were re-parented and exit."""
+    import signal
+    import subprocess
+    import sys
+
+    owner = subprocess.Popen([sys.executable, "-c", _ORPHAN_SCRIPT.format(scene=SCENE)],
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        assert owner.stdout is not None
+        pids = [int(p) for p in owner.stdout.readline().split()]
+        assert len(pids) == 2 and all(_alive(p) for p in pids)
+        owner.send_signal(signal.SIGKILL)
+        owner.wait(10)
+        deadline = time.monotonic() + 10.0
+        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(_alive(p) for p in pids), pids
+    finally:
+        if owner.poll() is None:
+            owner.kill()

@@ -37,8 +37,31 @@ RENDER_NICE_INCREMENT = 10
 _CELL: Any = None  # the worker process's renderer (a SimCell of the same scene)
 
 
+#: how often a render process checks that the daemon that started it is still alive (s)
+PARENT_CHECK_S = 1.0
+
+
+def _exit_with_parent() -> None:
+    """End this render process when its parent is gone (a daemon killed with SIGKILL never
+    shuts the pool down, and a pool worker blocked on its call queue would never see EOF: it
+    holds the queue's write end itself)."""
+    import threading
+    import time
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while True:
+            time.sleep(PARENT_CHECK_S)
+            if os.getppid() != parent:  # re-parented: the daemon died
+                os._exit(0)
+
+    threading.Thread(target=watch, name="render-parent-watch", daemon=True).start()
+
+
 def _init_worker(scene: Any, nice: int) -> None:
     global _CELL
+    _exit_with_parent()
     try:
         os.nice(nice)
     except OSError:  # not permitted: keep the priority
