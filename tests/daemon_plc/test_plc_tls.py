@@ -19,6 +19,7 @@ from pymodbus.exceptions import ModbusException
 from pivotd.daemon.core import DaemonCore
 from pivotd.plc import tls
 from pivotd.plc.server import PlcServer, TlsListener
+from tests.needs import require_binary
 
 from .plc_support import FakeStore, JobFactory, run
 from .raw import RawClient, adu, fc3, fc6
@@ -186,9 +187,9 @@ async def s_client(port: int, pki: dict[str, Path], name: str | None,
     return out, err
 
 
-@pytest.mark.skipif(OPENSSL is None, reason="openssl is required (Debian package openssl)")
 def test_openssl_s_client_raw_frames(pki: dict[str, Path],
                                      caplog: pytest.LogCaptureFixture) -> None:
+    require_binary("openssl")  # .ci/run installs it: a skip outside CI only
     async def body() -> None:
         caplog.set_level(logging.INFO, logger="pivotd.plc.server")
         async with tls_cell(pki) as (core, server):

@@ -24,6 +24,7 @@ import pytest
 import yaml
 
 from pivotd.plc import client as plc
+from tests.needs import require_module
 
 from .e2e_support import (
     FEEDER_SCENE,
@@ -35,7 +36,8 @@ from .e2e_support import (
     write_daemon_config,
 )
 
-pytest.importorskip("pypylon")
+# the basler extra (the Makefile installs it): a skip outside CI only, a failure in CI
+require_module("pypylon")
 pytestmark = pytest.mark.slow
 
 MAX_ERROR_UM = 10.0  # as tests/e2e/test_calibration.py (1024 x 1024 frames)

@@ -2,33 +2,21 @@
 
 from __future__ import annotations
 
-import os
 import re
-import shutil
 import socket
 import time
 import urllib.request
 from pathlib import Path
 from typing import Any
 
-import pytest
-
 from pivotd.daemon.packml import State
 from pivotd.plc import registers as reg
+from tests.needs import require_binary  # noqa: F401 - the web tests import it from here
 
 REPO = Path(__file__).resolve().parents[2]
 FAST_SCENE = REPO / "config" / "scenes" / "fast.yaml"
 
 
-def require_binary(name: str, *candidates: str) -> str:
-    """The path of a Debian-installed program; skipped only outside CI (CI=true: fail)."""
-    for path in (name, *candidates):
-        found = shutil.which(path)
-        if found:
-            return found
-    if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
-        pytest.fail(f"{name} is not installed but CI is set: .ci/run must apt-get install it")
-    pytest.skip(f"{name} not installed (apt-get install it; in CI this test fails instead)")
 
 
 def free_port() -> int:
