@@ -26,7 +26,8 @@ Figures:
     the default-scene runs of the same tool shape, where the robot error is seen by the
     encoders) plus the unobserved robot error propagated through the pose's Jacobian
     (linear sigma and backlash (b/2)^2 per linear axis, rotary sigma and (b/2)^2 per rotary
-    axis, and the thermal drift's spread over the job, (rate T)^2 / 12 along its direction).
+    axis and seat: poses between which an axis did not move share its draw, and the thermal
+    drift's spread over the job, (rate T)^2 / 12 along its direction).
     Target <= 1.2x. Backlash and drift are not random noise, so the CRB with their variances
     is an approximation.
 Exit status 1 when a target is missed or a run failed.
@@ -50,7 +51,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from pivotd.calibration.camera_transform import NominalCameraMapping  # noqa: E402
-from pivotd.calibration.uncertainty import cramer_rao_tcp_mm2, pivot_jacobians  # noqa: E402
+from pivotd.calibration.uncertainty import (  # noqa: E402
+    cramer_rao_tcp_mm2,
+    pivot_jacobians,
+    rotary_covariance_mm2,
+    seat_groups,
+)
 from pivotd.configtools import load_yaml  # noqa: E402
 from pivotd.drivers.sim.camera import SimCamera  # noqa: E402
 from pivotd.drivers.sim.robot_driver import SimRobot  # noqa: E402
@@ -112,7 +118,10 @@ def build_cell(spec: RunSpec, time_scale: float, small_frames: bool = True) -> S
 
 def pose_covariances(cell: SimCell, joints: list[Joints], duration_s: float,
                      vision_sigma_mm: float) -> np.ndarray:
-    """Per-pose covariance (mm^2, base frame) of the pivot position the scene's noise gives."""
+    """The covariance (3N x 3N, mm^2, base frame) of the stacked pivot positions the scene's
+    noise gives: per pose the linear, vision and drift parts; the rotary error one draw per
+    axis seat (poses between which an axis did not move share its error, the simulator's
+    rule: pivotd.calibration.uncertainty.seat_groups)."""
     r = cell.scene.robot
     tcp = cell.true_tcp_mm
     geometry = cell.geometry
@@ -123,8 +132,11 @@ def pose_covariances(cell: SimCell, joints: list[Joints], duration_s: float,
     drift_len = r.thermal_drift_um_per_min * 1e-3 / 60.0 * duration_s
     drift_cov = np.outer(d, d) * drift_len ** 2 / 12.0
     jac = pivot_jacobians(joints, tcp, geometry)  # mm per deg
-    out = [lin_var * np.eye(3) + drift_cov + rot_var * J @ J.T for J in jac]
-    return np.array(out)
+    n = len(joints)
+    out = rotary_covariance_mm2(jac, seat_groups(joints), rot_var)
+    for i in range(n):
+        out[3 * i:3 * i + 3, 3 * i:3 * i + 3] += lin_var * np.eye(3) + drift_cov
+    return out
 
 
 async def run_once(spec: RunSpec, config: ProcedureConfig, time_scale: float,

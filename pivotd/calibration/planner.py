@@ -17,6 +17,14 @@ evenly spread azimuths within each half (see docs/calibration-math.md). The plan
 from that structure, polishes it with a bounded local optimiser (deterministic), and orders
 the poses so that every prefix of 4 or more poses is as well conditioned as it can be (the
 procedure re-estimates the TCP after 4 poses).
+
+The order also makes every rotary axis move between consecutive poses wherever the set allows
+(MIN_AXIS_MOVE_DEG): a robot axis that does not move keeps its positioning error (backlash,
+gear seating; the simulated cell's unobserved error follows that rule), so poses that share a
+tilt share one tilt error. Such a shared error is a bias of that group, which no number of
+poses averages out and the residuals hardly show; alternating the tilt levels gives every
+pose its own draw (benchmarks/uncertainty.py: RMS TCP error 13.2 -> 9.9 um on the realistic
+cell). pivotd/calibration/uncertainty.py still models shared seats where a plan has them.
 """
 
 from __future__ import annotations
@@ -29,6 +37,9 @@ from scipy.optimize import minimize
 from pivotd.kinematics import IDEAL_GEOMETRY, RobotGeometry
 
 Orientation = tuple[float, float]
+
+#: a rotary axis that moves less than this between consecutive poses (deg) counts as held
+MIN_AXIS_MOVE_DEG = 1.0
 
 
 def _rotation(geometry: RobotGeometry, azimuth_deg: float, tilt_deg: float) -> np.ndarray:
@@ -76,26 +87,66 @@ def evenly_spaced_orientations(
     return ((0.0, 0.0),) + tuple((a, tilt_deg) for a in _azimuths(k - 1, lo, hi, 0.0))
 
 
+def _tilt_levels(orientations: Sequence[Orientation]) -> list[int]:
+    """Cluster index per orientation: tilts within MIN_AXIS_MOVE_DEG of a level's first
+    member share that level (a move between them would not re-seat the tilt axis)."""
+    levels: list[float] = []
+    out = []
+    for _, t in orientations:
+        for i, level in enumerate(levels):
+            if abs(t - level) < MIN_AXIS_MOVE_DEG:
+                out.append(i)
+                break
+        else:
+            levels.append(t)
+            out.append(len(levels) - 1)
+    return out
+
+
+def _unavoidable_holds(last_level: int, remaining_levels: Sequence[int]) -> int:
+    """The fewest consecutive pairs at one tilt level any order of ``remaining_levels`` can
+    have when it follows a pose at ``last_level``: the most common level needs a pose of
+    another level between any two of its poses (and after the last pose when it is that
+    level too)."""
+    if not remaining_levels:
+        return 0
+    counts: dict[int, int] = {}
+    for level in remaining_levels:
+        counts[level] = counts.get(level, 0) + 1
+    top = max(counts, key=lambda lv: (counts[lv], lv == last_level))
+    others = len(remaining_levels) - counts[top]
+    gaps = others + (0 if top == last_level else 1)
+    return max(0, counts[top] - gaps)
+
+
 def _order_prefix_conditioned(
     orientations: list[Orientation], geometry: RobotGeometry
 ) -> list[Orientation]:
-    """Reference first; then greedily the pose that gives the best-conditioned prefix (ties,
-    including the rank-deficient second pose, broken by the largest rotation from the poses
-    already chosen, then by input order)."""
+    """Reference first; then greedily the next pose by, in turn: the fewest tilt holds (the
+    next pose at the previous pose's tilt level, plus those the remaining poses could no
+    longer avoid, _unavoidable_holds) and azimuth holds (MIN_AXIS_MOVE_DEG); the
+    best-conditioned prefix; the largest rotation from the poses already chosen (this breaks
+    the tie of the rank-deficient second pose); input order."""
     rots = [_rotation(geometry, a, t) for a, t in orientations]
+    level = _tilt_levels(orientations)
     chosen = [0]
     S = rots[0].copy()
     rest = list(range(1, len(orientations)))
     while rest:
-        best_key: tuple[float, float, int] | None = None
+        best_key: tuple[int, float, float, int] | None = None
         best_j = rest[0]
+        last = chosen[-1]
         for j in rest:
+            others = [level[i] for i in rest if i != j]
+            holds = (int(level[j] == level[last])
+                     + int(abs(orientations[j][0] - orientations[last][0]) < MIN_AXIS_MOVE_DEG)
+                     + _unavoidable_holds(level[j], others))
             c = _condition_from_sum(S + rots[j], len(chosen) + 1)
             angle = min(
                 np.arccos(np.clip((np.trace(rots[i].T @ rots[j]) - 1) / 2, -1, 1))
                 for i in chosen
             )
-            key = (c, -round(float(angle), 9), j)
+            key = (holds, c, -round(float(angle), 9), j)
             if best_key is None or key < best_key:
                 best_key, best_j = key, j
         chosen.append(best_j)

@@ -22,6 +22,19 @@ weighted sum of chi-squares over a chi-square); it is computed here by a seeded 
 over 2^17 draws (quantile error < 0.5 %), deterministic for the same input. A per-axis sigma
 is s sqrt(M_kk) (1 sigma, no small-sample widening: it is a standard deviation, not a bound).
 
+Pose noise with structure (``estimate_with_uncertainty``, the pivot job's path). The e_i are
+not alike: the robot's unobserved rotary error moves the pivot by J_i u (J_i the pose's
+Jacobian in mm per deg, large at large tilts), and an axis that does not move between two
+poses keeps its error, so those poses share u (an axis "seat", seat_groups). The stacked
+errors then have covariance a (I + rho Z Z^T), Z the seats' Jacobian columns; rho is
+estimated by REML (variance_component_fit). The estimate is generalised least squares at
+that rho when the rotary part is beyond doubt, otherwise least squares; in both cases the
+bound is that of the linear estimator under the noise model (linear_estimator_bound: a from
+its own residuals, Satterthwaite's degrees of freedom), taken at the largest of the rho the
+residuals cannot rule out (RATIO_CONFIDENCE_LR): with 8 poses rho is poorly known, and a
+bound at the best rho alone under-covers. The pose planner avoids shared seats
+(pivotd/calibration/planner.py); the model keeps the bound honest where a plan has them.
+
 Why not the chi-square ellipsoid radius sqrt(lambda_max chi^2_3(0.95)) or s * 2.8: the first
 covers far more than 95 % when M is elongated, the second ignores that s is itself uncertain
 with 18 degrees of freedom (8 poses), which alone makes a 2-sigma-like bound cover ~91 %.
@@ -172,24 +185,62 @@ def _bound(M: np.ndarray, s_res: float, dof: int, repeat_sigma: float | None,
         rotary_ratio=float(ratio))
 
 
-# --- weighted fit: the robot's rotary error as a second variance component --------------------
+# --- the robot's rotary error as a second variance component -------------------------------
 #: the weighted fit replaces least squares only when the rotary component is unmistakable:
 #: REML likelihood ratio against ratio 0 above the 99.9 % point of the boundary mixture
 #: 0.5 chi2_0 + 0.5 chi2_1 (a variance cannot be negative). A systematic error that varies
 #: with the orientation (an out-of-round tip seen by the vision) can look like a small rotary
 #: noise; weighting by it would amplify that bias (default cell: 1.2 -> 2.0 um), so weak
-#: evidence keeps plain least squares
+#: evidence keeps plain least squares as the estimate (its bound still allows for the rotary
+#: component, see RATIO_CONFIDENCE_LR)
 MIN_LIKELIHOOD_RATIO = 9.55
+
+#: the bound is the largest over the noise ratios the residuals cannot tell apart from the
+#: best one: 2 (REML(best) - REML(ratio)) <= 1 (a 68 % profile-likelihood interval). Why: with
+#: 8 poses the ratio is poorly determined (REML often says 0 when the rotary error is half the
+#: noise); a bound at the best ratio alone covered the truth in 91 % of the realistic cell's
+#: runs when some poses share an axis seat, one over this interval in 95-97 % (solve-level
+#: Monte-Carlo of the simulated cell's error rules, 400 runs per case)
+RATIO_CONFIDENCE_LR = 1.0
 
 #: candidate ratios b/a (mm^2 per deg^2 over mm^2, i.e. deg^-2) of the variance components
 RATIO_GRID = np.concatenate([[0.0], np.logspace(-3, 6, 73)])
+
+#: a rotary axis that moved less than this between two consecutive poses (deg, reported
+#: joints) is taken as not re-seated: both poses share its positioning error (a robot axis
+#: that does not move keeps its backlash and gear seating). The reported joints of a held axis
+#: differ by the controller's own noise (~0.001 deg); any real reorientation is far larger.
+#: Taking a re-seated axis as shared only adds correlation to the model: a wider bound
+SEAT_MOVE_DEG = 0.05
+
+
+def seat_groups(joints: Any) -> np.ndarray:
+    """(N, 2) int: per pose (in measurement order) and rotary axis (azimuth, tilt), the id of
+    the axis' seat: consecutive poses whose axis moved less than SEAT_MOVE_DEG share one.
+    ``joints``: a sequence of pivotd.joints.Joints or an (N, 5) array (x, y, z mm; az, tilt
+    deg). Ids are unique across both axes."""
+    q = np.asarray([j.as_array() if hasattr(j, "as_array") else j for j in joints], float)
+    n = q.shape[0]
+    out = np.zeros((n, 2), dtype=int)
+    next_id = 0
+    for k in range(2):
+        for i in range(n):
+            if i > 0 and abs(q[i, 3 + k] - q[i - 1, 3 + k]) < SEAT_MOVE_DEG:
+                out[i, k] = out[i - 1, k]
+            else:
+                out[i, k] = next_id
+                next_id += 1
+    return out
 
 
 @dataclass(frozen=True)
 class WeightedFit:
     """The TCP from generalised least squares with the estimated pose noise model (flange
     frame mm): tcp_mm, pivot_mm, ratio b/a, the per-coordinate isotropic sigma sqrt(a) (mm),
-    M (the TCP block of (sum A_i^T W_i A_i)^-1, W_i = (I + ratio J_i J_i^T)^-1), dof."""
+    M (the TCP block of (A^T V^-1 A)^-1 with V = I + ratio Z Z^T), dof.
+
+    likelihood_ratio: 2 (REML at the ratio - REML at ratio 0); plausible_ratios: the grid
+    ratios within RATIO_CONFIDENCE_LR of the best (the bound's range)."""
 
     tcp_mm: np.ndarray
     pivot_mm: np.ndarray
@@ -197,7 +248,8 @@ class WeightedFit:
     sigma_mm: float
     M: np.ndarray
     dof: int
-    likelihood_ratio: float = 0.0  # 2 (REML at the ratio - REML at ratio 0)
+    likelihood_ratio: float = 0.0
+    plausible_ratios: tuple[float, ...] = (0.0,)
 
 
 def pivot_jacobians(joints: Any, tcp_mm: np.ndarray, geometry: Any) -> np.ndarray:
@@ -221,41 +273,58 @@ def pivot_jacobians(joints: Any, tcp_mm: np.ndarray, geometry: Any) -> np.ndarra
     return out
 
 
-def _gls(P: np.ndarray, J: np.ndarray, ratio: float) -> tuple[np.ndarray, float, float, np.ndarray]:
-    """GLS of the stacked system with C_i = I + ratio J_i J_i^T: (x (6,), weighted SS,
-    sum log det C_i, the normal matrix)."""
-    N = np.zeros((6, 6))
-    rhs = np.zeros(6)
-    W = []
-    logdet = 0.0
-    for Pi, Ji in zip(P, J, strict=True):
-        C = np.eye(3) + ratio * (Ji @ Ji.T)
-        Wi = np.linalg.inv(C)
-        logdet += float(np.linalg.slogdet(C)[1])
-        A = np.hstack([Pi[:3, :3], -np.eye(3)])
-        N += A.T @ Wi @ A
-        rhs += A.T @ Wi @ (-Pi[:3, 3])
-        W.append(Wi)
-    x = np.linalg.solve(N, rhs)
-    ss = 0.0
-    for Pi, Wi in zip(P, W, strict=True):
-        r = Pi[:3, :3] @ x[:3] + Pi[:3, 3] - x[3:]
-        ss += float(r @ Wi @ r)
-    return x, ss, logdet, N
+def _stacked(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The stacked system A x = b (3N x 6, x = [tcp; pivot]) of poses P (N, 4, 4)."""
+    n = P.shape[0]
+    A = np.zeros((3 * n, 6))
+    b = np.zeros(3 * n)
+    for i, Pi in enumerate(P):
+        A[3 * i:3 * i + 3, :3] = Pi[:3, :3]
+        A[3 * i:3 * i + 3, 3:] = -np.eye(3)
+        b[3 * i:3 * i + 3] = -Pi[:3, 3]
+    return A, b
 
 
-def variance_component_fit(poses: np.ndarray, jacobians: np.ndarray) -> WeightedFit | None:
-    """Fit the TCP with the pose noise C_i = a I + b J_i J_i^T (a: isotropic, mm^2; b: the
-    robot's unobserved rotary error, deg^2, through the pose's Jacobian J_i), a and b
+def _rotary_design(J: np.ndarray, seats: np.ndarray) -> np.ndarray:
+    """Z (3N x G): the pivot's response to each seat's rotary error (mm per deg); pose i's
+    rotary error is J_i u with u's components shared by the poses of one seat."""
+    n = J.shape[0]
+    Z = np.zeros((3 * n, int(seats.max()) + 1))
+    for i in range(n):
+        for k in range(2):
+            Z[3 * i:3 * i + 3, seats[i, k]] += J[i, :, k]
+    return Z
+
+
+def _gls(A: np.ndarray, b: np.ndarray, ZZ: np.ndarray, ratio: float
+         ) -> tuple[np.ndarray, float, float, np.ndarray, np.ndarray]:
+    """GLS with V = I + ratio Z Z^T: (x (6,), weighted SS, log det V, the normal matrix
+    A^T V^-1 A, V^-1)."""
+    V = np.eye(A.shape[0]) + ratio * ZZ
+    Vi = np.linalg.inv(V)
+    N = A.T @ Vi @ A
+    x = np.linalg.solve(N, A.T @ Vi @ b)
+    r = b - A @ x
+    return x, float(r @ Vi @ r), float(np.linalg.slogdet(V)[1]), N, Vi
+
+
+def variance_component_fit(poses: np.ndarray, jacobians: np.ndarray,
+                           seats: np.ndarray | None = None) -> WeightedFit | None:
+    """Fit the TCP with the pose noise a I + b Z Z^T (a: isotropic, mm^2, independent per pose:
+    the robot's linear error, the vision; b: the robot's unobserved rotary error, deg^2,
+    through each pose's Jacobian J_i, shared by the poses of one axis seat), a and b
     estimated from the residuals by restricted maximum likelihood over the ratio b/a
-    (RATIO_GRID). ``poses`` (N, 4, 4) are the residual-corrected poses actually used.
+    (RATIO_GRID). ``poses`` (N, 4, 4): the residual-corrected poses actually used;
+    ``seats`` (N, 2): seat_groups of their joints (None: every pose re-seats both axes).
 
     Why: a robot's unobserved azimuth / tilt error moves the tip by L x angle across the tool
     axis only, much more at large tilts than at the reference pose. Plain least squares
     weights every pose alike and then loses up to half of the achievable accuracy (benchmarks
     /uncertainty.py: ~2x the Cramer-Rao bound on the thesis-like cell); weighting by the
-    estimated noise of each pose reaches the bound. With no rotary error the ratio is 0 and
-    the fit is ordinary least squares. None when there are too few poses (3N - 7 < 1).
+    estimated noise of each pose reaches the bound. A seat shared by several poses is one
+    error for all of them: a bias of that group, which only a model that knows the sharing
+    can weight and bound. With no rotary error the ratio is 0 and the fit is ordinary least
+    squares. None when there are too few poses (3N - 7 < 1).
     """
     P = np.asarray(poses, dtype=float)
     J = np.asarray(jacobians, dtype=float)
@@ -263,36 +332,90 @@ def variance_component_fit(poses: np.ndarray, jacobians: np.ndarray) -> Weighted
     dof = 3 * n - 6
     if dof - 1 < 1:
         return None
-    best: tuple[float, float] | None = None
-    ll_zero = -math.inf
+    if seats is None:
+        seats = np.arange(2 * n).reshape(n, 2)
+    A, b = _stacked(P)
+    Z = _rotary_design(J, np.asarray(seats, dtype=int))
+    ZZ = Z @ Z.T
+    lls: list[tuple[float, float]] = []
     for ratio in RATIO_GRID:
         try:
-            x, ss, logdet, N = _gls(P, J, float(ratio))
+            _, ss, logdet, N, _ = _gls(A, b, ZZ, float(ratio))
         except np.linalg.LinAlgError:
             continue
         if not (ss > 0 and math.isfinite(ss)):
             continue
         # REML profile log-likelihood (up to a constant)
         ll = -0.5 * dof * math.log(ss / dof) - 0.5 * logdet - 0.5 * float(np.linalg.slogdet(N)[1])
-        if ratio == 0.0:
-            ll_zero = ll
-        if best is None or ll > best[0]:
-            best = (ll, float(ratio))
-    if best is None:
+        lls.append((ll, float(ratio)))
+    if not lls:
         return None
-    ratio = best[1]
-    x, ss, _, N = _gls(P, J, ratio)
+    best_ll, ratio = max(lls)
+    ll_zero = next((ll for ll, r in lls if r == 0.0), -math.inf)
+    plausible = tuple(r for ll, r in lls if 2.0 * (best_ll - ll) <= RATIO_CONFIDENCE_LR)
+    x, ss, _, N, _ = _gls(A, b, ZZ, ratio)
     a = ss / (dof - (1 if ratio > 0 else 0))
     M = np.linalg.inv(N)[:3, :3]
     return WeightedFit(tcp_mm=x[:3], pivot_mm=x[3:], ratio=ratio, sigma_mm=math.sqrt(a), M=M,
                        dof=dof - (1 if ratio > 0 else 0),
-                       likelihood_ratio=2.0 * (best[0] - ll_zero))
+                       likelihood_ratio=2.0 * (best_ll - ll_zero), plausible_ratios=plausible)
+
+
+def linear_estimator_bound(L: np.ndarray, A: np.ndarray, b: np.ndarray, ZZ: np.ndarray,
+                           ratios: Any, confidence: float = 0.95
+                           ) -> tuple[float, np.ndarray, float, int, float]:
+    """The bound on the TCP error of the linear estimator x = L b (L A = I; rows 0-2 the TCP)
+    when the pose noise is a (I + ratio Z Z^T) for some ratio in ``ratios``: the largest.
+
+    Per ratio: a from the estimator's own residuals r = b - A L b, whose expected square is
+    a tr(R V R^T) (R = I - A L), with Satterthwaite's degrees of freedom tr(RVR^T)^2 /
+    tr((RVR^T)^2); the TCP covariance a (L V L^T)_tcp; the bound as for least squares
+    (norm_bound_factor). Returns (u95 mm, covariance mm^2 (3, 3), noise sigma sqrt(a) mm,
+    dof, the ratio that gave it)."""
+    n3 = A.shape[0]
+    r = b - A @ (L @ b)
+    R = np.eye(n3) - A @ L
+    best: tuple[float, np.ndarray, float, int, float] | None = None
+    for ratio in ratios:
+        V = np.eye(n3) + float(ratio) * ZZ
+        RV = R @ V @ R.T
+        tr = float(np.trace(RV))
+        if not tr > 0:
+            continue
+        a = float(r @ r) / tr
+        nu = max(int(round(tr * tr / float(np.trace(RV @ RV)))), 1)
+        C = (L @ V @ L.T)[:3, :3]
+        C = 0.5 * (C + C.T)
+        u = math.sqrt(a) * norm_bound_factor(np.linalg.eigvalsh(C), nu, confidence)
+        if best is None or u > best[0]:
+            best = (u, a * C, math.sqrt(a), nu, float(ratio))
+    if best is None:
+        raise np.linalg.LinAlgError("no noise ratio gives a bound")
+    return best
+
+
+def _model_uncertainty(L: np.ndarray, A: np.ndarray, b: np.ndarray, ZZ: np.ndarray,
+                       fit: WeightedFit, estimator: str, confidence: float,
+                       systematic_u95_mm: float, s_residual: float) -> TcpUncertainty:
+    stat, cov_stat, s, nu, ratio = linear_estimator_bound(L, A, b, ZZ, fit.plausible_ratios,
+                                                          confidence)
+    sys95 = max(float(systematic_u95_mm), 0.0)
+    cov = cov_stat + np.eye(3) * (sys95 / CHI3_95) ** 2
+    sigma = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    return TcpUncertainty(
+        sigma_mm=tuple(float(v) for v in sigma),  # type: ignore[arg-type]
+        covariance_mm2=tuple(tuple(float(v) for v in row) for row in cov),
+        u95_mm=float(math.hypot(stat, sys95)), confidence=confidence, noise_sigma_mm=float(s),
+        dof=int(nu), source="residuals", residual_sigma_mm=float(s_residual),
+        systematic_u95_mm=sys95, statistical_u95_mm=float(stat), estimator=estimator,
+        rotary_ratio=float(ratio))
 
 
 def weighted_uncertainty(fit: WeightedFit, confidence: float = 0.95,
                          systematic_u95_mm: float = 0.0, repeat_sigma_mm: float | None = None,
                          repeat_dof: int = 0) -> TcpUncertainty:
-    """The uncertainty of a :class:`WeightedFit` (as :func:`tcp_uncertainty`)."""
+    """The uncertainty of a :class:`WeightedFit` at its own ratio (as :func:`tcp_uncertainty`;
+    estimate_with_uncertainty uses the wider bound over the plausible ratios)."""
     return _bound(fit.M, fit.sigma_mm, fit.dof, repeat_sigma_mm, repeat_dof, confidence,
                   systematic_u95_mm, "weighted least squares (variance components)"
                   if fit.ratio > 0 else "least squares", fit.ratio)
@@ -304,12 +427,16 @@ def estimate_with_uncertainty(solution: Any, poses: np.ndarray, residuals_mm: np
                               ) -> tuple[Any, TcpUncertainty | None]:
     """The TCP solution to report and its uncertainty.
 
-    ``solution``: the least-squares TcpSolution of ``poses`` (N, 4, 4, uncorrected) with the
-    measured ``residuals_mm`` (N, 3) or None; ``joints``: the N reported joint positions (for
-    the rotary Jacobians, ``geometry`` the daemon's kinematics). With ``weighted``, the
-    variance-component fit replaces the TCP and pivot when it finds a rotary noise component
-    beyond doubt (MIN_LIKELIHOOD_RATIO; the solution's other figures stay those of least
-    squares, ``method`` says so).
+    ``solution``: the least-squares TcpSolution of ``poses`` (N, 4, 4, uncorrected, in
+    measurement order) with the measured ``residuals_mm`` (N, 3) or None; ``joints``: the N
+    reported joint positions (for the rotary Jacobians and the axis seats, seat_groups;
+    ``geometry`` the daemon's kinematics). With ``weighted``, the pose noise is modelled as
+    isotropic plus the rotary axes' error (variance_component_fit): the variance-component
+    fit replaces the TCP and pivot when it finds a rotary component beyond doubt
+    (MIN_LIKELIHOOD_RATIO; the solution's other figures stay those of least squares,
+    ``method`` says so), and the bound of the estimate reported is the largest over the
+    noise ratios the residuals allow (linear_estimator_bound, RATIO_CONFIDENCE_LR). Without
+    ``weighted``: least squares with independent isotropic pose noise (tcp_uncertainty).
     """
     if not weighted:
         return solution, tcp_uncertainty(solution, confidence=confidence,
@@ -322,31 +449,67 @@ def estimate_with_uncertainty(solution: Any, poses: np.ndarray, residuals_mm: np
     used = np.asarray(solution.used_mask, dtype=bool)
     if used.shape != (P.shape[0],):
         used = np.ones(P.shape[0], dtype=bool)
+    joints = list(joints)
+    # seats over the whole sequence (a rejected pose between two others still moved them)
+    seats = seat_groups(joints)[used]
     J = pivot_jacobians([j for j, u in zip(joints, used, strict=True) if u],
                         solution.tcp_mm, geometry)
+    plain = tcp_uncertainty(solution, confidence=confidence,
+                            systematic_u95_mm=systematic_u95_mm)
     try:
-        fit = variance_component_fit(P[used], J)
+        fit = variance_component_fit(P[used], J, seats)
     except np.linalg.LinAlgError:
         fit = None
-    if fit is None or not np.all(np.isfinite(fit.M)) or fit.ratio == 0.0 \
-            or fit.likelihood_ratio < MIN_LIKELIHOOD_RATIO:
-        return solution, tcp_uncertainty(solution, confidence=confidence,
-                                         systematic_u95_mm=systematic_u95_mm)
-    refined = dataclasses.replace(solution, tcp_mm=fit.tcp_mm, pivot_mm=fit.pivot_mm,
-                                  method=f"{solution.method}+weighted")
-    return refined, weighted_uncertainty(fit, confidence, systematic_u95_mm)
+    if fit is None or not np.all(np.isfinite(fit.M)) or plain is None:
+        return solution, plain
+    A, b = _stacked(P[used])
+    ZZ = (lambda Z: Z @ Z.T)(_rotary_design(J, seats))
+    try:
+        if fit.ratio > 0.0 and fit.likelihood_ratio >= MIN_LIKELIHOOD_RATIO:
+            Vi = np.linalg.inv(np.eye(A.shape[0]) + fit.ratio * ZZ)
+            L = np.linalg.solve(A.T @ Vi @ A, A.T @ Vi)
+            refined = dataclasses.replace(solution, tcp_mm=fit.tcp_mm, pivot_mm=fit.pivot_mm,
+                                          method=f"{solution.method}+weighted")
+            estimator = "weighted least squares (variance components)"
+        else:
+            L = np.linalg.solve(A.T @ A, A.T)
+            refined, estimator = solution, "least squares"
+        u = _model_uncertainty(L, A, b, ZZ, fit, estimator, confidence, systematic_u95_mm,
+                               plain.residual_sigma_mm)
+    except np.linalg.LinAlgError:
+        return solution, plain
+    if not (math.isfinite(u.u95_mm) and u.u95_mm > 0):
+        return solution, plain
+    return refined, u
 
 
 def cramer_rao_tcp_mm2(poses: np.ndarray, pose_covariances_mm2: np.ndarray) -> np.ndarray:
     """The Cramer-Rao bound (3x3, mm^2) of the TCP for flange poses ``poses`` (N, 4, 4) whose
-    pivot positions carry independent Gaussian errors of covariance ``pose_covariances_mm2``
-    (N, 3, 3; base frame): the TCP block of (sum_i A_i^T C_i^-1 A_i)^-1 with A_i = [R_i  -I].
-    For this linear Gaussian model it is the covariance of the best (generalised least
-    squares) estimator; used by benchmarks/uncertainty.py."""
+    pivot positions carry Gaussian errors of covariance ``pose_covariances_mm2``: (N, 3, 3)
+    per pose, independent (base frame), or the whole (3N, 3N) covariance of the stacked
+    errors (poses that share an axis seat are correlated). The TCP block of
+    (A^T C^-1 A)^-1 with A the stacked [R_i  -I]. For this linear Gaussian model it is the
+    covariance of the best (generalised least squares) estimator; used by
+    benchmarks/uncertainty.py."""
     P = np.asarray(poses, dtype=float)
     C = np.asarray(pose_covariances_mm2, dtype=float)
-    F = np.zeros((6, 6))
-    for Pi, Ci in zip(P, C, strict=True):
-        A = np.hstack([Pi[:3, :3], -np.eye(3)])
-        F += A.T @ np.linalg.inv(Ci) @ A
+    n = P.shape[0]
+    if C.shape == (n, 3, 3):
+        full = np.zeros((3 * n, 3 * n))
+        for i in range(n):
+            full[3 * i:3 * i + 3, 3 * i:3 * i + 3] = C[i]
+        C = full
+    if C.shape != (3 * n, 3 * n):
+        raise ValueError(f"pose covariances of shape {C.shape} for {n} poses: expected "
+                         f"({n}, 3, 3) or ({3 * n}, {3 * n})")
+    A, _ = _stacked(P)
+    F = A.T @ np.linalg.solve(C, A)
     return np.linalg.inv(F)[:3, :3]
+
+
+def rotary_covariance_mm2(jacobians: np.ndarray, seats: np.ndarray,
+                          rotary_variance_deg2: float) -> np.ndarray:
+    """(3N, 3N): the stacked pivot errors' covariance from rotary errors of variance
+    ``rotary_variance_deg2`` per axis seat (one draw per seat, seat_groups), mm^2."""
+    Z = _rotary_design(np.asarray(jacobians, dtype=float), np.asarray(seats, dtype=int))
+    return rotary_variance_deg2 * (Z @ Z.T)

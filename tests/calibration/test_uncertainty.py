@@ -16,6 +16,8 @@ from pivotd.calibration.uncertainty import (
     estimate_with_uncertainty,
     norm_bound_factor,
     pivot_jacobians,
+    rotary_covariance_mm2,
+    seat_groups,
     tcp_uncertainty,
     variance_component_fit,
 )
@@ -38,15 +40,19 @@ JOINTS = [joints_for(a, t) for a, t in PLAN]
 POSES = np.stack([forward(j) for j in JOINTS])
 
 
-def noisy_poses(rng: np.random.Generator, sigma_mm: float, rot_sigma_deg: float = 0.0
-                ) -> np.ndarray:
-    """Reported poses whose true pivot is off by isotropic noise plus a rotary error."""
+def noisy_poses(rng: np.random.Generator, sigma_mm: float, rot_sigma_deg: float = 0.0,
+                seats: np.ndarray | None = None) -> np.ndarray:
+    """Reported poses whose true pivot is off by isotropic noise plus a rotary error: one draw
+    per axis seat (``seats`` (N, 2) ids; default seat_groups(JOINTS): an axis that does not
+    move between poses keeps its error, as on the robot)."""
     P = POSES.copy()
     J = pivot_jacobians(JOINTS, TCP, IDEAL_GEOMETRY) if rot_sigma_deg else None
+    seats = seat_groups(JOINTS) if seats is None else seats
+    u = rng.normal(0.0, rot_sigma_deg or 1.0, int(seats.max()) + 1)
     for i in range(len(P)):
         e = rng.normal(0.0, sigma_mm, 3)
         if J is not None:
-            e = e + J[i] @ rng.normal(0.0, rot_sigma_deg, 2)
+            e = e + J[i] @ u[seats[i]]
         # the reported pose puts the tip at -e when the true tip is at the pivot
         P[i, :3, 3] -= e
     return P
@@ -114,13 +120,14 @@ def test_repeats_raise_the_noise_when_they_scatter_more() -> None:
 def test_weighted_fit_finds_rotary_noise_and_beats_least_squares() -> None:
     rng = np.random.default_rng(5)
     J = pivot_jacobians(JOINTS, TCP, IDEAL_GEOMETRY)
-    cov = np.array([0.002 ** 2 * np.eye(3) + 0.03 ** 2 * Ji @ Ji.T for Ji in J])
+    seats = seat_groups(JOINTS)
+    cov = 0.002 ** 2 * np.eye(3 * len(J)) + rotary_covariance_mm2(J, seats, 0.03 ** 2)
     crb = math.sqrt(np.trace(cramer_rao_tcp_mm2(POSES, cov)))
     ols, wls, inside = [], [], 0
     for _ in range(300):
         P = noisy_poses(rng, 0.002, 0.03)
         sol = solve_tcp(P)
-        fit = variance_component_fit(P, J)
+        fit = variance_component_fit(P, J, seats)
         assert fit is not None
         ols.append(np.sum((sol.tcp_mm - TCP) ** 2))
         wls.append(np.sum((fit.tcp_mm - TCP) ** 2))
@@ -148,3 +155,40 @@ def test_cramer_rao_equals_the_least_squares_covariance_for_isotropic_noise() ->
     M = np.asarray(sol.tcp_covariance_um) * 1e-6 / s2
     crb = cramer_rao_tcp_mm2(POSES, np.array([np.eye(3) * 0.004 ** 2] * 8))
     assert crb == pytest.approx(M * 0.004 ** 2, rel=1e-6)
+
+
+def test_seats_follow_the_axes_that_do_not_move() -> None:
+    # PLAN: tilt 0, 0, 45, 45, 45, 45, 22, 30; every azimuth differs from the previous one
+    seats = seat_groups(JOINTS)
+    tilt = seats[:, 1]
+    assert tilt[0] == tilt[1] and len(set(tilt[2:6])) == 1 and tilt[1] != tilt[2]
+    assert len(set(tilt)) == 4 and len(set(seats[:, 0])) == 8
+    assert not set(seats[:, 0]) & set(tilt)  # ids unique across the two axes
+    # a held axis' reported joints differ by the controller's noise only: still one seat
+    wobble = [Joints(j.x, j.y, j.z, j.azimuth, j.tilt + 0.001 * (-1) ** i)
+              for i, j in enumerate(JOINTS)]
+    assert (seat_groups(wobble) == seats).all()
+
+
+def test_shared_seats_are_in_the_bound(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Poses that share a tilt share its error (a bias of the group, not scatter): the bound
+    that models the seats covers the truth ~95 % of the time; the same bound with every pose
+    taken as re-seated (the model before) covers far less."""
+    import pivotd.calibration.uncertainty as unc
+
+    def coverage(trials: int, seed: int) -> float:
+        rng = np.random.default_rng(seed)
+        inside = 0
+        for _ in range(trials):
+            P = noisy_poses(rng, 0.002, 0.01)
+            sol = solve_tcp(P)
+            refined, u = estimate_with_uncertainty(sol, P, None, JOINTS, IDEAL_GEOMETRY)
+            inside += np.linalg.norm(refined.tcp_mm - TCP) <= u.u95_mm
+        return inside / trials
+
+    modelled = coverage(300, 21)
+    monkeypatch.setattr(unc, "seat_groups",
+                        lambda joints: np.arange(2 * len(joints)).reshape(-1, 2))
+    blind = coverage(300, 21)
+    assert modelled == pytest.approx(0.955, abs=0.035)
+    assert blind < modelled - 0.08
