@@ -29,6 +29,7 @@ cell). pivotd/calibration/uncertainty.py still models shared seats where a plan 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -40,6 +41,9 @@ Orientation = tuple[float, float]
 
 #: a rotary axis that moves less than this between consecutive poses (deg) counts as held
 MIN_AXIS_MOVE_DEG = 1.0
+#: longest step between consecutive poses the order aims for (|d azimuth| + |d tilt|, deg):
+#: under the motion guard's default reorientation limit (safety.max_move.reorient.deg, 200)
+DEFAULT_MAX_STEP_DEG = 180.0
 
 
 def _rotation(geometry: RobotGeometry, azimuth_deg: float, tilt_deg: float) -> np.ndarray:
@@ -119,34 +123,43 @@ def _unavoidable_holds(last_level: int, remaining_levels: Sequence[int]) -> int:
     return max(0, counts[top] - gaps)
 
 
+def _joint_step_deg(a: Orientation, b: Orientation) -> float:
+    """|d azimuth| + |d tilt| (deg): the rotation of a reorientation as the motion guard
+    measures it (safety.max_move.reorient.deg)."""
+    return abs(a[0] - b[0]) + abs(a[1] - b[1])
+
+
 def _order_prefix_conditioned(
-    orientations: list[Orientation], geometry: RobotGeometry
+    orientations: list[Orientation], geometry: RobotGeometry,
+    max_step_deg: float = math.inf, alternate: bool = True,
 ) -> list[Orientation]:
-    """Reference first; then greedily the next pose by, in turn: the fewest tilt holds (the
-    next pose at the previous pose's tilt level, plus those the remaining poses could no
-    longer avoid, _unavoidable_holds) and azimuth holds (MIN_AXIS_MOVE_DEG); the
-    best-conditioned prefix; the largest rotation from the poses already chosen (this breaks
-    the tie of the rank-deficient second pose); input order."""
+    """Reference first; then greedily the next pose by, in turn: no step over
+    ``max_step_deg`` (_joint_step_deg); with ``alternate`` the fewest tilt holds (the next
+    pose at the previous pose's tilt level, plus those the remaining poses could no longer
+    avoid, _unavoidable_holds) and azimuth holds (MIN_AXIS_MOVE_DEG); the best-conditioned
+    prefix; the largest rotation from the poses already chosen (this breaks the tie of the
+    rank-deficient second pose); input order."""
     rots = [_rotation(geometry, a, t) for a, t in orientations]
     level = _tilt_levels(orientations)
     chosen = [0]
     S = rots[0].copy()
     rest = list(range(1, len(orientations)))
     while rest:
-        best_key: tuple[int, float, float, int] | None = None
+        best_key: tuple[int, int, float, float, int] | None = None
         best_j = rest[0]
         last = chosen[-1]
         for j in rest:
             others = [level[i] for i in rest if i != j]
+            too_long = int(_joint_step_deg(orientations[last], orientations[j]) > max_step_deg)
             holds = (int(level[j] == level[last])
                      + int(abs(orientations[j][0] - orientations[last][0]) < MIN_AXIS_MOVE_DEG)
-                     + _unavoidable_holds(level[j], others))
+                     + _unavoidable_holds(level[j], others)) if alternate else 0
             c = _condition_from_sum(S + rots[j], len(chosen) + 1)
             angle = min(
                 np.arccos(np.clip((np.trace(rots[i].T @ rots[j]) - 1) / 2, -1, 1))
                 for i in chosen
             )
-            key = (holds, c, -round(float(angle), 9), j)
+            key = (too_long, holds, c, -round(float(angle), 9), j)
             if best_key is None or key < best_key:
                 best_key, best_j = key, j
         chosen.append(best_j)
@@ -163,11 +176,15 @@ def plan_orientations(
     reference: Orientation = (0.0, 0.0),
     geometry: RobotGeometry = IDEAL_GEOMETRY,
     decimals: int = 2,
+    max_step_deg: float = DEFAULT_MAX_STEP_DEG,
 ) -> tuple[Orientation, ...]:
     """K orientations (azimuth, tilt) in deg, the reference first, minimising the stacked
     system's condition number (stacked_condition_number) within the azimuth range and the
     tilt range [tilt_limits_deg[0], min(tilt_limits_deg[1], imaging_tilt_max_deg)].
-    Deterministic; angles rounded to `decimals` places.
+    Ordered (_order_prefix_conditioned) so consecutive poses move every rotary axis and no
+    step is longer than ``max_step_deg`` (|d azimuth| + |d tilt|) where the set allows; when
+    alternating would need a longer step, the order without alternation is used if it keeps
+    within. Deterministic; angles rounded to `decimals` places.
     """
     if k < 4:
         raise ValueError(f"a TCP solve needs at least 4 orientations, k = {k}")
@@ -216,8 +233,17 @@ def plan_orientations(
     v = np.round(best_v, decimals)
     v[: k - 1] = np.clip(v[: k - 1], a_lo, a_hi)
     v[k - 1:] = np.clip(v[k - 1:], t_lo, t_hi)
-    ordered = _order_prefix_conditioned(assemble(v), geometry)
+    ordered = _order_prefix_conditioned(assemble(v), geometry, max_step_deg)
+    if _longest_step(ordered) > max_step_deg:
+        plain = _order_prefix_conditioned(assemble(v), geometry, max_step_deg, alternate=False)
+        if _longest_step(plain) < _longest_step(ordered):
+            ordered = plain
     return tuple((round(a, decimals) + 0.0, round(t, decimals) + 0.0) for a, t in ordered)
+
+
+def _longest_step(orientations: Sequence[Orientation]) -> float:
+    pairs = zip(orientations, orientations[1:], strict=False)
+    return max((_joint_step_deg(a, b) for a, b in pairs), default=0.0)
 
 
 def _polish(

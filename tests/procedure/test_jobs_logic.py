@@ -43,10 +43,10 @@ def test_exact_vision_gives_the_exact_tcp_with_few_pairs() -> None:
     error_um = (np.asarray(result.tcp_mm) - TRUE) * 1000
     assert np.linalg.norm(error_um) < 0.3
     # lift to the pre-pose straight above (no reorientation needed: it is not sent), slow
-    # descent, 7 reorientations (one split in two: its straight joint-space line would take
-    # the tip out of the keep-in), 2 servo moves
-    assert result.image_pairs == 10 and result.robot_moves == 12
-    assert result.details["moves"] == {"retreat": 1, "approach": 1, "reorient": 8, "servo": 2}
+    # descent, 7 reorientations (the plan alternates the tilt: none of their straight
+    # joint-space lines leaves the keep-in, so none is split), 2 servo moves
+    assert result.image_pairs == 10 and result.robot_moves == 11
+    assert result.details["moves"] == {"retreat": 1, "approach": 1, "reorient": 7, "servo": 2}
     assert [p["servo_moves"] for p in result.details["poses"]] == [0, 1, 1, 0, 0, 0, 0, 0]
     # a report overlay per grabbed image: 10 pairs, 20 overlays, the servo iterations apart
     assert len(result.report_images) == 20
@@ -132,7 +132,7 @@ def test_a_job_can_run_again_from_a_clean_state() -> None:
     first = asyncio.run(job.run(lambda p: None))
     second = asyncio.run(job.run(lambda p: None))
     assert second.image_pairs <= first.image_pairs == 10
-    assert first.robot_moves == 12
+    assert first.robot_moves == 11
     # the second run starts at the last (tilted) pose: its approach lifts, reorients at the
     # pre-pose height and descends; every move counted
     assert second.robot_moves == sum(second.details["moves"].values())

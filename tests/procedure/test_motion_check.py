@@ -170,9 +170,9 @@ def test_a_camera_looking_at_a_dummy_image_ends_in_305(tmp_path) -> None:
     asyncio.run(open_all())
     rig.cameras = tuple(cameras)  # type: ignore[assignment]
     exc = _expect_305(rig)
-    # the plan's pose 2 is tilt 0 at another azimuth: a spin about the tool's own axis, which
-    # a symmetric tool's image does not show; pose 3 (tilt 45 deg) is the first one judged
-    assert exc.details["pose"] == 3
+    # the plan's pose 2 is the first reorientation (tilt 45 deg): the dummy image of the
+    # reference pose does not show its stem direction
+    assert exc.details["pose"] == 2
 
 
 @pytest.mark.slow

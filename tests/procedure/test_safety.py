@@ -115,15 +115,18 @@ def test_job_tilt_limit() -> None:
 def test_job_step_limit() -> None:
     config = replace(ProcedureConfig(), safety=SafetyLimits(max_step_mm=0.05))
     rig, exc = _run_sim(config)
-    # the approach and the first reorientation were sent, the first servo step was not
-    assert exc.code == 503 and rig.cell.controller.moves_accepted == 3
+    # the approach (lift, descent), pose 2 (its reorientation lands 34 um off: one servo
+    # step of 0.04 mm) and the reorientation to pose 3 were sent; pose 3's 0.53 mm servo
+    # step was not
+    assert exc.code == 503 and rig.cell.controller.moves_accepted == 5
 
 
 @pytest.mark.slow
 def test_job_deviation_limit() -> None:
     config = replace(ProcedureConfig(), safety=SafetyLimits(max_deviation_mm=0.2))
     rig, exc = _run_sim(config)
-    assert exc.code == 504 and rig.cell.controller.moves_accepted == 3
+    # as above: pose 3's servo move would put the nominal pivot 0.5 mm off the reference
+    assert exc.code == 504 and rig.cell.controller.moves_accepted == 5
 
 
 @pytest.mark.slow
@@ -132,7 +135,9 @@ def test_job_servo_iterations() -> None:
     # is needed and refused
     config = replace(ProcedureConfig(), safety=SafetyLimits(max_servo_iterations=1))
     rig, exc = _run_sim(config, setup_changes={"mapping": NominalCameraMapping(300.0)})
-    assert exc.code == 505 and rig.cell.controller.moves_accepted == 4
+    # approach 2, pose 2: reorientation + 1 servo, pose 3: reorientation + 1 servo; its
+    # second servo move is refused
+    assert exc.code == 505 and rig.cell.controller.moves_accepted == 6
 
 
 @pytest.mark.slow
