@@ -41,8 +41,9 @@ BASE_SCENE: dict[str, Any] = {
 }
 
 # The daemon's own sim cameras show the scene's robot at home, not the sim-cell's moving one:
-# from the first reorientation of the tool axis (pose 3) on, the image-follows-the-motion
-# check (305) would refuse them. Cases whose fault strikes later run without that check.
+# from the first reorientation of the tool axis (pose 2, tilt 45 deg) on, the image-follows-
+# the-motion check (305) would refuse them. Cases whose fault is seen only in the images of
+# such a pose (tool out of view at grab 2) or strikes later run without that check.
 FOLLOWS_NOT = "calibration.motion_check.enabled=false"
 
 # (case, robot.faults, camera_faults, extra daemon --set, expected error code)
@@ -67,7 +68,7 @@ CASES: list[tuple[str, dict[str, Any], list[dict[str, Any]], list[str], int]] = 
     ("half-exposed-frame", {}, [{"kind": "half_exposed", "camera": "x", "from_grab": 2,
                                  "grabs": 1}], [], 303),
     ("tool-out-of-view", {}, [{"kind": "out_of_view", "camera": "y", "from_grab": 2,
-                               "grabs": 1}], [], 401),
+                               "grabs": 1}], [FOLLOWS_NOT], 401),
 ]
 
 
