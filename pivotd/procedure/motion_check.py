@@ -24,9 +24,10 @@ Per pose and view:
    than ``UNCHANGED_GREY`` DN (sensor noise averages out in the downscale; a tool rotated by a
    degree moves the silhouette's edge over thousands of such pixels).
 3. **Servo shift.** After a servo move commanding a correction ``c`` (base mm) the measured
-   change of the residual ``m`` must agree in sign (``m . c > 0``) and size
-   (``|m - c| <= servo_rel_tolerance |c| + servo_abs_tolerance_mm``); corrections below
-   ``servo_min_correction_mm`` are not judged.
+   change of the residual ``m`` must agree in size
+   (``|m - c| <= servo_rel_tolerance |c| + servo_abs_tolerance_mm``, the absolute part the
+   robot's move-to-move scatter) and, for corrections larger than that scatter, in sign
+   (``m . c > 0``); corrections below ``servo_min_correction_mm`` are not judged.
 
 A violation waits ``retry_wait_s`` and grabs once more; if the new pair violates too, the job
 fails with :class:`pivotd.errors.ImageDoesNotFollowRobot` (305) naming the pose and view, with
@@ -96,8 +97,16 @@ class MotionCheckConfig:
     servo_rel_tolerance: float = _f(
         0.5, "servo check: relative tolerance on the measured vs commanded correction",
         min=0.01, max=1.0)
+    # why 30 um: the robot's positioning error that its encoders do not see is drawn afresh
+    # by every move, so the measured shift of a servo move differs from the commanded one by
+    # the difference of two such errors: with 5 um per axis (a small 5-axis test robot,
+    # config/scenes/realistic.yaml) 7 um per axis, 28 um at the 99.9 % point of its 3-D
+    # length. 3 um refused fresh frames of that robot (benchmarks/uncertainty.py). A frame
+    # that did not move at all is still caught for corrections above ~60 um; smaller ones are
+    # left to the unchanged-frame and stem checks and the residual plausibility (406)
     servo_abs_tolerance_mm: float = _f(
-        0.003, "servo check: absolute tolerance (mm)", min=0.0, max=1.0)
+        0.03, "servo check: absolute tolerance (mm): the robot's move-to-move scatter",
+        min=0.0, max=1.0)
     servo_min_correction_mm: float = _f(
         0.005, "servo check: smaller commanded corrections are not judged (mm)",
         min=0.0, max=1.0)
@@ -193,7 +202,9 @@ class MotionChecker:
             return None
         error = float(np.linalg.norm(m - c))
         limit = cfg.servo_rel_tolerance * size + cfg.servo_abs_tolerance_mm
-        if float(m @ c) > 0 and error <= limit:
+        # the sign is judged only where the correction stands out of the robot's scatter
+        # (a wrong-signed shift of a larger correction is |m - c| > |c| > limit anyway)
+        if error <= limit and (float(m @ c) > 0 or size <= cfg.servo_abs_tolerance_mm):
             return None
         return Violation(
             "servo_shift", "x+y",

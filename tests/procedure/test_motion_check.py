@@ -128,15 +128,25 @@ def test_unchanged_frames_after_a_reorientation_are_refused(rendered) -> None:
 
 def test_servo_shift_must_follow_the_commanded_correction() -> None:
     checker = MotionChecker(MotionCheckConfig())
-    before = np.array([0.020, -0.015, 0.010])
+    before = np.array([0.120, -0.090, 0.060])  # 162 um: the limit is 81 + 30 um
     commanded = -before
     assert checker.check_servo(commanded, before, before * 0.02) is None  # landed
     assert checker.check_servo(commanded, before, before * 0.4) is None  # 60 % of it
     stale = checker.check_servo(commanded, before, before + 1e-4)  # the image did not move
     assert stale is not None and stale.check == "servo_shift"
+    assert stale.figures["limit_mm"] == pytest.approx(0.5 * np.linalg.norm(before) + 0.03,
+                                                      abs=1e-6)
     wrong_sign = checker.check_servo(commanded, before, 2 * before)
     assert wrong_sign is not None
     assert checker.check_servo(np.array([0.001, 0, 0]), np.zeros(3), np.zeros(3)) is None
+    # a robot whose unobserved error differs by 7 um per axis between two moves
+    # (config/scenes/realistic.yaml): a 31 um correction landing 22 um off is fresh
+    small = np.array([0.0306, 0.0049, -0.0029])
+    measured = np.array([0.0479, 0.0016, -0.0158])
+    assert checker.check_servo(small, np.zeros(3), measured) is None
+    # a small correction whose shift has the wrong sign within that scatter: not judged
+    assert checker.check_servo(np.array([0.008, 0, 0]), np.zeros(3),
+                               np.array([-0.004, 0.0, 0.0])) is None
 
 
 def _expect_305(rig, job_id: int = 1) -> ImageDoesNotFollowRobot:
