@@ -1,9 +1,10 @@
 # A realistic small 5-axis test robot (issue 13.3): the default cell plus the positioning
 # error its encoders do not see: 5 um / 0.005 deg per move, 3 um backlash on the linear axes,
 # 2 um/min thermal drift of the flange along base z. The default quality gate
-# (quality.max_u95_mm) lets a pivot calibration on this cell pass (u95 ~13 um). Known: the
-# reported 95 % bound covers the true TCP error in only ~67 % of runs here, because axes that
-# do not move between poses keep their error (docs/benchmarks.md, "Uncertainty").
+# (quality.max_u95_mm, 50 um) lets a pivot calibration on this cell pass (u95 ~20 um, true
+# error ~10 um RMS). An axis that does not move between poses keeps its error here, as on a
+# real robot: the planner moves every rotary axis between poses and the uncertainty models the
+# poses that still share one (docs/benchmarks.md, "Uncertainty").
 # Below, as the default scene: what the cell REALLY is (docs/scene.md lists every key).
 #
 # The daemon never reads this file: its config (config/pivotd.yaml) holds only nominal values
