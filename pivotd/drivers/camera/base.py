@@ -38,10 +38,11 @@ import abc
 import asyncio
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from pathlib import Path
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
@@ -116,6 +117,21 @@ class ThreadedCamera(abc.ABC):
 
     #: the worker thread's name prefix
     thread_prefix = "camera"
+    #: the driver's settings dataclass (its keys under cameras.<view>); from_config parses
+    #: the config section into it and builds ``cls(name, settings, key_path, base_dir)``
+    settings_class: ClassVar[type]
+
+    @classmethod
+    def from_config(cls, name: str, settings: Mapping[str, Any], context: Any) -> Any:
+        """The driver for config section ``settings`` (a pivotd.registry.DriverContext gives
+        the key path for messages and the config file's folder, against which relative paths
+        are resolved)."""
+        from pivotd.configtools import from_mapping
+
+        parsed = from_mapping(cls.settings_class, dict(settings), context.key_path)
+        config_dir = context.extra.get("config_dir") if context.extra else None
+        return cls(name, parsed, context.key_path,  # type: ignore[call-arg]
+                   Path(config_dir) if config_dir else None)
 
     def __init__(self, name: str, grab_timeout_s: float, exposure_us: float = 0.0) -> None:
         self.name = name

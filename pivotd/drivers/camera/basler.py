@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -48,7 +47,6 @@ from typing import Any
 import numpy as np
 from pypylon import genicam, pylon
 
-from pivotd.configtools import from_mapping
 from pivotd.drivers.camera.base import (
     RawFrame,
     ThreadedCamera,
@@ -61,7 +59,6 @@ from pivotd.errors import (
     CameraError,
     ConfigError,
 )
-from pivotd.registry import DriverContext
 
 EMULATOR_DEVICE_CLASS = "BaslerCamEmu"
 EXPOSURE_NODES = ("ExposureTimeAbs", "ExposureTime")
@@ -138,6 +135,7 @@ class BaslerCamera(ThreadedCamera):
     """A Basler camera (or the pylon emulator) delivering Mono8 frames on a software trigger."""
 
     thread_prefix = "basler"
+    settings_class = BaslerSettings
 
     def __init__(
         self, name: str, settings: BaslerSettings, key_path: str = "", base_dir: Path | None = None
@@ -154,14 +152,6 @@ class BaslerCamera(ThreadedCamera):
         self._expected_shape: tuple[int, int] = (0, 0)
         self._latch: tuple[Any, Any] | None = None
         self.serial_number = ""
-
-    @classmethod
-    def from_config(
-        cls, name: str, settings: Mapping[str, Any], context: DriverContext
-    ) -> BaslerCamera:
-        parsed = from_mapping(BaslerSettings, dict(settings), context.key_path)
-        config_dir = context.extra.get("config_dir") if context.extra else None
-        return cls(name, parsed, context.key_path, Path(config_dir) if config_dir else None)
 
     @property
     def instant_camera(self) -> Any:

@@ -31,15 +31,12 @@ a frame that does not follow the robot.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
 
-from pivotd.configtools import from_mapping
 from pivotd.drivers.camera.base import (
     RawFrame,
     ThreadedCamera,
@@ -47,7 +44,6 @@ from pivotd.drivers.camera.base import (
     wall_from_monotonic,
 )
 from pivotd.errors import BadFrame, CameraError, CameraTimeout, ConfigError
-from pivotd.registry import DriverContext
 
 IMAGE_SUFFIXES = (".png", ".bmp", ".tif", ".tiff", ".jpg", ".jpeg", ".pgm", ".pnm")
 
@@ -128,10 +124,13 @@ class FolderCamera(ThreadedCamera):
     """A camera whose frames are image files (newest in a folder, or a replay list)."""
 
     thread_prefix = "cam"
+    settings_class = FolderSettings
 
-    def __init__(self, name: str, settings: FolderSettings, base_dir: Path | None = None) -> None:
+    def __init__(self, name: str, settings: FolderSettings, key_path: str = "",
+                 base_dir: Path | None = None) -> None:
         super().__init__(name, settings.grab_timeout_s, settings.exposure_us)
         self.settings = settings
+        self.key_path = key_path or f"cameras.{name}"
         base = base_dir or Path.cwd()
         self._folder = _resolve(settings.folder, base) if settings.folder is not None else None
         self._files = tuple(_resolve(f, base) for f in settings.files or ())
@@ -142,14 +141,6 @@ class FolderCamera(ThreadedCamera):
             if settings.width is not None and settings.height is not None
             else None
         )
-
-    @classmethod
-    def from_config(
-        cls, name: str, settings: Mapping[str, Any], context: DriverContext
-    ) -> FolderCamera:
-        parsed = from_mapping(FolderSettings, dict(settings), context.key_path)
-        config_dir = context.extra.get("config_dir") if context.extra else None
-        return cls(name, parsed, Path(config_dir) if config_dir else None)
 
     def _open_blocking(self) -> None:
         if self._folder is not None and not self._folder.is_dir():

@@ -41,7 +41,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -53,7 +52,6 @@ from genicam.gentl import GenericException as GenTLError
 from genicam.gentl import TimeoutException as GenTLTimeout
 from harvesters.core import Harvester
 
-from pivotd.configtools import from_mapping
 from pivotd.drivers.camera.base import RawFrame, ThreadedCamera
 from pivotd.errors import (
     BadFrame,
@@ -62,7 +60,6 @@ from pivotd.errors import (
     CameraTimeout,
     ConfigError,
 )
-from pivotd.registry import DriverContext
 
 log = logging.getLogger("pivotd.camera.genicam")
 
@@ -209,6 +206,7 @@ class GenicamCamera(ThreadedCamera):
     """A GenICam (GenTL) camera through harvesters delivering Mono8 frames."""
 
     thread_prefix = "genicam"
+    settings_class = GenicamSettings
 
     def __init__(self, name: str, settings: GenicamSettings, key_path: str = "",
                  base_dir: Path | None = None) -> None:
@@ -225,14 +223,6 @@ class GenicamCamera(ThreadedCamera):
         self._acquirer: Any = None
         self._harvester_cti: Path | None = None
         self._latch: tuple[str, str] | None = None
-
-    @classmethod
-    def from_config(
-        cls, name: str, settings: Mapping[str, Any], context: DriverContext
-    ) -> GenicamCamera:
-        parsed = from_mapping(GenicamSettings, dict(settings), context.key_path)
-        config_dir = context.extra.get("config_dir") if context.extra else None
-        return cls(name, parsed, context.key_path, Path(config_dir) if config_dir else None)
 
     @property
     def node_map(self) -> Any:
