@@ -102,6 +102,18 @@ def _chi2_over_nu(nu: int) -> np.ndarray:
     return rng.chisquare(nu, BOUND_DRAWS) / nu
 
 
+def warm_bound_draws(max_poses: int) -> None:
+    """Draw the Monte-Carlo samples the bound of a solve of up to ``max_poses`` poses needs
+    (2^17 per degree of freedom, tens of ms each on first use), so that the first job's
+    bound does not pay for them. Degrees of freedom 3N - 6 (least squares) and 3N - 7 (the
+    weighted fit) for N = max_poses down to N - 2 (outliers rejected)."""
+    _draws()
+    for n in range(max(3, max_poses - 2), max_poses + 1):
+        for nu in (3 * n - 6, 3 * n - 7):
+            if nu > 0:
+                _chi2_over_nu(nu)
+
+
 def norm_bound_factor(eigenvalues: np.ndarray, dof: int | None,
                       confidence: float = 0.95) -> float:
     """q**0.5 with q the ``confidence`` quantile of (sum_k lambda_k z_k^2) / (chi^2_nu / nu)

@@ -364,6 +364,10 @@ class Service:
         self.notifier.status("loading the calibration code")
         self._maker()
         _preload_vision()
+        # and what the first job would do once (the pose plan, the bound's Monte-Carlo draws,
+        # lazy imports, the plot's fonts: ~0.5 s, holding the interpreter in long pieces):
+        # now, before READY, not while the PLC polls during the first calibration
+        await self._warm_up(config)
         # issue 13.7 (i13b): a state dir that cannot be written is found now (error 103),
         # before any device is opened or moved; report folders a killed daemon left
         # unfinished are finished from the history or marked incomplete
@@ -420,6 +424,14 @@ class Service:
                  self.core.state.name)
         self._last_status = self._status_text()
         self.notifier.ready(self._last_status)
+
+    async def _warm_up(self, config: PivotdConfig) -> None:
+        """pivotd.procedure.warmup for ``config``'s calibration, in a worker thread."""
+        from pivotd.procedure.warmup import warm_up
+
+        seconds = await asyncio.get_running_loop().run_in_executor(
+            None, warm_up, config.calibration, config.cell.geometry)
+        log.info("warm-up done in %.2f s", seconds)
 
     async def health_check(self) -> bool:
         """Poll the robot's status when no job runs (bounded; updates the PLC's robot-ok bit)
@@ -487,6 +499,7 @@ class Service:
             if getattr(new, section) != getattr(self.config, section):
                 log.warning("reload: %s changed; that takes a restart (kept the running one)",
                             section)
+        old_calibration, old_geometry = self.config.calibration, self.config.cell.geometry
         self.config = PivotdConfig(
             plc=self.config.plc, robot=self.config.robot, cameras=self.config.cameras,
             sim=self.config.sim, cell=new.cell, tools=new.tools, vision=new.vision,
@@ -495,6 +508,14 @@ class Service:
             mqtt=self.config.mqtt, source=new.source)
         self.core.tool_ids = frozenset(self.config.tools)
         setup_logging(self.config.logging.level)
+        if new.calibration != old_calibration or new.cell.geometry != old_geometry:
+            # a new plan: made on the vision worker now, where the next job would make it
+            # (the job's own call then queues behind it and finds it cached)
+            from pivotd.procedure.warmup import warm_up
+            from pivotd.procedure.worker import vision_executor
+
+            asyncio.get_running_loop().run_in_executor(
+                vision_executor(), warm_up, new.calibration, new.cell.geometry)
         log.info("config reloaded from %s: tools %s", source,
                  ", ".join(str(t) for t in sorted(self.config.tools)))
         self.notifier.ready(self._status_text())

@@ -21,6 +21,12 @@ Before a move, in this order:
    ``descent_speed_mm_s`` for the approach's final descent.
 
 After the move the reported joints must be finite too (the robot is stopped otherwise).
+
+The checks of step 3 (the joint-space path sampled every fraction of a millimetre, its
+forward kinematics, the zones: several milliseconds of numpy per move) and the planning of
+split moves run on the vision worker (pivotd/procedure/worker.py), not on the event loop,
+which serves the PLC meanwhile. The guard's state is only touched by the job awaiting them,
+so no two threads use it at once.
 """
 
 from __future__ import annotations
@@ -53,6 +59,7 @@ from pivotd.procedure.safety import (
     finite_joints,
     finite_vector,
 )
+from pivotd.procedure.worker import run_in_vision_worker
 from pivotd.protocols import ControllerLimits, Robot
 
 log = logging.getLogger("pivotd.procedure")
@@ -209,7 +216,8 @@ class MotionGuard:
         self._narrow_limits()
         await self.check_ready(f"{kind} move")
         current = await self.read_joints()
-        check = self.guard.check_target(target, current, kind)
+        # off the event loop (module docstring); it raises the violated limit's error here
+        check = await run_in_vision_worker(self.guard.check_target, target, current, kind)
         delta = target.as_array() - current.as_array()
         if np.all(np.abs(delta[:3]) <= ALREADY_THERE_MM) and \
                 np.all(np.abs(delta[3:]) <= ALREADY_THERE_DEG):
@@ -293,7 +301,9 @@ class MotionGuard:
         segments as the zones need (plan_about_pivot)."""
         self._narrow_limits()
         start = self.current if self.current is not None else await self.read_joints()
-        waypoints = self.plan_about_pivot(start, tcp_mm, point_mm, azimuth, tilt, kind, unwrap)
+        # every candidate segment's path is checked: off the event loop (module docstring)
+        waypoints = await run_in_vision_worker(self.plan_about_pivot, start, tcp_mm, point_mm,
+                                               azimuth, tilt, kind, unwrap)
         if len(waypoints) > 1:
             log.info("%s move split into %d segments to keep the path inside the zones", kind,
                      len(waypoints))

@@ -26,6 +26,7 @@ from pivotd.kinematics import (
 )
 from pivotd.procedure import motion_check  # i13a: the image must follow the motion
 from pivotd.procedure.base import JobResult
+from pivotd.procedure.config import ProcedureConfig
 from pivotd.procedure.jobs.base import (
     CalibrationJob,
     _vec,
@@ -45,6 +46,18 @@ def _planned_orientations(k: int, azimuth_range_deg: tuple[float, float],
     return plan_orientations(k, azimuth_range_deg, tilt_limits_deg=tilt_range_deg,
                              imaging_tilt_max_deg=max_tilt_deg,
                              reference=(reference_azimuth_deg, 0.0), geometry=geometry)
+
+
+def pivot_plan(config: ProcedureConfig, geometry: RobotGeometry
+               ) -> tuple[tuple[float, float], ...]:
+    """The (azimuth, tilt) orientations (deg) of a pivot calibration with ``config`` in a cell
+    of ``geometry``: the reference first; cached per configuration (CPU heavy: call it off
+    the event loop)."""
+    return _planned_orientations(
+        config.poses, tuple(float(v) for v in config.planner.azimuth_range_deg),
+        tuple(float(v) for v in config.planner.tilt_range_deg),
+        float(config.safety.max_tilt_deg), float(config.planner.reference_azimuth_deg),
+        geometry)
 
 
 @dataclass
@@ -140,13 +153,9 @@ class PivotCalibrationJob(CalibrationJob):
         cfg = self.config
         k_total = cfg.poses
         # ~0.2 s of scipy (L-BFGS-B) per plan: off the event loop, which serves the PLC,
-        # and computed once per configuration (the plan is deterministic)
-        plan = await run_in_vision_worker(
-            _planned_orientations, k_total,
-            tuple(float(v) for v in cfg.planner.azimuth_range_deg),
-            tuple(float(v) for v in cfg.planner.tilt_range_deg),
-            float(cfg.safety.max_tilt_deg), float(cfg.planner.reference_azimuth_deg),
-            self.cell.geometry)
+        # and computed once per configuration (the plan is deterministic; the daemon plans
+        # its configuration at start-up already, pivotd/procedure/warmup.py)
+        plan = await run_in_vision_worker(pivot_plan, cfg, self.cell.geometry)
         tcp = np.asarray(self.tool.nominal_tcp_mm, dtype=float)
         ref_point = np.asarray(self.cell.reference_point_mm, dtype=float)
         accept = cfg.correct_within_mm
@@ -205,17 +214,20 @@ class PivotCalibrationJob(CalibrationJob):
                               residual, servo_moves, self.counters.image_pairs - pairs_before,
                               shift, earlier=earlier)
             records.append(rec)
-            # 3. a better estimate: later poses then land closer to the reference
-            tcp, pivot, how = self._update_estimate(records, tcp, pivot, use_residuals)
+            # 3. a better estimate: later poses then land closer to the reference (a solve
+            # with outlier tests, ~10 ms of numpy: on the worker, the loop serves the PLC)
+            tcp, pivot, how = await run_in_vision_worker(
+                self._update_estimate, tuple(records), tcp, pivot, use_residuals)
             if how:
                 estimates.append({"after_pose": k, "how": how, "tcp_mm": _vec(tcp)})
                 log.info("%s: TCP estimate after pose %d (%s): (%.4f, %.4f, %.4f) mm",
                          self.name, k, how, *tcp)
 
-        # 4. final solve and quality gate
-        solution = self._solve(records, use_residuals, final=True)
-        # issue 13.4-5 (i13b): uncertainty, plausibility and the gate on its 95 % bound
-        solution, uncertainty, gate = self._quality_gate(solution, records)
+        # 4. final solve and quality gate; issue 13.4-5 (i13b): uncertainty (the variance
+        # component fit, the Monte-Carlo bound: tens of ms), plausibility and the gate on its
+        # 95 % bound - on the worker, off the event loop
+        solution, uncertainty, gate = await run_in_vision_worker(
+            self._final_solution, tuple(records), use_residuals)
         details = {
             "mode": cfg.difference_mode,
             "residual_correction": use_residuals,
@@ -275,6 +287,12 @@ class PivotCalibrationJob(CalibrationJob):
             new_pivot = ref.pose[:3, :3] @ new_tcp + ref.pose[:3, 3]
             return new_tcp, new_pivot, "update"
         return tcp, pivot, ""
+
+    def _final_solution(self, records: Sequence[_PoseRecord], use_residuals: bool
+                        ) -> tuple[TcpSolution, TcpUncertainty, dict[str, Any]]:
+        """The final solve and its quality gate (raises the gate's error); reads the job's
+        config only, so it may run on a worker thread."""
+        return self._quality_gate(self._solve(records, use_residuals, final=True), records)
 
     def _quality_gate(self, sol: TcpSolution, records: Sequence[_PoseRecord]
                       ) -> tuple[TcpSolution, TcpUncertainty, dict[str, Any]]:
