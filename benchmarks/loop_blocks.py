@@ -40,10 +40,9 @@ from pivotd.plc import client as plc  # noqa: E402
 from tests.e2e.e2e_support import write_daemon_config  # noqa: E402
 
 DEFAULT_SCENE = REPO / "tests" / "e2e" / "scenes" / "small-frames.yaml"
-#: the innermost frame of a thread that waits (for a lock, a queue, a socket, a timer)
-_WAITING = ("threading.py", "queue.py", "selectors.py", "connection.py", "socket.py",
-            "concurrent/futures/thread.py", "concurrent/futures/process.py", "time.sleep",
-            "loop_blocks.py")
+#: the innermost function of a thread that waits (for a lock, a queue, a socket, a timer)
+_WAITING = {"wait", "get", "select", "_wait_for_tstate_lock", "run", "_poll", "poll",
+            "accept", "recv_into"}
 #: stack frames of these files are the loop's own machinery, not the work that blocked it
 _MACHINERY = ("asyncio/", "selectors.py", "threading.py", "concurrent/futures")
 
@@ -126,10 +125,29 @@ class Watchdog(threading.Thread):
             if ident in (self.loop_thread_id, threading.get_ident()):
                 continue
             summary = traceback.extract_stack(frame)
-            if not summary or any(w in summary[-1].filename for w in _WAITING):
+            if not summary or summary[-1].name in _WAITING:
                 continue
             stack = [f"{f.filename}:{f.lineno} {f.name}" for f in summary]
             stall.others[f"[{names.get(ident, ident)}] {attribute(tuple(stack))}"] += 1
+
+
+class GcTimes:
+    """Garbage collections longer than 1 ms: (start perf_counter s, length s, generation,
+    thread). A collection holds the interpreter, whichever thread triggered it."""
+
+    def __init__(self) -> None:
+        self.long: list[tuple[float, float, int, str]] = []
+        self._start: dict[int, float] = {}
+
+    def __call__(self, phase: str, info: dict[str, Any]) -> None:
+        ident = threading.get_ident()
+        if phase == "start":
+            self._start[ident] = time.perf_counter()
+        elif ident in self._start:
+            length = time.perf_counter() - self._start.pop(ident)
+            if length > 0.001:
+                self.long.append((time.perf_counter() - length, length, info["generation"],
+                                  threading.current_thread().name))
 
 
 async def heartbeat(stamp: list[float]) -> None:
@@ -217,6 +235,10 @@ def main() -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     slow = SlowCallbacks()
     logging.getLogger("asyncio").addHandler(slow)
+    import gc
+
+    gc_times = GcTimes()
+    gc.callbacks.append(gc_times)
     with tempfile.TemporaryDirectory(prefix="loop-blocks-") as tmp:
         watchdog, results = asyncio.run(run(args, Path(tmp)))
     t0 = watchdog.stalls[0].start if watchdog.stalls else 0.0
@@ -232,6 +254,10 @@ def main() -> int:
     print("by place (count, total ms, max ms):")
     for where, lengths in sorted(by_place.items(), key=lambda kv: -sum(kv[1])):
         print(f"  {len(lengths):4d} {sum(lengths):9.1f} {max(lengths):8.2f}  {where}")
+    print(f"garbage collections > 1 ms: {len(gc_times.long)}")
+    for start, length, generation, thread in gc_times.long:
+        print(f"  t {1000 * (start - t0):9.1f}  {1000 * length:7.2f} ms  generation "
+              f"{generation} in {thread}")
     if slow.lines:
         print("asyncio slow callbacks:")
         for line in slow.lines:

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import gc
 import importlib
 import logging
 import signal
@@ -431,7 +432,16 @@ class Service:
 
         seconds = await asyncio.get_running_loop().run_in_executor(
             None, warm_up, config.calibration, config.cell.geometry)
-        log.info("warm-up done in %.2f s", seconds)
+        # The imports (scipy, scikit-learn, matplotlib, OpenCV) leave ~10^6 long-lived
+        # objects, which every full garbage collection walks - 0.3 s holding the interpreter,
+        # in the first job (measured: benchmarks/loop_blocks.py); nothing of them is garbage:
+        # collect once now and exempt them from later collections (gc.freeze), which then
+        # only walk what the jobs allocate
+        started = time.perf_counter()
+        gc.collect()
+        gc.freeze()
+        log.info("warm-up done in %.2f s; %d objects exempt from garbage collection (%.2f s)",
+                 seconds, gc.get_freeze_count(), time.perf_counter() - started)
 
     async def health_check(self) -> bool:
         """Poll the robot's status when no job runs (bounded; updates the PLC's robot-ok bit)
