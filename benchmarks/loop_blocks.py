@@ -41,7 +41,7 @@ from tests.e2e.e2e_support import write_daemon_config  # noqa: E402
 
 DEFAULT_SCENE = REPO / "tests" / "e2e" / "scenes" / "small-frames.yaml"
 #: the innermost function of a thread that waits (for a lock, a queue, a socket, a timer)
-_WAITING = {"wait", "get", "select", "_wait_for_tstate_lock", "run", "_poll", "poll",
+_WAITING = {"wait", "get", "select", "_worker", "_wait_for_tstate_lock", "run", "_poll", "poll",
             "accept", "recv_into"}
 #: stack frames of these files are the loop's own machinery, not the work that blocked it
 _MACHINERY = ("asyncio/", "selectors.py", "threading.py", "concurrent/futures")
@@ -150,9 +150,12 @@ class GcTimes:
                                   threading.current_thread().name))
 
 
-async def heartbeat(stamp: list[float]) -> None:
+async def heartbeat(stamp: list[float], lags: list[float]) -> None:
+    """Stamp the time every ms; ``lags``: how much later than asked each beat came (s)."""
     while True:
-        stamp[0] = time.perf_counter()
+        now = time.perf_counter()
+        lags.append(now - stamp[0] - 0.001)
+        stamp[0] = now
         await asyncio.sleep(0.001)
 
 
@@ -184,7 +187,8 @@ class SlowCallbacks(logging.Handler):
             self.lines.append(message)
 
 
-async def run(args: argparse.Namespace, folder: Path) -> tuple[Watchdog, list[Any]]:
+async def run(args: argparse.Namespace, folder: Path
+              ) -> tuple[Watchdog, list[Any], list[float]]:
     import yaml
 
     path = write_daemon_config(folder, 0, frames_dir=None, sim_scene=args.scene.resolve())
@@ -203,11 +207,13 @@ async def run(args: argparse.Namespace, folder: Path) -> tuple[Watchdog, list[An
         loop.slow_callback_duration = args.threshold_ms / 1000
     service = Service(config, overrides)
     stamp = [time.perf_counter()]
-    beat = loop.create_task(heartbeat(stamp))
+    lags: list[float] = []
+    beat = loop.create_task(heartbeat(stamp, lags))
     watchdog = Watchdog(threading.get_ident(), stamp, args.threshold_ms / 1000)
     watchdog.start()
     try:
         await service.start()
+        lags.clear()  # from READY on
         assert service.plc is not None
         port = service.plc.port
         results: list[Any] = []
@@ -216,7 +222,7 @@ async def run(args: argparse.Namespace, folder: Path) -> tuple[Watchdog, list[An
         watchdog.running = False
         await service.stop()
         beat.cancel()
-    return watchdog, results
+    return watchdog, results, lags
 
 
 def main() -> int:
@@ -240,8 +246,15 @@ def main() -> int:
     gc_times = GcTimes()
     gc.callbacks.append(gc_times)
     with tempfile.TemporaryDirectory(prefix="loop-blocks-") as tmp:
-        watchdog, results = asyncio.run(run(args, Path(tmp)))
+        watchdog, results, lags = asyncio.run(run(args, Path(tmp)))
     t0 = watchdog.stalls[0].start if watchdog.stalls else 0.0
+    import numpy as np
+
+    lag_ms = 1000 * np.asarray(lags)
+    print(f"loop lag after READY (heartbeat every 1 ms, {len(lag_ms)} beats): p50 "
+          f"{np.percentile(lag_ms, 50):.2f} p99 {np.percentile(lag_ms, 99):.2f} p99.9 "
+          f"{np.percentile(lag_ms, 99.9):.2f} max {lag_ms.max():.2f} ms; GIL switch interval "
+          f"{sys.getswitchinterval() * 1000:g} ms")
     print(f"{len(results)} calibrations: " + ", ".join(
         f"{'ok' if r.ok else 'failed'} {s:.1f} s" for r, s in results))
     print(f"{len(watchdog.stalls)} stalls > {args.threshold_ms} ms (t from the first, ms, "
