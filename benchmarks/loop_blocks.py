@@ -131,6 +131,60 @@ class Watchdog(threading.Thread):
             stall.others[f"[{names.get(ident, ident)}] {attribute(tuple(stack))}"] += 1
 
 
+class CallbackCpu:
+    """Every event-loop callback that used more than ``threshold_s`` of the loop thread's own
+    CPU time (time.thread_time): the loop's own work, whatever the machine's load (waiting
+    for the CPU or the GIL uses none). Installed around asyncio.Handle._run."""
+
+    def __init__(self, threshold_s: float) -> None:
+        self.threshold_s = threshold_s
+        self.slow: list[tuple[float, float, str]] = []  # (perf_counter s, CPU s, callback)
+        self.total_s = 0.0
+        self.enabled = False
+        self.loop_thread = 0
+        self._original = asyncio.events.Handle._run
+
+    def install(self) -> None:
+        original, probe = self._original, self
+
+        def _run(handle: asyncio.events.Handle) -> None:
+            # the daemon's loop only (the PLC driver's loop in its thread is not measured)
+            if not probe.enabled or threading.get_ident() != probe.loop_thread:
+                original(handle)
+                return
+            cpu0 = time.thread_time()
+            try:
+                original(handle)
+            finally:
+                used = time.thread_time() - cpu0
+                probe.total_s += used
+                if used > probe.threshold_s:
+                    probe.slow.append((time.perf_counter(), used, _describe(handle)))
+
+        asyncio.events.Handle._run = _run  # type: ignore[method-assign]
+
+    def uninstall(self) -> None:
+        asyncio.events.Handle._run = self._original  # type: ignore[method-assign]
+
+
+def _describe(handle: asyncio.events.Handle) -> str:
+    """The task's coroutine and where it is suspended now (the await after the slow step),
+    or the callback's name."""
+    callback = handle._callback  # type: ignore[attr-defined]
+    task = getattr(callback, "__self__", None)
+    if isinstance(task, asyncio.Task):
+        where = []
+        coro: Any = task.get_coro()
+        while coro is not None and getattr(coro, "cr_frame", None) is not None:
+            frame = coro.cr_frame
+            where.append(f"{Path(frame.f_code.co_filename).name}:{frame.f_lineno} "
+                         f"{frame.f_code.co_name}")
+            coro = getattr(coro, "cr_await", None)
+        return f"task {task.get_name()} now at " + " > ".join(where[-3:]) if where \
+            else f"task {task.get_name()} (done)"
+    return getattr(callback, "__qualname__", repr(callback))
+
+
 class GcTimes:
     """Garbage collections longer than 1 ms: (start perf_counter s, length s, generation,
     thread). A collection holds the interpreter, whichever thread triggered it."""
@@ -187,7 +241,7 @@ class SlowCallbacks(logging.Handler):
             self.lines.append(message)
 
 
-async def run(args: argparse.Namespace, folder: Path
+async def run(args: argparse.Namespace, folder: Path, cpu: CallbackCpu
               ) -> tuple[Watchdog, list[Any], list[float]]:
     import yaml
 
@@ -214,6 +268,8 @@ async def run(args: argparse.Namespace, folder: Path
     try:
         await service.start()
         lags.clear()  # from READY on
+        cpu.loop_thread = threading.get_ident()
+        cpu.enabled = True
         assert service.plc is not None
         port = service.plc.port
         results: list[Any] = []
@@ -246,7 +302,12 @@ def main() -> int:
     gc_times = GcTimes()
     gc.callbacks.append(gc_times)
     with tempfile.TemporaryDirectory(prefix="loop-blocks-") as tmp:
-        watchdog, results, lags = asyncio.run(run(args, Path(tmp)))
+        cpu = CallbackCpu(args.threshold_ms / 1000 * 2 / 3)
+        cpu.install()
+        try:
+            watchdog, results, lags = asyncio.run(run(args, Path(tmp), cpu))
+        finally:
+            cpu.uninstall()
     t0 = watchdog.stalls[0].start if watchdog.stalls else 0.0
     import numpy as np
 
@@ -267,6 +328,10 @@ def main() -> int:
     print("by place (count, total ms, max ms):")
     for where, lengths in sorted(by_place.items(), key=lambda kv: -sum(kv[1])):
         print(f"  {len(lengths):4d} {sum(lengths):9.1f} {max(lengths):8.2f}  {where}")
+    print(f"loop callbacks using > {1000 * cpu.threshold_s:g} ms of the loop thread's CPU "
+          f"after READY: {len(cpu.slow)} (all callbacks: {cpu.total_s:.2f} s CPU)")
+    for at, used, what in cpu.slow:
+        print(f"  t {1000 * (at - t0):9.1f}  {1000 * used:7.2f} ms CPU  {what}")
     print(f"garbage collections > 1 ms: {len(gc_times.long)}")
     for start, length, generation, thread in gc_times.long:
         print(f"  t {1000 * (start - t0):9.1f}  {1000 * length:7.2f} ms  generation "

@@ -5,13 +5,16 @@ A real pivot calibration in the Service, in process, on the simulated cell with 
 Not a timing test (it would flake on a loaded machine): the named CPU-heavy functions are
 wrapped to record the thread that runs them, and none may be the event loop's; the first-use
 caches (the pose plan, the uncertainty bound's Monte-Carlo draws) must be filled at start-up,
-before READY, so the first job computes none of them.
+before READY, so the first job computes none of them; and the objects alive after the
+warm-up are exempt from garbage collection (a full collection walking them held the
+interpreter for 0.2-0.3 s in the first job).
 """
 
 from __future__ import annotations
 
 import asyncio
 import functools
+import gc
 import threading
 from collections import defaultdict
 from pathlib import Path
@@ -59,10 +62,12 @@ def test_calibration_work_runs_off_the_event_loop(tmp_path: Path,
         "plc.host=127.0.0.1", "plc.port=0"])
     service = Service(config)
     misses: dict[str, int] = {}
+    frozen: list[int] = []
 
     async def scenario() -> str:
         loop_thread = threading.current_thread().name
         await service.start()
+        frozen.append(gc.get_freeze_count())
         for cache in (pivot._planned_orientations, uncertainty._draws,
                       uncertainty._chi2_over_nu):
             misses[cache.__name__] = cache.cache_info().misses
@@ -78,7 +83,11 @@ def test_calibration_work_runs_off_the_event_loop(tmp_path: Path,
             await service.stop()
         return loop_thread
 
-    loop_thread = asyncio.run(scenario())
+    try:
+        loop_thread = asyncio.run(scenario())
+    finally:
+        gc.unfreeze()  # the later tests in this process collect as usual
+    assert frozen[0] > 100_000
     # every one of them ran, and none on the event loop's thread
     assert set(calls) == {"check_target", "plan_about_pivot", "solve_tcp",
                           "estimate_with_uncertainty", "check_solution", "pivot_plan",
