@@ -360,6 +360,11 @@ class Service:
         config = self.config
         for line in config.summary():
             log.info("config: %s", line)
+        # the loop thread gets the interpreter back from the vision workers within 0.5 ms,
+        # not Python's 5 ms (pivotd/threads.py: PLC p99 halved in real calibrations)
+        from pivotd.threads import shorten_gil_switch_interval
+
+        shorten_gil_switch_interval()
         # Import the jobs and the vision now (scipy, scikit-learn: about a second), not on the
         # event loop at the first Start, where it would stall the PLC server's answers.
         self.notifier.status("loading the calibration code")

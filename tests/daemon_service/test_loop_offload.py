@@ -7,7 +7,7 @@ wrapped to record the thread that runs them, and none may be the event loop's; t
 caches (the pose plan, the uncertainty bound's Monte-Carlo draws) must be filled at start-up,
 before READY, so the first job computes none of them; and the objects alive after the
 warm-up are exempt from garbage collection (a full collection walking them held the
-interpreter for 0.2-0.3 s in the first job).
+interpreter for 0.2-0.3 s in the first job), and the GIL switch interval is shortened.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import functools
 import gc
+import sys
 import threading
 from collections import defaultdict
 from pathlib import Path
@@ -29,6 +30,7 @@ from pivotd.daemon.packml import Command, State
 from pivotd.daemon.service import Service
 from pivotd.procedure import motion, safety
 from pivotd.procedure.jobs import pivot
+from pivotd.threads import GIL_SWITCH_INTERVAL_S
 
 REPO = Path(__file__).resolve().parents[2]
 SMALL_FRAMES = REPO / "tests" / "e2e" / "scenes" / "small-frames.yaml"
@@ -63,11 +65,15 @@ def test_calibration_work_runs_off_the_event_loop(tmp_path: Path,
     service = Service(config)
     misses: dict[str, int] = {}
     frozen: list[int] = []
+    switch: list[float] = []
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(0.005)  # Python's default
 
     async def scenario() -> str:
         loop_thread = threading.current_thread().name
         await service.start()
         frozen.append(gc.get_freeze_count())
+        switch.append(sys.getswitchinterval())
         for cache in (pivot._planned_orientations, uncertainty._draws,
                       uncertainty._chi2_over_nu):
             misses[cache.__name__] = cache.cache_info().misses
@@ -87,7 +93,10 @@ def test_calibration_work_runs_off_the_event_loop(tmp_path: Path,
         loop_thread = asyncio.run(scenario())
     finally:
         gc.unfreeze()  # the later tests in this process collect as usual
+        sys.setswitchinterval(interval)
     assert frozen[0] > 100_000
+    # the loop gets the interpreter back from the workers within 0.5 ms (pivotd/threads.py)
+    assert switch[0] == pytest.approx(GIL_SWITCH_INTERVAL_S)
     # every one of them ran, and none on the event loop's thread
     assert set(calls) == {"check_target", "plan_about_pivot", "solve_tcp",
                           "estimate_with_uncertainty", "check_solution", "pivot_plan",

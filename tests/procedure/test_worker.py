@@ -22,3 +22,22 @@ def test_worker_is_one_lower_priority_thread() -> None:
     assert nice1 == nice2 == min(19, own + WORKER_NICE_INCREMENT)
     # the caller's own priority is untouched
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == own
+
+
+def test_daemon_shortens_the_gil_switch_interval() -> None:
+    import sys
+
+    import pytest
+
+    from pivotd.threads import GIL_SWITCH_INTERVAL_S, shorten_gil_switch_interval
+
+    before = sys.getswitchinterval()
+    try:
+        sys.setswitchinterval(0.005)
+        shorten_gil_switch_interval()
+        assert sys.getswitchinterval() == pytest.approx(GIL_SWITCH_INTERVAL_S)
+        sys.setswitchinterval(0.0001)  # shorter already: kept
+        shorten_gil_switch_interval()
+        assert sys.getswitchinterval() == pytest.approx(0.0001)
+    finally:
+        sys.setswitchinterval(before)
