@@ -112,19 +112,19 @@ def _draws() -> tuple[np.ndarray, np.random.Generator]:
 @functools.lru_cache(maxsize=256)
 def _chi2_over_nu(nu: int) -> np.ndarray:
     rng = np.random.default_rng(BOUND_SEED + nu)
-    return rng.chisquare(nu, BOUND_DRAWS) / nu
+    # float32: 0.5 MB per degree of freedom kept (a quantile needs no more digits)
+    return (rng.chisquare(nu, BOUND_DRAWS) / nu).astype(np.float32)
 
 
 def warm_bound_draws(max_poses: int) -> None:
     """Draw the Monte-Carlo samples the bound of a solve of up to ``max_poses`` poses needs
-    (2^17 per degree of freedom, tens of ms each on first use), so that the first job's
+    (2^17 per degree of freedom, a few ms each on first use), so that the first job's
     bound does not pay for them. Degrees of freedom 3N - 6 (least squares) and 3N - 7 (the
-    weighted fit) for N = max_poses down to N - 2 (outliers rejected)."""
+    weighted fit) and, for the bound under the estimated noise model, every Satterthwaite
+    degree of freedom below them (linear_estimator_bound: 1 .. 3N - 6)."""
     _draws()
-    for n in range(max(3, max_poses - 2), max_poses + 1):
-        for nu in (3 * n - 6, 3 * n - 7):
-            if nu > 0:
-                _chi2_over_nu(nu)
+    for nu in range(1, 3 * max(max_poses, 3) - 5):
+        _chi2_over_nu(nu)
 
 
 def norm_bound_factor(eigenvalues: np.ndarray, dof: int | None,
