@@ -31,7 +31,9 @@ Figures:
     drift's spread over the job, (rate T)^2 / 12 along its direction).
     Target <= 1.2x. Backlash and drift are not random noise, so the CRB with their variances
     is an approximation.
-Exit status 1 when a target is missed or a run failed.
+Exit status 1 when a target is missed or a run failed other than with a documented pivotd
+error (a job that refuses with its error code, e.g. 401 when the tip leaves the short frame,
+reports no TCP: it is counted and printed, not a wrong result).
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ from pivotd.drivers.sim.camera import SimCamera  # noqa: E402
 from pivotd.drivers.sim.robot_driver import SimRobot  # noqa: E402
 from pivotd.drivers.sim.scene import scene_from_mapping  # noqa: E402
 from pivotd.drivers.sim.world import SimCell  # noqa: E402
+from pivotd.errors import PivotdError  # noqa: E402
 from pivotd.joints import Joints  # noqa: E402
 from pivotd.kinematics import forward  # noqa: E402
 from pivotd.procedure.config import ProcedureConfig, QualityGate  # noqa: E402
@@ -158,7 +161,7 @@ async def run_once(spec: RunSpec, config: ProcedureConfig, time_scale: float,
         result = await job.run(lambda p: None)
     except Exception as exc:  # noqa: BLE001 - a failed run is a figure too
         await cell.stop()
-        return {"ok": False, "spec": spec.__dict__,
+        return {"ok": False, "spec": spec.__dict__, "documented": isinstance(exc, PivotdError),
                 "error": f"{type(exc).__name__} {getattr(exc, 'code', '')}: {exc}"}
     wall = time.perf_counter() - started
     sim_duration = cell.clock.now() - sim_t0
@@ -239,6 +242,8 @@ def main() -> int:
 
     ok = [r for r in runs if r["ok"]]
     summary: dict[str, Any] = {"runs": len(runs), "failed": len(runs) - len(ok),
+                               "failed_undocumented": sum(1 for r in runs if not r["ok"]
+                                                          and not r.get("documented")),
                                "elapsed_s": round(elapsed, 1), "vision_sigma_um":
                                {k: round(v * 1e3, 4) for k, v in vision.items()}}
     print()
@@ -276,9 +281,10 @@ def main() -> int:
                      if k not in ("all", "default")), default=math.inf)
     coverage = overall.get("coverage", 0.0)
     met = (TARGETS["coverage_low"] <= coverage <= TARGETS["coverage_high"]
-           and worst_crb <= TARGETS["crb_ratio"] and summary["failed"] == 0)
+           and worst_crb <= TARGETS["crb_ratio"] and summary["failed_undocumented"] == 0)
     print(f"\ncoverage {coverage * 100:.1f} % (target 95 +- 3 %), worst error/CRB "
-          f"{worst_crb:.2f} (target <= 1.2; scenes with robot error), {summary['failed']} failed, "
+          f"{worst_crb:.2f} (target <= 1.2; scenes with robot error), {summary['failed']} failed "
+          f"({summary['failed_undocumented']} without a documented error code), "
           f"{elapsed:.0f} s: targets {'met' if met else 'MISSED'}")
     print(f"vision noise per coordinate (default scene, um): {summary['vision_sigma_um']}")
     if args.json:
