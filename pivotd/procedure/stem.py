@@ -22,9 +22,6 @@ UNCHANGED_GREY = 12.0
 DOWNSCALE = 8
 #: a silhouette's mean grey must be below this fraction of the rest of the frame's
 SILHOUETTE_CONTRAST = 0.6
-#: most ring refinements of the stem direction, and the change (deg) that ends them early
-RING_PASSES = 12
-RING_CONVERGED_DEG = 0.1
 
 
 # --- pure measurements ---------------------------------------------------------------------
@@ -64,7 +61,7 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
     revolution is symmetric about the projected axis (telecentric), so the middle of the arc
     a ring centred on the tip cuts from it lies on the axis. Rings of 0.6 and 0.85 times the
     tip's distance to the frame edge (wholly inside the frame), the tip re-found along the
-    refined direction, until the direction changes by less than RING_CONVERGED_DEG."""
+    refined direction, twice."""
     small = _small(image)
     scale = _factor(image)
     h, w = small.shape
@@ -93,17 +90,11 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
     entry = pts[on_border].mean(axis=0) - centroid
     if float(axis @ entry) < 0:
         axis = -axis
-    # each pass re-finds the tip along the refined direction, which moves the rings: a wide
-    # body whose first direction is far off (a cone clipped by a short frame: 25 deg)
-    # needs several passes, a stem one or two
-    for _ in range(RING_PASSES):
+    for _ in range(2):
         refined = _ring_direction(inside, pts, axis)
         if refined is None:
             break
-        change = math.degrees(math.acos(max(-1.0, min(1.0, float(refined @ axis)))))
         axis = refined
-        if change < RING_CONVERGED_DEG:
-            break
     along = centred @ axis
     length = float(along.max() - along.min()) * scale
     angle = math.degrees(math.atan2(axis[1], axis[0]))

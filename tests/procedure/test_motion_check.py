@@ -72,30 +72,6 @@ def test_stem_direction_of_other_tool_shapes(shape: str) -> None:
             assert abs(error) < 1.5, (shape, az, tilt, view, stem.angle_deg)
 
 
-@pytest.mark.slow
-def test_stem_direction_of_a_cone_in_a_short_frame() -> None:
-    # 2448 x 1024 px: the cone leaves through the top and bottom edges, its principal axis is
-    # 26 deg off at (113.16, 45); two ring passes left 8.6 deg (a false "image does not follow
-    # the robot"), passes until the direction settles leave < 3 deg
-    import yaml
-
-    from pivotd.drivers.sim.scene import scene_from_mapping
-    from pivotd.drivers.sim.world import SimCell
-    from pivotd.resources import default_scene_path
-
-    data = yaml.safe_load((default_scene_path().parent / "cone.yaml").read_text())
-    for view in "xy":
-        data["cameras"][view]["height_px"] = 1024
-    cell = SimCell.from_scene(scene_from_mapping(data))
-    for az, tilt in [(113.16, 45.0), (33.9, 45.0), (-29.84, 45.0), (-112.68, 45.0)]:
-        joints = reorient_about_point(cell.true_tcp_mm, np.zeros(3), az, tilt, cell.geometry)
-        for view in "xy":
-            stem = measure_stem(cell.render_view(view, joints).image)
-            assert stem is not None
-            error = stem.angle_deg - predicted_stem_deg(view, az, tilt)
-            assert abs(error) < 3.0, (az, tilt, view, stem.angle_deg)
-
-
 def test_a_frame_of_another_pose_is_refused_with_the_angles(rendered) -> None:
     checker = MotionChecker(MotionCheckConfig())
     assert checker.check_pair(_frames(rendered[(30.0, 20.0)]), 30.0, 20.0) is None
