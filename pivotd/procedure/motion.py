@@ -133,9 +133,10 @@ class MotionGuard:
 
     async def check_ready(self, what: str = "move") -> None:
         """RobotNotReady / RobotFault / RobotEStop unless the controller is connected, READY,
-        not MOVING, without fault and e-stop; RobotConnectionLost when the link was lost and
-        re-established since the job began (the controller's watchdog may have halted a move,
-        the PLC may have been told the job stopped: a job does not carry on across it)."""
+        not MOVING, without fault and e-stop; RobotConnectionLost when the link was lost since
+        the job began, down now or lost and re-established (the controller's watchdog may have
+        halted a move, the PLC may have been told the job stopped: a job does not carry on
+        across it)."""
         status = await self.robot.status()
         links = self._links()
         if self.link_count is None:
@@ -150,6 +151,12 @@ class MotionGuard:
             raise RobotFault(f"{what}: the robot reports fault {status.fault_code}; nothing "
                              "sent (pivotd robot reset-fault, or the PLC's Clear)")
         if not status.connected:
+            if self.link_count:
+                # connected when the job began: the link was lost during it (the heartbeat
+                # may notice before the job's next request does): the same error either way
+                raise RobotConnectionLost(
+                    f"{what}: the link to the robot controller was lost during the job; "
+                    "nothing sent")
             raise RobotNotReady(f"{what}: the robot controller is not connected; nothing sent")
         if not status.ready:
             raise RobotNotReady(f"{what}: the robot controller is not READY; nothing sent")
