@@ -211,6 +211,9 @@ class Calibrations:
     async def run(self) -> None:
         async with plc.PlcClient("127.0.0.1", self.port) as client:
             while not self.stop.is_set():
+                status = await client.read_status()
+                if status.state == plc.ABORTED:  # a failed calibration: Clear first
+                    await client.clear()
                 await client.reset()
                 started = time.monotonic()
                 seq = await client.start(plc.JOB_PIVOT, 1)

@@ -10,10 +10,13 @@ Per pose and view:
    the silhouette: the principal axis of the dark region entering the frame) must match the
    direction predicted from the commanded azimuth and tilt
    (:func:`pivotd.vision.projection.projection_angle_deg`) within
-   ``stem_tolerance_deg`` (default 5 deg: the measurement is good to 1.3 deg on the simulated
-   stylus, cone, needle and cylinder frames up to tilt 45 deg, camera misalignment included;
-   the robot's angular errors add a fraction of a degree; a frame from a pose 5 deg of
-   projected angle away is refused).
+   ``stem_tolerance_deg`` (default 10 deg: the measurement is good to 1.3 deg on the
+   simulated stylus, cone, needle and cylinder 2448 x 2048 frames up to tilt 45 deg, camera
+   misalignment included, but on a small frame (1024 x 1024 px, 2.8 mm) whose tip is off-centre
+   after a reorientation about a first TCP estimate the visible stem is clipped and a stylus
+   measured 7.7 deg off (5 deg refused fresh frames there); the robot's angular errors add a
+   fraction of a degree; a frame from a pose 10 deg of projected angle away is refused, and
+   the plan's reorientations change the projected angle by far more).
    The measurement needs ``min_stem_length_px`` of visible stem; a shorter one is not judged.
 2. **Unchanged frame.** After a commanded reorientation of the tool axis of at least
    ``min_reorientation_deg`` (a spin about the tool's own axis, a change of azimuth at tilt
@@ -83,7 +86,7 @@ class MotionCheckConfig:
     settle_s: float = _f(0.0, "extra wait after the robot reports in position before the "
                          "trigger (s); frames must be exposed after it", min=0.0, max=10.0)
     stem_tolerance_deg: float = _f(
-        5.0, "largest difference between the predicted and seen stem direction (deg)",
+        10.0, "largest difference between the predicted and seen stem direction (deg)",
         min=0.5, max=45.0)
     min_stem_length_px: float = _f(
         150.0, "shortest visible stem the direction is judged on (px, full frame)",

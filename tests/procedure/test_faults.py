@@ -98,16 +98,15 @@ def test_camera_faults_the_vision_copes_with(fault: dict[str, Any]) -> None:
     # of both cameras: the vision does not refuse a frame with two tips, it measures one of
     # them, not always the same one, so the servo follows jumps of up to 2 mm (within the
     # step and deviation limits) and the estimate walks off (z -122.3 mm after pose 6);
-    # at pose 7 the measured tip area reaches the frame edge: 401. Since i13a's
-    # image-follows-the-motion check it ends earlier: at pose 3 (tilt 45 deg) the merged
-    # silhouette of the two tools points 7 deg away from the commanded direction: 305
-    ({"kind": "second_tool"}, 305),
+    # the measured tip area reaches the frame edge: 401. (The merged silhouette of the two
+    # tools points ~7 deg away from the commanded direction: within the stem check's 10 deg,
+    # set for the small frames' clipped stems, so that check does not end it earlier)
+    ({"kind": "second_tool"}, 401),
     # the second tool appears in the x camera's view from its 6th frame on (pose 4): that
-    # view follows it and the servo moves the pose by about 1.3 mm; the image after that move
-    # does not shift as commanded (x+z off by about 0.8 mm): the image does not follow the
-    # robot, 305 (i13a's servo-shift check; before it the quality gate refused the result
-    # at the end, 403)
-    ({"kind": "second_tool", "camera": "x", "from_grab": 6}, 305),
+    # view follows it and the servo moves the pose by about 1.3 mm: the poses no longer share
+    # one pivot, the residuals say so and the 95 % bound (~1.4 mm) is far above the gate:
+    # 403, never a success
+    ({"kind": "second_tool", "camera": "x", "from_grab": 6}, 403),
 ])
 def test_second_tool_ends_the_job_with_its_code(fault: dict[str, Any], code: int) -> None:
     rig = make_rig(camera_faults=[fault])
