@@ -180,9 +180,17 @@ def _bound(M: np.ndarray, s_res: float, dof: int, repeat_sigma: float | None,
             and repeat_sigma > s:
         source, s, nu = "repeats", float(repeat_sigma), int(repeat_dof)
     M = 0.5 * (M + M.T)
-    cov_stat = s * s * M
-    lam = np.linalg.eigvalsh(M)
-    stat = float(s * norm_bound_factor(lam, nu, confidence))
+    stat = float(s * norm_bound_factor(np.linalg.eigvalsh(M), nu, confidence))
+    return _with_systematic(stat, s * s * M, s, nu, source, s_res, confidence,
+                            systematic_u95_mm, estimator, ratio, repeat_sigma)
+
+
+def _with_systematic(stat: float, cov_stat: np.ndarray, s: float, nu: int, source: str,
+                     s_res: float, confidence: float, systematic_u95_mm: float,
+                     estimator: str, ratio: float,
+                     repeat_sigma: float | None = None) -> TcpUncertainty:
+    """The TcpUncertainty of a statistical bound ``stat`` (mm) and covariance ``cov_stat``
+    (mm^2) with the systematic allowance combined in quadrature."""
     sys95 = max(float(systematic_u95_mm), 0.0)
     # the systematic allowance as an isotropic per-axis sigma with the same 95 % length
     cov = cov_stat + np.eye(3) * (sys95 / CHI3_95) ** 2
@@ -193,7 +201,7 @@ def _bound(M: np.ndarray, s_res: float, dof: int, repeat_sigma: float | None,
         u95_mm=float(math.hypot(stat, sys95)), confidence=confidence, noise_sigma_mm=float(s),
         dof=int(nu), source=source, residual_sigma_mm=float(s_res),
         repeat_sigma_mm=None if repeat_sigma is None else float(repeat_sigma),
-        systematic_u95_mm=sys95, statistical_u95_mm=stat, estimator=estimator,
+        systematic_u95_mm=sys95, statistical_u95_mm=float(stat), estimator=estimator,
         rotary_ratio=float(ratio))
 
 
@@ -411,26 +419,9 @@ def _model_uncertainty(L: np.ndarray, A: np.ndarray, b: np.ndarray, ZZ: np.ndarr
                        systematic_u95_mm: float, s_residual: float) -> TcpUncertainty:
     stat, cov_stat, s, nu, ratio = linear_estimator_bound(L, A, b, ZZ, fit.plausible_ratios,
                                                           confidence)
-    sys95 = max(float(systematic_u95_mm), 0.0)
-    cov = cov_stat + np.eye(3) * (sys95 / CHI3_95) ** 2
-    sigma = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    return TcpUncertainty(
-        sigma_mm=tuple(float(v) for v in sigma),  # type: ignore[arg-type]
-        covariance_mm2=tuple(tuple(float(v) for v in row) for row in cov),
-        u95_mm=float(math.hypot(stat, sys95)), confidence=confidence, noise_sigma_mm=float(s),
-        dof=int(nu), source="residuals", residual_sigma_mm=float(s_residual),
-        systematic_u95_mm=sys95, statistical_u95_mm=float(stat), estimator=estimator,
-        rotary_ratio=float(ratio))
+    return _with_systematic(stat, cov_stat, s, nu, "residuals", s_residual, confidence,
+                            systematic_u95_mm, estimator, ratio)
 
-
-def weighted_uncertainty(fit: WeightedFit, confidence: float = 0.95,
-                         systematic_u95_mm: float = 0.0, repeat_sigma_mm: float | None = None,
-                         repeat_dof: int = 0) -> TcpUncertainty:
-    """The uncertainty of a :class:`WeightedFit` at its own ratio (as :func:`tcp_uncertainty`;
-    estimate_with_uncertainty uses the wider bound over the plausible ratios)."""
-    return _bound(fit.M, fit.sigma_mm, fit.dof, repeat_sigma_mm, repeat_dof, confidence,
-                  systematic_u95_mm, "weighted least squares (variance components)"
-                  if fit.ratio > 0 else "least squares", fit.ratio)
 
 
 def estimate_with_uncertainty(solution: Any, poses: np.ndarray, residuals_mm: np.ndarray | None,
@@ -475,7 +466,8 @@ def estimate_with_uncertainty(solution: Any, poses: np.ndarray, residuals_mm: np
     if fit is None or not np.all(np.isfinite(fit.M)) or plain is None:
         return solution, plain
     A, b = _stacked(P[used])
-    ZZ = (lambda Z: Z @ Z.T)(_rotary_design(J, seats))
+    Z = _rotary_design(J, seats)
+    ZZ = Z @ Z.T
     try:
         if fit.ratio > 0.0 and fit.likelihood_ratio >= MIN_LIKELIHOOD_RATIO:
             Vi = np.linalg.inv(np.eye(A.shape[0]) + fit.ratio * ZZ)
