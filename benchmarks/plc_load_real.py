@@ -164,6 +164,49 @@ def children_cpu_s(pid: int) -> float:
     return total
 
 
+class ThreadCpu:
+    """CPU time (s) of the threads of process ``pid`` grouped by OS thread name (the daemon
+    names its workers; a pool's index stripped), sampled every ``period_s`` by a thread of
+    this process so that short-lived threads (a job's view workers) are counted too (up to
+    their last sample). The main thread (tid == pid: the event loop) is "loop"."""
+
+    def __init__(self, pid: int, period_s: float = 0.1) -> None:
+        import threading
+
+        self.pid, self.period_s = pid, period_s
+        self._last: dict[int, float] = {}
+        self.totals: dict[str, float] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._sample()
+        self.first = dict(self.totals)  # the threads' CPU before the phase
+        self._thread.start()
+
+    def _sample(self) -> None:
+        for stat in Path(f"/proc/{self.pid}/task").glob("*/stat"):
+            try:
+                head, tail = stat.read_text().rsplit(")", 1)
+            except OSError:
+                continue
+            tid = int(head.split(" ", 1)[0])
+            name = ("loop" if tid == self.pid else
+                    head.split("(", 1)[1].rstrip("_0123456789-") or "?")
+            fields = tail.split()
+            now = (int(fields[11]) + int(fields[12])) / CLK_TCK
+            self.totals[name] = self.totals.get(name, 0.0) + now - self._last.get(tid, 0.0)
+            self._last[tid] = now
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self._sample()
+
+    def stop(self) -> dict[str, float]:
+        self._stop.set()
+        self._thread.join()
+        self._sample()
+        return self.totals
+
+
 class _Renderers:
     """The daemon's child processes, for the CPU line."""
 
@@ -282,6 +325,7 @@ def measure(args: argparse.Namespace, folder: Path, ours: Any, mode: str) -> dic
             for phase in ("idle", "jobs"):
                 request = ("run", daemon.plc_port, args.clients, args.rate, args.seconds)
                 cpu0 = {p.name: _cpu(p) for p in procs}
+                threads = ThreadCpu(daemon.pid)
                 t0 = time.monotonic()
                 if phase == "idle":
                     ours.send(request)
@@ -296,6 +340,10 @@ def measure(args: argparse.Namespace, folder: Path, ours: Any, mode: str) -> dic
                 cpu = ", ".join(f"{p.name} {100 * (_cpu(p) - cpu0[p.name]) / wall:.0f} %"
                                 for p in procs)
                 phases[phase] += rtt
+                busy = sorted(((100 * (v - threads.first.get(k, 0.0)) / wall, k)
+                               for k, v in threads.stop().items()), reverse=True)
+                cpu += "; daemon threads " + ", ".join(f"{k} {v:.0f} %" for v, k in busy
+                                                       if v >= 1.0)
                 rounds.append((f"{mode} round {k} {phase}{extra}", _stats(rtt),
                                f"CPU {cpu}, load avg {os.getloadavg()[0]:.2f}"))
                 print(f"{rounds[-1][0]}: p99 {rounds[-1][1]['p99']:.2f} ms; {rounds[-1][2]}",

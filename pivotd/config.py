@@ -49,7 +49,7 @@ CAMERA_NAMES: tuple[str, ...] = ("x", "y")
 
 SECTIONS: tuple[str, ...] = (
     "plc", "robot", "cameras", "sim", "cell", "tools", "vision", "calibration",
-    "state_dir", "report_dir", "logging", "http", "mqtt",
+    "state_dir", "report_dir", "logging", "http", "mqtt", "worker_processes",
 )
 
 
@@ -326,6 +326,10 @@ class PivotdConfig:
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     http: HttpConfig | None = field(default_factory=HttpConfig)
     mqtt: MqttConfig | None = None
+    #: run the per-view vision and the report's drawing in worker processes (issue 12 part
+    #: 6: in threads they hold the interpreter the event loop needs to answer the PLC);
+    #: false: in threads of the daemon (one process, e.g. to profile it)
+    worker_processes: bool = True
     source: Path | None = None
 
     @property
@@ -389,6 +393,8 @@ class PivotdConfig:
                          + (" tls" if self.mqtt.tls else ""))
         lines.append(f"state dir: {self.state_dir}")
         lines.append(f"report dir: {self.report_dir}")
+        lines.append("vision and reports: "
+                     + ("in worker processes" if self.worker_processes else "in threads"))
         return lines
 
 
@@ -557,6 +563,10 @@ def config_from_mapping(data: Any, source: Path | None = None) -> PivotdConfig:
                           else from_mapping(HttpConfig, data["http"], "http"))
     if data.get("mqtt") is not None:
         kwargs["mqtt"] = from_mapping(MqttConfig, data["mqtt"], "mqtt")
+    workers = data.get("worker_processes", True)
+    if not isinstance(workers, bool):
+        raise ConfigError(f"worker_processes: expected true or false, got {workers!r}")
+    kwargs["worker_processes"] = workers
     config = PivotdConfig(**kwargs)
     # issue 11: a cell the motion guard could never run safely fails here, with its key
     from pivotd.procedure.bounds import check_config_bounds

@@ -39,8 +39,27 @@ def shorten_gil_switch_interval(interval_s: float = GIL_SWITCH_INTERVAL_S) -> No
         sys.setswitchinterval(interval_s)
 
 
+def name_os_thread(name: str | None = None) -> None:
+    """Give the calling thread's OS thread ``name`` (default: its Python name; Linux keeps
+    15 bytes), so `top -H`, `ps -L` and /proc/PID/task/*/comm tell the workers apart
+    (Python 3.11 leaves every thread named after the process). Best effort."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_name = 15
+        raw = (name or threading.current_thread().name).encode("utf-8", "replace")[:15]
+        libc.prctl(pr_set_name, ctypes.c_char_p(raw), 0, 0, 0)
+    except (OSError, AttributeError) as exc:
+        log.debug("worker thread keeps its OS name (%s)", exc)
+
+
 def lower_thread_priority(increment: int = WORKER_NICE_INCREMENT) -> None:
-    """Raise the calling thread's nice value by ``increment`` (best effort, Linux per thread)."""
+    """Raise the calling thread's nice value by ``increment`` (best effort, Linux per thread)
+    and name its OS thread after the Python one (see name_os_thread)."""
+    name_os_thread()
     try:
         tid = threading.get_native_id()
         current = os.getpriority(os.PRIO_PROCESS, tid)

@@ -63,7 +63,8 @@ RELOADABLE_STATES = frozenset({State.STOPPED, State.IDLE, State.COMPLETE, State.
 #: States in which the main loop polls the robot's status (no job is moving it).
 POLL_ROBOT_STATES = RELOADABLE_STATES | {State.HELD}
 #: Config sections that need a restart to change.
-RESTART_SECTIONS = ("plc", "robot", "cameras", "sim", "state_dir", "http", "mqtt")
+RESTART_SECTIONS = ("plc", "robot", "cameras", "sim", "state_dir", "http", "mqtt",
+                    "worker_processes")
 
 #: Sections that decide what the robot may do (issue 11): a reload changing any of them is
 #: taken only in these states, after the same validation as at start-up
@@ -191,14 +192,15 @@ class _ToolState:
         self._note(self.calibrated_tcp_mm, record)
 
 
-def _preload_vision() -> None:
-    """Import what the first job would otherwise import on the event loop."""
+def _preload_vision(plot: bool = True) -> None:
+    """Import what the first job would otherwise import on the event loop; with ``plot``
+    the report's plot library too (when the report is drawn in this process)."""
     import importlib
 
-    # the report's plot library too: importing it in the report thread would hold the GIL
+    # the report's plot library: importing it in the report thread would hold the GIL
     # for a good part of a second while the PLC waits
-    for name in ("pivotd.vision", "pivotd.procedure.vision_measurer",
-                 "matplotlib.backends.backend_agg", "matplotlib.figure"):
+    plot_modules = ("matplotlib.backends.backend_agg", "matplotlib.figure") if plot else ()
+    for name in ("pivotd.vision", "pivotd.procedure.vision_measurer", *plot_modules):
         try:
             importlib.import_module(name)
         except ImportError as exc:  # a custom job factory may not need them
@@ -234,6 +236,10 @@ class Service:
         self._last_job: Job | None = None
         self.observability: Any = None  # pivotd.web.wiring.Observability (page, metrics, MQTT)
         self._background: set[asyncio.Task[None]] = set()
+        # the per-view vision and the report's drawing (config worker_processes; see
+        # pivotd.processes): None = in threads of this process
+        self.view_workers: Any = None
+        self.report_workers: Any = None
 
     # --- job factory --------------------------------------------------------------------
     def _maker(self) -> MakeJob:
@@ -292,8 +298,12 @@ class Service:
             write_report, images=images, ppmm={"x": cam.x.ppmm, "y": cam.y.ppmm},
             tool_names={tid: t.name for tid, t in self.config.tools.items()})
         try:
-            folder = await loop.run_in_executor(None, report, self.config.report_dir, record,
-                                                result)
+            if self.report_workers is not None:  # drawn and written in the report process
+                folder = await self.report_workers.run(report, self.config.report_dir,
+                                                       record, result)
+            else:
+                folder = await loop.run_in_executor(None, report, self.config.report_dir,
+                                                    record, result)
             self.reports_written.append(folder)
         except Exception:  # a report is secondary: the result stands
             log.exception("report for %s tool %s not written", record.get("job"),
@@ -369,7 +379,9 @@ class Service:
         # event loop at the first Start, where it would stall the PLC server's answers.
         self.notifier.status("loading the calibration code")
         self._maker()
-        _preload_vision()
+        _preload_vision(plot=not config.worker_processes)
+        if config.worker_processes:
+            await self._start_workers()
         # and what the first job would do once (the pose plan, the bound's Monte-Carlo draws,
         # lazy imports, the plot's fonts: ~0.5 s, holding the interpreter in long pieces):
         # now, before READY, not while the PLC polls during the first calibration
@@ -431,12 +443,42 @@ class Service:
         self._last_status = self._status_text()
         self.notifier.ready(self._last_status)
 
+    async def _start_workers(self) -> None:
+        """Start the view and report worker processes (pivotd.processes) and wait for them
+        (spawn and imports: ~1-2 s of CPU, better now than in the first job)."""
+        from pivotd.procedure import vision_measurer, warmup
+        from pivotd.processes import WorkerProcesses
+
+        self.view_workers = WorkerProcesses("view", 2, warm_up=warmup.warm_view_process)
+        self.report_workers = WorkerProcesses("report", 1, warm_up=warmup.warm_report_process)
+        loop = asyncio.get_running_loop()
+        for workers in (self.view_workers, self.report_workers):
+            await loop.run_in_executor(None, workers.start)
+        view_pids, report_pids = await asyncio.gather(
+            loop.run_in_executor(None, self.view_workers.pids),
+            loop.run_in_executor(None, self.report_workers.pids))
+        vision_measurer.set_view_workers(self.view_workers)
+        log.info("worker processes: vision %s, report %s",
+                 ", ".join(map(str, view_pids)) or "threads",
+                 ", ".join(map(str, report_pids)) or "threads")
+
+    def _stop_workers(self) -> None:
+        from pivotd.procedure import vision_measurer
+
+        if self.view_workers is not None:
+            vision_measurer.set_view_workers(None)
+        for workers in (self.view_workers, self.report_workers):
+            if workers is not None:
+                workers.stop()
+        self.view_workers = self.report_workers = None
+
     async def _warm_up(self, config: PivotdConfig) -> None:
         """pivotd.procedure.warmup for ``config``'s calibration, in a worker thread."""
         from pivotd.procedure.warmup import warm_up
 
         seconds = await asyncio.get_running_loop().run_in_executor(
-            None, warm_up, config.calibration, config.cell.geometry)
+            None, functools.partial(warm_up, config.calibration, config.cell.geometry,
+                                    plot=not config.worker_processes))
         # The imports (scipy, scikit-learn, matplotlib, OpenCV) leave ~10^6 long-lived
         # objects, which every full garbage collection walks - 0.3 s holding the interpreter,
         # in the first job (measured: benchmarks/loop_blocks.py); nothing of them is garbage:
@@ -520,7 +562,8 @@ class Service:
             sim=self.config.sim, cell=new.cell, tools=new.tools, vision=new.vision,
             calibration=new.calibration, state_dir=self.config.state_dir,
             report_dir=new.report_dir, logging=new.logging, http=self.config.http,
-            mqtt=self.config.mqtt, source=new.source)
+            mqtt=self.config.mqtt, worker_processes=self.config.worker_processes,
+            source=new.source)
         self.core.tool_ids = frozenset(self.config.tools)
         setup_logging(self.config.logging.level)
         if new.calibration != old_calibration or new.cell.geometry != old_geometry:
@@ -558,6 +601,7 @@ class Service:
                 log.warning("PLC server stop: %s", exc or "timeout")
         if self.devices is not None:
             await self.devices.close_all(timeout_s=2.0)
+        self._stop_workers()  # after the job: its last report has been written
         if self.robot_lock is not None:
             self.robot_lock.release()
         log.info("stopped")

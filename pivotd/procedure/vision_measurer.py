@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import math
 from concurrent.futures import ThreadPoolExecutor
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from pivotd.errors import VisionError
 from pivotd.procedure.measure import MethodDetail, PairShift, ViewCircle, ViewShift
+from pivotd.threads import name_os_thread
 from pivotd.vision import (
     Reference,
     ViewDifference,
@@ -63,13 +64,27 @@ def _view_shift(d: ViewDifference) -> ViewShift:
                      methods, _circle(d.current, d.method, methods))
 
 
+#: the daemon's view worker processes (pivotd.processes.WorkerProcesses, set by the service
+#: when ``worker_processes`` is on): every VisionMeasurer without its own locates there
+_view_workers: Any = None
+
+
+def set_view_workers(workers: Any) -> None:
+    """Locate every view in ``workers`` (a WorkerProcesses; None: in threads, the default)."""
+    global _view_workers
+    _view_workers = workers
+
+
 class VisionMeasurer:
     """PairMeasurer on pivotd.vision with ``config`` (VisionConfig; None = defaults) and the
     difference ``mode`` ("bottom" or "centre")."""
 
     def __init__(self, config: VisionConfig | None = None,
-                 mode: Literal["bottom", "centre"] = "bottom") -> None:
+                 mode: Literal["bottom", "centre"] = "bottom", workers: Any = None) -> None:
+        """``workers``: a pivotd.processes.WorkerProcesses to locate the views in (default:
+        the daemon's, set_view_workers; else two threads of this process)."""
         self.config = config or VisionConfig()
+        self.workers = workers
         self.mode = mode
         self.references: tuple[Reference, Reference] | None = None
         self.reference_angles = (0.0, 0.0)
@@ -77,8 +92,21 @@ class VisionMeasurer:
 
     def _locate_pair(self, x_image: np.ndarray, y_image: np.ndarray, azimuth_deg: float,
                      tilt_deg: float) -> tuple[ViewMeasurement, ViewMeasurement]:
+        workers = self.workers or _view_workers
+        if workers is not None:
+            # locate is a pure function of the frame: in the worker processes it takes CPU
+            # but not the interpreter the daemon's event loop answers the PLC with
+            from pivotd.processes import WorkerProcessDied
+
+            fx = workers.submit(locate, x_image, "x", azimuth_deg, tilt_deg, self.config)
+            fy = workers.submit(locate, y_image, "y", azimuth_deg, tilt_deg, self.config)
+            try:
+                return workers.result(fx), workers.result(fy)
+            except WorkerProcessDied as exc:
+                raise VisionError(f"image processing failed: {exc}") from exc
         if self._pool is None:  # created on first use, again after close()
-            self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="pivotd-vision")
+            self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="pivotd-view",
+                                            initializer=name_os_thread)
         fx = self._pool.submit(locate, x_image, "x", azimuth_deg, tilt_deg, self.config)
         fy = self._pool.submit(locate, y_image, "y", azimuth_deg, tilt_deg, self.config)
         return fx.result(), fy.result()

@@ -22,24 +22,47 @@ log = logging.getLogger("pivotd.procedure")
 
 #: modules the vision and the report import on first use (pivotd/vision/methods.py,
 #: pivotd/daemon/report_plot.py)
-LAZY_MODULES = ("sklearn.linear_model", "sklearn.svm", "matplotlib.backends.backend_agg",
-                "matplotlib.figure", "matplotlib.ticker")
+VISION_MODULES = ("sklearn.linear_model", "sklearn.svm")
+PLOT_MODULES = ("matplotlib.backends.backend_agg", "matplotlib.figure", "matplotlib.ticker")
+LAZY_MODULES = VISION_MODULES + PLOT_MODULES
 
 
-def warm_up(config: ProcedureConfig, geometry: RobotGeometry) -> float:
-    """Import LAZY_MODULES, plan the pivot calibration of ``config`` in a cell of
-    ``geometry``, draw the bound's samples and render one small residual plot (fonts).
-    Blocking, CPU heavy: call it in a thread. Returns the seconds it took. A step that fails
-    is logged and skipped: the first job then does it itself, as without the warm-up."""
-    started = time.perf_counter()
-    for name in LAZY_MODULES:
+def _import(names: tuple[str, ...]) -> None:
+    for name in names:
         try:
             importlib.import_module(name)
         except ImportError as exc:  # an optional dependency a custom setup does without
             log.debug("warm-up: not importing %s: %s", name, exc)
+
+
+def warm_view_process() -> None:
+    """A view worker process's start-up (pivotd.processes): the vision and its lazy
+    imports, so the first job's first locate does not pay for them."""
+    _import(("pivotd.vision", *VISION_MODULES))
+
+
+def warm_report_process() -> None:
+    """The report worker process's start-up: the report modules, matplotlib and one small
+    plot (the font cache)."""
+    _import(("pivotd.daemon.reports", "pivotd.daemon.report_html", *PLOT_MODULES))
+    try:
+        _plot()
+    except Exception:  # noqa: BLE001 - the first report draws it and logs a real error
+        log.warning("warm-up of the residual plot failed; the first report does it",
+                    exc_info=True)
+
+
+def warm_up(config: ProcedureConfig, geometry: RobotGeometry, plot: bool = True) -> float:
+    """Import LAZY_MODULES, plan the pivot calibration of ``config`` in a cell of
+    ``geometry``, draw the bound's samples and (``plot``: when the report is drawn in this
+    process) render one small residual plot (fonts).
+    Blocking, CPU heavy: call it in a thread. Returns the seconds it took. A step that fails
+    is logged and skipped: the first job then does it itself, as without the warm-up."""
+    started = time.perf_counter()
+    _import(LAZY_MODULES if plot else VISION_MODULES)
     steps = (("the pose plan", lambda: _plan(config, geometry)),
              ("the bound's draws", lambda: _draws(config)),
-             ("the residual plot", _plot))
+             *((("the residual plot", _plot),) if plot else ()))
     for what, step in steps:
         try:
             step()

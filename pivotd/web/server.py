@@ -222,12 +222,9 @@ class StatusServer:
         loop = asyncio.get_running_loop()
         if self._pool is None and not self._pool_failed:
             try:
-                import multiprocessing
-                from concurrent.futures import ProcessPoolExecutor
+                from pivotd.processes import spawn_pool
 
-                self._pool = ProcessPoolExecutor(
-                    max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                    initializer=_lower_process_priority)
+                self._pool = spawn_pool(1)  # spawned, nice +10, exits with the daemon
             except (OSError, ValueError) as exc:
                 log.warning("overlay renderer process not started (%s); using a thread", exc)
                 self._pool_failed = True
@@ -387,15 +384,6 @@ def web_executor() -> Any:
 def _sse(kind: str, payload: Any, retry_ms: int | None = None) -> bytes:
     head = f"retry: {retry_ms}\n" if retry_ms else ""
     return f"{head}event: {kind}\ndata: {dumps(payload)}\n\n".encode()
-
-
-def _lower_process_priority() -> None:
-    import os
-
-    try:
-        os.nice(10)
-    except OSError:
-        pass
 
 
 def _render_png(image: Any) -> bytes:

@@ -60,6 +60,8 @@ def test_calibration_work_runs_off_the_event_loop(tmp_path: Path,
 
     config = load_config(REPO / "config" / "pivotd.yaml", [
         f"sim.scene={SMALL_FRAMES}", "sim.render_processes=false", "http=null",
+        # the threads this test follows (in processes: test_worker_processes.py)
+        "worker_processes=false",
         f"state_dir={tmp_path / 'state'}", f"report_dir={tmp_path / 'reports'}",
         "plc.host=127.0.0.1", "plc.port=0"])
     service = Service(config)

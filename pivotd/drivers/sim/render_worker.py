@@ -21,13 +21,12 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import multiprocessing
-import os
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from pivotd.errors import CameraConnectionLost
+from pivotd.processes import spawn_pool, started_pid
 
 log = logging.getLogger("pivotd.sim.render")
 
@@ -37,44 +36,13 @@ RENDER_NICE_INCREMENT = 10
 _CELL: Any = None  # the worker process's renderer (a SimCell of the same scene)
 
 
-#: how often a render process checks that the daemon that started it is still alive (s)
-PARENT_CHECK_S = 1.0
-
-
-def _exit_with_parent() -> None:
-    """End this render process when its parent is gone (a daemon killed with SIGKILL never
-    shuts the pool down, and a pool worker blocked on its call queue would never see EOF: it
-    holds the queue's write end itself)."""
-    import threading
-    import time
-
-    parent = os.getppid()
-
-    def watch() -> None:
-        while True:
-            time.sleep(PARENT_CHECK_S)
-            if os.getppid() != parent:  # re-parented: the daemon died
-                os._exit(0)
-
-    threading.Thread(target=watch, name="render-parent-watch", daemon=True).start()
-
-
-def _init_worker(scene: Any, nice: int) -> None:
+def _init_cell(scene: Any) -> None:
     global _CELL
-    _exit_with_parent()
-    try:
-        os.nice(nice)
-    except OSError:  # not permitted: keep the priority
-        pass
     from pivotd.drivers.sim.clock import SimClock
     from pivotd.drivers.sim.world import SimCell
 
     # the clock is never read here: every frame brings its simulated time
     _CELL = SimCell(scene, clock=SimClock(scene.time_scale))
-
-
-def _warm_up() -> int:
-    return os.getpid()
 
 
 def _render(view: str, faults: tuple[Any, ...], joints: Any, noise: bool, grab_number: int,
@@ -87,14 +55,12 @@ class RenderWorkers:
 
     def __init__(self, scene: Any, views: tuple[str, ...] = ("x", "y"),
                  nice: int = RENDER_NICE_INCREMENT) -> None:
-        context = multiprocessing.get_context("spawn")
+        # spawned, at nice +``nice``, exiting with the daemon (pivotd.processes)
         self._pools: dict[str, ProcessPoolExecutor] = {
-            view: ProcessPoolExecutor(max_workers=1, mp_context=context,
-                                      initializer=_init_worker, initargs=(scene, nice))
-            for view in views}
+            view: spawn_pool(1, _init_cell, (scene,), nice) for view in views}
         # start the processes now (spawn + imports take ~1 s): by the first grab they are up
         self._warm: dict[str, Future[int]] = {
-            view: pool.submit(_warm_up) for view, pool in self._pools.items()}
+            view: pool.submit(started_pid) for view, pool in self._pools.items()}
 
     def pids(self, timeout_s: float = 60.0) -> dict[str, int]:
         """The render processes' ids (waits for their start-up)."""
