@@ -24,11 +24,13 @@ time each process used per phase.
 
 With ``--embedded`` (issue 12 part 6) there is no sim-cell: `pivotd run` holds the whole
 simulated cell (``sim`` robot and cameras on ``--scene``), as with the default config;
-``--embedded processes`` renders the cameras' frames in the cell's render worker processes
-(``sim.render_processes: true``, the default), ``--embedded threads`` on render threads in the
-daemon's process (``false``, as before), ``--embedded both`` measures threads (the baseline)
-then processes in the same run and prints the ratios of the two. The render processes' CPU
-is shown as ``renderers``.
+``--embedded processes`` is the default config: the cameras' frames rendered in the cell's
+render worker processes (``sim.render_processes: true``), the per-view vision and the report
+in the daemon's worker processes (``worker_processes: true``); ``--embedded threads`` is the
+daemon as one process (both ``false``: render, vision and report on threads, as before issue
+12 part 6); ``--embedded both`` measures threads (the baseline) then processes in the same
+run and prints the ratios of the two. The child processes' CPU is shown as ``workers``, the
+daemon's own per thread (the loop is the main thread; "python": unnamed threads).
 
 Run: .venv/bin/python benchmarks/plc_load_real.py [--clients 20] [--rate 20] [--seconds 20]
      [--rounds 3] [--scene tests/e2e/scenes/small-frames.yaml] [--sim-cpus 1]
@@ -208,9 +210,9 @@ class ThreadCpu:
 
 
 class _Renderers:
-    """The daemon's child processes, for the CPU line."""
+    """The daemon's child processes (render, view and report workers), for the CPU line."""
 
-    name = "renderers"
+    name = "workers"
 
     def __init__(self, daemon: DaemonProc) -> None:
         self.daemon = daemon
@@ -236,6 +238,9 @@ def embedded_config(folder: Path, scene: Path, render_processes: bool) -> Path:
     config = yaml.safe_load(path.read_text())
     config["robot"] = {"driver": "sim"}
     config["sim"] = {"scene": str(scene.resolve()), "render_processes": render_processes}
+    # the baseline ("threads") is the daemon as one process: the vision and the report on
+    # threads too; "processes" is the default (worker processes for both)
+    config["worker_processes"] = render_processes
     config["state_dir"] = str(folder / ("state-processes" if render_processes
                                         else "state-threads"))
     path.write_text(yaml.safe_dump(config, sort_keys=False))
@@ -446,15 +451,16 @@ def main() -> int:
               "PLC clients; this driver (PlcClient handshake)")
     else:
         print("  processes: `pivotd run` holding the simulated cell (sim robot and cameras; "
-              "threads: frames rendered on threads of the daemon's process; processes: in "
-              "one render process per camera at nice +10); the PLC clients; this driver")
+              "threads: frames rendered, views located and the report drawn on threads of "
+              "the daemon's process; processes: in one render process per camera, two view "
+              "processes and a report process, at nice +10); the PLC clients; this driver")
     print(f"  machine: {os.cpu_count()} CPUs, load average (1/5/15 min) "
           f"{'/'.join(f'{v:.2f}' for v in load_before)} before, "
           f"{'/'.join(f'{v:.2f}' for v in load_after)} after")
     during = {mode: report(args, mode, figures) for mode, figures in results.items()}
     if len(during) == 2:
         t, p = during["threads"], during["processes"]
-        print(f"  render processes / render threads (baseline, same run): p99 "
+        print(f"  worker processes / threads (baseline, same run): p99 "
               f"{p['p99'] / t['p99']:.2f}, p95 {p['p95'] / t['p95']:.2f}, calibration wall "
               f"time {p['cycle_s'] / t['cycle_s']:.2f}")
     final = during[modes[-1]]
