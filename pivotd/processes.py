@@ -8,14 +8,14 @@ docs/benchmarks.md): the report thread held the GIL 43 % of the samples, the two
 threads 16 %, the vision worker 8 %. Work that is a pure function of picklable inputs runs in
 a separate process instead, where it takes CPU but never the loop's interpreter.
 
-:class:`WorkerProcesses` is a small pool of such processes: spawned (not forked: the daemon
-has threads and an event loop), at a lower priority (nice +10), each exiting when the daemon
-that started it is gone (a daemon killed with SIGKILL never shuts the pool down), started
-eagerly with an optional warm-up (imports, caches) so the first job does not wait for a Python
-start-up. A process that dies fails its call with :class:`WorkerProcessDied` and the next call
-gets a new process; a pool that cannot be started at all (no /dev/shm, a sandbox without
-semaphores) falls back to running the work in low-priority threads of the daemon, logged once
-at WARNING.
+:class:`WorkerProcesses` is a small pool of such processes: spawned (not forked: the daemon has
+threads and an event loop), at a lower priority (nice +10), each exiting when the daemon that
+started it is gone (a daemon killed with SIGKILL never shuts the pool down), started eagerly
+with an optional warm-up (imports, caches) so the first job does not wait for a Python start-
+up, sending its log records to the daemon's loggers. A process that dies fails its call with
+:class:`WorkerProcessDied` and the next call gets a new process; a pool that cannot be started
+at all (no /dev/shm, a sandbox without semaphores) falls back to running the work in low-
+priority threads of the daemon, logged once at WARNING.
 """
 
 from __future__ import annotations
@@ -76,11 +76,57 @@ START_TIMEOUT_S = 120.0
 _start_barrier: Any = None  # in a worker: the pool's start barrier until its first call
 
 
+def _forward_logs(queue: Any, level: int) -> None:
+    """In a worker: send every log record at ``level`` or above (pivotd's loggers; other
+    libraries' warnings) to the daemon through ``queue`` (the logging cookbook's
+    QueueHandler), where the daemon's own handlers write it (journald, tests' capture)."""
+    from logging.handlers import QueueHandler
+
+    root = logging.getLogger()
+    for handler in list(root.handlers):
+        root.removeHandler(handler)
+    root.addHandler(QueueHandler(queue))
+    root.setLevel(logging.WARNING)
+    for name in ("pivotd", "drivers"):
+        logging.getLogger(name).setLevel(level)
+
+
+class _LogForwarder:
+    """In the daemon: a thread writing the workers' log records through the daemon's
+    loggers (their current level and handlers)."""
+
+    def __init__(self, context: Any) -> None:
+        self.queue = context.Queue()
+        self._thread = threading.Thread(target=self._run, name="pivotd-worker-logs",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            try:
+                record = self.queue.get()
+            except (EOFError, OSError):
+                return
+            if record is None:
+                return
+            logger = logging.getLogger(record.name)
+            if logger.isEnabledFor(record.levelno):
+                logger.handle(record)
+
+    def stop(self) -> None:
+        try:
+            self.queue.put(None)
+        except (OSError, ValueError):
+            pass
+
+
 def _init_worker(nice: int, initializer: Callable[..., Any] | None,
-                 initargs: tuple[Any, ...], barrier: Any) -> None:
+                 initargs: tuple[Any, ...], barrier: Any, logs: Any, level: int) -> None:
     global _start_barrier
     exit_with_parent()
     lower_process_priority(nice)
+    if logs is not None:
+        _forward_logs(logs, level)
     _start_barrier = barrier
     if initializer is not None:
         initializer(*initargs)
@@ -98,16 +144,18 @@ def started_pid() -> int:
 
 
 def spawn_pool(workers: int = 1, initializer: Callable[..., Any] | None = None,
-               initargs: tuple[Any, ...] = (),
-               nice: int = PROCESS_NICE_INCREMENT) -> ProcessPoolExecutor:
+               initargs: tuple[Any, ...] = (), nice: int = PROCESS_NICE_INCREMENT,
+               logs: Any = None) -> ProcessPoolExecutor:
     """A process pool of ``workers`` spawned processes at nice +``nice`` that exit with their
     parent; each runs ``initializer(*initargs)`` (module-level, picklable) first. Submit
-    ``workers`` calls of :func:`started_pid` to start them all."""
+    ``workers`` calls of :func:`started_pid` to start them all. ``logs``: a queue (of the
+    spawn context) the workers send their log records to (None: their own stderr)."""
     context = multiprocessing.get_context("spawn")
+    level = logging.getLogger("pivotd").getEffectiveLevel()
     return ProcessPoolExecutor(max_workers=workers, mp_context=context,
                                initializer=_init_worker,
                                initargs=(nice, initializer, initargs,
-                                         context.Barrier(workers)))
+                                         context.Barrier(workers), logs, level))
 
 
 class WorkerProcesses:
@@ -128,6 +176,7 @@ class WorkerProcesses:
         self._pool: ProcessPoolExecutor | None = None
         self._fallback: Executor | None = None
         self._started: list[Future[int]] = []
+        self._logs: _LogForwarder | None = None
         self._closed = False
 
     def start(self) -> None:
@@ -143,7 +192,10 @@ class WorkerProcesses:
         if self._fallback is not None:
             return self._fallback
         try:
-            self._pool = spawn_pool(self.workers, self._warm_up, (), self._nice)
+            if self._logs is None:
+                self._logs = _LogForwarder(multiprocessing.get_context("spawn"))
+            self._pool = spawn_pool(self.workers, self._warm_up, (), self._nice,
+                                    self._logs.queue)
             # one submission per worker starts them all (a pool starts its processes lazily)
             self._started = [self._pool.submit(started_pid) for _ in range(self.workers)]
             return self._pool
@@ -213,7 +265,10 @@ class WorkerProcesses:
             self._closed = True
             pool, self._pool = self._pool, None
             fallback, self._fallback = self._fallback, None
+            logs, self._logs = self._logs, None
         for executor in (pool, fallback):
             if executor is not None:
                 executor.shutdown(wait=False, cancel_futures=True)
+        if logs is not None:
+            logs.stop()
 

@@ -381,11 +381,13 @@ class Service:
         self._maker()
         _preload_vision(plot=not config.worker_processes)
         if config.worker_processes:
-            await self._start_workers()
+            self._spawn_workers()
         # and what the first job would do once (the pose plan, the bound's Monte-Carlo draws,
         # lazy imports, the plot's fonts: ~0.5 s, holding the interpreter in long pieces):
         # now, before READY, not while the PLC polls during the first calibration
         await self._warm_up(config)
+        if config.worker_processes:
+            await self._workers_started()
         # issue 13.7 (i13b): a state dir that cannot be written is found now (error 103),
         # before any device is opened or moved; report folders a killed daemon left
         # unfinished are finished from the history or marked incomplete
@@ -443,17 +445,22 @@ class Service:
         self._last_status = self._status_text()
         self.notifier.ready(self._last_status)
 
-    async def _start_workers(self) -> None:
-        """Start the view and report worker processes (pivotd.processes) and wait for them
-        (spawn and imports: ~1-2 s of CPU, better now than in the first job)."""
-        from pivotd.procedure import vision_measurer, warmup
+    def _spawn_workers(self) -> None:
+        """Start the view and report worker processes (pivotd.processes; spawn and imports:
+        ~1-2 s of CPU, better at start-up, alongside the warm-up, than in the first job)."""
+        from pivotd.procedure import warmup
         from pivotd.processes import WorkerProcesses
 
         self.view_workers = WorkerProcesses("view", 2, warm_up=warmup.warm_view_process)
         self.report_workers = WorkerProcesses("report", 1, warm_up=warmup.warm_report_process)
-        loop = asyncio.get_running_loop()
         for workers in (self.view_workers, self.report_workers):
-            await loop.run_in_executor(None, workers.start)
+            workers.start()
+
+    async def _workers_started(self) -> None:
+        """Wait for the worker processes' start-up; then the jobs use them."""
+        from pivotd.procedure import vision_measurer
+
+        loop = asyncio.get_running_loop()
         view_pids, report_pids = await asyncio.gather(
             loop.run_in_executor(None, self.view_workers.pids),
             loop.run_in_executor(None, self.report_workers.pids))

@@ -14,6 +14,7 @@ import asyncio
 import logging
 import os
 import signal
+import time
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,12 @@ def _where() -> tuple[int, int]:
 
 def _fail_vision() -> None:
     raise VisionError("no tool found in the tip region", details={"view": "x"})
+
+
+def _log_warning(text: str) -> int:
+    logging.getLogger("pivotd.daemon.reports").warning("from the worker: %s", text)
+    logging.getLogger("pivotd.daemon.reports").debug("below the level: not sent")
+    return os.getpid()
 
 
 def _die() -> None:
@@ -69,6 +76,24 @@ def test_errors_keep_their_code_and_details() -> None:
         assert caught.value.code == VisionError.code and caught.value.details == {"view": "x"}
     finally:
         workers.stop()
+
+
+def test_worker_log_records_reach_the_daemons_loggers(
+        caplog: pytest.LogCaptureFixture) -> None:
+    workers = WorkerProcesses("test", 1)
+    try:
+        with caplog.at_level(logging.INFO, "pivotd"):
+            pid = workers.call(_log_warning, "image x not written")
+            for _ in range(100):  # the forwarding thread writes it shortly after
+                if "from the worker" in caplog.text:
+                    break
+                time.sleep(0.05)
+    finally:
+        workers.stop()
+    records = [r for r in caplog.records if r.name == "pivotd.daemon.reports"]
+    assert [(r.levelno, r.getMessage()) for r in records] == [
+        (logging.WARNING, "from the worker: image x not written")]
+    assert records[0].process == pid != os.getpid()
 
 
 def test_a_dead_process_fails_its_call_and_the_next_call_gets_a_new_one(
