@@ -250,6 +250,7 @@ async def run(args: argparse.Namespace, folder: Path, cpu: CallbackCpu
     document["robot"] = {"driver": "sim"}
     document["sim"] = {"scene": str(args.scene.resolve()),
                        "render_processes": not args.render_threads}
+    document["worker_processes"] = not args.render_threads
     document["report_dir"] = str(folder / "reports")
     document["logging"] = {"level": "WARNING"}
     path.write_text(yaml.safe_dump(document, sort_keys=False))
@@ -288,7 +289,8 @@ def main() -> int:
     parser.add_argument("--threshold-ms", type=float, default=3.0)
     parser.add_argument("--scene", type=Path, default=DEFAULT_SCENE)
     parser.add_argument("--render-threads", action="store_true",
-                        help="render on threads in this process (sim.render_processes false)")
+                        help="the daemon as one process: render, locate and report on threads "
+                        "(sim.render_processes and worker_processes false)")
     parser.add_argument("--debug", action="store_true", help="asyncio debug mode as well")
     parser.add_argument("--switch-interval", type=float, default=0.0005,
                         help="GIL switch interval (s): short, so the watchdog samples in time")

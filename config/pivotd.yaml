@@ -70,6 +70,9 @@ http:
 # state_dir: results history and the camera-to-robot transform. Default: $STATE_DIRECTORY
 # (systemd StateDirectory=), else $XDG_STATE_HOME/pivotd, else ~/.local/state/pivotd.
 # report_dir: one folder per calibration. Default: <state_dir>/reports.
+# worker_processes: true (default): each camera's image is located, and each job's report
+# drawn, in worker processes, so the event loop answering the PLC never waits for them
+# (docs/install.md); false: in threads of the daemon.
 
 # Motion safety (docs/safety.md): every move's whole path is checked before it is sent.
 # The zones are the simulated cell's (scenes/default.yaml `obstacles`, grown by 2 mm);

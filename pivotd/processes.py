@@ -70,12 +70,6 @@ def lower_process_priority(increment: int = PROCESS_NICE_INCREMENT) -> None:
         pass
 
 
-#: how long the first call in each new worker waits for the pool's other workers (s)
-START_TIMEOUT_S = 120.0
-
-_start_barrier: Any = None  # in a worker: the pool's start barrier until its first call
-
-
 def _forward_logs(queue: Any, level: int) -> None:
     """In a worker: send every log record at ``level`` or above (pivotd's loggers; other
     libraries' warnings) to the daemon through ``queue`` (the logging cookbook's
@@ -120,26 +114,48 @@ class _LogForwarder:
             pass
 
 
+class _LogForwarder:
+    """In the daemon: a thread writing the workers' log records through the daemon's
+    loggers (their current level and handlers)."""
+
+    def __init__(self, context: Any) -> None:
+        self.queue = context.Queue()
+        self._thread = threading.Thread(target=self._run, name="pivotd-worker-logs",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            try:
+                record = self.queue.get()
+            except (EOFError, OSError):
+                return
+            if record is None:
+                return
+            logger = logging.getLogger(record.name)
+            if logger.isEnabledFor(record.levelno):
+                logger.handle(record)
+
+    def stop(self) -> None:
+        try:
+            self.queue.put(None)
+        except (OSError, ValueError):
+            pass
+
+
 def _init_worker(nice: int, initializer: Callable[..., Any] | None,
-                 initargs: tuple[Any, ...], barrier: Any, logs: Any, level: int) -> None:
-    global _start_barrier
+                 initargs: tuple[Any, ...], logs: Any, level: int) -> None:
     exit_with_parent()
     lower_process_priority(nice)
     if logs is not None:
         _forward_logs(logs, level)
-    _start_barrier = barrier
     if initializer is not None:
         initializer(*initargs)
 
 
 def started_pid() -> int:
-    """This worker's pid, once every worker of the pool has started (the start barrier: a
-    pool spawns its processes on demand and an idle one may take every call, so one such
-    call per worker is what makes them all start and tells their ids)."""
-    global _start_barrier
-    barrier, _start_barrier = _start_barrier, None
-    if barrier is not None:
-        barrier.wait(START_TIMEOUT_S)
+    """The worker's pid: submitted once to a new pool, it starts the pool's process (a pool
+    spawns its processes only on demand) and tells its id."""
     return os.getpid()
 
 
@@ -147,23 +163,44 @@ def spawn_pool(workers: int = 1, initializer: Callable[..., Any] | None = None,
                initargs: tuple[Any, ...] = (), nice: int = PROCESS_NICE_INCREMENT,
                logs: Any = None) -> ProcessPoolExecutor:
     """A process pool of ``workers`` spawned processes at nice +``nice`` that exit with their
-    parent; each runs ``initializer(*initargs)`` (module-level, picklable) first. Submit
-    ``workers`` calls of :func:`started_pid` to start them all. ``logs``: a queue (of the
-    spawn context) the workers send their log records to (None: their own stderr)."""
+    parent; each runs ``initializer(*initargs)`` (module-level, picklable) first. ``logs``: a
+    queue (of the spawn context) the workers send their log records to (None: their own
+    stderr)."""
     context = multiprocessing.get_context("spawn")
     level = logging.getLogger("pivotd").getEffectiveLevel()
     return ProcessPoolExecutor(max_workers=workers, mp_context=context,
                                initializer=_init_worker,
-                               initargs=(nice, initializer, initargs,
-                                         context.Barrier(workers), logs, level))
+                               initargs=(nice, initializer, initargs, logs, level))
+
+
+class _Slot:
+    """One worker process: a single-process pool, its start-up call, the calls it has
+    pending (a pool of several processes starts them only on demand and lets an idle one take
+    every call: one pool per process makes each start at once and spreads the calls)."""
+
+    def __init__(self, pool: ProcessPoolExecutor) -> None:
+        self.pool = pool
+        self.started: Future[int] = pool.submit(started_pid)
+        self.pending = 0
+        # the count changes in the submitting thread and in the pool's result thread
+        self._count_lock = threading.Lock()
+
+    def add(self) -> None:
+        with self._count_lock:
+            self.pending += 1
+
+    def done(self, _future: Future[Any]) -> None:
+        with self._count_lock:
+            self.pending -= 1
 
 
 class WorkerProcesses:
-    """``workers`` worker processes named ``name`` (see the module docstring).
+    """``workers`` worker processes named ``name`` (see the module docstring); a call goes to
+    the process with the fewest calls pending (two views submitted together: one each).
 
     ``warm_up``: a module-level function run once in every process as it starts (imports,
-    first-use caches); ``fallback``: the executor used when no process can be started (default:
-    a low-priority thread pool of the same size)."""
+    first-use caches). When no process can be started, a low-priority thread pool of the same
+    size does the work."""
 
     def __init__(self, name: str, workers: int = 1,
                  warm_up: Callable[[], Any] | None = None,
@@ -173,63 +210,75 @@ class WorkerProcesses:
         self._warm_up = warm_up
         self._nice = nice
         self._lock = threading.Lock()
-        self._pool: ProcessPoolExecutor | None = None
+        self._slots: list[_Slot | None] = [None] * workers
         self._fallback: Executor | None = None
-        self._started: list[Future[int]] = []
         self._logs: _LogForwarder | None = None
         self._closed = False
 
     def start(self) -> None:
         """Start the processes now (spawn and the warm-up take ~1 s; idempotent)."""
         with self._lock:
-            self._ensure()
+            for index in range(self.workers):
+                if self._slot(index) is None:
+                    break
 
-    def _ensure(self) -> Executor:
+    def _slot(self, index: int) -> _Slot | None:
+        """Slot ``index``, its process started if it was not; None: the thread fallback."""
         if self._closed:
             raise RuntimeError(f"{self.name} worker processes stopped")
-        if self._pool is not None:
-            return self._pool
         if self._fallback is not None:
-            return self._fallback
+            return None
+        slot = self._slots[index]
+        if slot is not None:
+            return slot
         try:
             if self._logs is None:
                 self._logs = _LogForwarder(multiprocessing.get_context("spawn"))
-            self._pool = spawn_pool(self.workers, self._warm_up, (), self._nice,
-                                    self._logs.queue)
-            # one submission per worker starts them all (a pool starts its processes lazily)
-            self._started = [self._pool.submit(started_pid) for _ in range(self.workers)]
-            return self._pool
+            slot = _Slot(spawn_pool(1, self._warm_up, (), self._nice, self._logs.queue))
         except (OSError, ValueError, ImportError) as exc:
             from pivotd.threads import background_executor
 
             log.warning("%s worker processes not started (%s): the work runs in threads of "
                         "the daemon, which slows its PLC answers during jobs", self.name, exc)
             self._fallback = background_executor(self.workers, f"pivotd-{self.name}")
-            return self._fallback
+            return None
+        self._slots[index] = slot
+        return slot
 
     def pids(self, timeout_s: float = 60.0) -> list[int]:
         """The worker processes' ids (waits for their start-up); [] when on threads."""
         with self._lock:
-            self._ensure()
-            started = list(self._started)
-        return [f.result(timeout_s) for f in started]
+            slots = [self._slot(i) for i in range(self.workers)]
+        return [slot.started.result(timeout_s) for slot in slots if slot is not None]
 
     @property
     def in_processes(self) -> bool:
         """True when the work runs in processes (False: the thread fallback)."""
         with self._lock:
-            return isinstance(self._ensure(), ProcessPoolExecutor)
+            return self._slot(0) is not None
 
     def submit(self, fn: Callable[..., T], *args: Any) -> Future[T]:
         """``fn(*args)`` in a worker (``fn`` module-level, arguments and result picklable)."""
         with self._lock:
-            executor = self._ensure()
+            slots = [self._slot(i) for i in range(self.workers)]
+            if self._fallback is not None:
+                return self._fallback.submit(fn, *args)
+            index = min(range(self.workers), key=lambda i: slots[i].pending)  # type: ignore
+            slot = slots[index]
+            assert slot is not None
             try:
-                return executor.submit(fn, *args)
-            except BrokenProcessPool:  # died between two calls: a new process, once
+                future = slot.pool.submit(fn, *args)
+            except BrokenProcessPool:  # died between two calls: a new process
                 log.error("a %s worker process died; starting a new one", self.name)
-                self._pool = None
-                return self._ensure().submit(fn, *args)
+                self._slots[index] = None
+                slot = self._slot(index)
+                if slot is None:  # could not start one: the threads
+                    assert self._fallback is not None
+                    return self._fallback.submit(fn, *args)
+                future = slot.pool.submit(fn, *args)
+            slot.add()
+            future.add_done_callback(slot.done)
+            return future
 
     def call(self, fn: Callable[..., T], *args: Any) -> T:
         """``fn(*args)`` in a worker, blocking until it is done (from any thread)."""
@@ -253,22 +302,40 @@ class WorkerProcesses:
             raise WorkerProcessDied(f"the {self.name} worker process died") from exc
 
     def _broken(self) -> None:
+        """Drop the slots whose process died (their next call starts a new one)."""
+        dead: list[ProcessPoolExecutor] = []
         with self._lock:
-            pool, self._pool = self._pool, None
-        if pool is not None:
+            for index, slot in enumerate(self._slots):
+                if slot is not None and getattr(slot.pool, "_broken", False):
+                    dead.append(slot.pool)
+                    self._slots[index] = None
+        for pool in dead:
             log.error("a %s worker process died; the next call starts a new one", self.name)
             pool.shutdown(wait=False, cancel_futures=True)
 
-    def stop(self) -> None:
-        """Stop the workers (idempotent; does not wait for a call in progress)."""
+    def stop(self, timeout_s: float = 0.0) -> None:
+        """Stop the workers (idempotent): calls not started are cancelled; with ``timeout_s``
+        wait up to that long (s) for the processes to end (a call in progress, a process
+        still starting up: a daemon exiting under it would leave it half started)."""
         with self._lock:
             self._closed = True
-            pool, self._pool = self._pool, None
+            pools = [slot.pool for slot in self._slots if slot is not None]
+            self._slots = [None] * self.workers
             fallback, self._fallback = self._fallback, None
             logs, self._logs = self._logs, None
-        for executor in (pool, fallback):
+        for executor in (*pools, fallback):
             if executor is not None:
                 executor.shutdown(wait=False, cancel_futures=True)
+        if timeout_s > 0 and pools:
+            def join() -> None:
+                for pool in pools:
+                    pool.shutdown(wait=True)
+
+            joiner = threading.Thread(target=join, name="pivotd-worker-stop", daemon=True)
+            joiner.start()
+            joiner.join(timeout_s)
+            if joiner.is_alive():
+                log.warning("%s worker processes still busy after %.0f s; leaving them (they "
+                            "end with the daemon)", self.name, timeout_s)
         if logs is not None:
             logs.stop()
-

@@ -63,6 +63,9 @@ RELOADABLE_STATES = frozenset({State.STOPPED, State.IDLE, State.COMPLETE, State.
 #: States in which the main loop polls the robot's status (no job is moving it).
 POLL_ROBOT_STATES = RELOADABLE_STATES | {State.HELD}
 #: Config sections that need a restart to change.
+#: how long the stop waits for each worker pool's processes to end (s; see pivotd.processes)
+WORKER_STOP_S = 2.0
+
 RESTART_SECTIONS = ("plc", "robot", "cameras", "sim", "state_dir", "http", "mqtt",
                     "worker_processes")
 
@@ -469,14 +472,16 @@ class Service:
                  ", ".join(map(str, view_pids)) or "threads",
                  ", ".join(map(str, report_pids)) or "threads")
 
-    def _stop_workers(self) -> None:
+    async def _stop_workers(self) -> None:
         from pivotd.procedure import vision_measurer
 
         if self.view_workers is not None:
             vision_measurer.set_view_workers(None)
-        for workers in (self.view_workers, self.report_workers):
-            if workers is not None:
-                workers.stop()
+        loop = asyncio.get_running_loop()
+        # both at once; a process still starting up ends before we do
+        await asyncio.gather(*(loop.run_in_executor(None, workers.stop, WORKER_STOP_S)
+                               for workers in (self.view_workers, self.report_workers)
+                               if workers is not None))
         self.view_workers = self.report_workers = None
 
     async def _warm_up(self, config: PivotdConfig) -> None:
@@ -608,7 +613,7 @@ class Service:
                 log.warning("PLC server stop: %s", exc or "timeout")
         if self.devices is not None:
             await self.devices.close_all(timeout_s=2.0)
-        self._stop_workers()  # after the job: its last report has been written
+        await self._stop_workers()  # after the job: its last report has been written
         if self.robot_lock is not None:
             self.robot_lock.release()
         log.info("stopped")

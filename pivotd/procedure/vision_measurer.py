@@ -95,15 +95,12 @@ class VisionMeasurer:
         workers = self.workers or _view_workers
         if workers is not None:
             # locate is a pure function of the frame: in the worker processes it takes CPU
-            # but not the interpreter the daemon's event loop answers the PLC with
-            from pivotd.processes import WorkerProcessDied
-
+            # but not the interpreter the daemon's event loop answers the PLC with. A
+            # process that dies raises WorkerProcessDied: an internal error (code 1) of the
+            # job, not a measurement of the tip
             fx = workers.submit(locate, x_image, "x", azimuth_deg, tilt_deg, self.config)
             fy = workers.submit(locate, y_image, "y", azimuth_deg, tilt_deg, self.config)
-            try:
-                return workers.result(fx), workers.result(fy)
-            except WorkerProcessDied as exc:
-                raise VisionError(f"image processing failed: {exc}") from exc
+            return workers.result(fx), workers.result(fy)
         if self._pool is None:  # created on first use, again after close()
             self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="pivotd-view",
                                             initializer=name_os_thread)

@@ -39,6 +39,11 @@ def _where() -> tuple[int, int]:
     return os.getpid(), os.getpriority(os.PRIO_PROCESS, 0)
 
 
+def _slow_pid() -> int:
+    time.sleep(0.2)
+    return os.getpid()
+
+
 def _fail_vision() -> None:
     raise VisionError("no tool found in the tip region", details={"view": "x"})
 
@@ -60,6 +65,10 @@ def test_work_runs_in_another_process_below_our_priority() -> None:
         assert len(set(pids)) == 2 and os.getpid() not in pids
         pid, nice = workers.call(_where)
         assert pid in pids
+        # two calls submitted together go to the two processes (the views of a pair)
+        for _ in range(3):
+            both = [workers.submit(_slow_pid), workers.submit(_slow_pid)]
+            assert sorted(f.result() for f in both) == sorted(pids)
         assert nice == min(19, os.getpriority(os.PRIO_PROCESS, 0)
                            + processes.PROCESS_NICE_INCREMENT)
         assert workers.in_processes
@@ -192,21 +201,36 @@ def test_calibration_with_worker_processes(tmp_path: Path,
             core.command(Command.START, 2, 1, 1)
             seen["state"] = await core.wait_state(State.COMPLETE, State.ABORTED, timeout=120)
             seen["record"] = core.last_by_tool.get(1)
+            # a view process killed between jobs: the next job gets a new one and succeeds
+            os.kill(seen["pids"][0][0], signal.SIGKILL)
+            await asyncio.sleep(0.5)
+            core.command(Command.RESET, 3)
+            await core.wait_state(State.IDLE, timeout=10)
+            core.command(Command.START, 4, 1, 1)
+            seen["second"] = await core.wait_state(State.COMPLETE, State.ABORTED, timeout=120)
+            seen["second_record"] = core.last_by_tool.get(1)
+            seen["new_pids"] = service.view_workers.pids()
         finally:
             await service.stop()
 
     asyncio.run(scenario())
     assert seen["state"] == State.COMPLETE, seen.get("record")
+    assert seen["second"] == State.COMPLETE, seen.get("second_record")
+    # only the killed one was replaced
+    killed, survivor = seen["pids"][0]
+    assert killed not in seen["new_pids"] and survivor in seen["new_pids"]
+    assert len(set(seen["new_pids"])) == 2
     view_pids, report_pids = seen["pids"]
     assert len(view_pids) == 2 and len(report_pids) == 1
     assert os.getpid() not in (*view_pids, *report_pids)
     # no view was located here; two per grabbed pair went to the view processes
     assert in_daemon == []
-    assert submitted["view:locate"] >= 2 * 8 and submitted["view:locate"] % 2 == 0
-    assert submitted["report:write_report"] == 1
+    assert submitted["view:locate"] >= 2 * 2 * 8 and submitted["view:locate"] % 2 == 0
+    assert submitted["report:write_report"] == 2
     assert vision_measurer._view_workers is None  # stopped with the service
     # the report the process wrote: pictures, plot, summary
-    (folder,) = service.reports_written
+    folder = service.reports_written[0]
+    assert len(service.reports_written) == 2
     files = {p.name for p in folder.iterdir()}
     assert {"residuals.png", "summary.json", "index.html"} <= files
     assert sum(name.endswith(".png") for name in files) >= 3
