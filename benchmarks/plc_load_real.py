@@ -323,7 +323,7 @@ def measure(args: argparse.Namespace, folder: Path, ours: Any, mode: str) -> dic
             watcher = ctx.Process(target=watcher_process,
                                   args=(match.group(1), watch_stop, watch_counts), daemon=True)
             watcher.start()
-        if mode == "processes":
+        if mode != "threads":  # the daemon's worker processes (and render processes)
             procs.append(_Renderers(daemon))
         time.sleep(1.0)
         for k in range(1, args.rounds + 1):
