@@ -64,6 +64,8 @@ def _with_devices(data: dict) -> dict:
         ({"sttae_dir": "/tmp"}, "sttae_dir: unknown key (known here: calibration, cameras, "
          "cell, http, logging, mqtt, plc, report_dir, robot, sim, state_dir, tools, vision, "
          "worker_processes)"),
+        ({"worker_processes": "yes"},
+         "worker_processes: expected true or false, got 'yes'"),
         ({"state_dir": "$PIVOTD_TEST_UNSET_VAR/x"},
          "state_dir: environment variable PIVOTD_TEST_UNSET_VAR is not set"),
         ({"robot": {"driver": "sim"}}, "sim.scene: required when a driver is sim"),
