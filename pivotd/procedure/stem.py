@@ -90,16 +90,126 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
     entry = pts[on_border].mean(axis=0) - centroid
     if float(axis @ entry) < 0:
         axis = -axis
-    for _ in range(2):
-        refined = _ring_direction(inside, pts, axis)
-        if refined is None:
-            break
-        axis = refined
+    axis = _refine(inside, pts, axis)
     along = centred @ axis
     length = float(along.max() - along.min()) * scale
     angle = math.degrees(math.atan2(axis[1], axis[0]))
     return StemMeasurement(angle, length, (float(centroid[0] * scale + scale / 2 - 0.5),
                                            float(centroid[1] * scale + scale / 2 - 0.5)))
+
+
+def _refine_rings(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    for _ in range(2):
+        refined = _ring_direction(inside, pts, axis)
+        if refined is None:
+            break
+        axis = refined
+    return axis
+
+
+#: the largest turn the midline refinement may make from its start (deg)
+MIDLINE_MAX_TURN_DEG = 45.0
+#: its stop: a turn below this (deg)
+MIDLINE_SETTLED_DEG = 0.02
+#: the largest turn left at the angle it returns (deg; else it does not settle: None)
+MIDLINE_RESIDUAL_DEG = 0.5
+#: fewest unclipped slices (downscaled px) the midline fit needs
+MIDLINE_MIN_SLICES = 6
+
+
+def _midline_step(pts: np.ndarray, on_border: np.ndarray, angle: float) -> float | None:
+    """How far (deg) the midline of the silhouette's edges turns from the direction
+    ``angle`` (deg): the slope of the line through the middles of the whole slices across it
+    (see _midline_direction); None with fewer than MIDLINE_MIN_SLICES whole slices."""
+    axis = np.array([math.cos(math.radians(angle)), math.sin(math.radians(angle))])
+    normal = np.array([-axis[1], axis[0]])
+    along = pts @ axis
+    across = pts @ normal
+    slices = np.floor(along - along.min()).astype(int)
+    count = int(slices.max()) + 1
+    low = np.full(count, np.inf)
+    high = np.full(count, -np.inf)
+    np.minimum.at(low, slices, across)
+    np.maximum.at(high, slices, across)
+    clipped = np.zeros(count, bool)
+    clipped[slices[on_border]] = True
+    whole = np.isfinite(low) & ~clipped
+    if int(whole.sum()) < MIDLINE_MIN_SLICES:
+        return None
+    s = np.nonzero(whole)[0].astype(float)
+    slope = float(np.polyfit(s, 0.5 * (low[whole] + high[whole]), 1)[0])
+    return math.degrees(math.atan(slope))
+
+
+def _midline_direction(inside: np.ndarray, pts: np.ndarray,
+                       axis: np.ndarray) -> np.ndarray | None:
+    """The stem direction as the midline of the silhouette's two edges, from ``axis``.
+
+    A body of revolution seen telecentrically has a silhouette symmetric about its projected
+    axis: cut into slices 1 px wide across a direction, the middles of the slices lie on a
+    line along it when it is the axis, and on a line turned by about the error when it is not
+    (exactly so for a cylinder; a cone's edges scale the turn, so plain steps overshoot). The
+    direction where the turn is zero is found by the secant method from ``axis``, to
+    MIDLINE_SETTLED_DEG. Slices that touch the frame border are left out (the frame clips
+    them: their middle is not the body's). None when fewer than MIDLINE_MIN_SLICES slices are
+    whole, it goes more than MIDLINE_MAX_TURN_DEG from ``axis``, or it does not settle."""
+    h, w = inside.shape
+    xs, ys = pts[:, 0], pts[:, 1]
+    on_border = (xs <= 0) | (ys <= 0) | (xs >= w - 1) | (ys >= h - 1)
+    start = math.degrees(math.atan2(axis[1], axis[0]))
+    a0 = start
+    f0 = _midline_step(pts, on_border, a0)
+    if f0 is None:
+        return None
+    best = (abs(f0), a0)
+    a1 = a0 + f0
+    for _ in range(12):
+        if abs(angle_difference_deg(a1, start)) > MIDLINE_MAX_TURN_DEG:
+            return None
+        f1 = _midline_step(pts, on_border, a1)
+        if f1 is None:
+            return None
+        best = min(best, (abs(f1), a1))
+        if abs(f1) < MIDLINE_SETTLED_DEG:
+            break
+        slope = (f1 - f0) / (a1 - a0) if a1 != a0 else 0.0
+        # the turn falls with the angle (slope about -1, -2 for a wide cone): a secant step;
+        # a plain step where the secant is flat or the wrong way
+        step = -f1 / slope if slope < -0.2 else f1
+        a0, f0, a1 = a1, f1, a1 + max(-MIDLINE_MAX_TURN_DEG, min(MIDLINE_MAX_TURN_DEG, step))
+    # on a coarse silhouette the slices' quantisation leaves a turn of a few 0.01 deg that
+    # moves with the angle: the angle with the least turn, if that is small
+    turn, angle = best
+    if turn > MIDLINE_RESIDUAL_DEG:
+        return None
+    return np.array([math.cos(math.radians(angle)), math.sin(math.radians(angle))])
+
+
+def _refine_midline(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    refined = _midline_direction(inside, pts, axis)
+    return axis if refined is None else refined
+
+
+def _entry_axis(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """The direction from the tip (the silhouette's point farthest from where it enters the
+    frame: the middle of its border pixels) to that entry: unlike the principal axis, not
+    turned by a wide body the frame clips on several sides."""
+    h, w = inside.shape
+    xs, ys = pts[:, 0], pts[:, 1]
+    on_border = (xs <= 0) | (ys <= 0) | (xs >= w - 1) | (ys >= h - 1)
+    entry = pts[on_border].mean(axis=0)
+    distance = np.hypot(*(pts - entry).T)
+    tip = pts[distance >= distance.max() - 1.5].mean(axis=0)
+    d = entry - tip
+    n = float(np.hypot(*d))
+    return axis if n < 1e-9 else d / n
+
+
+def _refine(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """The refinement measure_stem uses (see there)."""
+    entry = _entry_axis(inside, pts, axis)
+    refined = _midline_direction(inside, pts, entry)
+    return entry if refined is None else refined
 
 
 _RING_ANGLES = np.radians(np.arange(0.0, 360.0, 0.25))
