@@ -10,8 +10,9 @@ both views; frames rendered with the scenes' noise and blur. Per frame size and 
 largest and 95th-percentile |error| (deg) against the predicted direction, and how many frames
 a tolerance of 10 deg (the default) would refuse.
 
-Methods compared in the same run: ``pca`` (the silhouette's principal axis, the first step),
-``measure_stem`` (what the motion check uses).
+Methods compared in the same run: ``pca`` (the silhouette's principal axis: the first step
+before), ``entry`` (the tip -> entry direction alone: the first step now), ``measure_stem``
+(what the motion check uses: entry refined to the edges' midline).
 
 Run: .venv/bin/python benchmarks/stem.py [--orientations 12] [--sizes 2448x2048,2448x1024,
      1024x1024] [--tools all]
@@ -67,7 +68,6 @@ def measured_direction(image: np.ndarray) -> float | None:
 
 
 METHODS = {"pca": with_refinement(lambda inside, pts, axis: axis),
-           "rings (before)": with_refinement(stem._refine_rings),
            "entry": with_refinement(stem._entry_axis),
            "measure_stem": measured_direction}
 
@@ -167,10 +167,11 @@ def main() -> int:
                 print(f"  {size:>9} no stem found in {missing[(method, size)]} frames")
     all_current = np.concatenate([np.asarray(v) for k, v in errors.items()
                                   if k[0] == "measure_stem"])
-    all_pca = np.concatenate([np.asarray(v) for k, v in errors.items() if k[0] == "pca"])
-    print(f" ratio max |error| measure_stem / pca (baseline, same run): "
-          f"{all_current.max() / all_pca.max():.2f}; p95 "
-          f"{np.percentile(all_current, 95) / np.percentile(all_pca, 95):.2f}")
+    for baseline in ("pca", "entry"):
+        other = np.concatenate([np.asarray(v) for k, v in errors.items() if k[0] == baseline])
+        print(f" ratio |error| measure_stem / {baseline} (baseline, same run): max "
+              f"{all_current.max() / other.max():.3f}, p95 "
+              f"{np.percentile(all_current, 95) / np.percentile(other, 95):.3f}")
     return 0 if all_current.max() <= TOLERANCE_DEG else 1
 
 

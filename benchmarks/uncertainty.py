@@ -13,8 +13,7 @@ scenes' optics and tip, a smaller sensor: ``--full-frames`` for 2448 x 2048). Th
 process (pivotd.procedure.jobs.make_job with the sim robot and cameras, as
 benchmarks/calibration.py), with the default ProcedureConfig except quality.max_u95_mm = 10
 mm: every solution is kept, so the bound is tested on all of them, not only on those the gate
-would pass (with the default gate 0.05 mm the thesis-like runs end in error 403); and the
-motion check's stem tolerance 45 deg (see main(): the short frames clip wide bodies).
+would pass (with the default gate 0.05 mm the thesis-like runs end in error 403).
 
 Figures:
   * coverage: share of runs whose true 3-D TCP error |tcp - true| is inside the reported
@@ -70,7 +69,6 @@ from pivotd.joints import Joints  # noqa: E402
 from pivotd.kinematics import forward  # noqa: E402
 from pivotd.procedure.config import ProcedureConfig, QualityGate  # noqa: E402
 from pivotd.procedure.jobs import CellSetup, ToolSetup, make_job  # noqa: E402
-from pivotd.procedure.motion_check import MotionCheckConfig  # noqa: E402
 from pivotd.resources import scenes_dir  # noqa: E402
 
 NOMINAL_TCP_MM = (0.0, 0.0, -120.0)
@@ -197,14 +195,9 @@ def main() -> int:
     args = parser.parse_args()
     if "default" not in args.scenes:
         parser.error("the default scene is needed (it measures the vision noise for the CRB)")
-    # the stem-direction check at its widest tolerance (45 deg; the unchanged-frame and servo
-    # checks as configured): on the benchmark's short 2448 x 1024 frames a wide body (cone,
-    # needle, cylinder) is clipped by the top and bottom edges when the first reorientation
-    # leaves the tip off-centre, and its measured stem direction is then up to 25 deg off
-    # (0.1-1.5 deg on the scenes' 2448 x 2048 frames): the check would refuse runs whose
-    # frames are fresh. A stale frame after a 45 deg reorientation is still refused.
-    config = ProcedureConfig(quality=QualityGate(max_u95_mm=10.0),
-                             motion_check=MotionCheckConfig(stem_tolerance_deg=45.0))
+    # the motion check as configured by default (its stem direction is good to ~1 deg on
+    # these short frames too: benchmarks/stem.py)
+    config = ProcedureConfig(quality=QualityGate(max_u95_mm=10.0))
     specs = run_specs(args.scenes, args.runs_per_case, args.seed)
     # the default scene first: its residuals give the vision noise per shape
     specs.sort(key=lambda s: args.scenes.index(s.scene) if s.scene != "default" else -1)

@@ -10,13 +10,12 @@ Per pose and view:
    the silhouette: the principal axis of the dark region entering the frame) must match the
    direction predicted from the commanded azimuth and tilt
    (:func:`pivotd.vision.projection.projection_angle_deg`) within
-   ``stem_tolerance_deg`` (default 10 deg: the measurement is good to 1.3 deg on the
-   simulated stylus, cone, needle and cylinder 2448 x 2048 frames up to tilt 45 deg, camera
-   misalignment included, but on a small frame (1024 x 1024 px, 2.8 mm) whose tip is off-centre
-   after a reorientation about a first TCP estimate the visible stem is clipped and a stylus
-   measured 7.7 deg off (5 deg refused fresh frames there); the robot's angular errors add a
-   fraction of a degree; a frame from a pose 10 deg of projected angle away is refused, and
-   the plan's reorientations change the projected angle by far more).
+   ``stem_tolerance_deg`` (default 10 deg: the measurement is good to 1.2 deg on every
+   simulated tool of config/scenes/tip-shapes.yaml on 2448 x 2048, 2448 x 1024 and 1024 x 1024
+   frames with the tip centred or off-centre, up to tilt 45 deg, camera misalignment included
+   (benchmarks/stem.py); a real tool that is not quite a body of revolution, reflections and
+   the robot's angular errors add to that; a frame from a pose 10 deg of projected angle away
+   is refused, and the plan's reorientations change the projected angle by far more).
    The measurement needs ``min_stem_length_px`` of visible stem; a shorter one is not judged.
 2. **Unchanged frame.** After a commanded reorientation of the tool axis of at least
    ``min_reorientation_deg`` (a spin about the tool's own axis, a change of azimuth at tilt

@@ -55,13 +55,13 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
     enters the frame from its border (nothing to judge).
 
     The dark silhouette (Otsu on the 8x area-downscaled frame) that touches the border and is
-    largest is taken. Its principal axis, oriented from the centroid towards where it enters
-    the frame, is a first direction; a wide body clipped by the frame (a cone) biases it by
-    up to ~13 deg, so it is refined on rings around the tip: the silhouette of a body of
-    revolution is symmetric about the projected axis (telecentric), so the middle of the arc
-    a ring centred on the tip cuts from it lies on the axis. Rings of 0.6 and 0.85 times the
-    tip's distance to the frame edge (wholly inside the frame), the tip re-found along the
-    refined direction, twice."""
+    largest is taken. A first direction runs from its tip (the point farthest from where it
+    enters the frame) to that entry (_entry_axis; the principal axis, used before, turned up
+    to 98 deg where the frame clips a wide body on several sides); it is refined to the
+    midline of the silhouette's two edges, about which a body of revolution seen
+    telecentrically is symmetric (_midline_direction). benchmarks/stem.py: within 1.2 deg on
+    every tool of config/scenes/tip-shapes.yaml, frames of 2448 x 2048, 2448 x 1024 and 1024
+    x 1024, the tip centred or off-centre (docs/benchmarks.md)."""
     small = _small(image)
     scale = _factor(image)
     h, w = small.shape
@@ -96,15 +96,6 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
     angle = math.degrees(math.atan2(axis[1], axis[0]))
     return StemMeasurement(angle, length, (float(centroid[0] * scale + scale / 2 - 0.5),
                                            float(centroid[1] * scale + scale / 2 - 0.5)))
-
-
-def _refine_rings(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    for _ in range(2):
-        refined = _ring_direction(inside, pts, axis)
-        if refined is None:
-            break
-        axis = refined
-    return axis
 
 
 #: the largest turn the midline refinement may make from its start (deg)
@@ -185,11 +176,6 @@ def _midline_direction(inside: np.ndarray, pts: np.ndarray,
     return np.array([math.cos(math.radians(angle)), math.sin(math.radians(angle))])
 
 
-def _refine_midline(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    refined = _midline_direction(inside, pts, axis)
-    return axis if refined is None else refined
-
-
 def _entry_axis(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """The direction from the tip (the silhouette's point farthest from where it enters the
     frame: the middle of its border pixels) to that entry: unlike the principal axis, not
@@ -210,49 +196,6 @@ def _refine(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray
     entry = _entry_axis(inside, pts, axis)
     refined = _midline_direction(inside, pts, entry)
     return entry if refined is None else refined
-
-
-_RING_ANGLES = np.radians(np.arange(0.0, 360.0, 0.25))
-
-
-def _ring_direction(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray | None:
-    """The stem direction from rings around the tip (see measure_stem), None if the tip is
-    too close to the frame edge for a ring or a ring does not cut one clear arc."""
-    h, w = inside.shape
-    along = pts @ axis
-    tip = pts[along <= along.min() + 1.5].mean(axis=0)  # the middle of the tip's cap
-    room = min(tip[0], tip[1], w - 1 - tip[0], h - 1 - tip[1])
-    if room < 12:
-        return None
-    cos, sin = np.cos(_RING_ANGLES), np.sin(_RING_ANGLES)
-    directions = []
-    for fraction in (0.6, 0.85):
-        r = fraction * room
-        xs = np.clip(np.rint(tip[0] + r * cos).astype(int), 0, w - 1)
-        ys = np.clip(np.rint(tip[1] + r * sin).astype(int), 0, h - 1)
-        on = inside[ys, xs]
-        if on.all() or not on.any():
-            return None
-        # the longest circular run of samples inside the silhouette
-        start = int(np.argmin(on))  # an outside sample: runs do not wrap past it
-        rolled = np.roll(on, -start)
-        best_len, best_mid, run = 0, 0.0, 0
-        for i, v in enumerate(np.append(rolled, False)):
-            if v:
-                run += 1
-            elif run:
-                if run > best_len:
-                    best_len, best_mid = run, i - (run + 1) / 2.0
-                run = 0
-        if best_len * 0.25 > 180.0:
-            return None
-        mid = _RING_ANGLES[0] + (best_mid + start) * math.radians(0.25)
-        directions.append(np.array([math.cos(mid), math.sin(mid)]))
-    d = directions[0] + directions[1]
-    n = float(np.hypot(*d))
-    if n < 1e-9 or float(d @ axis) <= 0:
-        return None
-    return d / n
 
 
 def changed_fraction(a: np.ndarray, b: np.ndarray) -> float:

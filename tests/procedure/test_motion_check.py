@@ -56,7 +56,7 @@ def test_stem_direction_is_measured_within_1_5_deg(rendered) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("shape", ["cone", "needle", "cylinder"])
 def test_stem_direction_of_other_tool_shapes(shape: str) -> None:
-    # a cone's silhouette is clipped by the frame: the ring refinement keeps it within 1.5 deg
+    # a cone's silhouette is clipped by the frame: the edges' midline keeps it within 1.5 deg
     # (the silhouette's principal axis alone was up to 12.7 deg off)
     from pivotd.drivers.sim.world import SimCell
     from pivotd.resources import default_scene_path
@@ -70,6 +70,41 @@ def test_stem_direction_of_other_tool_shapes(shape: str) -> None:
             assert stem is not None
             error = stem.angle_deg - predicted_stem_deg(view, az, tilt)
             assert abs(error) < 1.5, (shape, az, tilt, view, stem.angle_deg)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("size", [(2448, 1024), (1024, 1024)])
+def test_stem_direction_of_wide_bodies_in_small_frames(size: tuple[int, int]) -> None:
+    """The cases the principal axis (and its ring refinement) got wrong by 15-90 deg: a wide
+    cone, a wide body and a pencil the frame clips on several sides, the tip centred or a
+    quarter of the field of view off (benchmarks/stem.py has the whole grid)."""
+    import dataclasses
+
+    from pivotd.drivers.sim.scene import load_scene
+    from pivotd.drivers.sim.world import SimCell
+    from pivotd.resources import scenes_dir
+
+    library = load_scene(scenes_dir() / "tip-shapes.yaml")
+    width, height = size
+    for name in ("cone30", "wide", "pencil"):
+        scene = dataclasses.replace(library, tool=library.tools[name], mounted=name)
+        cams = scene.cameras
+        scene = dataclasses.replace(scene, cameras=dataclasses.replace(
+            cams, x=dataclasses.replace(cams.x, width_px=width, height_px=height),
+            y=dataclasses.replace(cams.y, width_px=width, height_px=height)))
+        cell = SimCell(scene)
+        half = min(width, height) / scene.cameras.x.ppmm / 2
+        off = min(half / 2, half - 1.5 * scene.tool.tip_radius_mm)
+        for point in ((0.0, 0.0, 0.0), (off, off, 0.0)):
+            for az, tilt in [(0.0, 0.0), (-95.0, 38.0), (22.0, 34.0), (160.0, 18.0)]:
+                joints = reorient_about_point(cell.true_tcp_mm, np.asarray(point), az, tilt,
+                                              cell.geometry)
+                for view in "xy":
+                    stem = measure_stem(cell.render_view(view, joints).image)
+                    assert stem is not None
+                    error = stem.angle_deg - predicted_stem_deg(view, az, tilt)
+                    assert abs(error) < 1.5, (name, size, point, az, tilt, view,
+                                              stem.angle_deg)
 
 
 def test_a_frame_of_another_pose_is_refused_with_the_angles(rendered) -> None:
