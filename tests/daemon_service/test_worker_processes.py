@@ -129,6 +129,50 @@ def test_a_dead_process_fails_its_call_and_the_next_call_gets_a_new_one(
         workers.call(_where)
 
 
+_OWNER_SCRIPT = """
+import time
+from pivotd.processes import WorkerProcesses
+workers = WorkerProcesses("test", 2)
+print(" ".join(str(p) for p in workers.pids()), flush=True)
+time.sleep(600)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (exited, not yet reaped by init) is gone too
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_workers_end_when_the_daemon_is_killed() -> None:
+    """kill -9 of the daemon (nothing shuts the pools down): its workers notice they were
+    re-parented and exit within about a second."""
+    import subprocess
+    import sys
+
+    owner = subprocess.Popen([sys.executable, "-c", _OWNER_SCRIPT], stdout=subprocess.PIPE,
+                             text=True)
+    try:
+        assert owner.stdout is not None
+        pids = [int(p) for p in owner.stdout.readline().split()]
+        assert len(pids) == 2 and all(_alive(p) for p in pids)
+        owner.send_signal(signal.SIGKILL)
+        owner.wait(10)
+        deadline = time.monotonic() + 10.0
+        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(_alive(p) for p in pids), pids
+    finally:
+        if owner.poll() is None:
+            owner.kill()
+
+
 def test_no_processes_falls_back_to_threads(monkeypatch: pytest.MonkeyPatch,
                                             caplog: pytest.LogCaptureFixture) -> None:
     def refuse(*args: Any, **kwargs: Any) -> Any:

@@ -62,14 +62,6 @@ def test_worker_frames_equal_in_process_frames_and_stop_ends_the_processes() -> 
     assert not any(_alive(p) for p in pids.values())
 
 
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 _ORPHAN_SCRIPT = """
 import sys, time
 from pivotd.drivers.sim.render_worker import RenderWorkers
