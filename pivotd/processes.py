@@ -252,6 +252,11 @@ class WorkerProcesses:
         return [slot.started.result(timeout_s) for slot in slots if slot is not None]
 
     @property
+    def closed(self) -> bool:
+        """True once stopped."""
+        return self._closed
+
+    @property
     def in_processes(self) -> bool:
         """True when the work runs in processes (False: the thread fallback)."""
         with self._lock:

@@ -93,7 +93,7 @@ class VisionMeasurer:
     def _locate_pair(self, x_image: np.ndarray, y_image: np.ndarray, azimuth_deg: float,
                      tilt_deg: float) -> tuple[ViewMeasurement, ViewMeasurement]:
         workers = self.workers or _view_workers
-        if workers is not None:
+        if workers is not None and not workers.closed:
             # locate is a pure function of the frame: in the worker processes it takes CPU
             # but not the interpreter the daemon's event loop answers the PLC with. A
             # process that dies raises WorkerProcessDied: an internal error (code 1) of the
