@@ -8,7 +8,9 @@ the pivot at the reference point and off it (by a quarter of the shorter field o
 image direction; less if the tip ball would leave the frame), ``--orientations`` orientations,
 both views; frames rendered with the scenes' noise and blur. Per frame size and offset: the
 largest and 95th-percentile |error| (deg) against the predicted direction, and how many frames
-a tolerance of 10 deg (the default) would refuse.
+the motion check would refuse at its default tolerance (10 deg; 20 deg for a coarse direction,
+where the frame clips the edges near the tip). A fourth position puts the tip ball just
+inside the frame's edge in image y (the vision still measures such frames).
 
 Methods compared in the same run: ``pca`` (the silhouette's principal axis: the first step
 before), ``entry`` (the tip -> entry direction alone: the first step now), ``measure_stem``
@@ -36,6 +38,7 @@ from pivotd.drivers.sim.scene import load_scene  # noqa: E402
 from pivotd.drivers.sim.world import SimCell  # noqa: E402
 from pivotd.kinematics import reorient_about_point  # noqa: E402
 from pivotd.procedure import stem  # noqa: E402
+from pivotd.procedure.motion_check import COARSE_STEM_TOLERANCE_FACTOR as COARSE  # noqa: E402
 
 SCENES = REPO / "config" / "scenes"
 TOLERANCE_DEG = 10.0
@@ -58,13 +61,15 @@ def with_refinement(refine):
             m = stem.measure_stem(image)
         finally:
             stem._refine = saved
-        return None if m is None else m.angle_deg
+        return None if m is None else (m.angle_deg, True)
     return direction
 
 
-def measured_direction(image: np.ndarray) -> float | None:
+def measured_direction(image: np.ndarray) -> tuple[float, bool] | None:
+    """measure_stem's direction and whether it is refined (else judged at twice the
+    tolerance, pivotd.procedure.motion_check.COARSE_STEM_TOLERANCE_FACTOR)."""
     m = stem.measure_stem(image)
-    return None if m is None else m.angle_deg
+    return None if m is None else (m.angle_deg, m.refined)
 
 
 METHODS = {"pca": with_refinement(lambda inside, pts, axis: axis),
@@ -102,6 +107,8 @@ def main() -> int:
     errors: dict[tuple[str, str, str], list[float]] = defaultdict(list)
     worst: dict[tuple[str, str, str], tuple[float, str]] = {}
     missing: dict[tuple[str, str], int] = defaultdict(int)
+    refused: dict[tuple[str, str, str], int] = defaultdict(int)
+    coarse: dict[tuple[str, str, str], int] = defaultdict(int)
     seconds: dict[str, float] = defaultdict(float)
     frames = 0
     skipped: list[str] = []
@@ -119,8 +126,10 @@ def main() -> int:
                 continue
             quarter = max(0.0, min(half / 2, half - 1.5 * scene.tool.tip_radius_mm))
             # image x follows robot z, image y robot x (x camera) / y (y camera)
+            edge = max(0.0, half - 1.02 * scene.tool.tip_radius_mm)
             offsets = {"centred": (0.0, 0.0, 0.0), "off in image y": (quarter, quarter, 0.0),
-                       "off in image x": (0.0, 0.0, -quarter)}
+                       "off in image x": (0.0, 0.0, -quarter),
+                       "at the edge": (edge, edge, 0.0)}
             size = f"{width}x{height}"
             for offset_name, offset in offsets.items():
                 for az, tilt in poses:
@@ -138,13 +147,17 @@ def main() -> int:
                             if angle is None:
                                 missing[(method, size)] += 1
                                 continue
+                            angle, refined = angle
                             e = abs(stem.angle_difference_deg(angle, predicted))
                             errors[key].append(e)
+                            limit = TOLERANCE_DEG * (1.0 if refined else COARSE)
+                            refused[key] += int(e > limit)
+                            coarse[key] += int(not refined)
                             if e > worst.get(key, (-1.0, ""))[0]:
                                 worst[key] = (e, f"{tool_name} az {az:.0f} tilt {tilt:.0f} "
                                               f"view {view}")
     print(f"Stem direction on rendered frames: {frames} frames ({len(poses)} orientations x "
-          f"2 views x 3 pivot positions x {len(sizes)} frame sizes x tools); |error| deg "
+          f"2 views x 4 pivot positions x {len(sizes)} frame sizes x tools); |error| deg "
           f"against the commanded orientation's prediction; refused = above "
           f"{TOLERANCE_DEG:g} deg")
     if skipped:
@@ -154,15 +167,17 @@ def main() -> int:
         print(f" {method} ({1000 * seconds[method] / max(frames, 1):.1f} ms per frame):")
         for width, height in sizes:
             size = f"{width}x{height}"
-            for offset_name in ("centred", "off in image y", "off in image x"):
+            for offset_name in ("centred", "off in image y", "off in image x", "at the edge"):
                 e = np.asarray(errors[(method, size, offset_name)])
                 if e.size == 0:
                     continue
-                refused = int(np.count_nonzero(e > TOLERANCE_DEG))
-                w = worst[(method, size, offset_name)]
+                key = (method, size, offset_name)
+                w = worst[key]
                 print(f"  {size:>9} {offset_name:<15} max {e.max():6.2f}  p95 "
                       f"{np.percentile(e, 95):6.2f}  median {np.median(e):5.2f}  refused "
-                      f"{refused:3d}/{e.size}  worst: {w[1]}")
+                      f"{refused[key]:3d}/{e.size}"
+                      + (f"  coarse {coarse[key]}" if coarse[key] else "")
+                      + f"  worst: {w[1]}")
             if missing[(method, size)]:
                 print(f"  {size:>9} no stem found in {missing[(method, size)]} frames")
     all_current = np.concatenate([np.asarray(v) for k, v in errors.items()
@@ -172,7 +187,9 @@ def main() -> int:
         print(f" ratio |error| measure_stem / {baseline} (baseline, same run): max "
               f"{all_current.max() / other.max():.3f}, p95 "
               f"{np.percentile(all_current, 95) / np.percentile(other, 95):.3f}")
-    return 0 if all_current.max() <= TOLERANCE_DEG else 1
+    failed = sum(n for k, n in refused.items() if k[0] == "measure_stem")
+    print(f" measure_stem: {failed} fresh frames refused")
+    return 0 if failed == 0 else 1
 
 
 if __name__ == "__main__":

@@ -70,6 +70,9 @@ __all__ = [
 
 log = logging.getLogger("pivotd.procedure.motion")
 
+#: a coarse stem direction (StemMeasurement.refined False) is judged at this many times
+#: ``stem_tolerance_deg``
+COARSE_STEM_TOLERANCE_FACTOR = 2.0
 
 
 def _f(default: Any, doc: str, **meta: Any) -> Any:
@@ -175,17 +178,23 @@ class MotionChecker:
             predicted = predicted_stem_deg(view, azimuth_deg, tilt_deg,
                                            self.image_y_signs[view], self.entry_side)
             diff = angle_difference_deg(stem.angle_deg, predicted)
-            if abs(diff) > cfg.stem_tolerance_deg:
+            # a coarse direction (the frame clips the edges near the tip: ~15 deg) is
+            # judged at twice the tolerance: a frame of another pose or scene is still
+            # refused, a fresh one with the tip near the frame edge is not
+            tolerance = cfg.stem_tolerance_deg * (1.0 if stem.refined
+                                                  else COARSE_STEM_TOLERANCE_FACTOR)
+            if abs(diff) > tolerance:
                 return Violation(
                     "stem_direction", view,
                     f"the tool's stem in the {view}-image points at {stem.angle_deg:.1f} deg, "
                     f"the commanded orientation (azimuth {azimuth_deg:.1f}, tilt "
                     f"{tilt_deg:.1f} deg) predicts {predicted:.1f} deg (tolerance "
-                    f"{cfg.stem_tolerance_deg:g} deg)",
+                    f"{tolerance:g} deg{'' if stem.refined else ', coarse direction'})",
                     {"predicted_stem_deg": round(predicted, 3),
                      "seen_stem_deg": round(stem.angle_deg, 3),
                      "difference_deg": round(diff, 3),
-                     "stem_tolerance_deg": cfg.stem_tolerance_deg})
+                     "stem_tolerance_deg": tolerance,
+                     "stem_direction_refined": stem.refined})
         return None
 
     def accept(self, frames: tuple[Any, Any], azimuth_deg: float, tilt_deg: float) -> None:

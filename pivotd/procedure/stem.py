@@ -29,11 +29,14 @@ SILHOUETTE_CONTRAST = 0.6
 class StemMeasurement:
     """The stem seen in one image: ``angle_deg`` of the tip -> body direction from image +x
     (towards +y positive), ``length_px`` of the silhouette along it (full-frame px) and the
-    silhouette's centroid (full-frame px)."""
+    silhouette's centroid (full-frame px). ``refined``: the direction is the midline of the
+    silhouette's two edges (good to ~1 deg); False: the edges could not be followed (the
+    frame clips them near the tip) and it is the coarse tip -> entry direction (to ~15 deg)."""
 
     angle_deg: float
     length_px: float
     centroid_px: tuple[float, float]
+    refined: bool = True
 
 
 def _factor(image: np.ndarray) -> int:
@@ -59,7 +62,9 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
     enters the frame) to that entry (_entry_axis; the principal axis, used before, turned up
     to 98 deg where the frame clips a wide body on several sides); it is refined to the
     midline of the silhouette's two edges, about which a body of revolution seen
-    telecentrically is symmetric (_midline_direction). benchmarks/stem.py: within 1.2 deg on
+    telecentrically is symmetric (_midline_direction); where the frame clips the edges near the
+    tip so that no midline can be followed, the coarse direction is returned with ``refined``
+    False. benchmarks/stem.py: within 1.2 deg on
     every tool of config/scenes/tip-shapes.yaml, frames of 2448 x 2048, 2448 x 1024 and 1024
     x 1024, the tip centred or off-centre (docs/benchmarks.md)."""
     small = _small(image)
@@ -90,12 +95,13 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
     entry = pts[on_border].mean(axis=0) - centroid
     if float(axis @ entry) < 0:
         axis = -axis
-    axis = _refine(inside, pts, axis)
+    axis, refined = _refine(inside, pts, axis)
     along = centred @ axis
     length = float(along.max() - along.min()) * scale
     angle = math.degrees(math.atan2(axis[1], axis[0]))
     return StemMeasurement(angle, length, (float(centroid[0] * scale + scale / 2 - 0.5),
-                                           float(centroid[1] * scale + scale / 2 - 0.5)))
+                                           float(centroid[1] * scale + scale / 2 - 0.5)),
+                           refined)
 
 
 #: the largest turn the midline refinement may make from its start (deg)
@@ -104,6 +110,10 @@ MIDLINE_MAX_TURN_DEG = 45.0
 MIDLINE_SETTLED_DEG = 0.02
 #: the largest turn left at the angle it returns (deg; else it does not settle: None)
 MIDLINE_RESIDUAL_DEG = 0.5
+#: the check of the axis found: the turn 3 deg either side of it must fall by at least
+#: 0.5 deg per deg (about 1 for a cylinder, more for a cone)
+MIDLINE_PROBE_DEG = 3.0
+MIDLINE_MIN_GAIN = 0.5
 #: fewest unclipped slices (downscaled px) the midline fit needs
 MIDLINE_MIN_SLICES = 6
 
@@ -143,7 +153,8 @@ def _midline_direction(inside: np.ndarray, pts: np.ndarray,
     direction where the turn is zero is found by the secant method from ``axis``, to
     MIDLINE_SETTLED_DEG. Slices that touch the frame border are left out (the frame clips
     them: their middle is not the body's). None when fewer than MIDLINE_MIN_SLICES slices are
-    whole, it goes more than MIDLINE_MAX_TURN_DEG from ``axis``, or it does not settle."""
+    whole, it goes more than MIDLINE_MAX_TURN_DEG from ``axis``, it does not settle, or the
+    turn does not fall through zero there (MIDLINE_MIN_GAIN)."""
     h, w = inside.shape
     xs, ys = pts[:, 0], pts[:, 1]
     on_border = (xs <= 0) | (ys <= 0) | (xs >= w - 1) | (ys >= h - 1)
@@ -173,17 +184,46 @@ def _midline_direction(inside: np.ndarray, pts: np.ndarray,
     turn, angle = best
     if turn > MIDLINE_RESIDUAL_DEG:
         return None
+    # the axis is where the turn falls through zero (too low an angle turns it up): with few
+    # whole slices (the frame clipping an edge near the tip) the turn can cross zero the
+    # other way too, and the secant finds such a crossing as well - no axis
+    before = _midline_step(pts, on_border, angle - MIDLINE_PROBE_DEG)
+    after = _midline_step(pts, on_border, angle + MIDLINE_PROBE_DEG)
+    if before is None or after is None or \
+            (before - after) / (2 * MIDLINE_PROBE_DEG) < MIDLINE_MIN_GAIN:
+        return None
     return np.array([math.cos(math.radians(angle)), math.sin(math.radians(angle))])
+
+
+def _entry_point(inside: np.ndarray) -> np.ndarray | None:
+    """Where the body enters the frame (downscaled px): the middle of the longest stretch of
+    the frame's edge (walked around it) the silhouette covers. Not the mean of every edge
+    pixel: a tip ball or a flank the frame also clips adds a second, shorter stretch."""
+    h, w = inside.shape
+    # the edge pixels in walking order: top row, right column, bottom row, left column
+    walk = ([(x, 0) for x in range(w)] + [(w - 1, y) for y in range(1, h)]
+            + [(x, h - 1) for x in range(w - 2, -1, -1)] + [(0, y) for y in range(h - 2, 0, -1)])
+    xy = np.asarray(walk, dtype=float)
+    ring = inside[xy[:, 1].astype(int), xy[:, 0].astype(int)]
+    if not ring.any():
+        return None
+    if ring.all():
+        return xy.mean(axis=0)
+    shift = int(np.argmin(ring))  # start the walk in a gap: no stretch wraps past its end
+    ring, xy = np.roll(ring, -shift), np.roll(xy, -shift, axis=0)
+    edges = np.diff(np.concatenate([[0], ring.astype(np.int8), [0]]))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    longest = int(np.argmax(ends - starts))
+    return xy[starts[longest]:ends[longest]].mean(axis=0)
 
 
 def _entry_axis(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """The direction from the tip (the silhouette's point farthest from where it enters the
-    frame: the middle of its border pixels) to that entry: unlike the principal axis, not
-    turned by a wide body the frame clips on several sides."""
-    h, w = inside.shape
-    xs, ys = pts[:, 0], pts[:, 1]
-    on_border = (xs <= 0) | (ys <= 0) | (xs >= w - 1) | (ys >= h - 1)
-    entry = pts[on_border].mean(axis=0)
+    frame, _entry_point) to that entry: unlike the principal axis, not turned by a wide body
+    the frame clips on several sides."""
+    entry = _entry_point(inside)
+    if entry is None:
+        return axis
     distance = np.hypot(*(pts - entry).T)
     tip = pts[distance >= distance.max() - 1.5].mean(axis=0)
     d = entry - tip
@@ -191,11 +231,13 @@ def _entry_axis(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.nda
     return axis if n < 1e-9 else d / n
 
 
-def _refine(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    """The refinement measure_stem uses (see there)."""
+def _refine(inside: np.ndarray, pts: np.ndarray,
+            axis: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The refinement measure_stem uses (see there): the direction and whether the midline
+    refined it (False: the coarse tip -> entry direction)."""
     entry = _entry_axis(inside, pts, axis)
     refined = _midline_direction(inside, pts, entry)
-    return entry if refined is None else refined
+    return (entry, False) if refined is None else (refined, True)
 
 
 def changed_fraction(a: np.ndarray, b: np.ndarray) -> float:
