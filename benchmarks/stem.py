@@ -56,7 +56,7 @@ def with_refinement(refine):
     """measure_stem's direction (deg) with ``refine`` in place of its refinement."""
     def direction(image: np.ndarray) -> float | None:
         saved = stem._refine
-        stem._refine = refine
+        stem._refine = lambda *args: (refine(*args), True)
         try:
             m = stem.measure_stem(image)
         finally:
@@ -179,7 +179,8 @@ def main() -> int:
                       + (f"  coarse {coarse[key]}" if coarse[key] else "")
                       + f"  worst: {w[1]}")
             if missing[(method, size)]:
-                print(f"  {size:>9} no stem found in {missing[(method, size)]} frames")
+                print(f"  {size:>9} not judged (no stem, or the silhouette meets the frame's "
+                      f"edge twice) in {missing[(method, size)]} frames")
     all_current = np.concatenate([np.asarray(v) for k, v in errors.items()
                                   if k[0] == "measure_stem"])
     for baseline in ("pca", "entry"):

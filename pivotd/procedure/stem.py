@@ -81,6 +81,12 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
     if best == 0 or best_area < 20:
         return None
     inside = labels == best
+    # a silhouette meeting the frame's edge in two places (the body, and the tip ball or a
+    # flank near it the frame cuts too) has no end that is surely its tip: nothing to judge
+    # (benchmarks/stem.py: 180 deg off with the tip at the frame's edge); the vision refuses
+    # a cut tip on its own terms (401)
+    if len(_edge_stretches(inside)) != 1:
+        return None
     # a backlit tool is a dark silhouette: a region barely darker than the rest (vignetting
     # in the corners of a frame without the tool) is no stem
     if float(small[inside].mean()) > SILHOUETTE_CONTRAST * float(small[~inside].mean()):
@@ -195,10 +201,13 @@ def _midline_direction(inside: np.ndarray, pts: np.ndarray,
     return np.array([math.cos(math.radians(angle)), math.sin(math.radians(angle))])
 
 
-def _entry_point(inside: np.ndarray) -> np.ndarray | None:
-    """Where the body enters the frame (downscaled px): the middle of the longest stretch of
-    the frame's edge (walked around it) the silhouette covers. Not the mean of every edge
-    pixel: a tip ball or a flank the frame also clips adds a second, shorter stretch."""
+#: stretches of the frame's edge shorter than this (downscaled px) are the threshold's noise
+EDGE_STRETCH_MIN_PX = 2
+
+
+def _edge_stretches(inside: np.ndarray) -> list[np.ndarray]:
+    """The stretches of the frame's edge (walked around it) the silhouette covers, each as
+    its edge pixels' (x, y) (downscaled px), longest first."""
     h, w = inside.shape
     # the edge pixels in walking order: top row, right column, bottom row, left column
     walk = ([(x, 0) for x in range(w)] + [(w - 1, y) for y in range(1, h)]
@@ -206,24 +215,26 @@ def _entry_point(inside: np.ndarray) -> np.ndarray | None:
     xy = np.asarray(walk, dtype=float)
     ring = inside[xy[:, 1].astype(int), xy[:, 0].astype(int)]
     if not ring.any():
-        return None
+        return []
     if ring.all():
-        return xy.mean(axis=0)
+        return [xy]
     shift = int(np.argmin(ring))  # start the walk in a gap: no stretch wraps past its end
     ring, xy = np.roll(ring, -shift), np.roll(xy, -shift, axis=0)
     edges = np.diff(np.concatenate([[0], ring.astype(np.int8), [0]]))
     starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
-    longest = int(np.argmax(ends - starts))
-    return xy[starts[longest]:ends[longest]].mean(axis=0)
+    stretches = [xy[a:b] for a, b in zip(starts, ends, strict=True)
+                 if b - a >= EDGE_STRETCH_MIN_PX]
+    return sorted(stretches, key=len, reverse=True)
 
 
 def _entry_axis(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray:
     """The direction from the tip (the silhouette's point farthest from where it enters the
-    frame, _entry_point) to that entry: unlike the principal axis, not turned by a wide body
-    the frame clips on several sides."""
-    entry = _entry_point(inside)
-    if entry is None:
+    frame: the middle of the stretch of the frame's edge it covers) to that entry: unlike the
+    principal axis, not turned by a wide body the frame clips on several sides."""
+    stretches = _edge_stretches(inside)
+    if not stretches:
         return axis
+    entry = stretches[0].mean(axis=0)
     distance = np.hypot(*(pts - entry).T)
     tip = pts[distance >= distance.max() - 1.5].mean(axis=0)
     d = entry - tip

@@ -77,7 +77,8 @@ def test_stem_direction_of_other_tool_shapes(shape: str) -> None:
 def test_stem_direction_of_wide_bodies_in_small_frames(size: tuple[int, int]) -> None:
     """The cases the principal axis (and its ring refinement) got wrong by 15-90 deg: a wide
     cone, a wide body and a pencil the frame clips on several sides, the tip centred or a
-    quarter of the field of view off (benchmarks/stem.py has the whole grid)."""
+    quarter of the field of view off (benchmarks/stem.py has the whole grid). A silhouette
+    that meets the frame's edge twice is not judged (None); at most one frame here."""
     import dataclasses
 
     from pivotd.drivers.sim.scene import load_scene
@@ -86,6 +87,7 @@ def test_stem_direction_of_wide_bodies_in_small_frames(size: tuple[int, int]) ->
 
     library = load_scene(scenes_dir() / "tip-shapes.yaml")
     width, height = size
+    not_judged = []
     for name in ("cone30", "wide", "pencil"):
         scene = dataclasses.replace(library, tool=library.tools[name], mounted=name)
         cams = scene.cameras
@@ -101,10 +103,13 @@ def test_stem_direction_of_wide_bodies_in_small_frames(size: tuple[int, int]) ->
                                               cell.geometry)
                 for view in "xy":
                     stem = measure_stem(cell.render_view(view, joints).image)
-                    assert stem is not None
+                    if stem is None:
+                        not_judged.append((name, point, az, tilt, view))
+                        continue
                     error = stem.angle_deg - predicted_stem_deg(view, az, tilt)
-                    assert abs(error) < 1.5, (name, size, point, az, tilt, view,
-                                              stem.angle_deg)
+                    assert stem.refined and abs(error) < 1.5, (
+                        name, size, point, az, tilt, view, stem.angle_deg, stem.refined)
+    assert len(not_judged) <= 1, not_judged
 
 
 def test_a_frame_of_another_pose_is_refused_with_the_angles(rendered) -> None:
