@@ -114,35 +114,6 @@ class _LogForwarder:
             pass
 
 
-class _LogForwarder:
-    """In the daemon: a thread writing the workers' log records through the daemon's
-    loggers (their current level and handlers)."""
-
-    def __init__(self, context: Any) -> None:
-        self.queue = context.Queue()
-        self._thread = threading.Thread(target=self._run, name="pivotd-worker-logs",
-                                        daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while True:
-            try:
-                record = self.queue.get()
-            except (EOFError, OSError):
-                return
-            if record is None:
-                return
-            logger = logging.getLogger(record.name)
-            if logger.isEnabledFor(record.levelno):
-                logger.handle(record)
-
-    def stop(self) -> None:
-        try:
-            self.queue.put(None)
-        except (OSError, ValueError):
-            pass
-
-
 def _init_worker(nice: int, initializer: Callable[..., Any] | None,
                  initargs: tuple[Any, ...], logs: Any, level: int) -> None:
     exit_with_parent()

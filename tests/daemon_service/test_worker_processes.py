@@ -30,6 +30,7 @@ from pivotd.errors import VisionError
 from pivotd.procedure import vision_measurer
 from pivotd.processes import WorkerProcessDied, WorkerProcesses
 from pivotd.vision import locate
+from tests.orphans import workers_outliving_a_killed_owner
 
 REPO = Path(__file__).resolve().parents[2]
 SMALL_FRAMES = REPO / "tests" / "e2e" / "scenes" / "small-frames.yaml"
@@ -138,39 +139,10 @@ time.sleep(600)
 """
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie (exited, not yet reaped by init) is gone too
-        with open(f"/proc/{pid}/stat") as stat:
-            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
-
-
 def test_workers_end_when_the_daemon_is_killed() -> None:
     """kill -9 of the daemon (nothing shuts the pools down): its workers notice they were
     re-parented and exit within about a second."""
-    import subprocess
-    import sys
-
-    owner = subprocess.Popen([sys.executable, "-c", _OWNER_SCRIPT], stdout=subprocess.PIPE,
-                             text=True)
-    try:
-        assert owner.stdout is not None
-        pids = [int(p) for p in owner.stdout.readline().split()]
-        assert len(pids) == 2 and all(_alive(p) for p in pids)
-        owner.send_signal(signal.SIGKILL)
-        owner.wait(10)
-        deadline = time.monotonic() + 10.0
-        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not any(_alive(p) for p in pids), pids
-    finally:
-        if owner.poll() is None:
-            owner.kill()
+    assert workers_outliving_a_killed_owner(_OWNER_SCRIPT, 2) == []
 
 
 def test_no_processes_falls_back_to_threads(monkeypatch: pytest.MonkeyPatch,

@@ -12,6 +12,7 @@ import numpy as np
 from pivotd.drivers.sim.camera import SimCamera
 from pivotd.drivers.sim.scene import scene_from_mapping
 from pivotd.drivers.sim.world import SimCell
+from tests.orphans import alive, workers_outliving_a_killed_owner
 
 SMALL = {"width_px": 320, "height_px": 240, "ppmm": 40.0}
 SCENE = {"cameras": {"x": SMALL, "y": SMALL}, "time_scale": 50.0,
@@ -57,9 +58,9 @@ def test_worker_frames_equal_in_process_frames_and_stop_ends_the_processes() -> 
         assert not np.array_equal(theirs[view][0], frozen[0])  # fresh noise before the fault
     assert remote.render_workers is None
     deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and any(_alive(p) for p in pids.values()):
+    while time.monotonic() < deadline and any(alive(p) for p in pids.values()):
         time.sleep(0.1)
-    assert not any(_alive(p) for p in pids.values())
+    assert not any(alive(p) for p in pids.values())
 
 
 _ORPHAN_SCRIPT = """
@@ -72,37 +73,7 @@ time.sleep(600)
 """
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie (exited, not yet reaped by init) is gone too
-        with open(f"/proc/{pid}/stat") as stat:
-            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
-
-
 def test_render_processes_end_when_the_daemon_is_killed() -> None:
     """kill -9 of the process that owns the workers (a daemon killed mid-job) must not leave
     render processes behind: they notice they were re-parented and exit."""
-    import signal
-    import subprocess
-    import sys
-
-    owner = subprocess.Popen([sys.executable, "-c", _ORPHAN_SCRIPT.format(scene=SCENE)],
-                             stdout=subprocess.PIPE, text=True)
-    try:
-        assert owner.stdout is not None
-        pids = [int(p) for p in owner.stdout.readline().split()]
-        assert len(pids) == 2 and all(_alive(p) for p in pids)
-        owner.send_signal(signal.SIGKILL)
-        owner.wait(10)
-        deadline = time.monotonic() + 10.0
-        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not any(_alive(p) for p in pids), pids
-    finally:
-        if owner.poll() is None:
-            owner.kill()
+    assert workers_outliving_a_killed_owner(_ORPHAN_SCRIPT.format(scene=SCENE), 2) == []
