@@ -72,8 +72,9 @@ def measured_direction(image: np.ndarray) -> tuple[float, bool] | None:
     return None if m is None else (m.angle_deg, m.refined)
 
 
-METHODS = {"pca": with_refinement(lambda inside, pts, axis: axis),
-           "entry": with_refinement(stem._entry_axis),
+METHODS = {"pca": with_refinement(lambda inside, pts, axis, entry: axis),
+           "entry": with_refinement(lambda inside, pts, axis, entry:
+                                    stem._entry_axis(pts, axis, entry)),
            "measure_stem": measured_direction}
 
 

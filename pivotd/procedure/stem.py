@@ -85,8 +85,10 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
     # flank near it the frame cuts too) has no end that is surely its tip: nothing to judge
     # (benchmarks/stem.py: 180 deg off with the tip at the frame's edge); the vision refuses
     # a cut tip on its own terms (401)
-    if len(_edge_stretches(inside)) != 1:
+    stretches = _edge_stretches(inside)
+    if len(stretches) != 1:
         return None
+    entry = stretches[0].mean(axis=0)  # where the body enters the frame (downscaled px)
     # a backlit tool is a dark silhouette: a region barely darker than the rest (vignetting
     # in the corners of a frame without the tool) is no stem
     if float(small[inside].mean()) > SILHOUETTE_CONTRAST * float(small[~inside].mean()):
@@ -97,11 +99,9 @@ def measure_stem(image: np.ndarray) -> StemMeasurement | None:
     centred = pts - centroid
     _, vecs = np.linalg.eigh(centred.T @ centred)
     axis = vecs[:, -1]
-    on_border = (xs == 0) | (ys == 0) | (xs == w - 1) | (ys == h - 1)
-    entry = pts[on_border].mean(axis=0) - centroid
-    if float(axis @ entry) < 0:
+    if float(axis @ (entry - centroid)) < 0:
         axis = -axis
-    axis, refined = _refine(inside, pts, axis)
+    axis, refined = _refine(inside, pts, axis, entry)
     along = centred @ axis
     length = float(along.max() - along.min()) * scale
     angle = math.degrees(math.atan2(axis[1], axis[0]))
@@ -227,14 +227,11 @@ def _edge_stretches(inside: np.ndarray) -> list[np.ndarray]:
     return sorted(stretches, key=len, reverse=True)
 
 
-def _entry_axis(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    """The direction from the tip (the silhouette's point farthest from where it enters the
-    frame: the middle of the stretch of the frame's edge it covers) to that entry: unlike the
-    principal axis, not turned by a wide body the frame clips on several sides."""
-    stretches = _edge_stretches(inside)
-    if not stretches:
-        return axis
-    entry = stretches[0].mean(axis=0)
+def _entry_axis(pts: np.ndarray, axis: np.ndarray, entry: np.ndarray) -> np.ndarray:
+    """The direction from the tip (the silhouette's point farthest from ``entry``, where it
+    enters the frame: the middle of the stretch of the frame's edge it covers) to that entry:
+    unlike the principal axis ``axis`` (returned if the two points coincide), not turned by a
+    wide body the frame clips on several sides."""
     distance = np.hypot(*(pts - entry).T)
     tip = pts[distance >= distance.max() - 1.5].mean(axis=0)
     d = entry - tip
@@ -242,13 +239,14 @@ def _entry_axis(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray) -> np.nda
     return axis if n < 1e-9 else d / n
 
 
-def _refine(inside: np.ndarray, pts: np.ndarray,
-            axis: np.ndarray) -> tuple[np.ndarray, bool]:
-    """The refinement measure_stem uses (see there): the direction and whether the midline
-    refined it (False: the coarse tip -> entry direction)."""
-    entry = _entry_axis(inside, pts, axis)
-    refined = _midline_direction(inside, pts, entry)
-    return (entry, False) if refined is None else (refined, True)
+def _refine(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray,
+            entry: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The refinement measure_stem uses (see there) of the principal ``axis`` with the
+    silhouette entering the frame at ``entry``: the direction and whether the midline refined
+    it (False: the coarse tip -> entry direction)."""
+    coarse = _entry_axis(pts, axis, entry)
+    refined = _midline_direction(inside, pts, coarse)
+    return (coarse, False) if refined is None else (refined, True)
 
 
 def changed_fraction(a: np.ndarray, b: np.ndarray) -> float:
