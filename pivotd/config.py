@@ -166,7 +166,7 @@ class PlcConfig:
 class SimConfig:
     """The in-process simulated cell. ``scene``: scene file (relative to the config file).
     ``render_processes``: render the sim cameras' frames in worker processes, off the
-    daemon's event-loop process (pivotd/drivers/sim/render_worker.py; default true)."""
+    daemon's event-loop process (drivers/sim/render_worker.py; default true)."""
 
     scene: Path | None = None
     render_processes: bool = True

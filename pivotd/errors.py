@@ -120,7 +120,7 @@ class ImageDoesNotFollowRobot(CameraError):
 class StaleFrame(CameraError):
     """Only frames exposed before the instant they had to follow arrived within the grab's
     timeout: a repeated frame counter, a device timestamp before the trigger, or an image
-    older than the robot's in-position (pivotd/drivers/camera/base.py)."""
+    older than the robot's in-position (drivers/camera/base.py)."""
 
     code = 306
 

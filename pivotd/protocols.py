@@ -121,5 +121,5 @@ class Camera(Protocol):
         ``time.monotonic()`` s; None: the moment of the call): the frame must be exposed after
         it - the driver triggers no earlier (waiting until then, not counted in the timeout),
         flushes frames queued before it and refuses frames its device says are older
-        (pivotd/drivers/camera/base.py).
+        (drivers/camera/base.py).
         """

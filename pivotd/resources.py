@@ -1,7 +1,7 @@
 """Where the shipped configuration lives.
 
 The repository keeps the default config, the scenes and the example configs in ``config/`` at
-its top; the wheel ships the same files as package data at ``pivotd/defaults/`` (setup.py maps
+its top; the wheel ships the same files as package data at ``pivotd/defaults/`` (pyproject.toml maps
 the package ``pivotd.defaults`` to ``config/``). :func:`config_dir` finds them through
 ``importlib.resources`` in an installed copy and falls back to the checkout's ``config/`` when
 pivotd runs from a source tree (an editable install or ``PYTHONPATH=.``), so both behave the

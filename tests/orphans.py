@@ -1,5 +1,5 @@
 """Helpers of the tests that worker processes do not outlive their owner (the render
-processes, pivotd/drivers/sim/render_worker.py; the view and report workers,
+processes, drivers/sim/render_worker.py; the view and report workers,
 pivotd/processes.py)."""
 
 from __future__ import annotations

@@ -3,7 +3,7 @@ cell.
 
 Three parts in this one process, talking over loopback Modbus TCP as on a real cell:
 
-* the simulated cell (pivotd/drivers/sim/world.py): its robot controller served on a free port of
+* the simulated cell (drivers/sim/world.py): its robot controller served on a free port of
   127.0.0.1 by the cell's own Modbus server, its two cameras rendering the tool at the robot's
   true pose;
 * the daemon (pivotd/daemon/service.py, the same code as ``pivotd run``) with the embedded

@@ -3,7 +3,7 @@
 Serves the simulated robot controller over Modbus TCP (default 127.0.0.1:5021; port 0 picks a
 free port) or over Modbus RTU on a serial device (``--robot-serial``, e.g. one end of a socat
 pty pair), and with ``--frames-dir D`` renders both cameras' frames into ``D/x`` and ``D/y``
-for the pylon camera emulator or folder cameras (pivotd/drivers/sim/feeder.py). It prints one line
+for the pylon camera emulator or folder cameras (drivers/sim/feeder.py). It prints one line
 per thing it serves, flushed, then ``ready``::
 
     scene config/scenes/default.yaml seed 20261214 time_scale 1 tool 'stylus 1 mm'
@@ -17,7 +17,7 @@ and on SIGTERM ``stopped after 12.500 s on the simulated clock (time_scale 1)``.
 
 With ``--oracle-log F`` every MOVE the controller accepted is appended to ``F`` as one JSON
 line once it ends (start joints, target, planned end, how far it got and why it ended) with
-the safety oracle's verdict (pivotd/drivers/sim/oracle.py: ``safe``, ``problems``,
+the safety oracle's verdict (drivers/sim/oracle.py: ``safe``, ``problems``,
 ``samples``); on stop it prints ``oracle N moves, U unsafe``.
 
 The truth line is for people comparing a calibration with the scene; the daemon never sees it.

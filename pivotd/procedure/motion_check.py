@@ -3,7 +3,7 @@ commanded to do, independent of the cameras' timestamps (issue 13).
 
 A camera can deliver a perfectly sharp frame of the wrong moment: a queued stream buffer, a
 trigger fired before the axes moved, a frozen pipeline, a camera looking at a dummy image. The
-timestamps cannot always tell (pivotd/drivers/camera/base.py does what they can); the image can.
+timestamps cannot always tell (drivers/camera/base.py does what they can); the image can.
 Per pose and view:
 
 1. **Stem direction.** The tool's stem direction in the image (tip -> body, measured here from

@@ -6,7 +6,7 @@ registry, so the same contract tests in test_contract.py run against every drive
 * ``folder``: files fed by the FrameFeeder into a temporary folder;
 * ``basler``: the pylon camera emulator (PYLON_CAMEMU), fed by the FrameFeeder;
 * ``genicam``: harvesters on the GenTL simulator (viky.cti) shipped in the genicam wheel;
-* ``sim``: the simulated cell's in-process camera (pivotd/drivers/sim/camera.py) on a small scene;
+* ``sim``: the simulated cell's in-process camera (drivers/sim/camera.py) on a small scene;
   its timeouts come from the scene's ``camera_faults``.
 """
 

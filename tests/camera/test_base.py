@@ -1,4 +1,4 @@
-"""The threaded camera base (pivotd/drivers/camera/base.py): the freshness rule as a pure
+"""The threaded camera base (drivers/camera/base.py): the freshness rule as a pure
 function, and the shell around a scripted backend (stale frames dropped, StaleFrame 306,
 the trigger only after not_before)."""
 

@@ -66,7 +66,7 @@ def test_nothing_but_the_guard_calls_a_drivers_move_to() -> None:
     for base in ("pivotd", "benchmarks"):
         for path in sorted((ROOT / base).rglob("*.py")):
             rel = path.relative_to(ROOT).as_posix()
-            if rel in ALLOWED or rel.startswith("pivotd/drivers/"):
+            if rel in ALLOWED or rel.startswith("drivers/"):
                 continue
             for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
                 if re.search(r"\.move_to\(", line):

@@ -1,4 +1,4 @@
-"""The embedded cell's render worker processes (pivotd/drivers/sim/render_worker.py): the
+"""The embedded cell's render worker processes (drivers/sim/render_worker.py): the
 frames are those of in-process rendering, bit for bit, from other processes; stop ends them."""
 
 from __future__ import annotations

@@ -181,7 +181,7 @@ class CalibrationJob(abc.ABC):
         timeout = self.config.grab_timeout_s
         started = time.perf_counter()
         # i13a hook: every frame exposed after the robot reported in position (every move
-        # returns only then) plus the settle time (pivotd/drivers/camera/base.py)
+        # returns only then) plus the settle time (drivers/camera/base.py)
         not_before = time.monotonic() + self.config.motion_check.settle_s
         fx, fy = await asyncio.gather(self.cameras[0].grab(timeout, not_before=not_before),
                                       self.cameras[1].grab(timeout, not_before=not_before))

@@ -395,7 +395,7 @@ class SimRobotController:
         self.comm_trips = 0
         # called with (move number, start true joints, commanded goal) as (5,) arrays when a
         # move starts (the goal: the target after command rounding, before the noise):
-        # the simulated cell's unobserved robot error (pivotd/drivers/sim/unobserved.py)
+        # the simulated cell's unobserved robot error (drivers/sim/unobserved.py)
         self.move_observers: list[Callable[[int, np.ndarray, np.ndarray], None]] = []
 
     # --- faults on demand ------------------------------------------------------------------

@@ -1,7 +1,7 @@
 """Serve a :class:`SimRobotController` as a Modbus device with pymodbus 3.16.1 (TCP and RTU).
 
 The register image is a pymodbus ``SimDevice`` built from the register map
-(pivotd/drivers/robot/register_map.py, docs/robot-register-map.md); its ``action`` hook is called on
+(drivers/robot/register_map.py, docs/robot-register-map.md); its ``action`` hook is called on
 every access and keeps the image and the controller in step:
 
 * reads: the whole image is refreshed from ``controller.snapshot()`` first, so every read sees

@@ -27,7 +27,7 @@ Exposure, gain and frame rate are set only when the device has the node (else a 
 Acquisition runs from open to close (stopping it blocks, with the GIL held, until the current
 frame is done).
 
-Fresh frames (the base's rule, pivotd/drivers/camera/base.py): the buffers queued before the
+Fresh frames (the base's rule, drivers/camera/base.py): the buffers queued before the
 grab are flushed, the trigger (or, free-running, the frame after the skipped one) comes only
 after the grab's ``not_before``; a buffer whose ``frame_id`` does not increase over the previous
 one is dropped; when the device has a timestamp latch (``TimestampLatch`` /

@@ -19,7 +19,7 @@ image, or one whose size differs from ``width`` x ``height`` (or from the first 
 these are not configured), raises BadFrame naming the file. Relative paths are resolved against
 ``context.extra["config_dir"]`` when the config loader provides it, else the working directory.
 
-Fresh frames (pivotd/drivers/camera/base.py): with ``only_after_grab: true`` a frame is an image
+Fresh frames (drivers/camera/base.py): with ``only_after_grab: true`` a frame is an image
 whose modification time is at or after the grab's ``not_before`` (the jobs: the robot's
 in-position plus the settle time); the frame feeder stamps each file with the instant its
 render of the robot at rest began, so such a file shows the robot after the move. Without it

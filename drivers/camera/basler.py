@@ -20,7 +20,7 @@ when the ROI is larger than the file; the driver checks every frame's size again
 configured ROI and raises BadFrame on a mismatch.
 
 Every SDK call runs on one dedicated worker thread per camera, so the event loop never blocks
-and one camera is never used by two threads at once (pivotd/drivers/camera/base.py).
+and one camera is never used by two threads at once (drivers/camera/base.py).
 
 Fresh frames (the base's rule): the software trigger is executed only after the grab's
 ``not_before`` (the jobs: the robot's in-position plus the settle time); results queued before
@@ -32,7 +32,7 @@ older is dropped. The emulator has neither timestamps nor a latch (TimeStamp 0, 
 restarts its ``BlockID`` at every acquisition start, so with ``emulator_image_folder`` the
 frame's age is the fed file's modification time: the driver starts the acquisition only once
 the folder holds an image written at or after ``not_before``. The frame feeder stamps each
-file with the instant its render began, on a robot at rest (pivotd/drivers/sim/feeder.py), so
+file with the instant its render began, on a robot at rest (drivers/sim/feeder.py), so
 the feeder and the camera agree on when a frame shows the robot at rest.
 """
 

@@ -1,6 +1,6 @@
 """The simulated test cell in one process: robot controller, tool, two cameras, faults.
 
-:class:`SimCell` holds the scene (pivotd/drivers/sim/scene.py), one :class:`SimClock`, the simulated
+:class:`SimCell` holds the scene (drivers/sim/scene.py), one :class:`SimClock`, the simulated
 controller and the two cameras' models. What the cameras see is always the tool at the robot's
 TRUE pose: the controller's ``true_joints`` (repeatability noise and command rounding
 included) plus the error its encoders do not see (``flange_joints``, unobserved.py), through
@@ -164,7 +164,7 @@ class SimCell:
         self.geometry = scene.robot.geometry.geometry()
         self.controller = SimRobotController(
             scene.robot.controller_settings(), self.clock, seed=robot_seed)
-        # issue 13.3: the robot's error its encoders do not see (pivotd/drivers/sim/unobserved.py)
+        # issue 13.3: the robot's error its encoders do not see (drivers/sim/unobserved.py)
         self.unobserved = UnobservedErrorModel(
             UnobservedRobotError.from_section(scene.robot), self.geometry, self.clock.now,
             np.random.SeedSequence(scene.seed).spawn(2 + len(VIEWS))[-1])
@@ -183,7 +183,7 @@ class SimCell:
         self._grabs = {v: 0 for v in VIEWS}
         self._fault_base = {v: 0 for v in VIEWS}
         self.camera_faults: tuple[CameraFault, ...] = tuple(scene.camera_faults)
-        # repeat_previous / frozen: what each camera delivered (pivotd/drivers/sim/stale.py)
+        # repeat_previous / frozen: what each camera delivered (drivers/sim/stale.py)
         self.stale_frames = StaleFrames()
         self._servers: list[Any] = []
         self._pool: ThreadPoolExecutor | None = None
@@ -225,7 +225,7 @@ class SimCell:
 
     def oracle(self) -> SafetyOracle:
         """The safety oracle of this cell: the scene's obstacles, the controller's limits,
-        the true geometry and the mounted tool's true TCP (pivotd/drivers/sim/oracle.py)."""
+        the true geometry and the mounted tool's true TCP (drivers/sim/oracle.py)."""
         return SafetyOracle(self.scene.obstacles, self.controller.settings.limits,
                             self.geometry, self.tool.true_tcp_mm)
 
@@ -326,7 +326,7 @@ class SimCell:
 
     def start_render_workers(self) -> None:
         """Render the sim cameras' frames in one worker process per view from now on
-        (pivotd/drivers/sim/render_worker.py); idempotent."""
+        (drivers/sim/render_worker.py); idempotent."""
         if self._render_workers is None:
             from pivotd.drivers.sim.render_worker import RenderWorkers
 
@@ -574,7 +574,7 @@ class SimCell:
 
     # --- robot servers --------------------------------------------------------------------
     async def start_robot_server(self, kind: str = "tcp", **options: Any) -> Any:
-        """Serve this cell's controller over Modbus (pivotd/drivers/sim/robot_server.py).
+        """Serve this cell's controller over Modbus (drivers/sim/robot_server.py).
 
         ``kind``: "tcp" (options: host, port; port 0 = a free port) or "rtu" (options: port
         = the serial device, baudrate, ...). Returns the server object; :meth:`stop` stops

@@ -5,7 +5,7 @@ A real robot's pose error is mostly *not* in its encoders: backlash in the gears
 thermal growth of the structure. The simulated controller's own ``repeatability_*`` noise is
 seen by its encoders (the reported joints are the true ones rounded to the encoder step), so a
 solve from the reported joints sees the exact flange pose. This module adds the error the
-controller does *not* report; the simulated cell (pivotd/drivers/sim/world.py) renders the
+controller does *not* report; the simulated cell (drivers/sim/world.py) renders the
 tool at the joints this error gives, while the controller keeps reporting its encoders.
 
 The error is expressed per joint (x, y, z mm; azimuth, tilt deg), on top of the controller's

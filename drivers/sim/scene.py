@@ -21,7 +21,7 @@ Sections (every key optional; the defaults are a realistic, perfect-enough cell)
   ``cameras.imaging`` is common to both, ``cameras.<view>.imaging`` overrides it key by key.
 * ``camera_faults``: a list of faults the simulated cameras produce on demand.
 * ``obstacles``: the cameras, backlights and fixtures as solid boxes and the tip's physical
-  keep-in (base frame, mm), judged by the safety oracle (pivotd/drivers/sim/oracle.py).
+  keep-in (base frame, mm), judged by the safety oracle (drivers/sim/oracle.py).
 
 The daemon never reads a scene: its config holds only nominal values.
 """

@@ -1,5 +1,5 @@
 """The ``sim`` camera driver: a camera of the in-process simulated cell
-(pivotd/drivers/sim/world.py).
+(drivers/sim/world.py).
 
 Implements the Camera protocol of pivotd/protocols.py. Each grab renders what the camera sees
 of the tool at the robot's TRUE pose at that instant, and applies the scene's camera faults
@@ -9,9 +9,9 @@ timeout), disconnect (CameraConnectionLost), and the image faults (blank, satura
 half-exposed frames, the tool out of view, a second object or tool, dust on the tip), which
 deliver a frame that the vision pipeline has to refuse or survive, and the stale faults
 (repeat_previous, frozen: an image of another moment under a fresh frame counter and
-timestamp, pivotd/drivers/sim/stale.py).
+timestamp, drivers/sim/stale.py).
 
-Fresh frames: the same guarantee as the SDK drivers (pivotd/drivers/camera/base.py): a grab
+Fresh frames: the same guarantee as the SDK drivers (drivers/camera/base.py): a grab
 with ``not_before`` (host ``time.monotonic()`` s) waits until then and renders the robot's
 true pose after it; ``Frame.frame_id`` is the camera's grab number.
 

@@ -1,7 +1,7 @@
 """The robot over Modbus: ``modbus-tcp`` and ``modbus-rtu`` drivers (pymodbus 3.16.1 async).
 
 Both talk to a controller serving the register map of docs/robot-register-map.md (addresses,
-types, scaling and word order configurable, see pivotd/drivers/robot/register_map.py) with the
+types, scaling and word order configurable, see drivers/robot/register_map.py) with the
 sequence-number handshake:
 
 1. every target is checked against the configured joint limits first: a target outside raises
@@ -95,7 +95,7 @@ class _CommonSettings:
     verify_map: bool = field(default=True, metadata={
         "doc": "at connect, read TEST_FLOAT (123456.0) to check the word order"})
     register_map: dict[str, Any] = field(default_factory=dict, metadata={
-        "doc": "overrides of the default register map (pivotd/drivers/robot/register_map.py)"})
+        "doc": "overrides of the default register map (drivers/robot/register_map.py)"})
     heartbeat_timeout_s: float = field(default=0.8, metadata={
         "min": 0.05, "max": 60.0, "doc": "the controller's HEARTBEAT unchanged this long "
         "(real s) is a frozen controller: error 207 (give its heartbeat period x 3 at least)"})

@@ -13,7 +13,7 @@ Each file's modification time is the instant the feeder asked its source for the
 render's start), not the write: a camera that takes only files at or after the robot's
 in-position (the ``basler`` driver on the emulator, the folder camera's ``only_after_grab``)
 then never takes a frame whose render began before it, and the cell's source renders only a
-robot at rest (pivotd/drivers/sim/world.py ``feed_frames``): the feeder and the camera agree on
+robot at rest (drivers/sim/world.py ``feed_frames``): the feeder and the camera agree on
 when a frame shows the robot at rest.
 
 The feeder never lets a reader see half a file: it writes to a temporary file in a directory
