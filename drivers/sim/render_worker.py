@@ -1,4 +1,4 @@
-"""Render the embedded simulated cell's camera frames in worker processes (issue 12 part 6).
+"""Render the embedded simulated cell's camera frames in worker processes.
 
 The renderer stands in for the cameras' own hardware. Run in the daemon's process (threads at
 nice +10) it still competed with the event loop for the interpreter and the CPU: ~0.1-0.3 s of
@@ -10,9 +10,11 @@ render cache and that view's noise generator, seeded as in the daemon's process,
 frames are the same sequence as with in-process rendering).
 
 A frame is rendered from what the caller sends (view, image faults, the true joints at the
-exposure, the grab number and simulated time) and comes back as a
-:class:`pivotd.drivers.sim.world.CellFrame` through the process pool's pipe (a 2448 x 2048
-frame: 5 MB, a few ms). The workers are started when the cell is built (a warm-up task per
+exposure, the grab number and simulated time) and comes back through the process pool's pipe
+(a 2448 x 2048 frame: 5 MB, a few ms). This module knows processes, not the cell: the caller
+(:meth:`pivotd.drivers.sim.world.SimCell.start_render_workers`) passes the two module-level
+functions each process runs, one building its renderer from the scene and one rendering a
+frame with it. The workers are started when the cell is built (a warm-up task per
 view, so the first grab does not wait for a Python start-up and the imports) and stopped with
 the cell; if a worker dies, the next render raises CameraConnectionLost naming the view.
 """
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -33,31 +36,19 @@ log = logging.getLogger("pivotd.sim.render")
 #: nice increment of the render processes (they stand in for the cameras' own hardware)
 RENDER_NICE_INCREMENT = 10
 
-_CELL: Any = None  # the worker process's renderer (a SimCell of the same scene)
-
-
-def _init_cell(scene: Any) -> None:
-    global _CELL
-    from pivotd.drivers.sim.clock import SimClock
-    from pivotd.drivers.sim.world import SimCell
-
-    # the clock is never read here: every frame brings its simulated time
-    _CELL = SimCell(scene, clock=SimClock(scene.time_scale))
-
-
-def _render(view: str, faults: tuple[Any, ...], joints: Any, noise: bool, grab_number: int,
-            time_s: float) -> Any:
-    return _CELL._render_frame(view, faults, joints, noise, grab_number, time_s)
-
-
 class RenderWorkers:
     """One render process per view of ``scene`` (see the module docstring)."""
 
-    def __init__(self, scene: Any, views: tuple[str, ...] = ("x", "y"),
+    def __init__(self, scene: Any, init: Callable[[Any], None], render: Callable[..., Any],
+                 views: tuple[str, ...] = ("x", "y"),
                  nice: int = RENDER_NICE_INCREMENT) -> None:
+        """``init(scene)`` runs once in each process; ``render(view, faults, joints, noise,
+        grab_number, time_s)`` renders one frame there. Both must be module-level functions
+        (they are pickled by name into the spawned processes)."""
+        self._render_fn = render
         # spawned, at nice +``nice``, exiting with the daemon (pivotd.processes)
         self._pools: dict[str, ProcessPoolExecutor] = {
-            view: spawn_pool(1, _init_cell, (scene,), nice) for view in views}
+            view: spawn_pool(1, init, (scene,), nice) for view in views}
         # start the processes now (spawn + imports take ~1 s): by the first grab they are up
         self._warm: dict[str, Future[int]] = {
             view: pool.submit(started_pid) for view, pool in self._pools.items()}
@@ -74,7 +65,7 @@ class RenderWorkers:
             raise CameraConnectionLost(f"camera view {view!r}: render workers stopped")
         loop = asyncio.get_running_loop()
         try:
-            return await loop.run_in_executor(pool, _render, view, tuple(faults), joints,
+            return await loop.run_in_executor(pool, self._render_fn, view, tuple(faults), joints,
                                               noise, grab_number, time_s)
         except BrokenProcessPool as exc:
             raise CameraConnectionLost(

@@ -55,6 +55,7 @@ from pivotd.drivers.sim.render import (
     ViewTruth,
     render_view,
 )
+from pivotd.drivers.sim.render_worker import RenderWorkers
 from pivotd.drivers.sim.scene import (
     IMAGE_FAULTS,
     STALE_FAULTS,
@@ -328,10 +329,9 @@ class SimCell:
         """Render the sim cameras' frames in one worker process per view from now on
         (drivers/sim/render_worker.py); idempotent."""
         if self._render_workers is None:
-            from pivotd.drivers.sim.render_worker import RenderWorkers
-
             try:
-                self._render_workers = RenderWorkers(self.scene)
+                self._render_workers = RenderWorkers(self.scene, _init_render_process,
+                                                     _render_in_process)
             except (OSError, ImportError) as exc:  # no semaphores (/dev/shm) in a sandbox
                 logging.getLogger("pivotd.sim.render").warning(
                     "simulated cameras render on threads: no render processes (%s)", exc)
@@ -626,6 +626,23 @@ async def _stop_server(server: Any) -> None:
             if hasattr(result, "__await__"):
                 await result
             return
+
+
+#: the render process's own cell (of the same scene), built by _init_render_process
+_PROCESS_CELL: SimCell | None = None
+
+
+def _init_render_process(scene: Scene) -> None:
+    """Build a render process's cell; its clock is never read: every frame brings its time."""
+    global _PROCESS_CELL
+    _PROCESS_CELL = SimCell(scene, clock=SimClock(scene.time_scale))
+
+
+def _render_in_process(view: str, faults: tuple[Any, ...], joints: Joints, noise: bool,
+                       grab_number: int, time_s: float) -> CellFrame:
+    """One frame rendered by the render process's cell (RenderWorkers.render)."""
+    assert _PROCESS_CELL is not None, "render process used before its initializer ran"
+    return _PROCESS_CELL._render_frame(view, faults, joints, noise, grab_number, time_s)
 
 
 def _check_view(view: str) -> None:

@@ -58,7 +58,8 @@ from pivotd.daemon import packml
 from pivotd.daemon.packml import Command, State
 from pivotd.errors import CommandNotAllowed, PivotdError, PlcWatchdogExpired, ShuttingDown
 from pivotd.plc import registers as reg
-from pivotd.procedure.base import JOB_NAMES, Job, JobResult, Progress
+from pivotd.procedure.base import Job, JobResult, Progress
+from pivotd.procedure.jobs import JOB_NAMES
 
 log = logging.getLogger(__name__)
 

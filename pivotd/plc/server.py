@@ -34,7 +34,7 @@ import socket
 import ssl
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
 from pivotd.errors import PlcServerError
@@ -60,6 +60,7 @@ from pivotd.plc.pdu import (
     handle_pdu,
 )
 from pivotd.plc.rtu import RtuSlave, SerialSettings
+from pivotd.plc.tls import TlsListener, listener_from_config
 
 log = logging.getLogger("pivotd.plc.server")
 
@@ -70,18 +71,8 @@ READ_CHUNK = 4096
 
 UnitPolicy = Literal["any", "device_id"]
 
-__all__ = ["AllowList", "PlcServer", "SerialSettings", "ServerLimits", "MAX_PENDING_REQUESTS"]
-
-
-@dataclass(frozen=True)
-class TlsListener:
-    """The Modbus/TCP Security listener: a server context that requires client certificates
-    and the role -> rights map (a role not in it has no rights)."""
-
-    context: ssl.SSLContext
-    host: str
-    port: int = 802
-    roles: dict[str, Rights] = field(default_factory=dict)
+__all__ = ["AllowList", "PlcServer", "SerialSettings", "ServerLimits", "TlsListener",
+           "MAX_PENDING_REQUESTS"]
 
 
 @dataclass
@@ -148,8 +139,6 @@ class PlcServer:
     @classmethod
     def from_config(cls, registers: RegisterAccess, plc: Any) -> PlcServer:
         """A server from a :class:`pivotd.config.PlcConfig`."""
-        from pivotd.plc.tls import listener_from_config
-
         rtu = plc.rtu
         serial = None if rtu is None else SerialSettings(
             port=rtu.port, baudrate=rtu.baudrate, parity=rtu.parity, stopbits=rtu.stopbits,

@@ -18,7 +18,7 @@ import datetime as dt
 import ipaddress
 import ssl
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -107,10 +107,19 @@ def check_tls_files(tls: Any) -> None:
             from exc
 
 
-def listener_from_config(tls: Any, default_host: str) -> Any:
-    """A :class:`pivotd.plc.server.TlsListener` from a PlcTlsConfig."""
-    from pivotd.plc.server import TlsListener
+@dataclass(frozen=True)
+class TlsListener:
+    """The Modbus/TCP Security listener: a server context that requires client certificates
+    and the role -> rights map (a role not in it has no rights)."""
 
+    context: ssl.SSLContext
+    host: str
+    port: int = 802
+    roles: dict[str, Rights] = field(default_factory=dict)
+
+
+def listener_from_config(tls: Any, default_host: str) -> TlsListener:
+    """The :class:`TlsListener` of a PlcTlsConfig (plc.tls)."""
     return TlsListener(server_context(tls.cert, tls.key, tls.ca), tls.host or default_host,
                        tls.port, rights_from_names(tls.roles))
 

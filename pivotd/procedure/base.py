@@ -4,7 +4,8 @@ A job runs in PackML's Execute state. The daemon builds it with the drivers, the
 config, awaits :meth:`Job.run`, and cancels the task to stop or abort it: a job must stop the
 robot (``await robot.stop()``) when cancelled and re-raise ``asyncio.CancelledError``. Progress
 goes through the callback; the result or a typed :class:`pivotd.errors.PivotdError` (whose
-``code`` is the documented error code) ends the job.
+``code`` is the documented error code) ends the job. The job table (PLC job number -> class,
+and the names derived from it) is :mod:`pivotd.procedure.jobs`, which builds on this module.
 """
 
 from __future__ import annotations
@@ -12,23 +13,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
-
-
-def job_names() -> dict[int, str]:
-    """PLC job number -> job name, read from the job classes (pivotd.procedure.jobs
-    JOB_CLASSES: each class carries its ``number`` and ``name``)."""
-    from pivotd.procedure.jobs import JOB_CLASSES
-
-    return {number: cls.name for number, cls in JOB_CLASSES.items()}
-
-
-def __getattr__(name: str) -> Any:
-    # JOB_NAMES is derived from the job classes, which import this module: built on first use
-    if name == "JOB_NAMES":
-        names = job_names()
-        globals()["JOB_NAMES"] = names
-        return names
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)

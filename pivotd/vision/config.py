@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+#: the data-selection methods a config may name; pivotd.vision.methods.REGISTRY implements
+#: exactly these (checked where the registry is built)
 ALL_METHODS: tuple[str, ...] = ("poly", "bayes", "svr", "ransac", "curvature", "raw")
 
 
@@ -150,8 +152,6 @@ class VisionConfig:
     fit_inlier_pixel_edges_px: float = 1.5
 
     def __post_init__(self) -> None:
-        from pivotd.vision.methods import REGISTRY
-
         # YAML gives lists: keep the frozen config hashable
         for key in ("methods", "curvature_range", "curvature_range_pixel_edges",
                     "plausible_radius_factor"):
@@ -165,8 +165,8 @@ class VisionConfig:
                 raise ValueError(f"{key} must be (low < 1 < high) relative to 1/r, got {(lo, hi)}")
 
         for name in self.methods:
-            if name not in REGISTRY:
-                known = ", ".join(sorted(REGISTRY))
+            if name not in ALL_METHODS:
+                known = ", ".join(sorted(ALL_METHODS))
                 raise ValueError(f"unknown data-selection method {name!r}; known: {known}")
         if not self.methods:
             raise ValueError("at least one data-selection method is needed")

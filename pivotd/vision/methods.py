@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pivotd.vision.config import VisionConfig
+from pivotd.vision.config import ALL_METHODS, VisionConfig
 from pivotd.vision.types import Circle
 
 
@@ -274,3 +274,7 @@ REGISTRY: dict[str, SelectionMethod] = {
     "curvature": select_curvature,
     "raw": select_raw,
 }
+# the config's vocabulary and the implementations are one list
+if set(REGISTRY) != set(ALL_METHODS):
+    raise ImportError(f"pivotd.vision.methods.REGISTRY {sorted(REGISTRY)} differs from "
+                      f"pivotd.vision.config.ALL_METHODS {sorted(ALL_METHODS)}")

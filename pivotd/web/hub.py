@@ -27,7 +27,9 @@ from typing import Any
 
 from pivotd.daemon.packml import State
 from pivotd.plc import registers as reg
+from pivotd.procedure.jobs import JOB_NAMES
 from pivotd.web.errortable import error_info
+from pivotd.web.executor import web_executor
 from pivotd.web.plchooks import PlcHooks
 from pivotd.web.results import _triple, result_summary
 
@@ -192,8 +194,6 @@ class StatusHub:
         body = self._results_json.get(tool)
         if body is None:
             doc = self._results_doc(tool)
-            from pivotd.web.server import web_executor
-
             body = await asyncio.get_running_loop().run_in_executor(
                 web_executor(), self._serialise, doc)
             if self._results_doc_version(tool) == doc["_version"]:
@@ -333,8 +333,6 @@ class StatusHub:
         active = state in (State.STARTING, State.EXECUTE, State.COMPLETING, State.HOLDING,
                            State.HELD, State.UNHOLDING)
         job_id = image[reg.ACTIVE_JOB]
-        from pivotd.procedure.base import JOB_NAMES
-
         return {
             "schema": STATUS_SCHEMA,
             "cell": self.cell,

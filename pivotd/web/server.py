@@ -37,6 +37,7 @@ from typing import Any
 
 from aiohttp import web
 
+from pivotd.web.executor import web_executor
 from pivotd.web.hub import StatusHub
 from pivotd.web.metrics import CONTENT_TYPE as METRICS_CONTENT_TYPE
 from pivotd.web.metrics import Metrics
@@ -365,20 +366,6 @@ class StatusServer:
             closing.cancel()
             self.hub.remove_listener(listener)
         return response
-
-
-_executor: Any = None
-
-
-def web_executor() -> Any:
-    """One worker thread below the event loop's priority (pivotd.threads) for the page's
-    heavier work: drawing overlays, serialising long histories."""
-    global _executor
-    if _executor is None:
-        from pivotd.threads import background_executor
-
-        _executor = background_executor(1, "pivotd-web")
-    return _executor
 
 
 def _sse(kind: str, payload: Any, retry_ms: int | None = None) -> bytes:

@@ -14,7 +14,8 @@ from pymodbus.client import AsyncModbusTcpClient
 from pivotd.daemon.core import DaemonCore
 from pivotd.plc import registers as reg
 from pivotd.plc.server import PlcServer, ServerLimits
-from pivotd.procedure.base import JOB_NAMES, JobResult, Progress, ProgressCallback
+from pivotd.procedure.base import JobResult, Progress, ProgressCallback
+from pivotd.procedure.jobs import JOB_NAMES
 
 T = TypeVar("T")
 

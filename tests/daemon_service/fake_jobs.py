@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from pivotd.procedure.base import JOB_NAMES, JobResult, Progress, ProgressCallback
+from pivotd.procedure.base import JobResult, Progress, ProgressCallback
+from pivotd.procedure.jobs import JOB_NAMES
 from pivotd.procedure.measure import ViewCircle
 from pivotd.procedure.overlay import make_overlay
 

@@ -106,7 +106,7 @@ def test_make_job_takes_the_real_types_only() -> None:
 
 def test_each_job_class_carries_its_plc_number_name_and_series() -> None:
     from pivotd.plc import client as plc_client
-    from pivotd.procedure.base import JOB_NAMES
+    from pivotd.procedure.jobs import JOB_NAMES
 
     assert {n: c.name for n, c in JOB_CLASSES.items()} == JOB_NAMES == {
         1: "pivot-calibration", 2: "verify", 3: "camera-to-robot-calibration",

@@ -65,9 +65,11 @@ def test_worker_frames_equal_in_process_frames_and_stop_ends_the_processes() -> 
 
 _ORPHAN_SCRIPT = """
 import sys, time
-from pivotd.drivers.sim.render_worker import RenderWorkers
 from pivotd.drivers.sim.scene import scene_from_mapping
-workers = RenderWorkers(scene_from_mapping({scene!r}))
+from pivotd.drivers.sim.world import SimCell
+cell = SimCell.from_scene(scene_from_mapping({scene!r}))
+cell.start_render_workers()
+workers = cell.render_workers
 print(" ".join(str(p) for p in workers.pids().values()), flush=True)
 time.sleep(600)
 """

@@ -41,8 +41,9 @@ from pivotd.procedure.measure import PairMeasurer
 from pivotd.protocols import Camera, Robot
 
 __all__ = [
-    "JOB_CLASSES", "MAX_REPORT_PAIRS", "CalibrationJob", "CameraToRobotJob", "CellSetup",
-    "PivotCalibrationJob", "RepeatabilityJob", "ReportSeries", "ToolSetup", "VerifyJob",
+    "JOB_CLASSES", "JOB_NAMES", "MAX_REPORT_PAIRS", "CalibrationJob", "CameraToRobotJob",
+    "CellSetup", "PivotCalibrationJob", "RepeatabilityJob", "ReportSeries", "ToolSetup",
+    "VerifyJob",
     "baseline_config", "cameras_pair", "grid_offsets", "job_class", "make_job",
 ]
 
@@ -60,6 +61,9 @@ def _table(*classes: type[CalibrationJob]) -> dict[int, type[CalibrationJob]]:
 #: PLC JOB register value -> job class (the one table; JOB_NAMES derives from it)
 JOB_CLASSES: dict[int, type[CalibrationJob]] = _table(
     PivotCalibrationJob, VerifyJob, CameraToRobotJob, RepeatabilityJob)
+
+#: PLC JOB register value -> job name (the PLC client, the status page and the logs use it)
+JOB_NAMES: dict[int, str] = {number: cls.name for number, cls in JOB_CLASSES.items()}
 
 
 def job_class(job_id: int) -> type[CalibrationJob]:
