@@ -12,7 +12,7 @@ scene seed (image noise, dust, robot repeatability 1 um). Every move takes 0.3 s
 (``time_per_move_s: 0.3``, settling included). The cell config is nominal only (PPMM
 359.774 for both cameras, the reference point at the origin), as the daemon's.
 
-``--shapes tip-shapes`` (issue 14): the shapes cycle through the tools of
+``--shapes tip-shapes``: the shapes cycle through the tools of
 config/scenes/tip-shapes.yaml instead (tangent cones of 3-30 deg, the pencil, a needle, a
 cylinder, balls of 0.25 and 1.5 mm on thin stems, a wide body, a worn flat, an out-of-round
 tip: each tool's own radius, body, angle, flat and out-of-roundness; the drawn out-of-roundness

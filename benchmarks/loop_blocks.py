@@ -1,4 +1,4 @@
-"""Which work blocks the daemon's event loop during real calibrations (issue 12 part 6).
+"""Which work blocks the daemon's event loop during real calibrations.
 
 Evidence that does not depend on the machine's load: the daemon (:class:`Service`, the
 embedded simulated cell of ``--scene``) runs in this process; a heartbeat task on its event

@@ -1,4 +1,4 @@
-"""Benchmark: PLC register server response time under load (issue 7: p99 <= 5 ms).
+"""Benchmark: PLC register server response time under load (target: p99 <= 5 ms).
 
 A server process runs DaemonCore + PlcServer on a free loopback port with a fake job that loops
 Start -> Complete -> Reset for the whole "during jobs" phase (each pose: numpy work in a worker

@@ -1,4 +1,4 @@
-"""Benchmark: PLC response time during REAL pivot calibrations, daemon work only (issue 7).
+"""Benchmark: PLC response time during REAL pivot calibrations, daemon work only.
 
 Three kinds of process on 127.0.0.1, each started in its own process group on free ports:
 
@@ -22,20 +22,19 @@ written -> whole answer read, in the clients' process. Printed per round and ove
 p50/p95/p99/max, ratio p99(jobs)/p99(idle) and p99(jobs)/target, the load average and the CPU
 time each process used per phase.
 
-With ``--embedded`` (issue 12 part 6) there is no sim-cell: `pivotd run` holds the whole
+With ``--embedded`` there is no sim-cell: `pivotd run` holds the whole
 simulated cell (``sim`` robot and cameras on ``--scene``), as with the default config;
 ``--embedded processes`` is the default config: the cameras' frames rendered in the cell's
 render worker processes (``sim.render_processes: true``), the per-view vision and the report
 in the daemon's worker processes (``worker_processes: true``); ``--embedded threads`` is the
-daemon as one process (both ``false``: render, vision and report on threads, as before issue
-12 part 6); ``--embedded both`` measures threads (the baseline) then processes in the same
+daemon as one process (both ``false``: render, vision and report on threads); ``--embedded both`` measures threads (the baseline) then processes in the same
 run and prints the ratios of the two. The child processes' CPU is shown as ``workers``, the
 daemon's own per thread (the loop is the main thread; "python": unnamed threads).
 
 Run: .venv/bin/python benchmarks/plc_load_real.py [--clients 20] [--rate 20] [--seconds 20]
      [--rounds 3] [--scene tests/e2e/scenes/small-frames.yaml] [--sim-cpus 1]
      [--embedded {processes,threads,both}] [--http off|on|watched]
-``--http off|on|watched`` (issue 15): the status page off (``http: null``), on with nobody
+``--http off|on|watched``: the status page off (``http: null``), on with nobody
 looking, or on and watched: one browser-like client holding the SSE stream open (fetching the
 results and both overlay PNGs as the page does on every event) and a Prometheus-like scraper
 reading /metrics and /api/status every second, in their own process at nice 19 (on a cell

@@ -1,4 +1,4 @@
-"""Uncertainty benchmark: is the reported 95 % bound on the TCP error honest? (issue 13.4)
+"""Uncertainty benchmark: is the reported 95 % bound on the TCP error honest?
 
     .venv/bin/python benchmarks/uncertainty.py [--runs-per-case 9] [--seed 13]
                                                [--scenes default realistic thesis-like]

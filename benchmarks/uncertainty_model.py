@@ -15,7 +15,7 @@ default-scene residuals: 0.15 um), and the daemon's own solve and uncertainty
 
 Cases, per scene:
   * plan "alternating": the planner's order (every rotary axis moves between poses);
-  * plan "held": the same orientations ordered by tilt level as before issue 13's fix
+  * plan "held": the same orientations ordered by tilt level (a plan the planner no longer makes)
     (0, 0, 45, 45, 45, 0, 0, 45: poses 1-2, 3-5, 6-7 share a tilt seat and its error);
   * model "seats": the daemon's uncertainty (one rotary error per axis seat);
   * model "blind": the same with every pose taken as re-seated (the model before).

@@ -11,7 +11,7 @@ Prints, in one run and single-threaded:
  (f) difference: error of the winning shift (by bottom) against the truth, reference at
      tilt 0, current pairs at random azimuth/tilt and position;
  and the same accuracy figures with the thesis's pixel contour (``edges="pixel"``);
- (g) the tip-shape sweep (issue 14): every tool of config/scenes/tip-shapes.yaml (tangent
+ (g) the tip-shape sweep: every tool of config/scenes/tip-shapes.yaml (tangent
      cones of 3-30 deg, needle, cylinder, balls of 0.25-1.5 mm on thin stems, a wide body, a
      worn flat, an out-of-round tip) plus the four classic shapes, tilts 0-50 deg, random
      azimuths, misaligned cameras, noise, vignetting, dust: centre RMS/max and bottom RMS per
@@ -54,7 +54,7 @@ from pivotd.vision import VisionConfig, difference, locate, make_reference  # no
 SHAPES = ("stylus", "cone", "cylinder", "needle")
 ROOT = Path(__file__).resolve().parents[1]
 TIP_SHAPES_SCENE = ROOT / "config" / "scenes" / "tip-shapes.yaml"
-# the cameras slightly off the robot axes (issue 2): rotations about base x, y, z (deg); the
+# the cameras slightly off the robot axes: rotations about base x, y, z (deg); the
 # truth comes from the renderer, so the accuracy stays measurable
 CAMERAS = (CameraModel("x", misalignment_deg=(0.3, -0.2, 0.4)),
            CameraModel("y", misalignment_deg=(-0.25, 0.35, -0.3)))

@@ -1,4 +1,4 @@
-"""Benchmark: what the status page, /metrics and MQTT cost the daemon's event loop (issue 15).
+"""Benchmark: what the status page, /metrics and MQTT cost the daemon's event loop.
 
 The PLC server answers on the same event loop as the status page, so every request the page
 or Prometheus makes blocks PLC answers for as long as its handler runs there. Measured here

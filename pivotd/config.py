@@ -326,8 +326,8 @@ class PivotdConfig:
     logging: LoggingConfig = field(default_factory=LoggingConfig)
     http: HttpConfig | None = field(default_factory=HttpConfig)
     mqtt: MqttConfig | None = None
-    #: run the per-view vision and the report's drawing in worker processes (issue 12 part
-    #: 6: in threads they hold the interpreter the event loop needs to answer the PLC);
+    #: run the per-view vision and the report's drawing in worker processes (in
+    #: threads they hold the interpreter the event loop needs to answer the PLC);
     #: false: in threads of the daemon (one process, e.g. to profile it)
     worker_processes: bool = True
     source: Path | None = None
@@ -568,7 +568,7 @@ def config_from_mapping(data: Any, source: Path | None = None) -> PivotdConfig:
         raise ConfigError(f"worker_processes: expected true or false, got {workers!r}")
     kwargs["worker_processes"] = workers
     config = PivotdConfig(**kwargs)
-    # issue 11: a cell the motion guard could never run safely fails here, with its key
+    # a cell the motion guard could never run safely fails here, with its key
     from pivotd.procedure.bounds import check_config_bounds
 
     check_config_bounds(config)

@@ -105,7 +105,7 @@ class CameraDriverMissing(CameraError):
     code = 304
 
 
-# --- fresh frames and the image following the motion (issue 13; codes 305-309) -------------
+# --- fresh frames and the image following the motion (codes 305-309) -------------
 class ImageDoesNotFollowRobot(CameraError):
     """The image does not follow the robot: after a commanded move the tool's stem direction
     is not the predicted one, the frame is (nearly) the previous pose's, or a servo move's
@@ -247,7 +247,7 @@ class PlcServerError(ProtocolError):
     code = 604
 
 
-# --- appended by the motion guard (issue 11: pivotd/procedure/motion.py) --------------------
+# --- appended by the motion guard (pivotd/procedure/motion.py) --------------------
 class RobotHeartbeatLost(RobotError):
     """The controller's HEARTBEAT register stopped advancing: the controller is frozen or its
     link is stuck (noticed within a second, not at the move timeout)."""
@@ -293,7 +293,7 @@ class KeepOutViolation(SafetyError):
     sent."""
 
     code = 510
-# --- trustworthy results (issue 13, i13b): 103-104, 405-409 ----------------------------------
+# --- trustworthy results: 103-104, 405-409 ----------------------------------
 class StateDirNotWritable(StateError):
     """The state directory cannot be written (read-only, missing permission, full): found at
     start-up and before every job, before the robot moves."""

@@ -1,4 +1,4 @@
-"""Worker processes for the daemon's CPU work that holds the interpreter (issue 12 part 6).
+"""Worker processes for the daemon's CPU work that holds the interpreter.
 
 A worker *thread* below the event loop's priority still takes the GIL from it: while the
 vision's Python (scikit-learn fits, numpy on small arrays) or the report's matplotlib runs, the

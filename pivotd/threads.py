@@ -26,8 +26,8 @@ WORKER_NICE_INCREMENT = 10
 #: Python code (the vision's scikit-learn fits, the motion guard's checks), the event loop
 #: thread waiting for the interpreter gets it only after this long - per wake-up, so a PLC
 #: request arriving then waits at least that, more when the two view threads take turns.
-#: Measured with benchmarks/plc_load_real.py on the quiet 2-vCPU machine (docs/benchmarks.md,
-#: issue 12 part 6): PLC p99 during calibrations 13.6-16.0 ms at 5 ms, 7.1-9.6 at 1 ms,
+#: Measured with benchmarks/plc_load_real.py on the quiet 2-vCPU machine (docs/benchmarks.md):
+#: PLC p99 during calibrations 13.6-16.0 ms at 5 ms, 7.1-9.6 at 1 ms,
 #: 6.0-7.4 at 0.5 ms, 6.0 at 0.2 ms; the calibrations were no slower.
 GIL_SWITCH_INTERVAL_S = 0.0005
 

@@ -1,4 +1,4 @@
-# A realistic small 5-axis test robot (issue 13.3): the default cell plus the positioning
+# A realistic small 5-axis test robot: the default cell plus the positioning
 # error its encoders do not see: 5 um / 0.005 deg per move, 3 um backlash on the linear axes,
 # 2 um/min thermal drift of the flange along base z. The default quality gate
 # (quality.max_u95_mm, 50 um) lets a pivot calibration on this cell pass (u95 ~20 um, true

@@ -1,4 +1,4 @@
-# A thesis-like cell (issue 13.3): per-pose LSQ errors in the range the thesis reports for
+# A thesis-like cell: per-pose LSQ errors in the range the thesis reports for
 # its real cell (Table 4: mean 36-138 um, max 95-375 um per calibration). The error is mostly
 # in the rotary axes and is not seen by the encoders (0.06 deg per move, 0.03 deg backlash:
 # ~0.1 mm at a 120 mm tool), with a 10 um command step, 3 um unobserved linear error, 4 um

@@ -1,4 +1,4 @@
-# Issue 14: the tip shapes real tools have, one library, one mounted by name (`mounted:`).
+# the tip shapes real tools have, one library, one mounted by name (`mounted:`).
 # Every tool here is a sphere of tip_radius_mm meeting its body: a tangent cone of any half
 # angle (pencil, cone3, cone30, needle), a cylinder, a ball on a thin stem (ball025, ball15),
 # a wide body, a worn flat and an out-of-round tip. Used by benchmarks/vision.py --sweep and

@@ -1,4 +1,4 @@
-"""Draw docs/figures/vision-arc.png: the spherical arc between the tangent points (issue 14).
+"""Draw docs/figures/vision-arc.png: the spherical arc between the tangent points.
 
 Top row: three rendered tips (a pencil at tilt 30, a worn pencil, a ball on a thin stem) with
 the searched outline (grey), the arc points the methods chose from (green), the arc ends (red:

@@ -76,7 +76,7 @@ class ToolShape:
     * ``"needle"``: a slim cone tangent to the ball (default 6 deg) up to ``body_radius_mm``
       (default 0.6 mm), then a cylinder.
     * ``"pencil"``: a shallow cone tangent to the ball (default 10 deg) up to
-      ``body_radius_mm`` (default 1.3 mm): a pencil, pen or stylus point (issue 14).
+      ``body_radius_mm`` (default 1.3 mm): a pencil, pen or stylus point.
 
     Any cone half angle (0 < a < 60 deg) and any body radius (narrower than the ball: a stem
     that meets it in a concave corner; wider: a shoulder) may be given for every kind.

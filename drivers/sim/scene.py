@@ -181,7 +181,7 @@ class ToolSection:
                              min=0.0, max=1.0)
     asymmetry: float = _f(0.0, "relative out-of-roundness of the tip, r (1 + a cos 2 phi)",
                           min=-0.19, max=0.19)
-    # issue 14: the orientation of the out-of-roundness (the tool-shape keys of the scene)
+    # the orientation of the out-of-roundness (the tool-shape keys of the scene)
     asymmetry_angle_deg: float = _f(
         0.0, "orientation of the out-of-roundness from the projected axis (deg): "
         "r (1 + a cos 2 (phi - angle))", min=-180.0, max=180.0)
@@ -365,7 +365,7 @@ class Scene:
     mounted: str | None = _f(None, "the mounted tool by name in tools (instead of tool)")
     cameras: CamerasSection = _f(CamerasSection(), "the x and y cameras")
     camera_faults: tuple[CameraFault, ...] = _f((), "camera faults on demand")
-    # issue 11: the cell's solid obstacles and physical keep-in, for the safety oracle
+    # the cell's solid obstacles and physical keep-in, for the safety oracle
     obstacles: ObstaclesSection = _f(ObstaclesSection(), "cameras, backlights, fixtures "
                                      "(base frame mm) and the tip's physical keep-in")
 

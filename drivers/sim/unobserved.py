@@ -1,5 +1,5 @@
 """Robot positioning error the encoders do not see: what makes a real cell worse than its
-reported joints (issue 13.3).
+reported joints.
 
 A real robot's pose error is mostly *not* in its encoders: backlash in the gears, compliance,
 thermal growth of the structure. The simulated controller's own ``repeatability_*`` noise is

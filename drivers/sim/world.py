@@ -165,7 +165,7 @@ class SimCell:
         self.geometry = scene.robot.geometry.geometry()
         self.controller = SimRobotController(
             scene.robot.controller_settings(), self.clock, seed=robot_seed)
-        # issue 13.3: the robot's error its encoders do not see (drivers/sim/unobserved.py)
+        # the robot's error its encoders do not see (drivers/sim/unobserved.py)
         self.unobserved = UnobservedErrorModel(
             UnobservedRobotError.from_section(scene.robot), self.geometry, self.clock.now,
             np.random.SeedSequence(scene.seed).spawn(2 + len(VIEWS))[-1])

@@ -1,4 +1,4 @@
-"""Plausibility of a TCP solution and the quality gate on its uncertainty (issue 13.4-5).
+"""Plausibility of a TCP solution and the quality gate on its uncertainty.
 Pure functions over a :class:`pivotd.calibration.tcp.TcpSolution`; mm, deg.
 
 A solution that fails raises the documented error with the reason; none is ever a success:
@@ -11,8 +11,8 @@ A solution that fails raises the documented error with the reason; none is ever 
   ``min_residual_spread_mm`` over poses that are at least ``reorientation_deg`` apart. A real
   tip imaged afresh after a reorientation never gives the same offset twice to 50 nm: the
   camera's noise alone moves it by ~0.1 um or more. Identical offsets mean the frames did not
-  follow the robot (a stale or frozen frame, a dummy image) - the 0.67 mm wrong "success"
-  of issue 13. Also any two reoriented poses with residuals equal to 1 nm (the same frame
+  follow the robot (a stale or frozen frame, a dummy image) - a 0.67 mm wrong "success"
+  once came from this. Also any two reoriented poses with residuals equal to 1 nm (the same frame
   measured twice: a frozen camera from some pose on) and an exact fit (RMS 0 over more poses
   than unknowns) are refused.
 * 407 :class:`UncertaintyUnknown`: no uncertainty can be computed.

@@ -1,4 +1,4 @@
-"""An honest uncertainty of a solved TCP (issue 13.4). Pure functions, no I/O; mm unless a
+"""An honest uncertainty of a solved TCP. Pure functions, no I/O; mm unless a
 name says otherwise; flange frame.
 
 Model. The stacked solve (pivotd/calibration/tcp.py) is linear least squares: each pose gives

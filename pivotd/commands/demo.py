@@ -247,7 +247,7 @@ async def _demo(args: argparse.Namespace) -> int:
             shutil.rmtree(out, ignore_errors=True)  # our own, still empty
         raise CliError(f"--tool {args.tool}: not in the config's tool table "
                        f"({', '.join(str(t) for t in sorted(config.tools))})")
-    if config.sim.render_processes:  # i13a: the cameras' renderer off the loop's process
+    if config.sim.render_processes:  # the cameras' renderer off the loop's process
         cell.start_render_workers()
     setup_logging(config.logging.level)
     print(f"pivotd demo: scene {scene_path.name} (tool {scene.tool.name!r}, seed {scene.seed}, "
@@ -322,7 +322,7 @@ async def _demo(args: argparse.Namespace) -> int:
         "robot_moves": int(record.get("robot_moves") or 0),
         "sim_time_s": round(sim_time, 3),
         "rms_mm": round(float(result.rms_mm), 6) if math.isfinite(result.rms_mm) else None,
-        # the reported uncertainty (issue 13.4): 95 % bound on the 3-D TCP error, 1 sigma per
+        # the reported uncertainty: 95 % bound on the 3-D TCP error, 1 sigma per
         # flange axis; None when the record has none
         "tcp_u95_mm": _rounded(record.get("tcp_u95_mm")),
         "tcp_sigma_mm": ([_rounded(v) for v in record["tcp_sigma_mm"]]

@@ -452,7 +452,7 @@ class DaemonCore:
 
     async def _run_job(self, job: Job, generation: int) -> None:
         try:
-            # i13b: the result must be storable before the robot moves (error 103)
+            # the result must be storable before the robot moves (error 103)
             check = getattr(self.result_store, "check_writable", None)
             if check is not None:
                 await asyncio.get_running_loop().run_in_executor(None, check)
@@ -548,7 +548,7 @@ class DaemonCore:
             log.error("job failed with error %d: %s", code, exc)
         if self._current(generation):
             details = exc.details if isinstance(exc, PivotdError) else None
-            # i13a: a failure's images (305: the offending pair) go into its report
+            # a failure's images (305: the offending pair) go into its report
             self._fail(code, str(exc), details, getattr(exc, "report_images", None))
 
     def _fail(self, code: int, message: str, details: dict[str, Any] | None = None,
@@ -570,7 +570,7 @@ class DaemonCore:
         if details:
             record["details"] = details
         try:
-            # i13a: the report writer reads report_images of the result it is given
+            # the report writer reads report_images of the result it is given
             await self._store(record, _FailureImages(images) if images else None)
         except Exception:
             log.exception("storing the failure record failed")

@@ -37,7 +37,7 @@ def _jsonable(value: Any) -> Any:
     """Any value as plain JSON: numpy arrays and scalars, tuples, paths; every non-finite
     number (float or numpy NaN / inf) becomes None, an unknown object its str(). So a record
     can always be written with ``allow_nan=False``: a NaN in a good job's figures must never
-    turn the job into error 1 (issue 13.7)."""
+    turn the job into error 1."""
     if isinstance(value, np.ndarray):
         return [_jsonable(v) for v in value.tolist()]
     if isinstance(value, np.generic):

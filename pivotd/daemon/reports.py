@@ -492,7 +492,7 @@ INCOMPLETE_MARK = "incomplete"
 def recover_incomplete_reports(report_dir: str | Path,
                                records: Iterable[Mapping[str, Any]] = ()) -> list[Path]:
     """Finish or mark the report folders a killed daemon left without ``summary.json``
-    (called at start-up; issue 13.7). A folder whose job is in the history (``records``:
+    (called at start-up). A folder whose job is in the history (``records``:
     the same folder name from its time, job and tool) gets that record as its summary with
     ``"recovered": true``; one whose job never finished (killed mid-job: no record) gets a
     summary with ``"incomplete": true`` and the files it holds. Returns the folders fixed."""

@@ -69,7 +69,7 @@ WORKER_STOP_S = 2.0
 RESTART_SECTIONS = ("plc", "robot", "cameras", "sim", "state_dir", "http", "mqtt",
                     "worker_processes")
 
-#: Sections that decide what the robot may do (issue 11): a reload changing any of them is
+#: Sections that decide what the robot may do: a reload changing any of them is
 #: taken only in these states, after the same validation as at start-up
 MOTION_SECTIONS = ("cell", "tools", "calibration.safety", "robot")
 MOTION_RELOAD_STATES = frozenset({State.STOPPED, State.IDLE})
@@ -84,7 +84,7 @@ def _section(config: PivotdConfig, name: str) -> Any:
 
 def reload_refusal(old: PivotdConfig, new: PivotdConfig, state: State) -> str:
     """Why a validated reload must not be taken now ("" when it may): a change to what the
-    robot may do (MOTION_SECTIONS) is taken only in Stopped or Idle (issue 11); any other
+    robot may do (MOTION_SECTIONS) is taken only in Stopped or Idle; any other
     change in every state without an active job (RELOADABLE_STATES)."""
     if state not in RELOADABLE_STATES:
         return f"a job is active ({state.name})"
@@ -260,7 +260,7 @@ class Service:
         setup = ToolSetup(tool_id, tool.nominal_tcp_mm,
                           self.tools.calibrated_tcp_mm.get(tool_id),
                           tip_radius_mm=tool.tip_radius_mm)
-        # issue 14: the measured PPMM (stored with the transform) replaces the nominal one,
+        # the measured PPMM (stored with the transform) replaces the nominal one,
         # and the tool table's tip radius becomes the vision's radius prior (px)
         from pivotd.calibration.ppmm import measured_cell, vision_with_tip_prior
 
@@ -286,7 +286,7 @@ class Service:
                     "rms_mm": float(getattr(transform, "rms_mm", 0.0)),
                     "max_residual_mm": float(getattr(transform, "max_residual_mm", 0.0)),
                     "residuals_mm": np.asarray(getattr(transform, "residuals_mm", [])),
-                    # issue 14: the measured PPMM of the (x, y) camera, stored with the transform
+                    # the measured PPMM of the (x, y) camera, stored with the transform
                     "ppmm_px_per_mm": getattr(transform, "ppmm", None),
                     "y_scale": getattr(transform, "y_scale", None)}
             await loop.run_in_executor(
@@ -391,7 +391,7 @@ class Service:
         await self._warm_up(config)
         if config.worker_processes:
             await self._workers_started()
-        # issue 13.7 (i13b): a state dir that cannot be written is found now (error 103),
+        # a state dir that cannot be written is found now (error 103),
         # before any device is opened or moved; report folders a killed daemon left
         # unfinished are finished from the history or marked incomplete
         self.store = ResultStore(config.state_dir)

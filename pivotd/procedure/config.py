@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from pivotd.errors import ConfigError
-from pivotd.procedure.motion_check import MotionCheckConfig  # i13a: image follows the motion
+from pivotd.procedure.motion_check import MotionCheckConfig
 
 #: The imaging limit: above this tilt the tip is no longer imaged reliably (thesis 6.2).
 IMAGING_TILT_LIMIT_DEG = 50.0
@@ -375,7 +375,7 @@ class ProcedureConfig:
         default_factory=RepeatabilitySettings, metadata={"doc": "repeatability job"})
     safety: SafetyLimits = field(default_factory=SafetyLimits,
                                  metadata={"doc": "safety limits"})
-    # i13a (issue 13): fresh frames and the image-follows-the-motion checks
+    # fresh frames and the image-follows-the-motion checks
     motion_check: MotionCheckConfig = field(
         default_factory=MotionCheckConfig,
         metadata={"doc": "checks that every image follows the commanded motion"})

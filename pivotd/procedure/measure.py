@@ -50,7 +50,7 @@ class ViewCircle:
     methods: dict[str, float] = field(default_factory=dict)  # every method's fit value
     tip_points_px: np.ndarray | None = field(default=None, repr=False, compare=False)
     detail: dict[str, MethodDetail] = field(default_factory=dict, repr=False, compare=False)
-    # issue 14: the sphere arc(s) the methods chose from, (start, end) deg from the tip
+    # the sphere arc(s) the methods chose from, (start, end) deg from the tip
     # direction (pivotd.vision.ViewMeasurement.arcs_deg); in the history record
     arcs_deg: tuple[tuple[float, float], ...] = ()
 
@@ -86,7 +86,7 @@ class PairShift:
             out = {"shift_px": [round(float(s), 4) for s in v.shift_px], "method": v.method,
                    "fit": finite_or_none(v.fit),
                    "methods": {k: finite_or_none(f) for k, f in sorted(v.methods.items())}}
-            if v.circle is not None and v.circle.arcs_deg:  # issue 14: the arc(s) used
+            if v.circle is not None and v.circle.arcs_deg:  # the arc(s) used
                 out["arcs_deg"] = [[round(float(a), 2), round(float(b), 2)]
                                    for a, b in v.circle.arcs_deg]
             return out

@@ -1,5 +1,5 @@
 """The image must follow the motion: checks of every grabbed pair against what the robot was
-commanded to do, independent of the cameras' timestamps (issue 13).
+commanded to do, independent of the cameras' timestamps.
 
 A camera can deliver a perfectly sharp frame of the wrong moment: a queued stream buffer, a
 trigger fired before the axes moved, a frozen pipeline, a camera looking at a dummy image. The

@@ -25,7 +25,7 @@ import numpy as np
 from pivotd.joints import Joints
 from pivotd.kinematics import IDEAL_GEOMETRY, RobotGeometry
 
-#: the tip moves at most this far between two path samples (mm; issue 11)
+#: the tip moves at most this far between two path samples (mm)
 MAX_SAMPLE_STEP_MM = 0.5
 #: most samples of one path (a 360 deg swing of a 500 mm tool at 0.5 mm: ~6300)
 MAX_SAMPLES = 20000

@@ -1,4 +1,4 @@
-"""Where the sphere ends: the spherical arc of the tip between its tangent points (issue 14).
+"""Where the sphere ends: the spherical arc of the tip between its tangent points.
 
 The outline of a rod tool's tip is a circular arc (the sphere) that turns into the body: a
 cone, a needle or a cylinder leaves the arc *tangentially* (the position and the direction are

@@ -71,7 +71,7 @@ class VisionConfig:
     centre; ``min_score``: a winner whose normalised fit value (-1..1) is below this is refused
     (VisionError), as is a view where no method's circle is plausible.
 
-    Sphere arc (issue 14, :mod:`pivotd.vision.arc`): with ``arc_selection`` (default) the
+    Sphere arc (:mod:`pivotd.vision.arc`): with ``arc_selection`` (default) the
     methods choose from the spherical arc between the tangent points instead of the tip area.
     ``arc_search_factor``: the outline searched reaches this many tip radii from the tip point
     (2.05: up to +-180 deg of arc, a ball on a thin stem), at most ``arc_search_max_px``.

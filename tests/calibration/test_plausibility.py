@@ -56,7 +56,7 @@ def test_a_good_solution_passes_with_its_figures() -> None:
 
 
 def test_identical_residuals_after_reorientation_are_refused() -> None:
-    """Issue 13's stale-frame case: every pose measured (3.2, -3.1, 1.6) um."""
+    """A stale-frame case: every pose measured (3.2, -3.1, 1.6) um."""
     P = poses(tcp=np.array([0.0, 0.0, -120.0]))  # the nominal TCP: what a stale frame gives
     res = np.tile([0.0032, -0.0031, 0.0016], (8, 1))
     res[0] = 0.0

@@ -1,4 +1,4 @@
-"""PPMM calibration (thesis Eq. 94, issue 14): measured from robot moves, stored with the
+"""PPMM calibration (thesis Eq. 94): measured from robot moves, stored with the
 transform, used instead of the nominal in the jobs."""
 
 from __future__ import annotations

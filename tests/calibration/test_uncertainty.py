@@ -1,4 +1,4 @@
-"""The TCP's uncertainty (pivotd/calibration/uncertainty.py, issue 13.4): the 95 % bound must
+"""The TCP's uncertainty (pivotd/calibration/uncertainty.py): the 95 % bound must
 cover the truth 95 % of the time on synthetic pose sets whose noise is known, and the
 weighted fit must reach the Cramer-Rao bound when the noise comes from the rotary axes."""
 

@@ -101,7 +101,7 @@ def test_timeout_raises_camera_timeout_within_the_timeout(backend: Backend) -> N
     assert timeout_s * 0.9 <= elapsed <= timeout_s + 0.35, elapsed
 
 
-# --- fresh frames (issue 13): not_before, frame ids ------------------------------------------
+# --- fresh frames: not_before, frame ids ------------------------------------------
 def _fresh_overrides(backend: Backend) -> dict:
     # the folder camera judges a file's age only with only_after_grab (a folder of fixed test
     # images has none); the other backends always do

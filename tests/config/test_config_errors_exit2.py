@@ -1,4 +1,4 @@
-"""Issue 10.2: every config mistake is exit 2 and one line naming the key, at check-config AND
+"""every config mistake is exit 2 and one line naming the key, at check-config AND
 at run, before any device is opened or any INFO line is logged; the silent cases are refused.
 
 The run cases are run in process (``main(["run", ...])``): the preflight raises before the

@@ -17,8 +17,7 @@ state, wall clock. Target <= 2 s.
 
 To add a fault: append a FaultCase to CASES (its inject coroutine gets the Ctx: service,
 cell, controller, robot endpoint; set ``ctx.observable`` when the fault becomes observable,
-or leave it to the injection time). Other branches add theirs the same way (frozen controller
-heartbeat i11, stale frames i13a).
+or leave it to the injection time). New faults are added the same way.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Issue 10.5: the final journal line per job; the demo's output folder, its PLC's fault
+"""the final journal line per job; the demo's output folder, its PLC's fault
 recovery (Clear, then Reset) and its 1-based pose numbering."""
 
 from __future__ import annotations

@@ -1,5 +1,4 @@
-"""The event loop serves the PLC: a real calibration's heavy work runs off its thread (issue 12
-part 6).
+"""The event loop serves the PLC: a real calibration's heavy work runs off its thread.
 
 A real pivot calibration in the Service, in process, on the simulated cell with small frames.
 Not a timing test (it would flake on a loaded machine): the named CPU-heavy functions are

@@ -1,4 +1,4 @@
-"""Issue 10.3: messages name the cause and the fix.
+"""messages name the cause and the fix.
 
 A refused PLC write is logged (INFO) with its reason; a command PackML does not allow says what
 is allowed; a taken PLC port names host:port and says it is in use; a closed pipe ends any

@@ -1,4 +1,4 @@
-"""Nothing lost when the disk fails (issue 13.7): a failed append is trimmed back, every
+"""Nothing lost when the disk fails: a failed append is trimmed back, every
 number is sanitised, an unwritable state dir is found before a job moves the robot, and
 report folders a killed daemon left are finished or marked at start-up."""
 

@@ -1,4 +1,4 @@
-"""Issue 10.6: report pictures and pages a person can read without the code.
+"""report pictures and pages a person can read without the code.
 
 Overlay headers (tool, pose, status, PASS/FAIL), the mm scale bar, no empty area below the
 crop; residuals.png's panels (what is plotted, units, the quality limits, a legend); the

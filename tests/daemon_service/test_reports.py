@@ -193,7 +193,7 @@ def test_pivot_calibration_on_the_sim_cell_writes_one_overlay_per_image(tmp_path
     assert files == sorted([f"{n}.png" for n in images] + ["residuals.png"])
     assert (folder / "index.html").is_file()
     # bounded: each overlay is a crop holding the whole sphere arc the vision used (up to
-    # +-150 deg on a ball on a stem: issue 14), enlarged to the legend's height (at most 4x);
+    # +-150 deg on a ball on a stem), enlarged to the legend's height (at most 4x);
     # under 0.6 MB per image (+ the plot and the page)
     sizes = {p.name: p.stat().st_size for p in folder.iterdir()}
     assert max(v for k, v in sizes.items() if k.startswith("pose")) < 600_000

@@ -90,7 +90,7 @@ def test_service_wiring(tmp_path: Path) -> None:
     assert calls[2]["tool"].tcp_mm == pytest.approx((0.1, 0.01, -120.5))
     assert np.allclose(calls[2]["transform"].matrix[:, :3], np.eye(3) / 360.0)
     assert calls[0]["cell"].reference_point_mm == (0.0, 0.0, 0.0)
-    # the vision config with the tool table's tip radius as the arc prior (issue 14)
+    # the vision config with the tool table's tip radius as the arc prior
     vision = calls[0]["vision"]
     assert vision.tip_radius_px == pytest.approx(
         config.tool(calls[0]["tool"].tool_id).tip_radius_mm * config.cell.cameras.x.ppmm)

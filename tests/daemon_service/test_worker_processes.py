@@ -1,4 +1,4 @@
-"""The vision and the report in worker processes (pivotd/processes.py, issue 12 part 6).
+"""The vision and the report in worker processes (pivotd/processes.py).
 
 The pool itself: work runs in another process at a lower priority, a dead process fails its
 call with WorkerProcessDied and the next call gets a new one, a pool that cannot start falls

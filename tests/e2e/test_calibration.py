@@ -34,7 +34,7 @@ from .e2e_support import (
 pytestmark = pytest.mark.slow
 
 #: The pivot calibration must find the true TCP within this (um); the procedure's own target
-#: is 2 um max on full frames (issue 6); these frames are 1024 x 1024.
+#: is 2 um max on full frames; these frames are 1024 x 1024.
 MAX_ERROR_UM = 10.0
 CALIBRATION_TIMEOUT_S = 90.0
 

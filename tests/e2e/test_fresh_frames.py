@@ -1,4 +1,4 @@
-"""Fresh frames end to end (issue 13): `pivotd sim-cell --frames-dir` feeding the pylon camera
+"""Fresh frames end to end: `pivotd sim-cell --frames-dir` feeding the pylon camera
 emulator, `pivotd run` with the ``basler`` driver on the emulator and the ``modbus-tcp`` robot
 driver, the PLC over Modbus TCP (pivotd's PlcClient).
 

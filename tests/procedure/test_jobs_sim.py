@@ -169,7 +169,7 @@ def test_camera_to_robot_recovers_the_cameras() -> None:
     transform = result.camera_to_robot
     assert result.poses_used == 8 and result.rms_mm is not None and result.rms_mm < 0.001
     # x camera at 359.95 px/mm, y camera 359.52: the PPMM step measures both from the grid's
-    # moves (issue 14), and the y image is expressed in x-image px (y_scale = 359.95 / 359.52)
+    # moves, and the y image is expressed in x-image px (y_scale = 359.95 / 359.52)
     assert transform.ppmm == pytest.approx((359.95, 359.52), rel=3e-4)
     assert transform.y_scale == pytest.approx(359.95 / 359.52, rel=3e-4)
     assert result.details["ppmm"]["x"]["ppmm"] == pytest.approx(359.95, rel=3e-4)

@@ -1,4 +1,4 @@
-"""The pivot job on cells worse than their encoders (issue 13.3-5): an honest uncertainty on
+"""The pivot job on cells worse than their encoders: an honest uncertainty on
 every result, the gate on its 95 % bound, and no success from frames that do not follow the
 robot. In-process simulated cell (SimRobot, SimCamera, real vision)."""
 

@@ -1,4 +1,4 @@
-"""The robot's error its encoders do not see (drivers/sim/unobserved.py, issue 13.3)."""
+"""The robot's error its encoders do not see (drivers/sim/unobserved.py)."""
 
 from __future__ import annotations
 

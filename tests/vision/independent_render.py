@@ -7,7 +7,7 @@ the silhouette's boundary may cross is rasterised by brute-force supersampling (
 point samples of the inside test), the rest by one inside test at the pixel centre. Then a
 Gaussian PSF, a linear illumination gradient, Gaussian noise and rounding to uint8.
 
-Pencil profile (issue 14): a sphere of radius r blending tangentially into a cone of half angle
+Pencil profile: a sphere of radius r blending tangentially into a cone of half angle
 a (the tangent point is at s_t = -r sin a, radius r cos a; s is measured from the ball centre
 towards the body), the cone continuing until ``body_radius_mm``, then a cylinder.
 """

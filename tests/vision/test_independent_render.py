@@ -1,4 +1,4 @@
-"""The vision on images rendered independently of the project (issue 14): a pencil-like tip,
+"""The vision on images rendered independently of the project: a pencil-like tip,
 a 0.74 mm sphere blending tangentially into a ~10 deg cone that reaches 1.3 mm radius 3 mm
 behind the ball's centre, tilt 0 (tests/vision/independent_render.py: analytic profile,
 supersampled coverage, its own blur, gradient and noise)."""

@@ -1,4 +1,4 @@
-"""Vision steps tested where a simpler step would give a different answer (issue 14, part 5).
+"""Vision steps tested where a simpler step would give a different answer (part 5).
 
 Each test names the simpler replacement it rules out: the algebraic (Hyper) fit for the LM
 geometric fit, a fixed threshold for Otsu, no blur for the blur, r_ref / 2 for Eq. 99's

@@ -39,7 +39,7 @@ from pivotd.procedure.config import ProcedureConfig
 from pivotd.procedure.frames import check_frame
 from pivotd.procedure.measure import PairMeasurer, PairShift, ViewCircle
 from pivotd.procedure.motion import MotionGuard, linear_move
-from pivotd.procedure.motion_check import MotionChecker  # i13a: image follows the motion
+from pivotd.procedure.motion_check import MotionChecker
 from pivotd.procedure.overlay import make_overlay
 from pivotd.procedure.safety import SafetyGuard, finite_vector
 from pivotd.procedure.worker import run_in_vision_worker
@@ -77,7 +77,7 @@ class ToolSetup:
 
     nominal_tcp_mm starts the pivot calibration; tcp_mm (a stored calibration, if any) is what
     the verify job checks (the nominal when None). tip_radius_mm: the tool table's tip radius
-    (the PPMM width cross-check, issue 14; None: unknown)."""
+    (the PPMM width cross-check; None: unknown)."""
 
     tool_id: int
     nominal_tcp_mm: Vector3
@@ -153,7 +153,7 @@ class CalibrationJob(abc.ABC):
         self.report_images: dict[str, Any] = {}
         self.report_pairs_omitted = 0
         self._progress: ProgressCallback = lambda p: None
-        # i13a hook: the image-follows-the-motion checks (pivotd/procedure/motion_check.py)
+        # the image-follows-the-motion checks (pivotd/procedure/motion_check.py)
         self.motion = MotionChecker(
             config.motion_check,
             (getattr(cell.mapping, "image_y_sign_x", 1),
@@ -168,7 +168,7 @@ class CalibrationJob(abc.ABC):
 
     def residual_mm(self, shift: PairShift) -> np.ndarray:
         """The pivot's displacement from the reference (base mm) for an image-pair shift."""
-        # issue 14: a transform fitted with a measured y_scale (PPMM) is applied with it
+        # a transform fitted with a measured y_scale (PPMM) is applied with it
         y_scale = getattr(self.mapping, "y_scale", None) or self.cell.y_scale
         return finite_vector(self.mapping.camera_to_robot_delta(
             shift.x.shift_px, shift.y.shift_px, shift.z_weight_x, y_scale),
@@ -180,7 +180,7 @@ class CalibrationJob(abc.ABC):
         self.guard.check_time()
         timeout = self.config.grab_timeout_s
         started = time.perf_counter()
-        # i13a hook: every frame exposed after the robot reported in position (every move
+        # every frame exposed after the robot reported in position (every move
         # returns only then) plus the settle time (drivers/camera/base.py)
         not_before = time.monotonic() + self.config.motion_check.settle_s
         fx, fy = await asyncio.gather(self.cameras[0].grab(timeout, not_before=not_before),
@@ -266,7 +266,7 @@ class CalibrationJob(abc.ABC):
         self.report_images = {}
         self.report_pairs_omitted = 0
         self.robot.begin_job()
-        self.motion.reset()  # i13a hook
+        self.motion.reset()
         self.guard.start()
         log.info("%s: tool %d started", self.name, self.tool.tool_id)
         # The guard checks the job timeout (its clock) before every move and grab; this

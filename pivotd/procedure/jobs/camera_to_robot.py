@@ -25,7 +25,7 @@ from pivotd.procedure.jobs.base import (
     CalibrationJob,
     _vec,
 )
-from pivotd.procedure.motion_check import grab_following  # i13a: image follows the motion
+from pivotd.procedure.motion_check import grab_following
 
 log = logging.getLogger("pivotd.procedure")
 
@@ -62,7 +62,7 @@ class CameraToRobotJob(CalibrationJob):
         offsets = grid_offsets(cfg.step_mm, cfg.points_per_axis)
         count = len(offsets)
         j_ref = await self.approach(tcp, ref_point, az, cfg.tilt_deg)
-        frames = await grab_following(self, 1, az, cfg.tilt_deg, "grid_reference")  # i13a
+        frames = await grab_following(self, 1, az, cfg.tilt_deg, "grid_reference")
         ref_circles = await self.take_reference(frames, az, cfg.tilt_deg)
         self.keep_overlay("grid_reference", frames, ref_circles, (None, None))
         p_ref = pivot_position(j_ref, tcp, self.cell.geometry)
@@ -72,7 +72,7 @@ class CameraToRobotJob(CalibrationJob):
                 joints, shift = j_ref, await self.measure_shift(frames, az, cfg.tilt_deg)
             else:
                 joints = await self.robot.move(self.linear_move(j_ref, d), "grid")
-                frames = await grab_following(self, i, az, cfg.tilt_deg, f"grid{i:02d}")  # i13a
+                frames = await grab_following(self, i, az, cfg.tilt_deg, f"grid{i:02d}")
                 shift = await self.measure_shift(frames, az, cfg.tilt_deg)
                 self.keep_overlay(f"grid{i:02d}", frames, (shift.x.circle, shift.y.circle),
                                   ref_circles)
@@ -85,7 +85,7 @@ class CameraToRobotJob(CalibrationJob):
                            "vision": shift.as_record(),
                            "shift_px": (tuple(shift.x.shift_px), tuple(shift.y.shift_px))})
             self.report(int(100 * i / count), i, count)
-        # issue 14: PPMM (thesis Eq. 94) measured from the grid's robot moves; the camera
+        # PPMM (thesis Eq. 94) measured from the grid's robot moves; the camera
         # points are rebuilt with the measured y_scale before the fit (pivotd.calibration.ppmm)
         ppmm, cam_pts = measure_grid_ppmm(points, robot_pts, self.tool.tip_radius_mm,
                                           ref_circles)

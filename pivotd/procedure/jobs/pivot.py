@@ -24,7 +24,7 @@ from pivotd.kinematics import (
     forward,
     pivot_position,
 )
-from pivotd.procedure import motion_check  # i13a: the image must follow the motion
+from pivotd.procedure import motion_check
 from pivotd.procedure.base import JobResult
 from pivotd.procedure.config import ProcedureConfig
 from pivotd.procedure.jobs.base import (
@@ -168,7 +168,7 @@ class PivotCalibrationJob(CalibrationJob):
         ref_az, ref_tilt = plan[0]
         self.report(2, 1, k_total, message="moving to the reference pose")
         j_ref = await self.approach(tcp, ref_point, ref_az, ref_tilt)
-        frames = await motion_check.grab_following(self, 1, ref_az, ref_tilt)  # i13a hook
+        frames = await motion_check.grab_following(self, 1, ref_az, ref_tilt)
         ref_circles = await self.take_reference(frames, ref_az, ref_tilt)
         self.keep_overlay("pose01_reference", frames, ref_circles, (None, None))
         records = [_PoseRecord(1, ref_az, ref_tilt, j_ref, forward(j_ref, self.cell.geometry),
@@ -184,12 +184,12 @@ class PivotCalibrationJob(CalibrationJob):
             joints = await self.move_to_pivot(tcp, pivot, az, tilt, "reorient")
             servo_moves = 0
             earlier: list[dict[str, Any]] = []
-            last_residual = np.zeros(3)  # i13a: the residual before a servo move
+            last_residual = np.zeros(3)  # the residual before a servo move
             while True:
-                frames = await motion_check.grab_following(self, k, az, tilt)  # i13a hook
+                frames = await motion_check.grab_following(self, k, az, tilt)
                 shift = await self.measure_shift(frames, az, tilt)
                 residual = self.residual_mm(shift)
-                if servo_moves:  # i13a hook: the shift must follow the servo move
+                if servo_moves:  # the shift must follow the servo move
                     retried = await motion_check.check_servo_shift(
                         self, k, servo_moves, -last_residual, last_residual, residual, frames,
                         functools.partial(self._regrab_shift, az, tilt))
@@ -223,7 +223,7 @@ class PivotCalibrationJob(CalibrationJob):
                 log.info("%s: TCP estimate after pose %d (%s): (%.4f, %.4f, %.4f) mm",
                          self.name, k, how, *tcp)
 
-        # 4. final solve and quality gate; issue 13.4-5 (i13b): uncertainty (the variance
+        # 4. final solve and quality gate; uncertainty (the variance
         # component fit, the Monte-Carlo bound: tens of ms), plausibility and the gate on its
         # 95 % bound - on the worker, off the event loop
         solution, uncertainty, gate = await run_in_vision_worker(
@@ -251,7 +251,7 @@ class PivotCalibrationJob(CalibrationJob):
             report_images=self.report_images)
 
     async def _regrab_shift(self, az: float, tilt: float) -> tuple[Any, PairShift, np.ndarray]:
-        """i13a hook: grab and measure again (the servo check's one retry)."""
+        """grab and measure again (the servo check's one retry)."""
         frames = await self.grab_pair()
         shift = await self.measure_shift(frames, az, tilt)
         return frames, shift, self.residual_mm(shift)
@@ -296,7 +296,7 @@ class PivotCalibrationJob(CalibrationJob):
 
     def _quality_gate(self, sol: TcpSolution, records: Sequence[_PoseRecord]
                       ) -> tuple[TcpSolution, TcpUncertainty, dict[str, Any]]:
-        """Hook into pivotd/calibration (i13b): the uncertainty of the solution (weighted by
+        """Hook into pivotd/calibration: the uncertainty of the solution (weighted by
         the estimated pose noise, pivotd/calibration/uncertainty.py), then the plausibility
         checks and the gate on its 95 % bound (403/405/406/407 with reasons)."""
         u = self.config.uncertainty

@@ -12,7 +12,7 @@ from pivotd.procedure.jobs.base import (
     CalibrationJob,
     _vec,
 )
-from pivotd.procedure.motion_check import grab_following  # i13a: image follows the motion
+from pivotd.procedure.motion_check import grab_following
 
 log = logging.getLogger("pivotd.procedure")
 
@@ -38,7 +38,7 @@ class RepeatabilityJob(CalibrationJob):
         rows = []
         methods: list[dict[str, str]] = []
         for i in range(1, cfg.pairs + 1):
-            frames = await grab_following(self, i, cfg.azimuth_deg, cfg.tilt_deg,  # i13a hook
+            frames = await grab_following(self, i, cfg.azimuth_deg, cfg.tilt_deg,
                                           f"repeatability{i:02d}")
             cx, cy = await self.locate_pair(frames, cfg.azimuth_deg, cfg.tilt_deg)
             rows.append([*cx.centre_px, cx.radius_px, *cy.centre_px, cy.radius_px])

@@ -20,7 +20,7 @@ from pivotd.procedure.jobs.base import (
     _vec,
 )
 from pivotd.procedure.jobs.pivot import _pairwise_update, _PoseRecord
-from pivotd.procedure.motion_check import grab_following  # i13a: image follows the motion
+from pivotd.procedure.motion_check import grab_following
 
 log = logging.getLogger("pivotd.procedure")
 
@@ -46,7 +46,7 @@ class VerifyJob(CalibrationJob):
         count = len(cfg.orientations_deg) + 1
         ref_az = self.config.planner.reference_azimuth_deg
         j_ref = await self.approach(stored, ref_point, ref_az, 0.0)
-        frames = await grab_following(self, 1, ref_az, 0.0, "verify01")  # i13a hook
+        frames = await grab_following(self, 1, ref_az, 0.0, "verify01")
         ref_circles = await self.take_reference(frames, ref_az, 0.0)
         self.keep_overlay("verify01_reference", frames, ref_circles, (None, None))
         records = [_PoseRecord(1, ref_az, 0.0, j_ref, forward(j_ref, self.cell.geometry),
@@ -54,7 +54,7 @@ class VerifyJob(CalibrationJob):
         pivot = pivot_position(j_ref, stored, self.cell.geometry)
         for k, (az, tilt) in enumerate(cfg.orientations_deg, start=2):
             joints = await self.move_to_pivot(stored, pivot, az, tilt, "reorient")
-            frames = await grab_following(self, k, az, tilt, f"verify{k:02d}")  # i13a hook
+            frames = await grab_following(self, k, az, tilt, f"verify{k:02d}")
             shift = await self.measure_shift(frames, az, tilt)
             residual = self.residual_mm(shift)
             records.append(_PoseRecord(k, az, tilt, joints, forward(joints, self.cell.geometry),
