@@ -451,7 +451,7 @@ class Service:
     def _spawn_workers(self) -> None:
         """Start the view and report worker processes (pivotd.processes; spawn and imports:
         ~1-2 s of CPU, better at start-up, alongside the warm-up, than in the first job)."""
-        from pivotd.procedure import warmup
+        from pivotd.daemon import warmup
         from pivotd.processes import WorkerProcesses
 
         self.view_workers = WorkerProcesses("view", 2, warm_up=warmup.warm_view_process)
@@ -485,8 +485,8 @@ class Service:
         self.view_workers = self.report_workers = None
 
     async def _warm_up(self, config: PivotdConfig) -> None:
-        """pivotd.procedure.warmup for ``config``'s calibration, in a worker thread."""
-        from pivotd.procedure.warmup import warm_up
+        """pivotd.daemon.warmup for ``config``'s calibration, in a worker thread."""
+        from pivotd.daemon.warmup import warm_up
 
         seconds = await asyncio.get_running_loop().run_in_executor(
             None, functools.partial(warm_up, config.calibration, config.cell.geometry,
@@ -581,7 +581,7 @@ class Service:
         if new.calibration != old_calibration or new.cell.geometry != old_geometry:
             # a new plan: made on the vision worker now, where the next job would make it
             # (the job's own call then queues behind it and finds it cached)
-            from pivotd.procedure.warmup import warm_up
+            from pivotd.daemon.warmup import warm_up
             from pivotd.procedure.worker import vision_executor
 
             asyncio.get_running_loop().run_in_executor(

@@ -154,7 +154,7 @@ class PivotCalibrationJob(CalibrationJob):
         k_total = cfg.poses
         # ~0.2 s of scipy (L-BFGS-B) per plan: off the event loop, which serves the PLC,
         # and computed once per configuration (the plan is deterministic; the daemon plans
-        # its configuration at start-up already, pivotd/procedure/warmup.py)
+        # its configuration at start-up already, pivotd/daemon/warmup.py)
         plan = await run_in_vision_worker(pivot_plan, cfg, self.cell.geometry)
         tcp = np.asarray(self.tool.nominal_tcp_mm, dtype=float)
         ref_point = np.asarray(self.cell.reference_point_mm, dtype=float)

@@ -18,7 +18,7 @@ import time
 from pivotd.kinematics import RobotGeometry
 from pivotd.procedure.config import ProcedureConfig
 
-log = logging.getLogger("pivotd.procedure")
+log = logging.getLogger("pivotd.daemon")
 
 #: modules the vision and the report import on first use (pivotd/vision/methods.py,
 #: pivotd/daemon/report_plot.py)
