@@ -27,7 +27,8 @@ simulated cell (``sim`` robot and cameras on ``--scene``), as with the default c
 ``--embedded processes`` is the default config: the cameras' frames rendered in the cell's
 render worker processes (``sim.render_processes: true``), the per-view vision and the report
 in the daemon's worker processes (``worker_processes: true``); ``--embedded threads`` is the
-daemon as one process (both ``false``: render, vision and report on threads); ``--embedded both`` measures threads (the baseline) then processes in the same
+daemon as one process (both ``false``: render, vision and report on threads);
+``--embedded both`` measures threads (the baseline) then processes in the same
 run and prints the ratios of the two. The child processes' CPU is shown as ``workers``, the
 daemon's own per thread (the loop is the main thread; "python": unnamed threads).
 
