@@ -5,12 +5,12 @@
 One `pivotd run` process with the whole simulated cell in process (robot and cameras ``sim``,
 config/scenes/fast.yaml with 1024 x 1024 frames: real pivot calibrations, 8 poses, every image
 rendered and measured),
-a state dir and a report dir that persist across restarts. A PLC client (pivotd.plc_client,
+a state dir and a report dir that persist across restarts. A PLC client (pivotd.plc.client,
 in this process) runs pivot calibrations of tool 1 back to back (Reset or Clear + Reset, Start,
 wait DONE_SEQ) and polls the result block every 20 ms, noting every (RESULT_SEQ, RESULT_CODE,
 RESULT_TIME) it sees (the identity of a result: sequence numbers start again at a restart).
-At a random moment (uniform in 0..``--max-delay`` s after the daemon is ready; by default 1.5
-times the measured duration of one calibration) the
+At a random moment (uniform in 0..``--max-delay`` s after the daemon is ready; by default
+``--delay-factor`` 1.2 times the measured duration of one calibration) the
 daemon's process group gets SIGKILL, then it is started again on the same state dir; that is
 one kill. Each restart is checked:
 

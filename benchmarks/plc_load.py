@@ -13,8 +13,7 @@ Two figures per request:
   the scheduling of two processes on this machine;
 - server time, inside the server process (the frame taken from the connection's queue ->
   answer PDU built by pivotd.plc.pdu.handle_pdu; the write to the socket follows at once):
-  what the daemon's request handling adds. (Before pivotd.plc replaced pymodbus' server it
-  was measured from the bytes received to the answer written, pymodbus' framing included.)
+  what the daemon's request handling adds.
 
 Baseline, same run: the same clients against the same server while it is idle (Stopped, no
 job). Printed per round and over all rounds: p50/p95/p99/max, ratio p99(job)/p99(idle) and

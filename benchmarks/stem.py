@@ -12,8 +12,8 @@ the motion check would refuse at its default tolerance (10 deg; 20 deg for a coa
 where the frame clips the edges near the tip). A fourth position puts the tip ball just
 inside the frame's edge in image y (the vision still measures such frames).
 
-Methods compared in the same run: ``pca`` (the silhouette's principal axis: the first step
-before), ``entry`` (the tip -> entry direction alone: the first step now), ``measure_stem``
+Methods compared in the same run: ``pca`` (the silhouette's principal axis: the baseline),
+``entry`` (the tip -> entry direction alone: measure_stem's first step), ``measure_stem``
 (what the motion check uses: entry refined to the edges' midline).
 
 Run: .venv/bin/python benchmarks/stem.py [--orientations 12] [--sizes 2448x2048,2448x1024,

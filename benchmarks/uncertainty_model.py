@@ -15,10 +15,10 @@ default-scene residuals: 0.15 um), and the daemon's own solve and uncertainty
 
 Cases, per scene:
   * plan "alternating": the planner's order (every rotary axis moves between poses);
-  * plan "held": the same orientations ordered by tilt level (a plan the planner no longer makes)
+  * plan "held": the same orientations ordered by tilt level (an order the planner does not make)
     (0, 0, 45, 45, 45, 0, 0, 45: poses 1-2, 3-5, 6-7 share a tilt seat and its error);
   * model "seats": the daemon's uncertainty (one rotary error per axis seat);
-  * model "blind": the same with every pose taken as re-seated (the model before).
+  * model "blind": the same with every pose taken as re-seated (an independent-pose model).
 Figures: coverage (share of runs with the true 3-D TCP error inside tcp_u95_mm, target
 95 +- 3 %), RMS error, mean u95, the Cramer-Rao bound of each run's poses for the injected
 noise (with the seats' correlation; backlash and drift entered as variances) and the ratio.
