@@ -157,7 +157,7 @@ def timing(repeats: int, pairs: int) -> tuple[float, float]:
 
 
 def sweep_shapes() -> dict[str, ToolShape]:
-    """The issue-14 tip shapes (config/scenes/tip-shapes.yaml) and the four classic ones."""
+    """The tip shapes of real tools (config/scenes/tip-shapes.yaml) and the four classic ones."""
     from pivotd.drivers.sim.scene import load_scene
 
     scene = load_scene(TIP_SHAPES_SCENE)
