@@ -73,7 +73,7 @@ def daemon_plan() -> tuple[tuple[float, float], ...]:
 
 
 def held_plan(plan: tuple[tuple[float, float], ...]) -> list[tuple[float, float]]:
-    """The same orientations with the tilt held over runs of poses (a plan whose poses share a tilt seat)."""
+    """The same orientations with the tilt held over runs of poses (poses share a seat)."""
     low = [o for o in plan[1:] if o[1] == plan[0][1]]
     high = [o for o in plan[1:] if o[1] != plan[0][1]]
     return [plan[0], low[0], high[0], high[1], high[2], low[1], low[2], *high[3:], *low[3:]]
