@@ -14,6 +14,8 @@ from pathlib import Path
 
 from pymodbus.client import ModbusTcpClient
 
+from tests.lean import ONE_PROCESS_SETS
+
 REPO = Path(__file__).resolve().parents[2]
 FAST_SCENE = REPO / "config" / "scenes" / "fast.yaml"
 FAKE_FACTORY = "tests.daemon_service.fake_jobs:make_job"
@@ -24,7 +26,9 @@ class Daemon:
 
     def __init__(self, tmp: Path, *, extra: list[str] = (), config: Path | None = None,
                  fake_jobs: bool = True, env: dict[str, str] | None = None,
-                 watchdog_usec: int | None = None) -> None:
+                 watchdog_usec: int | None = None, one_process: bool = True) -> None:
+        """``one_process``: the daemon's work on threads (tests/lean.py); False: the default
+        worker processes."""
         self.tmp = tmp
         self.notify_path = tmp / f"notify-{time.monotonic_ns()}"
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -41,7 +45,11 @@ class Daemon:
             args += ["--set", f"sim.scene={FAST_SCENE}"]
         # http.port=0: a free port for the status page (8020 may be another daemon's)
         args += ["--set", "plc.port=0", "--set", "http.port=0",
-                 "--set", f"state_dir={tmp / 'state'}", *extra]
+                 "--set", f"state_dir={tmp / 'state'}"]
+        if one_process:
+            for override in ONE_PROCESS_SETS:
+                args += ["--set", override]
+        args += list(extra)
         if fake_jobs:
             args += ["--job-factory", FAKE_FACTORY]
         full_env = dict(os.environ)

@@ -18,6 +18,7 @@ from pivotd.daemon.service import (
 from pivotd.devices import HealthTrackedCamera, open_cameras, open_devices, open_robot
 from pivotd.errors import CameraConnectionLost, ConfigError
 from pivotd.protocols import Frame
+from tests.lean import ONE_PROCESS_SETS
 
 REPO = Path(__file__).resolve().parents[2]
 FAST = REPO / "config" / "scenes" / "fast.yaml"
@@ -25,7 +26,7 @@ FAST = REPO / "config" / "scenes" / "fast.yaml"
 
 def _sim_config(tmp_path: Path, *extra: str):
     return load_config(REPO / "config" / "pivotd.yaml",
-                       [f"sim.scene={FAST}", f"state_dir={tmp_path}", *extra])
+                       [*ONE_PROCESS_SETS, f"sim.scene={FAST}", f"state_dir={tmp_path}", *extra])
 
 
 def test_one_simulated_cell_is_shared_and_health_follows_the_devices(tmp_path: Path) -> None:

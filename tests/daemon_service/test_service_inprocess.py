@@ -21,6 +21,7 @@ from pivotd.daemon.sdnotify import Notifier
 from pivotd.daemon.service import Service
 from pivotd.devices import open_devices
 from tests.daemon_service import fake_jobs
+from tests.lean import ONE_PROCESS_SETS
 
 REPO = Path(__file__).resolve().parents[2]
 FAST = REPO / "config" / "scenes" / "fast.yaml"
@@ -35,7 +36,7 @@ def _free_port() -> int:
 def test_service_wiring(tmp_path: Path) -> None:
     rtu_port = _free_port()
     config = load_config(REPO / "config" / "pivotd.yaml", [
-        f"sim.scene={FAST}", f"state_dir={tmp_path / 'state'}", "plc.port=0",
+        *ONE_PROCESS_SETS, f"sim.scene={FAST}", f"state_dir={tmp_path / 'state'}", "plc.port=0",
         "plc.device_id=3", f"plc.rtu={{port: 'socket://127.0.0.1:{rtu_port}'}}"])
     calls: list[dict[str, Any]] = []
 
@@ -111,7 +112,8 @@ def test_service_wiring(tmp_path: Path) -> None:
 
 def test_plc_allow_list_closes_other_clients(tmp_path: Path) -> None:
     config = load_config(REPO / "config" / "pivotd.yaml", [
-        f"sim.scene={FAST}", f"state_dir={tmp_path}", "plc.port=0", "plc.allow=[10.9.9.9]"])
+        *ONE_PROCESS_SETS, f"sim.scene={FAST}", f"state_dir={tmp_path}", "plc.port=0",
+        "plc.allow=[10.9.9.9]"])
     opened: list[Any] = []
 
     def opener(cfg: Any) -> Any:  # the device_opener hook: called once, with the config
@@ -149,7 +151,7 @@ def test_robot_is_polled_only_while_no_job_runs(tmp_path: Path, monkeypatch) -> 
     monkeypatch.setattr(service_module, "IDLE_TICK_S", 0.02)
     monkeypatch.setenv("PIVOTD_FAKE_JOB_S", "0.6")
     config = load_config(REPO / "config" / "pivotd.yaml", [
-        f"sim.scene={FAST}", f"state_dir={tmp_path}", "plc.port=0"])
+        *ONE_PROCESS_SETS, f"sim.scene={FAST}", f"state_dir={tmp_path}", "plc.port=0"])
     polls: list[State] = []
 
     def opener(cfg: Any) -> Any:

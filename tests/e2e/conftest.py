@@ -35,7 +35,8 @@ def cross_cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[CrossCell]:
         sim = SimCellProc(folder, FEEDER_SCENE)
         procs.append(sim)
         sim.start()
-        config = write_daemon_config(folder, sim.robot_port, frames_dir=sim.frames_dir)
+        config = write_daemon_config(folder, sim.robot_port, frames_dir=sim.frames_dir,
+                                     one_process=False)  # the product as configured
         daemon = DaemonProc(folder, config)
         procs.append(daemon)
         daemon.start()

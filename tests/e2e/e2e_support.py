@@ -22,6 +22,7 @@ import yaml
 
 from pivotd.drivers.sim.scene import load_scene
 from pivotd.plc import client as plc
+from tests.lean import ONE_PROCESS_KEYS
 
 T = TypeVar("T")
 
@@ -179,11 +180,13 @@ class DaemonProc(Proc):
 
 
 def write_daemon_config(folder: Path, robot_port: int, *, frames_dir: Path | None,
-                        sim_scene: Path | None = None, name: str = "pivotd.yaml") -> Path:
+                        sim_scene: Path | None = None, name: str = "pivotd.yaml",
+                        one_process: bool = True) -> Path:
     """A daemon config for the cell of another process: the ``modbus-tcp`` robot at
     127.0.0.1:robot_port; folder cameras on ``frames_dir``/x and /y (fed by sim-cell), or,
     without ``frames_dir``, ``sim`` cameras on the daemon's own cell of ``sim_scene``. PLC
-    server on a free port; state and reports in ``folder``/state."""
+    server on a free port; state and reports in ``folder``/state. ``one_process``: the daemon's
+    work on threads (tests/lean.py), False: the default worker processes."""
     cameras: dict[str, Any]
     if frames_dir is not None:
         # settle_s 0: the feeder renames finished files in; wait_for_new: never the same
@@ -212,6 +215,9 @@ def write_daemon_config(folder: Path, robot_port: int, *, frames_dir: Path | Non
     }
     if sim_scene is not None:
         config["sim"] = {"scene": str(sim_scene)}
+    if one_process:
+        config.update(ONE_PROCESS_KEYS)
+        config.setdefault("sim", {})["render_processes"] = False
     path = folder / name
     path.write_text(yaml.safe_dump(config, sort_keys=False))
     return path
