@@ -17,7 +17,8 @@ from pymodbus.client import ModbusTcpClient
 from tests.lean import ONE_PROCESS_SETS
 
 REPO = Path(__file__).resolve().parents[2]
-FAST_SCENE = REPO / "config" / "scenes" / "fast.yaml"
+#: the default cell at 20x real time with 1024 x 1024 frames: a real calibration in seconds
+SCENE = REPO / "tests" / "e2e" / "scenes" / "small-frames.yaml"
 FAKE_FACTORY = "tests.daemon_service.fake_jobs:make_job"
 
 
@@ -42,7 +43,7 @@ class Daemon:
         if config is not None:
             args += ["--config", str(config)]
         else:
-            args += ["--set", f"sim.scene={FAST_SCENE}"]
+            args += ["--set", f"sim.scene={SCENE}"]
         # http.port=0: a free port for the status page (8020 may be another daemon's)
         args += ["--set", "plc.port=0", "--set", "http.port=0",
                  "--set", f"state_dir={tmp / 'state'}"]

@@ -2,7 +2,7 @@
 Modbus, the report folder, SIGTERM -> exit 0 within 15 s, kill -9 + restart, SIGHUP reload.
 
 The jobs here are the fake ones of tests/daemon_service/fake_jobs.py (real drivers: the
-in-process simulated cell of config/scenes/fast.yaml); test_run_real_jobs.py runs the real
+in-process simulated cell of tests/e2e/scenes/small-frames.yaml); test_run_real_jobs.py runs the real
 calibration.
 """
 
@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tests.daemon_service.daemon_proc import FAST_SCENE, REPO, Daemon
+from tests.daemon_service.daemon_proc import REPO, SCENE, Daemon
 
 pytestmark = pytest.mark.slow
 
@@ -132,7 +132,7 @@ def test_kill_9_then_restart_keeps_history_and_serves_the_last_result(daemons,
 
 def _config_file(tmp_path: Path, tools: dict) -> Path:
     data = yaml.safe_load((REPO / "config" / "pivotd.yaml").read_text())
-    data["sim"]["scene"] = str(FAST_SCENE)
+    data["sim"]["scene"] = str(SCENE)
     data["tools"] = tools
     path = tmp_path / "pivotd.yaml"
     path.write_text(yaml.safe_dump(data))
@@ -196,7 +196,7 @@ def test_bad_config_exits_2_and_busy_port_exits_1(tmp_path: Path) -> None:
     port = busy.getsockname()[1]
     try:
         proc = subprocess.run(
-            cmd[:4] + ["--set", f"plc.port={port}", "--set", f"sim.scene={FAST_SCENE}",
+            cmd[:4] + ["--set", f"plc.port={port}", "--set", f"sim.scene={SCENE}",
                        "--set", f"state_dir={tmp_path / 'st'}"],
             cwd=REPO, capture_output=True, text=True, timeout=60)
     finally:

@@ -1,4 +1,4 @@
-"""`pivotd run` with the real calibration jobs on the simulated cell (config/scenes/fast.yaml),
+"""`pivotd run` with the real calibration jobs on the simulated cell (tests/e2e/scenes/small-frames.yaml),
 triggered over Modbus TCP: the TCP found against the scene's truth, the report folder, and
 kill -9 during a calibration followed by a restart that serves the last result again."""
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from tests.daemon_service.daemon_proc import FAST_SCENE, Daemon
+from tests.daemon_service.daemon_proc import SCENE, Daemon
 
 pytestmark = pytest.mark.slow
 
@@ -21,7 +21,7 @@ POSES = 6
 
 
 def test_calibration_kill_9_and_restart(tmp_path: Path) -> None:
-    true_tcp = np.array(yaml.safe_load(FAST_SCENE.read_text())["tool"]["true_tcp_mm"])
+    true_tcp = np.array(yaml.safe_load(SCENE.read_text())["tool"]["true_tcp_mm"])
     # 6 poses instead of 8: the same procedure, a quarter less test time
     extra = ["--set", f"calibration.poses={POSES}"]
     d = Daemon(tmp_path, fake_jobs=False, extra=extra)

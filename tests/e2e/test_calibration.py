@@ -31,7 +31,8 @@ from .e2e_support import (
     run,
 )
 
-pytestmark = pytest.mark.slow
+# one worker builds the session's cross-process cell once for all of them (--dist loadgroup)
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("cross-cell")]
 
 #: The pivot calibration must find the true TCP within this (um); the procedure's own target
 #: is 2 um max on full frames; these frames are 1024 x 1024.
