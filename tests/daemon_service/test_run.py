@@ -2,8 +2,8 @@
 Modbus, the report folder, SIGTERM -> exit 0 within 15 s, kill -9 + restart, SIGHUP reload.
 
 The jobs here are the fake ones of tests/daemon_service/fake_jobs.py (real drivers: the
-in-process simulated cell of tests/e2e/scenes/small-frames.yaml); test_run_real_jobs.py runs the real
-calibration.
+in-process simulated cell of tests/e2e/scenes/small-frames.yaml); test_run_real_jobs.py runs
+the real calibration.
 """
 
 from __future__ import annotations
