@@ -1,6 +1,7 @@
 """`pivotd run` with the real calibration jobs on the simulated cell
 (tests/e2e/scenes/small-frames.yaml), triggered over Modbus TCP: the TCP found against the
-scene's truth, the report folder, and kill -9 during a calibration followed by a restart that serves the last result again."""
+scene's truth, the report folder, and kill -9 during a calibration followed by a restart that
+serves the last result again."""
 
 from __future__ import annotations
 
