@@ -204,11 +204,15 @@ class CellConfig:
 
 @dataclass(frozen=True)
 class ToolConfig:
-    """One tool of the tool table: nominal TCP (flange -> pivot, mm) and tip radius (mm)."""
+    """One tool of the tool table: nominal TCP (flange -> pivot, mm), tip radius (mm) and,
+    optionally, the tip's out-of-roundness (mm)."""
 
     name: str = ""
     nominal_tcp_mm: tuple[float, float, float] = (0.0, 0.0, -120.0)
     tip_radius_mm: float = field(default=0.5, metadata={"min": 0.01, "max": 50.0})
+    #: out-of-roundness of the tip (largest minus smallest radius, mm), carried into the
+    #: TCP's bound as the axial bias it causes (docs/uncertainty.md); None: assumed round
+    tip_roundness_mm: float | None = field(default=None, metadata={"min": 0.0, "max": 5.0})
 
 
 @dataclass(frozen=True)

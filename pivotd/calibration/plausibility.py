@@ -130,12 +130,18 @@ def check_solution(solution: TcpSolution, poses: np.ndarray, residuals_mm: np.nd
             details={"quality_gate": figures})
     # 407 / 403: the uncertainty
     if uncertainty is None:
+        figures["tcp_u95_mm"] = None
+        figures["bound_model"] = None
         raise UncertaintyUnknown(
             f"no uncertainty can be given for a TCP from {solution.poses_used} poses "
-            "(no degrees of freedom left or non-finite figures)",
+            "(no degrees of freedom left, non-finite figures, or no measured residuals to "
+            "model a run without residual correction): no bound, no result",
             details={"quality_gate": figures})
     figures["tcp_u95_mm"] = round(uncertainty.u95_mm, 6)
     figures["tcp_sigma_mm"] = [round(v, 6) for v in uncertainty.sigma_mm]
+    # what the bound is the bound of, and what it takes as exact (the budget)
+    figures["bound_model"] = uncertainty.bound_model
+    figures["bound_assumes"] = uncertainty.assumptions
     if uncertainty.u95_mm > gate.max_u95_mm:
         raise QualityGateFailed(
             f"quality gate: 95 % bound on the TCP error {uncertainty.u95_mm * 1000:.1f} um is "

@@ -42,12 +42,21 @@ with 18 degrees of freedom (8 poses), which alone makes a 2-sigma-like bound cov
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from pivotd.calibration.budget import (
+    BudgetTerm,
+    TypeBInputs,
+    assumptions_line,
+    type_b_terms,
+    uncorrected_residual_shift_mm,
+)
 
 #: Monte-Carlo draws for the quantile of the bound (2^17)
 BOUND_DRAWS = 1 << 17
@@ -78,6 +87,11 @@ class TcpUncertainty:
     statistical_u95_mm: float = 0.0
     estimator: str = "least squares"
     rotary_ratio: float = 0.0
+    type_b_u95_mm: float = 0.0
+    bias_u95_mm: float = 0.0
+    budget: tuple[BudgetTerm, ...] = ()
+    assumptions: str = ""
+    bound_model: str = "least squares: the solve's residuals"
 
     def to_json_dict(self) -> dict[str, Any]:
         return {
@@ -96,9 +110,16 @@ class TcpUncertainty:
             "rotary_variance_ratio_mm2_per_deg2": float(f"{self.rotary_ratio:.4g}"),
             "repeat_sigma_mm": (None if self.repeat_sigma_mm is None
                                 else round(self.repeat_sigma_mm, 9)),
+            "type_b_u95_mm": round(self.type_b_u95_mm, 9),
+            "bias_u95_mm": round(self.bias_u95_mm, 9),
+            "budget": [t.to_json_dict() for t in self.budget],
+            "assumptions": self.assumptions,
+            "bound_model": self.bound_model,
             "definition": "u95: 95 % bound on the 3-D TCP error: the solve's covariance scaled "
                           "by the residuals (weighted chi-square over chi-square quantile), "
-                          "combined in quadrature with the systematic allowance",
+                          "combined in quadrature with the systematic allowance and the Type B "
+                          "terms, bias limits and known uncorrected biases added linearly "
+                          "(budget)",
         }
 
 
@@ -414,62 +435,117 @@ def linear_estimator_bound(L: np.ndarray, A: np.ndarray, b: np.ndarray, ZZ: np.n
     return best
 
 
-def _model_uncertainty(L: np.ndarray, A: np.ndarray, b: np.ndarray, ZZ: np.ndarray,
-                       fit: WeightedFit, estimator: str, confidence: float,
-                       systematic_u95_mm: float, s_residual: float) -> TcpUncertainty:
-    stat, cov_stat, s, nu, ratio = linear_estimator_bound(L, A, b, ZZ, fit.plausible_ratios,
-                                                          confidence)
-    return _with_systematic(stat, cov_stat, s, nu, "residuals", s_residual, confidence,
-                            systematic_u95_mm, estimator, ratio)
-
+def _combined(L: np.ndarray, A: np.ndarray, b: np.ndarray, ZZ: np.ndarray, ratios: Any,
+              estimator: str, confidence: float, systematic_u95_mm: float,
+              terms: list[BudgetTerm], type_b_cov: np.ndarray, bias_mm: float,
+              shift_mm: np.ndarray | None, bound_model: str) -> TcpUncertainty:
+    """The bound of the estimator L (rows 0-2 the TCP) of the corrected system A x = b under
+    the noise a (I + ratio Z Z^T) (linear_estimator_bound), with the Type B budget: the
+    standard-uncertainty terms (``type_b_cov``, mm^2) and the vision's systematic allowance
+    in quadrature, the bias limits (``bias_mm``) and a known uncorrected shift (``shift_mm``,
+    the estimate reported minus that of L on b) linearly."""
+    stat, cov_stat, s, nu, ratio = linear_estimator_bound(L, A, b, ZZ, ratios, confidence)
+    # the statistical part split for the budget: the independent pose noise and the rotary
+    # component, each as its own 95 % length (their combination is ``stat``, not their sum)
+    C_iso = (L @ L.T)[:3, :3]
+    C_rot = ratio * (L @ ZZ @ L.T)[:3, :3]
+    parts = [("pose noise (vision, robot repeatability)", C_iso)]
+    if ratio > 0.0:
+        parts.append(("robot rotary error (unobserved)", C_rot))
+    rows = [BudgetTerm(name, "type A", None, f"s = {s * 1e3:.3g} um, {nu} dof",
+                       s * norm_bound_factor(np.linalg.eigvalsh(0.5 * (C + C.T)), nu,
+                                             confidence), "quadrature")
+            for name, C in parts]
+    sys95 = max(float(systematic_u95_mm), 0.0)
+    rows.append(BudgetTerm("vision systematic (validated)", "type B",
+                           "calibration.uncertainty.systematic_u95_mm",
+                           f"{sys95 * 1e3:g} um (95 %)", sys95, "quadrature"))
+    cov_b = 0.5 * (type_b_cov + type_b_cov.T)
+    b95 = (norm_bound_factor(np.clip(np.linalg.eigvalsh(cov_b), 0.0, None), None, confidence)
+           if np.any(cov_b) else 0.0)
+    rows.extend(terms)
+    linear = float(bias_mm)
+    if shift_mm is not None:
+        shift = float(np.linalg.norm(shift_mm))
+        linear += shift
+        rows.append(BudgetTerm("measured residuals not corrected (known bias)", "bias",
+                               "calibration.residual_correction", "false", shift, "linear",
+                               sensitivity_mm=tuple(float(v) for v in shift_mm)))
+    random95 = math.sqrt(stat * stat + sys95 * sys95 + b95 * b95)
+    u = _with_systematic(stat, cov_stat + cov_b, s, nu, "residuals", s, confidence,
+                         systematic_u95_mm, estimator, ratio)
+    return dataclasses.replace(u, u95_mm=random95 + linear, type_b_u95_mm=b95,
+                               bias_u95_mm=linear, budget=tuple(rows),
+                               assumptions=assumptions_line(rows), bound_model=bound_model)
 
 
 def estimate_with_uncertainty(solution: Any, poses: np.ndarray, residuals_mm: np.ndarray | None,
                               joints: Any, geometry: Any, weighted: bool = True,
-                              confidence: float = 0.95, systematic_u95_mm: float = 0.0
+                              confidence: float = 0.95, systematic_u95_mm: float = 0.0,
+                              residual_correction: bool = True,
+                              type_b: TypeBInputs | None = None
                               ) -> tuple[Any, TcpUncertainty | None]:
-    """The TCP solution to report and its uncertainty.
+    """The TCP solution to report and its uncertainty with its budget (pivotd/calibration/
+    budget.py).
 
     ``solution``: the least-squares TcpSolution of ``poses`` (N, 4, 4, uncorrected, in
-    measurement order) with the measured ``residuals_mm`` (N, 3) or None; ``joints``: the N
+    measurement order), solved with the measured ``residuals_mm`` (N, 3) subtracted when
+    ``residual_correction``, from the poses as they are otherwise; ``joints``: the N
     reported joint positions (for the rotary Jacobians and the axis seats, seat_groups;
     ``geometry`` the daemon's kinematics). With ``weighted``, the pose noise is modelled as
-    isotropic plus the rotary axes' error (variance_component_fit): the variance-component
-    fit replaces the TCP and pivot when it finds a rotary component beyond doubt
-    (MIN_LIKELIHOOD_RATIO; the solution's other figures stay those of least squares,
-    ``method`` says so), and the bound of the estimate reported is the largest over the
-    noise ratios the residuals allow (linear_estimator_bound, RATIO_CONFIDENCE_LR). Without
-    ``weighted``: least squares with independent isotropic pose noise (tcp_uncertainty).
-    """
-    if not weighted:
-        return solution, tcp_uncertainty(solution, confidence=confidence,
-                                         systematic_u95_mm=systematic_u95_mm)
-    import dataclasses
+    isotropic plus the rotary axes' error (variance_component_fit): with the correction on,
+    the variance-component fit replaces the TCP and pivot when it finds a rotary component
+    beyond doubt (MIN_LIKELIHOOD_RATIO; the solution's other figures stay those of least
+    squares, ``method`` says so), and the bound of the estimate reported is the largest over
+    the noise ratios the residuals allow (linear_estimator_bound, RATIO_CONFIDENCE_LR).
+    Without ``weighted``: independent isotropic pose noise.
 
+    The statistical bound is always that of the residual-corrected poses: their residuals
+    are what the model's noise is. Without the correction (``residual_correction`` false,
+    the thesis' procedure) the reported least-squares TCP is the corrected one shifted by
+    the known -L r, which the bound adds linearly; without measured residuals such a run
+    has no model and gets no bound (None). ``type_b``: the budget's Type B inputs (None:
+    none given, every one assumed zero and named).
+    """
+    type_b = type_b or TypeBInputs(residual_correction=residual_correction)
+    if residuals_mm is None:
+        if not residual_correction:
+            return solution, None  # no measured residuals: nothing to model the run by
+        residuals = np.zeros((len(poses), 3))
+    else:
+        residuals = np.asarray(residuals_mm, dtype=float)
     P = np.array(poses, dtype=float)
-    if residuals_mm is not None:
-        P[:, :3, 3] -= np.asarray(residuals_mm, dtype=float)
+    P[:, :3, 3] -= residuals
     used = np.asarray(solution.used_mask, dtype=bool)
     if used.shape != (P.shape[0],):
         used = np.ones(P.shape[0], dtype=bool)
+    if int(used.sum()) * 3 - 6 <= 0:
+        return solution, None
     joints = list(joints)
+    used_joints = [j for j, u in zip(joints, used, strict=True) if u]
     # seats over the whole sequence (a rejected pose between two others still moved them)
     seats = seat_groups(joints)[used]
-    J = pivot_jacobians([j for j, u in zip(joints, used, strict=True) if u],
-                        solution.tcp_mm, geometry)
-    plain = tcp_uncertainty(solution, confidence=confidence,
-                            systematic_u95_mm=systematic_u95_mm)
-    try:
-        fit = variance_component_fit(P[used], J, seats)
-    except np.linalg.LinAlgError:
-        fit = None
-    if fit is None or not np.all(np.isfinite(fit.M)) or plain is None:
-        return solution, plain
+    J = pivot_jacobians(used_joints, solution.tcp_mm, geometry)
     A, b = _stacked(P[used])
-    Z = _rotary_design(J, seats)
-    ZZ = Z @ Z.T
+    fit = None
+    if weighted:
+        try:
+            fit = variance_component_fit(P[used], J, seats)
+        except np.linalg.LinAlgError:
+            fit = None
+        if fit is not None and not np.all(np.isfinite(fit.M)):
+            fit = None
+    if fit is not None:
+        Z = _rotary_design(J, seats)
+        ZZ = Z @ Z.T
+        ratios: Any = fit.plausible_ratios
+    else:
+        ZZ = np.zeros((A.shape[0], A.shape[0]))
+        ratios = (0.0,)
+    refined, estimator = solution, "least squares"
     try:
-        if fit.ratio > 0.0 and fit.likelihood_ratio >= MIN_LIKELIHOOD_RATIO:
+        if residual_correction and fit is not None and fit.ratio > 0.0 \
+                and fit.likelihood_ratio >= MIN_LIKELIHOOD_RATIO:
             Vi = np.linalg.inv(np.eye(A.shape[0]) + fit.ratio * ZZ)
             L = np.linalg.solve(A.T @ Vi @ A, A.T @ Vi)
             refined = dataclasses.replace(solution, tcp_mm=fit.tcp_mm, pivot_mm=fit.pivot_mm,
@@ -477,13 +553,25 @@ def estimate_with_uncertainty(solution: Any, poses: np.ndarray, residuals_mm: np
             estimator = "weighted least squares (variance components)"
         else:
             L = np.linalg.solve(A.T @ A, A.T)
-            refined, estimator = solution, "least squares"
-        u = _model_uncertainty(L, A, b, ZZ, fit, estimator, confidence, systematic_u95_mm,
-                               plain.residual_sigma_mm)
     except np.linalg.LinAlgError:
-        return solution, plain
+        return solution, None
+    q = np.asarray([j.as_array()[:3] for j in used_joints], dtype=float)
+    terms, cov_b, bias = type_b_terms(L[:3], q, J, residuals[used], type_b)
+    shift = None
+    if residual_correction:
+        model = ("residual-corrected poses: the solve's residuals (weighted chi-square over "
+                 "chi-square quantile), Type B terms in quadrature, bias limits linearly")
+    else:
+        shift = uncorrected_residual_shift_mm(L[:3], residuals[used])
+        model = ("no residual correction: the bound of the residual-corrected poses plus the "
+                 "known shift of leaving the measured residuals uncorrected (linearly)")
+    try:
+        u = _combined(L, A, b, ZZ, ratios, estimator, confidence, systematic_u95_mm, terms,
+                      cov_b, bias, shift, model)
+    except np.linalg.LinAlgError:
+        return solution, None
     if not (math.isfinite(u.u95_mm) and u.u95_mm > 0):
-        return solution, plain
+        return solution, None
     return refined, u
 
 

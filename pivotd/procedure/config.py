@@ -250,6 +250,28 @@ class QualityGate:
 
 
 @dataclass(frozen=True)
+class UncertaintyBudgetSettings:
+    """The Type B terms of the bound (``uncertainty.budget``, pivotd/calibration/budget.py,
+    docs/uncertainty.md): what the images cannot observe, as standard uncertainties (1 sigma).
+    null (the default): not given, the bound assumes it exact and the report names it. From a
+    data sheet's limit a (maximum permissible error): a / sqrt(3); from a laser or
+    artefact check's expanded uncertainty U (k = 2): U / 2."""
+
+    robot_linear_scale_ppm: tuple[float, float, float] | None = _f(
+        None, "standard uncertainty of the scale of the robot's linear axes x, y, z (ppm: "
+        "1000 = 0.1 %, 1 um per mm); null: assumed exact", min=0.0, max=10000.0)
+    robot_azimuth_zero_deg: float | None = _f(
+        None, "standard uncertainty of the azimuth axis' zero offset (deg); null: assumed "
+        "exact", min=0.0, max=1.0)
+    robot_tilt_zero_deg: float | None = _f(
+        None, "standard uncertainty of the tilt axis' zero offset (deg); null: assumed exact",
+        min=0.0, max=1.0)
+    camera_scale_ppm: float | None = _f(
+        None, "standard uncertainty of the cameras' scale (PPMM) while the camera-to-robot "
+        "mapping is the nominal one (ppm); null: assumed exact", min=0.0, max=100000.0)
+
+
+@dataclass(frozen=True)
 class UncertaintySettings:
     """How the pivot job states the uncertainty of its TCP (pivotd/calibration/uncertainty.py).
 
@@ -268,6 +290,9 @@ class UncertaintySettings:
     weighted: bool = _f(
         True, "estimate the rotary-axis error from the residuals and weight the poses by it")
     confidence: float = _f(0.95, "confidence of the bound tcp_u95_mm", min=0.5, max=0.999)
+    budget: UncertaintyBudgetSettings = field(
+        default_factory=UncertaintyBudgetSettings,
+        metadata={"doc": "Type B terms of the bound (what the images cannot observe)"})
 
 
 @dataclass(frozen=True)

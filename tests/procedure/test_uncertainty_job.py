@@ -5,12 +5,16 @@ robot. In-process simulated cell (SimRobot, SimCamera, real vision)."""
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 
 import numpy as np
 import pytest
 
+from pivotd.calibration.tcp import solve_tcp
 from pivotd.configtools import load_yaml
 from pivotd.errors import ImplausibleResiduals, PivotdError, QualityGateFailed
+from pivotd.joints import Joints
+from pivotd.kinematics import forward
 from pivotd.procedure.config import ProcedureConfig
 from pivotd.procedure.jobs import make_job
 from pivotd.resources import scenes_dir
@@ -27,8 +31,13 @@ def robot_of(scene: str) -> dict:
     return {k: robot[k] for k in keys if k in robot}
 
 
-def run(config: ProcedureConfig = ProcedureConfig(), **scene):  # noqa: ANN003, ANN202
-    rig = make_rig(time_scale=1.0, robot={"time_per_move_s": 0.3, "settle_s": 0.0, **scene})
+def run(config: ProcedureConfig = ProcedureConfig(), seed: int | None = None,  # noqa: ANN201
+        changes: dict | None = None, **scene):  # noqa: ANN003
+    extra = dict(changes or {})
+    if seed is not None:
+        extra["seed"] = seed
+    rig = make_rig(time_scale=1.0, robot={"time_per_move_s": 0.3, "settle_s": 0.0, **scene},
+                   **extra)
     job = make_job(1, rig.tool, rig.robot, rig.cameras, rig.setup, config)
     return rig, job
 
@@ -80,3 +89,28 @@ def test_a_frozen_camera_never_ends_in_success() -> None:
     assert exc.value.code in (305, 406, 504, 505, 401, 403), exc.value
     if isinstance(exc.value, ImplausibleResiduals):
         assert "do not follow the robot" in str(exc.value)
+
+
+def test_without_residual_correction_the_bound_is_that_of_the_procedure() -> None:
+    """residual_correction false on the realistic robot: the poses land off the reference by
+    what the TCP estimate is off, a pattern any TCP fits, so the residuals of the
+    uncorrected solve are blind to it (this run: 14 um of error, the correction's model said
+    9.8 um). The bound is that of the corrected poses plus the known shift of leaving the
+    measured residuals out, and the gate says which model it is."""
+    config = dataclasses.replace(ProcedureConfig(), residual_correction=False)
+    rig, job = run(config, seed=1, **robot_of("realistic"))
+    result = asyncio.run(job.run(lambda p: None))
+    error = float(np.linalg.norm(np.asarray(result.tcp_mm) - rig.cell.true_tcp_mm))
+    assert error <= result.tcp_u95_mm, (error, result.tcp_u95_mm)
+    gate = result.details["quality_gate"]
+    assert gate["bound_model"].startswith("no residual correction")
+    budget = {t["term"]: t for t in result.details["uncertainty"]["budget"]}
+    shift = budget["measured residuals not corrected (known bias)"]
+    # the shift is the corrected solve's TCP minus the reported one (same poses, LSQ)
+    poses = [p for p in result.details["poses"]]
+    P = np.stack([forward(Joints.from_array(np.asarray(p["joints"]))) for p in poses])
+    r = np.stack([np.asarray(p["residual_mm"]) for p in poses])
+    corrected = solve_tcp(P, r).tcp_mm
+    assert shift["u95_um"] == pytest.approx(
+        np.linalg.norm(corrected - np.asarray(result.tcp_mm)) * 1e3, abs=0.05)
+    assert shift["combined"] == "linear" and shift["u95_um"] > 1.0

@@ -77,12 +77,15 @@ class ToolSetup:
 
     nominal_tcp_mm starts the pivot calibration; tcp_mm (a stored calibration, if any) is what
     the verify job checks (the nominal when None). tip_radius_mm: the tool table's tip radius
-    (the PPMM width cross-check, issue 14; None: unknown)."""
+    (the PPMM width cross-check, issue 14; None: unknown). tip_roundness_mm: the tool
+    table's out-of-roundness of the tip (mm), a bias limit of the TCP's bound (None: assumed
+    round)."""
 
     tool_id: int
     nominal_tcp_mm: Vector3
     tcp_mm: Vector3 | None = None
     tip_radius_mm: float | None = None
+    tip_roundness_mm: float | None = None
 
     @property
     def best_tcp_mm(self) -> np.ndarray:

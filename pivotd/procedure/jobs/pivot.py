@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from pivotd.calibration.budget import TypeBInputs
 from pivotd.calibration.planner import plan_orientations
 from pivotd.calibration.plausibility import check_solution
 from pivotd.calibration.tcp import TcpOptions, TcpSolution, solve_tcp
@@ -294,6 +295,24 @@ class PivotCalibrationJob(CalibrationJob):
         config only, so it may run on a worker thread."""
         return self._quality_gate(self._solve(records, use_residuals, final=True), records)
 
+    def _type_b_inputs(self) -> TypeBInputs:
+        """The budget's Type B inputs of this job: the config's ``uncertainty.budget``, the
+        tool table's tip roundness, whether the camera mapping is the nominal one."""
+        b = self.config.uncertainty.budget
+        tcp = np.asarray(self.tool.nominal_tcp_mm, dtype=float)
+        norm = float(np.linalg.norm(tcp))
+        axis = -tcp / norm if norm > 0 else np.array([0.0, 0.0, 1.0])
+        return TypeBInputs(
+            robot_linear_scale_ppm=(None if b.robot_linear_scale_ppm is None
+                                    else tuple(float(v) for v in b.robot_linear_scale_ppm)),
+            robot_rotary_zero_deg=(b.robot_azimuth_zero_deg, b.robot_tilt_zero_deg),
+            camera_scale_ppm=b.camera_scale_ppm,
+            mapping_nominal=self.stored_transform is None,
+            tip_roundness_mm=self.tool.tip_roundness_mm,
+            tip_roundness_key=f"tools.{self.tool.tool_id}.tip_roundness_mm",
+            tool_axis=tuple(float(v) for v in axis),  # type: ignore[arg-type]
+            residual_correction=self.config.residual_correction)
+
     def _quality_gate(self, sol: TcpSolution, records: Sequence[_PoseRecord]
                       ) -> tuple[TcpSolution, TcpUncertainty, dict[str, Any]]:
         """Hook into pivotd/calibration (i13b): the uncertainty of the solution (weighted by
@@ -303,9 +322,10 @@ class PivotCalibrationJob(CalibrationJob):
         poses = np.stack([r.pose for r in records])
         residuals = np.stack([r.residual_mm for r in records])
         sol, uncertainty = estimate_with_uncertainty(
-            sol, poses, residuals if self.config.residual_correction else None,
-            [r.joints for r in records], self.cell.geometry, u.weighted, u.confidence,
-            u.systematic_u95_mm)
+            sol, poses, residuals, [r.joints for r in records], self.cell.geometry,
+            u.weighted, u.confidence, u.systematic_u95_mm,
+            residual_correction=self.config.residual_correction,
+            type_b=self._type_b_inputs())
         gate = check_solution(sol, poses, residuals, uncertainty, self.config.quality)
         assert uncertainty is not None  # check_solution raises 407 otherwise
         return sol, uncertainty, gate
