@@ -114,3 +114,28 @@ def test_without_residual_correction_the_bound_is_that_of_the_procedure() -> Non
     assert shift["u95_um"] == pytest.approx(
         np.linalg.norm(corrected - np.asarray(result.tcp_mm)) * 1e3, abs=0.05)
     assert shift["combined"] == "linear" and shift["u95_um"] > 1.0
+
+
+def test_a_robot_scale_off_by_a_tenth_of_a_percent_is_inside_its_configured_bound() -> None:
+    """The true linear axes move 0.1 % more than reported (scene robot.geometry.linear_axes):
+    the TCP scales with the robot by ~100 um and no residual shows it (the bound without
+    the term: ~14 um, a confident wrong TCP). With the scale's standard uncertainty
+    configured (1000 ppm per axis) the bound carries it."""
+    budget = dataclasses.replace(
+        ProcedureConfig().uncertainty.budget, robot_linear_scale_ppm=(1000.0, 1000.0, 1000.0))
+    config = dataclasses.replace(
+        ProcedureConfig(), quality=dataclasses.replace(ProcedureConfig().quality,
+                                                       max_u95_mm=1.0),
+        uncertainty=dataclasses.replace(ProcedureConfig().uncertainty, budget=budget))
+    scaled = {"geometry": {"linear_axes": [[1.001, 0.0, 0.0], [0.0, 1.001, 0.0],
+                                           [0.0, 0.0, 1.001]]}}
+    rig, job = run(config, seed=3, **robot_of("realistic"), **scaled)
+    result = asyncio.run(job.run(lambda p: None))
+    error = float(np.linalg.norm(np.asarray(result.tcp_mm) - rig.cell.true_tcp_mm))
+    u = result.details["uncertainty"]
+    scale = [t for t in u["budget"] if t["term"].startswith("robot linear scale")]
+    assert error > 0.06  # the scale's effect, far beyond the residuals' ~5 um
+    assert error <= result.tcp_u95_mm, (error, result.tcp_u95_mm)
+    assert sum(t["u95_um"] for t in scale) > 100.0
+    assert "robot_linear_scale_ppm" not in u["assumptions"]
+    assert "robot_tilt_zero_deg" in u["assumptions"]
