@@ -44,6 +44,8 @@ tools:
     name: stylus 1 mm
     nominal_tcp_mm: [0.0, 0.0, -120.0]   # flange -> pivot
     tip_radius_mm: 0.5
+    # tip_roundness_mm: 0.005            # largest minus smallest tip radius (mm): carried into
+                                        # the TCP's bound; not given: the bound assumes a round tip
 
 logging:
   level: INFO

@@ -25,7 +25,8 @@ L_tcp e. Three kinds, combined as a calibration certificate combines them:
 * bias limits (``linear``): an error bounded by a known limit b whose sign and size within it
   the images do not show, added to the bound linearly (a bias is not a random error that
   quadrature may average away): the tip's out-of-roundness (per tool ``tip_roundness_mm``,
-  TIP_AXIAL_BIAS_PER_ROUNDNESS times it along the tool axis);
+  TIP_AXIAL_BIAS_PER_ROUNDNESS times it along the tool axis: the bound either holds a
+  confident TCP of an out-of-round tip or the gate refuses it);
 * a known bias left uncorrected (``linear``): with ``residual_correction`` off the procedure
   ignores the measured residuals; the TCP then differs from the corrected estimate by
   exactly -L_tcp r, which is added to the bound of the corrected estimate linearly (GUM F.2.4.5:
@@ -44,10 +45,11 @@ import numpy as np
 
 #: the axial TCP bias of an out-of-round tip per mm of out-of-roundness (largest minus
 #: smallest radius), as a limit: a tip of radius r (1 + a cos 2 (phi - angle)) (roundness
-#: 2 a r) biases the TCP along the tool axis by up to ~4 a r, i.e. twice its roundness (the
-#: simulated cell, r = 0.5 mm, a = 2-3 %: 0.75-1.0 x roundness on the default scene, up to
-#: ~2 x on scenes with robot error, 56-60 um at a = 2-3 %; docs/uncertainty.md)
-TIP_AXIAL_BIAS_PER_ROUNDNESS = 2.0
+#: 2 a r) biases the TCP along the tool axis by 0.7-1.0 x its roundness on the simulated
+#: default cell and up to 2.5 x on the thesis-like one (r = 0.5 mm, a = 3 %: 76 um; the
+#: servo moves of a robot with unobserved error amplify it); the limit covers the largest
+#: seen (docs/uncertainty.md)
+TIP_AXIAL_BIAS_PER_ROUNDNESS = 3.0
 
 #: budget keys under the daemon config's calibration section
 BUDGET_KEY = "calibration.uncertainty.budget"

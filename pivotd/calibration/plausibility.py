@@ -143,10 +143,14 @@ def check_solution(solution: TcpSolution, poses: np.ndarray, residuals_mm: np.nd
     figures["bound_model"] = uncertainty.bound_model
     figures["bound_assumes"] = uncertainty.assumptions
     if uncertainty.u95_mm > gate.max_u95_mm:
+        # the budget goes with the refusal: which term made the bound too wide
+        largest = max(uncertainty.budget, key=lambda t: t.u95_mm, default=None)
+        why = (f" (largest term: {largest.name}, {largest.u95_mm * 1000:.1f} um)"
+               if largest is not None and largest.u95_mm > 0 else "")
         raise QualityGateFailed(
             f"quality gate: 95 % bound on the TCP error {uncertainty.u95_mm * 1000:.1f} um is "
-            f"above quality.max_u95_mm {gate.max_u95_mm * 1000:g} um",
-            details={"quality_gate": figures})
+            f"above quality.max_u95_mm {gate.max_u95_mm * 1000:g} um{why}",
+            details={"quality_gate": figures, "uncertainty": uncertainty.to_json_dict()})
     if gate.max_rms_mm is not None and solution.rms_3d_mm > gate.max_rms_mm:
         raise QualityGateFailed(
             f"quality gate: RMS {solution.rms_3d_mm * 1000:.2f} um is above quality.max_rms_mm "

@@ -139,3 +139,31 @@ def test_a_robot_scale_off_by_a_tenth_of_a_percent_is_inside_its_configured_boun
     assert sum(t["u95_um"] for t in scale) > 100.0
     assert "robot_linear_scale_ppm" not in u["assumptions"]
     assert "robot_tilt_zero_deg" in u["assumptions"]
+
+
+@pytest.mark.parametrize("max_u95_mm", [ProcedureConfig().quality.max_u95_mm, 1.0])
+def test_an_out_of_round_tip_is_inside_its_bound_or_refused(max_u95_mm: float) -> None:
+    """A tip 3 % out of round (radius r (1 + 0.03 cos 2 (phi - 45 deg)), r = 0.5 mm: 30 um
+    largest minus smallest radius) biases the TCP along the axis by ~30 um, which the
+    residuals do not show (without the term: 30 um of error, a bound of 24 um). With the
+    tool table's tip_roundness_mm the bound carries the bias: the default gate refuses it
+    (403, naming the term), a wide gate passes a TCP inside its bound."""
+    config = dataclasses.replace(
+        ProcedureConfig(), quality=dataclasses.replace(ProcedureConfig().quality,
+                                                       max_u95_mm=max_u95_mm))
+    rig, job = run(config, seed=2,
+                   changes={"tool": {"asymmetry": 0.03, "asymmetry_angle_deg": 45.0}})
+    job.tool = dataclasses.replace(job.tool, tip_roundness_mm=0.03)
+    try:
+        result = asyncio.run(job.run(lambda p: None))
+    except QualityGateFailed as exc:
+        assert max_u95_mm < 0.1
+        assert exc.code == 403 and "tip out-of-roundness" in str(exc)
+        budget = exc.details["uncertainty"]["budget"]
+        tip = next(t for t in budget if t["term"] == "tip out-of-roundness")
+        assert tip["key"] == "tools.1.tip_roundness_mm" and tip["u95_um"] >= 60.0
+        return
+    assert max_u95_mm >= 0.1, "a bound the default gate passes despite a 60+ um tip term"
+    error = float(np.linalg.norm(np.asarray(result.tcp_mm) - rig.cell.true_tcp_mm))
+    assert error > 0.015  # the tip's bias is there
+    assert error <= result.tcp_u95_mm, (error, result.tcp_u95_mm)
