@@ -1,4 +1,5 @@
-"""`pivotd results [--tool N] [--since DATE] [--json|--csv]`: the results history as a table.
+"""`pivotd results [--tool N] [--since DATE] [--json|--csv] [--budget SEQ]`: the results history
+as a table, or one record's uncertainty budget.
 
 Reads ``state_dir/results.jsonl`` (the state dir of ``--config``, default the embedded
 config, or ``--state-dir DIR``) without changing it: a torn last line (a crash during a write)
@@ -11,7 +12,10 @@ contract in PLAN.md; what the PLC's last-good block shows).
 ``--since DATE``: records at or after DATE (``YYYY-MM-DD``, ``YYYY-MM-DDTHH:MM[:SS]`` UTC, or
 a Unix time). ``--json``: one object ``{"records": [...], "last_good": {tool: record}}``.
 ``--csv``: the table as CSV (header row; the last-good records are the rows with
-``last_good`` = 1). Exit 0; 2 for bad input (an unreadable state dir, a bad date).
+``last_good`` = 1). ``--budget SEQ``: the uncertainty budget of record SEQ (each contribution
+to its 95 % bound in um, how they combine, what the bound assumes; pivotd/daemon/
+report_budget.py), with ``--json`` as ``{"seq", "uncertainty_budget"}``; exit 1 when that
+record has none. Exit 0; 2 for bad input (an unreadable state dir, a bad date, no record SEQ).
 """
 
 from __future__ import annotations
@@ -46,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--since", metavar="DATE", default=None,
                         help="only records at or after DATE (YYYY-MM-DD[THH:MM[:SS]] UTC, or "
                              "a Unix time)")
+    parser.add_argument("--budget", type=int, metavar="SEQ", default=None,
+                        help="print the uncertainty budget of the record with sequence number "
+                             "SEQ (each contribution to its 95 %% bound, um)")
     fmt = parser.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="one JSON object")
     fmt.add_argument("--csv", action="store_true", help="CSV with a header row")
@@ -176,6 +183,29 @@ def _csv_row(record: dict[str, Any], good: bool) -> list[Any]:
             1 if good else 0]
 
 
+def _print_budget(records: list[dict[str, Any]], seq: int, as_json: bool) -> int:
+    """``--budget SEQ``: the budget table of that record; exit 2 when there is no such
+    record, 1 when it has no budget (a job without a TCP bound, an older record)."""
+    from pivotd.daemon.report_budget import budget_of, format_budget
+
+    matches = [r for r in records if r.get("seq") == seq]
+    if not matches:
+        raise CliError(f"--budget {seq}: no record with seq {seq} in the history")
+    record = matches[-1]
+    table = budget_of(record)
+    if as_json:
+        print(json.dumps({"seq": seq, "uncertainty_budget": table}))
+    elif table is None:
+        print(f"record {seq} ({record.get('job')}, code {record.get('code')}) has no "
+              "uncertainty budget (no TCP bound was computed)")
+    else:
+        print(format_budget(table, f"uncertainty budget of record {seq} ({record.get('job')}, "
+                                   f"tool {record.get('tool_id')}, code {record.get('code')}, "
+                                   f"{_utc(record.get('time'))} UTC)"))
+    sys.stdout.flush()
+    return 0 if table is not None else 1
+
+
 def state_dir_of(args: argparse.Namespace) -> Path:
     if args.state_dir:
         return Path(args.state_dir).expanduser()
@@ -193,6 +223,8 @@ def run(args: argparse.Namespace) -> int:
                        "--state-dir or --config?)")
     since = parse_since(args.since) if args.since else None
     every = list(read_records(state_dir / RESULTS_FILE))
+    if args.budget is not None:
+        return _print_budget(every, args.budget, args.json)
     # the last good TCP is the newest of the whole history, not only of the shown period
     last_good = last_good_per_tool(every)
     records = [r for r in every

@@ -24,7 +24,8 @@ from pivotd.daemon.persistence import atomic_write_text
 #: Top-level record keys shown in the headline table (the rest: "other fields").
 HEADLINE = ("code", "message", "tcp_mm", "tcp_u95_mm", "tcp_sigma_mm", "pivot_mm", "rms_mm",
             "max_mm", "poses_used", "image_pairs", "robot_moves", "duration_s", "simulated")
-_SKIP = {"report", "files", "details", "job", "job_id", "tool_id", "seq", "time"}
+_SKIP = {"report", "files", "details", "job", "job_id", "tool_id", "seq", "time",
+         "uncertainty_budget"}
 
 _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:1.5em;color:#222}
@@ -130,6 +131,34 @@ def _headline(summary: Mapping[str, Any]) -> str:
 _IMAGE = re.compile(r"^(?P<stem>.+)_(?P<view>[xy])\.png$")
 
 
+def _budget(budget: Mapping[str, Any]) -> str:
+    """The budget table: each contribution to the 95 % bound (um), then how they combine and
+    the line naming what the bound takes as exact."""
+    head = ("term", "kind", "input", "95 % contribution", "combined", "config key")
+    rows = []
+    for r in budget.get("rows") or []:
+        if not isinstance(r, Mapping):
+            continue
+        style = ' class="muted"' if r.get("assumed") else ""
+        um = r.get("u95_um")
+        um_text = _fmt_number(um) if isinstance(um, (int, float)) else "n/a"
+        rows.append(f"<tr{style}><td>{_e(r.get('term'))}</td><td>{_e(r.get('kind'))}</td>"
+                    f"<td>{_e(r.get('value'))}</td><td class=\"num\">{_e(um_text)} um</td>"
+                    f"<td>{_e(r.get('combined'))}</td><td>{_e(r.get('key') or '-')}</td></tr>")
+    u95 = budget.get("tcp_u95_um")
+    total = "none" if not isinstance(u95, (int, float)) else f"{_fmt_number(u95)} um"
+    parts = ["<table><tr>" + "".join(f"<th>{h}</th>" for h in head) + "</tr>",
+             *rows,
+             f'<tr><th colspan="3">95 % bound (tcp_u95_mm)</th><th class="num">{_e(total)}'
+             f'</th><th colspan="2">sqrt(statistical^2 + systematic^2 + Type B^2) + bias'
+             "</th></tr></table>",
+             f"<p>{_e(budget.get('bound_model') or '')}</p>"]
+    line = budget.get("assumptions")
+    if line:
+        parts.append(f'<p class="failure">{_e(line)}</p>')
+    return "".join(parts)
+
+
 def _images(files: Sequence[str]) -> str:
     """The pictures as x/y pairs in the order the job took them."""
     pairs: dict[str, dict[str, str]] = {}
@@ -184,6 +213,9 @@ def render_index(summary: Mapping[str, Any], tool_names: Mapping[int, str] | Non
             parts.append("<p>The figures behind it:</p>" + _value(details))
         parts.append("</div>")
     parts.append("<h2>Result</h2>" + _headline(summary))
+    budget = summary.get("uncertainty_budget")
+    if isinstance(budget, Mapping):
+        parts.append("<h2>Uncertainty budget</h2>" + _budget(budget))
     if "residuals.png" in files:
         parts.append('<h2>Residuals and quality limits</h2><a href="residuals.png">'
                      '<img src="residuals.png" alt="residual plot" style="max-width:100%">'

@@ -434,9 +434,11 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
     ``report_images`` are used otherwise); ``tool_names`` (tool id -> name) and ``ppmm`` (view
     -> px per mm, the scale bar) for the pictures' headers. Two reports in the same second get
     ``-2``, ``-3`` suffixes. The folder: one PNG per picture, ``residuals.png``
-    (:mod:`pivotd.daemon.report_plot`), ``summary.json`` and ``index.html``
+    (:mod:`pivotd.daemon.report_plot`), ``summary.json`` (with ``uncertainty_budget`` where
+    the record has a bound, :mod:`pivotd.daemon.report_budget`) and ``index.html``
     (:mod:`pivotd.daemon.report_html`), which shows all of it in a browser.
     """
+    from pivotd.daemon.report_budget import budget_of
     from pivotd.daemon.report_context import overlay_context
     from pivotd.daemon.report_html import write_index
     from pivotd.daemon.report_plot import residual_figure
@@ -479,6 +481,9 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
         _write_png(folder / "residuals.png", plot)
         files.append("residuals.png")
     summary = {"report": folder.name, "files": files + ["index.html"], **_jsonable(dict(record))}
+    budget = budget_of(summary)
+    if budget is not None:
+        summary["uncertainty_budget"] = budget
     atomic_write_text(folder / "summary.json",
                       json.dumps(summary, indent=1, allow_nan=False, default=str) + "\n")
     write_index(folder, summary, tool_names)
