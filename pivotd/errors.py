@@ -80,6 +80,16 @@ class RobotLimitError(RobotError):
     code = 206
 
 
+class RobotDoesNotFollowCommand(RobotError):
+    """The images disagree with the commanded motion and the robot is the likelier cause:
+    both cameras' frames are fresh, show the commanded orientation and agree on the axis
+    both see, yet the tool is not where the command put it, or both see it at another
+    orientation (pivotd/procedure/motion_cause.py). ``details`` as for 305 plus
+    ``likely_cause`` and ``cause_reason``."""
+
+    code = 210
+
+
 # --- 3xx camera ---------------------------------------------------------------------------
 class CameraError(PivotdError):
     code = 300
@@ -112,7 +122,9 @@ class ImageDoesNotFollowRobot(CameraError):
     measured shift disagrees with the commanded correction (pivotd/procedure/motion_check.py).
 
     ``details``: ``pose``, ``view``, ``check`` (stem_direction, unchanged_frame,
-    servo_shift), ``predicted_stem_deg`` / ``seen_stem_deg`` and the figures of the check."""
+    servo_shift), ``predicted_stem_deg`` / ``seen_stem_deg``, the figures of the check and
+    ``likely_cause`` / ``cause_reason`` (a camera or undecided; when the robot is the likelier
+    side the error is :class:`RobotDoesNotFollowCommand`, 210)."""
 
     code = 305
 

@@ -53,7 +53,15 @@ from typing import Any
 import cv2
 import numpy as np
 
-from pivotd.errors import ImageDoesNotFollowRobot
+from pivotd.errors import ImageDoesNotFollowRobot, PivotdError, RobotDoesNotFollowCommand
+from pivotd.procedure.motion_cause import (
+    ROBOT,
+    UNDECIDED,
+    Cause,
+    judge_servo,
+    judge_stem,
+    judge_unchanged,
+)
 from pivotd.procedure.stem import (
     StemMeasurement,
     angle_difference_deg,
@@ -139,6 +147,7 @@ class MotionChecker:
         self.image_y_signs = {"x": int(image_y_signs[0]), "y": int(image_y_signs[1])}
         self.entry_side = entry_side
         self.previous: tuple[Any, Any] | None = None  # frames of the previous accepted pair
+        self.before_previous: tuple[Any, Any] | None = None  # and the one before it
         self.previous_orientation: tuple[float, float] | None = None
         self.checks_run = 0
 
@@ -197,8 +206,60 @@ class MotionChecker:
                      "stem_direction_refined": stem.refined})
         return None
 
+    def stem_difference(self, frame: Any, view: str, azimuth_deg: float, tilt_deg: float
+                        ) -> tuple[float | None, float]:
+        """(seen minus predicted stem direction, deg, None when the stem is not measurable;
+        the tolerance it is judged at) of one camera's frame."""
+        cfg = self.config
+        stem = measure_stem(np.asarray(frame.image))
+        if stem is None or stem.length_px < cfg.min_stem_length_px:
+            return None, cfg.stem_tolerance_deg
+        predicted = predicted_stem_deg(view, azimuth_deg, tilt_deg, self.image_y_signs[view],
+                                       self.entry_side)
+        tolerance = cfg.stem_tolerance_deg * (1.0 if stem.refined
+                                              else COARSE_STEM_TOLERANCE_FACTOR)
+        return angle_difference_deg(stem.angle_deg, predicted), tolerance
+
+    def judge_pair(self, violation: Violation, frames: tuple[Any, Any], azimuth_deg: float,
+                   tilt_deg: float) -> Cause:
+        """The likelier side of a stem or unchanged-frame violation of ``frames``
+        (pivotd/procedure/motion_cause.py): both cameras' evidence."""
+        if violation.check == "unchanged_frame" and self.previous is not None:
+            unchanged = tuple(
+                changed_fraction(np.asarray(self.previous[i].image),
+                                 np.asarray(frames[i].image))
+                <= self.config.unchanged_max_fraction for i in (0, 1))
+            return judge_unchanged(unchanged)  # type: ignore[arg-type]
+        x = self.stem_difference(frames[0], "x", azimuth_deg, tilt_deg)
+        y = self.stem_difference(frames[1], "y", azimuth_deg, tilt_deg)
+        return judge_stem((x[0], y[0]), (x[1], y[1]))
+
+    def judge_servo_pair(self, violation: Violation, frames: tuple[Any, Any],
+                         orientation_deg: tuple[float, float] | None,
+                         z_views_mm: tuple[float, float] | None,
+                         methods_changed: tuple[bool, bool] = (False, False)) -> Cause:
+        """The likelier side of a servo-shift violation: ``frames`` the pair after the move,
+        compared with the pair before it (the servo loop grabs through grab_following, which
+        accepted the first pair after the move: the one before it is ``before_previous``)."""
+        before = self.before_previous
+        changed: list[bool | None] = [None, None]
+        if before is not None:
+            for i in (0, 1):
+                changed[i] = changed_fraction(np.asarray(before[i].image),
+                                              np.asarray(frames[i].image)) \
+                    > self.config.unchanged_max_fraction
+        stems: list[bool | None] = [None, None]
+        if orientation_deg is not None:
+            for i, view in enumerate("xy"):
+                diff, tolerance = self.stem_difference(frames[i], view, *orientation_deg)
+                stems[i] = None if diff is None else abs(diff) <= tolerance
+        f = violation.figures
+        return judge_servo(f["commanded_mm"], f["measured_mm"], z_views_mm,
+                           (stems[0], stems[1]), (changed[0], changed[1]), methods_changed)
+
     def accept(self, frames: tuple[Any, Any], azimuth_deg: float, tilt_deg: float) -> None:
         """Remember an accepted pair as the previous pose's."""
+        self.before_previous = self.previous
         self.previous = frames
         self.previous_orientation = (float(azimuth_deg), float(tilt_deg))
 
@@ -267,16 +328,28 @@ def violation_images(violation: Violation, pose_name: str, previous: tuple[Any, 
 
 
 def _error(job: Any, violation: Violation, pose: int, pose_name: str,
-           previous: tuple[Any, Any] | None, frames: tuple[Any, Any]) -> ImageDoesNotFollowRobot:
+           previous: tuple[Any, Any] | None, frames: tuple[Any, Any],
+           cause: Cause | None = None) -> PivotdError:
+    """The error of a violation that the retry confirmed: 210 when the robot is the likelier
+    side (``cause``, pivotd/procedure/motion_cause.py), 305 otherwise, naming the side."""
     images = violation_images(violation, pose_name, previous, frames)
     job.report_images.update(images)
     details = {"pose": pose, "view": violation.view, "check": violation.check,
                "predicted_stem_deg": violation.figures.get("predicted_stem_deg"),
                "seen_stem_deg": violation.figures.get("seen_stem_deg"),
                "figures": violation.figures, "report_images": sorted(images)}
-    exc = ImageDoesNotFollowRobot(
-        f"{job.name}: image does not follow the robot at pose {pose}, {violation.view}-camera: "
-        f"{violation.message} (after one retry)", details=details)
+    cause = cause or Cause(UNDECIDED, "not judged")
+    details.update(cause.as_record())
+    if cause.side == ROBOT:
+        exc: PivotdError = RobotDoesNotFollowCommand(
+            f"{job.name}: the robot does not follow its command at pose {pose}: "
+            f"{violation.message} (after one retry); likelier cause the robot: {cause.reason}",
+            details=details)
+    else:
+        exc = ImageDoesNotFollowRobot(
+            f"{job.name}: image does not follow the robot at pose {pose}, "
+            f"{violation.view}-camera: {violation.message} (after one retry); likelier cause: "
+            f"{cause.side}: {cause.reason}", details=details)
     exc.report_images = images  # type: ignore[attr-defined]
     return exc
 
@@ -304,17 +377,25 @@ async def grab_following(job: Any, pose: int, azimuth_deg: float, tilt_deg: floa
         violation = await run_in_vision_worker(checker.check_pair, frames, azimuth_deg,
                                                tilt_deg)
         if violation is not None:
-            raise _error(job, violation, pose, name, checker.previous, frames)
+            cause = await run_in_vision_worker(checker.judge_pair, violation, frames,
+                                               azimuth_deg, tilt_deg)
+            raise _error(job, violation, pose, name, checker.previous, frames, cause)
     checker.accept(frames, azimuth_deg, tilt_deg)
     return frames
 
 
 async def check_servo_shift(job: Any, pose: int, iteration: int, commanded_mm: np.ndarray,
                             before_mm: np.ndarray, after_mm: np.ndarray,
-                            frames: tuple[Any, Any], regrab: Any) -> tuple[Any, Any] | None:
+                            frames: tuple[Any, Any], regrab: Any,
+                            orientation_deg: tuple[float, float] | None = None,
+                            z_views: Any = None) -> tuple[Any, Any] | None:
     """The servo check after a servo move; on a violation wait, call ``regrab()`` (an async
     callable returning a tuple whose first item is the frames and last the residual, mm)
-    once and check again; 305 if it still fails. Returns regrab()'s tuple after a successful
+    once and check again; 305 (a camera likelier or undecided) or 210 (the robot likelier)
+    if it still fails. ``orientation_deg``: the commanded (azimuth, tilt) and ``z_views``: a
+    callable of regrab()'s tuple giving ((z of the shift by the x-camera alone, by the
+    y-camera alone) mm, (whether each camera's vision method changed)), the evidence of the
+    judgment (pivotd/procedure/motion_cause.py). Returns regrab()'s tuple after a successful
     retry, None when the first check passed."""
     checker: MotionChecker = job.motion
     if not checker.config.enabled:
@@ -328,6 +409,11 @@ async def check_servo_shift(job: Any, pose: int, iteration: int, commanded_mm: n
     again = await regrab()
     violation = checker.check_servo(commanded_mm, before_mm, again[-1])
     if violation is not None:
+        from pivotd.procedure.worker import run_in_vision_worker
+
+        z_mm, methods = z_views(again) if z_views is not None else (None, (False, False))
+        cause = await run_in_vision_worker(checker.judge_servo_pair, violation, again[0],
+                                           orientation_deg, z_mm, methods)
         raise _error(job, violation, pose, f"pose{pose:02d}_it{iteration}", (frames[0], frames[1]),
-                     again[0])
+                     again[0], cause)
     return again

@@ -177,6 +177,9 @@ def _expect_305(rig, job_id: int = 1) -> ImageDoesNotFollowRobot:
     images = exc.report_images  # type: ignore[attr-defined]
     assert images and set(images) <= set(job.report_images)
     assert any(name.endswith("_current") for name in images)
+    # a camera fault never reads as the robot's (that would be 210)
+    assert exc.details["likely_cause"] in ("camera x", "camera y", "undecided"), exc.details
+    assert exc.details["likely_cause"] in str(exc) and exc.details["cause_reason"]
     return exc
 
 
@@ -190,6 +193,8 @@ def test_stale_and_frozen_frames_end_in_305_never_a_success(fault) -> None:
     rig = make_rig(camera_faults=[fault])
     exc = _expect_305(rig)
     assert exc.details["check"] in ("stem_direction", "unchanged_frame", "servo_shift")
+    if fault.get("camera") == "y":  # one camera's fault: that camera is named
+        assert exc.details["likely_cause"] == "camera y", exc.details
     if exc.details["check"] == "stem_direction":
         assert exc.details["predicted_stem_deg"] is not None
         assert exc.details["seen_stem_deg"] is not None

@@ -186,6 +186,7 @@ class PivotCalibrationJob(CalibrationJob):
             servo_moves = 0
             earlier: list[dict[str, Any]] = []
             last_residual = np.zeros(3)  # i13a: the residual before a servo move
+            last_shift: PairShift | None = None  # and its image shift (which side is wrong)
             while True:
                 frames = await motion_check.grab_following(self, k, az, tilt)  # i13a hook
                 shift = await self.measure_shift(frames, az, tilt)
@@ -193,10 +194,12 @@ class PivotCalibrationJob(CalibrationJob):
                 if servo_moves:  # i13a hook: the shift must follow the servo move
                     retried = await motion_check.check_servo_shift(
                         self, k, servo_moves, -last_residual, last_residual, residual, frames,
-                        functools.partial(self._regrab_shift, az, tilt))
+                        functools.partial(self._regrab_shift, az, tilt), (az, tilt),
+                        functools.partial(self._z_views, last_shift))
                     if retried is not None:
                         frames, shift, residual = retried
                 last_residual = residual
+                last_shift = shift
                 # every pair's overlay: pose02_it0_x, pose02_it1_x, ...
                 self.keep_overlay(f"pose{k:02d}_it{servo_moves}", frames,
                                   (shift.x.circle, shift.y.circle), ref_circles)
@@ -256,6 +259,24 @@ class PivotCalibrationJob(CalibrationJob):
         frames = await self.grab_pair()
         shift = await self.measure_shift(frames, az, tilt)
         return frames, shift, self.residual_mm(shift)
+
+    def _z_views(self, before: PairShift | None, again: tuple[Any, PairShift, np.ndarray]
+                 ) -> tuple[tuple[float, float] | None, tuple[bool, bool]]:
+        """The servo check's evidence of which side is wrong: the change of robot z (mm) as
+        the x-camera alone and the y-camera alone see it, from the pair before the move to
+        ``again`` (regrab()'s frames, shift, residual), and whether each camera's vision
+        switched its method."""
+        after = again[1]
+        if before is None:
+            return None, (False, False)
+        y_scale = getattr(self.mapping, "y_scale", None) or self.cell.y_scale
+
+        def z(shift: PairShift, weight_x: float) -> float:
+            return float(self.mapping.camera_to_robot_delta(
+                shift.x.shift_px, shift.y.shift_px, weight_x, y_scale)[2])
+
+        views = (z(after, 1.0) - z(before, 1.0), z(after, 0.0) - z(before, 0.0))
+        return views, (after.x.method != before.x.method, after.y.method != before.y.method)
 
     def _options(self, final: bool = False) -> TcpOptions:
         q = self.config.quality
