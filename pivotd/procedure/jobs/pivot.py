@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from pivotd.calibration.budget import TypeBInputs
 from pivotd.calibration.planner import plan_orientations
 from pivotd.calibration.plausibility import check_solution
 from pivotd.calibration.tcp import TcpOptions, TcpSolution, solve_tcp
@@ -185,6 +186,7 @@ class PivotCalibrationJob(CalibrationJob):
             servo_moves = 0
             earlier: list[dict[str, Any]] = []
             last_residual = np.zeros(3)  # the residual before a servo move
+            last_shift: PairShift | None = None  # and its image shift (which side is wrong)
             while True:
                 frames = await motion_check.grab_following(self, k, az, tilt)
                 shift = await self.measure_shift(frames, az, tilt)
@@ -192,10 +194,12 @@ class PivotCalibrationJob(CalibrationJob):
                 if servo_moves:  # the shift must follow the servo move
                     retried = await motion_check.check_servo_shift(
                         self, k, servo_moves, -last_residual, last_residual, residual, frames,
-                        functools.partial(self._regrab_shift, az, tilt))
+                        functools.partial(self._regrab_shift, az, tilt), (az, tilt),
+                        functools.partial(self._z_views, last_shift))
                     if retried is not None:
                         frames, shift, residual = retried
                 last_residual = residual
+                last_shift = shift
                 # every pair's overlay: pose02_it0_x, pose02_it1_x, ...
                 self.keep_overlay(f"pose{k:02d}_it{servo_moves}", frames,
                                   (shift.x.circle, shift.y.circle), ref_circles)
@@ -256,6 +260,24 @@ class PivotCalibrationJob(CalibrationJob):
         shift = await self.measure_shift(frames, az, tilt)
         return frames, shift, self.residual_mm(shift)
 
+    def _z_views(self, before: PairShift | None, again: tuple[Any, PairShift, np.ndarray]
+                 ) -> tuple[tuple[float, float] | None, tuple[bool, bool]]:
+        """The servo check's evidence of which side is wrong: the change of robot z (mm) as
+        the x-camera alone and the y-camera alone see it, from the pair before the move to
+        ``again`` (regrab()'s frames, shift, residual), and whether each camera's vision
+        switched its method."""
+        after = again[1]
+        if before is None:
+            return None, (False, False)
+        y_scale = getattr(self.mapping, "y_scale", None) or self.cell.y_scale
+
+        def z(shift: PairShift, weight_x: float) -> float:
+            return float(self.mapping.camera_to_robot_delta(
+                shift.x.shift_px, shift.y.shift_px, weight_x, y_scale)[2])
+
+        views = (z(after, 1.0) - z(before, 1.0), z(after, 0.0) - z(before, 0.0))
+        return views, (after.x.method != before.x.method, after.y.method != before.y.method)
+
     def _options(self, final: bool = False) -> TcpOptions:
         q = self.config.quality
         # the final solve leaves the rotation spread to the plausibility check (error 405)
@@ -294,6 +316,24 @@ class PivotCalibrationJob(CalibrationJob):
         config only, so it may run on a worker thread."""
         return self._quality_gate(self._solve(records, use_residuals, final=True), records)
 
+    def _type_b_inputs(self) -> TypeBInputs:
+        """The budget's Type B inputs of this job: the config's ``uncertainty.budget``, the
+        tool table's tip roundness, whether the camera mapping is the nominal one."""
+        b = self.config.uncertainty.budget
+        tcp = np.asarray(self.tool.nominal_tcp_mm, dtype=float)
+        norm = float(np.linalg.norm(tcp))
+        axis = -tcp / norm if norm > 0 else np.array([0.0, 0.0, 1.0])
+        return TypeBInputs(
+            robot_linear_scale_ppm=(None if b.robot_linear_scale_ppm is None
+                                    else tuple(float(v) for v in b.robot_linear_scale_ppm)),
+            robot_rotary_zero_deg=(b.robot_azimuth_zero_deg, b.robot_tilt_zero_deg),
+            camera_scale_ppm=b.camera_scale_ppm,
+            mapping_nominal=self.stored_transform is None,
+            tip_roundness_mm=self.tool.tip_roundness_mm,
+            tip_roundness_key=f"tools.{self.tool.tool_id}.tip_roundness_mm",
+            tool_axis=tuple(float(v) for v in axis),  # type: ignore[arg-type]
+            residual_correction=self.config.residual_correction)
+
     def _quality_gate(self, sol: TcpSolution, records: Sequence[_PoseRecord]
                       ) -> tuple[TcpSolution, TcpUncertainty, dict[str, Any]]:
         """Hook into pivotd/calibration: the uncertainty of the solution (weighted by
@@ -303,9 +343,10 @@ class PivotCalibrationJob(CalibrationJob):
         poses = np.stack([r.pose for r in records])
         residuals = np.stack([r.residual_mm for r in records])
         sol, uncertainty = estimate_with_uncertainty(
-            sol, poses, residuals if self.config.residual_correction else None,
-            [r.joints for r in records], self.cell.geometry, u.weighted, u.confidence,
-            u.systematic_u95_mm)
+            sol, poses, residuals, [r.joints for r in records], self.cell.geometry,
+            u.weighted, u.confidence, u.systematic_u95_mm,
+            residual_correction=self.config.residual_correction,
+            type_b=self._type_b_inputs())
         gate = check_solution(sol, poses, residuals, uncertainty, self.config.quality)
         assert uncertainty is not None  # check_solution raises 407 otherwise
         return sol, uncertainty, gate
