@@ -50,3 +50,29 @@ def default_scene_path() -> Path:
 def examples_dir() -> Path:
     """The shipped example configs for real cells."""
     return config_dir() / "examples"
+
+
+def shipped_scene_names() -> list[str]:
+    """The names ``--scene`` accepts for the shipped scenes (``default``, ``fast``, ...)."""
+    return sorted(p.stem for p in scenes_dir().glob("*.yaml"))
+
+
+def resolve_scene(arg: str | None, option: str = "--scene") -> Path:
+    """The scene file a ``--scene`` argument means: None is the shipped default scene, an
+    existing file is itself, a bare name (``fast`` or ``fast.yaml``) is that shipped scene, so
+    the same command works from a checkout and from an installed wheel (whose scenes live in
+    the package, not in the working directory). Absolute path; CliError when it is none."""
+    from pivotd.errors import CliError
+
+    if arg is None:
+        return default_scene_path()
+    path = Path(arg).expanduser()
+    if path.is_file():
+        return path.resolve()
+    name = path.name[:-5] if path.name.endswith(".yaml") else path.name
+    shipped = scenes_dir() / f"{name}.yaml"
+    # a bare name, or a checkout path (config/scenes/x.yaml) run from another directory
+    if shipped.is_file() and (path.parent == Path(".") or path.parent.name == "scenes"):
+        return shipped
+    raise CliError(f"{option} {arg}: no such file, and not a shipped scene (shipped: "
+                   f"{', '.join(shipped_scene_names())}, in {scenes_dir()})")

@@ -45,8 +45,9 @@ DEFAULT_TIME_SCALE = 20.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scene", metavar="F", default=None,
-                        help="scene file (default: config/scenes/default.yaml)")
+    parser.add_argument("--scene", metavar="FILE", default=None,
+                        help="scene file or shipped scene name (default, fast, needle, ...; "
+                             "default: default)")
     parser.add_argument("--config", metavar="F", default=None,
                         help="daemon config the demo's daemon runs (default: the shipped "
                              "config/pivotd.yaml); its robot, PLC, scene and folders are "
@@ -67,17 +68,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         f"from the truth (default {DEFAULT_MAX_ERROR_UM:g} um)")
     parser.add_argument("--timeout", type=float, default=120.0, metavar="S",
                         help="give up after this many seconds of calibration (default 120)")
+    parser.add_argument("--http-port", type=int, default=None, metavar="PORT",
+                        help="status page port (default: the config's http.port, 8020, or a "
+                             "free port when that is in use; 0: a free port)")
+    parser.add_argument("--keep", action="store_true",
+                        help="after the result, keep the daemon and its status page running "
+                             "until Ctrl-C")
     parser.add_argument("--verbose", action="store_true", help="show the daemon's log (INFO)")
 
 
 def _scene_path(arg: str | None) -> Path:
-    from pivotd.drivers.sim.scene import DEFAULT_SCENE_PATH
-    from pivotd.errors import CliError
+    from pivotd.resources import resolve_scene
 
-    path = Path(arg) if arg is not None else DEFAULT_SCENE_PATH
-    if not path.is_file():
-        raise CliError(f"--scene {path}: no such file")
-    return path.resolve()
+    return resolve_scene(arg)
 
 
 def default_demo_root() -> Path:
@@ -117,6 +120,22 @@ def _out_dir(arg: str | None) -> Path:
     except OSError as exc:
         raise CliError(f"--out {path}: cannot create ({exc.strerror})") from exc
     return path
+
+
+def _can_bind(host: str, port: int) -> bool:
+    """Whether ``host:port`` is free to listen on now (port 0 always is)."""
+    import socket
+
+    if port == 0:
+        return True
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError:
+            return False
+    return True
 
 
 def _devices_on(cell: Any) -> Any:
@@ -233,11 +252,21 @@ async def _demo(args: argparse.Namespace) -> int:
         f"report_dir={json.dumps(str(out / 'reports'))}",
         f"logging.level={'INFO' if args.verbose else 'WARNING'}",
     ]
+    if args.http_port is not None:
+        if not 0 <= args.http_port <= 65535:
+            await cell.stop()
+            raise CliError(f"--http-port {args.http_port}: not a port number (0..65535)")
+        overrides.append(f"http.port={args.http_port}")
     try:
         config_path = Path(args.config) if args.config else default_config_path()
         if not config_path.is_file():
             raise CliError(f"--config {config_path}: no such file")
         config = load_config(config_path, overrides)
+        if config.http is not None and not _can_bind(config.http.host, config.http.port):
+            # another daemon (or demo) has the page's port: this demo's page on a free one
+            print(f"  (status page port {config.http.host}:{config.http.port} in use: a free "
+                  "port instead)", flush=True)
+            config = load_config(config_path, [*overrides, "http.port=0"])
     except Exception:
         await cell.stop()
         raise
@@ -271,6 +300,8 @@ async def _demo(args: argparse.Namespace) -> int:
     assert service.plc is not None
     print(f"  daemon PLC server Modbus TCP 127.0.0.1:{service.plc.port}", flush=True)
     print(f"  state and reports {out}", flush=True)
+    url = service.observability.url if service.observability is not None else None
+    print(f"  status page       {url or 'off (config http: null)'}", flush=True)
     started = time.monotonic()
     try:
         async with PlcClient("127.0.0.1", service.plc.port) as plc:
@@ -293,27 +324,42 @@ async def _demo(args: argparse.Namespace) -> int:
             await _to_idle(plc)  # a failed job left it Aborted: Clear, then Reset
     except PlcClientError as exc:
         failure = str(exc)
-    finally:
-        service.request_stop()
+    if run_task.done():  # the daemon ended by itself (or by a signal) during the job
         code = await run_task
-        await cell.stop()
+        if code != 0 and not failure:
+            failure = f"the daemon exited with {code}"
     wall = time.monotonic() - started
-    if code != 0 and not failure:
-        failure = f"the daemon exited with {code}"
     report = service.reports_written[-1] if service.reports_written else None
+    state_dir = out / "state"
     if result is None or not result.ok:
+        record = _record(service, result.seq) if result is not None else {}
         if report is not None:
             print(f"report   {report}")
             print(f"         {report / 'index.html'} (open in a browser)")
+        print(f"history  pivotd results --state-dir {state_dir}")
         print(f"output   {out}")
+        if args.json:
+            print(json.dumps({
+                "ok": False, "error_code": result.code if result is not None else None,
+                "error": failure, "message": record.get("message"),
+                "poses": result.poses_used if result is not None else None,
+                "image_pairs": record.get("image_pairs"),
+                "robot_moves": record.get("robot_moves"),
+                "tcp_u95_mm": _rounded(record.get("tcp_u95_mm")),
+                "true_tcp_mm": [float(v) for v in true_tcp],
+                "time_scale": cell.clock.time_scale, "wall_time_s": round(wall, 2),
+                "report": str(report) if report else None, "status_page": url,
+                "state_dir": str(state_dir), "out": str(out)}))
         sys.stdout.flush()
         print(f"pivotd demo: {failure}", file=sys.stderr)
+        await _finish(service, run_task, cell, keep=args.keep, url=url)
         return 1
 
     record = _record(service, result.seq)
     tcp = np.asarray(result.tcp_mm, dtype=float)
     error_um = float(np.linalg.norm(tcp - true_tcp) * 1000.0)
     summary = {
+        "ok": True,
         "tcp_mm": [round(float(v), 6) for v in tcp],
         "true_tcp_mm": [float(v) for v in true_tcp],
         "error_um": round(error_um, 3),
@@ -322,8 +368,8 @@ async def _demo(args: argparse.Namespace) -> int:
         "robot_moves": int(record.get("robot_moves") or 0),
         "sim_time_s": round(sim_time, 3),
         "rms_mm": round(float(result.rms_mm), 6) if math.isfinite(result.rms_mm) else None,
-        # the reported uncertainty (issue 13.4): 95 % bound on the 3-D TCP error, 1 sigma per
-        # flange axis; None when the record has none
+        # the reported uncertainty: 95 % bound on the 3-D TCP error, 1 sigma per flange axis;
+        # None when the record has none
         "tcp_u95_mm": _rounded(record.get("tcp_u95_mm")),
         "tcp_sigma_mm": ([_rounded(v) for v in record["tcp_sigma_mm"]]
                          if isinstance(record.get("tcp_sigma_mm"), list) else None),
@@ -333,7 +379,8 @@ async def _demo(args: argparse.Namespace) -> int:
         "time_scale": cell.clock.time_scale,
         "wall_time_s": round(wall, 2),
         "report": str(report) if report else None,
-        "state_dir": str(out / "state"),
+        "status_page": url,
+        "state_dir": str(state_dir),
         "out": str(out),
     }
     fmt = ", ".join
@@ -352,6 +399,7 @@ async def _demo(args: argparse.Namespace) -> int:
     print(f"report   {report}")
     if report is not None:
         print(f"         {report / 'index.html'} (open in a browser)")
+    print(f"history  pivotd results --state-dir {state_dir}")
     print(f"output   {out} (state/ and reports/ of this run; kept)")
     ok = error_um <= args.max_error_um
     if not ok:
@@ -360,7 +408,24 @@ async def _demo(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
     sys.stdout.flush()
-    return 0 if ok else 1
+    code = await _finish(service, run_task, cell, keep=args.keep, url=url)
+    return 0 if ok and code == 0 else 1
+
+
+async def _finish(service: Any, run_task: Any, cell: Any, *, keep: bool,
+                  url: str | None) -> int:
+    """Stop the daemon and the cell; with ``keep``, only after Ctrl-C or SIGTERM (the daemon's
+    own signal handlers end its run), so the status page stays open to be looked at."""
+    if keep and not run_task.done():
+        where = f" at {url}" if url else ""
+        print(f"pivotd demo: the daemon and its status page{where} keep running; Ctrl-C "
+              "ends the demo", flush=True)
+    else:
+        service.request_stop()
+    try:
+        return int(await run_task)
+    finally:
+        await cell.stop()
 
 
 def _rounded(value: Any, digits: int = 6) -> float | None:

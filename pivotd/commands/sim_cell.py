@@ -35,8 +35,9 @@ DEFAULT_ROBOT_PORT = 5021  # the daemon's PLC server defaults to 5020
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scene", required=True, metavar="F",
-                        help="scene file (docs/scene.md), e.g. config/scenes/default.yaml")
+    parser.add_argument("--scene", default=None, metavar="FILE",
+                        help="scene file (docs/scene.md) or shipped scene name (default, "
+                        "fast, needle, ...; default: default)")
     parser.add_argument("--robot-host", default="127.0.0.1", metavar="H",
                         help="address the robot's Modbus TCP server binds (default 127.0.0.1)")
     parser.add_argument("--robot-port", type=int, default=None, metavar="N",
@@ -84,10 +85,12 @@ async def _serve(args: argparse.Namespace) -> int:
 
     from pivotd.drivers.sim.world import SimCell
     from pivotd.errors import CliError
+    from pivotd.resources import resolve_scene
 
-    cell = SimCell.from_file(args.scene)
+    scene_path = resolve_scene(args.scene)
+    cell = SimCell.from_file(scene_path)
     scene = cell.scene
-    _say(f"scene {args.scene} seed {scene.seed} time_scale {scene.time_scale:g} "
+    _say(f"scene {scene_path} seed {scene.seed} time_scale {scene.time_scale:g} "
          f"tool {scene.tool.name!r}")
     tcp = " ".join(f"{v:.4f}" for v in scene.tool.true_tcp_mm)
     _say(f"truth tool {scene.tool.tool_id} true_tcp_mm {tcp}")

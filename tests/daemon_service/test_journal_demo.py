@@ -3,6 +3,7 @@ recovery (Clear, then Reset) and its 1-based pose numbering."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -88,7 +89,7 @@ def test_demo_on_a_faulted_scene_clears_and_names_the_report(tmp_path: Path) -> 
     out = tmp_path / "demo"
     done = subprocess.run(
         [sys.executable, "-m", "pivotd", "demo", "--config", str(config), "--scene",
-         str(REPO / "config" / "scenes" / "robot-faults.yaml"), "--out", str(out)],
+         str(REPO / "config" / "scenes" / "robot-faults.yaml"), "--out", str(out), "--json"],
         capture_output=True, text=True, timeout=180, start_new_session=True)
     assert done.returncode == 1
     assert "rejected" not in done.stdout + done.stderr
@@ -99,4 +100,11 @@ def test_demo_on_a_faulted_scene_clears_and_names_the_report(tmp_path: Path) -> 
     report = Path(report_line.split(None, 1)[1])
     assert report.parent == out / "reports"
     assert (report / "index.html").is_file() and (report / "pose01_reference_x.png").is_file()
-    assert done.stdout.strip().splitlines()[-1] == f"output   {out}"
+    lines = done.stdout.strip().splitlines()
+    assert lines[-2] == f"output   {out}"
+    assert f"history  pivotd results --state-dir {out / 'state'}" in lines
+    # --json: a failed demo still ends with one JSON object, the code in it too
+    summary = json.loads(lines[-1])
+    assert summary["ok"] is False and summary["error_code"] == 202
+    assert summary["message"].startswith("robot 'robot': move seq ")
+    assert summary["report"] == str(report) and summary["state_dir"] == str(out / "state")

@@ -4,6 +4,7 @@ the figures of a successful calibration against the scene's truth."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -23,7 +24,7 @@ def test_demo_json(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     done = subprocess.run(
         [sys.executable, "-m", "pivotd", "demo", "--json", "--scene", str(scene),
-         "--out", str(out)],
+         "--out", str(out), "--http-port", "0"],
         cwd=REPO, capture_output=True, text=True, timeout=120, start_new_session=True)
     assert done.returncode == 0, done.stdout + done.stderr
     lines = done.stdout.strip().splitlines()
@@ -43,3 +44,48 @@ def test_demo_json(tmp_path: Path) -> None:
     report = Path(summary["report"])
     assert report.parent == out / "reports" and (report / "summary.json").is_file()
     assert (out / "state" / "results.jsonl").is_file()
+    # the demo names what a person looks at next: the page it served and the history command
+    assert summary["ok"] is True and summary["state_dir"] == str(out / "state")
+    assert summary["status_page"].startswith("http://127.0.0.1:")
+    assert f"history  pivotd results --state-dir {out / 'state'}" in lines
+    assert f"  status page       {summary['status_page']}" in lines
+    history = subprocess.run(
+        [sys.executable, "-m", "pivotd", "results", "--state-dir", str(out / "state"), "--json"],
+        cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert history.returncode == 0, history.stderr
+    assert [r["code"] for r in json.loads(history.stdout)["records"]] == [0]
+
+
+def test_demo_keep_serves_the_page_until_interrupted(tmp_path: Path) -> None:
+    """``--keep``: after the result the status page stays up (it shows the finished job) until
+    Ctrl-C, which ends the demo with the calibration's exit code."""
+    import signal
+    import urllib.request
+
+    out = tmp_path / "demo"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pivotd", "demo", "--keep", "--scene",
+         str(SCENES / "small-frames.yaml"), "--out", str(out), "--http-port", "0"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
+    try:
+        url = None
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if line.startswith("  status page"):
+                url = line.split()[-1]
+            if "keep running; Ctrl-C ends the demo" in line:
+                break
+        else:
+            raise AssertionError(f"no keep line; stderr: {proc.stderr.read()}")
+        assert url is not None and url in line
+        with urllib.request.urlopen(url + "api/status", timeout=10) as answer:
+            status = json.loads(answer.read())
+        assert status["state"]["name"] == "Idle"
+        assert proc.poll() is None  # still serving
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()

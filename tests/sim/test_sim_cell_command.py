@@ -20,6 +20,8 @@ from pymodbus.framer import FramerType
 from pivotd.cli import main
 from pivotd.drivers.robot.register_map import DEFAULT_REGISTER_MAP, MAP_VERSION, TEST_FLOAT
 from pivotd.drivers.sim.feeder import DEFAULT_FILENAME
+from pivotd.errors import CliError
+from pivotd.resources import resolve_scene, scenes_dir, shipped_scene_names
 
 ROOT = Path(__file__).resolve().parents[2]
 FAST = ROOT / "config" / "scenes" / "fast.yaml"
@@ -165,4 +167,44 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path: Path,
                  "--robot-port", "1"]) == 2
     assert "exclude each other" in capsys.readouterr().err
     assert main(["sim-cell", "--scene", str(tmp_path / "missing.yaml")]) == 2
-    assert "missing.yaml: cannot read" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"pivotd sim-cell: --scene {tmp_path / 'missing.yaml'}: no such file, and "
+                   f"not a shipped scene (shipped: {', '.join(shipped_scene_names())}, in "
+                   f"{scenes_dir()})"]
+    assert main(["sim-cell", "--scene", "fats"]) == 2
+    assert "--scene fats: no such file, and not a shipped scene (shipped: camera-faults, " \
+        "coarse-robot, cone," in capsys.readouterr().err
+
+
+def test_scene_names_mean_the_shipped_scenes(tmp_path: Path, monkeypatch) -> None:
+    """``--scene fast`` (or ``fast.yaml``, or the README's ``config/scenes/fast.yaml`` from a
+    directory without that file, as from an installed wheel) is the shipped scene; no
+    ``--scene`` is the default scene; an existing file wins over a shipped name."""
+    monkeypatch.chdir(tmp_path)
+    shipped = ROOT / "config" / "scenes"
+    assert resolve_scene(None) == shipped / "default.yaml"
+    assert resolve_scene("fast") == shipped / "fast.yaml"
+    assert resolve_scene("fast.yaml") == shipped / "fast.yaml"
+    assert resolve_scene("config/scenes/needle.yaml") == shipped / "needle.yaml"
+    (tmp_path / "fast.yaml").write_text("seed: 3\n")
+    assert resolve_scene("fast.yaml") == tmp_path / "fast.yaml"
+    assert resolve_scene("fast") == shipped / "fast.yaml"
+    with pytest.raises(CliError, match="^--scene other/fast.yaml: no such file"):
+        resolve_scene("other/fast.yaml")  # a folder that is not scenes/: not a name
+
+
+@pytest.mark.slow
+def test_sim_cell_by_scene_name_outside_the_checkout(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pivotd", "sim-cell", "--scene", "fast", "--robot-port", "0"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(ROOT)})
+    try:
+        assert proc.stdout is not None
+        first = proc.stdout.readline().strip()
+        assert first.startswith(f"scene {FAST} seed 7 "), first + proc.stderr.read()
+        while (line := proc.stdout.readline()) and line.strip() != "ready":
+            pass  # SIGTERM is handled once it serves
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0
