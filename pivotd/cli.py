@@ -31,6 +31,7 @@ COMMANDS: dict[str, str] = {
     "run": "pivotd.commands.run",
     "demo": "pivotd.commands.demo",
     "status": "pivotd.commands.status",
+    "job": "pivotd.commands.job",
     "plc": "pivotd.commands.plc",
     "results": "pivotd.commands.results",
 }

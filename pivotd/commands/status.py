@@ -28,21 +28,10 @@ HELP = "show the running daemon's state, error, progress, devices and last resul
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="FILE", default=None,
-                        help="daemon config (default: the embedded config/pivotd.yaml)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY.PATH=VALUE", help="override a config key")
-    parser.add_argument("--host", default=None, help="PLC port address (default: plc.host)")
-    parser.add_argument("--port", type=int, default=None,
-                        help="PLC port (default: plc.port, or plc.tls.port with --tls)")
-    parser.add_argument("--tls", action="store_true",
-                        help="use the Modbus/TCP Security listener (needs --cert/--key)")
-    parser.add_argument("--cert", type=Path, default=None, help="client certificate (PEM)")
-    parser.add_argument("--key", type=Path, default=None, help="its key (PEM)")
-    parser.add_argument("--ca", type=Path, default=None,
-                        help="CA of the daemon's certificate (default: plc.tls.ca)")
-    parser.add_argument("--timeout", type=float, default=3.0, help="per request (s)")
-    parser.add_argument("--json", action="store_true", help="one JSON object")
+    from pivotd.commands import plcport
+
+    plcport.add_arguments(parser, role="monitor")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def error_meaning(code: int) -> str:
@@ -151,41 +140,18 @@ async def _read(host: str, port: int, tls: Any, timeout: float) -> dict[str, Any
 
 
 def run(args: argparse.Namespace) -> int:
+    from pivotd.commands import plcport
     from pivotd.config import default_config_path, load_config
-    from pivotd.errors import CliError
-    from pivotd.plc import tls as plc_tls
 
     config = load_config(args.config or default_config_path(), args.overrides)
-    plc_cfg = config.plc
-    use_tls = args.tls or not plc_cfg.plain_tcp
-    host = args.host or (plc_cfg.tls.host if use_tls and plc_cfg.tls and plc_cfg.tls.host
-                         else plc_cfg.host)
-    if host in ("0.0.0.0", ""):
-        host = "127.0.0.1"
-    elif host == "::":
-        host = "::1"
-    context = None
-    if use_tls:
-        if args.cert is None or args.key is None:
-            raise CliError("--tls: give a client certificate with --cert and --key (a monitor "
-                           "certificate is enough: status only reads)")
-        ca = args.ca or (plc_cfg.tls.ca if plc_cfg.tls else None)
-        if ca is None:
-            raise CliError("--ca: the CA of the daemon's certificate is needed")
-        context = plc_tls.client_context(ca, args.cert, args.key)
-        port = args.port or (plc_cfg.tls.port if plc_cfg.tls else 802)
-    else:
-        port = args.port or plc_cfg.port
-    if port == 0:
-        raise CliError("plc.port is 0 (a free port): give the daemon's port with --port")
+    point = plcport.endpoint(args, config, role="monitor")
     from pivotd.plc.client import PlcClientError
 
     try:
-        report = asyncio.run(_read(host, port, context, args.timeout))
+        report = asyncio.run(_read(point.host, point.port, point.tls, args.timeout))
     except PlcClientError as exc:
-        hint = "" if use_tls else f" (is the daemon running? is {host} in plc.allow?)"
-        print(f"pivotd status: cannot read the daemon's PLC port {host}:{port}: {exc}{hint}",
-              file=sys.stderr)
+        print(f"pivotd status: cannot read the daemon's PLC port {point.address}: {exc}"
+              f"{plcport.unreachable_hint(point)}", file=sys.stderr)
         return 1
     last, good, why = read_history(config.state_dir)
     tools = {}

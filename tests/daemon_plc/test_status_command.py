@@ -34,7 +34,9 @@ RECORDS = [
 class Daemon:
     """A core + server on their own event loop thread."""
 
-    def __init__(self, pki: dict[str, Path] | None = None) -> None:
+    def __init__(self, pki: dict[str, Path] | None = None,
+                 factory: JobFactory | None = None) -> None:
+        self.factory = factory or JobFactory()
         self.loop = asyncio.new_event_loop()
         self.ready = threading.Event()
         self.pki = pki
@@ -47,7 +49,7 @@ class Daemon:
         return self
 
     async def _start(self) -> None:
-        self.core = DaemonCore(JobFactory(), tool_ids=[1, 2], result_store=FakeStore(RECORDS),
+        self.core = DaemonCore(self.factory, tool_ids=[1, 2], result_store=FakeStore(RECORDS),
                                simulated=True, camera_x_ok=lambda: False)
         await self.core.start()
         listener = None
