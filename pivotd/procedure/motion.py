@@ -73,6 +73,8 @@ ALREADY_THERE_MM = 0.002
 ALREADY_THERE_DEG = 0.002
 #: smallest speed fraction ever sent (the controller accepts (0, 1])
 MIN_SPEED_FRACTION = 1e-4
+#: Planned moves stay this far inside a joint limit (mm): the controller rounds targets.
+LIMIT_MARGIN_MM = 0.01
 
 
 def controller_joint_limits(robot: Robot) -> RobotLimits | None:
@@ -332,18 +334,43 @@ class MotionGuard:
         # the job's own azimuth, not the nearest equivalent: its later poses follow the plan
         # from there (an approach may turn farther; max_move.approach allows it)
         target = self.about_pivot(tcp_mm, point, azimuth, tilt)
-        up = np.array([0.0, 0.0, lim.approach_clearance_mm])
-        if lim.approach_clearance_mm > 0.0:
+        clearance = self._approach_clearance(tcp_mm, point, azimuth, tilt, target)
+        up = np.array([0.0, 0.0, clearance])
+        if clearance > 0.0:
             nominal = self.guard.nominal_tcp_mm
             tip_now = pivot_position(start, nominal, g)
             tip_pre = pivot_position(target, nominal, g) + up
-            rise = tip_pre[2] - tip_now[2]
+            # never above the z joint limit: the flange of a long tool is near it already
+            rise = min(tip_pre[2] - tip_now[2],
+                       self.guard.joint_limits.upper.z - start.z - LIMIT_MARGIN_MM)
             if rise > 1e-6:
                 await self.move(_linear(start, np.array([0.0, 0.0, rise]), g), "retreat")
             await self.move_about_pivot(tcp_mm, point + up, azimuth, tilt, "approach",
                                         unwrap=False)
             target = self.about_pivot(tcp_mm, point, azimuth, tilt)
         return await self.move(target, "approach", cap_mm_s=lim.descent_speed_mm_s)
+
+    def _approach_clearance(self, tcp_mm: np.ndarray, point: np.ndarray, azimuth: float,
+                            tilt: float, target: Joints) -> float:
+        """The pre-pose height above the first pose (mm, base +z): ``approach_clearance_mm``,
+        or less when the z joint limit leaves less room above the first pose (a long tool,
+        e.g. a 200 mm stylus, puts the flange near the top of the z axis); 0: no pre-pose, the
+        approach goes straight to the first pose at the descent speed (its path is checked
+        against the zones like every move's)."""
+        wanted = self.guard.limits.approach_clearance_mm
+        if wanted <= 0.0:
+            return 0.0
+        pre = self.about_pivot(tcp_mm, point + np.array([0.0, 0.0, wanted]), azimuth, tilt)
+        top = self.guard.joint_limits.upper.z - LIMIT_MARGIN_MM
+        if pre.z <= top:
+            return wanted
+        per_mm = (pre.z - target.z) / wanted  # joint z per mm of base z
+        clearance = max(0.0, (top - target.z) / per_mm) if per_mm > 0 else 0.0
+        clearance = clearance if clearance > 0.1 else 0.0
+        log.info("approach: pre-pose %.1f mm above the first pose instead of %.1f mm (the z "
+                 "joint limit %.1f mm is %.1f mm above it)", clearance, wanted,
+                 self.guard.joint_limits.upper.z, self.guard.joint_limits.upper.z - target.z)
+        return clearance
 
     async def stop_quietly(self) -> None:
         """Stop the robot; never raises (a lost link cannot be stopped through it, and the

@@ -282,3 +282,24 @@ def test_no_move_unless_connected_ready_and_still(status: RobotStatus, text: str
     with pytest.raises(RobotNotReady, match=text) as info:
         asyncio.run(_motion(robot).move(HOME.replace(z=121.0), "approach"))
     assert info.value.code == 208 and robot.moves == []
+
+
+@pytest.mark.parametrize("z_top, pre_pose_tip_z", [(205.0, 4.99), (200.0, None)])
+def test_a_long_tools_approach_stays_below_the_z_joint_limit(
+        z_top: float, pre_pose_tip_z: float | None) -> None:
+    """A 200 mm stylus at the reference puts the flange at z 200 mm: the pre-pose is as high
+    as the z limit allows (5 mm, less the margin, instead of 10), or none at all, and no move
+    is sent above the limit (it used to be refused with 501 before the job began)."""
+    long_tcp = np.array([0.0, 0.0, -200.0])
+    reported = ControllerLimits(Joints(-200, -200, -200, -360, -1),
+                                Joints(200, 200, z_top, 360, 61), 50.0, 30.0, 0.5)
+    robot = _ReportingRobot(reported, joints=Joints(0.0, 0.0, 195.0))  # tip 5 mm below
+    config_limits = RobotLimits(upper=Joints(200.0, 200.0, 210.0, 360.0, 61.0))
+    guard = SafetyGuard(SIM_SAFETY, config_limits, (0.0, 0.0, 0.0), long_tcp)
+    guarded = MotionGuard(robot, guard, speed=1.0)
+    reached = asyncio.run(guarded.approach(long_tcp, np.zeros(3), 0.0, 0.0))
+    assert all(j.z <= z_top for j in robot.moves)
+    tips = [round(float(pivot_position(j, long_tcp)[2]), 6) for j in robot.moves]
+    expected = [0.0] if pre_pose_tip_z is None else [pre_pose_tip_z, 0.0]
+    assert tips == expected
+    assert np.allclose(pivot_position(reached, long_tcp), 0.0)
