@@ -2,9 +2,10 @@
 
 Reads ``state_dir/results.jsonl`` (the state dir of ``--config``, default the embedded
 config, or ``--state-dir DIR``) without changing it: a torn last line (a crash during a write)
-is skipped here and repaired by the daemon at its next start. Columns: time (UTC), seq, job,
-tool, TCP x/y/z (mm), u95 (the 95 % bound on the TCP error, mm; "n/a" where the record has
-none: older records and jobs that measure no TCP), RMS (mm), result code and message. Then
+is skipped here and repaired by the daemon at its next start. Columns: time (UTC), id (the
+record's unique id; seq is the PLC's CMD_SEQ, which starts again after a restart), seq, job,
+tool, TCP x/y/z (mm), u95 (the 95 % bound on the TCP error, um; "n/a" where the record has
+none: older records and jobs that measure no TCP), RMS (um), result code and message. Then
 the last good TCP per tool: the newest record of that tool with code 0 and a TCP (the
 contract in PLAN.md; what the PLC's last-good block shows).
 
@@ -31,7 +32,7 @@ from pivotd.errors import CliError
 
 HELP = "print the results history (time, job, tool, TCP, u95, RMS, code) and the last good TCP"
 
-CSV_COLUMNS = ("time_utc", "time", "seq", "job", "tool_id", "tcp_x_mm", "tcp_y_mm",
+CSV_COLUMNS = ("time_utc", "time", "id", "seq", "job", "tool_id", "tcp_x_mm", "tcp_y_mm",
                "tcp_z_mm", "tcp_u95_mm", "rms_mm", "code", "message", "last_good")
 
 
@@ -132,18 +133,25 @@ def _fmt(value: Any, digits: int = 4) -> str:
     return "n/a" if v is None else f"{v:.{digits}f}"
 
 
+def _um(value: Any) -> str:
+    """A length in mm shown in micrometres (2 decimals: 0.065 um is 0.07, not 0.0001 mm)."""
+    v = _number(value)
+    return "n/a" if v is None else f"{v * 1000:.2f}"
+
+
 def _row(record: dict[str, Any]) -> list[str]:
     tcp = _tcp(record)
     tcp_text = "n/a" if tcp is None else "(" + ", ".join(f"{v:9.4f}" for v in tcp) + ")"
     message = str(record.get("message", ""))
-    return [_utc(record.get("time")), str(record.get("seq", "")), str(record.get("job", "")),
-            str(record.get("tool_id", "")), tcp_text, _fmt(record.get("tcp_u95_mm")),
-            _fmt(record.get("rms_mm")), str(record.get("code", "")),
+    return [_utc(record.get("time")), str(record.get("id") or "-"), str(record.get("seq", "")),
+            str(record.get("job", "")), str(record.get("tool_id", "")), tcp_text,
+            _um(record.get("tcp_u95_mm")), _um(record.get("rms_mm")),
+            str(record.get("code", "")),
             message if len(message) <= 60 else message[:57] + "..."]
 
 
-HEADER = ["time (UTC)", "seq", "job", "tool", "TCP x, y, z (mm)", "u95 mm", "RMS mm", "code",
-          "message"]
+HEADER = ["time (UTC)", "id", "seq", "job", "tool", "TCP x, y, z (mm)", "u95 um", "RMS um",
+          "code", "message"]
 
 
 def format_table(records: list[dict[str, Any]], last_good: dict[int, dict[str, Any]]) -> str:
@@ -163,14 +171,16 @@ def format_table(records: list[dict[str, Any]], last_good: dict[int, dict[str, A
         u95 = _number(r.get("tcp_u95_mm"))
         lines.append(
             f"  tool {tool}: ({', '.join(f'{v:.4f}' for v in tcp)}) mm, u95 "
-            f"{'n/a' if u95 is None else f'{u95:.4f} mm'}, {r.get('job')} seq {r.get('seq')} "
+            f"{'n/a' if u95 is None else f'{u95 * 1000:.2f} um'}, {r.get('job')} "
+            f"{'id ' + str(r['id']) + ', ' if r.get('id') else ''}seq {r.get('seq')} "
             f"at {_utc(r.get('time'))} UTC")
     return "\n".join(lines)
 
 
 def _csv_row(record: dict[str, Any], good: bool) -> list[Any]:
     tcp = _tcp(record) or [None, None, None]
-    return [_utc(record.get("time")), record.get("time"), record.get("seq"), record.get("job"),
+    return [_utc(record.get("time")), record.get("time"), record.get("id"), record.get("seq"),
+            record.get("job"),
             record.get("tool_id"), *tcp, _number(record.get("tcp_u95_mm")),
             _number(record.get("rms_mm")), record.get("code"), record.get("message", ""),
             1 if good else 0]

@@ -38,10 +38,13 @@ Behaviour (docs/plc-register-map.md is the PLC programmer's version):
 - :meth:`shutdown`: later commands are rejected with 603, a running job is stopped
   (Stopping -> Stopped), the background tasks end.
 
-The result record (a JSON-ready dict, also given to ``on_result``): ``seq, code, message,
+The result record (a JSON-ready dict, also given to ``on_result``): ``id`` (12 hex digits,
+unique over restarts, unlike ``seq``), ``seq, code, message,
 job_id, job, tool_id, tcp_mm, pivot_mm, rms_mm, max_mm, poses_used, image_pairs, robot_moves,
 time`` (unix s), ``duration_s, simulated, details``; lengths in mm, ``None`` where a job does
-not measure a value.
+not measure a value. A failed job's record keeps what it did until it failed (``poses_used``
+measured, ``image_pairs``, ``robot_moves``) and, refused by the quality gate (403), the
+``tcp_u95_mm`` / ``tcp_sigma_mm`` it was judged on.
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ import inspect
 import logging
 import math
 import time
+import uuid
 from collections.abc import Awaitable, Callable, Collection
 from typing import Any, Protocol
 
@@ -436,6 +440,7 @@ class DaemonCore:
         self.image.set_u16(reg.PROGRESS, 0)
         self.image.set_u16(reg.POSE_INDEX, 0)
         self._job_started = time.time()
+        self.job = None  # a job that cannot be built leaves no counts of the one before
         try:
             job = self.job_factory(self._job_id, self._tool_id)
         except Exception as exc:
@@ -480,6 +485,9 @@ class DaemonCore:
     def _record(self, code: int, message: str, result: JobResult | None) -> dict[str, Any]:
         now = time.time()
         record: dict[str, Any] = {
+            # unique over restarts (seq restarts with the PLC's CMD_SEQ): what a person and
+            # the status page name a result by
+            "id": uuid.uuid4().hex[:12],
             "seq": self._job_seq,
             "code": code,
             "message": message,
@@ -566,8 +574,21 @@ class DaemonCore:
                                       images: dict[str, Any] | None = None) -> None:
         await self._end_job()
         record = self._record(code, message, None)
+        work = getattr(self.job, "work_done", None)
+        if callable(work):  # how far the job got: poses measured, pairs grabbed, moves sent
+            try:
+                record.update({k: int(v) for k, v in work().items()
+                               if k in ("poses_used", "image_pairs", "robot_moves")})
+            except Exception:  # noqa: BLE001 - the failure record is written regardless
+                log.exception("the failed job's counts are not readable")
         if details:
             record["details"] = details
+            # the uncertainty the quality gate judged (403): at the top level, as a success's
+            gate = details.get("quality_gate")
+            if isinstance(gate, dict):
+                for key in ("tcp_u95_mm", "tcp_sigma_mm"):
+                    if gate.get(key) is not None:
+                        record[key] = gate[key]
         try:
             # i13a: the report writer reads report_images of the result it is given
             await self._store(record, _FailureImages(images) if images else None)

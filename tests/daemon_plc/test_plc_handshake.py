@@ -7,7 +7,7 @@ import asyncio
 from typing import Any
 
 from pivotd.daemon.core import DaemonCore
-from pivotd.errors import PivotdError, RobotFault
+from pivotd.errors import PivotdError, QualityGateFailed, RobotFault
 from pivotd.plc import registers as reg
 
 from .plc_support import (
@@ -16,6 +16,7 @@ from .plc_support import (
     POSES,
     RMS_MM,
     TCP_MM,
+    FakeJob,
     FakeStore,
     JobFactory,
     cell,
@@ -372,5 +373,42 @@ def test_on_result_failure_aborts_with_its_code() -> None:
             assert words[6] == 102 and words[33] == 102 and words[32] == start
             assert words[5] == start
             assert not words[3] & (1 << 9)
+
+    run(body())
+
+
+class _CountingJob(FakeJob):
+    """A fake job that says how far it got (as CalibrationJob.work_done does)."""
+
+    def work_done(self) -> dict[str, int]:
+        return {"poses_used": self.fail_at - 1, "image_pairs": 3, "robot_moves": 5}
+
+
+def test_a_failure_record_keeps_the_work_done_and_the_gates_uncertainty() -> None:
+    """A job failing at its 4th pose (403, the quality gate's figures in its details): the
+    record says what it did (poses, pairs, moves: not 0) and has the u95 it was refused on at
+    the top level, where a success has it (not only inside the message)."""
+    gate = {"tcp_u95_mm": 0.0812, "tcp_sigma_mm": [0.02, 0.03, 0.04], "poses_used": 3}
+
+    def factory(job_id: int, tool_id: int) -> FakeJob:
+        return _CountingJob(job_id, tool_id, step_s=0.02, fail_at=4, error=QualityGateFailed(
+            "quality gate: 95 % bound on the TCP error 81.2 um is above quality.max_u95_mm "
+            "50 um", details={"quality_gate": gate}))
+
+    async def body() -> None:
+        store = FakeStore()
+        async with cell(factory=factory, store=store) as c:  # type: ignore[arg-type]
+            await c.send(1)
+            await c.wait_state(4)
+            await c.send(2, job=1, tool=1)
+            await c.wait_state(9)
+            record = store.records[-1]
+            assert record["code"] == 403
+            assert (record["poses_used"], record["image_pairs"], record["robot_moves"]) == (
+                3, 3, 5)
+            assert record["tcp_u95_mm"] == 0.0812
+            assert record["tcp_sigma_mm"] == [0.02, 0.03, 0.04]
+            assert record["tcp_mm"] is None  # a refused TCP is never a result
+            assert record["details"] == {"quality_gate": gate}
 
     run(body())

@@ -24,7 +24,7 @@ def history(tmp_path: Path) -> Path:
              tcp_u95_mm=0.012, tcp_sigma_mm=[0.003, 0.003, 0.004], rms_mm=0.004,
              time=T0 + 86400),
         dict(seq=3, code=0, job="pivot-calibration", tool_id=1, tcp_mm=[0.11, 0.21, -120.1],
-             tcp_u95_mm=0.015, rms_mm=0.005, time=T0 + 2 * 86400),
+             tcp_u95_mm=0.015, rms_mm=0.00007, time=T0 + 2 * 86400, id="0a1b2c3d4e5f"),
         dict(seq=4, code=403, job="pivot-calibration", tool_id=1, tcp_mm=None,
              message="quality gate: 95 % bound 80 um above 50 um", time=T0 + 3 * 86400),
         dict(seq=5, code=0, job="verify", tool_id=1, tcp_mm=None, rms_mm=0.002,
@@ -48,12 +48,17 @@ def test_table_shows_every_record_and_the_last_good_tcp(tmp_path: Path, capsys) 
     code, out = run(capsys, "--state-dir", str(state))
     assert code == 0
     lines = out.splitlines()
-    assert lines[1].split()[:3] == ["time", "(UTC)", "seq"]
-    assert "2026-12-12 00:00:00  1    pivot-calibration  1" in out
-    assert "0.0150" in out and "n/a" in out  # u95 where it exists, n/a otherwise
+    assert lines[1].split()[:4] == ["time", "(UTC)", "id", "seq"]
+    assert "u95 um  RMS um" in lines[1]
+    assert "2026-12-12 00:00:00  -             1    pivot-calibration  1" in out
+    # micrometres where the figures are micrometres: 0.07 um, not "0.0001" mm
+    row3 = next(line for line in lines if "0a1b2c3d4e5f" in line)
+    assert row3.split()[-3:] == ["15.00", "0.07", "0"], row3
+    assert "n/a" in out  # u95 where it exists, n/a otherwise
     assert "403" in out and "quality gate" in out
-    assert "tool 1: (0.1100, 0.2100, -120.1000) mm, u95 0.0150 mm" in out  # seq 3, not 4/5
-    assert "tool 2: (0.3000, 0.0000, -110.0000) mm, u95 0.0120 mm" in out
+    assert ("tool 1: (0.1100, 0.2100, -120.1000) mm, u95 15.00 um, pivot-calibration id "
+            "0a1b2c3d4e5f, seq 3") in out  # seq 3, not 4/5
+    assert "tool 2: (0.3000, 0.0000, -110.0000) mm, u95 12.00 um" in out
     assert (state / "results.jsonl").stat().st_size == size  # read-only
 
 
@@ -73,6 +78,7 @@ def test_csv(tmp_path: Path, capsys) -> None:
     assert [r["seq"] for r in rows] == ["1", "2", "3", "4", "5"]
     assert [r["last_good"] for r in rows] == ["0", "1", "1", "0", "0"]
     assert rows[2]["tcp_u95_mm"] == "0.015" and rows[0]["tcp_u95_mm"] == ""
+    assert rows[2]["id"] == "0a1b2c3d4e5f" and rows[0]["id"] == ""
 
 
 def test_bad_date_and_missing_state_dir_are_one_line_exit_2(tmp_path: Path, capsys) -> None:

@@ -162,3 +162,19 @@ def test_robot_connection_lost_over_modbus() -> None:
     exc = asyncio.run(main())
     assert getattr(exc, "code", None) == 201, exc
     assert rig.robot_is_stopped()
+
+
+def test_a_failed_job_says_how_far_it_got() -> None:
+    """A camera timeout at the 3rd grab: the job measured the reference pose, grabbed two
+    pairs and moved the robot; work_done (what the failure's history record keeps) says so."""
+    rig = make_rig(camera_faults=[{"kind": "timeout", "from_grab": 3, "grabs": 1}])
+    job = make_job(1, rig.tool, rig.robot, rig.cameras, rig.setup, ProcedureConfig())
+    with pytest.raises(Exception) as info:
+        asyncio.run(job.run(lambda p: None))
+    assert getattr(info.value, "code", None) == 302
+    work = job.work_done()
+    assert work["image_pairs"] == 2
+    # pose 2's first pair needed a servo move; its second pair was the one that timed out:
+    # one pose (the reference) fully measured
+    assert work["poses_used"] == 1
+    assert work["robot_moves"] == rig.cell.controller.moves_accepted >= 2

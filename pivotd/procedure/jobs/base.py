@@ -99,6 +99,8 @@ class _Counters:
     image_pairs: int = 0
     vision_s: float = 0.0
     grab_s: float = 0.0
+    #: poses measured so far (a failed job's record says how far it got)
+    poses_done: int = 0
 
 
 #: what the report plots for a job (pivotd.daemon.reports.residual_series): the residual
@@ -303,6 +305,13 @@ class CalibrationJob(abc.ABC):
             "grab": round(self.counters.grab_s, 4)})
         self.report(100, result.poses_used, result.poses_used, message="done")
         return result
+
+    def work_done(self) -> dict[str, int]:
+        """What the job did until now: ``poses_used`` (poses measured), ``image_pairs``
+        grabbed, ``robot_moves`` sent; the history record of a failed job keeps them."""
+        return {"poses_used": self.counters.poses_done,
+                "image_pairs": self.counters.image_pairs,
+                "robot_moves": int(self.robot.moves_sent)}
 
     @abc.abstractmethod
     async def _run(self) -> JobResult:

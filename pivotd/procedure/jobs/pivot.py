@@ -173,6 +173,7 @@ class PivotCalibrationJob(CalibrationJob):
         self.keep_overlay("pose01_reference", frames, ref_circles, (None, None))
         records = [_PoseRecord(1, ref_az, ref_tilt, j_ref, forward(j_ref, self.cell.geometry),
                                np.zeros(3), 0, 1, None, ref_circles)]
+        self.counters.poses_done = 1
         # the pivot's base position at the reference pose, by the current estimate
         pivot = pivot_position(j_ref, tcp, self.cell.geometry)
         estimates: list[dict[str, Any]] = [{"after_pose": 1, "tcp_mm": _vec(tcp)}]
@@ -214,6 +215,7 @@ class PivotCalibrationJob(CalibrationJob):
                               residual, servo_moves, self.counters.image_pairs - pairs_before,
                               shift, earlier=earlier)
             records.append(rec)
+            self.counters.poses_done = len(records)
             # 3. a better estimate: later poses then land closer to the reference (a solve
             # with outlier tests, ~10 ms of numpy: on the worker, the loop serves the PLC)
             tcp, pivot, how = await run_in_vision_worker(

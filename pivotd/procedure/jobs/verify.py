@@ -59,6 +59,7 @@ class VerifyJob(CalibrationJob):
             residual = self.residual_mm(shift)
             records.append(_PoseRecord(k, az, tilt, joints, forward(joints, self.cell.geometry),
                                        residual, 0, 1, shift))
+            self.counters.poses_done = len(records)
             self.keep_overlay(f"verify{k:02d}", frames, (shift.x.circle, shift.y.circle),
                               ref_circles)
             self.report(int(100 * k / count), k, count, 0, residual)
