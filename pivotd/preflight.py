@@ -171,3 +171,25 @@ def check_listen_address(host: str, port: int, key: str = "plc") -> None:
                     "its addresses, or 0.0.0.0 for every interface") from None
             raise PlcServerError(f"{key}: cannot listen on {host}:{port} "
                                  f"({exc.strerror or exc})") from None
+
+
+#: robot drivers that talk to a robot outside the process (the sim cameras cannot see it)
+_EXTERNAL_ROBOTS = ("modbus-tcp", "modbus-rtu")
+
+
+def config_warnings(config: PivotdConfig) -> list[str]:
+    """What a config allows but will not work as meant, one line each (check-config prints
+    them, ``pivotd run`` logs them): ``sim`` cameras beside a robot driven over Modbus render
+    the in-process simulated cell at its own robot's pose, not the robot that moves, so the
+    first reorientation fails with 305."""
+    out: list[str] = []
+    robot_driver = str(config.robot.get("driver", ""))
+    sim_views = [name for name, cam in config.cameras.items() if cam.get("driver") == "sim"]
+    if robot_driver in _EXTERNAL_ROBOTS and sim_views:
+        views = ", ".join(f"cameras.{v}" for v in sim_views)
+        out.append(
+            f"{views}: driver sim renders the in-process simulated cell ({config.sim.scene}), "
+            f"not the robot of robot.driver {robot_driver}: the images will not follow its "
+            "moves (error 305 at the first reorientation); give real cameras, or folder "
+            "cameras fed by `pivotd sim-cell --frames-dir DIR` for the simulated cell's robot")
+    return out

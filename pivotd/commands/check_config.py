@@ -3,12 +3,15 @@
 Validates every section, checks what ``pivotd run`` checks before it starts (state_dir and
 report_dir writable, the PLC and the robot not the same address: pivotd.preflight) and builds
 (without connecting) the robot and camera drivers, so each driver checks its own keys.
-Prints ``ok`` and a summary, or one line naming the key path and the reason (exit 2).
+Prints ``ok`` and a summary, or one line naming the key path and the reason (exit 2). What
+the config allows but will not work as meant (pivotd.preflight.config_warnings: sim cameras
+beside a Modbus robot) is a warning line on stderr, exit 0.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 
 HELP = "validate a daemon config file (and the drivers' settings) without touching devices"
 
@@ -26,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from pivotd.config import default_config_path, load_config
 
     path = args.file or default_config_path()
-    from pivotd.preflight import check_environment
+    from pivotd.preflight import check_environment, config_warnings
 
     config = load_config(path, args.overrides)
     check_environment(config)
@@ -40,4 +43,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"config: {config.source}")
     for line in config.summary():
         print(f"  {line}")
+    for warning in config_warnings(config):
+        print(f"pivotd check-config: warning: {warning}", file=sys.stderr)
     return 0

@@ -685,7 +685,7 @@ class Service:
 def run_service(config_path: str | Path, overrides: Sequence[str] = (),
                 job_factory: str | None = None) -> int:
     """Load the config (ConfigError: exit 2 through the CLI), set up logging, run the loop."""
-    from pivotd.preflight import check_environment
+    from pivotd.preflight import check_environment, config_warnings
 
     # Every config mistake is found here, before the first log line and before any device is
     # opened: ConfigError -> one line, exit 2 (systemd: RestartPreventExitStatus=2).
@@ -694,5 +694,7 @@ def run_service(config_path: str | Path, overrides: Sequence[str] = (),
     maker = load_job_maker(job_factory) if job_factory else None
     devices = open_devices(config)  # builds the drivers (their own keys), connects nothing
     setup_logging(config.logging.level)
+    for warning in config_warnings(config):
+        log.warning("config: %s", warning)
     service = Service(config, overrides, job_maker=maker, device_opener=lambda _config: devices)
     return asyncio.run(service.run())

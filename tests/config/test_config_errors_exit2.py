@@ -212,3 +212,28 @@ def test_run_exit_status_is_2_for_systemd_with_no_log_line(tmp_path: Path) -> No
     assert service["Restart"] == "on-failure"
     assert proc.returncode in [int(v) for v in service["RestartPreventExitStatus"].split()]
     assert str(proc.returncode) not in service.get("SuccessExitStatus", "").split()
+
+
+def test_sim_cameras_beside_a_modbus_robot_are_a_warning(tmp_path: Path, capsys) -> None:
+    """`robot: modbus-tcp` (e.g. the sim cell's server) with `cameras: sim` passes (a valid
+    config) but cannot work: check-config says why, on stderr, exit 0; real cameras: silent."""
+    config = _config(tmp_path)
+    robot = "robot={driver: modbus-tcp, host: 127.0.0.1, port: 5021}"
+    assert main(["check-config", str(config), "--set", robot]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.startswith("ok\n")
+    assert captured.err.splitlines() == [
+        f"pivotd check-config: warning: cameras.x, cameras.y: driver sim renders the in-process "
+        f"simulated cell ({SCENE}), not the robot of robot.driver modbus-tcp: the images will "
+        "not follow its moves (error 305 at the first reorientation); give real cameras, or "
+        "folder cameras fed by `pivotd sim-cell --frames-dir DIR` for the simulated cell's "
+        "robot"]
+    assert main(["check-config", str(config)]) == 0  # all sim: one cell, no warning
+    assert capsys.readouterr().err == ""
+    frames = tmp_path / "frames"
+    (frames / "x").mkdir(parents=True)
+    (frames / "y").mkdir()
+    folder = (f"cameras={{x: {{driver: folder, folder: {frames}/x}}, "
+              f"y: {{driver: folder, folder: {frames}/y}}}}")
+    assert main(["check-config", str(config), "--set", robot, "--set", folder]) == 0
+    assert capsys.readouterr().err == ""
