@@ -35,29 +35,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def error_meaning(code: int) -> str:
-    """The meaning of an error code, from pivotd.errors' classes (docstring or name)."""
-    from pivotd import errors
+    """The one-line meaning of an error code (pivotd.errors' table, as the status page and
+    MQTT show it); an unknown code names its family."""
+    from pivotd.web.errortable import error_table
 
     if code == 0:
         return "no error"
-    found: dict[int, type] = {}
-    stack: list[type] = [errors.PivotdError]
-    while stack:
-        cls = stack.pop()
-        stack.extend(cls.__subclasses__())
-        if cls.__module__ == errors.__name__:
-            found.setdefault(int(getattr(cls, "code", -1)), cls)
-    table = getattr(errors, "ERROR_CODES", None)  # a table of code -> text, where one exists
-    if isinstance(table, dict) and code in table:
-        return str(table[code])
-    cls = found.get(code)
-    if cls is None:
-        family = {1: "configuration", 2: "robot", 3: "camera", 4: "calibration", 5: "safety",
-                  6: "protocol"}.get(code // 100)
-        return f"unknown code ({family} error)" if family else "unknown code"
-    doc = (cls.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
-    name = "".join(" " + c.lower() if c.isupper() else c for c in cls.__name__).strip()
-    return f"{name}: {doc}" if doc and not doc.startswith(cls.__name__) else name
+    known = error_table().get(code)
+    if known is not None:
+        return known[1]
+    family = {1: "configuration", 2: "robot", 3: "camera", 4: "calibration", 5: "safety",
+              6: "protocol", 7: "observability"}.get(code // 100)
+    return f"unknown code ({family} error)" if family else "unknown code"
+
+
+def job_message(code: int, tool: int, history: dict[int, dict[str, Any]],
+                seq: int | None = None) -> str | None:
+    """The failed job's own message (what exactly went wrong) from the results history: the
+    shown tool's last record when it carries this code (and this ``seq`` if given)."""
+    record = history.get(tool)
+    if code and record is not None and record.get("code") == code and (
+            seq is None or record.get("seq") == seq):
+        return str(record.get("message") or "") or None
+    return None
 
 
 def _nan_none(value: Any) -> Any:
@@ -158,6 +158,9 @@ def run(args: argparse.Namespace) -> int:
     for tool in sorted(set(config.tools) | set(last)):
         tools[str(tool)] = {"last": last.get(tool), "last_good": good.get(tool)}
     report["history"] = {"state_dir": str(config.state_dir), "error": why, "tools": tools}
+    report["error_message"] = job_message(report["error_code"], report["active_tool"], last)
+    res = report["result"]
+    res["message"] = job_message(res["code"], res["tool_id"], last, res["seq"])
     if args.json:
         print(json.dumps(report, indent=2, default=str))
         return 0
@@ -170,6 +173,8 @@ def _print(r: dict[str, Any]) -> None:
     print(f"pivotd at {r['address']}{tls}, register map version {r['map_version']}")
     print(f"  state:    {r['state_name']} ({r['state']})")
     print(f"  error:    {r['error_code']} - {r['error']}")
+    if r.get("error_message"):
+        print(f"            {r['error_message']}")
     print(f"  progress: {r['progress_percent']} %, pose {r['pose_index']}, job "
           f"{r['active_job']}, tool {r['active_tool']}")
     d = r["devices"]
@@ -180,7 +185,8 @@ def _print(r: dict[str, Any]) -> None:
     print(f"  status:   0x{r['status_bits']:04x} {', '.join(r['status_bit_names']) or '-'}")
     res = r["result"]
     if res["seq"] or res["time"]:
-        verdict = "ok" if res["code"] == 0 else f"failed {res['code']} ({res['error']})"
+        why = res["message"] or res["error"]
+        verdict = "ok" if res["code"] == 0 else f"failed {res['code']} ({why})"
         print(f"  result:   tool {res['tool_id']}, job {res['job_id']}, seq {res['seq']}: "
               f"{verdict}, TCP {_mm(res['tcp_mm'])}, u95 {_mm(res['tcp_u95_mm'])}, "
               f"{_when(res['time'])}")

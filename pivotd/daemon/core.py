@@ -362,6 +362,9 @@ class DaemonCore:
             self.image.set_u16(reg.ERROR_CODE, 0)
         if command == Command.START:
             self._job_seq, self._job_id, self._tool_id = seq, job_id, tool_id
+            # from Starting on, ACTIVE_JOB / ACTIVE_TOOL (and the page, MQTT) name the job
+            self.image.set_u16(reg.ACTIVE_JOB, job_id)
+            self.image.set_u16(reg.ACTIVE_TOOL, tool_id)
         self.image.set_u16(reg.ACK_SEQ, seq)
         self._transition(packml.next_state(self.state, command))
         return True
@@ -503,7 +506,7 @@ class DaemonCore:
             "poses_used": 0,
             "image_pairs": 0,
             "robot_moves": 0,
-            "time": int(now),
+            "time": round(now, 3),  # unix s to the ms (the registers hold whole seconds)
             "duration_s": round(now - self._job_started, 3),
             "simulated": self.simulated,
             "details": {},

@@ -15,6 +15,17 @@ def _walk(cls: type) -> list[type]:
     return out
 
 
+#: a parenthesis naming source files, "(pivotd/procedure/motion_check.py)": for developers
+_SOURCE_REFERENCE = re.compile(r"\s*\([^()]*\.py\)")
+
+
+def one_line(doc: str) -> str:
+    """A docstring's first sentence on one line: whitespace collapsed, no source paths."""
+    text = " ".join(doc.split())
+    first = re.split(r"(?<=\.)\s", text, maxsplit=1)[0]
+    return _SOURCE_REFERENCE.sub("", first).replace("``", "")
+
+
 @lru_cache(maxsize=1)
 def error_table() -> dict[int, tuple[str, str]]:
     """{code: (class name, meaning)} for every class of pivotd.errors; the meaning is the
@@ -28,7 +39,7 @@ def error_table() -> dict[int, tuple[str, str]]:
             continue
         doc = (cls.__doc__ or "").strip()
         if doc and cls is not errors.PivotdError:
-            meaning = re.split(r"(?<=\.)\s", " ".join(doc.split()), maxsplit=1)[0]
+            meaning = one_line(doc)
         else:
             meaning = re.sub(r"(?<!^)([A-Z])", r" \1", cls.__name__).lower()
         table.setdefault(code, (cls.__name__, meaning))

@@ -84,6 +84,9 @@ class StatusHub:
         self._live: tuple[float, str, dict[str, Any]] | None = None  # (time, key, pair) shown
         self._last_report: str | None = None
         self._progress: dict[str, Any] = {}
+        #: (code, message) of the last failed job: the status shows its own words beside the
+        #: code's meaning while ERROR_CODE holds that code
+        self._failure: tuple[int, str] | None = None
         self._listeners: list[Listener] = []
         self._signature: tuple[Any, ...] | None = None
         self._task: asyncio.Task[None] | None = None
@@ -134,6 +137,8 @@ class StatusHub:
         if report is not None:
             self._last_report = report
         summary = self._remember(record, report)
+        code = int(record.get("code") or 0)
+        self._failure = (code, str(record.get("message") or "")) if code else None
         self._emit("result", summary)
         self._push_status()
 
@@ -346,7 +351,8 @@ class StatusHub:
             "state": {"code": int(state), "name": state.name.capitalize(),
                       "since": self.state_since},
             "error": {"code": error, **(error_info(error) if error else
-                                         {"name": "", "meaning": "no error"})},
+                                         {"name": "", "meaning": "no error"}),
+                      "message": self.failure_message(error)},
             "job": {
                 "active": active,
                 "job_id": job_id,
@@ -367,6 +373,13 @@ class StatusHub:
                 for t in self.tools()
             ],
         }
+
+    def failure_message(self, code: int) -> str:
+        """The failed job's own message while ERROR_CODE is its ``code`` ("" otherwise, e.g.
+        a watchdog trip or a rejected command, which have no job message)."""
+        if code and self._failure is not None and self._failure[0] == code:
+            return self._failure[1]
+        return ""
 
     def _signature_now(self) -> tuple[Any, ...]:
         core = self.core

@@ -10,7 +10,7 @@ topic                             QoS    retain  payload
                                                  and on a clean stop) - plain text, the usual
                                                  availability convention
 ``<prefix>/info``                 1      yes     ``pivotd.info/1``: version, config hash, cell
-``<prefix>/state``                1      yes     ``pivotd.state/1`` on every PackML change
+``<prefix>/state``                1      yes     ``pivotd.state/2`` on every PackML change
 ``<prefix>/progress``             0      no      ``pivotd.progress/1`` per pose (live only)
 ``<prefix>/result/<tool>``        1      yes     ``pivotd.result/1`` for every finished job
 ================================  =====  ======  ===============================================
@@ -49,10 +49,31 @@ from pivotd.web.server import dumps
 log = logging.getLogger("pivotd.mqtt")
 
 BUFFER_FILE = "mqtt-buffer.jsonl"
-STATE_SCHEMA = "pivotd.state/1"
+STATE_SCHEMA = "pivotd.state/2"  # 2: ``error`` is an object (as in results) or null
 PROGRESS_SCHEMA = "pivotd.progress/1"
 INFO_SCHEMA = "pivotd.info/1"
 ONLINE, OFFLINE = "online", "offline"
+
+
+#: keys holding unix times (s): rounded to the ms; every other float to 1e-6 (1 nm in mm)
+_TIME_KEYS = frozenset({"time", "started", "since"})
+
+
+def tidy(value: Any, key: str = "") -> Any:
+    """Floats rounded for the wire (a float's 17 digits say nothing a reader can use):
+    times to the ms, everything else (mm, s, deg) to 6 decimals; recursively."""
+    if isinstance(value, float):
+        return round(value, 3 if key in _TIME_KEYS else 6)
+    if isinstance(value, dict):
+        return {k: tidy(v, k) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [tidy(v, key) for v in value]
+    return value
+
+
+def wire_json(value: Any) -> str:
+    """An MQTT JSON payload: tidied floats, NaN as null."""
+    return dumps(tidy(value))
 
 
 def topic_segment(text: str) -> str:
@@ -166,6 +187,7 @@ class MqttPublisher:
         # the birth's payloads, kept up to date by the event loop (read by the worker)
         self._info = ""
         self._state = ""
+        self._stopping = False
         self.client = self._make_client(config_dir or Path.cwd())
 
     # --- client -----------------------------------------------------------------------------
@@ -196,7 +218,7 @@ class MqttPublisher:
 
     def start(self) -> None:
         """Connect in the background (a broker that is away is retried every 1-10 s)."""
-        self._info = dumps({
+        self._info = wire_json({
             "schema": INFO_SCHEMA, "cell": self.cell, "version": self.hub.version,
             "config_hash": self.hub.config_hash, "started": self.hub.started,
             "topic_prefix": self.prefix})
@@ -219,6 +241,7 @@ class MqttPublisher:
         import asyncio
 
         self.hub.remove_listener(self._on_event)
+        self._stopping = True  # our own disconnect: not a warning
         done = threading.Event()
         self._queue.put(("stop", done))
         await asyncio.get_running_loop().run_in_executor(None, done.wait, timeout_s + 1.0)
@@ -237,7 +260,9 @@ class MqttPublisher:
 
     def _on_disconnect(self, client: mqtt.Client, userdata: Any, flags: Any, reason: Any,
                        properties: Any) -> None:
-        if self.connected.is_set():
+        if self._stopping:
+            log.info("MQTT: disconnected (daemon stopping)")
+        elif self.connected.is_set():
             log.warning("MQTT: disconnected (%s); results are kept until the broker is back",
                         reason)
         self.connected.clear()
@@ -253,12 +278,12 @@ class MqttPublisher:
             self._state = self._state_payload(payload)
             self._queue.put(("publish", f"{p}/state", self._state, 1, True))
         elif kind == "progress":
-            body = dumps({"schema": PROGRESS_SCHEMA, "cell": self.cell,
+            body = wire_json({"schema": PROGRESS_SCHEMA, "cell": self.cell,
                           "tool_id": self.hub.core.image[ACTIVE_TOOL], **payload})
             self._queue.put(("progress", f"{p}/progress", body))
         elif kind == "result":
             summary = dict(payload, cell=self.cell)
-            self._queue.put(("result", f"{p}/result/{summary['tool_id']}", dumps(summary)))
+            self._queue.put(("result", f"{p}/result/{summary['tool_id']}", wire_json(summary)))
 
     # --- worker thread -----------------------------------------------------------------------
     def _publish(self, topic: str, payload: str, qos: int, retain: bool) -> int | None:
@@ -270,11 +295,16 @@ class MqttPublisher:
 
     def _state_payload(self, event: dict[str, Any] | None) -> str:
         snap = self.hub.snapshot()
-        return dumps({
+        error = snap["error"]
+        return wire_json({
             "schema": STATE_SCHEMA, "cell": self.cell, "time": time.time(),
             "state": snap["state"]["name"], "state_code": snap["state"]["code"],
             "previous": (event or {}).get("old"),
-            "error_code": snap["error"]["code"], "error": snap["error"]["meaning"],
+            # the same object as a result's error, with the failed job's own message
+            "error_code": error["code"],
+            "error": None if not error["code"] else {
+                "code": error["code"], "name": error["name"], "meaning": error["meaning"],
+                "message": error.get("message", "")},
             "job_id": snap["job"]["job_id"], "job": snap["job"]["job"],
             "tool_id": snap["job"]["tool_id"],
             "progress_percent": snap["job"]["progress_percent"],

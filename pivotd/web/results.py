@@ -36,6 +36,7 @@ def result_summary(record: Mapping[str, Any], report: str | None = None) -> dict
     u95 = _finite(record.get("tcp_u95_mm"))
     return {
         "schema": RESULT_SCHEMA,
+        "id": str(record["id"]) if record.get("id") else None,
         "seq": int(record.get("seq") or 0),
         "tool_id": int(record.get("tool_id") or 0),
         "job_id": int(record.get("job_id") or 0),
@@ -43,7 +44,7 @@ def result_summary(record: Mapping[str, Any], report: str | None = None) -> dict
         "code": code,
         "ok": code == 0,
         "message": str(record.get("message") or ""),
-        "error": None if code == 0 else error_info(code),
+        "error": None if code == 0 else {"code": code, **error_info(code)},
         "time": _finite(record.get("time")),
         "duration_s": _finite(record.get("duration_s")),
         "tcp_mm": tcp,

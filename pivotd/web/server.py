@@ -48,7 +48,8 @@ log = logging.getLogger("pivotd.web")
 SSE_KEEPALIVE_S = 15.0
 #: events kept per SSE client when it reads slower than they come; then it gets a fresh status
 SSE_QUEUE = 256
-STATIC_FILES = {"app.js": "application/javascript", "style.css": "text/css"}
+STATIC_FILES = {"app.js": "application/javascript", "style.css": "text/css",
+                "favicon.svg": "image/svg+xml"}
 REPORT_FILE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}\.png")
 SECURITY_HEADERS = {
     "X-Content-Type-Options": "nosniff",
@@ -158,6 +159,7 @@ class StatusServer:
         get = app.router.add_get
         get("/", self.page)
         get("/static/{name}", self.static)
+        get("/favicon.ico", self.favicon)  # browsers ask for it whatever the page links
         get("/api/status", self.status)
         get("/api/events", self.events)
         get("/api/results", self.results)
@@ -250,6 +252,10 @@ class StatusServer:
             raise web.HTTPNotFound(reason="no such file")
         return web.Response(body=_static(name), content_type=STATIC_FILES[name],
                             headers={"Cache-Control": "no-cache"})
+
+    async def favicon(self, request: web.Request) -> web.Response:
+        return web.Response(body=_static("favicon.svg"), content_type="image/svg+xml",
+                            headers={"Cache-Control": "max-age=86400"})
 
     async def status(self, request: web.Request) -> web.Response:
         return _json(self.hub.snapshot())

@@ -26,7 +26,8 @@ RECORDS = [
      "poses_used": 9, "time": 1_765_000_000, "tcp_sigma_mm": [0.001, 0.001, 0.002],
      "tcp_u95_mm": 0.004},
     {"seq": 4, "code": 403, "job_id": 1, "job": "pivot-calibration", "tool_id": 1,
-     "tcp_mm": None, "pivot_mm": None, "rms_mm": None, "max_mm": None, "poses_used": 0,
+     "message": "quality gate: u95 80.0 um is above 50 um", "tcp_mm": None, "pivot_mm": None,
+     "rms_mm": None, "max_mm": None, "poses_used": 0,
      "time": 1_765_000_100},
 ]
 
@@ -108,7 +109,9 @@ def test_status_json(daemon: Daemon, state_dir: Path, capsys: pytest.CaptureFixt
     assert r["devices"] == {"robot_ok": True, "camera_x_ok": False, "camera_y_ok": True,
                             "simulated": True}
     assert r["result"]["seq"] == 4 and r["result"]["code"] == 403
-    assert "quality gate" in r["result"]["error"]
+    assert r["result"]["error"] == "quality gate failed"
+    # the failed job's own words from the history (seq 4 of tool 1), not only the code's
+    assert r["result"]["message"] == "quality gate: u95 80.0 um is above 50 um"
     assert r["result"]["tcp_mm"] == [None, None, None]
     assert r["last_good"]["seq"] == 3 and r["last_good"]["tcp_mm"][2] == -120.0
     assert abs(r["last_good"]["tcp_u95_mm"] - 0.004) < 1e-6
@@ -125,12 +128,21 @@ def test_status_text_and_error_meaning(daemon: Daemon, state_dir: Path,
                         f"state_dir={state_dir}")
     assert rc == 0
     assert "state:    Stopped (2)" in out
-    assert "error:    602 - command not allowed" in out
+    assert ("error:    602 - A PackML command that is not allowed in the current state "
+            "(acknowledged, rejected).\n") in out
     assert "camera x NOT ok" in out
     assert "last good: tool 1, seq 3: TCP (0.5000, -0.2500, -120.0000) mm" in out
     assert "tool 2: no result yet" in out
-    assert error_meaning(601).startswith("plc watchdog expired")
+    assert error_meaning(601) == ("The PLC's HEARTBEAT_IN counter did not change within "
+                                  "plc.watchdog_s.")
     assert error_meaning(999) == "unknown code"
+    assert error_meaning(777) == "unknown code (observability error)"
+    # one line: the docstring's first sentence, no line breaks, no source paths
+    meaning = error_meaning(305)
+    assert meaning.startswith("The image does not follow the robot: after a commanded move ")
+    assert meaning.endswith("disagrees with the commanded correction.")
+    assert "\n" not in meaning and "  " not in meaning and ".py" not in meaning
+    assert error_meaning(306).endswith("older than the robot's in-position.")
 
 
 def test_status_when_the_daemon_is_not_running(capsys: pytest.CaptureFixture[str]) -> None:
@@ -164,3 +176,26 @@ def test_status_over_tls_with_a_monitor_certificate(tmp_path: Path, state_dir: P
         assert rc == 2 and "--cert and --key" in err
     finally:
         d.stop()
+
+
+def test_status_after_a_failed_job_shows_its_own_message(
+        state_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """ERROR_CODE 403 with the failure in the history: the code's meaning and, below it, what
+    the job itself said; the result line names the job's message too."""
+    daemon = Daemon().start()
+    try:
+        assert daemon.server is not None
+        daemon.loop.call_soon_threadsafe(daemon.core.image.set_u16, 6, 403)
+        daemon.loop.call_soon_threadsafe(daemon.core.image.set_u16, 10, 1)  # ACTIVE_TOOL
+        rc, out, _ = status(capsys, "--port", str(daemon.server.port), "--set",
+                            f"state_dir={state_dir}")
+        assert rc == 0
+        lines = out.splitlines()
+        at = lines.index("  error:    403 - quality gate failed")
+        assert lines[at + 1] == "            quality gate: u95 80.0 um is above 50 um"
+        assert "seq 4: failed 403 (quality gate: u95 80.0 um is above 50 um)" in out
+        rc, out, _ = status(capsys, "--port", str(daemon.server.port), "--set",
+                            f"state_dir={state_dir}", "--json")
+        assert json.loads(out)["error_message"] == "quality gate: u95 80.0 um is above 50 um"
+    finally:
+        daemon.stop()

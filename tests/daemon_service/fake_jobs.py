@@ -7,6 +7,9 @@ seconds (default 0.4 s) and
 returns a TCP that encodes the tool id and the job id, so a test can tell results apart:
 tcp_mm = (0.1 * tool, 0.01 * job, nominal z - 0.5).
 Job 3 returns a camera-to-robot transform (the identity-like 3x4 matrix / 360).
+``$PIVOTD_FAKE_JOB<N>_FAIL`` = an error code: job N fails with it at its 3rd pose, with the
+message ``fake job <N>: failed at pose 3 (x-image 0.00 % changed)``, after 2 poses, 1 pair and
+3 moves (its ``work_done``).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from pivotd.errors import PivotdError
 from pivotd.procedure.base import JOB_NAMES, JobResult, Progress, ProgressCallback
 from pivotd.procedure.measure import ViewCircle
 from pivotd.procedure.overlay import make_overlay
@@ -40,6 +44,9 @@ class FakeJob:
         self.robot = robot
         self.cameras = cameras
 
+    def work_done(self) -> dict[str, int]:
+        return {"poses_used": 2, "image_pairs": 1, "robot_moves": 3}
+
     async def run(self, progress: ProgressCallback) -> JobResult:
         duration = float(os.environ.get(f"PIVOTD_FAKE_JOB{self.job_id}_S",
                                         os.environ.get("PIVOTD_FAKE_JOB_S", "0.4")))
@@ -50,6 +57,10 @@ class FakeJob:
         try:
             for k in range(1, FAKE_POSES + 1):
                 progress(Progress(self.name, int(100 * k / FAKE_POSES), k, FAKE_POSES))
+                fail = os.environ.get(f"PIVOTD_FAKE_JOB{self.job_id}_FAIL")
+                if fail and k == 3:
+                    raise PivotdError(f"fake job {self.job_id}: failed at pose 3 (x-image "
+                                      "0.00 % changed)", code=int(fail))
                 poses.append({"pose": k, "residual_mm": [0.001 * k, -0.0005 * k, 0.0002]})
                 await asyncio.sleep(duration / FAKE_POSES)
         except asyncio.CancelledError:

@@ -209,3 +209,86 @@ def _all_acked(buffer: Path) -> bool:
         else:
             pending.discard(item["ack"])
     return not pending
+
+
+def _decimals(value: Any) -> int:
+    """The most decimals of any float in a JSON value."""
+    if isinstance(value, float):
+        text = repr(value)
+        return len(text.split(".")[1]) if "." in text and "e" not in text else 0
+    if isinstance(value, dict):
+        return max([_decimals(v) for v in value.values()] or [0])
+    if isinstance(value, list):
+        return max([_decimals(v) for v in value] or [0])
+    return 0
+
+
+def test_state_and_result_payloads_as_a_fleet_reads_them(tmp_path: Path) -> None:
+    """A failed job (305) and a good one through a real Mosquitto: the state's ``error`` is an
+    object like a result's, with the job's own message and the code's one-line meaning (no
+    source path); Starting already names the job; floats are rounded (times to the ms,
+    lengths to 1e-6 mm); a result's time has its milliseconds; a clean stop logs no
+    warning."""
+    broker = Broker(tmp_path, require_binary("mosquitto", "/usr/sbin/mosquitto"))
+    sub = None
+    daemon = None
+    try:
+        broker.start()
+        sub = Subscriber(broker.port, "dashboard", clean=True)
+        wait_for(lambda: sub.client.is_connected(), 10, "subscriber connected")
+        daemon = Daemon(tmp_path, extra=["--set", f"mqtt={{host: 127.0.0.1, port: "
+                                         f"{broker.port}}}", "--set", "cell.name=cell-m"],
+                        env={"PIVOTD_FAKE_JOB2_FAIL": "305"})
+        daemon.wait_ready(timeout=60)
+        wait_for(lambda: sub.on("state"), 20, "the birth's state")
+        daemon.command(1, 1)
+        daemon.wait_state(4)
+        daemon.command(2, 2, job=2, tool=1)
+        daemon.wait_state(9)
+        states = wait_for(lambda: [json.loads(p) for p, _ in sub.on("state")
+                                   if json.loads(p)["state"] == "Aborted"] and
+                          [json.loads(p) for p, _ in sub.on("state")], 20, "Aborted")
+        assert all(s["schema"] == "pivotd.state/2" for s in states)
+        starting = next(s for s in states if s["state"] == "Starting")
+        assert (starting["job_id"], starting["job"], starting["tool_id"]) == (2, "verify", 1)
+        aborted = next(s for s in states if s["state"] == "Aborted")
+        error = aborted["error"]
+        assert error["code"] == aborted["error_code"] == 305
+        assert error["name"] == "ImageDoesNotFollowRobot"
+        assert error["message"] == "fake job 2: failed at pose 3 (x-image 0.00 % changed)"
+        assert error["meaning"].startswith("The image does not follow the robot: ")
+        assert ".py" not in error["meaning"] and "  " not in error["meaning"]
+        idle = next(s for s in states if s["state"] == "Idle")
+        assert idle["error"] is None
+        failed = wait_for(lambda: sub.results(), 20, "the failure's result")[-1]
+        assert failed["error"] == {"code": 305, "name": "ImageDoesNotFollowRobot",
+                                   "meaning": error["meaning"]}
+        assert failed["message"] == error["message"]
+        assert (failed["poses_used"], failed["image_pairs"], failed["robot_moves"]) == (2, 1, 3)
+        assert isinstance(failed["id"], str) and len(failed["id"]) == 12
+        daemon.command(9, 3)  # Clear
+        daemon.wait_state(2)
+        daemon.command(1, 4)
+        daemon.wait_state(4)
+        daemon.command(2, 5, job=1, tool=1)
+        daemon.wait_state(17)
+        good = wait_for(lambda: [r for r in sub.results() if r["code"] == 0], 20, "a result")[-1]
+        assert good["id"] != failed["id"]
+        assert isinstance(good["time"], float) and round(good["time"], 3) == good["time"]
+        for p, _ in sub.on("state") + sub.on("result/1"):
+            body = json.loads(p)
+            times = [body.get("time")]
+            assert all(_decimals(t) <= 3 for t in times), body
+            assert _decimals(body) <= 6, body
+        rc, _ = daemon.terminate()
+        assert rc == 0
+        log = daemon.log()
+        assert "MQTT: disconnected (daemon stopping)" in log
+        assert "<4>pivotd.mqtt" not in log, log  # no warning on a clean stop
+        assert sub.on("status")[-1][0] == "offline"
+    finally:
+        if sub is not None:
+            sub.close()
+        if daemon is not None and daemon.proc.poll() is None:
+            daemon.terminate()
+        broker.stop()

@@ -3,7 +3,9 @@
 "use strict";
 (function () {
   const $ = (id) => document.getElementById(id);
-  const BAD_STATES = new Set(["Aborting", "Aborted", "Stopping", "Stopped", "Held", "Holding"]);
+  // red: a fault (Aborted needs Clear); amber: stopped or held on purpose, nothing wrong
+  const BAD_STATES = new Set(["Aborting", "Aborted"]);
+  const WAIT_STATES = new Set(["Stopping", "Stopped", "Held", "Holding"]);
   let imageKey = null;
   const driftTools = new Set();
 
@@ -20,12 +22,14 @@
       const active = g.id === "st-" + name;
       g.classList.toggle("active", active);
       g.classList.toggle("bad", active && BAD_STATES.has(name));
+      g.classList.toggle("wait", active && WAIT_STATES.has(name));
     });
     $("simulated").hidden = !s.simulated;
     const e = s.error;
     text("error-code", String(e.code));
     text("error-name", e.code ? e.name : "");
-    text("error-meaning", e.meaning);
+    text("error-message", e.message ? e.message : "");
+    text("error-meaning", e.code && e.message ? "(" + e.meaning + ")" : e.meaning);
     $("error").classList.toggle("bad", e.code !== 0);
   }
 
