@@ -28,6 +28,7 @@ from typing import Any
 from pivotd.daemon.packml import State
 from pivotd.plc import registers as reg
 from pivotd.web.errortable import error_info
+from pivotd.web.imagepairs import newest_pair
 from pivotd.web.plchooks import PlcHooks
 from pivotd.web.results import _triple, result_summary
 
@@ -91,8 +92,8 @@ class StatusHub:
         self._signature: tuple[Any, ...] | None = None
         self._task: asyncio.Task[None] | None = None
         self.state_since = time.time()
-        for record in history:
-            self._remember(record, None)
+        for record in history:  # after a restart too, each result keeps its report link
+            self._remember(record, self._report_of(record))
         self._last_report = self._newest_report_folder()
 
     # --- listeners ----------------------------------------------------------------------
@@ -158,6 +159,20 @@ class StatusHub:
             self._last_time.setdefault(tool, {})[summary["job"]] = summary["time"]
         self._results_json.pop(tool, None)
         return summary
+
+    def _report_of(self, record: Mapping[str, Any]) -> str | None:
+        """The report folder of a history record, found by the name the report writer gives
+        it (its time, job and tool: pivotd.daemon.reports.report_folder_name); None when
+        there is none (reports off, deleted, or an old record without its folder)."""
+        from pivotd.daemon.reports import report_folder_name
+
+        try:
+            name = report_folder_name(float(record.get("time") or 0),
+                                      str(record.get("job", "job")),
+                                      int(record.get("tool_id") or 0))
+        except (TypeError, ValueError):
+            return None
+        return name if (self.report_dir / name).is_dir() else None
 
     def tools(self) -> list[int]:
         known = set(self._history) | set(getattr(self.core, "tool_ids", ()))
@@ -241,15 +256,12 @@ class StatusHub:
         if not images:
             return None
         names = list(images)
-        newest = None
-        for name in reversed(names):
-            if name.endswith("_x") and f"{name[:-2]}_y" in images:
-                stem = name[:-2]
-                key = f"job{id(job):x}-{len(names)}-{stem}"
-                newest = key, {"x": images[name], "y": images[f"{stem}_y"], "name": stem}
-                break
-        if newest is None:
+        chosen = newest_pair(names)
+        if chosen is None:
             return None
+        stem, x_name, y_name = chosen
+        key = f"job{id(job):x}-{len(names)}-{stem}"
+        newest = key, {"x": images[x_name], "y": images[y_name], "name": stem}
         now = time.monotonic()
         running = State(self.core.state) in (State.EXECUTE, State.HOLDING, State.UNHOLDING)
         shown = self._live
@@ -270,12 +282,10 @@ class StatusHub:
         if folder is None:
             return {}
         pair: dict[str, str] = {}
-        files = sorted(p.name for p in folder.glob("*_x.png"))
-        for name in reversed(files):
-            mate = name[:-6] + "_y.png"
-            if (folder / mate).is_file():
-                pair = {"x": name, "y": mate}
-                break
+        stems = sorted(p.name[:-4] for p in folder.glob("*.png"))
+        chosen = newest_pair(stems)
+        if chosen is not None:
+            pair = {"x": chosen[1] + ".png", "y": chosen[2] + ".png", "name": chosen[0]}
         self._report_pairs = {report: pair}
         return pair
 
@@ -303,7 +313,7 @@ class StatusHub:
             if files:
                 base = f"/api/reports/{self._last_report}/files/"
                 return {"source": "report", "key": f"report-{self._last_report}",
-                        "name": files["x"][:-6], "report": self._last_report,
+                        "name": files["name"], "report": self._last_report,
                         "x": base + files["x"], "y": base + files["y"]}
         return None
 

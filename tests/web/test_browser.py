@@ -132,3 +132,87 @@ def test_page_follows_a_calibration_live(tmp_path: Path) -> None:
         driver.quit()
         rc, _ = daemon.terminate()
         assert rc == 0, daemon.log()
+
+
+def _page(daemon: Daemon) -> str:
+    return page_url(next(m for m in daemon.messages if "page http" in m))
+
+
+def test_page_on_a_first_day_failure_restart_and_stop(tmp_path: Path) -> None:
+    """Fake jobs (fast): before any job no broken-image icon (the placeholder instead); a
+    failed job (305) shows its own message beside the code's one-line meaning, Aborted red;
+    after Clear, Stopped is amber (not a fault); the favicon is served; after a restart the
+    older result keeps its report link."""
+    import urllib.request
+
+    driver = _driver(tmp_path)
+    env = {"PIVOTD_FAKE_JOB2_FAIL": "305", "PIVOTD_FAKE_JOB_S": "0.2"}
+    daemon = Daemon(tmp_path, env=env)
+    daemon2 = None
+    try:
+        daemon.wait_ready(timeout=60)
+        url = _page(daemon)
+        driver.get(url)
+        wait_for(lambda: driver.find_element("id", "link").text == "live", 15, "SSE open")
+        for view in ("x", "y"):  # nothing to show yet: a placeholder, no broken <img>
+            assert driver.find_element("id", f"img-{view}").get_attribute("hidden") is not None
+            assert driver.find_element("id", f"img-{view}-none").text == "no image yet"
+        with urllib.request.urlopen(url + "favicon.ico", timeout=5) as answer:
+            assert answer.status == 200 and answer.headers["Content-Type"] == "image/svg+xml"
+        icon = driver.find_element("css selector", "link[rel=icon]").get_attribute("href")
+        with urllib.request.urlopen(icon, timeout=5) as answer:
+            assert answer.status == 200 and b"<svg" in answer.read()
+
+        daemon.command(1, 1)
+        daemon.wait_state(4)
+        daemon.command(2, 2, job=1, tool=1)  # a good calibration: a report with images
+        daemon.wait_state(17)
+        wait_for(lambda: driver.find_element("id", "img-x").get_attribute("hidden") is None,
+                 15, "the image shown once loaded")
+        daemon.command(1, 3)
+        daemon.wait_state(4)
+        daemon.command(2, 4, job=2, tool=1)  # verify fails with 305 at pose 3
+        daemon.wait_state(9)
+        wait_for(lambda: driver.find_element("id", "state").text == "Aborted", 15, "Aborted")
+        wait_for(lambda: driver.find_element("id", "error-message").text, 10, "the message")
+        assert driver.find_element("id", "error-code").text == "305"
+        assert driver.find_element("id", "error-name").text == "ImageDoesNotFollowRobot"
+        assert driver.find_element("id", "error-message").text == (
+            "fake job 2: failed at pose 3 (x-image 0.00 % changed)")
+        meaning = driver.find_element("id", "error-meaning").text
+        assert meaning.startswith("(The image does not follow the robot: ")
+        assert ".py" not in meaning
+        aborted = driver.find_element("id", "st-Aborted")
+        assert "bad" in aborted.get_attribute("class").split()
+        daemon.command(9, 5)  # Clear -> Stopped
+        daemon.wait_state(2)
+        wait_for(lambda: driver.find_element("id", "state").text == "Stopped", 15, "Stopped")
+        stopped = driver.find_element("id", "st-Stopped").get_attribute("class").split()
+        assert "wait" in stopped and "bad" not in stopped
+        fill = driver.execute_script(
+            "return getComputedStyle(document.querySelector('#st-Stopped rect')).fill")
+        assert fill == "rgb(217, 119, 6)", fill  # amber, not the red of Aborted
+        assert driver.find_element("id", "error-message").text == ""
+
+        # a restart: the good calibration's row keeps its report link
+        status = get_json(url + "api/status")
+        first_report = next(r["report"] for r in get_json(url + "api/results?tool=1")[
+            "tools"][0]["results"] if r["code"] == 0)
+        assert first_report and status["tools"][0]["last"]["code"] == 305
+        rc, _ = daemon.terminate()
+        assert rc == 0
+        daemon2 = Daemon(tmp_path, env=env)
+        daemon2.wait_ready(timeout=60)
+        url2 = _page(daemon2)
+        results = get_json(url2 + "api/results?tool=1")["tools"][0]["results"]
+        assert [r["report"] is not None for r in results] == [True, True], results
+        assert results[0]["report"] == first_report
+        driver.get(url2)
+        wait_for(lambda: driver.find_element("id", "result-tool-1").text, 15, "result row")
+        link = driver.find_element("css selector", "#result-tool-1 a")
+        assert link.get_attribute("href").endswith("/api/reports/" + results[1]["report"])
+    finally:
+        driver.quit()
+        for d in (daemon, daemon2):
+            if d is not None and d.proc.poll() is None:
+                d.terminate()

@@ -177,6 +177,13 @@
     source.addEventListener("status", (ev) => render(JSON.parse(ev.data)));
     source.addEventListener("result", (ev) => { const r = JSON.parse(ev.data); loadDrift(r.tool_id); });
   }
+  // an image is shown only once it has loaded: no broken-image icon before the first job,
+  // after a restart or when a report's file is gone; the placeholder says why instead
+  ["x", "y"].forEach((view) => {
+    const img = $("img-" + view), none = $("img-" + view + "-none");
+    img.addEventListener("load", () => { img.hidden = false; none.hidden = true; });
+    img.addEventListener("error", () => { img.hidden = true; none.hidden = false; none.textContent = "image not available"; });
+  });
   fetch("/api/status").then((r) => r.json()).then(render).catch(() => {});
   connect();
 })();
