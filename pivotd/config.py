@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
-from pivotd.configtools import from_mapping, load_yaml, set_key
+from pivotd.configtools import from_mapping, load_yaml, set_key, unknown_key
 from pivotd.errors import ConfigError
 from pivotd.kinematics import RobotGeometry
 
@@ -517,7 +517,7 @@ def config_from_mapping(data: Any, source: Path | None = None) -> PivotdConfig:
         raise ConfigError(f"(top level): expected a mapping of sections, got {data!r}")
     for key in data:
         if key not in SECTIONS:
-            raise ConfigError(f"{key}: unknown key (known here: {', '.join(sorted(SECTIONS))})")
+            raise ConfigError(unknown_key(str(key), SECTIONS))
     base = source.parent if source is not None else Path.cwd()
     kwargs: dict[str, Any] = {"source": source}
     kwargs["plc"] = _plc(data.get("plc"), base)
@@ -530,7 +530,7 @@ def config_from_mapping(data: Any, source: Path | None = None) -> PivotdConfig:
         raise ConfigError(f"sim: expected a mapping, got {sim_raw!r}")
     for key in sim_raw:
         if key not in ("scene", "render_processes"):
-            raise ConfigError(f"sim.{key}: unknown key (known here: scene, render_processes)")
+            raise ConfigError(unknown_key(f"sim.{key}", ("scene", "render_processes")))
     scene = sim_raw.get("scene")
     render_processes = sim_raw.get("render_processes", True)
     if not isinstance(render_processes, bool):

@@ -15,10 +15,11 @@ tuple[X, Y, Z] (fixed length), list[X], dict[str, X], nested dataclasses, and ``
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import re
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
 
@@ -38,6 +39,40 @@ def _describe(value: object) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+#: unit of a value by its key's suffix (the naming convention: docstrings and keys give units)
+_UNIT_SUFFIXES = (("_mm_s2", "mm/s^2"), ("_deg_s2", "deg/s^2"), ("_mm_s", "mm/s"),
+                  ("_deg_s", "deg/s"), ("_um_per_min", "um/min"), ("_mm", "mm"),
+                  ("_deg", "deg"), ("_um", "um"), ("_px", "px"), ("_ms", "ms"), ("_us", "us"),
+                  ("_s", "s"), ("_percent", "%"), ("_dn", "DN"))
+#: joint axes (robot.limits.lower.tilt, robot.home.z): mm for the linear, deg for the rotary
+_AXIS_UNITS = {"x": "mm", "y": "mm", "z": "mm", "azimuth": "deg", "tilt": "deg"}
+
+
+def unit_of(path: str) -> str:
+    """The unit of the value at ``path`` from its key's name ("" when the name gives none):
+    ``tools.1.tip_radius_mm`` -> mm, ``robot.limits.upper.tilt`` -> deg."""
+    key = re.sub(r"\[\d+\]$", "", path).rsplit(".", 1)[-1].lower()
+    for suffix, unit in _UNIT_SUFFIXES:
+        if key.endswith(suffix):
+            return unit
+    return _AXIS_UNITS.get(key, "")
+
+
+def _with_unit(value: Any, path: str) -> str:
+    unit = unit_of(path)
+    return f"{value} {unit}" if unit else f"{value}"
+
+
+def unknown_key(path: str, known: Iterable[str]) -> str:
+    """The message for an unknown key at ``path``: the nearest known key when one is close
+    (a typo), then every key known there."""
+    names = sorted(str(k) for k in known)
+    key = path.rsplit(".", 1)[-1]
+    close = difflib.get_close_matches(key, names, n=1, cutoff=0.6)
+    hint = f", did you mean {close[0]!r}?" if close else ""
+    return f"{path}: unknown key{hint} (known here: {', '.join(names)})"
+
+
 def _check_bounds(value: Any, meta: Mapping[str, Any], path: str) -> None:
     if isinstance(value, (tuple, list)):
         for i, v in enumerate(value):
@@ -47,9 +82,11 @@ def _check_bounds(value: Any, meta: Mapping[str, Any], path: str) -> None:
         raise ConfigError(f"{path}: {_describe(value)} is not one of {list(meta['choices'])}")
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         if "min" in meta and value < meta["min"]:
-            raise ConfigError(f"{path}: {value} is below the minimum {meta['min']}")
+            raise ConfigError(f"{path}: {_with_unit(value, path)} is below the minimum "
+                              f"{_with_unit(meta['min'], path)}")
         if "max" in meta and value > meta["max"]:
-            raise ConfigError(f"{path}: {value} is above the maximum {meta['max']}")
+            raise ConfigError(f"{path}: {_with_unit(value, path)} is above the maximum "
+                              f"{_with_unit(meta['max'], path)}")
 
 
 def convert(tp: Any, value: Any, path: str) -> Any:
@@ -141,8 +178,7 @@ def from_mapping(cls: type[T], data: Any, path: str = "") -> T:
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = [k for k in data if k not in fields]
     if unknown:
-        known = ", ".join(sorted(fields))
-        raise ConfigError(f"{_join(path, unknown[0])}: unknown key (known here: {known})")
+        raise ConfigError(unknown_key(_join(path, unknown[0]), fields))
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         key_path = _join(path, name)
@@ -243,9 +279,25 @@ def load_yaml(path: str | Path) -> Any:
                               "the second would silently replace the first: keep one")
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{p}:{where} not valid YAML ({getattr(exc, 'problem', exc)})") from exc
+        raise ConfigError(f"{p}: {yaml_error_text(exc)}") from exc
+
+
+def yaml_error_text(exc: Any) -> str:
+    """``line N: not valid YAML (problem; context at line M)`` for a YAML error, N the line
+    that holds the mistake: when the parser only noticed it at the start of a later line (a
+    missing ``:`` or quote), the line where the unfinished construct began, not the next."""
+    mark = getattr(exc, "problem_mark", None)
+    context = getattr(exc, "context_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc)
+    if mark is None:
+        return f"not valid YAML ({problem})"
+    line = mark.line + 1
+    if context is not None and mark.column == 0 and context.line < mark.line:
+        line = context.line + 1
+    note = ""
+    if context is not None and getattr(exc, "context", None) and context.line + 1 != line:
+        note = f"; {exc.context} at line {context.line + 1}"
+    return f"line {line}: not valid YAML ({problem}{note})"
 
 
 def set_key(data: dict[str, Any], dotted: str, raw_value: str) -> None:

@@ -16,6 +16,7 @@ What the config's own validation cannot see, checked here:
 
 from __future__ import annotations
 
+import errno
 import ipaddress
 import os
 import socket
@@ -58,9 +59,23 @@ def check_writable_dir(path: Path, key: str) -> None:
             os.rmdir(tempfile.mkdtemp(dir=parent, prefix=".pivotd-write-check-"))
             return
         except OSError as exc:
-            problem = f"{parent} is not writable for user {_user()} ({exc.strerror or exc})"
+            problem = _why_not_writable(parent, exc)
+            if exc.errno == errno.ENOENT:  # nothing to create there: only another place helps
+                raise StateError(f"{key}: {p} cannot be created: {problem}; point the key at "
+                                 "a directory on a disk, e.g. /var/lib/pivotd") from None
     raise StateError(f"{key}: {p} does not exist and cannot be created: {problem}; create it, "
                      "or point the key at a writable directory")
+
+
+def _why_not_writable(parent: Path, exc: OSError) -> str:
+    """Why no directory can be made in ``parent``, in words a person can act on (the OS's
+    own words only where they are right: /proc answers "No such file or directory")."""
+    if exc.errno == errno.ENOENT:
+        return (f"{parent} takes no new directories (a virtual file system such as /proc or "
+                "/sys holds only what the kernel puts there)")
+    if exc.errno == errno.EROFS:
+        return f"{parent} is on a read-only file system"
+    return f"{parent} is not writable for user {_user()} ({exc.strerror or exc})"
 
 
 def _user() -> str:
@@ -142,7 +157,6 @@ def check_listen_address(host: str, port: int, key: str = "plc") -> None:
     there (with the server's own message). Raises PlcServerError (exit 1: a port in use may be
     free at the next start, so systemd's restart is right).
     """
-    import errno
 
     from pivotd.errors import PlcServerError
 

@@ -138,7 +138,7 @@ def test_roi_outside_the_sensor_names_the_key() -> None:
     [
         ({"serial": "0815-0000"}, r"cameras\.x\.serial: unknown key"),
         ({"roi": {"w": 3}}, r"cameras\.x\.roi\.w: unknown key"),
-        ({"exposure_us": 0.0}, r"cameras\.x\.exposure_us: 0.0 is below the minimum"),
+        ({"exposure_us": 0.0}, r"cameras\.x\.exposure_us: 0.0 us is below the minimum"),
         ({"gain_db": 1.0, "gain_raw": 200}, "gain_db or gain_raw, not both"),
     ],
 )

@@ -180,7 +180,8 @@ def test_unreadable_file_is_bad_frame(tmp_path: Path) -> None:
         ({}, "exactly one of 'folder' or 'files'"),
         ({"folder": "a", "files": ["b.png"]}, "exactly one of 'folder' or 'files'"),
         ({"files": []}, "replay list is empty"),
-        ({"folder": "a", "settle_s": -1}, r"cameras\.x\.settle_s: -1.0 is below the minimum 0.0"),
+        ({"folder": "a", "settle_s": -1},
+         r"cameras\.x\.settle_s: -1.0 s is below the minimum 0.0 s"),
     ],
 )
 def test_settings_errors_name_the_key(settings: dict, message: str) -> None:

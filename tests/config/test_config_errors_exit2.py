@@ -125,8 +125,10 @@ def test_state_dir_on_a_filesystem_nobody_may_write(tmp_path: Path, capsys) -> N
     results = _both(capsys, _config(tmp_path), ["state_dir=/proc/pivotd-state"])
     for (code, lines), cmd in zip(results, ("check-config", "run"), strict=True):
         assert code == 2 and len(lines) == 1
-        assert lines[0].startswith(f"pivotd {cmd}: state_dir: /proc/pivotd-state does not exist "
-                                   "and cannot be created: /proc is not writable for user ")
+        assert lines[0] == (
+            f"pivotd {cmd}: state_dir: /proc/pivotd-state cannot be created: /proc takes no new "
+            "directories (a virtual file system such as /proc or /sys holds only what the kernel "
+            "puts there); point the key at a directory on a disk, e.g. /var/lib/pivotd")
 
 
 def test_writable_dirs_leave_nothing_behind(tmp_path: Path, capsys) -> None:

@@ -41,7 +41,7 @@ def _with_devices(data: dict) -> dict:
          "plc.bogus: unknown key (known here: allow, device_id, frame_timeout_s, host, "
          "idle_timeout_s, max_connections, max_connections_per_address, plain_tcp, port, rtu, "
          "tls, unit_ids, watchdog_s)"),
-        ({"plc": {"watchdog_s": 0}}, "plc.watchdog_s: 0.0 is below the minimum 0.05"),
+        ({"plc": {"watchdog_s": 0}}, "plc.watchdog_s: 0.0 s is below the minimum 0.05 s"),
         ({"plc": {"rtu": {"port": "/dev/ttyUSB0", "parity": "X"}}},
          "plc.rtu.parity: 'X' is not one of ['N', 'E', 'O']"),
         ({"plc": {"rtu": {"baudrate": 9600}}}, "plc.rtu.port: required key is missing"),
@@ -54,14 +54,15 @@ def _with_devices(data: dict) -> dict:
         ({"tools": {1: {"nominal_tcp_mm": [0, 0]}}},
          "tools.1.nominal_tcp_mm: expected 3 values, got 2"),
         ({"tools": {1: {"tip_radius_mm": 0}}},
-         "tools.1.tip_radius_mm: 0.0 is below the minimum 0.01"),
+         "tools.1.tip_radius_mm: 0.0 mm is below the minimum 0.01 mm"),
         ({"cell": {"cameras": {"y": {"image_y_sign": 0}}}},
          "cell.cameras.y.image_y_sign: 0 is not one of [1, -1]"),
         ({"cell": {"reference_point_mm": [0, 0, "a"]}},
          "cell.reference_point_mm[2]: expected a number, got 'a'"),
         ({"logging": {"level": "LOUD"}},
          "logging.level: 'LOUD' is not one of ['DEBUG', 'INFO', 'WARNING', 'ERROR']"),
-        ({"sttae_dir": "/tmp"}, "sttae_dir: unknown key (known here: calibration, cameras, "
+        ({"sttae_dir": "/tmp"}, "sttae_dir: unknown key, did you mean 'state_dir'? (known "
+         "here: calibration, cameras, "
          "cell, http, logging, mqtt, plc, report_dir, robot, sim, state_dir, tools, vision, "
          "worker_processes)"),
         ({"worker_processes": "yes"},
@@ -70,7 +71,7 @@ def _with_devices(data: dict) -> dict:
          "state_dir: environment variable PIVOTD_TEST_UNSET_VAR is not set"),
         ({"robot": {"driver": "sim"}}, "sim.scene: required when a driver is sim"),
         ({"sim": {"scene": "x.yaml", "seed": 1}},
-         "sim.seed: unknown key (known here: scene, render_processes)"),
+         "sim.seed: unknown key, did you mean 'scene'? (known here: render_processes, scene)"),
         ({"cell": {"cameras": {"y": {"image_y_sign": -1}}}, "vision": {"y_image_y_sign": 1}},
          "vision.y_image_y_sign: 1 disagrees with cell.cameras.y.image_y_sign -1 "
          "(set it in cell.cameras only)"),

@@ -29,7 +29,7 @@ def test_nested_values_are_read() -> None:
 
 
 @pytest.mark.parametrize("data, message", [
-    ({"safety": {"max_tilt_deg": 70}}, "calibration.safety.max_tilt_deg: 70.0 is above"),
+    ({"safety": {"max_tilt_deg": 70}}, "calibration.safety.max_tilt_deg: 70.0 deg is above"),
     ({"poses": 3}, "calibration.poses: 3 is below the minimum 4"),
     ({"difference_mode": "middle"}, "calibration.difference_mode"),
     ({"planner": {"tilt_range_deg": [40, 20]}}, "calibration.planner.tilt_range_deg"),

@@ -65,7 +65,7 @@ def test_the_shipped_config_is_inside_every_bound() -> None:
     ({"calibration.safety.near_speed_mm_s": 80.0},
      "calibration.safety.near_speed_mm_s: 80.0 is above max_speed_mm_s 50.0"),
     ({"calibration.safety.max_speed_mm_s": 400.0},
-     "calibration.safety.max_speed_mm_s: 400.0 is above the maximum 250.0"),
+     "calibration.safety.max_speed_mm_s: 400.0 mm/s is above the maximum 250.0 mm/s"),
 ])
 def test_a_config_outside_the_bounds_fails_at_load_naming_the_key(changes: dict,
                                                                   message: str) -> None:

@@ -85,16 +85,16 @@ def test_empty_scene_is_the_defaults() -> None:
      "wear_flat_mm)"),
     ({"cameras": {"z": {}}}, "cameras.z: unknown key (known here: imaging, x, y)"),
     ({"robot": {"faults": {"explode": 1}}}, "robot.faults.explode: unknown key"),
-    ({"tool": {"tip_radius_mm": 9.0}}, "tool.tip_radius_mm: 9.0 is above the maximum 5.0"),
+    ({"tool": {"tip_radius_mm": 9.0}}, "tool.tip_radius_mm: 9.0 mm is above the maximum 5.0 mm"),
     ({"tool": {"true_tcp_mm": [0, 0, -900]}},
-     "tool.true_tcp_mm[2]: -900.0 is below the minimum -500.0"),
+     "tool.true_tcp_mm[2]: -900.0 mm is below the minimum -500.0 mm"),
     ({"time_scale": 0}, "time_scale: 0.0 is below the minimum 0.01"),
     ({"robot": {"repeatability_mm": 20}},
-     "robot.repeatability_mm: 20.0 is above the maximum 10.0"),
+     "robot.repeatability_mm: 20.0 mm is above the maximum 10.0 mm"),
     ({"robot": {"geometry": {"tilt_zero_deg": 2.5}}},
-     "robot.geometry.tilt_zero_deg: 2.5 is above the maximum 1.0"),
+     "robot.geometry.tilt_zero_deg: 2.5 deg is above the maximum 1.0 deg"),
     ({"robot": {"geometry": {"after_tilt": {"translation_mm": [0, 6, 0]}}}},
-     "robot.geometry.after_tilt.translation_mm[1]: 6.0 is above the maximum 5.0"),
+     "robot.geometry.after_tilt.translation_mm[1]: 6.0 mm is above the maximum 5.0 mm"),
     ({"robot": {"geometry": {"linear_axes": [[1, 0, 0], [0, 1.02, 0], [0, 0, 1]]}}},
      "robot.geometry.linear_axes[1][1]: 1.02 is 0.02 off the identity (at most 0.01)"),
     ({"cameras": {"y": {"imaging": {"vignetting": 2}}}},
@@ -124,7 +124,7 @@ def test_empty_scene_is_the_defaults() -> None:
      "mounted: give either tool (the mounted tool itself) or mounted (a name in tools), "
      "not both"),
     ({"tools": {"a": {"tip_radius_mm": -1}}},
-     "tools.a.tip_radius_mm: -1.0 is below the minimum 0.05"),
+     "tools.a.tip_radius_mm: -1.0 mm is below the minimum 0.05 mm"),
     ({"robot": {"limits": {"upper": {"tilt": 50}}}},
      "robot.limits.upper: give all five axes (x, y, z, azimuth, tilt); missing: x, y, z, "
      "azimuth"),
@@ -141,9 +141,9 @@ def test_load_scene_prefixes_the_file(tmp_path: Path) -> None:
     path.write_text("tool:\n  tip_radius_mm: 0.01\n")
     with pytest.raises(ConfigError) as info:
         load_scene(path)
-    assert str(info.value) == f"{path}: tool.tip_radius_mm: 0.01 is below the minimum 0.05"
+    assert str(info.value) == f"{path}: tool.tip_radius_mm: 0.01 mm is below the minimum 0.05 mm"
     path.write_text("tool: [1, 2\n")
-    with pytest.raises(ConfigError, match=r"bad.yaml: line \d+ not valid YAML"):
+    with pytest.raises(ConfigError, match=r"bad.yaml: line \d+: not valid YAML"):
         load_scene(path)
     with pytest.raises(ConfigError, match="cannot read"):
         load_scene(tmp_path / "missing.yaml")

@@ -162,7 +162,8 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path: Path,
     bad.write_text("tool:\n  tip_radius_mm: 7\n")
     assert main(["sim-cell", "--scene", str(bad), "--robot-port", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"pivotd sim-cell: {bad}: tool.tip_radius_mm: 7.0 is above the maximum 5.0"]
+    assert err == [f"pivotd sim-cell: {bad}: tool.tip_radius_mm: 7.0 mm is above the maximum "
+                   "5.0 mm"]
     assert main(["sim-cell", "--scene", str(FAST), "--robot-serial", "/dev/null",
                  "--robot-port", "1"]) == 2
     assert "exclude each other" in capsys.readouterr().err
