@@ -11,6 +11,7 @@ SIGPIPE would), for every command.
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import logging
 import sys
@@ -42,6 +43,15 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+    def unrecognized(self, extra: Sequence[str]) -> NoReturn:
+        """Arguments no option of this (sub)command takes: blamed on it, not on ``pivotd``,
+        with the option meant when one is close (``--sett`` -> ``--set``)."""
+        options = [o for a in self._actions for o in a.option_strings if o.startswith("--")]
+        first = next((e.split("=", 1)[0] for e in extra if e.startswith("-")), "")
+        close = difflib.get_close_matches(first, options, n=1, cutoff=0.6) if first else []
+        hint = f"; did you mean {close[0]}?" if close else ""
+        self.error(f"unrecognized arguments: {' '.join(extra)}{hint}")
 
 
 def _version() -> str:
@@ -75,19 +85,39 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
             continue  # a command not built yet is simply not offered
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
         module.add_arguments(p)
-        p.set_defaults(_run=module.run)
+        _add_verbose(p)
+        p.set_defaults(_run=module.run, _parser=p)
     return parser
+
+
+def _add_verbose(parser: argparse.ArgumentParser) -> None:
+    """``--verbose`` on every command (and sub-command): the INFO log lines on stderr (``run``
+    and ``demo``: the daemon's log at INFO, whatever logging.level says)."""
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    for action in subs:
+        for child in action.choices.values():
+            _add_verbose(child)
+            child.set_defaults(_parser=child)  # usage errors name the sub-command
+    if not any("--verbose" in a.option_strings for a in parser._actions):
+        parser.add_argument("--verbose", action="store_true",
+                            help="show the log lines (INFO) on stderr")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     first = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(first if first in COMMANDS else None)
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
     run = getattr(args, "_run", None)
+    if extra:
+        command_parser = getattr(args, "_parser", None)
+        (command_parser if isinstance(command_parser, OneLineParser) else parser) \
+            .unrecognized(extra)
     if run is None:
         parser.print_help()
         return 2
+    if getattr(args, "verbose", False):
+        _verbose(args)
     # pymodbus logs every refused connection and timeout itself, with retries and hex dumps;
     # the drivers turn each into one typed error, which is the one line a command prints.
     logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
@@ -102,6 +132,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return _closed_pipe()
+
+
+def _verbose(args: argparse.Namespace) -> None:
+    """INFO log lines on stderr; for ``run``, the daemon's own logging at INFO."""
+    if args.command == "run":
+        args.overrides = [*args.overrides, "logging.level=INFO"]
+    elif args.command != "demo":  # the demo sets its daemon's level itself
+        logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                            format="%(levelname)s %(name)s: %(message)s")
 
 
 #: Exit status after the reader of our output went away (``pivotd ... | head``): what a

@@ -36,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     which.add_argument("--all", action="store_true", help="grab from every configured camera")
     grab.add_argument("--out", metavar="PATH", required=True,
                       help="PNG file; with --all a directory (DIR/) or a file stem (F-x.png)")
-    grab.add_argument("--timeout", metavar="S", type=float, default=None,
+    grab.add_argument("--timeout", metavar="SECONDS", type=float, default=None,
                       help="grab timeout in s (default: the driver's grab_timeout_s)")
 
 

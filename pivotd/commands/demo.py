@@ -1,5 +1,5 @@
-"""`pivotd demo [--scene F] [--out DIR] [--json]`: a whole pivot calibration on the simulated
-cell.
+"""`pivotd demo [--scene FILE|NAME] [--out DIR] [--json] [--keep]`: a whole pivot calibration
+on the simulated cell.
 
 Three parts in this one process, talking over loopback Modbus TCP as on a real cell:
 
@@ -12,12 +12,15 @@ Three parts in this one process, talking over loopback Modbus TCP as on a real c
 * a PLC (pivotd/plc/client.py) that resets the daemon, starts the pivot calibration of tool 1,
   follows STATE / PROGRESS / POSE_INDEX and reads the result block when DONE_SEQ says so.
 
-At the end it prints the TCP read from the PLC registers beside the scene's true TCP (which
-the daemon never sees) and the error in um, where the report folder is (its index.html shows
-everything) and the output folder (``--out DIR``, default a new
+It prints the status page's URL once the daemon is up (the config's ``http.port``, a free port
+when that one is taken, or ``--http-port``). At the end it prints the TCP read from the PLC
+registers beside the scene's true TCP (which the daemon never sees) and the error in um, where
+the report folder is (its index.html shows everything), the ``pivotd results --state-dir``
+command for the run's history and the output folder (``--out DIR``, default a new
 ``~/.local/state/pivotd/demo/<time>`` folder, or under ``$XDG_STATE_HOME``; kept). A failed
-calibration prints its reason and report too, and the demo's PLC recovers the daemon as a PLC
-should: Clear from Aborted, then Reset. Exit 0 when the
+calibration prints its reason and report too (and with ``--json`` one object with ``"ok":
+false``), and the demo's PLC recovers the daemon as a PLC should: Clear from Aborted, then
+Reset. ``--keep``: the daemon and its page stay up after the result until Ctrl-C. Exit 0 when the
 calibration succeeded within ``--max-error-um`` of the truth, 1 otherwise, 2 for bad input.
 ``--json``: one object on the last line, ``{"tcp_mm", "tcp_u95_mm", "tcp_sigma_mm",
 "true_tcp_mm", "error_um", "poses", "image_pairs", "robot_moves", "sim_time_s", "rms_mm",
@@ -48,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", metavar="FILE", default=None,
                         help="scene file or shipped scene name (default, fast, needle, ...; "
                              "default: default)")
-    parser.add_argument("--config", metavar="F", default=None,
+    parser.add_argument("--config", metavar="FILE", default=None,
                         help="daemon config the demo's daemon runs (default: the shipped "
                              "config/pivotd.yaml); its robot, PLC, scene and folders are "
                              "pointed at the demo's own")
@@ -60,13 +63,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "~/.local/state/pivotd/demo/<time>; named at the end)")
     parser.add_argument("--tool", type=int, default=1, metavar="ID",
                         help="tool id of the config's tool table (default 1)")
-    parser.add_argument("--time-scale", type=float, default=DEFAULT_TIME_SCALE, metavar="X",
+    parser.add_argument("--time-scale", type=float, default=DEFAULT_TIME_SCALE, metavar="FACTOR",
                         help=f"simulated seconds per real second (default "
                              f"{DEFAULT_TIME_SCALE:g}; 0: the scene's own time_scale)")
     parser.add_argument("--max-error-um", type=float, default=DEFAULT_MAX_ERROR_UM,
                         metavar="UM", help="fail (exit 1) if the TCP is further than this "
                         f"from the truth (default {DEFAULT_MAX_ERROR_UM:g} um)")
-    parser.add_argument("--timeout", type=float, default=120.0, metavar="S",
+    parser.add_argument("--timeout", type=float, default=120.0, metavar="SECONDS",
                         help="give up after this many seconds of calibration (default 120)")
     parser.add_argument("--http-port", type=int, default=None, metavar="PORT",
                         help="status page port (default: the config's http.port, 8020, or a "

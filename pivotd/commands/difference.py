@@ -25,10 +25,10 @@ HELP = "pivot-point shift (px) between a reference and a current x/y image pair"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--ref-x", required=True, metavar="F", help="reference x camera image")
-    parser.add_argument("--ref-y", required=True, metavar="F", help="reference y camera image")
-    parser.add_argument("--x-image", required=True, metavar="F", help="current x camera image")
-    parser.add_argument("--y-image", required=True, metavar="F", help="current y camera image")
+    parser.add_argument("--ref-x", required=True, metavar="FILE", help="reference x camera image")
+    parser.add_argument("--ref-y", required=True, metavar="FILE", help="reference y camera image")
+    parser.add_argument("--x-image", required=True, metavar="FILE", help="current x camera image")
+    parser.add_argument("--y-image", required=True, metavar="FILE", help="current y camera image")
     add_angle_arguments(parser)
     add_angle_arguments(parser, prefix="ref-", required=False, what="reference")
     parser.add_argument("--mode", choices=("bottom", "centre"), default="bottom",

@@ -90,8 +90,8 @@ def check_same_size(paths: list[str], images: list[np.ndarray]) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--x-image", required=True, metavar="F", help="x camera image file")
-    parser.add_argument("--y-image", required=True, metavar="F", help="y camera image file")
+    parser.add_argument("--x-image", required=True, metavar="FILE", help="x camera image file")
+    parser.add_argument("--y-image", required=True, metavar="FILE", help="y camera image file")
     add_angle_arguments(parser)
     add_vision_options(parser)
 

@@ -26,7 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("directory", metavar="DIR", type=Path)
     p.add_argument("--host", action="append", default=[], metavar="NAME_OR_IP",
                    help="another name or address of the daemon for the server certificate")
-    p.add_argument("--days", type=int, default=825, help="validity in days (default 825)")
+    p.add_argument("--days", type=int, default=825, metavar="DAYS",
+                   help="validity in days (default 825)")
     p.add_argument("--force", action="store_true", help="overwrite existing files")
 
 

@@ -37,12 +37,12 @@ CSV_COLUMNS = ("time_utc", "time", "id", "seq", "job", "tool_id", "tcp_x_mm", "t
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="F", default=None,
+    parser.add_argument("--config", metavar="FILE", default=None,
                         help="daemon config whose state_dir is read (default: the embedded "
                              "config/pivotd.yaml)")
     parser.add_argument("--state-dir", metavar="DIR", default=None,
                         help="read this state dir instead of the config's")
-    parser.add_argument("--tool", type=int, metavar="N", default=None,
+    parser.add_argument("--tool", type=int, metavar="ID", default=None,
                         help="only tool N")
     parser.add_argument("--since", metavar="DATE", default=None,
                         help="only records at or after DATE (YYYY-MM-DD[THH:MM[:SS]] UTC, or "

@@ -51,9 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                help=f"target {axis} in {UNITS[axis]} (default: keep the actual)")
             p.add_argument("--speed", type=float, default=0.2, metavar="FRACTION",
                            help="fraction of the maximum speed, 0 < speed <= 1 (default 0.2)")
-            p.add_argument("--timeout", type=float, default=60.0, metavar="S",
+            p.add_argument("--timeout", type=float, default=60.0, metavar="SECONDS",
                            help="in-position timeout in s (default 60)")
-            p.add_argument("--tool", type=int, default=None, metavar="N",
+            p.add_argument("--tool", type=int, default=None, metavar="ID",
                            help="the mounted tool (its nominal TCP is checked against the "
                            "zones; default: the lowest tool number)")
 

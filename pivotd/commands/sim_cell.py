@@ -38,9 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", default=None, metavar="FILE",
                         help="scene file (docs/scene.md) or shipped scene name (default, "
                         "fast, needle, ...; default: default)")
-    parser.add_argument("--robot-host", default="127.0.0.1", metavar="H",
+    parser.add_argument("--robot-host", default="127.0.0.1", metavar="HOST",
                         help="address the robot's Modbus TCP server binds (default 127.0.0.1)")
-    parser.add_argument("--robot-port", type=int, default=None, metavar="N",
+    parser.add_argument("--robot-port", type=int, default=None, metavar="PORT",
                         help=f"its TCP port (default {DEFAULT_ROBOT_PORT}; 0: a free port, "
                         "printed)")
     parser.add_argument("--robot-serial", default=None, metavar="DEV",
@@ -51,12 +51,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="RTU parity (default N)")
     parser.add_argument("--robot-unit", type=int, default=1, metavar="ID",
                         help="Modbus unit (device) id (default 1)")
-    parser.add_argument("--frames-dir", default=None, metavar="D",
+    parser.add_argument("--frames-dir", default=None, metavar="DIR",
                         help="render the cameras' frames into D/x and D/y (pylon emulator "
                         "ImageFilename folders)")
-    parser.add_argument("--frame-interval", type=float, default=0.1, metavar="S",
+    parser.add_argument("--frame-interval", type=float, default=0.1, metavar="SECONDS",
                         help="pause between rendered frame pairs, real seconds (default 0.1)")
-    parser.add_argument("--oracle-log", default=None, metavar="F",
+    parser.add_argument("--oracle-log", default=None, metavar="FILE",
                         help="append every executed move with the safety oracle's verdict to "
                         "F as JSON lines")
 

@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stacked [R_i -I][t;p] = -t_i (default) or pairwise (thesis Eq. 93)")
     parser.add_argument("--reject", choices=("none", "sigma", "ransac"), default="none",
                         help="outlier rejection: none (default), iterative 3-sigma, or RANSAC")
-    parser.add_argument("--singular-value-threshold", type=float, default=0.01, metavar="S",
+    parser.add_argument("--singular-value-threshold", type=float, default=0.01, metavar="SECONDS",
                         help="singular values below S count as zero (default 0.01)")
     parser.add_argument("--min-rotation-spread", type=float, default=15.0, metavar="DEG",
                         help="refuse sets with a smaller rotation spread (default 15 deg)")
