@@ -76,3 +76,9 @@ def resolve_scene(arg: str | None, option: str = "--scene") -> Path:
         return shipped
     raise CliError(f"{option} {arg}: no such file, and not a shipped scene (shipped: "
                    f"{', '.join(shipped_scene_names())}, in {scenes_dir()})")
+
+
+def monitoring_dir() -> Path:
+    """The shipped fleet monitoring files: ``prometheus-alerts.yaml`` (alerting rules),
+    ``grafana-dashboard.json`` and ``grafana-provisioning.yaml`` (docs/fleet.md)."""
+    return config_dir() / "monitoring"

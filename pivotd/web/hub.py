@@ -80,6 +80,7 @@ class StatusHub:
         # serialised /api/results body (so /metrics and the page cost O(1), not O(history))
         self._calibrations: dict[int, deque[dict[str, Any]]] = {}
         self._last_time: dict[int, dict[str, float]] = {}
+        self._last_code: dict[int, dict[str, int]] = {}
         self._results_json: dict[int, bytes] = {}
         self._report_pairs: dict[str, dict[str, str]] = {}
         self._live: tuple[float, str, dict[str, Any]] | None = None  # (time, key, pair) shown
@@ -157,6 +158,7 @@ class StatusHub:
             self._calibrations.setdefault(tool, deque(maxlen=2)).append(summary)
         if summary["time"] is not None:
             self._last_time.setdefault(tool, {})[summary["job"]] = summary["time"]
+            self._last_code.setdefault(tool, {})[summary["job"]] = summary["code"]
         self._results_json.pop(tool, None)
         return summary
 
@@ -196,6 +198,10 @@ class StatusHub:
     def last_times(self, tool: int) -> dict[str, float]:
         """{job name: unix time of the tool's last result of that job}."""
         return dict(self._last_time.get(tool, {}))
+
+    def last_codes(self, tool: int) -> dict[str, int]:
+        """{job name: result code of the tool's last result of that job} (0: good)."""
+        return dict(self._last_code.get(tool, {}))
 
     def results_json(self, tool: int) -> bytes:
         """/api/results' entry for ``tool``, serialised once per new result of the tool

@@ -1,26 +1,31 @@
 """Prometheus metrics of one daemon, on its own prometheus-client registry.
 
-Names follow the Prometheus conventions: ``pivotd_`` prefix, the base unit in the name
-(``_seconds``; lengths in ``_mm`` because every interface of pivotd speaks millimetres),
-``_total`` for counters; labels only from small fixed sets (job name, result code, tool id,
-axis, camera, request kind). The job's label is ``job_type``, not ``job``: Prometheus sets
-``job`` (and ``instance``) on every scraped series itself. What is counted since the daemon
+Names follow the Prometheus conventions: ``pivotd_`` prefix, values in base units with the unit
+in the name (``_seconds``, ``_meters``: a TCP of -120.62 mm is -0.12062; multiply by 1e3 for
+mm, 1e6 for um in a dashboard), ``_total`` for counters, no ``_created`` series; labels only
+from small fixed sets (job name, result code, tool id, axis, camera, request kind). The job's
+label is ``job_type``, not ``job``: Prometheus sets ``job`` (and ``instance``) on every scraped
+series itself. What is counted since the daemon
 started (the counters) and what is read at scrape time (the gauges of :class:`_LiveCollector`):
 
 =============================================  ==========================================
-pivotd_calibrations_total{job_type,code,tool}      finished jobs by result code (0 = good)
+pivotd_jobs_total{job_type,code,tool}           finished jobs by result code (0 = good)
 pivotd_job_duration_seconds{job_type}              histogram of job durations
 pivotd_job_image_pairs{job_type}                   histogram of image pairs per job
 pivotd_job_robot_moves{job_type}                   histogram of robot moves per job
-pivotd_tcp_mm{tool,axis}                        last good pivot calibration's TCP (flange)
-pivotd_tcp_u95_mm{tool}                         its 95 % bound (only when the record has one)
-pivotd_tcp_sigma_mm{tool,axis}                  its 1-sigma per axis (only when known)
-pivotd_tcp_change_mm{tool}                      3-D TCP change vs the previous calibration
-pivotd_tcp_change_axis_mm{tool,axis}            the same per axis (new - previous)
+pivotd_tcp_meters{tool,axis}                    last good pivot calibration's TCP (flange)
+pivotd_tcp_u95_meters{tool}                     its 95 % bound (only when the record has one)
+pivotd_tcp_sigma_meters{tool,axis}              its 1-sigma per axis (only when known)
+pivotd_tcp_change_meters{tool}                  3-D TCP change vs the previous calibration
+pivotd_tcp_change_axis_meters{tool,axis}        the same per axis (new - previous)
 pivotd_last_result_timestamp_seconds{tool,job_type}  unix time of the last result
+pivotd_last_result_code{tool,job_type}          its result code (0 = good)
+pivotd_last_good_calibration_timestamp_seconds{tool}  unix time of the last good calibration
+pivotd_quality_max_u95_meters                   the quality gate (calibration.quality.max_u95_mm)
 pivotd_plc_requests_total{kind}                 PLC reads / writes that reached the core
 pivotd_plc_exceptions_total{code}               Modbus exception answers to PLC writes
 pivotd_plc_clients                              PLC clients connected now
+pivotd_plc_connections_total                    PLC connections accepted since start
 pivotd_robot_up                                 robot link up, no fault, no e-stop (1/0)
 pivotd_camera_ok{camera}                        camera open and grabbing (1/0)
 pivotd_plc_watchdog_trips_total                 PLC heartbeat watchdog trips
@@ -38,7 +43,14 @@ import math
 from collections.abc import Iterator, Mapping
 from typing import Any
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client import (
+    CollectorRegistry,
+    Counter,
+    Gauge,
+    Histogram,
+    disable_created_metrics,
+    generate_latest,
+)
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 from prometheus_client.registry import Collector
 
@@ -48,6 +60,12 @@ CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 AXES = ("x", "y", "z")
 DURATION_BUCKETS_S = (1, 2, 5, 10, 20, 30, 60, 120, 300, 600, 1200, 3600)
 COUNT_BUCKETS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
+#: mm (every interface of pivotd) -> m (Prometheus' base unit)
+M_PER_MM = 1e-3
+
+
+def _m(value_mm: float) -> float:
+    return value_mm * M_PER_MM
 
 
 class _LiveCollector(Collector):
@@ -102,48 +120,58 @@ class _LiveCollector(Collector):
 
     def _tcp(self) -> Iterator[Metric]:
         hub = self.hub
-        tcp = GaugeMetricFamily("pivotd_tcp_mm", "TCP (flange -> pivot, flange frame) of the "
-                                "last good pivot calibration, mm", labels=["tool", "axis"])
-        u95 = GaugeMetricFamily("pivotd_tcp_u95_mm", "95 % bound on the 3-D TCP error of the "
-                                "last good pivot calibration, mm", labels=["tool"])
-        sigma = GaugeMetricFamily("pivotd_tcp_sigma_mm", "1-sigma TCP uncertainty per axis of "
-                                  "the last good pivot calibration, mm", labels=["tool", "axis"])
-        change = GaugeMetricFamily("pivotd_tcp_change_mm", "3-D TCP change of the last good "
-                                   "pivot calibration against the one before, mm",
+        tcp = GaugeMetricFamily("pivotd_tcp_meters", "TCP (flange -> pivot, flange frame) of "
+                                "the last good pivot calibration, m", labels=["tool", "axis"])
+        u95 = GaugeMetricFamily("pivotd_tcp_u95_meters", "95 % bound on the 3-D TCP error of "
+                                "the last good pivot calibration, m", labels=["tool"])
+        sigma = GaugeMetricFamily("pivotd_tcp_sigma_meters", "1-sigma TCP uncertainty per axis "
+                                  "of the last good pivot calibration, m",
+                                  labels=["tool", "axis"])
+        change = GaugeMetricFamily("pivotd_tcp_change_meters", "3-D TCP change of the last good "
+                                   "pivot calibration against the one before, m",
                                    labels=["tool"])
-        change_axis = GaugeMetricFamily("pivotd_tcp_change_axis_mm", "TCP change per axis "
-                                        "(last - previous good pivot calibration), mm",
+        change_axis = GaugeMetricFamily("pivotd_tcp_change_axis_meters", "TCP change per axis "
+                                        "(last - previous good pivot calibration), m",
                                         labels=["tool", "axis"])
         when = GaugeMetricFamily("pivotd_last_result_timestamp_seconds",
                                  "Unix time of the last result per tool and job",
                                  labels=["tool", "job_type"])
+        code = GaugeMetricFamily("pivotd_last_result_code", "Result code of the last result "
+                                 "per tool and job (0 = good)", labels=["tool", "job_type"])
+        good_when = GaugeMetricFamily("pivotd_last_good_calibration_timestamp_seconds",
+                                      "Unix time of the last good pivot calibration per tool",
+                                      labels=["tool"])
         for tool in hub.tools():
             label = str(tool)
             calibrations = hub.calibrations(tool)
             for job, t in sorted(hub.last_times(tool).items()):
                 when.add_metric([label, job], t)
+            for job, c in sorted(hub.last_codes(tool).items()):
+                code.add_metric([label, job], float(c))
             if not calibrations:
                 continue
             last = calibrations[-1]
+            if last["time"] is not None:
+                good_when.add_metric([label], last["time"])
             for axis, v in zip(AXES, last["tcp_mm"], strict=True):
                 if v is not None:
-                    tcp.add_metric([label, axis], v)
+                    tcp.add_metric([label, axis], _m(v))
             if last["tcp_u95_mm"] is not None:
-                u95.add_metric([label], last["tcp_u95_mm"])
+                u95.add_metric([label], _m(last["tcp_u95_mm"]))
             if last["tcp_sigma_mm"] is not None:
                 for axis, v in zip(AXES, last["tcp_sigma_mm"], strict=True):
                     if v is not None:
-                        sigma.add_metric([label, axis], v)
+                        sigma.add_metric([label, axis], _m(v))
             if len(calibrations) >= 2:
                 prev = calibrations[-2]["tcp_mm"]
                 deltas = [None if a is None or b is None else a - b
                           for a, b in zip(last["tcp_mm"], prev, strict=True)]
                 if all(d is not None for d in deltas):
-                    change.add_metric([label], math.sqrt(sum(d * d for d in deltas)))
+                    change.add_metric([label], _m(math.sqrt(sum(d * d for d in deltas))))
                 for axis, d in zip(AXES, deltas, strict=True):
                     if d is not None:
-                        change_axis.add_metric([label, axis], d)
-        yield from (tcp, u95, sigma, change, change_axis, when)
+                        change_axis.add_metric([label, axis], _m(d))
+        yield from (tcp, u95, sigma, change, change_axis, when, code, good_when)
 
 
 class Metrics:
@@ -152,12 +180,14 @@ class Metrics:
     ``generate()`` is the /metrics body (text exposition format 0.0.4).
     """
 
-    def __init__(self, hub: StatusHub) -> None:
+    def __init__(self, hub: StatusHub, max_u95_mm: float | None = None) -> None:
         self.hub = hub
+        # a counter's _created series doubles the series count and no rule here uses it
+        disable_created_metrics()
         self.registry = CollectorRegistry(auto_describe=True)
         r = self.registry
-        self.calibrations = Counter(
-            "pivotd_calibrations", "Finished jobs by job, result code (0 = good) and tool",
+        self.jobs = Counter(
+            "pivotd_jobs", "Finished jobs (every kind) by job, result code (0 = good) and tool",
             ["job_type", "code", "tool"], registry=r)
         self.duration = Histogram(
             "pivotd_job_duration_seconds", "Job duration (Start to result), s", ["job_type"],
@@ -173,6 +203,10 @@ class Metrics:
         info.labels(hub.version, hub.config_hash, hub.cell).set(1)
         start = Gauge("pivotd_start_time_seconds", "Unix time the daemon started", registry=r)
         start.set(hub.started)
+        if max_u95_mm is not None:  # what an alert compares the u95 with
+            gate = Gauge("pivotd_quality_max_u95_meters", "Quality gate on the 95 % bound of "
+                         "the TCP error (calibration.quality.max_u95_mm), m", registry=r)
+            gate.set(_m(max_u95_mm))
         r.register(_LiveCollector(hub))
         hub.add_listener(self._on_event)
 
@@ -180,7 +214,7 @@ class Metrics:
         if kind != "result":
             return
         job = payload["job"] or str(payload["job_id"])
-        self.calibrations.labels(job, str(payload["code"]), str(payload["tool_id"])).inc()
+        self.jobs.labels(job, str(payload["code"]), str(payload["tool_id"])).inc()
         if payload["duration_s"] is not None:
             self.duration.labels(job).observe(payload["duration_s"])
         self.image_pairs.labels(job).observe(payload["image_pairs"])

@@ -108,7 +108,7 @@ async def start_observability(config: Any, core: Any, devices: Any, store: Any, 
         from pivotd.web.server import StatusServer, server_ssl_context
 
         http = config.http
-        obs.metrics = Metrics(hub)
+        obs.metrics = Metrics(hub, max_u95_mm=config.calibration.quality.max_u95_mm)
         try:
             context = None
             if http.tls is not None:

@@ -209,8 +209,13 @@ def test_metrics_values_and_names(tmp_path: Path) -> None:
     text = metrics.generate().decode()
     s = _samples(text)
     key = lambda name, **labels: (name, tuple(sorted(labels.items())))  # noqa: E731
-    assert s[key("pivotd_calibrations_total", job_type="pivot-calibration", code="0",
+    assert s[key("pivotd_jobs_total", job_type="pivot-calibration", code="0",
                  tool="1")] == 1
+    # a verify in the history before the metrics started is not counted; the next one is, as
+    # a job of its own kind (the counter counts every job, not only calibrations)
+    hub.result(record(1, 2, 0, [0.204, -0.095, -120.515], T0 + 500), None)
+    s = _samples(metrics.generate().decode())
+    assert s[key("pivotd_jobs_total", job_type="verify", code="0", tool="1")] == 1
     assert s[key("pivotd_job_duration_seconds_sum", job_type="pivot-calibration")] == 42.0
     assert s[key("pivotd_job_duration_seconds_bucket", job_type="pivot-calibration",
                  le="30.0")] == 0
@@ -218,13 +223,15 @@ def test_metrics_values_and_names(tmp_path: Path) -> None:
                  le="60.0")] == 1
     assert s[key("pivotd_job_image_pairs_sum", job_type="pivot-calibration")] == 17
     assert s[key("pivotd_job_robot_moves_sum", job_type="pivot-calibration")] == 21
-    assert s[key("pivotd_tcp_mm", tool="1", axis="z")] == -120.515
-    assert s[key("pivotd_tcp_u95_mm", tool="1")] == 0.006
-    assert s[key("pivotd_tcp_sigma_mm", tool="1", axis="z")] == 0.002
+    # base units: metres (Prometheus' convention), the unit in the name
+    assert s[key("pivotd_tcp_meters", tool="1", axis="z")] == pytest.approx(-0.120515, abs=1e-12)
+    assert s[key("pivotd_tcp_u95_meters", tool="1")] == pytest.approx(6e-6, abs=1e-15)
+    assert s[key("pivotd_tcp_sigma_meters", tool="1", axis="z")] == pytest.approx(2e-6, abs=1e-15)
     # change against the previous good pivot calibration (T0+200), not against the verify
     d = (0.204 - 0.203, -0.095 + 0.096, -120.515 + 120.512)
-    assert s[key("pivotd_tcp_change_mm", tool="1")] == pytest.approx(math.hypot(*d))
-    assert s[key("pivotd_tcp_change_axis_mm", tool="1", axis="x")] == pytest.approx(0.001)
+    assert s[key("pivotd_tcp_change_meters", tool="1")] == pytest.approx(1e-3 * math.hypot(*d))
+    assert s[key("pivotd_tcp_change_axis_meters", tool="1", axis="x")] == pytest.approx(1e-6)
+    assert s[key("pivotd_plc_connections_total")] >= 0
     assert s[key("pivotd_plc_requests_total", kind="read")] == 5
     assert s[key("pivotd_plc_exceptions_total", code="03")] == 1
     assert s[key("pivotd_plc_clients")] == 3
@@ -233,7 +240,10 @@ def test_metrics_values_and_names(tmp_path: Path) -> None:
     assert s[key("pivotd_info", version="9.9", config_hash="abc123", cell="cell-7")] == 1
     assert s[key("pivotd_state")] == int(State.IDLE)
     # tool 2 has no good calibration: no TCP series for it (absent, not 0)
-    assert not any(n == "pivotd_tcp_mm" and ("tool", "2") in labels for n, labels in s)
+    assert not any(n == "pivotd_tcp_meters" and ("tool", "2") in labels for n, labels in s)
+    # no _created series (they double the series count), no name in mm any more
+    assert not any(n.endswith("_created") for n, _ in s), sorted(n for n, _ in s)
+    assert not any("_mm" in n for n, _ in s), sorted(n for n, _ in s)
     # every family is ours, on our own registry (nothing of the default registry: no
     # python_gc_*/process_* collectors)
     names = {f.name for f in text_string_to_metric_families(text)}
@@ -243,9 +253,9 @@ def test_metrics_values_and_names(tmp_path: Path) -> None:
 def test_u95_absent_is_not_exported(tmp_path: Path) -> None:
     hub = _hub(tmp_path, [record(1, 1, 0, [0.2, -0.1, -120.5], T0)])
     s = _samples(Metrics(hub).generate().decode())
-    assert ("pivotd_tcp_mm", (("axis", "x"), ("tool", "1"))) in s
-    assert not any(n == "pivotd_tcp_u95_mm" for n, _ in s)
-    assert not any(n == "pivotd_tcp_change_mm" for n, _ in s)  # one calibration: no change
+    assert ("pivotd_tcp_meters", (("axis", "x"), ("tool", "1"))) in s
+    assert not any(n == "pivotd_tcp_u95_meters" for n, _ in s)
+    assert not any(n == "pivotd_tcp_change_meters" for n, _ in s)  # one calibration: no change
 
 
 def test_image_after_a_restart_comes_from_the_newest_report(tmp_path: Path) -> None:

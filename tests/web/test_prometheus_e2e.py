@@ -16,8 +16,11 @@ from typing import Any
 
 import pytest
 
+from pivotd.resources import monitoring_dir
 from tests.daemon_service.daemon_proc import Daemon
 from tests.web.web_support import free_port, page_url, require_binary, wait_for
+
+RULES = monitoring_dir() / "prometheus-alerts.yaml"
 
 pytestmark = pytest.mark.slow
 
@@ -31,6 +34,14 @@ def _query(base: str, promql: str) -> list[dict[str, Any]]:
         return []
     assert body["status"] == "success", body
     return body["data"]["result"]
+
+
+def _rules(base: str) -> list[dict[str, Any]]:
+    """The alerting rules once each has been evaluated (health no longer "unknown")."""
+    with urllib.request.urlopen(f"{base}/api/v1/rules", timeout=5) as r:
+        groups = json.loads(r.read())["data"]["groups"]
+    rules = [rule for group in groups for rule in group["rules"]]
+    return rules if rules and all(r["health"] != "unknown" for r in rules) else []
 
 
 def _ready(base: str) -> bool:
@@ -52,6 +63,7 @@ def test_prometheus_scrapes_calibration_counter_and_tcp(tmp_path: Path) -> None:
         config = tmp_path / "prometheus.yml"
         config.write_text(
             "global: {scrape_interval: 1s, evaluation_interval: 1s}\n"
+            f"rule_files: ['{RULES}']\n"
             "scrape_configs:\n"
             "  - job_name: pivotd\n"
             "    scrape_interval: 1s\n"
@@ -77,13 +89,23 @@ def test_prometheus_scrapes_calibration_counter_and_tcp(tmp_path: Path) -> None:
         daemon.wait_state(17)  # Complete
 
         counter = wait_for(lambda: _query(
-            base, 'pivotd_calibrations_total{job_type="pivot-calibration",code="0",tool="1"}'),
-            30, "the calibration counter")
+            base, 'pivotd_jobs_total{job_type="pivot-calibration",code="0",tool="1"}'),
+            30, "the job counter")
         assert len(counter) == 1 and float(counter[0]["value"][1]) == 1.0
         assert counter[0]["metric"]["job"] == "pivotd"  # Prometheus' own label, not clobbered
-        tcp = wait_for(lambda: _query(base, 'pivotd_tcp_mm{tool="1"}'), 30, "the last TCP")
+        tcp = wait_for(lambda: _query(base, 'pivotd_tcp_meters{tool="1"}'), 30, "the last TCP")
         by_axis = {s["metric"]["axis"]: float(s["value"][1]) for s in tcp}
-        assert by_axis == pytest.approx({"x": 0.1, "y": 0.01, "z": -120.5})
+        # metres, Prometheus' base unit: 0.1 mm is 1e-4 m
+        assert by_axis == pytest.approx({"x": 1e-4, "y": 1e-5, "z": -0.1205}, rel=1e-9)
+        assert _query(base, '{__name__=~"pivotd_.*_created"}') == []
+        assert _query(base, '{__name__=~"pivotd_.*_mm"}') == []
+        gate = _query(base, "pivotd_quality_max_u95_meters")
+        assert float(gate[0]["value"][1]) == pytest.approx(5e-5)
+        # the shipped alerting rules load and evaluate in this Prometheus
+        rules = wait_for(lambda: _rules(base), 30, "the rules evaluated")
+        assert {r["name"] for r in rules} >= {"PivotdTcpChanged", "PivotdNoCalibration"}
+        assert all(r["health"] == "ok" for r in rules), [(r["name"], r.get("lastError"))
+                                                         for r in rules]
         duration = _query(base, 'pivotd_job_duration_seconds_count{job_type="pivot-calibration"}')
         assert float(duration[0]["value"][1]) == 1.0
         info = _query(base, "pivotd_info")
