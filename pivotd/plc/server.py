@@ -354,13 +354,13 @@ class PlcServer:
         """Upgrade to TLS (client certificate required); the role's rights, or None after a
         refused handshake (logged: asyncio itself only logs those in debug mode)."""
         from pivotd.plc.tls import role_from_der
+        from pivotd.plc.tlsalert import start_tls
 
         assert self.tls is not None
-        loop = asyncio.get_running_loop()
         try:
-            new_transport = await loop.start_tls(
-                transport, protocol, self.tls.context, server_side=True,
-                ssl_handshake_timeout=TLS_HANDSHAKE_TIMEOUT_S)
+            # the refusal's TLS alert reaches the PLC (asyncio's start_tls drops it)
+            new_transport = await start_tls(transport, protocol, self.tls.context,
+                                            ssl_handshake_timeout=TLS_HANDSHAKE_TIMEOUT_S)
         except (ssl.SSLError, ConnectionError, OSError, TimeoutError) as exc:
             self.stats["refused"] += 1
             reason = tls_reason(exc)

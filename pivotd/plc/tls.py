@@ -151,9 +151,13 @@ def role_extension_value(role: str) -> bytes:
 def issue(directory: Path, name: str, *, issuer: tuple[Any, Any] | None,
           common_name: str, role: str | None = None, server_names: Iterable[str] = (),
           days: int = 825, not_before: dt.datetime | None = None,
-          is_ca: bool = False) -> tuple[CertFiles, Any, Any]:
+          is_ca: bool = False, role_critical: bool = False) -> tuple[CertFiles, Any, Any]:
     """Write ``name``.pem / ``name``.key: a CA (issuer None: self-signed) or a certificate
-    signed by ``issuer`` = (cert, key). Returns the files, the certificate and its key."""
+    signed by ``issuer`` = (cert, key). Returns the files, the certificate and its key.
+
+    The role extension is non-critical: OpenSSL refuses a certificate with a critical
+    extension it does not know ("unhandled critical extension"), so a critical role makes the
+    daemon refuse the PLC (``role_critical`` exists to prove that, docs/security.md)."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -197,7 +201,7 @@ def issue(directory: Path, name: str, *, issuer: tuple[Any, Any] | None,
     if role is not None:
         builder = builder.add_extension(
             x509.UnrecognizedExtension(ObjectIdentifier(ROLE_OID), role_extension_value(role)),
-            critical=False)
+            critical=role_critical)
     cert = builder.sign(issuer_key, hashes.SHA256())
     directory.mkdir(parents=True, exist_ok=True)
     files = CertFiles(directory / f"{name}.pem", directory / f"{name}.key")

@@ -280,3 +280,75 @@ def test_shipped_examples_use_an_allow_list_and_the_watchdog() -> None:
         assert plc["watchdog_s"], f.name
 
 
+
+
+def _client_sees(port: int, context: ssl.SSLContext) -> str:
+    """What a TLS client sees of a refused handshake: the alert's reason (OpenSSL's name) or
+    "eof" when the server just closed the connection."""
+    import socket
+
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as raw:
+        try:
+            with context.wrap_socket(raw, server_hostname="localhost") as conn:
+                # TLS 1.3: the server judges the client's certificate after its Finished, so
+                # the client's handshake "succeeds"; the verdict comes with the first read
+                data = conn.recv(1)
+                return "eof" if not data else f"data {data!r}"
+        except ssl.SSLEOFError:
+            return "eof"
+        except ssl.SSLError as exc:
+            return str(exc.reason)
+        except ConnectionResetError:
+            return "reset"
+
+
+@pytest.mark.parametrize(("client", "version", "alert"), [
+    (None, ssl.TLSVersion.TLSv1_3, "TLSV13_ALERT_CERTIFICATE_REQUIRED"),
+    ("foreign", ssl.TLSVersion.TLSv1_3, "TLSV1_ALERT_UNKNOWN_CA"),
+    ("expired", ssl.TLSVersion.TLSv1_3, "SSLV3_ALERT_CERTIFICATE_EXPIRED"),
+    (None, ssl.TLSVersion.TLSv1_2, "SSLV3_ALERT_HANDSHAKE_FAILURE"),
+    ("foreign", ssl.TLSVersion.TLSv1_2, "TLSV1_ALERT_UNKNOWN_CA"),
+])
+def test_a_refused_handshake_sends_a_tls_alert(pki: dict[str, Path], client: str | None,
+                                               version: ssl.TLSVersion, alert: str) -> None:
+    """The PLC learns why it was refused (an alert record before the close), not an
+    unexpected EOF; with TLS 1.3 it learns it at its first read, not at its first request's
+    timeout. The server still refuses: nothing is served."""
+    context = client_ctx(pki, client)
+    context.minimum_version = context.maximum_version = version
+
+    async def body() -> None:
+        async with tls_cell(pki) as (_core, server):
+            seen = await asyncio.to_thread(_client_sees, server.tls_port, context)
+            assert seen == alert
+            assert server.stats["refused"] >= 1
+
+    run(body())
+
+
+def test_a_critical_role_extension_is_refused(pki: dict[str, Path], tmp_path: Path,
+                                              caplog: pytest.LogCaptureFixture) -> None:
+    """docs/security.md: the role extension must be non-critical. OpenSSL refuses a client
+    certificate with a critical extension it does not know, so such a PLC certificate (as a
+    plant PKI might issue it) is refused with an alert and the log says why."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+
+    ca_cert = x509.load_pem_x509_certificate(pki["ca.pem"].read_bytes())
+    ca_key = serialization.load_pem_private_key(pki["ca.key"].read_bytes(), None)
+    files, cert, _ = tls.issue(tmp_path, "critical", issuer=(ca_cert, ca_key),
+                               common_name="plc", role="operator", role_critical=True)
+    assert cert.extensions.get_extension_for_oid(
+        x509.ObjectIdentifier(tls.ROLE_OID)).critical
+    context = tls.client_context(pki["ca.pem"], files.cert, files.key)
+
+    async def body() -> None:
+        async with tls_cell(pki) as (_core, server):
+            seen = await asyncio.to_thread(_client_sees, server.tls_port, context)
+            assert seen == "SSLV3_ALERT_CERTIFICATE_UNKNOWN", seen
+            assert server.stats["refused"] == 1
+
+    with caplog.at_level(logging.WARNING, logger="pivotd.plc"):
+        run(body())
+    assert any("unhandled critical extension" in r.getMessage() for r in caplog.records), \
+        [r.getMessage() for r in caplog.records]
