@@ -28,47 +28,36 @@ HELP = "show the running daemon's state, error, progress, devices and last resul
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="FILE", default=None,
-                        help="daemon config (default: the embedded config/pivotd.yaml)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY.PATH=VALUE", help="override a config key")
-    parser.add_argument("--host", default=None, help="PLC port address (default: plc.host)")
-    parser.add_argument("--port", type=int, default=None,
-                        help="PLC port (default: plc.port, or plc.tls.port with --tls)")
-    parser.add_argument("--tls", action="store_true",
-                        help="use the Modbus/TCP Security listener (needs --cert/--key)")
-    parser.add_argument("--cert", type=Path, default=None, help="client certificate (PEM)")
-    parser.add_argument("--key", type=Path, default=None, help="its key (PEM)")
-    parser.add_argument("--ca", type=Path, default=None,
-                        help="CA of the daemon's certificate (default: plc.tls.ca)")
-    parser.add_argument("--timeout", type=float, default=3.0, help="per request (s)")
-    parser.add_argument("--json", action="store_true", help="one JSON object")
+    from pivotd.commands import plcport
+
+    plcport.add_arguments(parser, role="monitor")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def error_meaning(code: int) -> str:
-    """The meaning of an error code, from pivotd.errors' classes (docstring or name)."""
-    from pivotd import errors
+    """The one-line meaning of an error code (pivotd.errors' table, as the status page and
+    MQTT show it); an unknown code names its family."""
+    from pivotd.web.errortable import error_table
 
     if code == 0:
         return "no error"
-    found: dict[int, type] = {}
-    stack: list[type] = [errors.PivotdError]
-    while stack:
-        cls = stack.pop()
-        stack.extend(cls.__subclasses__())
-        if cls.__module__ == errors.__name__:
-            found.setdefault(int(getattr(cls, "code", -1)), cls)
-    table = getattr(errors, "ERROR_CODES", None)  # a table of code -> text, where one exists
-    if isinstance(table, dict) and code in table:
-        return str(table[code])
-    cls = found.get(code)
-    if cls is None:
-        family = {1: "configuration", 2: "robot", 3: "camera", 4: "calibration", 5: "safety",
-                  6: "protocol"}.get(code // 100)
-        return f"unknown code ({family} error)" if family else "unknown code"
-    doc = (cls.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
-    name = "".join(" " + c.lower() if c.isupper() else c for c in cls.__name__).strip()
-    return f"{name}: {doc}" if doc and not doc.startswith(cls.__name__) else name
+    known = error_table().get(code)
+    if known is not None:
+        return known[1]
+    family = {1: "configuration", 2: "robot", 3: "camera", 4: "calibration", 5: "safety",
+              6: "protocol", 7: "observability"}.get(code // 100)
+    return f"unknown code ({family} error)" if family else "unknown code"
+
+
+def job_message(code: int, tool: int, history: dict[int, dict[str, Any]],
+                seq: int | None = None) -> str | None:
+    """The failed job's own message (what exactly went wrong) from the results history: the
+    shown tool's last record when it carries this code (and this ``seq`` if given)."""
+    record = history.get(tool)
+    if code and record is not None and record.get("code") == code and (
+            seq is None or record.get("seq") == seq):
+        return str(record.get("message") or "") or None
+    return None
 
 
 def _nan_none(value: Any) -> Any:
@@ -151,47 +140,27 @@ async def _read(host: str, port: int, tls: Any, timeout: float) -> dict[str, Any
 
 
 def run(args: argparse.Namespace) -> int:
+    from pivotd.commands import plcport
     from pivotd.config import default_config_path, load_config
-    from pivotd.errors import CliError
-    from pivotd.plc import tls as plc_tls
 
     config = load_config(args.config or default_config_path(), args.overrides)
-    plc_cfg = config.plc
-    use_tls = args.tls or not plc_cfg.plain_tcp
-    host = args.host or (plc_cfg.tls.host if use_tls and plc_cfg.tls and plc_cfg.tls.host
-                         else plc_cfg.host)
-    if host in ("0.0.0.0", ""):
-        host = "127.0.0.1"
-    elif host == "::":
-        host = "::1"
-    context = None
-    if use_tls:
-        if args.cert is None or args.key is None:
-            raise CliError("--tls: give a client certificate with --cert and --key (a monitor "
-                           "certificate is enough: status only reads)")
-        ca = args.ca or (plc_cfg.tls.ca if plc_cfg.tls else None)
-        if ca is None:
-            raise CliError("--ca: the CA of the daemon's certificate is needed")
-        context = plc_tls.client_context(ca, args.cert, args.key)
-        port = args.port or (plc_cfg.tls.port if plc_cfg.tls else 802)
-    else:
-        port = args.port or plc_cfg.port
-    if port == 0:
-        raise CliError("plc.port is 0 (a free port): give the daemon's port with --port")
+    point = plcport.endpoint(args, config, role="monitor")
     from pivotd.plc.client import PlcClientError
 
     try:
-        report = asyncio.run(_read(host, port, context, args.timeout))
+        report = asyncio.run(_read(point.host, point.port, point.tls, args.timeout))
     except PlcClientError as exc:
-        hint = "" if use_tls else f" (is the daemon running? is {host} in plc.allow?)"
-        print(f"pivotd status: cannot read the daemon's PLC port {host}:{port}: {exc}{hint}",
-              file=sys.stderr)
+        print(f"pivotd status: cannot read the daemon's PLC port {point.address}: {exc}"
+              f"{plcport.unreachable_hint(point)}", file=sys.stderr)
         return 1
     last, good, why = read_history(config.state_dir)
     tools = {}
     for tool in sorted(set(config.tools) | set(last)):
         tools[str(tool)] = {"last": last.get(tool), "last_good": good.get(tool)}
     report["history"] = {"state_dir": str(config.state_dir), "error": why, "tools": tools}
+    report["error_message"] = job_message(report["error_code"], report["active_tool"], last)
+    res = report["result"]
+    res["message"] = job_message(res["code"], res["tool_id"], last, res["seq"])
     if args.json:
         print(json.dumps(report, indent=2, default=str))
         return 0
@@ -204,6 +173,8 @@ def _print(r: dict[str, Any]) -> None:
     print(f"pivotd at {r['address']}{tls}, register map version {r['map_version']}")
     print(f"  state:    {r['state_name']} ({r['state']})")
     print(f"  error:    {r['error_code']} - {r['error']}")
+    if r.get("error_message"):
+        print(f"            {r['error_message']}")
     print(f"  progress: {r['progress_percent']} %, pose {r['pose_index']}, job "
           f"{r['active_job']}, tool {r['active_tool']}")
     d = r["devices"]
@@ -214,7 +185,8 @@ def _print(r: dict[str, Any]) -> None:
     print(f"  status:   0x{r['status_bits']:04x} {', '.join(r['status_bit_names']) or '-'}")
     res = r["result"]
     if res["seq"] or res["time"]:
-        verdict = "ok" if res["code"] == 0 else f"failed {res['code']} ({res['error']})"
+        why = res["message"] or res["error"]
+        verdict = "ok" if res["code"] == 0 else f"failed {res['code']} ({why})"
         print(f"  result:   tool {res['tool_id']}, job {res['job_id']}, seq {res['seq']}: "
               f"{verdict}, TCP {_mm(res['tcp_mm'])}, u95 {_mm(res['tcp_u95_mm'])}, "
               f"{_when(res['time'])}")

@@ -30,6 +30,7 @@ from pivotd.plc import registers as reg
 from pivotd.procedure.jobs import JOB_NAMES
 from pivotd.web.errortable import error_info
 from pivotd.web.executor import web_executor
+from pivotd.web.imagepairs import newest_pair
 from pivotd.web.plchooks import PlcHooks
 from pivotd.web.results import _triple, result_summary
 
@@ -81,17 +82,21 @@ class StatusHub:
         # serialised /api/results body (so /metrics and the page cost O(1), not O(history))
         self._calibrations: dict[int, deque[dict[str, Any]]] = {}
         self._last_time: dict[int, dict[str, float]] = {}
+        self._last_code: dict[int, dict[str, int]] = {}
         self._results_json: dict[int, bytes] = {}
         self._report_pairs: dict[str, dict[str, str]] = {}
         self._live: tuple[float, str, dict[str, Any]] | None = None  # (time, key, pair) shown
         self._last_report: str | None = None
         self._progress: dict[str, Any] = {}
+        #: (code, message) of the last failed job: the status shows its own words beside the
+        #: code's meaning while ERROR_CODE holds that code
+        self._failure: tuple[int, str] | None = None
         self._listeners: list[Listener] = []
         self._signature: tuple[Any, ...] | None = None
         self._task: asyncio.Task[None] | None = None
         self.state_since = time.time()
-        for record in history:
-            self._remember(record, None)
+        for record in history:  # after a restart too, each result keeps its report link
+            self._remember(record, self._report_of(record))
         self._last_report = self._newest_report_folder()
 
     # --- listeners ----------------------------------------------------------------------
@@ -136,6 +141,8 @@ class StatusHub:
         if report is not None:
             self._last_report = report
         summary = self._remember(record, report)
+        code = int(record.get("code") or 0)
+        self._failure = (code, str(record.get("message") or "")) if code else None
         self._emit("result", summary)
         self._push_status()
 
@@ -153,8 +160,23 @@ class StatusHub:
             self._calibrations.setdefault(tool, deque(maxlen=2)).append(summary)
         if summary["time"] is not None:
             self._last_time.setdefault(tool, {})[summary["job"]] = summary["time"]
+            self._last_code.setdefault(tool, {})[summary["job"]] = summary["code"]
         self._results_json.pop(tool, None)
         return summary
+
+    def _report_of(self, record: Mapping[str, Any]) -> str | None:
+        """The report folder of a history record, found by the name the report writer gives
+        it (its time, job and tool: pivotd.daemon.reports.report_folder_name); None when
+        there is none (reports off, deleted, or an old record without its folder)."""
+        from pivotd.daemon.reports import report_folder_name
+
+        try:
+            name = report_folder_name(float(record.get("time") or 0),
+                                      str(record.get("job", "job")),
+                                      int(record.get("tool_id") or 0))
+        except (TypeError, ValueError):
+            return None
+        return name if (self.report_dir / name).is_dir() else None
 
     def tools(self) -> list[int]:
         known = set(self._history) | set(getattr(self.core, "tool_ids", ()))
@@ -178,6 +200,10 @@ class StatusHub:
     def last_times(self, tool: int) -> dict[str, float]:
         """{job name: unix time of the tool's last result of that job}."""
         return dict(self._last_time.get(tool, {}))
+
+    def last_codes(self, tool: int) -> dict[str, int]:
+        """{job name: result code of the tool's last result of that job} (0: good)."""
+        return dict(self._last_code.get(tool, {}))
 
     def results_json(self, tool: int) -> bytes:
         """/api/results' entry for ``tool``, serialised once per new result of the tool
@@ -236,15 +262,12 @@ class StatusHub:
         if not images:
             return None
         names = list(images)
-        newest = None
-        for name in reversed(names):
-            if name.endswith("_x") and f"{name[:-2]}_y" in images:
-                stem = name[:-2]
-                key = f"job{id(job):x}-{len(names)}-{stem}"
-                newest = key, {"x": images[name], "y": images[f"{stem}_y"], "name": stem}
-                break
-        if newest is None:
+        chosen = newest_pair(names)
+        if chosen is None:
             return None
+        stem, x_name, y_name = chosen
+        key = f"job{id(job):x}-{len(names)}-{stem}"
+        newest = key, {"x": images[x_name], "y": images[y_name], "name": stem}
         now = time.monotonic()
         running = State(self.core.state) in (State.EXECUTE, State.HOLDING, State.UNHOLDING)
         shown = self._live
@@ -265,12 +288,10 @@ class StatusHub:
         if folder is None:
             return {}
         pair: dict[str, str] = {}
-        files = sorted(p.name for p in folder.glob("*_x.png"))
-        for name in reversed(files):
-            mate = name[:-6] + "_y.png"
-            if (folder / mate).is_file():
-                pair = {"x": name, "y": mate}
-                break
+        stems = sorted(p.name[:-4] for p in folder.glob("*.png"))
+        chosen = newest_pair(stems)
+        if chosen is not None:
+            pair = {"x": chosen[1] + ".png", "y": chosen[2] + ".png", "name": chosen[0]}
         self._report_pairs = {report: pair}
         return pair
 
@@ -298,7 +319,7 @@ class StatusHub:
             if files:
                 base = f"/api/reports/{self._last_report}/files/"
                 return {"source": "report", "key": f"report-{self._last_report}",
-                        "name": files["x"][:-6], "report": self._last_report,
+                        "name": files["name"], "report": self._last_report,
                         "x": base + files["x"], "y": base + files["y"]}
         return None
 
@@ -344,7 +365,8 @@ class StatusHub:
             "state": {"code": int(state), "name": state.name.capitalize(),
                       "since": self.state_since},
             "error": {"code": error, **(error_info(error) if error else
-                                         {"name": "", "meaning": "no error"})},
+                                         {"name": "", "meaning": "no error"}),
+                      "message": self.failure_message(error)},
             "job": {
                 "active": active,
                 "job_id": job_id,
@@ -365,6 +387,13 @@ class StatusHub:
                 for t in self.tools()
             ],
         }
+
+    def failure_message(self, code: int) -> str:
+        """The failed job's own message while ERROR_CODE is its ``code`` ("" otherwise, e.g.
+        a watchdog trip or a rejected command, which have no job message)."""
+        if code and self._failure is not None and self._failure[0] == code:
+            return self._failure[1]
+        return ""
 
     def _signature_now(self) -> tuple[Any, ...]:
         core = self.core
