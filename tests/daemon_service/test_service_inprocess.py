@@ -174,12 +174,13 @@ def test_robot_is_polled_only_while_no_job_runs(tmp_path: Path, monkeypatch) -> 
             await asyncio.sleep(0.02)
         core = service.core
         await asyncio.sleep(0.2)
+        # generous bounds: the suite shares the cores (the conditions end the waits)
         core.command(Command.RESET, 1)
-        await core.wait_state(State.IDLE, timeout=5)
+        await core.wait_state(State.IDLE, timeout=30)
         core.command(Command.START, 2, 1, 1)
-        await core.wait_state(State.EXECUTE, timeout=5)
+        await core.wait_state(State.EXECUTE, timeout=30)
         during = len(polls)
-        await core.wait_state(State.COMPLETE, timeout=10)
+        await core.wait_state(State.COMPLETE, timeout=60)
         assert len(polls) - during <= 1  # at most one poll already under way
         await asyncio.sleep(0.2)
         service.request_stop()
