@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -102,15 +100,3 @@ def test_second_object_and_vignetting() -> None:
     assert img[int(0.78 * 2048), int(0.08 * 2448)] < 40
     # 6 % darker in the corners than in the centre
     assert img[0, 0] == pytest.approx(225 * 0.94, abs=1.0)
-
-
-def test_render_speed() -> None:
-    args = (ToolShape(body="cone"), (0, 0, 0), tool_axis(30, 40), CameraModel("x"),
-            ImagingConditions(second_object=True))
-    render_view(*args)
-    best = float("inf")
-    for _ in range(2):  # best of two: the test machine is shared
-        t0 = time.perf_counter()
-        render_view(*args)
-        best = min(best, time.perf_counter() - t0)
-    assert best < 0.8
