@@ -23,6 +23,7 @@ validated by ``pivotd.vision.config.VisionConfig`` and ``pivotd.procedure.config
 ``state_dir``, ``report_dir``, ``logging``.
 ``http``: the read-only status page, JSON API and Prometheus ``/metrics`` (null: off).
 ``mqtt``: publishing state, progress and results to an MQTT broker (absent or null: off).
+``opcua``: the OPC UA server (OPC 30050 PackML; pivotd.opcua.config; null: off).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from pivotd.configtools import from_mapping, load_yaml, set_key
 from pivotd.errors import ConfigError
 from pivotd.kinematics import RobotGeometry
+from pivotd.opcua.config import OpcuaConfig
 
 if TYPE_CHECKING:  # imported when a config is read: pivotd.vision pulls in scipy/sklearn
     from pivotd.procedure.config import ProcedureConfig
@@ -49,7 +51,7 @@ CAMERA_NAMES: tuple[str, ...] = ("x", "y")
 
 SECTIONS: tuple[str, ...] = (
     "plc", "robot", "cameras", "sim", "cell", "tools", "vision", "calibration",
-    "state_dir", "report_dir", "logging", "http", "mqtt", "worker_processes",
+    "state_dir", "report_dir", "logging", "http", "mqtt", "worker_processes", "opcua",
 )
 
 
@@ -330,6 +332,8 @@ class PivotdConfig:
     #: 6: in threads they hold the interpreter the event loop needs to answer the PLC);
     #: false: in threads of the daemon (one process, e.g. to profile it)
     worker_processes: bool = True
+    #: the OPC UA server; a config without the section gets one that is not ``required``
+    opcua: OpcuaConfig | None = field(default_factory=lambda: OpcuaConfig(required=False))
     source: Path | None = None
 
     @property
@@ -391,6 +395,12 @@ class PivotdConfig:
         if self.mqtt is not None:
             lines.append(f"mqtt: {self.mqtt.host}:{self.mqtt.port}"
                          + (" tls" if self.mqtt.tls else ""))
+        if self.opcua is None:
+            lines.append("opcua: off")
+        else:
+            lines.append(f"opcua: opc.tcp://{self.opcua.host}:{self.opcua.port}/pivotd "
+                         f"({', '.join(self.opcua.security)}; {len(self.opcua.users)} users, "
+                         f"anonymous {self.opcua.anonymous})")
         lines.append(f"state dir: {self.state_dir}")
         lines.append(f"report dir: {self.report_dir}")
         lines.append("vision and reports: "
@@ -563,6 +573,9 @@ def config_from_mapping(data: Any, source: Path | None = None) -> PivotdConfig:
                           else from_mapping(HttpConfig, data["http"], "http"))
     if data.get("mqtt") is not None:
         kwargs["mqtt"] = from_mapping(MqttConfig, data["mqtt"], "mqtt")
+    if "opcua" in data:  # present and null: the OPC UA server is off
+        kwargs["opcua"] = (None if data["opcua"] is None
+                           else from_mapping(OpcuaConfig, data["opcua"], "opcua"))
     workers = data.get("worker_processes", True)
     if not isinstance(workers, bool):
         raise ConfigError(f"worker_processes: expected true or false, got {workers!r}")

@@ -247,6 +247,12 @@ class PlcServerError(ProtocolError):
     code = 604
 
 
+class OpcuaServerError(ProtocolError):
+    """The OPC UA server cannot listen (address in use, bad host, unreadable certificates)."""
+
+    code = 605
+
+
 # --- appended by the motion guard (issue 11: pivotd/procedure/motion.py) --------------------
 class RobotHeartbeatLost(RobotError):
     """The controller's HEARTBEAT register stopped advancing: the controller is frozen or its

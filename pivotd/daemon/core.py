@@ -206,6 +206,16 @@ class DaemonCore:
     def status_bits(self) -> int:
         return self.image[reg.STATUS_BITS]
 
+    @property
+    def shown_result(self) -> dict[str, Any] | None:
+        """The record the result block shows (None: empty block)."""
+        return self._shown
+
+    @property
+    def last_good_by_tool(self) -> dict[int, dict[str, Any]]:
+        """Each tool's newest code-0 record (a copy of the mapping)."""
+        return dict(self._last_good_by_tool)
+
     # --- lifecycle ----------------------------------------------------------------------
     async def start(self) -> None:
         """Load the stored last results, start HEARTBEAT_OUT and the watchdog."""
@@ -312,6 +322,32 @@ class DaemonCore:
         return exception_code
 
     # --- commands -----------------------------------------------------------------------
+    def refusal(self, command: int) -> int:
+        """The error code a command would be rejected with now (603 shutting down, 601 Start
+        or Unhold with the PLC watchdog tripped, 602 not allowed in this state), 0 if it
+        would be accepted. Changes nothing."""
+        command = Command(command)
+        if self._shutting_down:
+            return ShuttingDown.code
+        if self._watchdog_tripped and command in (Command.START, Command.UNHOLD):
+            return PlcWatchdogExpired.code
+        if not packml.allowed(self.state, command):
+            return CommandNotAllowed.code
+        return 0
+
+    def next_command_seq(self) -> int:
+        """A sequence number for a command that does not come through CMD_SEQ (OPC UA): one
+        past the larger of ACK_SEQ and CMD_SEQ, 1..65535 (0 is skipped: it means "none")."""
+        return max(self.image[reg.ACK_SEQ], self.image[reg.CMD_SEQ]) % 0xFFFF + 1
+
+    def heartbeat_in(self, value: int) -> None:
+        """The PLC's heartbeat counter through another door than HEARTBEAT_IN (OPC UA): a
+        changed value feeds the same watchdog; the register shows the value."""
+        value &= 0xFFFF
+        if value != self.image[reg.HEARTBEAT_IN]:
+            self._heartbeat_in_changed()
+            self.image.set_u16(reg.HEARTBEAT_IN, value)
+
     def command(self, command: int, seq: int, job_id: int = 0, tool_id: int = 0) -> bool:
         """Handle one command; True if accepted. Acknowledges ACK_SEQ either way.
 
@@ -319,13 +355,7 @@ class DaemonCore:
         known job and tool (write_registers checks both and answers 03 otherwise).
         """
         command = Command(command)
-        reject_code = 0
-        if self._shutting_down:
-            reject_code = ShuttingDown.code
-        elif self._watchdog_tripped and command in (Command.START, Command.UNHOLD):
-            reject_code = PlcWatchdogExpired.code
-        elif not packml.allowed(self.state, command):
-            reject_code = CommandNotAllowed.code
+        reject_code = self.refusal(command)
         if reject_code:
             allowed_here = [c.name.capitalize() for c in Command
                             if packml.allowed(self.state, c)]

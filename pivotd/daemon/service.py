@@ -67,7 +67,7 @@ POLL_ROBOT_STATES = RELOADABLE_STATES | {State.HELD}
 WORKER_STOP_S = 2.0
 
 RESTART_SECTIONS = ("plc", "robot", "cameras", "sim", "state_dir", "http", "mqtt",
-                    "worker_processes")
+                    "worker_processes", "opcua")
 
 #: Sections that decide what the robot may do (issue 11): a reload changing any of them is
 #: taken only in these states, after the same validation as at start-up
@@ -228,6 +228,8 @@ class Service:
         self.store: ResultStore | None = None
         self.core: DaemonCore | None = None
         self.plc: PlcServer | None = None
+        self.opcua: Any = None  # pivotd.opcua.server.OpcuaServer (config opcua)
+        self._opcua_prepared: tuple[Any, asyncio.Future[None]] | None = None
         self.tools = _ToolState({})
         self.stored_transform: Any = None
         self._stop = asyncio.Event()
@@ -356,6 +358,8 @@ class Service:
             text += f"; error {core.error_code}"
         if self.plc is not None:
             text += f"; PLC {self.plc.addresses()}"
+        if self.opcua is not None:
+            text += f"; OPC UA {self.opcua.url}"
         url = getattr(self.observability, "url", None)
         if url:
             text += f"; page {url}"
@@ -381,6 +385,7 @@ class Service:
         # Import the jobs and the vision now (scipy, scikit-learn: about a second), not on the
         # event loop at the first Start, where it would stall the PLC server's answers.
         self.notifier.status("loading the calibration code")
+        self._prepare_opcua(config)
         self._maker()
         _preload_vision(plot=not config.worker_processes)
         if config.worker_processes:
@@ -435,6 +440,7 @@ class Service:
         from pivotd.preflight import check_listen_address
         from pivotd.web import wiring  # status page, /metrics, MQTT (pivotd.web)
 
+        await self._start_opcua(config)
         check_listen_address(config.plc.host, config.plc.port)  # a taken port: one clear line
         plc_hooks = wiring.plc_hooks()
         self.plc = PlcServer.from_config(wiring.counting_registers(self.core, plc_hooks),
@@ -443,10 +449,39 @@ class Service:
         self.observability = await wiring.start_observability(
             config, self.core, devices, self.store, self.plc, plc_hooks)
         self.core.on_progress = self.observability.progress
-        log.info("ready: PLC server on %s, state %s", self.plc.addresses(),
+        log.info("ready: PLC server on %s%s, state %s", self.plc.addresses(),
+                 f", OPC UA {self.opcua.url}" if self.opcua is not None else "",
                  self.core.state.name)
         self._last_status = self._status_text()
         self.notifier.ready(self._last_status)
+
+    async def _start_opcua(self, config: PivotdConfig) -> None:
+        """The OPC UA door (pivotd.opcua): a required one that cannot listen stops the start
+        (error 605); the default one of a config without the section is logged and skipped."""
+        if self._opcua_prepared is None:
+            return
+        server, preparing = self._opcua_prepared
+        self._opcua_prepared = None
+        try:
+            await preparing
+            await server.start(self.core)
+        except PivotdError as exc:
+            await server.stop()
+            if config.opcua.required:
+                raise
+            log.error("error %d: %s; running without OPC UA", exc.code, exc)
+            return
+        self.opcua = server
+
+    def _prepare_opcua(self, config: PivotdConfig) -> None:
+        """Load the OPC UA server's standard address space now, beside the warm-up."""
+        if config.opcua is None:
+            return
+        from pivotd.opcua.server import OpcuaServer
+
+        server = OpcuaServer(config.opcua, None, config.tools, config.cell_name,
+                             config.config_dir)
+        self._opcua_prepared = (server, asyncio.ensure_future(server.prepare()))
 
     def _spawn_workers(self) -> None:
         """Start the view and report worker processes (pivotd.processes; spawn and imports:
@@ -575,7 +610,7 @@ class Service:
             calibration=new.calibration, state_dir=self.config.state_dir,
             report_dir=new.report_dir, logging=new.logging, http=self.config.http,
             mqtt=self.config.mqtt, worker_processes=self.config.worker_processes,
-            source=new.source)
+            opcua=self.config.opcua, source=new.source)
         self.core.tool_ids = frozenset(self.config.tools)
         setup_logging(self.config.logging.level)
         if new.calibration != old_calibration or new.cell.geometry != old_geometry:
@@ -606,6 +641,16 @@ class Service:
                 await asyncio.wait_for(self.observability.stop(), 3.0)
             except (TimeoutError, Exception) as exc:  # closing goes on regardless
                 log.warning("status page / MQTT stop: %s", exc or "timeout")
+        if self._opcua_prepared is not None:  # start-up ended before the server started
+            preparing = self._opcua_prepared[1]
+            self._opcua_prepared = None
+            preparing.cancel()
+            await asyncio.gather(preparing, return_exceptions=True)
+        if self.opcua is not None:
+            try:
+                await asyncio.wait_for(self.opcua.stop(), 1.5)
+            except (TimeoutError, Exception) as exc:  # closing goes on regardless
+                log.warning("OPC UA server stop: %s", exc or "timeout")
         if self.plc is not None:
             try:
                 await asyncio.wait_for(self.plc.stop(), 2.0)

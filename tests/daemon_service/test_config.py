@@ -62,7 +62,7 @@ def _with_devices(data: dict) -> dict:
         ({"logging": {"level": "LOUD"}},
          "logging.level: 'LOUD' is not one of ['DEBUG', 'INFO', 'WARNING', 'ERROR']"),
         ({"sttae_dir": "/tmp"}, "sttae_dir: unknown key (known here: calibration, cameras, "
-         "cell, http, logging, mqtt, plc, report_dir, robot, sim, state_dir, tools, vision, "
+         "cell, http, logging, mqtt, opcua, plc, report_dir, robot, sim, state_dir, tools, vision, "
          "worker_processes)"),
         ({"worker_processes": "yes"},
          "worker_processes: expected true or false, got 'yes'"),
