@@ -32,6 +32,7 @@ COMMANDS: dict[str, str] = {
     "demo": "pivotd.commands.demo",
     "status": "pivotd.commands.status",
     "plc": "pivotd.commands.plc",
+    "opcua": "pivotd.commands.opcua",
     "results": "pivotd.commands.results",
 }
 

@@ -141,7 +141,7 @@ class OpcuaServer:
         iserver.max_monitored_item_queue_size = 100
         iserver.max_pending_messages_per_connection = 64
         server.set_server_name(f"pivotd {self.cell_name}")
-        await server.set_application_uri(f"urn:pivotd:{self.cell_name}")
+        await server.set_application_uri(self._application_uri())
         server.product_uri = "urn:pivotd"
         server.manufacturer_name = "pivotd"
         server.set_endpoint(f"opc.tcp://{config.host}:{config.port}/pivotd")
@@ -178,6 +178,20 @@ class OpcuaServer:
         self._task = asyncio.get_running_loop().create_task(self._update_loop(),
                                                             name="opcua-update")
         log.info("OPC UA server on %s (%s)", self.url, ", ".join(config.security))
+
+    def _application_uri(self) -> str:
+        """The URI of the server's certificate (clients compare the two), else one of the
+        cell's name."""
+        if self.config.certificate is not None:
+            from pivotd.opcua.pki import application_uri
+
+            try:
+                uri = application_uri(self._path(self.config.certificate))
+            except (OSError, ValueError) as exc:
+                raise OpcuaServerError(f"opcua.certificate: {exc}") from exc
+            if uri:
+                return uri
+        return f"urn:pivotd:{self.cell_name}"
 
     async def _load_pki(self, server: Server) -> None:
         from asyncua.crypto.truststore import TrustStore

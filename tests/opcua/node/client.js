@@ -3,7 +3,6 @@
 // userKey?, appCert?, appKey?, pki, steps: ["model", "reset", "start", ...], tool}.
 // Prints one JSON object: what it found and the status of every call.
 "use strict";
-const fs = require("fs");
 const opcua = require("node-opcua");
 const {
   OPCUAClient, MessageSecurityMode, SecurityPolicy, UserTokenType, AttributeIds,
@@ -84,11 +83,11 @@ async function waitFor(predicate, ms) {
     if (args.user) {
       identity = { type: UserTokenType.UserName, userName: args.user, password: args.password };
     } else if (args.userCert) {
-      const pem = fs.readFileSync(args.userCert, "utf8");
+      const crypto = require("node-opcua-crypto");  // node-opcua's own dependency
       identity = {
         type: UserTokenType.Certificate,
-        certificateData: opcua.convertPEMtoDER(pem),
-        privateKey: opcua.coercePrivateKeyPem(fs.readFileSync(args.userKey, "utf8")),
+        certificateData: crypto.readCertificate(args.userCert),
+        privateKey: crypto.readPrivateKeyPEM(args.userKey),
       };
     }
     session = await client.createSession(identity);
