@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from asyncua import Server, ua
+from asyncua.common.connection import TransportLimits
 from asyncua.crypto.permission_rules import UserRole
 
 from pivotd.daemon.packml import Command
@@ -46,8 +47,12 @@ from pivotd.procedure.base import JOB_NAMES
 
 log = logging.getLogger("pivotd.opcua")
 
-#: how often the Variables are brought up to date (s); the issue's 100 ms sampling
+#: how often the Variables are brought up to date (s); 100 ms sampling
 UPDATE_PERIOD_S = 0.1
+#: the largest OPC UA message either way (bytes): 1000 monitored items or a read of a few
+#: thousand values fit; a bigger request is refused at the transport before it is decoded,
+#: so one request cannot hold the event loop (and the PLC's Modbus answers) for long
+MAX_MESSAGE_BYTES = 256 * 1024
 
 _POLICIES = {
     "None": ua.SecurityPolicyType.NoSecurity,
@@ -140,6 +145,9 @@ class OpcuaServer:
         iserver.max_subscriptions = config.max_sessions * config.max_subscriptions_per_session
         iserver.max_monitored_item_queue_size = 100
         iserver.max_pending_messages_per_connection = 64
+        server.limits = TransportLimits(max_recv_buffer=65535, max_send_buffer=65535,
+                                        max_chunk_count=MAX_MESSAGE_BYTES // 65535 + 4,
+                                        max_message_size=MAX_MESSAGE_BYTES)
         server.set_server_name(f"pivotd {self.cell_name}")
         await server.set_application_uri(self._application_uri())
         server.product_uri = "urn:pivotd"
