@@ -2,6 +2,7 @@
 
     pivotd status [--config FILE] [--host H] [--port P] [--json]
     pivotd status --tls --cert monitor.pem --key monitor.key [--ca ca.pem]
+    pivotd status --opcua [--url opc.tcp://H:4840/pivotd] [--user NAME] [--cert C --key K]
 
 Reads, as a PLC does (pivotd.plc.client, reads only, so a ``monitor`` certificate suffices on
 the Modbus/TCP Security port): the status block (state, error code and its meaning from
@@ -10,7 +11,11 @@ block. Each tool's last result and last good result come from the results histor
 config's ``state_dir`` when this user can read it (the PLC registers show one tool at a time,
 and selecting another would change what the PLC sees). Host and port default to the config's
 ``plc`` section (a wildcard bind address is reached on loopback); with only a TLS listener,
-``--tls`` is implied. Exit 0; 1 when the daemon cannot be reached; 2 for bad arguments.
+``--tls`` is implied. With ``--opcua`` the same fields are read over the daemon's OPC UA
+server (pivotd.opcua.reader; URL from the config's ``opcua`` section): anonymously, or as
+``--user`` with the password in ``$PIVOTD_OPCUA_PASSWORD``; ``--cert``/``--key`` (a client
+application certificate in the server's trust list) use Basic256Sha256 SignAndEncrypt.
+Exit 0; 1 when the daemon cannot be reached; 2 for bad arguments.
 """
 
 from __future__ import annotations
@@ -41,6 +46,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--key", type=Path, default=None, help="its key (PEM)")
     parser.add_argument("--ca", type=Path, default=None,
                         help="CA of the daemon's certificate (default: plc.tls.ca)")
+    parser.add_argument("--opcua", action="store_true",
+                        help="read over the OPC UA server instead of the PLC port")
+    parser.add_argument("--url", default=None,
+                        help="OPC UA endpoint (default: from the config's opcua section)")
+    parser.add_argument("--user", default=None,
+                        help="OPC UA user (password in $PIVOTD_OPCUA_PASSWORD)")
     parser.add_argument("--timeout", type=float, default=3.0, help="per request (s)")
     parser.add_argument("--json", action="store_true", help="one JSON object")
 
@@ -156,6 +167,8 @@ def run(args: argparse.Namespace) -> int:
     from pivotd.plc import tls as plc_tls
 
     config = load_config(args.config or default_config_path(), args.overrides)
+    if args.opcua:
+        return _run_opcua(args, config)
     plc_cfg = config.plc
     use_tls = args.tls or not plc_cfg.plain_tcp
     host = args.host or (plc_cfg.tls.host if use_tls and plc_cfg.tls and plc_cfg.tls.host
@@ -187,6 +200,46 @@ def run(args: argparse.Namespace) -> int:
         print(f"pivotd status: cannot read the daemon's PLC port {host}:{port}: {exc}{hint}",
               file=sys.stderr)
         return 1
+    return _report(args, config, report)
+
+
+def _run_opcua(args: argparse.Namespace, config: Any) -> int:
+    import os
+
+    from pivotd.errors import CliError
+    from pivotd.opcua.reader import OpcuaReadError, read
+
+    opcua = config.opcua
+    url = args.url
+    if url is None:
+        if opcua is None:
+            raise CliError("--opcua: the config's opcua section is null (no OPC UA server); "
+                           "give --url")
+        host = {"0.0.0.0": "127.0.0.1", "::": "::1", "": "127.0.0.1"}.get(opcua.host,
+                                                                          opcua.host)
+        if opcua.port == 0:
+            raise CliError("opcua.port is 0 (a free port): give the endpoint with --url")
+        url = f"opc.tcp://{host}:{opcua.port}/pivotd"
+    server_cert = None
+    if opcua is not None and opcua.certificate is not None:
+        cert = opcua.certificate
+        server_cert = cert if cert.is_absolute() else config.config_dir / cert
+    try:
+        report = asyncio.run(read(url, user=args.user,
+                                  password=os.environ.get("PIVOTD_OPCUA_PASSWORD"),
+                                  certificate=args.cert, private_key=args.key,
+                                  server_certificate=server_cert, timeout=args.timeout))
+    except OpcuaReadError as exc:
+        print(f"pivotd status: cannot read the daemon's OPC UA server {url}: {exc} (is the "
+              "daemon running with opcua on?)", file=sys.stderr)
+        return 1
+    report["error"] = error_meaning(report["error_code"])
+    code = report["result"].get("code")
+    report["result"]["error"] = error_meaning(code) if code else None
+    return _report(args, config, report)
+
+
+def _report(args: argparse.Namespace, config: Any, report: dict[str, Any]) -> int:
     last, good, why = read_history(config.state_dir)
     tools = {}
     for tool in sorted(set(config.tools) | set(last)):
@@ -201,6 +254,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _print(r: dict[str, Any]) -> None:
     tls = " (Modbus/TCP Security)" if r["tls"] else ""
+    if r.get("transport") == "opcua":
+        tls = " (OPC UA, SignAndEncrypt)" if r["tls"] else " (OPC UA)"
     print(f"pivotd at {r['address']}{tls}, register map version {r['map_version']}")
     print(f"  state:    {r['state_name']} ({r['state']})")
     print(f"  error:    {r['error_code']} - {r['error']}")

@@ -447,7 +447,7 @@ class Service:
                                          config.plc)
         await self.plc.start()
         self.observability = await wiring.start_observability(
-            config, self.core, devices, self.store, self.plc, plc_hooks)
+            config, self.core, devices, self.store, self.plc, plc_hooks, opcua=self.opcua)
         self.core.on_progress = self.observability.progress
         log.info("ready: PLC server on %s%s, state %s", self.plc.addresses(),
                  f", OPC UA {self.opcua.url}" if self.opcua is not None else "",

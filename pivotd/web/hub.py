@@ -71,6 +71,8 @@ class StatusHub:
         self.config_hash = config_hash
         self.plc_address = plc_address
         self.watchdog_s = watchdog_s
+        #: the OPC UA server (pivotd.opcua.server.OpcuaServer) when it runs: its stats()
+        self.opcua: Any = None
         self.started = time.time()
         self._history: dict[int, deque[dict[str, Any]]] = {}
         self._last: dict[int, dict[str, Any]] = {}
@@ -361,12 +363,29 @@ class StatusHub:
             },
             "health": self.health(),
             "plc": {"address": self.plc_address},
+            "opcua": self.opcua_status(),
             "image": self.image_info(),
             "tools": [
                 {"tool_id": t, "last": self._last.get(t), "last_good": self._last_good.get(t)}
                 for t in self.tools()
             ],
         }
+
+    def opcua_status(self) -> dict[str, Any] | None:
+        """The OPC UA server's URL, sessions and calls (None: not running)."""
+        server = self.opcua
+        if server is None:
+            return None
+        try:
+            stats = server.stats()
+            url = server.url
+        except Exception:  # stopping
+            return None
+        calls = stats["calls"]
+        return {"url": url, "sessions": stats["sessions"],
+                "calls": sum(calls.values()),
+                "refused_calls": sum(n for k, n in calls.items() if not k.endswith(" Good")),
+                "refused_logins": stats["refused_logins"], "limits": stats["refused"]}
 
     def _signature_now(self) -> tuple[Any, ...]:
         core = self.core
@@ -375,7 +394,8 @@ class StatusHub:
         return (int(core.state), int(core.error_code), core.image[reg.PROGRESS],
                 core.image[reg.POSE_INDEX], health["robot"], health["camera_x"],
                 health["camera_y"], health["plc_clients"], health["watchdog"]["tripped"],
-                info["key"] if info else None)
+                info["key"] if info else None,
+                self.opcua.sessions if self.opcua is not None else None)
 
     def _push_status(self) -> None:
         self._signature = self._signature_now()

@@ -25,6 +25,10 @@ pivotd_robot_up                                 robot link up, no fault, no e-st
 pivotd_camera_ok{camera}                        camera open and grabbing (1/0)
 pivotd_plc_watchdog_trips_total                 PLC heartbeat watchdog trips
 pivotd_plc_watchdog_tripped                     tripped now (1/0)
+pivotd_opcua_sessions                           OPC UA sessions open now (when the server runs)
+pivotd_opcua_calls_total{method,status}         OPC UA method calls and writes by status name
+pivotd_opcua_refused_total{what}                sessions/subscriptions/monitored items at a
+                                                limit, and refused logins
 pivotd_state                                    PackML state number (PackTags)
 pivotd_error_code                               ERROR_CODE register
 pivotd_info{version,config_hash,cell}           1
@@ -92,6 +96,7 @@ class _LiveCollector(Collector):
                                     "PLC heartbeat watchdog tripped now (1/0)")
         tripped.add_metric([], 1.0 if health["watchdog"]["tripped"] else 0.0)
         yield tripped
+        yield from self._opcua()
         state = GaugeMetricFamily("pivotd_state", "PackML state (PackTags StateCurrent number)")
         state.add_metric([], float(int(hub.core.state)))
         yield state
@@ -99,6 +104,28 @@ class _LiveCollector(Collector):
         error.add_metric([], float(int(hub.core.error_code)))
         yield error
         yield from self._tcp()
+
+    def _opcua(self) -> Iterator[Metric]:
+        server = self.hub.opcua
+        if server is None:
+            return
+        stats = server.stats()
+        sessions = GaugeMetricFamily("pivotd_opcua_sessions", "OPC UA sessions open now")
+        sessions.add_metric([], float(stats["sessions"]))
+        yield sessions
+        calls = CounterMetricFamily("pivotd_opcua_calls", "OPC UA method calls and writes, by "
+                                    "method and status", labels=["method", "status"])
+        for key, n in sorted(stats["calls"].items()):
+            method, _, status = key.rpartition(" ")
+            calls.add_metric([method, status], float(n))
+        yield calls
+        refused = CounterMetricFamily("pivotd_opcua_refused", "OPC UA sessions, subscriptions "
+                                      "and monitored items refused at a limit, and refused "
+                                      "logins", labels=["what"])
+        for what, n in sorted(stats["refused"].items()):
+            refused.add_metric([what], float(n))
+        refused.add_metric(["logins"], float(stats["refused_logins"]))
+        yield refused
 
     def _tcp(self) -> Iterator[Metric]:
         hub = self.hub

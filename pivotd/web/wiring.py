@@ -91,7 +91,7 @@ def counting_registers(core: Any, hooks: PlcHooks) -> CountingRegisters:
 
 
 async def start_observability(config: Any, core: Any, devices: Any, store: Any, plc: Any,
-                              hooks: PlcHooks) -> Observability:
+                              hooks: PlcHooks, opcua: Any = None) -> Observability:
     """Build the hub from the running core, then the page, metrics and MQTT per config."""
     hooks.client_count = default_client_count(plc)
     hooks.server_stats = getattr(plc, "stats", None)
@@ -101,6 +101,7 @@ async def start_observability(config: Any, core: Any, devices: Any, store: Any, 
                     cell=config.cell_name, version=daemon_version(),
                     config_hash=config_hash(config), plc_address=plc_address,
                     watchdog_s=config.plc.watchdog_s)
+    hub.opcua = opcua  # the OPC UA server's sessions and calls (None: not running)
     hub.start()
     obs = Observability(hub)
     if config.http is not None:
