@@ -42,6 +42,10 @@ class Daemon:
         # http.port=0: a free port for the status page (8020 may be another daemon's)
         args += ["--set", "plc.port=0", "--set", "http.port=0",
                  "--set", f"state_dir={tmp / 'state'}", *extra]
+        if not any(str(item).startswith("opcua") for item in extra):
+            # the OPC UA server costs ~2 s of CPU at start-up (asyncua's address space);
+            # tests/opcua starts it where it is the subject
+            args += ["--set", "opcua=null"]
         if fake_jobs:
             args += ["--job-factory", FAKE_FACTORY]
         full_env = dict(os.environ)
