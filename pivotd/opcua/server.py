@@ -1,9 +1,9 @@
 """The OPC UA server of the daemon: the second door to the same DaemonCore (docs/opcua.md).
 
-Built from the node table (pivotd.opcua.model) by pivotd.opcua.build. Every 100 ms (and at
-once after a call or a write) the Variables whose value changed are written, so a
-subscription sees each change; the values come from the core's register image and records
-(pivotd.opcua.values), the same words the PLC reads over Modbus.
+Built from the node table (pivotd.opcua.table) by pivotd.opcua.build. Every 100 ms, at every
+state change of the core and after a call or a write, the Variables whose value changed are
+written, so a subscription sees each change; the values come from the core's register image
+and records (pivotd.opcua.values), the same words the PLC reads over Modbus.
 
 Commands: the PackML state methods and ``Pivotd.StartJob`` go through
 :meth:`DaemonCore.refusal` first (PackML transition table, PLC watchdog, shutting down) and
@@ -104,6 +104,7 @@ class OpcuaServer:
         self.calls: Counter[str] = Counter()  # "<method> <status name>" -> count
         self._task: asyncio.Task[None] | None = None
         self._port: int | None = None
+        self._chained_on_state: Any = None
 
     # --- lifecycle ----------------------------------------------------------------------
     @property
@@ -183,6 +184,10 @@ class OpcuaServer:
         sockets = server.bserver._server.sockets if server.bserver else []  # type: ignore
         self._port = sockets[0].getsockname()[1] if sockets else config.port
         self._publish()
+        # every state change is published when it happens (a subscription with a queue sees
+        # each one, also a state shorter than the 100 ms update period); the rest is sampled
+        self._chained_on_state = self.core.on_state
+        self.core.on_state = self._on_state
         self._task = asyncio.get_running_loop().create_task(self._update_loop(),
                                                             name="opcua-update")
         log.info("OPC UA server on %s (%s)", self.url, ", ".join(config.security))
@@ -217,7 +222,17 @@ class OpcuaServer:
                    | CertificateValidatorOptions.PEER_CLIENT)
         server.set_certificate_validator(CertificateValidator(options, store))
 
+    def _on_state(self, old: Any, new: Any) -> None:
+        if self._chained_on_state is not None:
+            self._chained_on_state(old, new)
+        try:
+            self._publish()
+        except Exception:
+            log.exception("OPC UA value update failed")
+
     async def stop(self) -> None:
+        if self.core is not None and self.core.on_state == self._on_state:
+            self.core.on_state = self._chained_on_state
         if self._task is not None:
             self._task.cancel()
             try:

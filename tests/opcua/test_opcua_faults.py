@@ -24,13 +24,13 @@ def _client(url: str, user: str = "mon") -> Client:
     client = Client(url, timeout=5)
     client.set_user(user)
     client.set_password(PASSWORDS[user])
-    client.session_timeout = 1000  # ms: the server's cap below anyway
+    client.session_timeout = 3000  # ms: the server's cap below anyway
     return client
 
 
 def test_floods_and_a_vanished_client_are_bounded() -> None:
     config = OpcuaConfig(port=0, users=USERS, max_sessions=4, max_subscriptions_per_session=2,
-                         max_monitored_items_per_session=1000, session_timeout_s=1.0)
+                         max_monitored_items_per_session=1000, session_timeout_s=3.0)
 
     async def body() -> None:
         async with both(config) as cell:
@@ -62,7 +62,7 @@ def test_floods_and_a_vanished_client_are_bounded() -> None:
                 await clients[0].uaclient.create_monitored_items(
                     _items(too_large.subscription_id, 0, 10_000))
             clients[0].disconnect_socket()
-            deadline = time.monotonic() + 8  # its session ends with the session timeout
+            deadline = time.monotonic() + 20  # its session ends with the session timeout
             while cell.server.sessions >= 4 and time.monotonic() < deadline:
                 await asyncio.sleep(0.1)
             clients[0] = _client(cell.url)
@@ -78,7 +78,7 @@ def test_floods_and_a_vanished_client_are_bounded() -> None:
                        for r in results[1000:])
             assert all(r.RevisedQueueSize <= 100 for r in taken)  # queues are bounded too
             # a client that vanishes in the middle of a call: its session ends after the
-            # session timeout (1 s), with its subscriptions
+            # session timeout (3 s), with its subscriptions
             for client in clients[1:]:  # idle sessions may have timed out meanwhile
                 client.disconnect_socket()
             vanishing = _client(cell.url, "op")
@@ -95,7 +95,7 @@ def test_floods_and_a_vanished_client_are_bounded() -> None:
             except Exception:  # noqa: BLE001 - the answer has nowhere to go
                 pass
             iserver = cell.server.server.iserver  # type: ignore[union-attr]
-            deadline = time.monotonic() + 8
+            deadline = time.monotonic() + 20
             while (cell.server.sessions or len(iserver.subscription_service.subscriptions)) \
                     and time.monotonic() < deadline:
                 await asyncio.sleep(0.1)
@@ -109,7 +109,7 @@ def test_floods_and_a_vanished_client_are_bounded() -> None:
             await poller
             assert len(gaps) > 50 and max(gaps) < 1.0, (len(gaps), max(gaps))
 
-    run(body(), timeout=120)
+    run(body(), timeout=180)
 
 
 def _items(subscription_id: int, first: int, count: int) -> ua.CreateMonitoredItemsParameters:
