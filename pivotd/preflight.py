@@ -120,6 +120,15 @@ def check_endpoints(config: PivotdConfig) -> None:
                 f"robot.port: the robot {host}:{port} is the PLC server's own address "
                 f"(plc.host {plc.host}, plc.port {plc.port}); give the robot controller's "
                 "address, or move the PLC server to another port")
+    opcua = config.opcua
+    if opcua is not None and opcua.port != 0:
+        for key, host, port in (("plc", plc.host, plc.port),
+                                ("http", *((config.http.host, config.http.port)
+                                           if config.http is not None else ("", 0)))):
+            if port and same_tcp_endpoint(opcua.host, opcua.port, host, port):
+                raise ConfigError(
+                    f"opcua.port: {opcua.host}:{opcua.port} is also {key}.host/{key}.port; "
+                    "the OPC UA server needs a port of its own (4840 is OPC UA's)")
     if driver == "modbus-rtu" and plc.rtu is not None:
         if os.path.realpath(str(robot.get("port", ""))) == os.path.realpath(plc.rtu.port):
             raise ConfigError(

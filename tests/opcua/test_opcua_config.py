@@ -58,6 +58,8 @@ def test_defaults_and_off(tmp_path: Path) -> None:
     (["opcua.users={op: {role: operator}}"], "opcua.users.op.password_hash: a user needs"),
     (["opcua.anonymous=write"], "opcua.anonymous: 'write'"),
     (["opcua.max_sessions=0"], "opcua.max_sessions: 0 is below the minimum 1"),
+    (["plc.port=4840"], "opcua.port: 127.0.0.1:4840 is also plc.host/plc.port"),
+    (["opcua.port=8020", "http.port=8020"], "opcua.port: 127.0.0.1:8020 is also http"),
 ])
 def test_mistakes_are_exit_2_naming_the_key(tmp_path: Path, capsys, sets: list[str],
                                             key: str) -> None:
