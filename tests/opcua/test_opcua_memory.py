@@ -1,0 +1,135 @@
+"""The memory a flood of OPC UA clients costs the daemon (a `pivotd run` subprocess): sessions
+to the cap, each with its monitored items to the cap on a variable that changes every 100 ms,
+then all of them vanishing without a word (their queues fill until the session timeout). The
+daemon's resident memory grows by less than MEMORY_BOUND_MB, the PLC is answered throughout,
+and the caps are free again once the sessions timed out."""
+
+from __future__ import annotations
+
+import asyncio
+import re
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from asyncua import Client, ua
+
+from pivotd.opcua.users import hash_password
+from tests.daemon_plc.plc_support import run
+from tests.daemon_service.daemon_proc import Daemon
+
+pytestmark = pytest.mark.slow
+
+#: the stated bound: 4 sessions x 1000 monitored items x 100 queued values
+MEMORY_BOUND_MB = 100.0
+SESSIONS = 4
+ITEMS = 1000
+
+
+def _rss_mb(pid: int) -> float:
+    text = Path(f"/proc/{pid}/status").read_text()
+    match = re.search(r"VmRSS:\s+(\d+) kB", text)
+    assert match
+    return int(match.group(1)) / 1024
+
+
+def _items(subscription_id: int, first: int, count: int) -> ua.CreateMonitoredItemsParameters:
+    params = ua.CreateMonitoredItemsParameters()
+    params.SubscriptionId = subscription_id
+    params.TimestampsToReturn = ua.TimestampsToReturn.Both
+    for handle in range(first, first + count):
+        item = ua.MonitoredItemCreateRequest()
+        item.ItemToMonitor = ua.ReadValueId(NodeId=ua.NodeId("Pivotd.HeartbeatOut", 3),
+                                            AttributeId=ua.AttributeIds.Value)
+        item.MonitoringMode = ua.MonitoringMode.Reporting
+        item.RequestedParameters = ua.MonitoringParameters(
+            ClientHandle=handle, SamplingInterval=100, QueueSize=100000, DiscardOldest=True)
+        params.ItemsToCreate.append(item)
+    return params
+
+
+class _Ignore:
+    def datachange_notification(self, node: object, value: object, data: object) -> None:
+        pass
+
+
+def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> None:
+    digest = hash_password("mon-secret", log2_n=10)
+    daemon = Daemon(tmp_path, extra=[
+        "--set", "opcua.port=0", "--set", f"opcua.max_sessions={SESSIONS}",
+        "--set", f"opcua.max_monitored_items_per_session={ITEMS}",
+        "--set", "opcua.session_timeout_s=3",
+        "--set", f"opcua.users={{mon: {{role: monitor, password_hash: '{digest}'}}}}"])
+    try:
+        daemon.wait_ready(60)
+        ready = next(m for m in daemon.messages if m.startswith("READY=1"))
+        match = re.search(r"OPC UA (opc\.tcp://\S+/pivotd)", ready)
+        assert match, ready
+        url = match.group(1)
+        pid = daemon.proc.pid
+        time.sleep(1.0)
+        before = _rss_mb(pid)
+        peak = [before]
+        sampling = True
+
+        def sample() -> None:
+            while sampling:
+                peak[0] = max(peak[0], _rss_mb(pid))
+                time.sleep(0.05)
+
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
+
+        async def flood() -> None:
+            clients = []
+            for _ in range(SESSIONS):
+                client = Client(url, timeout=10)
+                client.set_user("mon")
+                client.set_password("mon-secret")
+                client.session_timeout = 3000
+                await client.connect()
+                subscription = await client.create_subscription(100, _Ignore())
+                for start in range(0, ITEMS, 500):
+                    results = await client.uaclient.create_monitored_items(
+                        _items(subscription.subscription_id, start, 500))
+                    assert all(r.StatusCode.is_good() for r in results)
+                    assert all(r.RevisedQueueSize <= 100 for r in results)
+                clients.append(client)
+            await asyncio.sleep(1.0)
+            for client in clients:  # gone without closing: no publish, no CloseSession
+                client.disconnect_socket()
+            await asyncio.sleep(5.0)  # > the session timeout: the queues are dropped
+            again = []
+            for _ in range(SESSIONS):  # the cap is free again
+                client = Client(url, timeout=10)
+                client.set_user("mon")
+                client.set_password("mon-secret")
+                await client.connect()
+                again.append(client)
+            for client in again:
+                await client.disconnect()
+
+        polled = []
+        stop_poll = threading.Event()
+
+        def poll() -> None:
+            while not stop_poll.is_set():
+                started = time.perf_counter()
+                daemon.read(0, 16)
+                polled.append(time.perf_counter() - started)
+                time.sleep(0.02)
+
+        poller = threading.Thread(target=poll, daemon=True)
+        poller.start()
+        run(flood(), timeout=120)
+        stop_poll.set()
+        poller.join(5)
+        sampling = False
+        sampler.join(5)
+        grown = peak[0] - before
+        print(f"daemon RSS {before:.1f} MB before, peak {peak[0]:.1f} MB: +{grown:.1f} MB")
+        assert grown < MEMORY_BOUND_MB, grown
+        assert len(polled) > 50 and max(polled) < 2.0, max(polled)
+    finally:
+        daemon.terminate()
