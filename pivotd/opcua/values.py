@@ -92,12 +92,13 @@ def available_transitions(type_id: int, state: State, refused: set[Command]) -> 
             continue
         command = next((c for m, _n, _o, c in model.METHODS if m == cause), None) if cause \
             else None
-        if cause and (command is None or command in refused
-                      or not packml.allowed(state, command)):
-            continue
-        if not cause and not _automatic(state, source, target):
-            continue
-        out.append(f"ns={model.PACKML};i={nid}")
+        by_command = (command is not None and command not in refused
+                      and packml.allowed(state, command)
+                      and target in model.state_nodes(packml.next_state(state, command)))
+        # pivotd's own "state complete" (a job completing takes ExecuteToCompleting, whose
+        # method ToComplete pivotd does not offer)
+        if by_command or _automatic(state, source, target):
+            out.append(f"ns={model.PACKML};i={nid}")
     return out
 
 

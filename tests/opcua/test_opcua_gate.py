@@ -98,3 +98,59 @@ def test_state_methods_follow_the_oracle(method: str, state: State, role: str, t
         await asyncio.gather(*core._tasks, return_exceptions=True)
 
     asyncio.run(body())
+
+
+# where each state goes by itself ("state complete"), from the PackML state model
+AUTOMATIC = {State.RESETTING: State.IDLE, State.STARTING: State.EXECUTE,
+             State.EXECUTE: State.COMPLETING, State.COMPLETING: State.COMPLETE,
+             State.HOLDING: State.HELD, State.UNHOLDING: State.EXECUTE,
+             State.STOPPING: State.STOPPED, State.ABORTING: State.ABORTED,
+             State.CLEARING: State.STOPPED}
+# OPC 30050 transitions (BrowseName: from, to, the pivotd command causing it or None),
+# written from the specification's Tables 6, 8 and 10
+SPEC_TRANSITIONS = {
+    "ClearedToAborting": ("Cleared", State.ABORTING, "Abort"),
+    "AbortingToAborted": (State.ABORTING, State.ABORTED, None),
+    "AbortedToCleared": (State.ABORTED, State.CLEARING, "Clear"),
+    "RunningToStopping": ("Running", State.STOPPING, "Stop"),
+    "StoppingToStopped": (State.STOPPING, State.STOPPED, None),
+    "ClearingToStopped": (State.CLEARING, State.STOPPED, None),
+    "StoppedToRunning": (State.STOPPED, State.RESETTING, "Reset"),
+    "ResettingToIdle": (State.RESETTING, State.IDLE, None),
+    "IdleToStarting": (State.IDLE, State.STARTING, "Start"),
+    "StartingToExecute": (State.STARTING, State.EXECUTE, None),
+    "ExecuteToHolding": (State.EXECUTE, State.HOLDING, "Hold"),
+    "HoldingToHeld": (State.HOLDING, State.HELD, None),
+    "HeldToUnholding": (State.HELD, State.UNHOLDING, "Unhold"),
+    "UnholdingToExecute": (State.UNHOLDING, State.EXECUTE, None),
+    "ExecuteToCompleting": (State.EXECUTE, State.COMPLETING, None),
+    "CompletingToComplete": (State.COMPLETING, State.COMPLETE, None),
+    "CompleteToResetting": (State.COMPLETE, State.RESETTING, "Reset"),
+}
+CLEARED = ALL - {State.ABORTING, State.ABORTED}
+RUNNING = CLEARED - {State.STOPPED, State.STOPPING, State.CLEARING}
+
+
+def test_available_transitions_follow_the_oracle() -> None:
+    from pivotd.opcua import model
+    from pivotd.opcua.values import available_transitions
+
+    names = {f"ns=2;i={nid}": name for nid, name, *_ in model.TRANSITIONS}
+    for state in sorted(ALL - {State.SUSPENDING, State.SUSPENDED, State.UNSUSPENDING}):
+        for tripped in (False, True):
+            refused = {Command.START, Command.UNHOLD} if tripped else set()
+            got = {names[n] for machine in (3, 2, 1)
+                   for n in available_transitions(machine, state, refused)}
+            expected = set()
+            for name, (source, target, method) in SPEC_TRANSITIONS.items():
+                here = (state in CLEARED if source == "Cleared" else
+                        state in RUNNING if source == "Running" else state == source)
+                if not here:
+                    continue
+                if method is None:
+                    if AUTOMATIC.get(state) == target:
+                        expected.add(name)
+                elif state in ORACLE[method] and not (tripped and method in ("Start",
+                                                                             "Unhold")):
+                    expected.add(name)
+            assert got == expected, (state, tripped, got ^ expected)

@@ -103,6 +103,12 @@ def test_packml_model_as_opc_30050_defines_it() -> None:
                 "Cleared"
             assert await client.get_node(nid(f"{MSM}.CurrentState.Id")).read_value() == \
                 ua.NodeId(53, PACKML_NS)
+            assert await client.get_node(nid(f"{BSM}.AvailableTransitions")).read_value() == \
+                [ua.NodeId(67, PACKML_NS)]  # ClearedToAborting
+            assert await client.get_node(nid(f"{MSM}.AvailableTransitions")).read_value() == \
+                [ua.NodeId(59, PACKML_NS)]  # StoppedToRunning (Reset)
+            assert await client.get_node(nid(f"{ESM}.AvailableTransitions")).read_value() == []
+            assert len(await client.get_node(nid(f"{ESM}.AvailableStates")).read_value()) == 9
             inactive = await client.get_node(nid(f"{ESM}.CurrentState")).read_data_value(
                 raise_on_bad_status=False)
             assert inactive.StatusCode.value == ua.StatusCodes.BadStateNotActive
