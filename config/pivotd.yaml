@@ -67,6 +67,21 @@ http:
 #   topic_prefix: ""    # "": pivotd/<cell name>
 #   buffer_max: 10000   # results kept on disk while the broker is away
 
+# The OPC UA server (OPC 30050 PackML, docs/opcua.md): without this section it runs on
+# 127.0.0.1:4840 with SecurityPolicy None, anonymous read-only and no users (a port that is
+# taken is logged, not fatal); opcua: null turns it off. Off loopback: secure policies only.
+# opcua:
+#   host: 0.0.0.0
+#   port: 4840
+#   security: [Basic256Sha256, Aes256_Sha256_RsaPss]   # SignAndEncrypt; `pivotd opcua make-certs`
+#   certificate: /etc/pivotd/opcua/server.der
+#   private_key: /etc/pivotd/opcua/server-key.pem
+#   trust_dir: /etc/pivotd/opcua/trusted
+#   anonymous: read                       # or off
+#   users:
+#     plc: {role: operator, certificate: /etc/pivotd/opcua/users/operator.der}
+#     scada: {role: monitor, password_hash: "scrypt$..."}   # pivotd opcua hash-password
+
 # state_dir: results history and the camera-to-robot transform. Default: $STATE_DIRECTORY
 # (systemd StateDirectory=), else $XDG_STATE_HOME/pivotd, else ~/.local/state/pivotd.
 # report_dir: one folder per calibration. Default: <state_dir>/reports.

@@ -2,7 +2,9 @@
 
 Numbering follows PackTags v3 (ISA-TR88.00.02; Beckhoff Tc3_PackML ``E_PMLState`` /
 ``E_PMLCommand``), which is what the PLC reads in the STATE register and writes to CMD_CODE.
-OPC UA's PackML companion numbers the states differently; pivotd never uses that numbering.
+OPC 30050 (OPC UA for PackML) gives its states these same numbers as StateNumber
+(pivotd.opcua.model); OPC UA for TMC's StateEnumeration numbers them differently, which pivotd
+never uses.
 
 Acting states (Resetting, Starting, Execute, Completing, Stopping, Aborting, Clearing, Holding,
 Unholding, Suspending, Unsuspending) end on "state complete" (SC), which :func:`completed_state`
