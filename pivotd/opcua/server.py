@@ -368,9 +368,10 @@ class OpcuaServer:
                 return self._count(name, ua.StatusCodes.BadUserAccessDenied)
             if name == "SetUnitMode":
                 mode = args[0].Value if args else None
-                if mode == model.PRODUCE:
-                    return self._count(name, ua.StatusCodes.Good) and []
-                return self._count(name, ua.StatusCodes.BadOutOfRange)
+                if mode != model.PRODUCE:
+                    return self._count(name, ua.StatusCodes.BadOutOfRange)
+                self._count(name, ua.StatusCodes.Good)
+                return []
             return self._count(name, ua.StatusCodes.BadNotSupported)
 
         return call

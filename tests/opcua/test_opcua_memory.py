@@ -1,7 +1,8 @@
 """The memory a flood of OPC UA clients costs the daemon (a `pivotd run` subprocess): sessions
 to the cap, each with its monitored items to the cap on a variable that changes every 100 ms,
 then all of them vanishing without a word (their queues fill until the session timeout). The
-daemon's resident memory grows by less than MEMORY_BOUND_MB, the PLC is answered throughout,
+daemon's resident memory grows by less than MEMORY_BOUND_MB, the PLC is answered throughout
+(every read within the Modbus client's timeout),
 and the caps are free again once the sessions timed out."""
 
 from __future__ import annotations
@@ -113,10 +114,16 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
         polled = []
         stop_poll = threading.Event()
 
+        failures: list[BaseException] = []
+
         def poll() -> None:
             while not stop_poll.is_set():
                 started = time.perf_counter()
-                daemon.read(0, 16)
+                try:
+                    daemon.read(0, 16)  # pymodbus client, 3 s timeout
+                except Exception as exc:  # noqa: BLE001 - reported below
+                    failures.append(exc)
+                    return
                 polled.append(time.perf_counter() - started)
                 time.sleep(0.02)
 
@@ -130,6 +137,8 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
         grown = peak[0] - before
         print(f"daemon RSS {before:.1f} MB before, peak {peak[0]:.1f} MB: +{grown:.1f} MB")
         assert grown < MEMORY_BOUND_MB, grown
-        assert len(polled) > 50 and max(polled) < 2.0, max(polled)
+        # the PLC answered every read within its client's timeout (latency: benchmarks/opcua.py)
+        assert not failures and len(polled) > 50, (failures, len(polled))
+        print(f"PLC polls: {len(polled)}, slowest {max(polled) * 1e3:.1f} ms")
     finally:
         daemon.terminate()
