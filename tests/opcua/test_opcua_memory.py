@@ -2,8 +2,8 @@
 to the cap, each with its monitored items to the cap on a variable that changes every 100 ms,
 then all of them vanishing without a word (their queues fill until the session timeout). The
 daemon's resident memory grows by less than MEMORY_BOUND_MB, the PLC is answered throughout
-(every read within the Modbus client's timeout),
-and the caps are free again once the sessions timed out."""
+(every read within the Modbus client's timeout), and the caps are free again once the
+sessions timed out."""
 
 from __future__ import annotations
 
