@@ -34,6 +34,7 @@ COMMANDS: dict[str, str] = {
     "status": "pivotd.commands.status",
     "job": "pivotd.commands.job",
     "plc": "pivotd.commands.plc",
+    "opcua": "pivotd.commands.opcua",
     "results": "pivotd.commands.results",
 }
 

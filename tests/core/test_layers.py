@@ -23,9 +23,11 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("simulated cell", ("pivotd.drivers.sim",)),
     ("procedure", ("pivotd.procedure",)),
     ("PLC interface", ("pivotd.plc",)),
-    ("configuration and devices", ("pivotd.config", "pivotd.preflight", "pivotd.devices")),
+    ("configuration and devices", ("pivotd.config", "pivotd.preflight", "pivotd.devices",
+                                   "pivotd.opcua.config")),
     ("daemon core", ("pivotd.daemon",)),
     ("status page, metrics, MQTT", ("pivotd.web",)),
+    ("OPC UA server", ("pivotd.opcua",)),
     ("service", ("pivotd.daemon.service",)),
     ("command line", ("pivotd.commands", "pivotd.cli", "pivotd.__main__")),
 )

@@ -50,6 +50,10 @@ class Daemon:
         if one_process:
             for override in ONE_PROCESS_SETS:
                 args += ["--set", override]
+        if not any(str(item).startswith("opcua") for item in extra):
+            # the OPC UA server costs ~2 s of CPU at start-up (asyncua's address space);
+            # tests/opcua starts it where it is the subject
+            args += ["--set", "opcua=null"]
         args += list(extra)
         if fake_jobs:
             args += ["--job-factory", FAKE_FACTORY]

@@ -62,9 +62,8 @@ def _with_devices(data: dict) -> dict:
         ({"logging": {"level": "LOUD"}},
          "logging.level: 'LOUD' is not one of ['DEBUG', 'INFO', 'WARNING', 'ERROR']"),
         ({"sttae_dir": "/tmp"}, "sttae_dir: unknown key, did you mean 'state_dir'? (known "
-         "here: calibration, cameras, "
-         "cell, http, logging, mqtt, plc, report_dir, robot, sim, state_dir, tools, vision, "
-         "worker_processes)"),
+         "here: calibration, cameras, cell, http, logging, mqtt, opcua, plc, report_dir, "
+         "robot, sim, state_dir, tools, vision, worker_processes)"),
         ({"worker_processes": "yes"},
          "worker_processes: expected true or false, got 'yes'"),
         ({"state_dir": "$PIVOTD_TEST_UNSET_VAR/x"},
