@@ -65,7 +65,9 @@ class TypeBInputs:
     when ``mapping_nominal``; tip_roundness_mm: the tool's out-of-roundness (peak-to-valley,
     mm), ``tip_roundness_key`` the tool-table key it comes from; tool_axis: unit vector of the
     tool axis in the flange frame (tip to flange); residual_correction: whether the estimate
-    applied the measured residuals.
+    applied the measured residuals; robot_backlash_mm: the full play of each linear axis
+    (mm) and approach (N, 3, all poses in measurement order): the sign of each axis' last
+    commanded move before the pose (0: not moved), the side it rests from.
     """
 
     robot_linear_scale_ppm: tuple[float, float, float] | None = None
@@ -76,6 +78,8 @@ class TypeBInputs:
     tip_roundness_key: str = "tools.<id>.tip_roundness_mm"
     tool_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
     residual_correction: bool = True
+    robot_backlash_mm: tuple[float, float, float] | None = None
+    approach: Any = None  # (N, 3): per pose and linear axis the sign of its last move
 
 
 @dataclass(frozen=True)
@@ -170,6 +174,41 @@ def type_b_terms(L_tcp: np.ndarray, linear_joints_mm: np.ndarray, jacobians: np.
                                 f"{rnd * 1e3:g} um (axial limit {b * 1e3:.1f} um)", b,
                                 "linear", False, tuple(float(v) for v in axis * b)))
     return terms, cov, bias
+
+
+#: the relative standard uncertainty of a backlash correction: a reversal test gives an
+#: axis' play to about a quarter, and the play varies along the travel and with the load
+BACKLASH_REL_UNCERTAINTY = 0.25
+
+
+def backlash_offsets_mm(inputs: TypeBInputs, n: int) -> np.ndarray | None:
+    """(N, 3): the true linear position minus the reported one at each pose, base mm: an
+    axis that last moved in + stops half its play short, one that moved in - half its play
+    beyond (true = reported - b/2 sign); None without the play or the approach signs."""
+    if inputs.robot_backlash_mm is None or inputs.approach is None:
+        return None
+    s = np.asarray(inputs.approach, dtype=float)
+    if s.shape != (n, 3):
+        return None
+    return -0.5 * np.asarray(inputs.robot_backlash_mm, dtype=float)[None, :] * s
+
+
+def backlash_term(L_tcp: np.ndarray, offsets_mm: np.ndarray | None,
+                  inputs: TypeBInputs) -> tuple[BudgetTerm, np.ndarray]:
+    """The budget row of the backlash correction (its remaining uncertainty,
+    BACKLASH_REL_UNCERTAINTY of the correction's effect on the TCP) and its covariance."""
+    key = f"{BUDGET_KEY}.robot_backlash_mm"
+    if offsets_mm is None:
+        return (BudgetTerm("robot backlash", "type B", key, "not given: assumed none", 0.0,
+                           "quadrature", True), np.zeros((3, 3)))
+    effect = np.asarray(L_tcp, dtype=float) @ _stack(offsets_mm)
+    g = BACKLASH_REL_UNCERTAINTY * effect
+    b = inputs.robot_backlash_mm or (0.0, 0.0, 0.0)
+    return (BudgetTerm("robot backlash (corrected)", "type B", key,
+                       f"play {', '.join(f'{v * 1e3:g}' for v in b)} um, correction "
+                       f"{np.linalg.norm(effect) * 1e3:.2f} um, u {BACKLASH_REL_UNCERTAINTY:.0%}",
+                       1.959964 * float(np.linalg.norm(g)), "quadrature", False,
+                       tuple(float(v) for v in g)), np.outer(g, g))
 
 
 def uncorrected_residual_shift_mm(L_tcp: np.ndarray, residuals_mm: np.ndarray) -> np.ndarray:

@@ -54,6 +54,8 @@ from pivotd.calibration.budget import (
     BudgetTerm,
     TypeBInputs,
     assumptions_line,
+    backlash_offsets_mm,
+    backlash_term,
     type_b_terms,
     uncorrected_residual_shift_mm,
 )
@@ -521,6 +523,10 @@ def estimate_with_uncertainty(solution: Any, poses: np.ndarray, residuals_mm: np
         used = np.ones(P.shape[0], dtype=bool)
     if int(used.sum()) * 3 - 6 <= 0:
         return solution, None
+    # the robot's backlash, where its play is given: each pose's true flange position
+    backlash = backlash_offsets_mm(type_b, P.shape[0])
+    if backlash is not None:
+        P[:, :3, 3] += backlash
     joints = list(joints)
     used_joints = [j for j, u in zip(joints, used, strict=True) if u]
     # seats over the whole sequence (a rejected pose between two others still moved them)
@@ -555,8 +561,17 @@ def estimate_with_uncertainty(solution: Any, poses: np.ndarray, residuals_mm: np
             L = np.linalg.solve(A.T @ A, A.T)
     except np.linalg.LinAlgError:
         return solution, None
+    if backlash is not None:
+        # the estimate of the backlash-corrected poses (the residuals applied or not)
+        x = L @ (b if residual_correction else b - residuals[used].reshape(-1))
+        refined = dataclasses.replace(refined, tcp_mm=x[:3], pivot_mm=x[3:],
+                                      method=f"{refined.method}+backlash")
     q = np.asarray([j.as_array()[:3] for j in used_joints], dtype=float)
     terms, cov_b, bias = type_b_terms(L[:3], q, J, residuals[used], type_b)
+    row, cov_backlash = backlash_term(L[:3], None if backlash is None else backlash[used],
+                                      type_b)
+    terms.insert(3, row)
+    cov_b = cov_b + cov_backlash
     shift = None
     if residual_correction:
         model = ("residual-corrected poses: the solve's residuals (weighted chi-square over "

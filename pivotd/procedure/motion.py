@@ -71,6 +71,9 @@ MAX_SPLIT_DEPTH = 5
 #: noise) is not sent: the robot is already there
 ALREADY_THERE_MM = 0.002
 ALREADY_THERE_DEG = 0.002
+#: a linear axis whose commanded target changed by more than this (mm) moved: its direction
+#: is the side it came to rest from (MotionGuard.linear_approach)
+APPROACH_STEP_MM = 1e-5
 #: smallest speed fraction ever sent (the controller accepts (0, 1])
 MIN_SPEED_FRACTION = 1e-4
 
@@ -102,6 +105,10 @@ class MotionGuard:
         self.moves_sent = 0
         self.moves_by_kind: dict[str, int] = {}
         self.current: Joints | None = None
+        # per linear axis x, y, z the sign of its last commanded move (+1, -1; 0: not moved
+        # in this job): the side a backlash-affected axis came to rest from
+        self.linear_approach = np.zeros(3)
+        self._last_target: np.ndarray | None = None
         self.last_check: MoveCheck | None = None
         self.last_speed: float | None = None
         self._limits_narrowed = False
@@ -123,6 +130,8 @@ class MotionGuard:
         self.moves_sent = 0
         self.moves_by_kind = {}
         self.current = None
+        self.linear_approach = np.zeros(3)
+        self._last_target = None
         if self._runs or self.link_count is None:
             self.link_count = self._links()
         self._runs += 1
@@ -238,6 +247,12 @@ class MotionGuard:
         await asyncio.sleep(0)
         self.moves_sent += 1
         self.moves_by_kind[kind] = self.moves_by_kind.get(kind, 0) + 1
+        # against the previous commanded target (what the axis' gears last followed)
+        step = target.as_array()[:3] - (self._last_target if self._last_target is not None
+                                        else current.as_array()[:3])
+        moved = np.abs(step) > APPROACH_STEP_MM
+        self.linear_approach = np.where(moved, np.sign(step), self.linear_approach)
+        self._last_target = target.as_array()[:3]
         self.last_check, self.last_speed = check, speed
         # the robot may be anywhere after a failed move: forget the position until re-read
         self.current = None

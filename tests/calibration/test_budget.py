@@ -163,7 +163,8 @@ def test_tip_roundness_is_a_linear_bias_limit() -> None:
     assert worn.u95_mm == pytest.approx(round_tip.u95_mm + TIP_AXIAL_BIAS_PER_ROUNDNESS * 0.03,
                                         abs=1e-9)
     assert worn.budget[-1].key == "tools.3.tip_roundness_mm"
-    assert worn.budget[-1].combined == "linear" and worn.bias_u95_mm == pytest.approx(0.06)
+    assert worn.budget[-1].combined == "linear" and worn.bias_u95_mm == pytest.approx(
+        TIP_AXIAL_BIAS_PER_ROUNDNESS * 0.03)
     assert "tip round" in round_tip.assumptions and "tip round" not in worn.assumptions
 
 
@@ -175,13 +176,46 @@ def test_assumptions_line_names_every_term_not_given() -> None:
     line = u.assumptions
     assert "\n" not in line
     for key in ("robot_linear_scale_ppm", "robot_azimuth_zero_deg", "robot_tilt_zero_deg",
-                "camera_scale_ppm", "tip_roundness_mm"):
+                "robot_backlash_mm", "camera_scale_ppm", "tip_roundness_mm"):
         assert key in line
     given = TypeBInputs(robot_linear_scale_ppm=(0.0, 0.0, 0.0), robot_rotary_zero_deg=(0, 0),
-                        camera_scale_ppm=0.0, tip_roundness_mm=0.0)
+                        camera_scale_ppm=0.0, tip_roundness_mm=0.0,
+                        robot_backlash_mm=(0.0, 0.0, 0.0), approach=np.zeros((len(PLAN), 3)))
     _, u = estimate_with_uncertainty(sol, P, r, joints, IDEAL_GEOMETRY, type_b=given)
     assert u.assumptions == "" and assumptions_line(u.budget) == ""
     # a calibrated camera mapping: the camera scale is measured, not a term
     _, u = estimate_with_uncertainty(sol, P, r, joints, IDEAL_GEOMETRY,
                                      type_b=TypeBInputs(mapping_nominal=False))
     assert "camera_scale_ppm" not in u.assumptions
+
+
+def test_backlash_is_corrected_once_its_play_is_given() -> None:
+    """Each pose's linear axes rest half their play short of where they last moved to (the
+    side is the plan's, the same in every run: a fixed bias the residuals show only in part).
+    With the play given, the poses are corrected and a quarter of the correction stays in the
+    budget; without it the bias is the TCP's and the line names the key."""
+    rng = np.random.default_rng(3)
+    play = np.array([0.003, 0.003, 0.003])
+    signs = rng.choice([-1.0, 1.0], size=(len(PLAN), 3))
+    poses, joints, seen = [], [], []
+    for (az, tilt), R, s in zip(PLAN, ROTATIONS, signs, strict=True):
+        T, j = pose(R, -R @ TCP, az, tilt)
+        poses.append(T)
+        joints.append(j)
+        seen.append(-0.5 * play * s + rng.normal(0.0, 0.00005, 3))  # the true pivot
+    P = np.stack(poses)
+    r = np.stack(seen) - seen[0]
+    r[0] = 0.0
+    sol = solve_tcp(P, r)
+    bias = float(np.linalg.norm(sol.tcp_mm - TCP))
+    assert bias > 0.001
+    refined, u = estimate_with_uncertainty(
+        sol, P, r, joints, IDEAL_GEOMETRY,
+        type_b=TypeBInputs(robot_backlash_mm=tuple(play), approach=signs))
+    assert float(np.linalg.norm(refined.tcp_mm - TCP)) < 0.1 * bias
+    assert refined.method.endswith("+backlash")
+    row = next(t for t in u.budget if t.name.startswith("robot backlash"))
+    assert not row.assumed and row.u95_mm == pytest.approx(1.96 * 0.25 * bias, rel=0.2)
+    assert "robot_backlash_mm" not in u.assumptions
+    _, bare = estimate_with_uncertainty(sol, P, r, joints, IDEAL_GEOMETRY)
+    assert "robot_backlash_mm" in bare.assumptions

@@ -167,3 +167,26 @@ def test_an_out_of_round_tip_is_inside_its_bound_or_refused(max_u95_mm: float) -
     error = float(np.linalg.norm(np.asarray(result.tcp_mm) - rig.cell.true_tcp_mm))
     assert error > 0.015  # the tip's bias is there
     assert error <= result.tcp_u95_mm, (error, result.tcp_u95_mm)
+
+
+def test_backlash_bias_of_the_plan_is_corrected_once_the_play_is_given() -> None:
+    """The realistic robot's 3 um backlash alone (no random error, no drift): every run's
+    plan approaches each pose from the same sides, so the play biases every TCP alike
+    (~4.4 um, mostly along the axis, +0.5 um in y: the bias the benchmark runs share). With
+    the play given the poses are corrected against the side their axes rest from."""
+    robot = {**robot_of("realistic"), "unobserved_repeatability_mm": 0.0,
+             "unobserved_repeatability_deg": 0.0, "thermal_drift_um_per_min": 0.0}
+    budget = dataclasses.replace(ProcedureConfig().uncertainty.budget,
+                                 robot_backlash_mm=(0.003, 0.003, 0.003))
+    errors = {}
+    for name, config in (("bare", ProcedureConfig()), ("corrected", dataclasses.replace(
+            ProcedureConfig(), uncertainty=dataclasses.replace(ProcedureConfig().uncertainty,
+                                                               budget=budget)))):
+        rig, job = run(config, seed=1, **robot)
+        result = asyncio.run(job.run(lambda p: None))
+        errors[name] = np.asarray(result.tcp_mm) - rig.cell.true_tcp_mm
+        approach = [p["linear_approach"] for p in result.details["poses"]]
+        assert all(set(a) <= {-1, 0, 1} for a in approach) and any(0 not in a for a in approach)
+    assert np.linalg.norm(errors["bare"]) > 0.003
+    assert np.linalg.norm(errors["corrected"]) < 0.3 * np.linalg.norm(errors["bare"])
+    assert abs(errors["corrected"][1]) < 0.5 * abs(errors["bare"][1])

@@ -75,12 +75,16 @@ class _PoseRecord:
     reference: tuple[ViewCircle, ViewCircle] | None = None
     # the pairs grabbed before the accepted one (servo iterations 0 .. servo_moves - 1)
     earlier: list[dict[str, Any]] = field(default_factory=list)
+    # per linear axis the sign of its last commanded move before the pose was measured
+    # (the side it rests from: the backlash pattern of the pose set)
+    approach: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def as_record(self) -> dict[str, Any]:
         d: dict[str, Any] = {
             "pose": self.index, "azimuth_deg": self.azimuth_deg, "tilt_deg": self.tilt_deg,
             "joints": _vec(self.joints.as_array()), "residual_mm": _vec(self.residual_mm),
             "servo_moves": self.servo_moves, "image_pairs": self.image_pairs,
+            "linear_approach": [int(v) for v in self.approach],
         }
         if self.earlier:
             d["servo_iterations"] = self.earlier
@@ -173,7 +177,8 @@ class PivotCalibrationJob(CalibrationJob):
         ref_circles = await self.take_reference(frames, ref_az, ref_tilt)
         self.keep_overlay("pose01_reference", frames, ref_circles, (None, None))
         records = [_PoseRecord(1, ref_az, ref_tilt, j_ref, forward(j_ref, self.cell.geometry),
-                               np.zeros(3), 0, 1, None, ref_circles)]
+                               np.zeros(3), 0, 1, None, ref_circles,
+                               approach=self._linear_approach())]
         # the pivot's base position at the reference pose, by the current estimate
         pivot = pivot_position(j_ref, tcp, self.cell.geometry)
         estimates: list[dict[str, Any]] = [{"after_pose": 1, "tcp_mm": _vec(tcp)}]
@@ -216,7 +221,7 @@ class PivotCalibrationJob(CalibrationJob):
                 joints = await self.robot.move(self.linear_move(joints, -residual), "servo")
             rec = _PoseRecord(k, az, tilt, joints, forward(joints, self.cell.geometry),
                               residual, servo_moves, self.counters.image_pairs - pairs_before,
-                              shift, earlier=earlier)
+                              shift, earlier=earlier, approach=self._linear_approach())
             records.append(rec)
             # 3. a better estimate: later poses then land closer to the reference (a solve
             # with outlier tests, ~10 ms of numpy: on the worker, the loop serves the PLC)
@@ -259,6 +264,9 @@ class PivotCalibrationJob(CalibrationJob):
         frames = await self.grab_pair()
         shift = await self.measure_shift(frames, az, tilt)
         return frames, shift, self.residual_mm(shift)
+
+    def _linear_approach(self) -> np.ndarray:
+        return np.array(getattr(self.robot, "linear_approach", np.zeros(3)), dtype=float)
 
     def _z_views(self, before: PairShift | None, again: tuple[Any, PairShift, np.ndarray]
                  ) -> tuple[tuple[float, float] | None, tuple[bool, bool]]:
@@ -316,7 +324,7 @@ class PivotCalibrationJob(CalibrationJob):
         config only, so it may run on a worker thread."""
         return self._quality_gate(self._solve(records, use_residuals, final=True), records)
 
-    def _type_b_inputs(self) -> TypeBInputs:
+    def _type_b_inputs(self, records: Sequence[_PoseRecord] = ()) -> TypeBInputs:
         """The budget's Type B inputs of this job: the config's ``uncertainty.budget``, the
         tool table's tip roundness, whether the camera mapping is the nominal one."""
         b = self.config.uncertainty.budget
@@ -332,7 +340,10 @@ class PivotCalibrationJob(CalibrationJob):
             tip_roundness_mm=self.tool.tip_roundness_mm,
             tip_roundness_key=f"tools.{self.tool.tool_id}.tip_roundness_mm",
             tool_axis=tuple(float(v) for v in axis),  # type: ignore[arg-type]
-            residual_correction=self.config.residual_correction)
+            residual_correction=self.config.residual_correction,
+            robot_backlash_mm=(None if b.robot_backlash_mm is None
+                               else tuple(float(v) for v in b.robot_backlash_mm)),
+            approach=np.stack([r.approach for r in records]) if records else None)
 
     def _quality_gate(self, sol: TcpSolution, records: Sequence[_PoseRecord]
                       ) -> tuple[TcpSolution, TcpUncertainty, dict[str, Any]]:
@@ -346,7 +357,7 @@ class PivotCalibrationJob(CalibrationJob):
             sol, poses, residuals, [r.joints for r in records], self.cell.geometry,
             u.weighted, u.confidence, u.systematic_u95_mm,
             residual_correction=self.config.residual_correction,
-            type_b=self._type_b_inputs())
+            type_b=self._type_b_inputs(records))
         gate = check_solution(sol, poses, residuals, uncertainty, self.config.quality)
         assert uncertainty is not None  # check_solution raises 407 otherwise
         return sol, uncertainty, gate
