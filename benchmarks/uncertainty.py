@@ -3,6 +3,19 @@
     .venv/bin/python benchmarks/uncertainty.py [--runs-per-case 9] [--seed 13]
                                                [--scenes default realistic thesis-like]
                                                [--time-scale 1] [--json]
+    .venv/bin/python benchmarks/uncertainty.py --families scale out-of-round no-correction
+                                               [--runs-per-family 30] [--default-budget]
+
+Families (``--families``): errors outside the noise model on the realistic scene, each with
+the budget term that carries it configured (and the scene's 3 um backlash,
+``uncertainty.budget.robot_backlash_mm``): ``scale`` (each linear axis' scale drawn
+N(0, 500 ppm), the budget's robot_linear_scale_ppm 500), ``out-of-round`` (the tip r (1 + a
+cos 2 (phi - angle)), |a| 1-3 %, any angle; the tool table's tip_roundness_mm = 2 |a| r),
+``no-correction`` (residual_correction off, half the runs the thesis' plain procedure).
+Per family the coverage of the bound over the successful runs with its Clopper-Pearson 95 %
+interval (goal 95 +- 3 %); refusals (305/210/403 ...) are counted, not covered;
+``--default-budget``: the same with the budget left at its default, each run's one line of
+what the bound assumes printed.
 
 Cases: each scene (config/scenes/<name>.yaml) x the four tool shapes (stylus, cone, cylinder,
 needle), ``--runs-per-case`` runs each (default 9: 3 x 4 x 9 = 108 calibrations). Per run a
@@ -102,7 +115,8 @@ def run_specs(scenes: list[str], per_case: int, seed: int) -> list[RunSpec]:
     return out
 
 
-def build_cell(spec: RunSpec, time_scale: float, small_frames: bool = True) -> SimCell:
+def build_cell(spec: RunSpec, time_scale: float, small_frames: bool = True,
+               changes: dict[str, Any] | None = None) -> SimCell:
     data: dict[str, Any] = copy.deepcopy(load_yaml(scenes_dir() / f"{spec.scene}.yaml"))
     data["seed"] = spec.seed
     data["time_scale"] = time_scale
@@ -116,6 +130,8 @@ def build_cell(spec: RunSpec, time_scale: float, small_frames: bool = True) -> S
         # pixels, so >= 100 calibrations fit in 25 min on 2 shared cores
         for view in ("x", "y"):
             data["cameras"][view].update(height_px=1024)
+    for section, values in (changes or {}).items():
+        data.setdefault(section, {}).update(values)
     return SimCell.from_scene(scene_from_mapping(data))
 
 
@@ -143,8 +159,9 @@ def pose_covariances(cell: SimCell, joints: list[Joints], duration_s: float,
 
 
 async def run_once(spec: RunSpec, config: ProcedureConfig, time_scale: float,
-                   small_frames: bool = True) -> dict[str, Any]:
-    cell = build_cell(spec, time_scale, small_frames)
+                   small_frames: bool = True, scene_changes: dict[str, Any] | None = None,
+                   tip_roundness_mm: float | None = None) -> dict[str, Any]:
+    cell = build_cell(spec, time_scale, small_frames, scene_changes)
     robot = SimRobot("robot", cell.controller)
     cameras = (SimCamera("x", cell, "x"), SimCamera("y", cell, "y"))
     await robot.connect()
@@ -152,7 +169,8 @@ async def run_once(spec: RunSpec, config: ProcedureConfig, time_scale: float,
         await cam.open()
     setup = CellSetup((0.0, 0.0, 0.0), NominalCameraMapping(NOMINAL_PPMM),
                       joint_limits=cell.controller.settings.limits)
-    job = make_job(1, ToolSetup(1, NOMINAL_TCP_MM), robot, cameras, setup, config)
+    job = make_job(1, ToolSetup(1, NOMINAL_TCP_MM, tip_roundness_mm=tip_roundness_mm), robot,
+                   cameras, setup, config)
     sim_t0 = cell.clock.now()
     started = time.perf_counter()
     try:
@@ -177,7 +195,109 @@ async def run_once(spec: RunSpec, config: ProcedureConfig, time_scale: float,
         "mean_distance_mm": sol["mean_distance_mm"], "max_distance_mm": sol["max_distance_mm"],
         "condition_number": sol["condition_number"], "wall_s": wall,
         "pairs": result.image_pairs,
+        "assumptions": result.details["uncertainty"].get("assumptions", ""),
     }
+
+
+# --- the families outside the noise model: each with the budget term that carries it -------
+FAMILIES = ("scale", "out-of-round", "no-correction")
+#: the scale family: each linear axis' scale drawn N(0, this) (ppm), the budget given the same
+SCALE_PPM = 500.0
+#: the out-of-round family: |asymmetry| drawn in this range (relative), any orientation
+ASYMMETRY = (0.01, 0.03)
+
+
+def coverage_interval(inside: int, runs: int, level: float = 0.95) -> tuple[float, float]:
+    """Clopper-Pearson interval of a coverage of ``inside`` in ``runs`` (fractions)."""
+    from scipy.stats import beta
+
+    if runs == 0:
+        return (0.0, 1.0)
+    a = (1 - level) / 2
+    lo = 0.0 if inside == 0 else float(beta.ppf(a, inside, runs - inside + 1))
+    hi = 1.0 if inside == runs else float(beta.ppf(1 - a, inside + 1, runs - inside))
+    return lo, hi
+
+
+def family_run(family: str, rng: np.random.Generator, default_budget: bool
+               ) -> tuple[dict[str, Any], ProcedureConfig, float | None]:
+    """(scene changes, config, tip_roundness_mm) of one run of ``family`` on the realistic
+    scene, the right budget configured (the scene's backlash and the family's term) unless
+    ``default_budget``."""
+    from dataclasses import replace
+
+    base = ProcedureConfig(quality=QualityGate(max_u95_mm=10.0))
+    robot = load_yaml(scenes_dir() / "realistic.yaml")["robot"]
+    play = float(robot.get("backlash_mm", 0.0))
+    budget = replace(base.uncertainty.budget, robot_backlash_mm=(play, play, play))
+    changes: dict[str, Any] = {}
+    roundness = None
+    if family == "scale":
+        scale = np.clip(rng.normal(0.0, SCALE_PPM * 1e-6, 3), -0.0099, 0.0099)
+        changes["robot"] = {"geometry": {"linear_axes": np.diag(1.0 + scale).tolist()}}
+        budget = replace(budget, robot_linear_scale_ppm=(SCALE_PPM,) * 3)
+    elif family == "out-of-round":
+        a = float(rng.uniform(*ASYMMETRY) * rng.choice([-1.0, 1.0]))
+        changes["tool"] = {"asymmetry": a, "asymmetry_angle_deg": float(rng.uniform(-90, 90))}
+        roundness = 2.0 * abs(a) * 0.5  # largest minus smallest radius of the 0.5 mm tip
+    config = replace(base, uncertainty=replace(base.uncertainty, budget=budget))
+    if family == "no-correction":
+        # half the runs the thesis' plain procedure, half the correction merely off
+        config = (config.thesis_baseline() if rng.random() < 0.5
+                  else replace(config, residual_correction=False))
+    if default_budget:
+        config = replace(config, uncertainty=base.uncertainty)
+        roundness = None
+    return changes, config, roundness
+
+
+def run_families(families: list[str], runs_per_family: int, seed: int, time_scale: float,
+                 small_frames: bool, default_budget: bool) -> int:
+    """Coverage of the bound per family with its Clopper-Pearson interval (target 95 +- 3 %
+    with the right budget); with ``default_budget`` the assumptions line each run printed."""
+    rng = np.random.default_rng(seed)
+    print(f"{'family':>14} {'#':>3} {'err um':>8} {'u95 um':>8} {'in':>3}  outcome")
+    rows: dict[str, dict[str, Any]] = {}
+    started = time.perf_counter()
+    for family in families:
+        inside = ok = refused = 0
+        assumptions: set[str] = set()
+        for i in range(runs_per_family):
+            changes, config, roundness = family_run(family, rng, default_budget)
+            spec = run_specs(["realistic"], 1, int(rng.integers(1, 2**31 - 1)))[0]
+            r = asyncio.run(run_once(spec, config, time_scale, small_frames, changes,
+                                     roundness))
+            if not r["ok"]:
+                refused += 1
+                print(f"{family:>14} {i + 1:>3} {'':>8} {'':>8} {'':>3}  refused: {r['error']}",
+                      flush=True)
+                continue
+            ok += 1
+            hit = r["error_mm"] <= r["u95_mm"]
+            inside += hit
+            assumptions.add(r["assumptions"])
+            print(f"{family:>14} {i + 1:>3} {r['error_mm'] * 1e3:>8.2f} "
+                  f"{r['u95_mm'] * 1e3:>8.2f} {'y' if hit else 'N':>3}", flush=True)
+        lo, hi = coverage_interval(inside, ok)
+        rows[family] = {"runs": runs_per_family, "successes": ok, "refused": refused,
+                        "inside": inside, "coverage": inside / ok if ok else None,
+                        "interval": [lo, hi], "assumptions": sorted(assumptions)}
+    print()
+    print(f"{'family':>14} {'runs':>5} {'refused':>8} {'coverage':>9} {'95 % interval':>16}")
+    met = True
+    for family, row in rows.items():
+        cov = row["coverage"]
+        text = "n/a" if cov is None else f"{cov * 100:.1f} %"
+        lo, hi = row["interval"]
+        print(f"{family:>14} {row['runs']:>5} {row['refused']:>8} {text:>9} "
+              f"[{lo * 100:5.1f}, {hi * 100:5.1f}] %")
+        for line in row["assumptions"]:
+            print(f"{'':>16}{line or 'bound assumes nothing beyond its model'}")
+        # the goal 95 +- 3 % must lie within what the runs allow
+        met = met and cov is not None and lo <= 0.98 and hi >= 0.92
+    print(f"\n{time.perf_counter() - started:.0f} s; {'default' if default_budget else 'right'} "
+          f"budget: goal 95 +- 3 % within every family's interval: {'yes' if met else 'NO'}")
+    return 0 if met or default_budget else 1
 
 
 def main() -> int:
@@ -192,7 +312,17 @@ def main() -> int:
     parser.add_argument("--full-frames", action="store_true",
                         help="the scenes' 2448 x 2048 frames (default: 2448 x 1024, faster)")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--families", nargs="+", choices=FAMILIES, default=None,
+                        help="instead of the scenes x shapes cases: the families outside the "
+                             "noise model on the realistic scene, the right budget configured")
+    parser.add_argument("--runs-per-family", type=int, default=30)
+    parser.add_argument("--default-budget", action="store_true",
+                        help="the families with the budget left at its default (the bound "
+                             "then names what it assumes)")
     args = parser.parse_args()
+    if args.families:
+        return run_families(args.families, args.runs_per_family, args.seed, args.time_scale,
+                            not args.full_frames, args.default_budget)
     if "default" not in args.scenes:
         parser.error("the default scene is needed (it measures the vision noise for the CRB)")
     # the motion check as configured by default (its stem direction is good to ~1 deg on
