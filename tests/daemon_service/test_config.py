@@ -55,6 +55,8 @@ def _with_devices(data: dict) -> dict:
          "tools.1.nominal_tcp_mm: expected 3 values, got 2"),
         ({"tools": {1: {"tip_radius_mm": 0}}},
          "tools.1.tip_radius_mm: 0.0 is below the minimum 0.01"),
+        ({"tools": {1: {"tip_roundness_mm": -0.01}}},
+         "tools.1.tip_roundness_mm: -0.01 is below the minimum 0.0"),
         ({"cell": {"cameras": {"y": {"image_y_sign": 0}}}},
          "cell.cameras.y.image_y_sign: 0 is not one of [1, -1]"),
         ({"cell": {"reference_point_mm": [0, 0, "a"]}},
@@ -138,6 +140,7 @@ def test_defaults_and_overrides(tmp_path: Path, monkeypatch) -> None:
     assert cfg.plc.watchdog_s is None
     assert cfg.tools[1].name == "stylus"
     assert cfg.tools[1].nominal_tcp_mm == (0.0, 0.0, -120.0)
+    assert cfg.tools[1].tip_roundness_mm is None  # not given: the bound assumes a round tip
     assert cfg.tools[2].nominal_tcp_mm == (0.0, 0.0, -90.0)
     assert cfg.robot == {"driver": "modbus-tcp", "host": "10.0.0.2"}
     assert cfg.state_dir == tmp_path / "var"

@@ -37,6 +37,12 @@ def test_nested_values_are_read() -> None:
     ({"correct_within_mm": 0.005}, "correct_within_mm: 0.005 is below servo_tolerance_mm"),
     ({"verify": {"orientations_deg": [[0, 55]]}}, "verify.orientations_deg[0]"),
     ({"unknown": 1}, "calibration.unknown: unknown key"),
+    ({"uncertainty": {"budget": {"robot_linear_scale_ppm": [100, 100]}}},
+     "calibration.uncertainty.budget.robot_linear_scale_ppm"),
+    ({"uncertainty": {"budget": {"camera_scale_ppm": -3}}},
+     "calibration.uncertainty.budget.camera_scale_ppm: -3.0 is below the minimum 0.0"),
+    ({"uncertainty": {"budget": {"robot_linear_scale_ppm": 5}}},
+     "calibration.uncertainty.budget.robot_linear_scale_ppm"),
 ])
 def test_bad_values_name_the_key(data: dict, message: str) -> None:
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -49,3 +55,17 @@ def test_thesis_baseline_is_plain_servo() -> None:
     assert not b.residual_correction
     assert b.reestimate_after_poses == 0
     assert b.safety == ProcedureConfig().safety
+
+
+def test_the_budget_keys_default_to_not_given_and_are_read() -> None:
+    """Every Type B input is null (not given: the bound names it) until a cell states it."""
+    budget = from_mapping(ProcedureConfig, None, "calibration").uncertainty.budget
+    assert budget.robot_linear_scale_ppm is None and budget.robot_backlash_mm is None
+    assert budget.robot_azimuth_zero_deg is None and budget.robot_tilt_zero_deg is None
+    assert budget.camera_scale_ppm is None
+    c = from_mapping(ProcedureConfig, {"uncertainty": {"budget": {
+        "robot_linear_scale_ppm": [100, 100, 200], "robot_tilt_zero_deg": 0.01,
+        "robot_backlash_mm": [0.003, 0.003, 0.002]}}}, "calibration")
+    assert c.uncertainty.budget.robot_linear_scale_ppm == (100.0, 100.0, 200.0)
+    assert c.uncertainty.budget.robot_tilt_zero_deg == pytest.approx(0.01)
+    assert c.uncertainty.budget.robot_backlash_mm == (0.003, 0.003, 0.002)
