@@ -65,9 +65,10 @@ class TypeBInputs:
     when ``mapping_nominal``; tip_roundness_mm: the tool's out-of-roundness (peak-to-valley,
     mm), ``tip_roundness_key`` the tool-table key it comes from; tool_axis: unit vector of the
     tool axis in the flange frame (tip to flange); residual_correction: whether the estimate
-    applied the measured residuals; robot_backlash_mm: the full play of each linear axis
-    (mm) and approach (N, 3, all poses in measurement order): the sign of each axis' last
-    commanded move before the pose (0: not moved), the side it rests from.
+    applied the measured residuals; robot_backlash_mm / _deg: the full play of each linear
+    (mm) and rotary (deg) axis, and rest_side (N, 5: x, y, z, azimuth, tilt; all poses in
+    measurement order): the sign of each axis' last commanded move before the pose (0: not
+    moved), the side it rests from.
     """
 
     robot_linear_scale_ppm: tuple[float, float, float] | None = None
@@ -79,7 +80,8 @@ class TypeBInputs:
     tool_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
     residual_correction: bool = True
     robot_backlash_mm: tuple[float, float, float] | None = None
-    approach: Any = None  # (N, 3): per pose and linear axis the sign of its last move
+    robot_backlash_deg: tuple[float, float] | None = None
+    rest_side: Any = None  # (N, 5): per pose and axis the sign of its last move
 
 
 @dataclass(frozen=True)
@@ -181,34 +183,53 @@ def type_b_terms(L_tcp: np.ndarray, linear_joints_mm: np.ndarray, jacobians: np.
 BACKLASH_REL_UNCERTAINTY = 0.25
 
 
-def backlash_offsets_mm(inputs: TypeBInputs, n: int) -> np.ndarray | None:
-    """(N, 3): the true linear position minus the reported one at each pose, base mm: an
-    axis that last moved in + stops half its play short, one that moved in - half its play
-    beyond (true = reported - b/2 sign); None without the play or the approach signs."""
-    if inputs.robot_backlash_mm is None or inputs.approach is None:
+def backlash_offsets_mm(inputs: TypeBInputs, jacobians: np.ndarray) -> np.ndarray | None:
+    """(N, 3): the true pivot position minus the reported one at each pose from the axes'
+    play, base mm: an axis that last moved in + stops half its play short, one that moved
+    in - half its play beyond (true = reported - b/2 sign); the rotary axes' through the
+    pivot Jacobians ``jacobians`` (N, 3, 2, mm per deg). None without any play given or
+    without the rest sides."""
+    if (inputs.robot_backlash_mm is None and inputs.robot_backlash_deg is None) \
+            or inputs.rest_side is None:
         return None
-    s = np.asarray(inputs.approach, dtype=float)
-    if s.shape != (n, 3):
+    J = np.asarray(jacobians, dtype=float)
+    s = np.asarray(inputs.rest_side, dtype=float)
+    if s.shape != (J.shape[0], 5):
         return None
-    return -0.5 * np.asarray(inputs.robot_backlash_mm, dtype=float)[None, :] * s
+    out = np.zeros((J.shape[0], 3))
+    if inputs.robot_backlash_mm is not None:
+        out += -0.5 * np.asarray(inputs.robot_backlash_mm, dtype=float)[None, :] * s[:, :3]
+    if inputs.robot_backlash_deg is not None:
+        rot = -0.5 * np.asarray(inputs.robot_backlash_deg, dtype=float)[None, :] * s[:, 3:]
+        out += np.einsum("nik,nk->ni", J, rot)
+    return out
 
 
-def backlash_term(L_tcp: np.ndarray, offsets_mm: np.ndarray | None,
-                  inputs: TypeBInputs) -> tuple[BudgetTerm, np.ndarray]:
-    """The budget row of the backlash correction (its remaining uncertainty,
-    BACKLASH_REL_UNCERTAINTY of the correction's effect on the TCP) and its covariance."""
-    key = f"{BUDGET_KEY}.robot_backlash_mm"
+def backlash_terms(L_tcp: np.ndarray, offsets_mm: np.ndarray | None,
+                   inputs: TypeBInputs) -> tuple[list[BudgetTerm], np.ndarray]:
+    """The budget rows of the backlash: the correction's remaining uncertainty
+    (BACKLASH_REL_UNCERTAINTY of its effect on the TCP) where a play is given, an assumed row
+    for each play not given; and the covariance (3, 3, mm^2)."""
+    rows: list[BudgetTerm] = []
+    for unit, given in (("mm", inputs.robot_backlash_mm), ("deg", inputs.robot_backlash_deg)):
+        if given is None:
+            rows.append(BudgetTerm(f"robot backlash ({'linear' if unit == 'mm' else 'rotary'})",
+                                   "type B", f"{BUDGET_KEY}.robot_backlash_{unit}",
+                                   "not given: assumed none", 0.0, "quadrature", True))
     if offsets_mm is None:
-        return (BudgetTerm("robot backlash", "type B", key, "not given: assumed none", 0.0,
-                           "quadrature", True), np.zeros((3, 3)))
+        return rows, np.zeros((3, 3))
     effect = np.asarray(L_tcp, dtype=float) @ _stack(offsets_mm)
     g = BACKLASH_REL_UNCERTAINTY * effect
     b = inputs.robot_backlash_mm or (0.0, 0.0, 0.0)
-    return (BudgetTerm("robot backlash (corrected)", "type B", key,
-                       f"play {', '.join(f'{v * 1e3:g}' for v in b)} um, correction "
-                       f"{np.linalg.norm(effect) * 1e3:.2f} um, u {BACKLASH_REL_UNCERTAINTY:.0%}",
-                       1.959964 * float(np.linalg.norm(g)), "quadrature", False,
-                       tuple(float(v) for v in g)), np.outer(g, g))
+    rot = inputs.robot_backlash_deg or (0.0, 0.0)
+    key = f"{BUDGET_KEY}.robot_backlash_{'mm' if inputs.robot_backlash_mm is not None else 'deg'}"
+    rows.insert(0, BudgetTerm(
+        "robot backlash (corrected)", "type B", key,
+        f"play {', '.join(f'{v * 1e3:g}' for v in b)} um, {', '.join(f'{v:g}' for v in rot)} "
+        f"deg, correction {np.linalg.norm(effect) * 1e3:.2f} um, u "
+        f"{BACKLASH_REL_UNCERTAINTY:.0%}", 1.959964 * float(np.linalg.norm(g)), "quadrature",
+        False, tuple(float(v) for v in g)))
+    return rows, np.outer(g, g)
 
 
 def uncorrected_residual_shift_mm(L_tcp: np.ndarray, residuals_mm: np.ndarray) -> np.ndarray:

@@ -55,7 +55,7 @@ from pivotd.calibration.budget import (
     TypeBInputs,
     assumptions_line,
     backlash_offsets_mm,
-    backlash_term,
+    backlash_terms,
     type_b_terms,
     uncorrected_residual_shift_mm,
 )
@@ -523,15 +523,16 @@ def estimate_with_uncertainty(solution: Any, poses: np.ndarray, residuals_mm: np
         used = np.ones(P.shape[0], dtype=bool)
     if int(used.sum()) * 3 - 6 <= 0:
         return solution, None
-    # the robot's backlash, where its play is given: each pose's true flange position
-    backlash = backlash_offsets_mm(type_b, P.shape[0])
-    if backlash is not None:
-        P[:, :3, 3] += backlash
     joints = list(joints)
     used_joints = [j for j, u in zip(joints, used, strict=True) if u]
     # seats over the whole sequence (a rejected pose between two others still moved them)
     seats = seat_groups(joints)[used]
-    J = pivot_jacobians(used_joints, solution.tcp_mm, geometry)
+    J_all = pivot_jacobians(joints, solution.tcp_mm, geometry)
+    J = J_all[used]
+    # the robot's backlash, where its play is given: each pose's true pivot position
+    backlash = backlash_offsets_mm(type_b, J_all)
+    if backlash is not None:
+        P[:, :3, 3] += backlash
     A, b = _stacked(P[used])
     fit = None
     if weighted:
@@ -568,9 +569,9 @@ def estimate_with_uncertainty(solution: Any, poses: np.ndarray, residuals_mm: np
                                       method=f"{refined.method}+backlash")
     q = np.asarray([j.as_array()[:3] for j in used_joints], dtype=float)
     terms, cov_b, bias = type_b_terms(L[:3], q, J, residuals[used], type_b)
-    row, cov_backlash = backlash_term(L[:3], None if backlash is None else backlash[used],
-                                      type_b)
-    terms.insert(3, row)
+    rows, cov_backlash = backlash_terms(L[:3], None if backlash is None else backlash[used],
+                                        type_b)
+    terms[3:3] = rows
     cov_b = cov_b + cov_backlash
     shift = None
     if residual_correction:

@@ -270,6 +270,9 @@ class UncertaintyBudgetSettings:
         None, "full backlash (play) of the linear axes x, y, z (mm, a reversal test): each "
         "pose is corrected by half of it against the side its axis last moved from, 25 % of "
         "the correction stays in the bound; null: assumed none", min=0.0, max=1.0)
+    robot_backlash_deg: tuple[float, float] | None = _f(
+        None, "full backlash (play) of the rotary axes azimuth, tilt (deg): corrected as "
+        "robot_backlash_mm, through each pose's Jacobian; null: assumed none", min=0.0, max=1.0)
     camera_scale_ppm: float | None = _f(
         None, "standard uncertainty of the cameras' scale (PPMM) while the camera-to-robot "
         "mapping is the nominal one (ppm); null: assumed exact", min=0.0, max=100000.0)

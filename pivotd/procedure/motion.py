@@ -71,9 +71,11 @@ MAX_SPLIT_DEPTH = 5
 #: noise) is not sent: the robot is already there
 ALREADY_THERE_MM = 0.002
 ALREADY_THERE_DEG = 0.002
-#: a linear axis whose commanded target changed by more than this (mm) moved: its direction
-#: is the side it came to rest from (MotionGuard.linear_approach)
-APPROACH_STEP_MM = 1e-5
+#: an axis whose commanded target changed by more than this (x, y, z mm; azimuth, tilt deg)
+#: moved: its direction is the side it came to rest from (MotionGuard.rest_side). The rotary
+#: step is above the ~0.001 deg by which a servo move re-commands the rotary axes where the
+#: encoders say they are (not a move of their gears)
+APPROACH_STEP = np.array([1e-5, 1e-5, 1e-5, 0.005, 0.005])
 #: smallest speed fraction ever sent (the controller accepts (0, 1])
 MIN_SPEED_FRACTION = 1e-4
 
@@ -105,9 +107,9 @@ class MotionGuard:
         self.moves_sent = 0
         self.moves_by_kind: dict[str, int] = {}
         self.current: Joints | None = None
-        # per linear axis x, y, z the sign of its last commanded move (+1, -1; 0: not moved
-        # in this job): the side a backlash-affected axis came to rest from
-        self.linear_approach = np.zeros(3)
+        # per axis x, y, z, azimuth, tilt the sign of its last commanded move (+1, -1; 0: not
+        # moved in this job): the side a backlash-affected axis came to rest from
+        self.rest_side = np.zeros(5)
         self._last_target: np.ndarray | None = None
         self.last_check: MoveCheck | None = None
         self.last_speed: float | None = None
@@ -130,7 +132,7 @@ class MotionGuard:
         self.moves_sent = 0
         self.moves_by_kind = {}
         self.current = None
-        self.linear_approach = np.zeros(3)
+        self.rest_side = np.zeros(5)
         self._last_target = None
         if self._runs or self.link_count is None:
             self.link_count = self._links()
@@ -248,11 +250,11 @@ class MotionGuard:
         self.moves_sent += 1
         self.moves_by_kind[kind] = self.moves_by_kind.get(kind, 0) + 1
         # against the previous commanded target (what the axis' gears last followed)
-        step = target.as_array()[:3] - (self._last_target if self._last_target is not None
-                                        else current.as_array()[:3])
-        moved = np.abs(step) > APPROACH_STEP_MM
-        self.linear_approach = np.where(moved, np.sign(step), self.linear_approach)
-        self._last_target = target.as_array()[:3]
+        step = target.as_array() - (self._last_target if self._last_target is not None
+                                    else current.as_array())
+        moved = np.abs(step) > APPROACH_STEP
+        self.rest_side = np.where(moved, np.sign(step), self.rest_side)
+        self._last_target = target.as_array()
         self.last_check, self.last_speed = check, speed
         # the robot may be anywhere after a failed move: forget the position until re-read
         self.current = None

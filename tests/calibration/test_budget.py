@@ -176,11 +176,13 @@ def test_assumptions_line_names_every_term_not_given() -> None:
     line = u.assumptions
     assert "\n" not in line
     for key in ("robot_linear_scale_ppm", "robot_azimuth_zero_deg", "robot_tilt_zero_deg",
-                "robot_backlash_mm", "camera_scale_ppm", "tip_roundness_mm"):
+                "robot_backlash_mm", "robot_backlash_deg", "camera_scale_ppm",
+                "tip_roundness_mm"):
         assert key in line
     given = TypeBInputs(robot_linear_scale_ppm=(0.0, 0.0, 0.0), robot_rotary_zero_deg=(0, 0),
                         camera_scale_ppm=0.0, tip_roundness_mm=0.0,
-                        robot_backlash_mm=(0.0, 0.0, 0.0), approach=np.zeros((len(PLAN), 3)))
+                        robot_backlash_mm=(0.0, 0.0, 0.0), robot_backlash_deg=(0.0, 0.0),
+                        rest_side=np.zeros((len(PLAN), 5)))
     _, u = estimate_with_uncertainty(sol, P, r, joints, IDEAL_GEOMETRY, type_b=given)
     assert u.assumptions == "" and assumptions_line(u.budget) == ""
     # a calibrated camera mapping: the camera scale is measured, not a term
@@ -196,13 +198,14 @@ def test_backlash_is_corrected_once_its_play_is_given() -> None:
     budget; without it the bias is the TCP's and the line names the key."""
     rng = np.random.default_rng(3)
     play = np.array([0.003, 0.003, 0.003])
-    signs = rng.choice([-1.0, 1.0], size=(len(PLAN), 3))
+    signs = np.zeros((len(PLAN), 5))
+    signs[:, :3] = rng.choice([-1.0, 1.0], size=(len(PLAN), 3))
     poses, joints, seen = [], [], []
     for (az, tilt), R, s in zip(PLAN, ROTATIONS, signs, strict=True):
         T, j = pose(R, -R @ TCP, az, tilt)
         poses.append(T)
         joints.append(j)
-        seen.append(-0.5 * play * s + rng.normal(0.0, 0.00005, 3))  # the true pivot
+        seen.append(-0.5 * play * s[:3] + rng.normal(0.0, 0.00005, 3))  # the true pivot
     P = np.stack(poses)
     r = np.stack(seen) - seen[0]
     r[0] = 0.0
@@ -211,7 +214,7 @@ def test_backlash_is_corrected_once_its_play_is_given() -> None:
     assert bias > 0.001
     refined, u = estimate_with_uncertainty(
         sol, P, r, joints, IDEAL_GEOMETRY,
-        type_b=TypeBInputs(robot_backlash_mm=tuple(play), approach=signs))
+        type_b=TypeBInputs(robot_backlash_mm=tuple(play), rest_side=signs))
     assert float(np.linalg.norm(refined.tcp_mm - TCP)) < 0.1 * bias
     assert refined.method.endswith("+backlash")
     row = next(t for t in u.budget if t.name.startswith("robot backlash"))
@@ -219,3 +222,33 @@ def test_backlash_is_corrected_once_its_play_is_given() -> None:
     assert "robot_backlash_mm" not in u.assumptions
     _, bare = estimate_with_uncertainty(sol, P, r, joints, IDEAL_GEOMETRY)
     assert "robot_backlash_mm" in bare.assumptions
+
+
+def test_rotary_backlash_is_corrected_through_the_jacobians() -> None:
+    """The rotary axes rest half their play (0.03 deg) short of their last move: at 120 mm
+    ~30 um per pose, a few um of it a fixed TCP bias; given the play, the poses are corrected
+    through each pose's pivot Jacobian (the rotation itself exact, the linearisation's
+    second-order rest only)."""
+    rng = np.random.default_rng(6)
+    play = np.array([0.03, 0.03])
+    signs = np.zeros((len(PLAN), 5))
+    signs[:, 3:] = rng.choice([-1.0, 1.0], size=(len(PLAN), 2))
+    poses, joints, seen = [], [], []
+    for (az, tilt), R, s in zip(PLAN, ROTATIONS, signs, strict=True):
+        T, j = pose(R, -R @ TCP, az, tilt)
+        true = forward(Joints(0.0, 0.0, 0.0, az - 0.5 * play[0] * s[3],
+                              tilt - 0.5 * play[1] * s[4]))[:3, :3]
+        poses.append(T)
+        joints.append(j)
+        seen.append(true @ TCP + T[:3, 3])
+    P = np.stack(poses)
+    r = np.stack(seen) - seen[0]
+    r[0] = 0.0
+    sol = solve_tcp(P, r)
+    bias = float(np.linalg.norm(sol.tcp_mm - TCP))
+    assert bias > 0.002
+    refined, u = estimate_with_uncertainty(
+        sol, P, r, joints, IDEAL_GEOMETRY,
+        type_b=TypeBInputs(robot_backlash_deg=tuple(play), rest_side=signs))
+    assert float(np.linalg.norm(refined.tcp_mm - TCP)) < 0.1 * bias
+    assert "robot_backlash_deg" not in u.assumptions and "robot_backlash_mm" in u.assumptions

@@ -185,7 +185,7 @@ def test_backlash_bias_of_the_plan_is_corrected_once_the_play_is_given() -> None
         rig, job = run(config, seed=1, **robot)
         result = asyncio.run(job.run(lambda p: None))
         errors[name] = np.asarray(result.tcp_mm) - rig.cell.true_tcp_mm
-        approach = [p["linear_approach"] for p in result.details["poses"]]
+        approach = [p["rest_side"][:3] for p in result.details["poses"]]
         assert all(set(a) <= {-1, 0, 1} for a in approach) and any(0 not in a for a in approach)
     assert np.linalg.norm(errors["bare"]) > 0.003
     assert np.linalg.norm(errors["corrected"]) < 0.3 * np.linalg.norm(errors["bare"])

@@ -75,16 +75,16 @@ class _PoseRecord:
     reference: tuple[ViewCircle, ViewCircle] | None = None
     # the pairs grabbed before the accepted one (servo iterations 0 .. servo_moves - 1)
     earlier: list[dict[str, Any]] = field(default_factory=list)
-    # per linear axis the sign of its last commanded move before the pose was measured
-    # (the side it rests from: the backlash pattern of the pose set)
-    approach: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # per axis (x, y, z, azimuth, tilt) the sign of its last commanded move before the pose
+    # was measured (the side it rests from: the backlash pattern of the pose set)
+    rest_side: np.ndarray = field(default_factory=lambda: np.zeros(5))
 
     def as_record(self) -> dict[str, Any]:
         d: dict[str, Any] = {
             "pose": self.index, "azimuth_deg": self.azimuth_deg, "tilt_deg": self.tilt_deg,
             "joints": _vec(self.joints.as_array()), "residual_mm": _vec(self.residual_mm),
             "servo_moves": self.servo_moves, "image_pairs": self.image_pairs,
-            "linear_approach": [int(v) for v in self.approach],
+            "rest_side": [int(v) for v in self.rest_side],
         }
         if self.earlier:
             d["servo_iterations"] = self.earlier
@@ -178,7 +178,7 @@ class PivotCalibrationJob(CalibrationJob):
         self.keep_overlay("pose01_reference", frames, ref_circles, (None, None))
         records = [_PoseRecord(1, ref_az, ref_tilt, j_ref, forward(j_ref, self.cell.geometry),
                                np.zeros(3), 0, 1, None, ref_circles,
-                               approach=self._linear_approach())]
+                               rest_side=self._rest_side())]
         # the pivot's base position at the reference pose, by the current estimate
         pivot = pivot_position(j_ref, tcp, self.cell.geometry)
         estimates: list[dict[str, Any]] = [{"after_pose": 1, "tcp_mm": _vec(tcp)}]
@@ -221,7 +221,7 @@ class PivotCalibrationJob(CalibrationJob):
                 joints = await self.robot.move(self.linear_move(joints, -residual), "servo")
             rec = _PoseRecord(k, az, tilt, joints, forward(joints, self.cell.geometry),
                               residual, servo_moves, self.counters.image_pairs - pairs_before,
-                              shift, earlier=earlier, approach=self._linear_approach())
+                              shift, earlier=earlier, rest_side=self._rest_side())
             records.append(rec)
             # 3. a better estimate: later poses then land closer to the reference (a solve
             # with outlier tests, ~10 ms of numpy: on the worker, the loop serves the PLC)
@@ -265,8 +265,8 @@ class PivotCalibrationJob(CalibrationJob):
         shift = await self.measure_shift(frames, az, tilt)
         return frames, shift, self.residual_mm(shift)
 
-    def _linear_approach(self) -> np.ndarray:
-        return np.array(getattr(self.robot, "linear_approach", np.zeros(3)), dtype=float)
+    def _rest_side(self) -> np.ndarray:
+        return np.array(getattr(self.robot, "rest_side", np.zeros(5)), dtype=float)
 
     def _z_views(self, before: PairShift | None, again: tuple[Any, PairShift, np.ndarray]
                  ) -> tuple[tuple[float, float] | None, tuple[bool, bool]]:
@@ -343,7 +343,9 @@ class PivotCalibrationJob(CalibrationJob):
             residual_correction=self.config.residual_correction,
             robot_backlash_mm=(None if b.robot_backlash_mm is None
                                else tuple(float(v) for v in b.robot_backlash_mm)),
-            approach=np.stack([r.approach for r in records]) if records else None)
+            robot_backlash_deg=(None if b.robot_backlash_deg is None
+                                else tuple(float(v) for v in b.robot_backlash_deg)),
+            rest_side=np.stack([r.rest_side for r in records]) if records else None)
 
     def _quality_gate(self, sol: TcpSolution, records: Sequence[_PoseRecord]
                       ) -> tuple[TcpSolution, TcpUncertainty, dict[str, Any]]:
