@@ -35,6 +35,12 @@ residuals cannot rule out (RATIO_CONFIDENCE_LR): with 8 poses rho is poorly know
 bound at the best rho alone under-covers. The pose planner avoids shared seats
 (pivotd/calibration/planner.py); the model keeps the bound honest where a plan has them.
 
+The budget (pivotd/calibration/budget.py, docs/uncertainty.md). What no residual can show
+(the robot's scale and zero offsets, its backlash, the cameras' nominal scale, the tip's
+shape) enters as GUM Type B terms propagated through the estimator actually used; a run
+without residual correction gets the bound of its own procedure (the corrected poses' bound
+plus the known shift of leaving the residuals out), never the correction's.
+
 Why not the chi-square ellipsoid radius sqrt(lambda_max chi^2_3(0.95)) or s * 2.8: the first
 covers far more than 95 % when M is elongated, the second ignores that s is itself uncertain
 with 18 degrees of freedom (8 poses), which alone makes a 2-sigma-like bound cover ~91 %.
