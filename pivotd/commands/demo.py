@@ -21,7 +21,8 @@ should: Clear from Aborted, then Reset. Exit 0 when the
 calibration succeeded within ``--max-error-um`` of the truth, 1 otherwise, 2 for bad input.
 ``--json``: one object on the last line, ``{"tcp_mm", "tcp_u95_mm", "tcp_sigma_mm",
 "true_tcp_mm", "error_um", "poses", "image_pairs", "robot_moves", "sim_time_s", "rms_mm",
-...}`` (lengths mm, errors um, sim_time_s simulated seconds of the calibration).
+"bound_assumes", ...}`` (lengths mm, errors um, sim_time_s simulated seconds of the
+calibration; bound_assumes: the budget's line of what the bound takes as exact).
 
 The simulated clock runs ``--time-scale`` times faster than real time (default 20): moves and
 settling take less wall time, every reported duration is still simulated seconds. The clock
@@ -330,6 +331,9 @@ async def _demo(args: argparse.Namespace) -> int:
         "error_within_u95": (bool(error_um / 1000.0 <= record["tcp_u95_mm"])
                              if isinstance(record.get("tcp_u95_mm"), (int, float)) else None),
         "max_mm": round(float(result.max_mm), 6) if math.isfinite(result.max_mm) else None,
+        # what the bound takes as exact (docs/uncertainty.md); "" when every input is given
+        "bound_assumes": ((record.get("details") or {}).get("uncertainty") or {}).get(
+            "assumptions"),
         "time_scale": cell.clock.time_scale,
         "wall_time_s": round(wall, 2),
         "report": str(report) if report else None,
@@ -344,6 +348,8 @@ async def _demo(args: argparse.Namespace) -> int:
     print("u95      " + (f"{u95 * 1000:.2f} um (tcp_u95_mm {u95:.6f}: 95 % bound on the TCP "
                          f"error; 1 sigma x/y/z {', '.join(f'{v * 1000:.2f}' for v in sigma)} um)"
                          if u95 is not None and sigma else "n/a"))
+    if summary["bound_assumes"]:
+        print(f"         {summary['bound_assumes']} (docs/uncertainty.md)")
     print(f"error    {error_um:.2f} um; RMS {result.rms_mm * 1000:.2f} um, max "
           f"{result.max_mm * 1000:.2f} um over {result.poses_used} poses")
     print(f"cost     {summary['image_pairs']} image pairs, {summary['robot_moves']} robot moves, "

@@ -38,6 +38,9 @@ def test_demo_json(tmp_path: Path) -> None:
     assert summary["robot_moves"] >= summary["poses"]
     assert 0.0 < summary["rms_mm"] <= 0.005
     assert summary["sim_time_s"] > 0.0
+    # the default budget: the bound names what it assumes, in the JSON and on its own line
+    assert "robot_linear_scale_ppm" in summary["bound_assumes"]
+    assert any(line.strip().startswith("bound assumes") for line in lines[:-1])
     # progress lines came before, as the PLC saw them, and the report folder exists
     assert any("Execute" in line and "pose" in line for line in lines[:-1])
     report = Path(summary["report"])
