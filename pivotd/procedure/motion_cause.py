@@ -89,18 +89,28 @@ def judge_servo(commanded_mm: Any, measured_mm: Any, z_views_mm: tuple[float, fl
 
 
 def judge_stem(differences_deg: tuple[float | None, float | None],
-               tolerances_deg: tuple[float, float]) -> Cause:
+               tolerances_deg: tuple[float, float],
+               previous_differences_deg: tuple[float | None, float | None] = (None, None)
+               ) -> Cause:
     """A stem direction off the commanded orientation: ``differences_deg`` seen minus
-    predicted per camera (None: not measurable), against each camera's tolerance."""
+    predicted per camera (None: not measurable), against each camera's tolerance;
+    ``previous_differences_deg``: the same against the previous pose's orientation (both
+    cameras showing that one: old frames, or a robot that did not move - undecided)."""
     off = [d is not None and abs(d) > t
            for d, t in zip(differences_deg, tolerances_deg, strict=True)]
     follows = [d is not None and abs(d) <= t
                for d, t in zip(differences_deg, tolerances_deg, strict=True)]
+    old = [d is not None and abs(d) <= t
+           for d, t in zip(previous_differences_deg, tolerances_deg, strict=True)]
+    if off[0] and off[1] and old[0] and old[1]:
+        return Cause(UNDECIDED, "both cameras show the previous pose's orientation: old frames "
+                     "from both (a shared trigger or acquisition fault) or a robot that did "
+                     "not move")
     if off[0] and off[1]:
         return Cause(ROBOT, "both cameras see the tool's stem off the commanded orientation "
-                     f"(x {differences_deg[0]:+.1f}, y {differences_deg[1]:+.1f} deg): the "
-                     "tool is at another orientation, the robot's rotary axes are the likelier "
-                     "cause")
+                     f"(x {differences_deg[0]:+.1f}, y {differences_deg[1]:+.1f} deg) and off "
+                     "the previous pose's: the tool is at another orientation, the robot's "
+                     "rotary axes are the likelier cause")
     for i, view in enumerate("xy"):
         if off[i] and follows[1 - i]:
             return Cause(f"camera {view}", f"only the {view}-camera sees the stem off the "

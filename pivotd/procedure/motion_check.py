@@ -232,7 +232,11 @@ class MotionChecker:
             return judge_unchanged(unchanged)  # type: ignore[arg-type]
         x = self.stem_difference(frames[0], "x", azimuth_deg, tilt_deg)
         y = self.stem_difference(frames[1], "y", azimuth_deg, tilt_deg)
-        return judge_stem((x[0], y[0]), (x[1], y[1]))
+        previous: tuple[float | None, float | None] = (None, None)
+        if self.previous_orientation is not None:
+            previous = (self.stem_difference(frames[0], "x", *self.previous_orientation)[0],
+                        self.stem_difference(frames[1], "y", *self.previous_orientation)[0])
+        return judge_stem((x[0], y[0]), (x[1], y[1]), previous)
 
     def judge_servo_pair(self, violation: Violation, frames: tuple[Any, Any],
                          orientation_deg: tuple[float, float] | None,

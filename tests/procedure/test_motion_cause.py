@@ -8,6 +8,8 @@ import asyncio
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pivotd.configtools import load_yaml
 from pivotd.errors import RobotDoesNotFollowCommand, RobotError
@@ -60,6 +62,9 @@ def test_servo_without_the_orientation_evidence_is_undecided() -> None:
 
 def test_stem_and_unchanged_judgments() -> None:
     assert judge_stem((14.0, -12.0), (10.0, 10.0)).side == "robot"
+    assert judge_stem((14.0, -12.0), (10.0, 10.0), (30.0, 25.0)).side == "robot"
+    # both show the previous pose: old frames from both, or a robot that did not move
+    assert judge_stem((14.0, -12.0), (10.0, 10.0), (0.5, -1.0)).side == "undecided"
     assert judge_stem((14.0, 0.5), (10.0, 10.0)).side == "camera x"
     assert judge_stem((0.3, 25.0), (10.0, 20.0)).side == "camera y"
     assert judge_stem((14.0, None), (10.0, 10.0)).side == "undecided"
@@ -86,3 +91,26 @@ def test_a_robot_ten_times_off_its_model_is_named_not_the_cameras() -> None:
     assert exc.details["check"] == "servo_shift"
     assert "the robot does not follow its command" in str(exc)
     assert rig.robot_is_stopped()
+
+
+_MM = st.floats(-0.3, 0.3, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(c=st.tuples(_MM, _MM, _MM), m=st.tuples(_MM, _MM, _MM), zx=_MM, zy=_MM,
+       stems=st.tuples(st.sampled_from([True, False, None]),
+                       st.sampled_from([True, False, None])),
+       view=st.sampled_from([0, 1]))
+def test_a_camera_whose_frame_did_not_change_is_never_the_robot(c, m, zx, zy, stems,
+                                                                 view) -> None:
+    """Oracle: a frame unchanged over a move its camera sees (>= 10 um in its plane) while
+    the other changed is that camera's fault, whatever the other figures say; and the robot
+    is named only when both stems follow the command."""
+    c = np.asarray(c)
+    seen = np.hypot(c[view], c[2])
+    changed = (False, True) if view == 0 else (True, False)
+    cause = judge_servo(c, np.asarray(m), (zx, zy), stems, changed)
+    if seen >= 0.010:
+        assert cause.side == f"camera {'xy'[view]}"
+    if cause.side == "robot":
+        assert stems == (True, True)
