@@ -54,7 +54,7 @@ def _f(v: Any) -> float | None:
 
 def _um3(v: Any) -> str:
     try:
-        return "(" + ", ".join(f"{float(c) * 1000.0:+.1f}" for c in v) + ") um"
+        return "(" + ", ".join(f"{float(c) * 1000.0:+.1f}" for c in v) + ") µm"
     except (TypeError, ValueError):
         return "n/a"
 
@@ -71,7 +71,7 @@ def verdict_of(record: Mapping[str, Any]) -> tuple[bool | None, str]:
         return None, ""
     if int(code) == 0:
         rms = _f(record.get("rms_mm"))
-        return True, "job ok" + (f", RMS {rms * 1000.0:.2f} um" if rms is not None else "")
+        return True, "job ok" + (f", RMS {rms * 1000.0:.2f} µm" if rms is not None else "")
     return False, f"job failed, error {int(code)}"
 
 
@@ -137,16 +137,16 @@ def _status(kind: str, index: int, m: re.Match[str], entry: Mapping[str, Any] | 
         for earlier in entry.get("servo_iterations") or []:
             if earlier.get("iteration") == iteration:
                 return (f"servo iteration {iteration}: offset {_um3(earlier.get('residual_mm'))}"
-                        + (f", outside +-{band * 1000.0:g} um: moved again" if band else
+                        + (f", outside +-{band * 1000.0:g} µm: moved again" if band else
                            ": moved again"))
         return (f"servo iteration {iteration}: offset {_um3(entry.get('residual_mm'))}"
-                + (f", within +-{band * 1000.0:g} um: accepted" if band else ": accepted"))
+                + (f", within +-{band * 1000.0:g} µm: accepted" if band else ": accepted"))
     if kind == "verify":
         limit = _f(details.get("max_offset_limit_mm"))
         offsets = details.get("offsets_mm") or []
         if 2 <= index <= len(offsets) + 1:
             value = float(offsets[index - 2]) * 1000.0
             ok = limit is None or value <= limit * 1000.0
-            return (f"offset {value:.1f} um" + (f" {'<=' if ok else '>'} limit "
-                                                 f"{limit * 1000.0:g} um" if limit else ""))
+            return (f"offset {value:.1f} µm" + (f" {'<=' if ok else '>'} limit "
+                                                 f"{limit * 1000.0:g} µm" if limit else ""))
     return ""

@@ -35,8 +35,9 @@ table{border-collapse:collapse;margin:.3em 0} td,th{border:1px solid #ddd;paddin
 text-align:left;vertical-align:top;font-size:.92em} th{background:#f4f4f4;font-weight:600}
 .num{font-family:ui-monospace,Menlo,Consolas,monospace}
 .failure{border-left:.4em solid #c0392b;background:#fdf0ee;padding:.6em 1em;margin:1em 0}
-.pair{display:flex;gap:.8em;flex-wrap:wrap;margin-bottom:1em}
-.pair figure{margin:0} .pair img{max-width:48vw;border:1px solid #ccc}
+.pair{display:grid;grid-template-columns:repeat(2,minmax(0,1fr));gap:.8em;margin-bottom:1em;
+max-width:1400px}
+.pair figure{margin:0;min-width:0} .pair img{max-width:100%;height:auto;border:1px solid #ccc}
 figcaption{font-size:.85em;color:#555} .muted{color:#777}
 details summary{cursor:pointer;font-weight:600}
 """
@@ -91,7 +92,7 @@ def _um(v: Any) -> str:
         f = float(v)
     except (TypeError, ValueError):
         return '<span class="muted">n/a</span>'
-    return f'<span class="num">{f * 1000.0:.3f} um</span>' if math.isfinite(f) else "n/a"
+    return f'<span class="num">{f * 1000.0:.3f} µm</span>' if math.isfinite(f) else "n/a"
 
 
 def _mm3(v: Any) -> str:
@@ -106,7 +107,7 @@ def _mm3(v: Any) -> str:
 def _headline(summary: Mapping[str, Any]) -> str:
     sigma = summary.get("tcp_sigma_mm")
     sigma_text = ('<span class="num">(' + ", ".join(f"{float(x) * 1000.0:.3f}" for x in sigma)
-                  + ") um</span>") if isinstance(sigma, list) and len(sigma) == 3 and all(
+                  + ") µm</span>") if isinstance(sigma, list) and len(sigma) == 3 and all(
         isinstance(x, (int, float)) for x in sigma) else '<span class="muted">n/a</span>'
     rows = [
         ("result code", _value(summary.get("code"))),

@@ -13,7 +13,10 @@ pivot's offset from the reference left after servoing at each pose (x, y, z, um,
 with the acceptance band +-``calibration.correct_within_mm``. Verify: per orientation the
 offset of the pivot with the stored TCP (um) and ``verify.max_offset_mm``. Camera-to-robot:
 the affine fit's residual per grid point. Repeatability: per pair the centre's deviation from
-the mean (um). A log scale is used when a limit is far above the values (the values stay
+the mean (um). A pivot calibration also gets (3) its uncertainty: u95 and the 1-sigma per
+axis against ``calibration.quality.max_u95_mm``, the limit it passes on - also for one the
+gate refused (403), whose record keeps only the gate's figures. A log scale is used when a
+limit is far above the values (the values stay
 visible and the margin shows).
 """
 
@@ -77,48 +80,82 @@ def _pivot_panels(record: Mapping[str, Any], details: Mapping[str, Any],
         limits = []
         rms = _um(gate.get("rms_3d_mm", solution.get("rms_3d_mm")))
         if rms is not None:
-            limits.append(Limit(rms, f"RMS of these distances {rms:.2f} um", "value"))
+            limits.append(Limit(rms, f"RMS of these distances {rms:.2f} µm", "value"))
         max_rms = _um(gate.get("max_rms_mm"))
         if max_rms is not None:
-            limits.append(Limit(max_rms, f"RMS limit {max_rms:g} um "
+            limits.append(Limit(max_rms, f"RMS limit {max_rms:g} µm "
                                          "(calibration.quality.max_rms_mm)"))
         max_d = _um(gate.get("max_distance_limit_mm"))
         if max_d is not None:
-            limits.append(Limit(max_d, f"distance limit {max_d:g} um "
+            limits.append(Limit(max_d, f"distance limit {max_d:g} µm "
                                        "(calibration.quality.max_distance_mm)", dash="-."))
+        drawn = [lim for lim in limits if lim.style == "limit"]
+        note = ("small bars well under the red lines: a good fit" if drawn else
+                "no RMS or distance limit is set (calibration.quality.max_rms_mm, "
+                "max_distance_mm): the job is judged on u95, in the panel below")
         panels.append(Panel(
             title="TCP fit: distance of each pose's pivot from the solved pivot, "
                   "|R tcp + t - pivot|",
-            x_label="pose (1 = reference)", y_label="distance (um)",
+            x_label="pose (1 = reference)", y_label="distance (µm)",
             labels=labels, series={"distance": [_um(d) for d in distances]}, limits=limits,
-            note="small bars well under the red lines: a good fit", positive=True))
+            note=note, positive=True))
     residuals = {f"{axis}": [None if p.get("residual_mm") is None else _um(p["residual_mm"][k])
                              for p in poses] for k, axis in enumerate("xyz")}
     if any(v is not None for vals in residuals.values() for v in vals):
         band = _um(details.get("correct_within_mm"))
-        limits = [] if band is None else [Limit(band, f"accepted within +-{band:g} um "
+        limits = [] if band is None else [Limit(band, f"accepted within +-{band:g} µm "
                                                       "(calibration.correct_within_mm)", "band")]
         corrected = details.get("residual_correction")
         panels.append(Panel(
             title="servo residual: the pivot's offset from the reference left at each pose",
-            x_label="pose (1 = reference)", y_label="offset, robot base frame (um)",
+            x_label="pose (1 = reference)", y_label="offset, robot base frame (µm)",
             labels=labels, series=residuals, limits=limits,
             note=("the TCP solve corrects for these offsets" if corrected else
                   "the TCP solve uses the poses as servoed")))
+    gate_panel = _gate_panel(record, gate)
+    if gate_panel is not None:
+        panels.append(gate_panel)
     return panels
+
+
+def _gate_panel(record: Mapping[str, Any], gate: Mapping[str, Any]) -> Panel | None:
+    """The limit a pivot calibration passes on: its u95 (and 1-sigma per axis) against
+    ``calibration.quality.max_u95_mm``; None without a u95 or a gate."""
+    u95 = _um(record.get("tcp_u95_mm", gate.get("tcp_u95_mm")))
+    if u95 is None:
+        u95 = _um(gate.get("tcp_u95_mm"))
+    limit = _um(gate.get("max_u95_mm"))
+    if u95 is None or limit is None:
+        return None
+    sigma = record.get("tcp_sigma_mm") or gate.get("tcp_sigma_mm")
+    labels, values = [], []
+    if isinstance(sigma, list) and len(sigma) == 3:
+        for axis, v in zip("xyz", sigma, strict=True):
+            labels.append(f"1 sigma {axis}")
+            values.append(_um(v))
+    labels.append("u95")
+    values.append(u95)
+    passed = u95 <= limit
+    return Panel(
+        title=f"uncertainty: u95 {u95:.2f} µm {'<=' if passed else '>'} the quality gate "
+              f"{limit:g} µm: {'PASS' if passed else 'FAIL (403)'}",
+        x_label="figure", y_label="µm", labels=labels, series={"uncertainty": values},
+        limits=[Limit(limit, f"quality gate {limit:g} µm (calibration.quality.max_u95_mm)")],
+        note="u95: 95 % bound on the 3-D TCP error; the job passes while u95 <= the gate",
+        positive=True)
 
 
 def _verify_panels(details: Mapping[str, Any]) -> list[Panel]:
     offsets = details.get("offsets_mm") or []
     labels = [str(i + 2) for i in range(len(offsets))]
     limit = _um(details.get("max_offset_limit_mm"))
-    limits = [] if limit is None else [Limit(limit, f"limit {limit:g} um (verify.max_offset_mm)")]
+    limits = [] if limit is None else [Limit(limit, f"limit {limit:g} µm (verify.max_offset_mm)")]
     rms = _um(details.get("rms_offset_mm"))
     if rms is not None:
-        limits.insert(0, Limit(rms, f"RMS {rms:.2f} um", "value"))
+        limits.insert(0, Limit(rms, f"RMS {rms:.2f} µm", "value"))
     return [Panel(
         title="verify: the pivot's offset from the reference with the stored TCP",
-        x_label="orientation (1 = reference)", y_label="offset |pivot - reference| (um)",
+        x_label="orientation (1 = reference)", y_label="offset |pivot - reference| (µm)",
         labels=labels, series={"offset": [_um(v) for v in offsets]}, limits=limits,
         note="every bar under the red line: the stored TCP holds", positive=True)]
 
@@ -146,6 +183,11 @@ def residual_panels(record: Mapping[str, Any]) -> list[Panel]:
     poses = details.get("poses")
     if series_kind == "pose_residuals" and isinstance(poses, list) and poses:
         return _pivot_panels(record, details, poses)
+    gate = details.get("quality_gate")
+    if series_kind == "pose_residuals" and isinstance(gate, Mapping):
+        # a calibration refused by its quality gate (403) keeps the gate's figures only
+        gate_panel = _gate_panel(record, gate)
+        return [gate_panel] if gate_panel is not None else []
     points = details.get("points")
     matrix = details.get("matrix")
     if series_kind == "fit_residuals" and isinstance(points, list) and points \
@@ -155,10 +197,10 @@ def residual_panels(record: Mapping[str, Any]) -> list[Panel]:
         rob = np.array([p["robot_mm"] for p in points], dtype=float)
         residual = rob - (cam @ m[:, :3].T + m[:, 3])
         rms = _um(details.get("rms_mm"))
-        limits = [] if rms is None else [Limit(rms, f"RMS {rms:.2f} um", "value")]
+        limits = [] if rms is None else [Limit(rms, f"RMS {rms:.2f} µm", "value")]
         return [Panel(
             title=f"camera-to-robot, tool {tool}: affine fit residual per grid point",
-            x_label="grid point", y_label="robot - mapped camera point (um)",
+            x_label="grid point", y_label="robot - mapped camera point (µm)",
             labels=[str(i + 1) for i in range(len(points))],
             series={a: [float(v) * 1000.0 for v in residual[:, k]]
                     for k, a in enumerate("xyz")}, limits=limits)]
@@ -169,7 +211,7 @@ def residual_panels(record: Mapping[str, Any]) -> list[Panel]:
         std_um, std_px = details.get("std_um"), details.get("std_px")
         um_per_px = (float(std_um[0]) / float(std_px[0])
                      if std_um and std_px and float(std_px[0]) > 0 else 1.0)
-        unit = "um" if um_per_px != 1.0 else "px"
+        unit = "µm" if um_per_px != 1.0 else "px"
         names = ["x-image centre x", "x-image centre y", "y-image centre x", "y-image centre y"]
         return [Panel(
             title=f"repeatability, tool {tool}: tip centre minus its mean, per image pair",

@@ -37,6 +37,7 @@ import numpy as np
 from pivotd.daemon.persistence import _jsonable, atomic_write_text
 from pivotd.daemon.report_context import FIT_EXPLAINED, OverlayContext
 from pivotd.procedure.overlay import OverlayImage
+from pivotd.procedure.overlay_text import put_text, text_size
 
 log = logging.getLogger("pivotd.reports")
 
@@ -92,7 +93,7 @@ def _cross(out: np.ndarray, p: np.ndarray, half: float, colour: tuple[int, int, 
 
 def _text(out: np.ndarray, text: str, x: int, y: int, colour: tuple[int, int, int] = PANEL_TEXT,
           scale: float = 0.45) -> None:
-    cv2.putText(out, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, colour, 1, cv2.LINE_AA)
+    put_text(out, text, (x, y), scale, colour)
 
 
 def _fit_text(fit: float) -> str:
@@ -355,25 +356,23 @@ def _scale_bar(view: np.ndarray, px_per_mm: float) -> None:
     length_px = int(round(length_mm * px_per_mm))
     x0, y0 = 12, h - 14
     label = f"{length_mm:g} mm"
-    (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+    tw, th = text_size(label, 0.5)
     cv2.rectangle(view, (x0 - 6, y0 - th - 16), (x0 + max(length_px, tw) + 6, y0 + 8),
                   (30, 30, 30), -1)
     cv2.rectangle(view, (x0, y0 - 3), (x0 + length_px, y0 + 3), (255, 255, 255), -1)
     for x in (x0, x0 + length_px):
         cv2.line(view, (x, y0 - 7), (x, y0 + 7), (255, 255, 255), 1)
-    cv2.putText(view, label, (x0, y0 - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
-                cv2.LINE_AA)
+    put_text(view, label, (x0, y0 - 10), 0.5, (255, 255, 255))
 
 
 def _fitted_text(out: np.ndarray, text: str, x: int, y: int, room_px: int, scale: float,
                  colour: tuple[int, int, int]) -> None:
     """``text`` at (x, y), made smaller (down to 0.38) to fit ``room_px``, then shortened."""
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    while scale > 0.38 and cv2.getTextSize(text, font, scale, 1)[0][0] > room_px:
+    while scale > 0.38 and text_size(text, scale)[0] > room_px:
         scale -= 0.04
-    while len(text) > 4 and cv2.getTextSize(text, font, scale, 1)[0][0] > room_px:
+    while len(text) > 4 and text_size(text, scale)[0] > room_px:
         text = text[:-4] + "..."
-    cv2.putText(out, text, (x, y), font, scale, colour, 1, cv2.LINE_AA)
+    put_text(out, text, (x, y), scale, colour)
 
 
 def _header(context: OverlayContext, width: int) -> np.ndarray:
@@ -387,8 +386,7 @@ def _header(context: OverlayContext, width: int) -> np.ndarray:
         badge_w = 160
         x0 = width - badge_w - 8
         cv2.rectangle(band, (x0, 8), (width - 8, HEADER_HEIGHT - 8), colour, -1)
-        cv2.putText(band, word, (x0 + 10, 40), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (255, 255, 255),
-                    2, cv2.LINE_AA)
+        put_text(band, word, (x0 + 10, 40), 0.9, (255, 255, 255), bold=True)
         _fitted_text(band, context.verdict_text, x0 + 10, HEADER_HEIGHT - 18, badge_w - 16,
                      0.4, (255, 255, 255))
     room = width - badge_w - 24

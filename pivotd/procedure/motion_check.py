@@ -244,8 +244,9 @@ def _stem_picture(image: np.ndarray, label: str, predicted: float | None) -> np.
             p0 = tuple(int(v) for v in c)
             p1 = tuple(int(v) for v in c + d * length)
             cv2.line(out, p0, p1, colour, 2, cv2.LINE_AA)
-    cv2.putText(out, label, (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 128, 0), 1,
-                cv2.LINE_AA)
+    from pivotd.procedure.overlay_text import put_text
+
+    put_text(out, label, (8, 24), 0.6, (255, 128, 0))
     return out
 
 

@@ -64,11 +64,11 @@ def test_overlay_context_names_tool_pose_and_status() -> None:
     assert ctx == OverlayContext(
         tool="tool 1 'stylus 1 mm'",
         pose="pose 2 of 3: azimuth -125.22 deg, tilt 0.00 deg",
-        status="servo iteration 0: offset (-502.0, +85.0, -2.7) um, outside +-10 um: moved "
+        status="servo iteration 0: offset (-502.0, +85.0, -2.7) µm, outside +-10 µm: moved "
                "again",
-        verdict=True, verdict_text="job ok, RMS 0.17 um", ppmm=359.774)
+        verdict=True, verdict_text="job ok, RMS 0.17 µm", ppmm=359.774)
     final = overlay_context("pose02_it1_y", PIVOT_RECORD, None, {"x": 1.0, "y": 250.0})
-    assert final.status == ("servo iteration 1: offset (+0.3, -2.3, +4.8) um, within +-10 um: "
+    assert final.status == ("servo iteration 1: offset (+0.3, -2.3, +4.8) µm, within +-10 µm: "
                             "accepted")
     assert final.tool == "tool 1" and final.ppmm == 250.0
     ref = overlay_context("pose01_reference_x", PIVOT_RECORD)
@@ -135,13 +135,13 @@ def test_short_crop_is_enlarged_not_padded_with_grey() -> None:
 
 def test_residual_panels_of_a_pivot_calibration() -> None:
     fit, servo = residual_panels(PIVOT_RECORD)
-    assert fit.labels == ["1", "2", "3"] and fit.y_label == "distance (um)"
+    assert fit.labels == ["1", "2", "3"] and fit.y_label == "distance (µm)"
     assert fit.series == {"distance": pytest.approx([0.2, 0.14, 0.16])}
     assert [(round(lim.value, 6), lim.label) for lim in fit.limits] == [
-        (0.17, "RMS of these distances 0.17 um"),
-        (10.0, "RMS limit 10 um (calibration.quality.max_rms_mm)"),
-        (25.0, "distance limit 25 um (calibration.quality.max_distance_mm)")]
-    assert servo.y_label == "offset, robot base frame (um)"
+        (0.17, "RMS of these distances 0.17 µm"),
+        (10.0, "RMS limit 10 µm (calibration.quality.max_rms_mm)"),
+        (25.0, "distance limit 25 µm (calibration.quality.max_distance_mm)")]
+    assert servo.y_label == "offset, robot base frame (µm)"
     assert servo.series["z"] == pytest.approx([0.0, 4.8, 0.6])
     assert [(lim.value, lim.style) for lim in servo.limits] == [(10.0, "band")]
     assert "no solve distance" not in fit.title and "pose (1 = reference)" == fit.x_label
@@ -152,8 +152,8 @@ def test_residual_panels_of_the_other_jobs() -> None:
                           "rms_offset_mm": 0.0029, "poses": [{"pose": 1}]}}
     (panel,) = residual_panels(verify)
     assert panel.labels == ["2", "3"] and panel.series["offset"] == pytest.approx([1.0, 4.0])
-    assert [lim.label for lim in panel.limits] == ["RMS 2.90 um",
-                                                   "limit 5 um (verify.max_offset_mm)"]
+    assert [lim.label for lim in panel.limits] == ["RMS 2.90 µm",
+                                                   "limit 5 µm (verify.max_offset_mm)"]
     m = np.hstack([np.eye(3) / 360.0, np.zeros((3, 1))])
     cam = np.array([[360.0, 0, 0], [0, 720.0, 0]])
     rob = cam @ m[:, :3].T + np.array([[0.001, 0, 0], [0, 0, -0.002]])
@@ -167,13 +167,13 @@ def test_residual_panels_of_the_other_jobs() -> None:
                                                "std_um": [2.78]}}
     (panel,) = residual_panels(repeatability)
     assert panel.series["x-image centre x"] == pytest.approx([-2.78, 2.78])
-    assert panel.y_label == "deviation (um)"
+    assert panel.y_label == "deviation (µm)"
     assert residual_panels({"details": {}}) == []
     # the record's job decides, not the shape of its details: a repeatability record that
     # also holds grid points is plotted as centre deviations, an unknown job not at all
     mixed = {**repeatability, "details": {**repeatability["details"], **c2r["details"]}}
     (panel,) = residual_panels(mixed)
-    assert panel.y_label == "deviation (um)"
+    assert panel.y_label == "deviation (µm)"
     assert residual_panels({**c2r, "job_id": 99}) == []
 
 
@@ -197,7 +197,7 @@ def test_index_html_shows_everything_and_new_fields() -> None:
     assert "<h1>pivot-calibration, tool 1 &#x27;stylus 1 mm&#x27;, seq 3" in page
     assert '<span class="badge pass">PASS</span>' in page
     assert "(0.2300, -0.1700, -120.6200) mm" in page
-    assert "1.200 um" in page and "(0.400, 0.500, 0.300) um" in page
+    assert "1.200 µm" in page and "(0.400, 0.500, 0.300) µm" in page
     assert '<img src="residuals.png"' in page
     assert page.count('<div class="pair">') == 2  # pose01 x+y, pose02 x
     assert 'alt="pose01_reference x-image"' in page and 'alt="pose01_reference y-image"' in page
@@ -253,3 +253,55 @@ def test_failed_job_report_keeps_its_pictures_and_the_journal_names_it(
     assert lines[-1] == (f"job pivot-calibration tool 1 (seq 4) FAILED with error 202: robot "
                          f"'robot': move seq 3 not in position (40.4 s); report {folder}")
     assert caplog.records[-1].levelno == logging.ERROR
+
+
+def test_the_u95_gate_is_drawn_and_the_notes_say_what_is_there() -> None:
+    """The limit a calibration really passes on, u95 <= calibration.quality.max_u95_mm, is a
+    panel with its line; with no RMS/distance limit set (the default) the fit panel does not
+    speak of red lines it does not draw; a 403 (only the gate's figures) still gets it."""
+    gate = {"rms_3d_mm": 0.00017, "max_rms_mm": None, "max_distance_limit_mm": None,
+            "max_u95_mm": 0.05, "tcp_u95_mm": 0.0021, "tcp_sigma_mm": [0.0007, 0.0007, 0.0008]}
+    record = {**PIVOT_RECORD, "tcp_u95_mm": 0.0021, "tcp_sigma_mm": [0.0007, 0.0007, 0.0008],
+              "details": {**PIVOT_RECORD["details"], "quality_gate": gate}}
+    fit, _servo, u95 = residual_panels(record)
+    assert not [lim for lim in fit.limits if lim.style == "limit"]
+    assert "red lines" not in fit.note and "judged on u95" in fit.note
+    assert u95.labels == ["1 sigma x", "1 sigma y", "1 sigma z", "u95"]
+    assert u95.series["uncertainty"] == pytest.approx([0.7, 0.7, 0.8, 2.1])
+    assert [(lim.value, lim.label) for lim in u95.limits] == [
+        (50.0, "quality gate 50 µm (calibration.quality.max_u95_mm)")]
+    assert u95.title.startswith("uncertainty: u95 2.10 µm <= the quality gate 50 µm: PASS")
+    refused = {"job_id": 1, "code": 403, "tcp_u95_mm": 0.081, "details": {
+        "quality_gate": {**gate, "tcp_u95_mm": 0.081}}}
+    (panel,) = residual_panels(refused)
+    assert panel.title.startswith("uncertainty: u95 81.00 µm > the quality gate 50 µm: FAIL")
+    img = residual_figure(refused)
+    assert img is not None  # a failed calibration's report has its residuals.png
+    red = np.all(np.abs(img.astype(int) - (0x2B, 0x39, 0xC0)) <= 10, axis=2)
+    assert red.sum() > 300
+
+
+def _ink_at_the_centre(draw) -> int:  # noqa: ANN001 - draw(image) puts a "0" on it
+    img = np.full((90, 70, 3), 255, np.uint8)
+    draw(img)
+    ink = img[:, :, 0] < 128
+    ys, xs = np.nonzero(ink)
+    cy, cx = (ys.min() + ys.max()) // 2, (xs.min() + xs.max()) // 2
+    return int(ink[cy - 4:cy + 5, cx - 3:cx + 4].sum())
+
+
+def test_overlay_text_has_an_open_zero_and_a_micro_sign() -> None:
+    """OpenCV's Hershey zero is slashed ("0.2 mm" reads "Ø.2 mm"): the report's text font
+    has an open zero (no ink at its centre) and draws the µ of µm."""
+    import cv2
+
+    from pivotd.procedure.overlay_text import put_text, text_size
+
+    hershey = _ink_at_the_centre(lambda img: cv2.putText(
+        img, "0", (8, 80), cv2.FONT_HERSHEY_SIMPLEX, 2.5, (0, 0, 0), 2, cv2.LINE_AA))
+    assert hershey > 10  # the oracle: a slashed zero has ink where an open one has none
+    assert _ink_at_the_centre(lambda img: put_text(img, "0", (8, 80), 2.5, (0, 0, 0))) == 0
+    micro = np.full((40, 40, 3), 255, np.uint8)
+    put_text(micro, "µ", (5, 30), 1.0, (0, 0, 0))
+    assert (micro < 128).any()
+    assert text_size("0.2 mm", 0.5)[0] > text_size("0", 0.5)[0] > 0

@@ -169,6 +169,15 @@ def test_page_on_a_first_day_failure_restart_and_stop(tmp_path: Path) -> None:
         daemon.wait_state(17)
         wait_for(lambda: driver.find_element("id", "img-x").get_attribute("hidden") is None,
                  15, "the image shown once loaded")
+        # the report page: x and y of a pair side by side (one row), not one column
+        (report,) = (tmp_path / "state" / "reports").iterdir()
+        driver.get((report / "index.html").as_uri())
+        images = wait_for(lambda: [e for e in driver.find_elements("css selector", ".pair img")
+                                   if e.rect["width"] > 0], 10, "the report's pair")
+        x_img, y_img = images[:2]
+        assert abs(x_img.rect["y"] - y_img.rect["y"]) < 2 and y_img.rect["x"] > x_img.rect["x"]
+        driver.get(url)
+        wait_for(lambda: driver.find_element("id", "link").text == "live", 15, "SSE again")
         daemon.command(1, 3)
         daemon.wait_state(4)
         daemon.command(2, 4, job=2, tool=1)  # verify fails with 305 at pose 3
