@@ -1,7 +1,7 @@
 """Build frozen dataclasses from YAML mappings, with errors that name the key path and reason.
 
 Used by the daemon config, the scene file and every driver's settings, so that all of them
-report mistakes the same way: ``robot.limits.upper.tilt: 75.0 is above the maximum 61.0``.
+report mistakes the same way: ``robot.limits.upper.tilt: 75.0 deg is above the maximum 61.0 deg``.
 
 Field metadata understood (``dataclasses.field(metadata=...)``):
   ``min`` / ``max``: inclusive numeric bounds (applied to every element of a tuple/list);

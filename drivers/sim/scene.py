@@ -2,7 +2,7 @@
 
 A scene is YAML read into the frozen dataclasses below with
 :func:`pivotd.configtools.from_mapping`, so unknown keys, wrong types and out-of-range values
-are errors naming the key path, e.g. ``tool.tip_radius_mm: 9.0 is above the maximum 5.0``.
+are errors naming the key path, e.g. ``tool.tip_radius_mm: 9.0 mm is above the maximum 5.0 mm``.
 
 Sections (every key optional; the defaults are a realistic, perfect-enough cell):
 

@@ -2,7 +2,7 @@
 
 Frozen dataclasses read by :func:`pivotd.configtools.from_mapping`; every numeric field has
 ``min`` / ``max`` metadata so a bad value is refused with its key path, e.g.
-``calibration.safety.max_tilt_deg: 70.0 is above the maximum 61.0``. Units: mm for lengths,
+``calibration.safety.max_tilt_deg: 70.0 deg is above the maximum 61.0 deg``. Units: mm for lengths,
 deg for angles, s for times; each field's docstring-like ``doc`` says which.
 
 Example (YAML, every key optional)::
