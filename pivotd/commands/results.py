@@ -194,6 +194,25 @@ def state_dir_of(args: argparse.Namespace) -> Path:
     return Path(load_config(args.config or default_config_path()).state_dir)
 
 
+def _demo_hint(args: argparse.Namespace, every: list[dict[str, Any]]) -> str:
+    """An empty default history beside demo runs: where the newest demo's history is (a
+    demo keeps its own state dir, which ``pivotd results`` does not read by itself)."""
+    if every or args.state_dir or args.config:
+        return ""
+    from pivotd.commands.demo import default_demo_root
+
+    root = default_demo_root()
+    try:
+        runs = [p for p in root.iterdir() if (p / "state").is_dir()]
+    except OSError:
+        return ""
+    if not runs:
+        return ""
+    newest = max(runs, key=lambda p: (p.stat().st_mtime, p.name))
+    return (f"(pivotd demo keeps its own history; the newest: pivotd results --state-dir "
+            f"{newest / 'state'})")
+
+
 def run(args: argparse.Namespace) -> int:
     from pivotd.daemon.persistence import RESULTS_FILE
 
@@ -227,5 +246,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"results history: {state_dir / RESULTS_FILE}")
         print(format_table(records, last_good))
+        hint = _demo_hint(args, every)
+        if hint:
+            print(hint)
     sys.stdout.flush()
     return 0

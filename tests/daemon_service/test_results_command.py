@@ -94,3 +94,26 @@ def test_since_formats(text: str, expected: float) -> None:
     from pivotd.commands.results import parse_since
 
     assert parse_since(text) == expected
+
+
+def test_an_empty_default_history_names_the_newest_demos(tmp_path: Path, capsys,
+                                                          monkeypatch) -> None:
+    """After `pivotd demo`, a bare `pivotd results` reads the daemon's default state dir,
+    which is empty: it says where the demo's history is instead of only "(no records)"."""
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "xdg"))
+    default_state = tmp_path / "xdg" / "pivotd"
+    old = default_state / "demo" / "20261224-070000" / "state"
+    new = default_state / "demo" / "20261224-080000" / "state"
+    for d in (old, new):
+        d.mkdir(parents=True)
+    import os
+
+    os.utime(old.parent, (1, 1))
+    monkeypatch.delenv("STATE_DIRECTORY", raising=False)
+    code, out = run(capsys)
+    assert code == 0
+    assert "(no records)" in out
+    assert out.strip().splitlines()[-1] == (
+        f"(pivotd demo keeps its own history; the newest: pivotd results --state-dir {new})")
+    code, out = run(capsys, "--state-dir", str(new))
+    assert "pivotd demo keeps" not in out
