@@ -324,3 +324,21 @@ def test_live_image_pair_follows_the_job_at_most_every_interval(tmp_path: Path,
             assert (await r.read())[:4] == b"\x89PNG"
 
     _serve(hub, scenario)
+
+
+def test_the_fleet_docs_example_result_is_a_real_one() -> None:
+    """docs/fleet.md's example pivotd.result/1 has exactly the payload's keys and shows a
+    calibration as it comes out (a u95, sigma per axis), not nulls."""
+    import re
+
+    from pivotd.web.results import result_summary
+    from tests.web.web_support import REPO
+
+    text = (REPO / "docs" / "fleet.md").read_text()
+    block = re.search(r"```json\n(\{\"schema\": \"pivotd.result/1\".*?)\n```", text, re.S)
+    assert block is not None
+    example = json.loads(block.group(1))
+    keys = set(result_summary(record(1, 1, 0, [0.2, -0.1, -120.5], T0))) | {"cell"}
+    assert set(example) == keys
+    assert example["tcp_u95_mm"] > 0 and len(example["tcp_sigma_mm"]) == 3
+    assert isinstance(example["id"], str) and example["time"] != int(example["time"])
