@@ -34,9 +34,9 @@ ACTIONS = ("start", "reset", "stop", "clear", "abort")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from pivotd.commands import plcport
 
-    parser.add_argument("action", choices=ACTIONS,
-                        help="start a job; reset to Idle; stop; clear a fault (Aborted -> "
-                             "Stopped); abort")
+    parser.add_argument("action", choices=ACTIONS, metavar="ACTION",
+                        help="start (a job), reset (to Idle), stop, clear (a fault: Aborted "
+                             "-> Stopped) or abort")
     parser.add_argument("--job", default=None, metavar="JOB",
                         help="start: job number or name (1 pivot-calibration, 2 verify, "
                              "3 camera-to-robot-calibration, 4 repeatability)")
