@@ -273,8 +273,9 @@ def test_kill_9_during_a_calibration_then_restart(cross_cell: CrossCell) -> None
             assert await client.read_words(*plc.LAST_GOOD_BLOCK) == before_good
             last_ok = [r for r in history if r["tool_id"] == 1][-1]
             result = plc.PlcResult.from_words(block)
+            # RESULT_TIME is u32 whole seconds; the history keeps the milliseconds
             assert (result.seq, result.code, result.time) == (
-                last_ok["seq"], last_ok["code"], last_ok["time"])
+                last_ok["seq"], last_ok["code"], int(last_ok["time"]))
             status = await client.reset()
             assert status.state == plc.IDLE and status.ready
 
