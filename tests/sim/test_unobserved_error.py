@@ -92,7 +92,7 @@ def test_thermal_drift_grows_with_time_along_its_direction() -> None:
 
 
 def test_scene_keys_are_checked_with_their_path() -> None:
-    with pytest.raises(ConfigError, match="robot.unobserved_repeatability_mm: 2.0 is above"):
+    with pytest.raises(ConfigError, match="robot.unobserved_repeatability_mm: 2.0 mm is above"):
         scene_from_mapping({"robot": {"unobserved_repeatability_mm": 2.0}})
     with pytest.raises(ConfigError, match="thermal_drift_direction"):
         scene_from_mapping({"robot": {"thermal_drift_um_per_min": 1.0,
