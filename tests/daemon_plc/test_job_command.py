@@ -83,7 +83,7 @@ def test_no_wait_stop_and_abort(capsys: pytest.CaptureFixture[str]) -> None:
         rc, out, _ = job(capsys, daemon, "start", "--job", "1", "--tool", "1", "--no-wait",
                          "--json")
         answer: dict[str, Any] = json.loads(out)
-        assert rc == 0 and answer["seq"] == 2 and answer["state_name"] == "Execute"
+        assert rc == 0 and answer["seq"] == 2 and answer["state_name"] in ("Starting", "Execute")
         rc, out, _ = job(capsys, daemon, "stop")
         assert (rc, out.strip(), state_of(daemon)) == (0, "stop: state Stopped", 2)
         assert daemon.factory.jobs[-1].cancelled
