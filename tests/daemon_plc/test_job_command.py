@@ -84,6 +84,12 @@ def test_no_wait_stop_and_abort(capsys: pytest.CaptureFixture[str]) -> None:
                          "--json")
         answer: dict[str, Any] = json.loads(out)
         assert rc == 0 and answer["seq"] == 2 and answer["state_name"] in ("Starting", "Execute")
+        import time
+
+        deadline = time.monotonic() + 10
+        while state_of(daemon) != 6:  # Execute: the job runs (2 s per pose)
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
         rc, out, _ = job(capsys, daemon, "stop")
         assert (rc, out.strip(), state_of(daemon)) == (0, "stop: state Stopped", 2)
         assert daemon.factory.jobs[-1].cancelled
