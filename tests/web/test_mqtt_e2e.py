@@ -285,7 +285,7 @@ def test_state_and_result_payloads_as_a_fleet_reads_them(tmp_path: Path) -> None
         log = daemon.log()
         assert "MQTT: disconnected (daemon stopping)" in log
         assert "<4>pivotd.mqtt" not in log, log  # no warning on a clean stop
-        assert sub.on("status")[-1][0] == "offline"
+        wait_for(lambda: sub.on("status")[-1][0] == "offline", 10, "offline on a clean stop")
     finally:
         if sub is not None:
             sub.close()
