@@ -214,10 +214,16 @@ def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
     if cfg.edges == "pixel":
         outline = pix
     else:
-        band = np.zeros(mask.shape, np.uint8)
-        band[pix[:, 1].astype(int), pix[:, 0].astype(int)] = 1
+        # the band: 3 px around the outline, built in the outline's bounding box (+3 px)
+        # only - dilating the whole ROI costs ~0.2 ms for the same pixels
+        ix, iy = pix[:, 0].astype(int), pix[:, 1].astype(int)
+        bx0, by0 = max(int(ix.min()) - 3, 0), max(int(iy.min()) - 3, 0)
+        bx1, by1 = min(int(ix.max()) + 4, rw), min(int(iy.max()) + 4, rh)
+        band = np.zeros((by1 - by0, bx1 - bx0), np.uint8)
+        band[iy - by0, ix - bx0] = 1
         band = cv2.dilate(band, np.ones((7, 7), np.uint8)).astype(bool)
-        sub = subpixel_edges(roi, tool_mask, band, cfg.subpixel_blur_sigma_px, mask)
+        sub = subpixel_edges(roi, tool_mask, band, cfg.subpixel_blur_sigma_px, mask,
+                             band_origin=(bx0, by0))
         if len(sub) < 8:
             raise VisionError("no sub-pixel edge found in the tip region")
         outline = sub[_order_along(sub, pix)]

@@ -77,17 +77,60 @@ def select_poly(tip: TipData, cfg: VisionConfig) -> np.ndarray:
     return _accept(res, _robust_sigma(res) * np.sqrt(1.0 + leverage), cfg)
 
 
-def select_bayes(tip: TipData, cfg: VisionConfig) -> np.ndarray:
-    """Bayesian ridge regression of radius over angle; the acceptance distance is the
-    predictive standard deviation (noise plus weight uncertainty) at each point."""
-    from sklearn.linear_model import BayesianRidge
+def bayesian_ridge(design: np.ndarray, y: np.ndarray, max_iter: int = 300, tol: float = 1e-3,
+                   prior: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """(prediction, predictive std) at the rows of ``design`` (N x F) of a Bayesian ridge
+    regression of ``y`` (N) with an intercept: MacKay's evidence iteration for the noise
+    precision alpha and the weight precision lambda (Gamma(``prior``, ``prior``) hyper-priors
+    on both), as scikit-learn's ``BayesianRidge`` with its defaults computes it - the same
+    steps in the same order, without its per-call validation (about 0.5 ms per view, a third
+    of a locate's whole budget above the OpenCV floor)."""
+    x_offset = design.mean(axis=0)
+    y_offset = y.mean()
+    x = design - x_offset
+    yc = y - y_offset
+    n, f = x.shape
+    eps = np.finfo(np.float64).eps
+    alpha = 1.0 / (y.var() + eps)
+    lam = 1.0
+    xt_y = x.T @ yc
+    u, s, vh_full = np.linalg.svd(x, full_matrices=n < f)
+    eig = s ** 2
+    eig_full = np.zeros(f)
+    eig_full[:len(s)] = eig
+    vh = vh_full[:len(s)]
 
+    def posterior_mean(alpha: float, lam: float) -> tuple[np.ndarray, float]:
+        if n > f:
+            coef = np.linalg.multi_dot([vh.T, vh / (eig + lam / alpha)[:, None], xt_y])
+        else:
+            coef = np.linalg.multi_dot([x.T, u / (eig + lam / alpha)[None, :], u.T, yc])
+        return coef, float(np.sum((yc - x @ coef) ** 2))
+
+    coef_old = None
+    for it in range(max_iter):
+        coef, sse = posterior_mean(alpha, lam)
+        gamma = np.sum((alpha * eig) / (lam + alpha * eig))
+        lam = (gamma + 2 * prior) / (np.sum(coef ** 2) + 2 * prior)
+        alpha = (n - gamma + 2 * prior) / (sse + 2 * prior)
+        if it != 0 and np.sum(np.abs(coef_old - coef)) < tol:
+            break
+        coef_old = coef
+    coef, _ = posterior_mean(alpha, lam)
+    sigma = vh_full.T @ (vh_full / (alpha * eig_full + lam)[:, None])
+    std = np.sqrt(((x @ sigma) * x).sum(axis=1) + 1.0 / alpha)
+    return x @ coef + y_offset, std
+
+
+def select_bayes(tip: TipData, cfg: VisionConfig) -> np.ndarray:
+    """Bayesian ridge regression of radius over angle (:func:`bayesian_ridge`); the
+    acceptance distance is the predictive standard deviation (noise plus weight
+    uncertainty) at each point."""
     s, rho = _polar(tip)
     design = np.vander(s, cfg.poly_degree + 1, increasing=True)[:, 1:]
-    model = BayesianRidge(fit_intercept=True)
-    model.fit(design, rho - rho.mean())
-    pred, std = model.predict(design, return_std=True)
-    res = rho - rho.mean() - pred
+    y = rho - rho.mean()
+    pred, std = bayesian_ridge(design, y)
+    res = y - pred
     return _accept(res, std, cfg)
 
 
@@ -99,6 +142,7 @@ def select_svr(tip: TipData, cfg: VisionConfig) -> np.ndarray:
     prediction error: the robust (MAD) std of the residuals at the points it was not trained
     on (every other point is held out when the subsample would be the whole tip area), the
     same for every point - the analogue of ``sigma sqrt(1 + h_ii)`` with a flat leverage."""
+    import sklearn
     from sklearn.svm import SVR
 
     s, rho = _polar(tip)
@@ -111,7 +155,10 @@ def select_svr(tip: TipData, cfg: VisionConfig) -> np.ndarray:
     held_out[take] = False
     mean = float(np.median(rho))
     model = SVR(kernel="rbf", C=cfg.svr_c, gamma=cfg.svr_gamma, epsilon=cfg.svr_epsilon_px)
-    with warnings.catch_warnings():
+    # the inputs are finite floats built here: scikit-learn's per-call checks (a third of
+    # the fit's time on 80 points) are skipped
+    with warnings.catch_warnings(), sklearn.config_context(assume_finite=True,
+                                                           skip_parameter_validation=True):
         warnings.simplefilter("ignore")
         model.fit(s[take, None], rho[take] - mean)
     # the RBF expansion evaluated directly (cheaper than SVR.predict's validation)

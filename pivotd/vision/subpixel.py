@@ -78,50 +78,61 @@ def iso_crossings(field: np.ndarray, level: float, band: np.ndarray) -> np.ndarr
 
 
 def subpixel_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
-                   blur_sigma_px: float, dark_mask: np.ndarray | None = None) -> np.ndarray:
-    """Sub-pixel edge points (N x 2, ROI px) of the tool within ``band`` (bool, ROI shape).
+                   blur_sigma_px: float, dark_mask: np.ndarray | None = None,
+                   band_origin: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """Sub-pixel edge points (N x 2, ROI px) of the tool within ``band`` (bool): the band of
+    the ROI's rectangle whose top-left pixel is ``band_origin`` (x, y) and whose shape is
+    ``band.shape`` (the ROI's shape and origin (0, 0) by default).
 
     The field is blur(ROI) / plane evaluated only at the band pixels (the plane is smooth,
-    so dividing after the small blur equals dividing before it to far below 1e-3 px).
+    so dividing after the small blur equals dividing before it to far below 1e-3 px). The
+    blur runs over the band's rectangle plus the kernel radius only (clipped to the ROI, whose
+    border it replicates): the same values at every band pixel as a blur of the whole ROI.
     """
     h, w = roi.shape
     coef, tool_level = _background_plane(roi, tool_mask, dark_mask)
     if not 0.05 < 1.0 - tool_level:
         raise VisionError(f"no contrast in the tip ROI (normalised tool level {tool_level:.2f})")
     level = 0.5 * (1.0 + tool_level)
-    img = roi.astype(np.float32)
+    ox, oy = band_origin
+    bh, bw = band.shape
+    # OpenCV's kernel size for a float image: round(8 sigma + 1), made odd
+    reach = (int(round(blur_sigma_px * 8 + 1)) | 1) // 2 + 2 if blur_sigma_px > 0 else 1
+    x0, y0 = max(ox - reach, 0), max(oy - reach, 0)
+    x1, y1 = min(ox + bw + reach, w), min(oy + bh + reach, h)
+    img = roi[y0:y1, x0:x1].astype(np.float32)
     if blur_sigma_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
     found = cv2.findNonZero(band.view(np.uint8))
     if found is None:
         return np.empty((0, 2))
     found = found.reshape(-1, 2)  # (N, 1, 2) or (N, 2) by OpenCV version
-    bx, by = found[:, 0], found[:, 1]
-    row_gain = coef[2] * (np.arange(h) - h / 2.0)
+    bx, by = found[:, 0], found[:, 1]  # band coordinates
+    row_gain = coef[2] * (np.arange(bh) + oy - h / 2.0)
 
     def field_at(yy: np.ndarray, xx: np.ndarray) -> np.ndarray:
-        plane = coef[0] + coef[1] * (xx - w / 2.0) + row_gain[yy]
-        return img[yy, xx] / plane - level
+        plane = coef[0] + coef[1] * (xx + ox - w / 2.0) + row_gain[yy]
+        return img[yy + oy - y0, xx + ox - x0] / plane - level
 
     f0 = field_at(by, bx)
     out_x: list[np.ndarray] = []
     out_y: list[np.ndarray] = []
     # horizontal grid edges (x, y) - (x + 1, y)
-    right = bx + 1 < w
+    right = bx + 1 < bw
     hy, hx, h0 = by[right], bx[right], f0[right]
     keep = band[hy, hx + 1]
     hy, hx, h0 = hy[keep], hx[keep], h0[keep]
     h1 = field_at(hy, hx + 1)
     cross = h0 * h1 < 0
-    out_x.append(hx[cross] + h0[cross] / (h0[cross] - h1[cross]))
-    out_y.append(hy[cross].astype(float))
+    out_x.append(hx[cross] + ox + h0[cross] / (h0[cross] - h1[cross]))
+    out_y.append((hy[cross] + oy).astype(float))
     # vertical grid edges (x, y) - (x, y + 1)
-    down = by + 1 < h
+    down = by + 1 < bh
     vy, vx, v0 = by[down], bx[down], f0[down]
     keep = band[vy + 1, vx]
     vy, vx, v0 = vy[keep], vx[keep], v0[keep]
     v1 = field_at(vy + 1, vx)
     cross = v0 * v1 < 0
-    out_x.append(vx[cross].astype(float))
-    out_y.append(vy[cross] + v0[cross] / (v0[cross] - v1[cross]))
+    out_x.append((vx[cross] + ox).astype(float))
+    out_y.append(vy[cross] + oy + v0[cross] / (v0[cross] - v1[cross]))
     return np.column_stack([np.concatenate(out_x), np.concatenate(out_y)])
