@@ -103,6 +103,15 @@ def _mm3(v: Any) -> str:
     return '<span class="muted">n/a</span>'
 
 
+def _windows(details: Any) -> str:
+    stats = details.get("tip_window") if isinstance(details, Mapping) else None
+    if not isinstance(stats, Mapping):
+        return '<span class="muted">n/a</span>'
+    return ('<span class="num">' + " / ".join(
+        html.escape(str(stats.get(k, "n/a"))) for k in ("windowed", "fallbacks", "full_frame"))
+        + "</span>")
+
+
 def _headline(summary: Mapping[str, Any]) -> str:
     sigma = summary.get("tcp_sigma_mm")
     sigma_text = ('<span class="num">(' + ", ".join(f"{float(x) * 1000.0:.3f}" for x in sigma)
@@ -121,6 +130,8 @@ def _headline(summary: Mapping[str, Any]) -> str:
         ("image pairs", _value(summary.get("image_pairs"))),
         ("robot moves", _value(summary.get("robot_moves"))),
         ("duration", _value(summary.get("duration_s")) + " s"),
+        ("views: in a tip window / fallbacks to the full frame / full frame",
+         _windows(summary.get("details"))),
         ("simulated cell", _value(summary.get("simulated"))),
     ]
     return "<table>" + "".join(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in rows) + \

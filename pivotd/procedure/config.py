@@ -323,6 +323,24 @@ class RepeatabilitySettings:
 
 
 @dataclass(frozen=True)
+class TipWindowSettings:
+    """``calibration.tip_window``: locate each grab in a window around the predicted tip
+    (pivotd/procedure/tip_tracker.py); the full frame when the window's result is refused."""
+
+    enabled: bool = _f(True, "locate in a window around the predicted tip")
+    tcp_uncertainty_mm: float = _f(
+        1.5, "bound of the TCP estimate's error before the first full solve (mm): sizes the "
+        "windows of the first poses", min=0.0, max=50.0)
+    min_uncertainty_px: float = _f(
+        12.0, "least uncertainty of a predicted tip centre (px)", min=0.0, max=2000.0)
+    mapping_error: float = _f(
+        0.03, "relative error of the mapping from robot mm to image px (nominal PPMM, axis "
+        "misalignment)", min=0.0, max=1.0)
+    align_px: int = _f(16, "window edges on multiples of this (px): camera offset increments",
+                       min=1, max=256)
+
+
+@dataclass(frozen=True)
 class ProcedureConfig:
     """Settings of every calibration job (the daemon config's ``calibration:`` section).
 
@@ -375,6 +393,9 @@ class ProcedureConfig:
         default_factory=RepeatabilitySettings, metadata={"doc": "repeatability job"})
     safety: SafetyLimits = field(default_factory=SafetyLimits,
                                  metadata={"doc": "safety limits"})
+    tip_window: TipWindowSettings = field(
+        default_factory=TipWindowSettings,
+        metadata={"doc": "tip window: locate around the predicted tip"})
     # i13a (issue 13): fresh frames and the image-follows-the-motion checks
     motion_check: MotionCheckConfig = field(
         default_factory=MotionCheckConfig,

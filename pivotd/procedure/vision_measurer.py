@@ -27,6 +27,7 @@ from pivotd.vision import (
     locate,
     reference_from_measurement,
 )
+from pivotd.vision.window import WindowedResult, locate_with_fallback
 
 
 def _detail(m: ViewMeasurement) -> dict[str, MethodDetail]:
@@ -92,20 +93,34 @@ class VisionMeasurer:
 
     def _locate_pair(self, x_image: np.ndarray, y_image: np.ndarray, azimuth_deg: float,
                      tilt_deg: float) -> tuple[ViewMeasurement, ViewMeasurement]:
+        return self._run_pair(locate, ((x_image, "x", azimuth_deg, tilt_deg, self.config),
+                                       (y_image, "y", azimuth_deg, tilt_deg, self.config)))
+
+    def _locate_windowed(self, x_image: np.ndarray, y_image: np.ndarray, azimuth_deg: float,
+                         tilt_deg: float, plan: Any
+                         ) -> tuple[WindowedResult, WindowedResult]:
+        """Each view in its window of ``plan`` (a pivotd.procedure.tip_tracker.WindowPlan),
+        the full frame where the window's result is refused."""
+        return self._run_pair(locate_with_fallback, tuple(
+            (image, window, view, azimuth_deg, tilt_deg, self.config, prediction)
+            for image, window, prediction, view in zip(
+                (x_image, y_image), plan.windows, plan.predictions, "xy", strict=True)))
+
+    def _run_pair(self, fn: Any, args: tuple[tuple[Any, ...], tuple[Any, ...]]) -> Any:
         workers = self.workers or _view_workers
         if workers is not None and not workers.closed:
             # locate is a pure function of the frame: in the worker processes it takes CPU
             # but not the interpreter the daemon's event loop answers the PLC with. A
             # process that dies raises WorkerProcessDied: an internal error (code 1) of the
             # job, not a measurement of the tip
-            fx = workers.submit(locate, x_image, "x", azimuth_deg, tilt_deg, self.config)
-            fy = workers.submit(locate, y_image, "y", azimuth_deg, tilt_deg, self.config)
+            fx = workers.submit(fn, *args[0])
+            fy = workers.submit(fn, *args[1])
             return workers.result(fx), workers.result(fy)
         if self._pool is None:  # created on first use, again after close()
             self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="pivotd-view",
                                             initializer=name_os_thread)
-        fx = self._pool.submit(locate, x_image, "x", azimuth_deg, tilt_deg, self.config)
-        fy = self._pool.submit(locate, y_image, "y", azimuth_deg, tilt_deg, self.config)
+        fx = self._pool.submit(fn, *args[0])
+        fy = self._pool.submit(fn, *args[1])
         return fx.result(), fy.result()
 
     def set_reference(self, x_image: np.ndarray, y_image: np.ndarray, azimuth_deg: float,
@@ -121,6 +136,30 @@ class VisionMeasurer:
         if self.references is None:
             raise VisionError("no reference pair taken before a difference")
         mx, my = self._locate_pair(x_image, y_image, azimuth_deg, tilt_deg)
+        return self._shift(mx, my, azimuth_deg, tilt_deg)
+
+    def shift_in_windows(self, x_image: np.ndarray, y_image: np.ndarray, azimuth_deg: float,
+                         tilt_deg: float, plan: Any
+                         ) -> tuple[PairShift, tuple[WindowedResult, WindowedResult]]:
+        """:meth:`shift` with each view located in its window of ``plan`` (a WindowPlan;
+        the full frame where the window's result is refused), and how each view was got."""
+        if self.references is None:
+            raise VisionError("no reference pair taken before a difference")
+        rx, ry = self._locate_windowed(x_image, y_image, azimuth_deg, tilt_deg, plan)
+        return self._shift(rx.measurement, ry.measurement, azimuth_deg, tilt_deg), (rx, ry)
+
+    def locate_in_windows(self, x_image: np.ndarray, y_image: np.ndarray, azimuth_deg: float,
+                          tilt_deg: float, plan: Any
+                          ) -> tuple[tuple[ViewCircle, ViewCircle],
+                                     tuple[WindowedResult, WindowedResult]]:
+        """:meth:`locate` with each view in its window of ``plan`` (see
+        :meth:`shift_in_windows`)."""
+        rx, ry = self._locate_windowed(x_image, y_image, azimuth_deg, tilt_deg, plan)
+        return (_circle(rx.measurement), _circle(ry.measurement)), (rx, ry)
+
+    def _shift(self, mx: ViewMeasurement, my: ViewMeasurement, azimuth_deg: float,
+               tilt_deg: float) -> PairShift:
+        assert self.references is not None
         ref_az, ref_tilt = self.reference_angles
         d = difference(self.references, (mx, my), azimuth_deg, tilt_deg, ref_az, ref_tilt,
                        self.config, self.mode)

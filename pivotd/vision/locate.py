@@ -13,23 +13,28 @@ VisionError - never a wrong answer.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
-import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 
 from pivotd.errors import DegenerateFit, VisionError
 from pivotd.vision.arc import SphereArc, find_sphere_arc, polar_deg
-from pivotd.vision.circlefit import circle_rms, geometric_fit, hyper_fit
+from pivotd.vision.circlefit import circle_rms, geometric_fit
 from pivotd.vision.config import VisionConfig
-from pivotd.vision.contour import tip_area, tip_point, tool_contour
 from pivotd.vision.fitvalue import self_fit
 from pivotd.vision.methods import REGISTRY, TipData
-from pivotd.vision.preprocess import segment, to_grey
+from pivotd.vision.preprocess import to_grey
 from pivotd.vision.projection import body_direction
-from pivotd.vision.subpixel import subpixel_edges
+from pivotd.vision.tiparea import (  # noqa: F401 - TipArea, find_tip_points: the module's API
+    NO_OPEN_EDGES,
+    OpenEdges,
+    TipArea,
+    WindowMiss,
+    adaptive_tip_area,
+    find_tip_points,
+    search_extent,
+    tip_radius_estimate,
+)
 from pivotd.vision.types import Circle, MethodResult, ViewMeasurement
 
 
@@ -39,209 +44,6 @@ def _check_angles(azimuth_deg: float, tilt_deg: float, cfg: VisionConfig) -> Non
     if not cfg.min_tilt_deg <= tilt_deg <= cfg.max_tilt_deg:
         raise VisionError(f"tilt {tilt_deg:g} deg out of range "
                           f"{cfg.min_tilt_deg:g}..{cfg.max_tilt_deg:g} deg")
-
-
-def tip_radius_estimate(contour: np.ndarray, tip: np.ndarray, cfg: VisionConfig
-                        ) -> tuple[float, float]:
-    """(tip-area distance px, radius estimate px) from two Hyper fits on the pixel contour.
-
-    The distance is ``tip_area_px``, shrunk to ``tip_area_radius_factor`` times the radius for
-    small tips (so a small ball's body flanks stay out of the tip area)."""
-    area = cfg.tip_area_px
-    radius = area / 1.39
-    for _ in range(2):
-        near = contour[tip_area(contour, tip, area)]
-        try:
-            radius = hyper_fit(near).r
-        except DegenerateFit:
-            return area, radius
-        if cfg.tip_area_radius_factor is None:
-            return area, radius
-        area = min(cfg.tip_area_px, cfg.tip_area_radius_factor * radius)
-    return max(area, 8.0), radius
-
-
-def adaptive_tip_area(contour: np.ndarray, tip: np.ndarray, cfg: VisionConfig) -> float:
-    """Tip-area distance (px), see :func:`tip_radius_estimate`."""
-    return tip_radius_estimate(contour, tip, cfg)[0]
-
-
-@dataclass(frozen=True)
-class TipArea:
-    """The tip-area edge points of one view (oriented so that the tool enters from the
-    right): ``points`` (N x 2 image px, ordered along the contour), ``tip`` (the tip point of
-    the edge points), ``area_px`` (the tip-area distance used) and ``inside`` (N x 2 points ->
-    bool, True inside the tool silhouette). ``outline``: the edge points (M x 2, ordered
-    along the contour) of the whole searched outline around the tip (``arc_search_factor``
-    radii; the tip area when the arc selection is off); ``radius_px``: the radius estimate."""
-
-    points: np.ndarray
-    tip: np.ndarray
-    area_px: float
-    inside: Callable[[np.ndarray], np.ndarray]
-    outline: np.ndarray | None = None
-    radius_px: float = 0.0
-
-
-def _contiguous_run(pix: np.ndarray, tip_index: int, distance_px: float,
-                    stop: np.ndarray | None = None) -> np.ndarray:
-    """Indices of the contour run around ``tip_index`` within ``distance_px`` of it (the walk
-    stops at the first point farther away, or flagged in ``stop``, on each side), in contour
-    order."""
-    n = len(pix)
-    far = np.hypot(*(pix - pix[tip_index]).T) > distance_px
-    if stop is not None:
-        far = far | stop
-    order = (np.arange(n) + tip_index - n // 2) % n  # the tip in the middle
-    far = far[order]
-    mid = n // 2
-    after = np.flatnonzero(far[mid:])
-    before = np.flatnonzero(far[:mid])
-    hi = mid + (int(after[0]) - 1 if after.size else n - 1 - mid)
-    lo = int(before[-1]) + 1 if before.size else 0
-    return order[lo:hi + 1]
-
-
-def _order_along(points: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """Order of ``points`` along the ordered polyline ``path`` (nearest vertex, then the
-    position along the local direction); points nearest an end vertex are dropped (-1)."""
-    tree = cKDTree(path, balanced_tree=False, compact_nodes=False)  # faster to build
-    _, j = tree.query(points)
-    nxt = path[np.minimum(j + 1, len(path) - 1)]
-    prv = path[np.maximum(j - 1, 0)]
-    d = nxt - prv
-    t = ((points - path[j]) * d).sum(axis=1) / np.maximum((d * d).sum(axis=1), 1e-12)
-    key = j + np.clip(t, -0.5, 0.5)
-    order = np.argsort(key, kind="stable")
-    inner = (j[order] > 0) & (j[order] < len(path) - 1)
-    return order[inner]
-
-
-def _roi_box(tip: np.ndarray, body_dir: tuple[float, float], along_px: float,
-             across_px: float, margin: float, w: int, h: int) -> tuple[int, int, int, int]:
-    """The image bounding box of the rectangle from the tip point ``along_px`` along the body
-    direction and ``across_px`` to either side of the axis, plus ``margin``, clipped to the
-    image (every tool point the arc search needs lies there: the tip is the extreme point
-    against the body direction)."""
-    bx, by = body_dir
-    corners_a = np.array([0.0, along_px, 0.0, along_px])
-    corners_c = np.array([-across_px, -across_px, across_px, across_px])
-    xs = tip[0] + corners_a * bx - corners_c * by
-    ys = tip[1] + corners_a * by + corners_c * bx
-    x0 = max(int(xs.min() - margin), 0)
-    y0 = max(int(ys.min() - margin), 0)
-    x1 = min(int(xs.max() + margin) + 1, w)
-    y1 = min(int(ys.max() + margin) + 1, h)
-    return x0, y0, x1, y1
-
-
-def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
-                    cfg: VisionConfig) -> TipArea:
-    """Tip-area edge points, the searched outline, tip point, tip-area distance and the
-    inside-the-tool lookup.
-
-    ``grey`` must already be oriented so that the tool enters from the right.
-    """
-    h, w = grey.shape
-    f = cfg.decimation
-    coarse = np.ascontiguousarray(grey[::f, ::f])
-    coarse_mask = segment(coarse, cfg.blur_ksize, cfg.opening_ksize)
-    contour = tool_contour(coarse_mask, cfg.min_tool_area_px / (f * f), body_dir,
-                           cfg.entry_side).astype(float) * f
-    tip0 = tip_point(contour, body_dir)
-    edge = cfg.border_margin_px + f
-    if tip0[0] < edge or tip0[1] < edge or tip0[0] > w - 1 - edge or tip0[1] > h - 1 - edge:
-        raise VisionError(f"tip touching the image border at ({tip0[0]:.0f}, {tip0[1]:.0f}) px")
-    search = across = cfg.tip_area_px
-    if cfg.arc_selection:
-        # the prior and the coarse estimate: the larger sizes the search (a wrong prior must
-        # not cut the arc short)
-        _, hint = tip_radius_estimate(contour, tip0, cfg)
-        if cfg.tip_radius_px is not None:
-            hint = max(hint, cfg.tip_radius_px)
-        # 10 % over the coarse estimate: the search must hold the whole arc; across the axis
-        # the sphere reaches r, the flank fit beyond a tangent point needs arc_flank_px more
-        search = max(min(cfg.arc_search_factor * 1.1 * hint + 2 * f, cfg.arc_search_max_px),
-                     cfg.tip_area_px)
-        across = max(min(1.1 * hint + 2 * cfg.arc_flank_px + 2 * f, search), cfg.tip_area_px)
-    x0, y0, x1, y1 = _roi_box(tip0, body_dir, search + f, across + f, cfg.roi_margin_px + f,
-                              w, h)
-    roi = grey[y0:y1, x0:x1]
-    mask = segment(roi, cfg.blur_ksize, cfg.opening_ksize)
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    local_tip = (float(tip0[0] - x0), float(tip0[1] - y0))
-    best = None
-    best_dist = math.inf
-    for c in contours:
-        if len(c) < 20:
-            continue
-        dist = abs(cv2.pointPolygonTest(c, local_tip, True))
-        if dist < best_dist:
-            best, best_dist = c, dist
-    if best is None or best_dist > 4 * f:
-        raise VisionError("no tool found in the tip region")
-    tool_mask = np.zeros_like(mask)
-    cv2.drawContours(tool_mask, [best], -1, 255, thickness=cv2.FILLED)
-    pix_all = best[:, 0, :].astype(float)
-    along = pix_all[:, 0] * body_dir[0] + pix_all[:, 1] * body_dir[1]
-    tip_index = int(np.argmin(along))
-    tip_pix = pix_all[tip_index]
-    if cfg.arc_selection:
-        # the coarse estimate sizes the search; the arc's own circle replaces it later
-        radius = float(hint)
-        area_px = (cfg.tip_area_px if cfg.tip_area_radius_factor is None else
-                   float(np.clip(cfg.tip_area_radius_factor * radius, 8.0, cfg.tip_area_px)))
-    else:
-        area_px, radius = tip_radius_estimate(pix_all, tip_pix, cfg)
-        search = area_px
-    rh, rw = mask.shape
-    on_roi_edge = ((pix_all[:, 0] <= 1) | (pix_all[:, 1] <= 1) | (pix_all[:, 0] >= rw - 2)
-                   | (pix_all[:, 1] >= rh - 2))
-    on_roi_edge &= ~(((pix_all[:, 0] + x0) >= w - 2) & (x1 == w))  # the real right border
-    pix = pix_all[_contiguous_run(pix_all, tip_index, search, on_roi_edge)]
-    gx = pix[:, 0] + x0
-    gy = pix[:, 1] + y0
-    m = cfg.border_margin_px
-    near_border = (gx <= m) | (gy <= m) | (gx >= w - 1 - m) | (gy >= h - 1 - m)
-    in_tip_pix = tip_area(pix, tip_pix, area_px)
-    if near_border[in_tip_pix].any():
-        raise VisionError("tip touching the image border: the tip area reaches the frame edge")
-    if near_border.any():
-        # the searched outline reaches the frame edge farther out: keep the run around the tip
-        run = _contiguous_run(np.where(near_border[:, None], np.inf, pix),
-                              int(np.argmin(pix @ np.asarray(body_dir))), search)
-        pix = pix[np.sort(run)]
-    if cfg.edges == "pixel":
-        outline = pix
-    else:
-        # the band: 3 px around the outline, built in the outline's bounding box (+3 px)
-        # only - dilating the whole ROI costs ~0.2 ms for the same pixels
-        ix, iy = pix[:, 0].astype(int), pix[:, 1].astype(int)
-        bx0, by0 = max(int(ix.min()) - 3, 0), max(int(iy.min()) - 3, 0)
-        bx1, by1 = min(int(ix.max()) + 4, rw), min(int(iy.max()) + 4, rh)
-        band = np.zeros((by1 - by0, bx1 - bx0), np.uint8)
-        band[iy - by0, ix - bx0] = 1
-        band = cv2.dilate(band, np.ones((7, 7), np.uint8)).astype(bool)
-        sub = subpixel_edges(roi, tool_mask, band, cfg.subpixel_blur_sigma_px, mask,
-                             band_origin=(bx0, by0))
-        if len(sub) < 8:
-            raise VisionError("no sub-pixel edge found in the tip region")
-        outline = sub[_order_along(sub, pix)]
-        if len(outline) < 8:
-            raise VisionError("no sub-pixel edge found in the tip region")
-    tip_sub = tip_point(outline, body_dir)
-    pts = outline[tip_area(outline, tip_sub, area_px)]
-    offset = np.array([x0, y0], dtype=float)
-    pts = pts + offset
-    outline = outline + offset
-    tip = tip_point(pts, body_dir)
-
-    def inside(q: np.ndarray) -> np.ndarray:
-        ix = np.clip(np.rint(q[:, 0] - x0).astype(int), 0, tool_mask.shape[1] - 1)
-        iy = np.clip(np.rint(q[:, 1] - y0).astype(int), 0, tool_mask.shape[0] - 1)
-        return tool_mask[iy, ix] > 0
-
-    return TipArea(pts, tip, float(area_px), inside, outline, float(radius))
 
 
 def implausible(circle: Circle, selected: np.ndarray, area: TipArea,
@@ -324,12 +126,15 @@ def _bottom(circle: Circle) -> tuple[float, float]:
 
 
 def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
-           config: VisionConfig | None = None) -> ViewMeasurement:
+           config: VisionConfig | None = None,
+           open_edges: OpenEdges = NO_OPEN_EDGES) -> ViewMeasurement:
     """Locate the tip circle in one view ("x" or "y") of a tool at azimuth/tilt (deg).
 
     Returns the winning method's centre, bottom and radius (image px) and every method's
     result. Raises VisionError (no tool, tip on the border, bad image) or DegenerateFit
-    (every method's circle fit refused).
+    (every method's circle fit refused). ``open_edges`` (left, top, right, bottom): the
+    image is a window of a larger frame cut at these edges (:mod:`pivotd.vision.window`);
+    a tip region crossing one raises :class:`WindowMiss`.
     """
     cfg = config or VisionConfig()
     if view not in ("x", "y"):
@@ -344,7 +149,9 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
         body_dir = body_direction(view, azimuth_deg, tilt_deg, cfg.image_y_sign(view))
     except ValueError as exc:
         raise VisionError(str(exc)) from None
-    area = find_tip_points(grey, body_dir, cfg)
+    if flip:  # the oriented image's left edge is the image's right edge
+        open_edges = (open_edges[2], open_edges[1], open_edges[0], open_edges[3])
+    area = find_tip_points(grey, body_dir, cfg, open_edges)
     pts, outline_index, arcs_deg, arc_ends, rough = select_arc(area, body_dir, cfg)
     if outline_index is not None and cfg.tip_area_radius_factor is not None:
         # the arc's circle is a better radius scale than the tip-area estimate (which a long

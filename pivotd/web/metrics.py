@@ -12,6 +12,9 @@ pivotd_calibrations_total{job_type,code,tool}      finished jobs by result code 
 pivotd_job_duration_seconds{job_type}              histogram of job durations
 pivotd_job_image_pairs{job_type}                   histogram of image pairs per job
 pivotd_job_robot_moves{job_type}                   histogram of robot moves per job
+pivotd_tip_window_views_total{job_type,result}     views located: windowed, fallback (the
+                                                   window's result refused, the full frame
+                                                   processed), full_frame (no window)
 pivotd_tcp_mm{tool,axis}                        last good pivot calibration's TCP (flange)
 pivotd_tcp_u95_mm{tool}                         its 95 % bound (only when the record has one)
 pivotd_tcp_sigma_mm{tool,axis}                  its 1-sigma per axis (only when known)
@@ -168,6 +171,10 @@ class Metrics:
         self.robot_moves = Histogram(
             "pivotd_job_robot_moves", "Robot moves sent per job", ["job_type"],
             buckets=COUNT_BUCKETS, registry=r)
+        self.window_views = Counter(
+            "pivotd_tip_window_views", "Views located per way: windowed, fallback (the "
+            "window's result refused: the full frame processed), full_frame (no window)",
+            ["job_type", "result"], registry=r)
         info = Gauge("pivotd_info", "Daemon version, config hash and cell name (always 1)",
                      ["version", "config_hash", "cell"], registry=r)
         info.labels(hub.version, hub.config_hash, hub.cell).set(1)
@@ -185,6 +192,13 @@ class Metrics:
             self.duration.labels(job).observe(payload["duration_s"])
         self.image_pairs.labels(job).observe(payload["image_pairs"])
         self.robot_moves.labels(job).observe(payload["robot_moves"])
+        windows = payload.get("tip_window")
+        if isinstance(windows, Mapping):
+            for result, key in (("windowed", "windowed"), ("fallback", "fallbacks"),
+                                ("full_frame", "full_frame")):
+                count = windows.get(key)
+                if isinstance(count, int) and count > 0:
+                    self.window_views.labels(job, result).inc(count)
 
     def generate(self) -> bytes:
         return generate_latest(self.registry)

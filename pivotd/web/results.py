@@ -58,4 +58,12 @@ def result_summary(record: Mapping[str, Any], report: str | None = None) -> dict
         "robot_moves": int(record.get("robot_moves") or 0),
         "simulated": bool(record.get("simulated")),
         "report": report,
+        # how the views were located (tip windows) and where the job's time went; None for
+        # a job without them (a failure, an older record)
+        "tip_window": _mapping_or_none(details.get("tip_window")),
+        "phase_s": _mapping_or_none(details.get("phase_s")),
     }
+
+
+def _mapping_or_none(value: Any) -> dict[str, Any] | None:
+    return dict(value) if isinstance(value, Mapping) else None

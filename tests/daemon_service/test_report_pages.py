@@ -210,6 +210,14 @@ def test_index_html_shows_everything_and_new_fields() -> None:
     assert "No pictures were taken." in bare
 
 
+def test_index_html_headline_counts_the_tip_windows() -> None:
+    details = {**PIVOT_RECORD["details"],
+               "tip_window": {"windowed": 12, "fallbacks": 2, "full_frame": 6}}
+    page = render_index({**PIVOT_RECORD, "details": details, "files": []})
+    assert ("<th>views: in a tip window / fallbacks to the full frame / full frame</th>"
+            '<td><span class="num">12 / 2 / 6</span></td>') in page
+
+
 def test_index_html_of_a_failure_explains_it() -> None:
     summary = {"code": 403, "job": "verify", "tool_id": 2, "seq": 9,
                "message": "verify: the stored TCP is off by up to 31.0 um",

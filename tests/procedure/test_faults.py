@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+from dataclasses import replace
 from typing import Any
 
 import pytest
 
-from pivotd.procedure.config import ProcedureConfig
+from pivotd.procedure.config import ProcedureConfig, TipWindowSettings
 from pivotd.procedure.jobs import make_job
 from tests.procedure.simcell import Rig, make_rig
 
@@ -26,9 +27,10 @@ def _count_stops(rig: Rig) -> list[int]:
     return calls
 
 
-def _fail(rig: Rig, job_id: int = 1) -> tuple[BaseException, list[int]]:
+def _fail(rig: Rig, job_id: int = 1, config: ProcedureConfig = ProcedureConfig()
+          ) -> tuple[BaseException, list[int]]:
     stops = _count_stops(rig)
-    job = make_job(job_id, rig.tool, rig.robot, rig.cameras, rig.setup, ProcedureConfig())
+    job = make_job(job_id, rig.tool, rig.robot, rig.cameras, rig.setup, config)
     with pytest.raises(Exception) as info:
         asyncio.run(job.run(lambda p: None))
     return info.value, stops
@@ -102,17 +104,32 @@ def test_camera_faults_the_vision_copes_with(fault: dict[str, Any]) -> None:
     # tools points ~7 deg away from the commanded direction: within the stem check's 10 deg,
     # set for the small frames' clipped stems, so that check does not end it earlier)
     ({"kind": "second_tool"}, 401),
-    # the second tool appears in the x camera's view from its 6th frame on (pose 4): that
-    # view follows it and the servo moves the pose by about 1.3 mm: the poses no longer share
-    # one pivot, the residuals say so and the 95 % bound (~1.4 mm) is far above the gate:
-    # 403, never a success
+    # the second tool appears in the x camera's view from its 6th frame on (pose 4); located
+    # on the full frames (no tip window) that view follows it and the servo moves the pose by
+    # about 1.3 mm: the poses no longer share one pivot, the residuals say so and the 95 %
+    # bound (~1.4 mm) is far above the gate: 403, never a success
     ({"kind": "second_tool", "camera": "x", "from_grab": 6}, 403),
 ])
 def test_second_tool_ends_the_job_with_its_code(fault: dict[str, Any], code: int) -> None:
     rig = make_rig(camera_faults=[fault])
-    exc, stops = _fail(rig)
+    exc, stops = _fail(rig, config=replace(ProcedureConfig(),
+                                           tip_window=TipWindowSettings(enabled=False)))
     assert getattr(exc, "code", None) == code, exc
     assert stops[0] >= 1 and rig.robot_is_stopped()
+
+
+def test_a_second_tool_appearing_outside_the_tip_window_is_not_measured() -> None:
+    import numpy as np
+
+    # the 403 case above with the tip window (the default): from pose 4 on the windows
+    # around the tracked tip leave the second tool out, every view is the tool's own
+    rig = make_rig(camera_faults=[{"kind": "second_tool", "camera": "x", "from_grab": 6}])
+    job = make_job(1, rig.tool, rig.robot, rig.cameras, rig.setup, ProcedureConfig())
+    result = asyncio.run(job.run(lambda p: None))
+    error_um = (np.asarray(result.tcp_mm) - rig.cell.true_tcp_mm) * 1000.0
+    assert np.linalg.norm(error_um) <= 2.0, error_um
+    assert result.details["tip_window"]["windowed"] >= 10
+    assert result.image_pairs <= 12
 
 
 def test_cancellation_stops_the_robot() -> None:

@@ -240,6 +240,25 @@ def test_metrics_values_and_names(tmp_path: Path) -> None:
     assert all(n.startswith("pivotd_") for n in names), names
 
 
+def test_metrics_count_the_views_by_how_they_were_located(tmp_path: Path) -> None:
+    hub = _hub(tmp_path, _history())
+    metrics = Metrics(hub)
+    for windowed, fallbacks in ((12, 2), (14, 0)):
+        hub.result(record(1, 1, 0, [0.2, -0.1, -120.5], T0 + 400 + windowed, details={
+            "tip_window": {"windowed": windowed, "fallbacks": fallbacks, "full_frame": 6}}),
+            None)
+    s = _samples(metrics.generate().decode())
+    key = lambda name, **labels: (name, tuple(sorted(labels.items())))  # noqa: E731
+    job = "pivot-calibration"
+    assert s[key("pivotd_tip_window_views_total", job_type=job, result="windowed")] == 26
+    assert s[key("pivotd_tip_window_views_total", job_type=job, result="fallback")] == 2
+    assert s[key("pivotd_tip_window_views_total", job_type=job, result="full_frame")] == 12
+    # the result summary carries them (the /api/results and MQTT result payload)
+    last = hub.last_result(1)
+    assert last is not None and last["tip_window"]["fallbacks"] == 0
+    assert last["phase_s"] is None
+
+
 def test_u95_absent_is_not_exported(tmp_path: Path) -> None:
     hub = _hub(tmp_path, [record(1, 1, 0, [0.2, -0.1, -120.5], T0)])
     s = _samples(Metrics(hub).generate().decode())

@@ -11,6 +11,7 @@ from __future__ import annotations
 import abc
 import asyncio
 import dataclasses
+import functools
 import logging
 import time
 from collections.abc import Callable
@@ -42,6 +43,7 @@ from pivotd.procedure.motion import MotionGuard, linear_move
 from pivotd.procedure.motion_check import MotionChecker  # i13a: image follows the motion
 from pivotd.procedure.overlay import make_overlay
 from pivotd.procedure.safety import SafetyGuard, finite_vector
+from pivotd.procedure.tip_tracker import TipTracker, WindowPlan, WindowStats
 from pivotd.procedure.worker import run_in_vision_worker
 from pivotd.protocols import Camera, Frame, Robot
 
@@ -153,6 +155,13 @@ class CalibrationJob(abc.ABC):
         self.report_images: dict[str, Any] = {}
         self.report_pairs_omitted = 0
         self._progress: ProgressCallback = lambda p: None
+        # the tip window: where the next grab's tip will be (pivotd/procedure/tip_tracker.py)
+        vision_config = getattr(measurer, "config", None)
+        self.tracker = TipTracker(config.tip_window, cell.geometry,
+                                  vision_config if hasattr(vision_config, "decimation")
+                                  else None)
+        self.window_stats = WindowStats()
+        self._window_plan: WindowPlan | None = None
         # i13a hook: the image-follows-the-motion checks (pivotd/procedure/motion_check.py)
         self.motion = MotionChecker(
             config.motion_check,
@@ -202,17 +211,63 @@ class CalibrationJob(abc.ABC):
         finally:
             self.counters.vision_s += time.perf_counter() - started
 
+    # --- the tip window -----------------------------------------------------------------------
+    def expect_tip(self, joints: Joints, tcp_mm: np.ndarray, tcp_uncertainty_mm: float,
+                   azimuth: float, tilt: float) -> None:
+        """The next measurement locates each view in a window around the tip predicted at
+        ``joints`` (the TCP estimate ``tcp_mm`` good to ``tcp_uncertainty_mm``), from the last
+        measured pair; without a call the next measurement takes the full frames."""
+        y_scale = getattr(self.mapping, "y_scale", None) or self.cell.y_scale
+        self._window_plan = self.tracker.plan(joints, tcp_mm, tcp_uncertainty_mm,
+                                              self.mapping, azimuth, tilt, y_scale)
+
+    def _take_plan(self) -> WindowPlan | None:
+        plan, self._window_plan = self._window_plan, None
+        return plan if plan is not None and plan.any_window else None
+
+    def _seen(self, frames: tuple[Frame, Frame], circles: tuple[Any, Any],
+              outcomes: tuple[Any, Any] | None) -> None:
+        shapes = tuple(np.asarray(f.image).shape[:2] for f in frames)
+        if outcomes is None:
+            self.window_stats.full_frame += 2
+            self.window_stats.frame_px += sum(h * w for h, w in shapes)
+            self.window_stats.window_px += sum(h * w for h, w in shapes)
+        else:
+            self.window_stats.record(outcomes, shapes)
+        self.tracker.observe(getattr(self.robot, "current", None), circles, shapes)
+
     async def take_reference(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
                              ) -> tuple[ViewCircle, ViewCircle]:
-        return await self._vision(self.measurer.set_reference, frames, azimuth, tilt)
+        self._window_plan = None  # a reference is located on the full frames
+        circles = await self._vision(self.measurer.set_reference, frames, azimuth, tilt)
+        self._seen(frames, circles, None)
+        return circles
 
     async def measure_shift(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
                             ) -> PairShift:
-        return await self._vision(self.measurer.shift, frames, azimuth, tilt)
+        plan = self._take_plan()
+        windowed = getattr(self.measurer, "shift_in_windows", None)
+        outcomes = None
+        if plan is not None and windowed is not None:
+            shift, outcomes = await self._vision(functools.partial(windowed, plan=plan),
+                                                 frames, azimuth, tilt)
+        else:
+            shift = await self._vision(self.measurer.shift, frames, azimuth, tilt)
+        self._seen(frames, (shift.x.circle, shift.y.circle), outcomes)
+        return shift
 
     async def locate_pair(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
                           ) -> tuple[ViewCircle, ViewCircle]:
-        return await self._vision(self.measurer.locate, frames, azimuth, tilt)
+        plan = self._take_plan()
+        windowed = getattr(self.measurer, "locate_in_windows", None)
+        outcomes = None
+        if plan is not None and windowed is not None:
+            circles, outcomes = await self._vision(functools.partial(windowed, plan=plan),
+                                                   frames, azimuth, tilt)
+        else:
+            circles = await self._vision(self.measurer.locate, frames, azimuth, tilt)
+        self._seen(frames, circles, outcomes)
+        return circles
 
     async def check_robot_ready(self) -> None:
         """RobotEStop / RobotFault / RobotNotReady before the first move (MotionGuard)."""
@@ -265,6 +320,9 @@ class CalibrationJob(abc.ABC):
         self.counters = _Counters()
         self.report_images = {}
         self.report_pairs_omitted = 0
+        self.tracker.reset()
+        self.window_stats = WindowStats()
+        self._window_plan = None
         self.robot.begin_job()
         self.motion.reset()  # i13a hook
         self.guard.start()
@@ -297,6 +355,7 @@ class CalibrationJob(abc.ABC):
         if self.report_pairs_omitted:
             result.details.setdefault("report_pairs_omitted", self.report_pairs_omitted)
         result.details.setdefault("moves", dict(self.robot.moves_by_kind))
+        result.details.setdefault("tip_window", self.window_stats.as_dict())
         result.details.setdefault("timing_s", {
             "elapsed": round(self.guard.elapsed_s(), 4),
             "vision": round(self.counters.vision_s, 4),

@@ -93,6 +93,9 @@ class _PoseRecord:
         return d
 
 
+#: the least error (mm) the tip windows assume of a solved TCP estimate
+TCP_ERROR_FLOOR_MM = 0.03
+
 #: smallest singular value (of the stacked R_i - R_ref) the minimum-norm TCP update uses
 MIN_UPDATE_SINGULAR_VALUE = 0.05
 
@@ -176,12 +179,15 @@ class PivotCalibrationJob(CalibrationJob):
         # the pivot's base position at the reference pose, by the current estimate
         pivot = pivot_position(j_ref, tcp, self.cell.geometry)
         estimates: list[dict[str, Any]] = [{"after_pose": 1, "tcp_mm": _vec(tcp)}]
+        # how far the TCP estimate may be off (mm): sizes the tip windows (tip_tracker.py)
+        tcp_error = cfg.tip_window.tcp_uncertainty_mm
         self.report(100 // k_total, 1, k_total, message="reference pair taken")
 
         # 2. the other orientations
         for k, (az, tilt) in enumerate(plan[1:], start=2):
             pairs_before = self.counters.image_pairs
             joints = await self.move_to_pivot(tcp, pivot, az, tilt, "reorient")
+            self.expect_tip(joints, tcp, tcp_error, az, tilt)
             servo_moves = 0
             earlier: list[dict[str, Any]] = []
             last_residual = np.zeros(3)  # i13a: the residual before a servo move
@@ -210,14 +216,21 @@ class PivotCalibrationJob(CalibrationJob):
                 servo_moves += 1
                 self.guard.check_iterations(k, servo_moves)
                 joints = await self.robot.move(self.linear_move(joints, -residual), "servo")
+                self.expect_tip(joints, tcp, tcp_error, az, tilt)
             rec = _PoseRecord(k, az, tilt, joints, forward(joints, self.cell.geometry),
                               residual, servo_moves, self.counters.image_pairs - pairs_before,
                               shift, earlier=earlier)
             records.append(rec)
             # 3. a better estimate: later poses then land closer to the reference (a solve
             # with outlier tests, ~10 ms of numpy: on the worker, the loop serves the PLC)
+            previous_tcp = tcp
             tcp, pivot, how = await run_in_vision_worker(
                 self._update_estimate, tuple(records), tcp, pivot, use_residuals)
+            if how == "solve":
+                # a full solve: its error is well below its change since the last estimate
+                # (x4, and at least 30 um: the windows stay generous)
+                tcp_error = min(tcp_error, max(4.0 * float(np.linalg.norm(tcp - previous_tcp)),
+                                               TCP_ERROR_FLOOR_MM))
             if how:
                 estimates.append({"after_pose": k, "how": how, "tcp_mm": _vec(tcp)})
                 log.info("%s: TCP estimate after pose %d (%s): (%.4f, %.4f, %.4f) mm",

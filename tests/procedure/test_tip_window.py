@@ -1,0 +1,100 @@
+"""The tip window in the jobs: the tracker's prediction (pivotd/procedure/tip_tracker.py) and
+a pivot calibration located in windows, with fallbacks to the full frame counted."""
+
+from __future__ import annotations
+
+import asyncio
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from pivotd.calibration.camera_transform import NominalCameraMapping
+from pivotd.joints import Joints
+from pivotd.kinematics import IDEAL_GEOMETRY, pivot_position
+from pivotd.procedure.config import ProcedureConfig, TipWindowSettings
+from pivotd.procedure.jobs import make_job
+from pivotd.procedure.measure import ViewCircle
+from pivotd.procedure.tip_tracker import ROBOT_REPEATABILITY_MM, TipTracker
+from tests.procedure.simcell import NOMINAL_PPMM, make_rig
+
+PPMM = NOMINAL_PPMM
+
+
+def _circle(x: float, y: float, r: float = 180.0) -> ViewCircle:
+    return ViewCircle((x, y), (x - r, y), r, "poly")
+
+
+def test_a_linear_move_shifts_the_prediction_by_the_mapping() -> None:
+    settings = TipWindowSettings(mapping_error=0.03, min_uncertainty_px=12.0)
+    tracker = TipTracker(settings, IDEAL_GEOMETRY)
+    mapping = NominalCameraMapping(PPMM, image_y_sign_x=1, image_y_sign_y=-1)
+    j0 = Joints(0.0, 0.0, 0.0, 30.0, 20.0)
+    tracker.observe(j0, (_circle(1200.0, 1000.0), _circle(1210.0, 990.0)),
+                    ((2048, 2448), (2048, 2448)))
+    tcp = np.array([0.0, 0.0, -120.0])
+    j1 = replace(j0, x=0.1, y=-0.2, z=0.05)
+    delta = pivot_position(j1, tcp) - pivot_position(j0, tcp)
+    px, py = tracker.predict(j1, tcp, 1.0, mapping)  # type: ignore[misc]
+    # image x follows robot z; the x-image's y robot x, the y-image's y robot y (sign -1)
+    assert px.centre_px == pytest.approx((1200.0 + delta[2] * PPMM, 1000.0 + delta[0] * PPMM))
+    assert py.centre_px == pytest.approx((1210.0 + delta[2] * PPMM, 990.0 - delta[1] * PPMM))
+    assert px.radius_px == 180.0
+    # no reorientation: only the mapping's error on the move, the robot and the floor
+    want = PPMM * (0.03 * np.linalg.norm(delta) + ROBOT_REPEATABILITY_MM) + 12.0
+    assert px.uncertainty_px == pytest.approx(want)
+
+
+def test_a_reorientation_about_the_estimate_predicts_no_shift_but_its_error() -> None:
+    tracker = TipTracker(TipWindowSettings(min_uncertainty_px=0.0, mapping_error=0.0),
+                         IDEAL_GEOMETRY)
+    mapping = NominalCameraMapping(PPMM)
+    tcp = np.array([0.2, -0.1, -120.0])
+    j0 = Joints(0.0, 0.0, 0.0, 0.0, 0.0)
+    tracker.observe(j0, (_circle(1200.0, 1000.0), _circle(1200.0, 1000.0)),
+                    ((2048, 2448), (2048, 2448)))
+    # the same pivot (by the estimate) at a 30 deg tilt: the linear axes compensate
+    j1 = replace(j0, tilt=30.0)
+    j1 = replace(j1, **dict(zip("xyz", -(pivot_position(j1, tcp) - pivot_position(j0, tcp))
+                                + np.array([j1.x, j1.y, j1.z]), strict=True)))
+    assert np.allclose(pivot_position(j1, tcp), pivot_position(j0, tcp), atol=1e-9)
+    px, _ = tracker.predict(j1, tcp, 0.5, mapping)  # type: ignore[misc]
+    assert px.centre_px == pytest.approx((1200.0, 1000.0), abs=1e-6)
+    # |R1 - R0| = 2 sin(15 deg) for a 30 deg turn: 0.5 mm of TCP error shows as at most that
+    turn = 2 * np.sin(np.radians(15.0))
+    assert px.uncertainty_px == pytest.approx(PPMM * (turn * 0.5 + ROBOT_REPEATABILITY_MM))
+    # nothing observed (or the window off): no prediction
+    tracker.reset()
+    assert tracker.predict(j1, tcp, 0.5, mapping) is None
+    off = TipTracker(TipWindowSettings(enabled=False), IDEAL_GEOMETRY)
+    off.observe(j0, (_circle(1.0, 1.0), _circle(1.0, 1.0)), ((64, 64), (64, 64)))
+    assert off.predict(j1, tcp, 0.5, mapping) is None
+
+
+def _pivot(settings: TipWindowSettings):  # noqa: ANN202
+    rig = make_rig()
+    config = replace(ProcedureConfig(), tip_window=settings)
+    job = make_job(1, rig.tool, rig.robot, rig.cameras, rig.setup, config)
+    result = asyncio.run(job.run(lambda p: None))
+    return (np.asarray(result.tcp_mm) - rig.cell.true_tcp_mm) * 1000.0, result
+
+
+@pytest.mark.slow
+def test_a_calibration_in_windows_equals_the_full_frames_and_counts_its_fallbacks() -> None:
+    full_um, full = _pivot(TipWindowSettings(enabled=False))
+    assert full.details["tip_window"] == {
+        "windowed": 0, "fallbacks": 0, "full_frame": 2 * full.image_pairs,
+        "pixels_fraction": 1.0, "fallback_reasons": []}
+    # windows claimed too tight (no TCP error, no floor): the first predictions after a
+    # reorientation miss and fall back to the full frame; the later ones hold
+    win_um, win = _pivot(TipWindowSettings(tcp_uncertainty_mm=0.0, min_uncertainty_px=0.0))
+    stats = win.details["tip_window"]
+    assert stats["windowed"] >= 8 and stats["fallbacks"] >= 1
+    assert stats["windowed"] + stats["fallbacks"] + stats["full_frame"] == 2 * win.image_pairs
+    assert stats["full_frame"] >= 2  # the reference pair
+    assert len(stats["fallback_reasons"]) == min(stats["fallbacks"], 8)
+    assert stats["pixels_fraction"] < 0.8
+    # the same images, the same measurements: the same TCP to well under the accuracy
+    assert win.image_pairs == full.image_pairs
+    assert np.linalg.norm(win_um - full_um) < 0.05, (win_um, full_um)
+    assert np.linalg.norm(win_um) <= 2.0
