@@ -90,6 +90,8 @@ class Frame:
     ``frame_id``: the device's own frame counter when it has one (pylon BlockID, GenTL frame
     id, the simulated camera's grab number), else None. ``not_before``: the host monotonic
     instant (s) the grab guaranteed the frame was exposed after (None: no guarantee given).
+    ``window``: (x0, y0, width, height) px of the sensor's frame that ``image`` is, when the
+    camera delivered a window (:class:`WindowedCamera`); None: the whole frame.
     """
 
     image: np.ndarray
@@ -99,6 +101,7 @@ class Frame:
     sequence: int
     frame_id: int | None = None
     not_before: float | None = None
+    window: tuple[int, int, int, int] | None = None
 
 
 @runtime_checkable
@@ -123,3 +126,15 @@ class Camera(Protocol):
         flushes frames queued before it and refuses frames its device says are older
         (drivers/camera/base.py).
         """
+
+
+@runtime_checkable
+class WindowedCamera(Protocol):
+    """A camera that can deliver a window of its frame (fewer bytes per grab)."""
+
+    async def set_window(self, window: tuple[int, int, int, int] | None
+                         ) -> tuple[int, int, int, int] | None:
+        """Deliver the window (x0, y0, width, height) px of the frame from the next grab on
+        (None: the whole frame again). Returns the window set - the camera may widen it to
+        its increments, never narrow it - or None when the camera refuses (then the caller
+        cuts the window from whole frames itself)."""

@@ -24,6 +24,7 @@ Config (``cameras.<name>``)::
 
     driver: sim
     view: x        # which camera of the cell: x or y (default: the camera's name)
+    windows: true  # deliver a window of the frame when asked (false: refuse)
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
+
+import numpy as np
 
 from pivotd.configtools import from_mapping
 from pivotd.drivers.sim.scene import STALE_FAULTS
@@ -49,12 +52,16 @@ class SimCameraSettings:
         "doc": "which camera of the simulated cell (x or y); default: the camera's name"})
     grab_timeout_s: float = field(default=2.0, metadata={
         "min": 0.001, "max": 600.0, "doc": "grab timeout when the caller gives none (sim s)"})
+    windows: bool = field(default=True, metadata={
+        "doc": "deliver a window of the frame when asked (set_window); false: refuse, as a "
+               "camera without the feature"})
 
 
 class SimCamera:
     """A simulated camera of ``cell`` (a pivotd.drivers.sim.world.SimCell) looking as ``view``."""
 
-    def __init__(self, name: str, cell: Any, view: str, grab_timeout_s: float = 2.0) -> None:
+    def __init__(self, name: str, cell: Any, view: str, grab_timeout_s: float = 2.0,
+                 windows: bool = True) -> None:
         if view not in ("x", "y"):
             raise ValueError(f"camera {name!r}: view must be 'x' or 'y', got {view!r}")
         self.name = name
@@ -67,6 +74,11 @@ class SimCamera:
         self.last_frame: Any = None  # the last CellFrame (image, truth, faults): for tests
         self.frames_delivered = 0
         self.grabs_attempted = 0
+        section = cell.scene.cameras.camera(view)
+        self.sensor_shape = (int(section.height_px), int(section.width_px))
+        self.windows = windows
+        self.window: tuple[int, int, int, int] | None = None
+        self.windows_set = 0  # set_window calls that changed the window (for tests)
 
     @classmethod
     def from_config(cls, name: str, settings: Mapping[str, Any],
@@ -83,10 +95,31 @@ class SimCamera:
         if context.sim_cell is None:
             raise ConfigError(f"{path}: the sim camera needs the simulated cell "
                               "(sim.scene in the config)")
-        return cls(name, context.sim_cell, view, parsed.grab_timeout_s)
+        return cls(name, context.sim_cell, view, parsed.grab_timeout_s, parsed.windows)
 
     async def open(self) -> None:
         self.is_open = True
+
+    async def set_window(self, window: tuple[int, int, int, int] | None
+                         ) -> tuple[int, int, int, int] | None:
+        """Deliver ``window`` (x0, y0, width, height) px of the frame from the next grab on
+        (None: the whole frame); None when refused (``windows: false``, or a window not
+        inside the sensor)."""
+        if window is None:
+            if self.window is not None:
+                self.windows_set += 1
+            self.window = None
+            return None
+        if not self.windows:
+            return None
+        x0, y0, w, h = (int(v) for v in window)
+        height, width = self.sensor_shape
+        if x0 < 0 or y0 < 0 or w < 16 or h < 16 or x0 + w > width or y0 + h > height:
+            return None
+        if self.window != (x0, y0, w, h):
+            self.windows_set += 1
+        self.window = (x0, y0, w, h)
+        return self.window
 
     async def close(self) -> None:
         self.is_open = False
@@ -135,9 +168,13 @@ class SimCamera:
             await clock.sleep(self.transfer_s)  # exposure and readout of a real camera
         self.last_frame = frame
         self.frames_delivered += 1
-        return Frame(image=frame.image, timestamp=time_s, camera=self.name,
+        image, window = frame.image, self.window
+        if window is not None:  # the sensor reads out the window only
+            x0, y0, w, h = window
+            image = np.ascontiguousarray(image[y0:y0 + h, x0:x0 + w])
+        return Frame(image=image, timestamp=time_s, camera=self.name,
                      exposure_us=self.exposure_us, sequence=self.frames_delivered,
-                     frame_id=number, not_before=not_before)
+                     frame_id=number, not_before=not_before, window=window)
 
     def __repr__(self) -> str:
         return f"SimCamera({self.name!r}, view={self.view!r}, open={self.is_open})"

@@ -44,7 +44,9 @@ def check_frame(frame: Frame) -> None:
         kind = "blank (no light)" if hi < DARK_FRAME_GREY else "saturated (over-exposed)"
         raise BadFrame(f"camera {frame.camera!r}: frame {frame.sequence} is {kind}: grey "
                        f"levels {lo:.0f}..{hi:.0f} DN")
-    dark = float(np.mean(sample.mean(axis=1) < DARK_ROW_GREY))
+    # a camera's window of the tip (frame.window) may be crossed by the tool from edge to
+    # edge: the unexposed-rows test needs the whole frame
+    dark = float(np.mean(sample.mean(axis=1) < DARK_ROW_GREY)) if frame.window is None else 0.0
     if dark > MAX_DARK_ROW_FRACTION:
         raise BadFrame(f"camera {frame.camera!r}: frame {frame.sequence} has {dark:.0%} of its "
                        "rows unexposed (half-exposed frame)")

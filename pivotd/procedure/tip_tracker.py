@@ -37,11 +37,14 @@ ROBOT_REPEATABILITY_MM = 0.005
 
 @dataclass(frozen=True)
 class WindowPlan:
-    """Per view (x, y): the window to locate in (None: the full frame) and the predicted
-    tip (None: no prediction)."""
+    """Per view (x, y): the window to locate in (None: the full frame), the predicted tip
+    (None: no prediction), the frame's shape (H, W px) and whether the image handed over is
+    the window itself (the camera delivered it) rather than the whole frame."""
 
     windows: tuple[Window | None, Window | None]
     predictions: tuple[TipPrediction | None, TipPrediction | None]
+    frame_shapes: tuple[tuple[int, int], tuple[int, int]] = ((0, 0), (0, 0))
+    delivered: tuple[bool, bool] = (False, False)
 
     @property
     def any_window(self) -> bool:
@@ -57,6 +60,7 @@ class WindowStats:
     windowed: int = 0
     fallbacks: int = 0
     full_frame: int = 0
+    camera_refusals: int = 0  # windows a camera refused (cut from whole frames instead)
     window_px: int = 0  # pixels of the windows located in (the full frame's for a fallback)
     frame_px: int = 0
     reasons: list[str] = field(default_factory=list)
@@ -80,7 +84,7 @@ class WindowStats:
 
     def as_dict(self) -> dict[str, Any]:
         return {"windowed": self.windowed, "fallbacks": self.fallbacks,
-                "full_frame": self.full_frame,
+                "full_frame": self.full_frame, "camera_refusals": self.camera_refusals,
                 "pixels_fraction": (round(self.window_px / self.frame_px, 4)
                                     if self.frame_px else None),
                 "fallback_reasons": list(self.reasons)}
@@ -159,4 +163,4 @@ class TipTracker:
             tip_window(p, view, azimuth_deg, tilt_deg, shape, self.vision,
                        self.settings.align_px)
             for p, view, shape in zip(predictions, "xy", self.last.frame_shapes, strict=True))
-        return WindowPlan(windows, predictions)  # type: ignore[arg-type]
+        return WindowPlan(windows, predictions, self.last.frame_shapes)  # type: ignore[arg-type]

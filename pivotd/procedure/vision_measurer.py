@@ -27,7 +27,7 @@ from pivotd.vision import (
     locate,
     reference_from_measurement,
 )
-from pivotd.vision.window import WindowedResult, locate_with_fallback
+from pivotd.vision.window import WindowedResult, locate_window_only, locate_with_fallback
 
 
 def _detail(m: ViewMeasurement) -> dict[str, MethodDetail]:
@@ -100,11 +100,24 @@ class VisionMeasurer:
                          tilt_deg: float, plan: Any
                          ) -> tuple[WindowedResult, WindowedResult]:
         """Each view in its window of ``plan`` (a pivotd.procedure.tip_tracker.WindowPlan),
-        the full frame where the window's result is refused."""
-        return self._run_pair(locate_with_fallback, tuple(
-            (image, window, view, azimuth_deg, tilt_deg, self.config, prediction)
-            for image, window, prediction, view in zip(
-                (x_image, y_image), plan.windows, plan.predictions, "xy", strict=True)))
+        the full frame where the window's result is refused; a view whose image is the
+        window itself (``plan.delivered``: the camera cut it) raises WindowMiss instead."""
+        jobs = []
+        for image, window, prediction, view, shape, delivered in zip(
+                (x_image, y_image), plan.windows, plan.predictions, "xy", plan.frame_shapes,
+                plan.delivered, strict=True):
+            if delivered:
+                jobs.append((image, window, shape, view, azimuth_deg, tilt_deg, self.config,
+                             prediction))
+            else:
+                jobs.append((image, window, view, azimuth_deg, tilt_deg, self.config,
+                             prediction))
+        if plan.delivered[0] == plan.delivered[1]:
+            fn = locate_window_only if plan.delivered[0] else locate_with_fallback
+            return self._run_pair(fn, (tuple(jobs[0]), tuple(jobs[1])))
+        x = (locate_window_only if plan.delivered[0] else locate_with_fallback)(*jobs[0])
+        y = (locate_window_only if plan.delivered[1] else locate_with_fallback)(*jobs[1])
+        return x, y
 
     def _run_pair(self, fn: Any, args: tuple[tuple[Any, ...], tuple[Any, ...]]) -> Any:
         workers = self.workers or _view_workers

@@ -206,6 +206,22 @@ def locate_in_window(image: np.ndarray, window: Window, frame_shape: tuple[int, 
     return m
 
 
+def locate_window_only(image: np.ndarray, window: Window, frame_shape: tuple[int, int],
+                       view: str, azimuth_deg: float, tilt_deg: float,
+                       config: VisionConfig | None = None,
+                       prediction: TipPrediction | None = None) -> WindowedResult:
+    """:func:`locate_in_window` on a window a camera delivered (no full frame to fall back
+    on): any refusal, the pipeline's errors there included, is a :class:`WindowMiss` (the
+    caller grabs the whole frame)."""
+    try:
+        return WindowedResult(locate_in_window(image, window, frame_shape, view, azimuth_deg,
+                                               tilt_deg, config, prediction), window)
+    except WindowMiss:
+        raise
+    except (VisionError, DegenerateFit) as exc:
+        raise WindowMiss(f"in the camera's window: {str(exc).splitlines()[0]}") from exc
+
+
 @dataclass(frozen=True)
 class WindowedResult:
     """One view's measurement and how it was got: ``window`` (None: the full frame was

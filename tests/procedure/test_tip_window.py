@@ -10,11 +10,13 @@ import numpy as np
 import pytest
 
 from pivotd.calibration.camera_transform import NominalCameraMapping
+from pivotd.errors import ConfigError
 from pivotd.joints import Joints
 from pivotd.kinematics import IDEAL_GEOMETRY, pivot_position
 from pivotd.procedure.config import ProcedureConfig, TipWindowSettings
 from pivotd.procedure.jobs import make_job
 from pivotd.procedure.measure import ViewCircle
+from pivotd.procedure.motion_check import MotionCheckConfig
 from pivotd.procedure.tip_tracker import ROBOT_REPEATABILITY_MM, TipTracker
 from tests.procedure.simcell import NOMINAL_PPMM, make_rig
 
@@ -71,23 +73,27 @@ def test_a_reorientation_about_the_estimate_predicts_no_shift_but_its_error() ->
     assert off.predict(j1, tcp, 0.5, mapping) is None
 
 
-def _pivot(settings: TipWindowSettings):  # noqa: ANN202
+def _pivot(settings: TipWindowSettings, motion_check: bool = True,
+           y_camera_windows: bool = True):  # noqa: ANN202
     rig = make_rig()
-    config = replace(ProcedureConfig(), tip_window=settings)
+    rig.cameras[1].windows = y_camera_windows
+    config = replace(ProcedureConfig(), tip_window=settings,
+                     motion_check=MotionCheckConfig(enabled=motion_check))
+    config.validate()
     job = make_job(1, rig.tool, rig.robot, rig.cameras, rig.setup, config)
     result = asyncio.run(job.run(lambda p: None))
-    return (np.asarray(result.tcp_mm) - rig.cell.true_tcp_mm) * 1000.0, result
+    return (np.asarray(result.tcp_mm) - rig.cell.true_tcp_mm) * 1000.0, result, rig
 
 
 @pytest.mark.slow
 def test_a_calibration_in_windows_equals_the_full_frames_and_counts_its_fallbacks() -> None:
-    full_um, full = _pivot(TipWindowSettings(enabled=False))
+    full_um, full, _ = _pivot(TipWindowSettings(enabled=False))
     assert full.details["tip_window"] == {
         "windowed": 0, "fallbacks": 0, "full_frame": 2 * full.image_pairs,
-        "pixels_fraction": 1.0, "fallback_reasons": []}
+        "camera_refusals": 0, "pixels_fraction": 1.0, "fallback_reasons": []}
     # windows claimed too tight (no TCP error, no floor): the first predictions after a
     # reorientation miss and fall back to the full frame; the later ones hold
-    win_um, win = _pivot(TipWindowSettings(tcp_uncertainty_mm=0.0, min_uncertainty_px=0.0))
+    win_um, win, _ = _pivot(TipWindowSettings(tcp_uncertainty_mm=0.0, min_uncertainty_px=0.0))
     stats = win.details["tip_window"]
     assert stats["windowed"] >= 8 and stats["fallbacks"] >= 1
     assert stats["windowed"] + stats["fallbacks"] + stats["full_frame"] == 2 * win.image_pairs
@@ -98,3 +104,30 @@ def test_a_calibration_in_windows_equals_the_full_frames_and_counts_its_fallback
     assert win.image_pairs == full.image_pairs
     assert np.linalg.norm(win_um - full_um) < 0.05, (win_um, full_um)
     assert np.linalg.norm(win_um) <= 2.0
+
+
+def test_windows_on_the_camera_need_the_motion_check_off() -> None:
+    config = replace(ProcedureConfig(), tip_window=TipWindowSettings(on_camera=True))
+    with pytest.raises(ConfigError, match="tip_window.on_camera: true needs motion_check"):
+        config.validate()
+
+
+@pytest.mark.slow
+def test_windows_set_on_the_camera_and_a_camera_that_refuses_them() -> None:
+    # the x camera delivers the windows, the y camera refuses (cut in memory); the claimed
+    # uncertainty is tight, so some windows miss: the whole frames are grabbed again there
+    settings = TipWindowSettings(on_camera=True, tcp_uncertainty_mm=0.0, min_uncertainty_px=0.0)
+    cam_um, cam, rig = _pivot(settings, motion_check=False, y_camera_windows=False)
+    full_um, full, _ = _pivot(TipWindowSettings(enabled=False), motion_check=False)
+    x_camera, y_camera = rig.cameras
+    assert x_camera.windows_set >= 2 and y_camera.windows_set == 0
+    assert y_camera.window is None
+    stats = cam.details["tip_window"]
+    assert stats["camera_refusals"] >= 5  # every windowed grab of the y camera
+    assert stats["windowed"] >= 8 and stats["fallbacks"] >= 1
+    # a missed camera window costs a grab of whole frames at the same pose
+    assert cam.image_pairs > full.image_pairs
+    assert np.linalg.norm(cam_um - full_um) < 0.05, (cam_um, full_um)
+    # the report's pictures of the camera's windows are in frame px (pasted into the frame)
+    pictures = [v for k, v in cam.report_images.items() if k.endswith("_x")]
+    assert all(p.image.ndim == 2 for p in pictures)

@@ -77,8 +77,8 @@ def test_from_config_settings_and_errors() -> None:
     assert camera(cell, "y").view == "y"
     assert camera(cell, "side", view="y").view == "y"
     ctx = DriverContext(key_path="cameras.x", sim_cell=cell)
-    with pytest.raises(ConfigError,
-                       match=r"^cameras.x.gain: unknown key \(known here: grab_timeout_s, view\)$"):
+    with pytest.raises(ConfigError, match=r"^cameras.x.gain: unknown key \(known here: "
+                                          r"grab_timeout_s, view, windows\)$"):
         create_driver("camera", "x", {"driver": "sim", "gain": 2}, ctx)
     with pytest.raises(ConfigError, match=r"^cameras.x.view: 'z' is not one of \['x', 'y'\]$"):
         create_driver("camera", "x", {"driver": "sim", "view": "z"}, ctx)
@@ -326,3 +326,38 @@ def test_feeder_source_only_gives_frames_of_a_robot_at_rest() -> None:
     assert set(settled) == {"x", "y"}
     assert not np.array_equal(settled["y"], frames["y"]) or not np.array_equal(
         settled["x"], frames["x"])
+
+
+def test_a_window_set_on_the_camera_and_refused() -> None:
+    from pivotd.protocols import WindowedCamera
+
+    cell = fast_cell()
+    cam = camera(cell)
+    assert isinstance(cam, WindowedCamera)
+    h, w = cam.sensor_shape
+
+    async def run() -> list[Frame]:
+        await cam.open()
+        whole = await cam.grab(2.0)
+        assert await cam.set_window((32, 16, 128, 96)) == (32, 16, 128, 96)
+        part = await cam.grab(2.0)
+        # outside the sensor: refused, the window stays as it was
+        assert await cam.set_window((w - 64, 0, 128, 96)) is None
+        assert await cam.set_window(None) is None
+        again = await cam.grab(2.0)
+        await cam.close()
+        return [whole, part, again]
+
+    whole, part, again = asyncio.run(run())
+    assert whole.window is None and whole.image.shape == (h, w)
+    assert part.window == (32, 16, 128, 96) and part.image.shape == (96, 128)
+    # the window is the frame's pixels (the tool has not moved: the same scene, fresh noise)
+    diff = part.image.astype(float) - again.image[16:112, 32:160]
+    assert np.abs(diff).mean() < 4.0
+    assert again.window is None and again.image.shape == (h, w)
+    assert cam.windows_set == 2
+    refusing = camera(fast_cell(), windows=False)
+    assert asyncio.run(refusing.set_window((32, 16, 128, 96))) is None
+    assert refusing.window is None
+    with pytest.raises(ConfigError, match="windows"):
+        camera(fast_cell(), windows="sometimes")

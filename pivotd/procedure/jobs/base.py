@@ -45,7 +45,8 @@ from pivotd.procedure.overlay import make_overlay
 from pivotd.procedure.safety import SafetyGuard, finite_vector
 from pivotd.procedure.tip_tracker import TipTracker, WindowPlan, WindowStats
 from pivotd.procedure.worker import run_in_vision_worker
-from pivotd.protocols import Camera, Frame, Robot
+from pivotd.protocols import Camera, Frame, Robot, WindowedCamera
+from pivotd.vision.window import Window, WindowMiss
 
 log = logging.getLogger("pivotd.procedure")
 
@@ -192,6 +193,8 @@ class CalibrationJob(abc.ABC):
         # i13a hook: every frame exposed after the robot reported in position (every move
         # returns only then) plus the settle time (drivers/camera/base.py)
         not_before = time.monotonic() + self.config.motion_check.settle_s
+        if self.config.tip_window.on_camera:
+            await self._set_camera_windows()
         fx, fy = await asyncio.gather(self.cameras[0].grab(timeout, not_before=not_before),
                                       self.cameras[1].grab(timeout, not_before=not_before))
         self.counters.grab_s += time.perf_counter() - started
@@ -221,13 +224,58 @@ class CalibrationJob(abc.ABC):
         self._window_plan = self.tracker.plan(joints, tcp_mm, tcp_uncertainty_mm,
                                               self.mapping, azimuth, tilt, y_scale)
 
-    def _take_plan(self) -> WindowPlan | None:
+    async def _set_camera_windows(self) -> None:
+        """Ask each camera that can for the planned window (the whole frame without one);
+        a refused window is cut from the whole frame in memory (counted)."""
+        plan = self._window_plan
+        for i, camera in enumerate(self.cameras):
+            if not isinstance(camera, WindowedCamera):
+                continue
+            window = plan.windows[i] if plan is not None else None
+            want = None if window is None else (window.x0, window.y0, window.width,
+                                                 window.height)
+            if want is None and getattr(camera, "window", None) is None:
+                continue
+            got = await camera.set_window(want)
+            if want is not None and got is None:
+                self.window_stats.camera_refusals += 1
+                log.info("%s: camera %r refused the window %s: cut in memory", self.name,
+                         camera.name, want)
+
+    def _take_plan(self, frames: tuple[Frame, Frame]) -> WindowPlan | None:
+        """The plan for ``frames``: each view's window as its camera delivered it (a camera
+        may widen it), or as planned when the frame is whole."""
         plan, self._window_plan = self._window_plan, None
-        return plan if plan is not None and plan.any_window else None
+        if plan is None or not plan.any_window:
+            return None
+        delivered = tuple(f.window is not None for f in frames)
+        if not any(delivered):
+            return plan
+        windows = tuple(Window(*f.window) if f.window is not None else w
+                        for f, w in zip(frames, plan.windows, strict=True))
+        return dataclasses.replace(plan, windows=windows, delivered=delivered)
+
+    def _frame_shapes(self, frames: tuple[Frame, Frame],
+                      plan: WindowPlan | None) -> tuple[tuple[int, int], ...]:
+        return tuple(plan.frame_shapes[i] if plan is not None and f.window is not None
+                     else np.asarray(f.image).shape[:2] for i, f in enumerate(frames))
+
+    async def _whole_frames_again(self, frames: tuple[Frame, Frame], why: str
+                                  ) -> tuple[Frame, Frame]:
+        """A camera's window missed the tip: whole frames of the same pose (counted)."""
+        self.window_stats.fallbacks += sum(f.window is not None for f in frames)
+        self.window_stats.full_frame += sum(f.window is None for f in frames)
+        if len(self.window_stats.reasons) < 8:
+            self.window_stats.reasons.append(why)
+        log.info("%s: %s; grabbing whole frames", self.name, why)
+        self._window_plan = None
+        return await self.grab_pair()
 
     def _seen(self, frames: tuple[Frame, Frame], circles: tuple[Any, Any],
-              outcomes: tuple[Any, Any] | None) -> None:
-        shapes = tuple(np.asarray(f.image).shape[:2] for f in frames)
+              outcomes: tuple[Any, Any] | None,
+              shapes: tuple[tuple[int, int], ...] | None = None) -> None:
+        if shapes is None:
+            shapes = tuple(np.asarray(f.image).shape[:2] for f in frames)
         if outcomes is None:
             self.window_stats.full_frame += 2
             self.window_stats.frame_px += sum(h * w for h, w in shapes)
@@ -245,29 +293,40 @@ class CalibrationJob(abc.ABC):
 
     async def measure_shift(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
                             ) -> PairShift:
-        plan = self._take_plan()
-        windowed = getattr(self.measurer, "shift_in_windows", None)
-        outcomes = None
-        if plan is not None and windowed is not None:
-            shift, outcomes = await self._vision(functools.partial(windowed, plan=plan),
-                                                 frames, azimuth, tilt)
-        else:
-            shift = await self._vision(self.measurer.shift, frames, azimuth, tilt)
-        self._seen(frames, (shift.x.circle, shift.y.circle), outcomes)
+        shift, _ = await self._measure(frames, azimuth, tilt, "shift")
         return shift
 
     async def locate_pair(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
                           ) -> tuple[ViewCircle, ViewCircle]:
-        plan = self._take_plan()
-        windowed = getattr(self.measurer, "locate_in_windows", None)
+        circles, _ = await self._measure(frames, azimuth, tilt, "locate")
+        return circles
+
+    async def _measure(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float,
+                       kind: str) -> tuple[Any, tuple[Frame, Frame]]:
+        """The shift (``kind`` "shift") or the circles ("locate") of ``frames``, in the tip
+        windows when planned; (result, the frames it is of: whole frames grabbed again when a
+        camera's window missed)."""
+        plan = self._take_plan(frames)
+        windowed = getattr(self.measurer, "shift_in_windows" if kind == "shift"
+                           else "locate_in_windows", None)
+        shapes = self._frame_shapes(frames, plan)
         outcomes = None
         if plan is not None and windowed is not None:
-            circles, outcomes = await self._vision(functools.partial(windowed, plan=plan),
-                                                   frames, azimuth, tilt)
+            try:
+                result, outcomes = await self._vision(functools.partial(windowed, plan=plan),
+                                                      frames, azimuth, tilt)
+            except WindowMiss as exc:  # only a camera's window: no whole frame to fall back on
+                frames = await self._whole_frames_again(frames, str(exc))
+                return await self._measure(frames, azimuth, tilt, kind)
+        elif any(f.window is not None for f in frames):
+            frames = await self._whole_frames_again(frames, "a window without a plan")
+            return await self._measure(frames, azimuth, tilt, kind)
         else:
-            circles = await self._vision(self.measurer.locate, frames, azimuth, tilt)
-        self._seen(frames, circles, outcomes)
-        return circles
+            fn = self.measurer.shift if kind == "shift" else self.measurer.locate
+            result = await self._vision(fn, frames, azimuth, tilt)
+        circles = (result.x.circle, result.y.circle) if kind == "shift" else result
+        self._seen(frames, circles, outcomes, shapes)
+        return result, frames
 
     async def check_robot_ready(self) -> None:
         """RobotEStop / RobotFault / RobotNotReady before the first move (MotionGuard)."""
@@ -310,7 +369,18 @@ class CalibrationJob(abc.ABC):
         pose = None if joints is None else (float(joints.azimuth), float(joints.tilt))
         for view, frame, circle, ref in zip("xy", frames, circles, reference, strict=True):
             self.report_images[f"{name}_{view}"] = dataclasses.replace(
-                make_overlay(frame.image, circle, ref, f"{name} {view}-image"), pose_deg=pose)
+                make_overlay(self._whole_image(frame, view), circle, ref,
+                             f"{name} {view}-image"), pose_deg=pose)
+
+    def _whole_image(self, frame: Frame, view: str) -> np.ndarray:
+        """The frame's image in frame px: a camera's window pasted into a blank (white)
+        frame, so that the circles (frame px) land on it."""
+        if frame.window is None or self.tracker.last is None:
+            return np.asarray(frame.image)
+        x0, y0, w, h = frame.window
+        whole = np.full(self.tracker.last.frame_shapes["xy".index(view)], 255, np.uint8)
+        whole[y0:y0 + h, x0:x0 + w] = frame.image
+        return whole
 
     # --- the run wrapper --------------------------------------------------------------------
     async def run(self, progress: ProgressCallback) -> JobResult:
