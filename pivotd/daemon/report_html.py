@@ -112,6 +112,17 @@ def _windows(details: Any) -> str:
         + "</span>")
 
 
+def _phases(details: Any) -> str:
+    phases = details.get("phase_s") if isinstance(details, Mapping) else None
+    if not isinstance(phases, Mapping):
+        return '<span class="muted">n/a</span>'
+    parts = []
+    for key in ("moving", "settling", "grabbing", "computing", "waiting", "other"):
+        v = phases.get(key)
+        parts.append(f"{float(v):.3f}" if isinstance(v, (int, float)) else "n/a")
+    return '<span class="num">' + " / ".join(parts) + " s</span>"
+
+
 def _headline(summary: Mapping[str, Any]) -> str:
     sigma = summary.get("tcp_sigma_mm")
     sigma_text = ('<span class="num">(' + ", ".join(f"{float(x) * 1000.0:.3f}" for x in sigma)
@@ -130,6 +141,8 @@ def _headline(summary: Mapping[str, Any]) -> str:
         ("image pairs", _value(summary.get("image_pairs"))),
         ("robot moves", _value(summary.get("robot_moves"))),
         ("duration", _value(summary.get("duration_s")) + " s"),
+        ("time: moving / settling / grabbing / computing / waiting for computing / other",
+         _phases(summary.get("details"))),
         ("views: in a tip window / fallbacks to the full frame / full frame",
          _windows(summary.get("details"))),
         ("simulated cell", _value(summary.get("simulated"))),

@@ -34,6 +34,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import time
 from collections.abc import Sequence
 
 import numpy as np
@@ -101,6 +102,7 @@ class MotionGuard:
         self.move_timeout_s = move_timeout_s
         self.moves_sent = 0
         self.moves_by_kind: dict[str, int] = {}
+        self.moving_s = 0.0  # wall time in move() this job: its checks and the motion (s)
         self.current: Joints | None = None
         self.last_check: MoveCheck | None = None
         self.last_speed: float | None = None
@@ -122,6 +124,7 @@ class MotionGuard:
         link it runs on now, the first run keeps the one seen when the job was made."""
         self.moves_sent = 0
         self.moves_by_kind = {}
+        self.moving_s = 0.0
         self.current = None
         if self._runs or self.link_count is None:
             self.link_count = self._links()
@@ -220,6 +223,13 @@ class MotionGuard:
     async def move(self, target: Joints, kind: MoveKind, cap_mm_s: float | None = None
                    ) -> Joints:
         """Check ``target`` (raises, nothing sent), then move; return the reported joints."""
+        started = time.perf_counter()
+        try:
+            return await self._move(target, kind, cap_mm_s)
+        finally:
+            self.moving_s += time.perf_counter() - started
+
+    async def _move(self, target: Joints, kind: MoveKind, cap_mm_s: float | None) -> Joints:
         self._narrow_limits()
         await self.check_ready(f"{kind} move")
         current = await self.read_joints()

@@ -12,6 +12,9 @@ pivotd_calibrations_total{job_type,code,tool}      finished jobs by result code 
 pivotd_job_duration_seconds{job_type}              histogram of job durations
 pivotd_job_image_pairs{job_type}                   histogram of image pairs per job
 pivotd_job_robot_moves{job_type}                   histogram of robot moves per job
+pivotd_job_phase_seconds{job_type,phase}           histogram of each job's time per phase:
+                                                   moving, settling, grabbing, computing,
+                                                   waiting (for computing), other
 pivotd_tip_window_views_total{job_type,result}     views located: windowed, fallback (the
                                                    window's result refused, the full frame
                                                    processed), full_frame (no window)
@@ -51,6 +54,9 @@ CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 AXES = ("x", "y", "z")
 DURATION_BUCKETS_S = (1, 2, 5, 10, 20, 30, 60, 120, 300, 600, 1200, 3600)
 COUNT_BUCKETS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
+PHASE_BUCKETS_S = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 60, 300)
+#: the phases of a job's time split (JobResult.details["phase_s"])
+PHASES = ("moving", "settling", "grabbing", "computing", "waiting", "other")
 
 
 class _LiveCollector(Collector):
@@ -171,6 +177,10 @@ class Metrics:
         self.robot_moves = Histogram(
             "pivotd_job_robot_moves", "Robot moves sent per job", ["job_type"],
             buckets=COUNT_BUCKETS, registry=r)
+        self.phase = Histogram(
+            "pivotd_job_phase_seconds", "Job time per phase (moving, settling, grabbing, "
+            "computing, waiting for computing, other), s", ["job_type", "phase"],
+            buckets=PHASE_BUCKETS_S, registry=r)
         self.window_views = Counter(
             "pivotd_tip_window_views", "Views located per way: windowed, fallback (the "
             "window's result refused: the full frame processed), full_frame (no window)",
@@ -192,6 +202,12 @@ class Metrics:
             self.duration.labels(job).observe(payload["duration_s"])
         self.image_pairs.labels(job).observe(payload["image_pairs"])
         self.robot_moves.labels(job).observe(payload["robot_moves"])
+        phases = payload.get("phase_s")
+        if isinstance(phases, Mapping):
+            for phase in PHASES:
+                seconds = phases.get(phase)
+                if isinstance(seconds, (int, float)) and math.isfinite(seconds):
+                    self.phase.labels(job, phase).observe(float(seconds))
         windows = payload.get("tip_window")
         if isinstance(windows, Mapping):
             for result, key in (("windowed", "windowed"), ("fallback", "fallbacks"),

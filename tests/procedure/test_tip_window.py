@@ -104,6 +104,16 @@ def test_a_calibration_in_windows_equals_the_full_frames_and_counts_its_fallback
     assert win.image_pairs == full.image_pairs
     assert np.linalg.norm(win_um - full_um) < 0.05, (win_um, full_um)
     assert np.linalg.norm(win_um) <= 2.0
+    # the time split: every phase there, the known ones within the elapsed time
+    phases = win.details["phase_s"]
+    assert set(phases) == {"moving", "settling", "grabbing", "computing", "waiting", "other",
+                           "elapsed"}
+    assert phases["moving"] > 0 and phases["grabbing"] > 0 and phases["computing"] > 0
+    assert phases["waiting"] > 0 and phases["settling"] == 0.0
+    assert (phases["moving"] + phases["settling"] + phases["grabbing"] + phases["waiting"]
+            + phases["other"]) == pytest.approx(phases["elapsed"], abs=0.01)
+    # the pipeline's run time is what the job waited for when nothing overlaps it
+    assert phases["computing"] <= phases["waiting"] + 0.01
 
 
 def test_windows_on_the_camera_need_the_motion_check_off() -> None:

@@ -259,6 +259,29 @@ def test_metrics_count_the_views_by_how_they_were_located(tmp_path: Path) -> Non
     assert last["phase_s"] is None
 
 
+def test_metrics_histogram_the_jobs_time_split(tmp_path: Path) -> None:
+    hub = _hub(tmp_path, _history())
+    metrics = Metrics(hub)
+    phases = {"moving": 2.4, "settling": 0.0, "grabbing": 0.02, "computing": 0.31,
+              "waiting": 0.06, "other": 0.15, "elapsed": 2.63}
+    hub.result(record(1, 1, 0, [0.2, -0.1, -120.5], T0 + 500,
+                      details={"phase_s": phases}), None)
+    s = _samples(metrics.generate().decode())
+    key = lambda name, **labels: (name, tuple(sorted(labels.items())))  # noqa: E731
+    job = "pivot-calibration"
+    assert s[key("pivotd_job_phase_seconds_sum", job_type=job, phase="moving")] == 2.4
+    assert s[key("pivotd_job_phase_seconds_bucket", job_type=job, phase="moving",
+                 le="2.0")] == 0
+    assert s[key("pivotd_job_phase_seconds_bucket", job_type=job, phase="moving",
+                 le="5.0")] == 1
+    assert s[key("pivotd_job_phase_seconds_sum", job_type=job, phase="waiting")] == 0.06
+    assert s[key("pivotd_job_phase_seconds_count", job_type=job, phase="computing")] == 1
+    # "elapsed" is the total, not a phase
+    assert not any(n.startswith("pivotd_job_phase") and ("phase", "elapsed") in labels
+                   for n, labels in s)
+    assert hub.last_result(1)["phase_s"]["grabbing"] == 0.02  # type: ignore[index]
+
+
 def test_u95_absent_is_not_exported(tmp_path: Path) -> None:
     hub = _hub(tmp_path, [record(1, 1, 0, [0.2, -0.1, -120.5], T0)])
     s = _samples(Metrics(hub).generate().decode())

@@ -96,12 +96,38 @@ class ToolSetup:
 
 @dataclass
 class _Counters:
-    """image_pairs grabbed; vision_s and grab_s: wall-clock seconds spent in the image
-    pipeline and waiting for frames (for the cycle-time figures)."""
+    """image_pairs grabbed; wall-clock seconds: ``vision_s`` awaiting the image pipeline
+    (waiting for computing), ``compute_s`` the pipeline's own run time on its worker,
+    ``grab_s`` in grab_pair (frames, the settle wait included), ``settle_s`` of it waiting
+    for the instant the frames must be exposed after."""
 
     image_pairs: int = 0
     vision_s: float = 0.0
     grab_s: float = 0.0
+    settle_s: float = 0.0
+    compute_s: float = 0.0
+
+    def phases(self, elapsed_s: float, moving_s: float) -> dict[str, float]:
+        """Where a job's time went (s): moving (the guarded moves, their checks included),
+        settling, grabbing, computing (the image pipeline's run time), waiting (for the
+        pipeline's results: computing not hidden behind a move) and other (the rest:
+        planning, solving, reports), ``elapsed`` their wall-clock total."""
+        known = moving_s + self.grab_s + self.vision_s
+        return {"moving": round(moving_s, 4), "settling": round(self.settle_s, 4),
+                "grabbing": round(self.grab_s - self.settle_s, 4),
+                "computing": round(self.compute_s, 4), "waiting": round(self.vision_s, 4),
+                "other": round(max(elapsed_s - known, 0.0), 4), "elapsed": round(elapsed_s, 4)}
+
+
+def _timed(fn: Callable[..., Any], counters: _Counters) -> Callable[..., Any]:
+    """``fn`` adding its own run time to ``counters.compute_s`` (on the worker)."""
+    def run(*args: Any) -> Any:
+        started = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            counters.compute_s += time.perf_counter() - started
+    return run
 
 
 #: what the report plots for a job (pivotd.daemon.reports.residual_series): the residual
@@ -193,6 +219,7 @@ class CalibrationJob(abc.ABC):
         # i13a hook: every frame exposed after the robot reported in position (every move
         # returns only then) plus the settle time (drivers/camera/base.py)
         not_before = time.monotonic() + self.config.motion_check.settle_s
+        self.counters.settle_s += self.config.motion_check.settle_s
         if self.config.tip_window.on_camera:
             await self._set_camera_windows()
         fx, fy = await asyncio.gather(self.cameras[0].grab(timeout, not_before=not_before),
@@ -209,7 +236,7 @@ class CalibrationJob(abc.ABC):
         started = time.perf_counter()
         try:
             return await run_in_vision_worker(
-                fn, frames[0].image, frames[1].image, azimuth, tilt
+                _timed(fn, self.counters), frames[0].image, frames[1].image, azimuth, tilt
             )
         finally:
             self.counters.vision_s += time.perf_counter() - started
@@ -430,6 +457,8 @@ class CalibrationJob(abc.ABC):
             "elapsed": round(self.guard.elapsed_s(), 4),
             "vision": round(self.counters.vision_s, 4),
             "grab": round(self.counters.grab_s, 4)})
+        result.details.setdefault("phase_s", self.counters.phases(self.guard.elapsed_s(),
+                                                                  self.robot.moving_s))
         self.report(100, result.poses_used, result.poses_used, message="done")
         return result
 
