@@ -397,6 +397,10 @@ class ProcedureConfig:
         default_factory=RepeatabilitySettings, metadata={"doc": "repeatability job"})
     safety: SafetyLimits = field(default_factory=SafetyLimits,
                                  metadata={"doc": "safety limits"})
+    see_while_moving: bool = _f(
+        True, "where the next pose does not depend on this pose's images (the reference "
+        "pair; a pose expected to need no servo move), start the next move once the pair is "
+        "grabbed and measure it during the move")
     tip_window: TipWindowSettings = field(
         default_factory=TipWindowSettings,
         metadata={"doc": "tip window: locate around the predicted tip"})

@@ -112,8 +112,6 @@ def test_a_calibration_in_windows_equals_the_full_frames_and_counts_its_fallback
     assert phases["waiting"] > 0 and phases["settling"] == 0.0
     assert (phases["moving"] + phases["settling"] + phases["grabbing"] + phases["waiting"]
             + phases["other"]) == pytest.approx(phases["elapsed"], abs=0.01)
-    # the pipeline's run time is what the job waited for when nothing overlaps it
-    assert phases["computing"] <= phases["waiting"] + 0.01
 
 
 def test_windows_on_the_camera_need_the_motion_check_off() -> None:

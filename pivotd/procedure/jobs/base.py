@@ -14,7 +14,9 @@ import dataclasses
 import functools
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
+from contextlib import suppress
+from contextvars import ContextVar
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
@@ -44,7 +46,7 @@ from pivotd.procedure.motion_check import MotionChecker  # i13a: image follows t
 from pivotd.procedure.overlay import make_overlay
 from pivotd.procedure.safety import SafetyGuard, finite_vector
 from pivotd.procedure.tip_tracker import TipTracker, WindowPlan, WindowStats
-from pivotd.procedure.worker import run_in_vision_worker
+from pivotd.procedure.worker import run_in_ahead_worker, run_in_vision_worker
 from pivotd.protocols import Camera, Frame, Robot, WindowedCamera
 from pivotd.vision.window import Window, WindowMiss
 
@@ -119,6 +121,11 @@ class _Counters:
                 "other": round(max(elapsed_s - known, 0.0), 4), "elapsed": round(elapsed_s, 4)}
 
 
+#: True in a measurement running behind a move (CalibrationJob.behind_move): the time the
+#: job waits for it is counted there, not in the measurement itself
+_BEHIND_A_MOVE: ContextVar[bool] = ContextVar("pivotd_behind_a_move", default=False)
+
+
 def _timed(fn: Callable[..., Any], counters: _Counters) -> Callable[..., Any]:
     """``fn`` adding its own run time to ``counters.compute_s`` (on the worker)."""
     def run(*args: Any) -> Any:
@@ -189,6 +196,11 @@ class CalibrationJob(abc.ABC):
                                   else None)
         self.window_stats = WindowStats()
         self._window_plan: WindowPlan | None = None
+        # pairs measured while the robot moved on (behind_move), and those that turned out
+        # to need the robot back (a servo move after all)
+        self.overlapped = 0
+        self.overlap_misses = 0
+        self.behind_moves: list[tuple[float, float, int]] = []
         # i13a hook: the image-follows-the-motion checks (pivotd/procedure/motion_check.py)
         self.motion = MotionChecker(
             config.motion_check,
@@ -234,12 +246,57 @@ class CalibrationJob(abc.ABC):
     async def _vision(self, fn: Callable[..., Any], frames: tuple[Frame, Frame],
                       azimuth: float, tilt: float) -> Any:
         started = time.perf_counter()
+        # behind a move: on the second worker, the move's checks run on the first meanwhile
+        run = run_in_ahead_worker if _BEHIND_A_MOVE.get() else run_in_vision_worker
         try:
-            return await run_in_vision_worker(
+            return await run(
                 _timed(fn, self.counters), frames[0].image, frames[1].image, azimuth, tilt
             )
         finally:
-            self.counters.vision_s += time.perf_counter() - started
+            if not _BEHIND_A_MOVE.get():
+                self.counters.vision_s += time.perf_counter() - started
+
+    async def behind_move(self, measurement: Callable[[], Awaitable[Any]],
+                          move: Callable[[], Awaitable[Joints]]) -> tuple[Any, Joints]:
+        """Run ``measurement()`` (a pair's vision) while ``move()`` moves the robot on:
+        (the measurement's result, the joints the move reached). The move is awaited first:
+        a measurement that fails raises only once the robot stands at the new pose, so the
+        job stops before its next move; a move that fails cancels the measurement. The time
+        the job waits for the measurement after the move is its ``waiting``."""
+        self.overlapped += 1
+        moves_before = getattr(self.robot, "moves_sent", 0)
+        began = time.perf_counter()
+        finished: list[float] = []
+
+        async def measure() -> Any:
+            try:
+                return await measurement()
+            finally:
+                finished.append(time.perf_counter())
+
+        token = _BEHIND_A_MOVE.set(True)
+        try:
+            task = asyncio.ensure_future(measure())
+        finally:
+            _BEHIND_A_MOVE.reset(token)
+        try:
+            reached = await move()
+        except BaseException:
+            task.cancel()
+            with suppress(BaseException):
+                await task
+            raise
+        started = time.perf_counter()
+        try:
+            return await task, reached
+        finally:
+            waited = time.perf_counter() - started
+            self.counters.vision_s += waited
+            # (measurement s, s waited for it after the move, moves sent meanwhile): what a
+            # cell with other move times would have waited (benchmarks/calibration.py)
+            self.behind_moves.append((round((finished[0] if finished else started) - began, 5),
+                                      round(waited, 5),
+                                      getattr(self.robot, "moves_sent", 0) - moves_before))
 
     # --- the tip window -----------------------------------------------------------------------
     def expect_tip(self, joints: Joints, tcp_mm: np.ndarray, tcp_uncertainty_mm: float,
@@ -300,7 +357,8 @@ class CalibrationJob(abc.ABC):
 
     def _seen(self, frames: tuple[Frame, Frame], circles: tuple[Any, Any],
               outcomes: tuple[Any, Any] | None,
-              shapes: tuple[tuple[int, int], ...] | None = None) -> None:
+              shapes: tuple[tuple[int, int], ...] | None = None,
+              joints: Joints | None = None) -> None:
         if shapes is None:
             shapes = tuple(np.asarray(f.image).shape[:2] for f in frames)
         if outcomes is None:
@@ -309,30 +367,37 @@ class CalibrationJob(abc.ABC):
             self.window_stats.window_px += sum(h * w for h, w in shapes)
         else:
             self.window_stats.record(outcomes, shapes)
-        self.tracker.observe(getattr(self.robot, "current", None), circles, shapes)
+        self.tracker.observe(joints, circles, shapes)
 
-    async def take_reference(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
-                             ) -> tuple[ViewCircle, ViewCircle]:
+    async def take_reference(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float,
+                             joints: Joints | None = None) -> tuple[ViewCircle, ViewCircle]:
+        """The reference pair's circles; ``joints``: where it was grabbed (default: the
+        robot's last known joints, now)."""
+        joints = joints if joints is not None else getattr(self.robot, "current", None)
         self._window_plan = None  # a reference is located on the full frames
         circles = await self._vision(self.measurer.set_reference, frames, azimuth, tilt)
-        self._seen(frames, circles, None)
+        self._seen(frames, circles, None, joints=joints)
         return circles
 
-    async def measure_shift(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
-                            ) -> PairShift:
-        shift, _ = await self._measure(frames, azimuth, tilt, "shift")
+    async def measure_shift(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float,
+                            joints: Joints | None = None) -> PairShift:
+        """The pair's shift against the reference; ``joints``: where it was grabbed (default:
+        the robot's last known joints, now; give them for a pair measured behind a move)."""
+        shift, _ = await self._measure(frames, azimuth, tilt, "shift", joints)
         return shift
 
-    async def locate_pair(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
-                          ) -> tuple[ViewCircle, ViewCircle]:
-        circles, _ = await self._measure(frames, azimuth, tilt, "locate")
+    async def locate_pair(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float,
+                          joints: Joints | None = None) -> tuple[ViewCircle, ViewCircle]:
+        circles, _ = await self._measure(frames, azimuth, tilt, "locate", joints)
         return circles
 
     async def _measure(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float,
-                       kind: str) -> tuple[Any, tuple[Frame, Frame]]:
+                       kind: str, joints: Joints | None = None
+                       ) -> tuple[Any, tuple[Frame, Frame]]:
         """The shift (``kind`` "shift") or the circles ("locate") of ``frames``, in the tip
         windows when planned; (result, the frames it is of: whole frames grabbed again when a
         camera's window missed)."""
+        joints = joints if joints is not None else getattr(self.robot, "current", None)
         plan = self._take_plan(frames)
         windowed = getattr(self.measurer, "shift_in_windows" if kind == "shift"
                            else "locate_in_windows", None)
@@ -344,15 +409,15 @@ class CalibrationJob(abc.ABC):
                                                       frames, azimuth, tilt)
             except WindowMiss as exc:  # only a camera's window: no whole frame to fall back on
                 frames = await self._whole_frames_again(frames, str(exc))
-                return await self._measure(frames, azimuth, tilt, kind)
+                return await self._measure(frames, azimuth, tilt, kind, joints)
         elif any(f.window is not None for f in frames):
             frames = await self._whole_frames_again(frames, "a window without a plan")
-            return await self._measure(frames, azimuth, tilt, kind)
+            return await self._measure(frames, azimuth, tilt, kind, joints)
         else:
             fn = self.measurer.shift if kind == "shift" else self.measurer.locate
             result = await self._vision(fn, frames, azimuth, tilt)
         circles = (result.x.circle, result.y.circle) if kind == "shift" else result
-        self._seen(frames, circles, outcomes, shapes)
+        self._seen(frames, circles, outcomes, shapes, joints)
         return result, frames
 
     async def check_robot_ready(self) -> None:
@@ -383,7 +448,8 @@ class CalibrationJob(abc.ABC):
 
     def keep_overlay(self, name: str, frames: tuple[Frame, Frame],
                      circles: tuple[ViewCircle | None, ViewCircle | None],
-                     reference: tuple[ViewCircle | None, ViewCircle | None]) -> None:
+                     reference: tuple[ViewCircle | None, ViewCircle | None],
+                     joints: Joints | None = None) -> None:
         """Keep the report record of both frames (a crop and the measurement; drawn when the
         report is written, after the job) as ``<name>_x`` and ``<name>_y``. Every grabbed
         pair gets its own ``name`` (a servo iteration does not replace the one before); after
@@ -391,8 +457,10 @@ class CalibrationJob(abc.ABC):
         if len(self.report_images) >= 2 * MAX_REPORT_PAIRS:
             self.report_pairs_omitted += 1
             return
-        # the robot's last known joints: the picture names its pose even for a failed job
-        joints = getattr(self.robot, "current", None)
+        # the joints the pair was grabbed at (default: the robot's last known joints): the
+        # picture names its pose even for a failed job
+        if joints is None:
+            joints = getattr(self.robot, "current", None)
         pose = None if joints is None else (float(joints.azimuth), float(joints.tilt))
         for view, frame, circle, ref in zip("xy", frames, circles, reference, strict=True):
             self.report_images[f"{name}_{view}"] = dataclasses.replace(
@@ -420,6 +488,8 @@ class CalibrationJob(abc.ABC):
         self.tracker.reset()
         self.window_stats = WindowStats()
         self._window_plan = None
+        self.overlapped = self.overlap_misses = 0
+        self.behind_moves = []
         self.robot.begin_job()
         self.motion.reset()  # i13a hook
         self.guard.start()
@@ -453,6 +523,9 @@ class CalibrationJob(abc.ABC):
             result.details.setdefault("report_pairs_omitted", self.report_pairs_omitted)
         result.details.setdefault("moves", dict(self.robot.moves_by_kind))
         result.details.setdefault("tip_window", self.window_stats.as_dict())
+        result.details.setdefault("see_while_moving", {
+            "pairs": self.overlapped, "misses": self.overlap_misses,
+            "behind_moves": [list(b) for b in self.behind_moves]})
         result.details.setdefault("timing_s", {
             "elapsed": round(self.guard.elapsed_s(), 4),
             "vision": round(self.counters.vision_s, 4),

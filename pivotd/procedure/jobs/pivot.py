@@ -172,12 +172,20 @@ class PivotCalibrationJob(CalibrationJob):
         self.report(2, 1, k_total, message="moving to the reference pose")
         j_ref = await self.approach(tcp, ref_point, ref_az, ref_tilt)
         frames = await motion_check.grab_following(self, 1, ref_az, ref_tilt)  # i13a hook
-        ref_circles = await self.take_reference(frames, ref_az, ref_tilt)
-        self.keep_overlay("pose01_reference", frames, ref_circles, (None, None))
-        records = [_PoseRecord(1, ref_az, ref_tilt, j_ref, forward(j_ref, self.cell.geometry),
-                               np.zeros(3), 0, 1, None, ref_circles)]
         # the pivot's base position at the reference pose, by the current estimate
         pivot = pivot_position(j_ref, tcp, self.cell.geometry)
+        # the joints of the next pose when the move there ran while measuring this one
+        moved: Joints | None = None
+        if self._sees_while_moving():
+            # the move to pose 2 needs the nominal TCP and the reference joints only
+            ref_circles, moved = await self.behind_move(
+                functools.partial(self.take_reference, frames, ref_az, ref_tilt, j_ref),
+                functools.partial(self.move_to_pivot, tcp, pivot, *plan[1], "reorient"))
+        else:
+            ref_circles = await self.take_reference(frames, ref_az, ref_tilt)
+        self.keep_overlay("pose01_reference", frames, ref_circles, (None, None), j_ref)
+        records = [_PoseRecord(1, ref_az, ref_tilt, j_ref, forward(j_ref, self.cell.geometry),
+                               np.zeros(3), 0, 1, None, ref_circles)]
         estimates: list[dict[str, Any]] = [{"after_pose": 1, "tcp_mm": _vec(tcp)}]
         # how far the TCP estimate may be off (mm): sizes the tip windows (tip_tracker.py)
         tcp_error = cfg.tip_window.tcp_uncertainty_mm
@@ -186,15 +194,40 @@ class PivotCalibrationJob(CalibrationJob):
         # 2. the other orientations
         for k, (az, tilt) in enumerate(plan[1:], start=2):
             pairs_before = self.counters.image_pairs
-            joints = await self.move_to_pivot(tcp, pivot, az, tilt, "reorient")
+            if moved is None:
+                joints = await self.move_to_pivot(tcp, pivot, az, tilt, "reorient")
+            else:  # moved here while the previous pose was measured
+                joints, moved = moved, None
             self.expect_tip(joints, tcp, tcp_error, az, tilt)
             servo_moves = 0
             earlier: list[dict[str, Any]] = []
             last_residual = np.zeros(3)  # i13a: the residual before a servo move
+            # the next pose's move needs this pose's images only through a servo move or the
+            # estimate; when the last pose needed no servo move and landed well inside the
+            # band, this one is expected to need none, and the move to the next pose starts
+            # as soon as its pair is grabbed, with the estimate of the poses before
+            ahead = k < k_total and self._sees_while_moving(records[-1])
             while True:
                 frames = await motion_check.grab_following(self, k, az, tilt)  # i13a hook
-                shift = await self.measure_shift(frames, az, tilt)
-                residual = self.residual_mm(shift)
+                if ahead and not servo_moves:
+                    shift, moved = await self.behind_move(
+                        functools.partial(self.measure_shift, frames, az, tilt, joints),
+                        functools.partial(self.move_to_pivot, tcp, pivot, *plan[k],
+                                          "reorient"))
+                    residual = self.residual_mm(shift)
+                    if not np.all(np.abs(residual) <= accept):
+                        # it needs a servo move after all: back to the joints the pair was
+                        # grabbed at (the servo starts from there), the next move again later
+                        log.info("%s: pose %d needs a servo move (residual (%.4f, %.4f, "
+                                 "%.4f) mm): back to it from pose %d", self.name, k,
+                                 *residual, k + 1)
+                        moved = None
+                        ahead = False
+                        self.overlap_misses += 1
+                        joints = await self.robot.move(joints, "reorient")
+                else:
+                    shift = await self.measure_shift(frames, az, tilt)
+                    residual = self.residual_mm(shift)
                 if servo_moves:  # i13a hook: the shift must follow the servo move
                     retried = await motion_check.check_servo_shift(
                         self, k, servo_moves, -last_residual, last_residual, residual, frames,
@@ -204,7 +237,7 @@ class PivotCalibrationJob(CalibrationJob):
                 last_residual = residual
                 # every pair's overlay: pose02_it0_x, pose02_it1_x, ...
                 self.keep_overlay(f"pose{k:02d}_it{servo_moves}", frames,
-                                  (shift.x.circle, shift.y.circle), ref_circles)
+                                  (shift.x.circle, shift.y.circle), ref_circles, joints)
                 self.report(int(100 * (k - 1) / k_total), k, k_total, servo_moves, residual)
                 log.info("%s: pose %d/%d (az %.2f, tilt %.2f) iteration %d residual "
                          "(%.4f, %.4f, %.4f) mm; methods x %s, y %s", self.name, k, k_total,
@@ -262,6 +295,18 @@ class PivotCalibrationJob(CalibrationJob):
             robot_moves=self.robot.moves_sent, details=details,
             tcp_sigma_mm=uncertainty.sigma_mm, tcp_u95_mm=uncertainty.u95_mm,
             report_images=self.report_images)
+
+    def _sees_while_moving(self, last: _PoseRecord | None = None) -> bool:
+        """Whether the next move may start before this pose's pair is measured: configured,
+        whole frames (a camera's window that misses needs the robot still there), and after
+        a pose (``last``) accepted without a servo move within half the band."""
+        cfg = self.config
+        if not cfg.see_while_moving or cfg.tip_window.on_camera:
+            return False
+        if last is None:
+            return True
+        return (last.servo_moves == 0 and last.shift is not None
+                and bool(np.all(np.abs(last.residual_mm) <= 0.5 * cfg.correct_within_mm)))
 
     async def _regrab_shift(self, az: float, tilt: float) -> tuple[Any, PairShift, np.ndarray]:
         """i13a hook: grab and measure again (the servo check's one retry)."""
