@@ -25,12 +25,20 @@ Procedures, both run on every scene in the same run (fresh cell each):
     correction, no early re-estimate (ProcedureConfig.thesis_baseline()). Only the servo
     policy is the thesis'; the vision, the pose planner and the TCP solver are pivotd's.
 
+  * pivotd without seeing while moving (``see_while_moving: false``): every pair measured
+    before the next move, as the thesis does (the same run's comparison for the overlap).
+
 Figures: true TCP error (3-D, um) max and RMS over the scenes; image pairs per pose (the
-reference pair included, K = 8); robot moves; cycle time for 8 poses = moves x 0.3 s +
-pairs x exposure (2 ms) + the measured wall time of the image pipeline on this machine (the
-simulated cameras' rendering is excluded: a real camera does not render). Ratios pivotd /
-thesis. Exit status 1 when a target is missed (error max <= 2 um, RMS <= 1 um, pairs per
-pose <= 1.5, cycle time <= 10 s).
+reference pair included, K = 8); robot moves; the physical limit (moves x 0.3 s); the cycle
+time for 8 poses = moves x 0.3 s + pairs x exposure (2 ms) + the time the job waits for the
+image pipeline on this machine (the simulated cameras' rendering is excluded: a real camera
+does not render): every pair's measurement, less what runs behind a move - a measurement
+behind a move costs only what it takes longer than the moves made meanwhile (0.3 s each; the
+simulated moves themselves take ~1.5 ms of wall time at ``--time-scale`` 200, so the job's
+own wait is rescaled to the cell's move time); its ratio to the limit; computing (the
+pipeline's run time) and waiting per calibration. Ratios pivotd / thesis. Exit status 1 when
+a target is missed (error max <= 2 um, RMS <= 1 um, pairs per pose <= 1.5, cycle time
+<= 2.7 s = 1.12 x the 8-move limit).
 """
 
 from __future__ import annotations
@@ -42,7 +50,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -64,7 +72,7 @@ NOMINAL_PPMM = 359.774
 SHAPES = ("stylus", "cone", "cylinder", "needle")
 MOVE_S = 0.3
 EXPOSURE_S = 0.002
-TARGETS = {"error_max_um": 2.0, "error_rms_um": 1.0, "pairs_per_pose": 1.5, "cycle_s": 10.0}
+TARGETS = {"error_max_um": 2.0, "error_rms_um": 1.0, "pairs_per_pose": 1.5, "cycle_s": 2.7}
 
 
 TIP_SHAPE_KEYS = ("tip_radius_mm", "body", "body_radius_mm", "cone_half_angle_deg",
@@ -151,7 +159,12 @@ async def run_once(spec: SceneSpec, config: ProcedureConfig, time_scale: float
     wall = time.perf_counter() - started
     await cell.stop()
     error_um = (np.asarray(result.tcp_mm) - cell.true_tcp_mm) * 1000.0
-    vision_s = result.details["timing_s"]["vision"]
+    vision_s = result.details["timing_s"]["vision"]  # what the job waited for the pipeline
+    behind = result.details.get("see_while_moving", {}).get("behind_moves", [])
+    # behind a move: the cell would wait only for what the measurement takes longer than
+    # the moves made meanwhile (the simulated moves are ~200x faster than the cell's)
+    waiting_s = vision_s - sum(w for _, w, _ in behind) + sum(
+        max(0.0, m - n * MOVE_S) for m, _, n in behind)
     poses = result.poses_used
     return {
         "ok": True,
@@ -160,8 +173,11 @@ async def run_once(spec: SceneSpec, config: ProcedureConfig, time_scale: float
         "pairs": result.image_pairs,
         "pairs_per_pose": result.image_pairs / poses,
         "moves": result.robot_moves,
-        "vision_s": vision_s,
-        "cycle_s": result.robot_moves * MOVE_S + result.image_pairs * EXPOSURE_S + vision_s,
+        "vision_s": result.details["phase_s"]["computing"],
+        "waiting_s": waiting_s,
+        "behind_pairs": len(behind),
+        "limit_s": result.robot_moves * MOVE_S,
+        "cycle_s": result.robot_moves * MOVE_S + result.image_pairs * EXPOSURE_S + waiting_s,
         "rms_um": (result.rms_mm or math.nan) * 1000.0,
         "wall_s": wall,
     }
@@ -190,7 +206,11 @@ def summary(runs: list[dict[str, Any]]) -> dict[str, float]:
         "pairs_per_pose_max": float(np.max([r["pairs_per_pose"] for r in ok])),
         "moves": float(np.mean([r["moves"] for r in ok])),
         "vision_s": float(np.mean([r["vision_s"] for r in ok])),
+        "waiting_s": float(np.mean([r["waiting_s"] for r in ok])),
+        "behind_pairs": float(np.mean([r["behind_pairs"] for r in ok])),
+        "limit_s": float(np.mean([r["limit_s"] for r in ok])),
         "cycle_s": float(np.mean([r["cycle_s"] for r in ok])),
+        "cycle_to_limit": float(np.mean([r["cycle_s"] / r["limit_s"] for r in ok])),
         "cycle_s_max": float(np.max([r["cycle_s"] for r in ok])),
     }
 
@@ -211,7 +231,9 @@ def main() -> int:
     specs = scene_specs(args.scenes, args.seed, args.asymmetry, args.asymmetry_min,
                         tip_shape_tools() if args.shapes == "tip-shapes" else None)
     warm_up(specs[0], args.time_scale)
-    procedures = {"pivotd": ProcedureConfig(), "thesis": baseline_config(ProcedureConfig())}
+    procedures = {"pivotd": ProcedureConfig(),
+                  "no-overlap": replace(ProcedureConfig(), see_while_moving=False),
+                  "thesis": baseline_config(ProcedureConfig())}
     runs: dict[str, list[dict[str, Any]]] = {name: [] for name in procedures}
     print(f"{'scene':>5} {'shape':>8} {'true TCP - nominal (mm)':>26} {'asym':>6}  "
           f"{'procedure':>9} {'err um':>7} {'pairs/pose':>10} {'moves':>5} {'cycle s':>7}")
@@ -231,13 +253,15 @@ def main() -> int:
     sums = {name: summary(rs) for name, rs in runs.items()}
     print()
     keys = ["error_max_um", "error_rms_um", "pairs_per_pose", "pairs_per_pose_max", "moves",
-            "vision_s", "cycle_s", "cycle_s_max", "failed"]
-    print(f"{'figure':>20} {'pivotd':>10} {'thesis':>10} {'ratio':>8} {'target':>8}")
+            "vision_s", "waiting_s", "behind_pairs", "limit_s", "cycle_s", "cycle_s_max",
+            "cycle_to_limit", "failed"]
+    print(f"{'figure':>20} {'pivotd':>10} {'no-overlap':>10} {'thesis':>10} {'ratio':>8} "
+          f"{'target':>8}   (ratio: pivotd / thesis)")
     for key in keys:
-        a, b = sums["pivotd"].get(key, math.nan), sums["thesis"].get(key, math.nan)
+        a, c, b = (sums[n].get(key, math.nan) for n in ("pivotd", "no-overlap", "thesis"))
         ratio = a / b if b else math.nan
         target = TARGETS.get(key)
-        print(f"{key:>20} {a:>10.3f} {b:>10.3f} {ratio:>8.3f} "
+        print(f"{key:>20} {a:>10.3f} {c:>10.3f} {b:>10.3f} {ratio:>8.3f} "
               f"{'' if target is None else f'<= {target:g}':>8}")
     met = all(sums["pivotd"].get(k, math.inf) <= v for k, v in TARGETS.items()) \
         and sums["pivotd"].get("failed", 1) == 0

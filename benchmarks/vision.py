@@ -18,6 +18,12 @@ Prints, in one run and single-threaded:
      shape and over all (targets: centre RMS <= 0.02 px, max <= 0.05 px, bottom RMS <= 0.05 px);
  (h) images from a renderer independent of the project's (tests/vision/independent_render.py:
      a pencil profile rasterised by supersampling, tilt 0) over tip radii and cone angles.
+(i) the tip window (pivotd/vision/window.py): (a) again with each view located in the window
+    around a prediction (the located centre moved by up to 15 px, uncertainty 30 px; the
+    window's pixels copied out first, as a camera delivers them), its ratio to the floor
+    (target <= 0.25) and the pixels it holds; and, on every view of (d) and (g), the largest
+    centre difference between the window's result and the full frame's (target <= 0.002 px)
+    and the fallbacks to the full frame.
 Every pair is rendered with the cameras slightly off the robot axes (``CAMERAS``: 0.2-0.4 deg
 about each base axis); the pipeline is not told.
 
@@ -50,6 +56,20 @@ from pivotd.drivers.sim.render import (  # noqa: E402
     render_pair,
 )
 from pivotd.vision import VisionConfig, difference, locate, make_reference  # noqa: E402
+from pivotd.vision.window import (  # noqa: E402
+    TipPrediction,
+    WindowMiss,
+    locate_in_window,
+    locate_with_fallback,
+    tip_window,
+)
+
+#: the windowed figures: the prediction is off by up to WINDOW_OFFSET_PX, claimed good to
+#: WINDOW_UNCERTAINTY_PX
+WINDOW_OFFSET_PX = 15.0
+WINDOW_UNCERTAINTY_PX = 30.0
+#: the window's result against the full frame's, every view (px)
+SAME_AS_FULL_PX = 0.002
 
 SHAPES = ("stylus", "cone", "cylinder", "needle")
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,7 +97,45 @@ def poses(n: int, rng: np.random.Generator):
         yield shape, pivot, azimuth, tilt, bool(i % 2)
 
 
-def accuracy(cfg: VisionConfig, n: int, seed: int) -> dict[str, float]:
+class WindowCheck:
+    """(i): the window's result against the full frame's, view by view."""
+
+    def __init__(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.max_diff = 0.0  # cut in memory (the frame's coarse threshold)
+        self.max_diff_camera = 0.0  # the window's pixels alone, as a camera delivers them
+        self.views = 0
+        self.fallbacks = 0
+        self.camera_misses = 0
+
+    def prediction(self, m) -> TipPrediction:  # noqa: ANN001 - a ViewMeasurement
+        off = self.rng.uniform(-WINDOW_OFFSET_PX, WINDOW_OFFSET_PX, 2)
+        return TipPrediction((m.centre_px[0] + off[0], m.centre_px[1] + off[1]), m.radius_px,
+                             WINDOW_UNCERTAINTY_PX)
+
+    def check(self, image: np.ndarray, m, view: str, az: float, tilt: float,  # noqa: ANN001
+              cfg: VisionConfig) -> None:
+        pred = self.prediction(m)
+        window = tip_window(pred, view, az, tilt, image.shape, cfg)
+        got = locate_with_fallback(image, window, view, az, tilt, cfg, pred)
+        self.views += 1
+        self.fallbacks += got.fallback is not None or got.window is None
+        self.max_diff = max(self.max_diff, float(np.hypot(
+            *np.subtract(got.measurement.centre_px, m.centre_px))))
+        if window is None:
+            return
+        try:
+            alone = locate_in_window(np.ascontiguousarray(window.crop(image)), window,
+                                     image.shape, view, az, tilt, cfg, pred)
+        except WindowMiss:
+            self.camera_misses += 1
+            return
+        self.max_diff_camera = max(self.max_diff_camera, float(np.hypot(
+            *np.subtract(alone.centre_px, m.centre_px))))
+
+
+def accuracy(cfg: VisionConfig, n: int, seed: int,
+             windows: WindowCheck | None = None) -> dict[str, float]:
     rng = np.random.default_rng(seed)
     centre_err: list[float] = []
     bottom_err: list[float] = []
@@ -87,6 +145,8 @@ def accuracy(cfg: VisionConfig, n: int, seed: int) -> dict[str, float]:
         pair = render_pair(shape, pivot, az, tilt, cond, cameras=CAMERAS, rng=rng)
         for view, rv in zip(("x", "y"), pair, strict=True):
             m = locate(rv.image, view, az, tilt, cfg)
+            if windows is not None:
+                windows.check(rv.image, m, view, az, tilt, cfg)
             centre_err.append(float(np.hypot(*(np.subtract(m.centre_px, rv.truth.centre_px)))))
             bottom_err.append(float(np.hypot(*(np.subtract(m.bottom_px, rv.truth.bottom_px)))))
             winners[m.method] = winners.get(m.method, 0) + 1
@@ -133,16 +193,27 @@ def difference_accuracy(cfg: VisionConfig, n: int, seed: int) -> dict[str, float
     return {"rms": float(np.sqrt((e ** 2).mean())), "max": float(e.max()), "views": len(e)}
 
 
-def timing(repeats: int, pairs: int) -> tuple[float, float]:
+def timing(repeats: int, pairs: int) -> tuple[float, float, float, float]:
+    """Medians (s) of locate on both full frames, of locate in both tip windows, of the
+    floor on both full frames, and the windows' mean share of the frames' pixels."""
     rng = np.random.default_rng(5)
     t_locate: list[float] = []
+    t_window: list[float] = []
     t_floor: list[float] = []
+    shares: list[float] = []
     cfg = VisionConfig()
+    check = WindowCheck(7)
     for shape, pivot, az, tilt, second in poses(pairs, rng):
         pair = render_pair(shape, pivot, az, tilt, ImagingConditions(second_object=second),
                            cameras=CAMERAS, rng=rng)
         images = [rv.image for rv in pair]
-        locate(images[0], "x", az, tilt, cfg)  # warm-up
+        located = [locate(im, v, az, tilt, cfg) for im, v in zip(images, "xy", strict=True)]
+        predictions = [check.prediction(m) for m in located]
+        windows = [tip_window(p, v, az, tilt, im.shape, cfg)
+                   for p, v, im in zip(predictions, "xy", images, strict=True)]
+        # the windows' bytes as a camera delivers them (the copy is not timed)
+        cuts = [np.ascontiguousarray(w.crop(im)) for w, im in zip(windows, images, strict=True)]
+        shares += [w.width * w.height / im.size for w, im in zip(windows, images, strict=True)]
         for _ in range(repeats):
             t0 = time.perf_counter()
             floor(images[0])
@@ -151,9 +222,14 @@ def timing(repeats: int, pairs: int) -> tuple[float, float]:
             locate(images[0], "x", az, tilt, cfg)
             locate(images[1], "y", az, tilt, cfg)
             t2 = time.perf_counter()
+            for cut, w, v, p, im in zip(cuts, windows, "xy", predictions, images, strict=True):
+                locate_in_window(cut, w, im.shape, v, az, tilt, cfg, p)
+            t3 = time.perf_counter()
             t_floor.append(t1 - t0)
             t_locate.append(t2 - t1)
-    return float(np.median(t_locate)), float(np.median(t_floor))
+            t_window.append(t3 - t2)
+    return (float(np.median(t_locate)), float(np.median(t_window)), float(np.median(t_floor)),
+            float(np.mean(shares)))
 
 
 def sweep_shapes() -> dict[str, ToolShape]:
@@ -166,7 +242,8 @@ def sweep_shapes() -> dict[str, ToolShape]:
     return shapes
 
 
-def sweep(cfg: VisionConfig, per_shape: int, seed: int) -> dict[str, dict[str, float]]:
+def sweep(cfg: VisionConfig, per_shape: int, seed: int,
+          windows: WindowCheck | None = None) -> dict[str, dict[str, float]]:
     """(g): centre and bottom errors per shape over tilts 0-50 deg (evenly, ends included)."""
     rng = np.random.default_rng(seed)
     out: dict[str, dict[str, float]] = {}
@@ -183,6 +260,8 @@ def sweep(cfg: VisionConfig, per_shape: int, seed: int) -> dict[str, dict[str, f
             pair = render_pair(shape, pivot, az, float(tilt), cond, cameras=CAMERAS, rng=rng)
             for view, rv in zip(("x", "y"), pair, strict=True):
                 m = locate(rv.image, view, az, float(tilt), cfg)
+                if windows is not None:
+                    windows.check(rv.image, m, view, az, float(tilt), cfg)
                 c_err.append(float(np.hypot(*np.subtract(m.centre_px, rv.truth.centre_px))))
                 b_err.append(float(np.hypot(*np.subtract(m.bottom_px, rv.truth.bottom_px))))
         c, b = np.array(c_err), np.array(b_err)
@@ -223,9 +302,9 @@ def independent(cfg: VisionConfig) -> dict[str, float]:
             "bottom_rms": float(np.sqrt((b ** 2).mean())), "views": len(e)}
 
 
-def report_sweep(per_shape: int) -> bool:
+def report_sweep(per_shape: int, windows: WindowCheck | None = None) -> bool:
     cfg = VisionConfig()
-    res = sweep(cfg, per_shape, seed=17)
+    res = sweep(cfg, per_shape, seed=17, windows=windows)
     print(f"(g) tip-shape sweep, tilts 0-50 deg, {per_shape} poses per shape, both views:")
     print("    shape                r mm   views  centre RMS   max     bottom RMS")
     for name, r in res.items():
@@ -254,16 +333,21 @@ def main() -> int:
     if args.sweep_only:
         return 0 if report_sweep(3 if args.quick else args.per_shape) else 1
     n_pairs = 8 if args.quick else 40
-    t_loc, t_floor = timing(repeats=5 if args.quick else 9, pairs=4 if args.quick else 8)
+    t_loc, t_win, t_floor, share = timing(repeats=5 if args.quick else 9,
+                                          pairs=4 if args.quick else 8)
     print("vision benchmark (single thread, 2448x2048 pairs)")
     print(f"(a) locate, both views, all six methods: median {t_loc * 1e3:7.2f} ms")
     print(f"(b) floor, blur+Otsu+open+findContours on both full frames: {t_floor * 1e3:7.2f} ms")
     print(f"(c) ratio (a)/(b): {t_loc / t_floor:.3f}  (target <= 1.0)")
+    print(f"(i) locate in the tip windows ({100 * share:.0f} % of the frames' pixels), both "
+          f"views: median {t_win * 1e3:7.2f} ms; ratio to (b): {t_win / t_floor:.3f} "
+          f"(target <= 0.25)")
     if args.timing_only:
         return 0 if t_loc <= t_floor else 1
+    windows = WindowCheck(19)
     for label, cfg in (("sub-pixel edges (default)", VisionConfig()),
                        ("pixel contour (thesis)", VisionConfig(edges="pixel"))):
-        acc = accuracy(cfg, n_pairs, seed=11)
+        acc = accuracy(cfg, n_pairs, seed=11, windows=windows)
         print(f"(d) {label}, {acc['views']} views: centre error RMS {acc['centre_rms']:.4f} px, "
               f"max {acc['centre_max']:.4f} px; bottom RMS {acc['bottom_rms']:.4f} px, "
               f"max {acc['bottom_max']:.4f} px; winners {acc['winners']}")
@@ -273,7 +357,14 @@ def main() -> int:
         dif = difference_accuracy(cfg, n_pairs // 2, seed=13)
         print(f"(f) {label}: difference (bottom shift) error over {dif['views']} views: "
               f"RMS {dif['rms']:.4f} px, max {dif['max']:.4f} px")
-    return 0 if report_sweep(3 if args.quick else args.per_shape) else 1
+    met = report_sweep(3 if args.quick else args.per_shape, windows)
+    same = windows.max_diff <= SAME_AS_FULL_PX
+    print(f"(i) tip window against the full frame over {windows.views} views of (d) and (g): "
+          f"largest centre difference {windows.max_diff:.2g} px (target <= {SAME_AS_FULL_PX:g}:"
+          f" {'met' if same else 'MISSED'}), {windows.fallbacks} fallbacks to the full frame; "
+          f"the window's pixels alone (a camera's window, its own coarse threshold): "
+          f"{windows.max_diff_camera:.5f} px, {windows.camera_misses} window misses")
+    return 0 if met and same else 1
 
 
 if __name__ == "__main__":

@@ -127,14 +127,17 @@ def _bottom(circle: Circle) -> tuple[float, float]:
 
 def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
            config: VisionConfig | None = None,
-           open_edges: OpenEdges = NO_OPEN_EDGES) -> ViewMeasurement:
+           open_edges: OpenEdges = NO_OPEN_EDGES,
+           coarse_threshold: float | None = None) -> ViewMeasurement:
     """Locate the tip circle in one view ("x" or "y") of a tool at azimuth/tilt (deg).
 
     Returns the winning method's centre, bottom and radius (image px) and every method's
     result. Raises VisionError (no tool, tip on the border, bad image) or DegenerateFit
     (every method's circle fit refused). ``open_edges`` (left, top, right, bottom): the
     image is a window of a larger frame cut at these edges (:mod:`pivotd.vision.window`);
-    a tip region crossing one raises :class:`WindowMiss`.
+    a tip region crossing one raises :class:`WindowMiss`; ``coarse_threshold``: the whole
+    frame's threshold of the coarse tool search (:func:`pivotd.vision.tiparea.coarse_threshold`
+    of the oriented frame; None: the image's own).
     """
     cfg = config or VisionConfig()
     if view not in ("x", "y"):
@@ -151,7 +154,7 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
         raise VisionError(str(exc)) from None
     if flip:  # the oriented image's left edge is the image's right edge
         open_edges = (open_edges[2], open_edges[1], open_edges[0], open_edges[3])
-    area = find_tip_points(grey, body_dir, cfg, open_edges)
+    area = find_tip_points(grey, body_dir, cfg, open_edges, coarse_threshold)
     pts, outline_index, arcs_deg, arc_ends, rough = select_arc(area, body_dir, cfg)
     if outline_index is not None and cfg.tip_area_radius_factor is not None:
         # the arc's circle is a better radius scale than the tip-area estimate (which a long

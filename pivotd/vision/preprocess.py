@@ -41,11 +41,24 @@ def to_grey(image: object) -> np.ndarray:
     raise VisionError(f"not greyscale-convertible: dtype {img.dtype}")
 
 
-def segment(grey: np.ndarray, blur_ksize: int, opening_ksize: int) -> np.ndarray:
-    """Binary mask (uint8 0/255, dark objects = 255): Gaussian blur, Otsu, opening."""
+def segment(grey: np.ndarray, blur_ksize: int, opening_ksize: int,
+            threshold: float | None = None) -> np.ndarray:
+    """Binary mask (uint8 0/255, dark objects = 255): Gaussian blur, Otsu (or the given
+    ``threshold``, grey levels: dark is at or below it), opening."""
     blurred = cv2.GaussianBlur(grey, (blur_ksize, blur_ksize), 0) if blur_ksize > 1 else grey
-    _, mask = cv2.threshold(blurred, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+    if threshold is None:
+        _, mask = cv2.threshold(blurred, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+    else:
+        _, mask = cv2.threshold(blurred, float(threshold), 255, cv2.THRESH_BINARY_INV)
     if opening_ksize > 1:
         kernel = np.ones((opening_ksize, opening_ksize), np.uint8)
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
     return mask
+
+
+def otsu_threshold(grey: np.ndarray, blur_ksize: int) -> float:
+    """The threshold (grey levels) Otsu's method picks for ``grey`` after the blur of
+    :func:`segment`."""
+    blurred = cv2.GaussianBlur(grey, (blur_ksize, blur_ksize), 0) if blur_ksize > 1 else grey
+    t, _ = cv2.threshold(blurred, 0, 255, cv2.THRESH_BINARY_INV | cv2.THRESH_OTSU)
+    return float(t)

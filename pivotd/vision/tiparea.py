@@ -21,7 +21,7 @@ from pivotd.errors import DegenerateFit, VisionError
 from pivotd.vision.circlefit import hyper_fit
 from pivotd.vision.config import VisionConfig
 from pivotd.vision.contour import tip_area, tip_point, tool_contour
-from pivotd.vision.preprocess import segment
+from pivotd.vision.preprocess import otsu_threshold, segment
 from pivotd.vision.subpixel import subpixel_edges
 
 
@@ -145,20 +145,36 @@ def search_extent(hint_px: float, cfg: VisionConfig) -> tuple[float, float]:
     return search, across
 
 
+def coarse_frame(grey: np.ndarray, cfg: VisionConfig) -> np.ndarray:
+    """The decimated frame the tool is found on (every ``decimation``-th pixel of the
+    oriented image)."""
+    f = cfg.decimation
+    return np.ascontiguousarray(grey[::f, ::f])
+
+
+def coarse_threshold(grey: np.ndarray, cfg: VisionConfig) -> float:
+    """The threshold (grey levels) the tool is found with on the decimated ``grey`` (the
+    oriented frame): Otsu's on the whole frame. A window of the frame given it finds the
+    frame's coarse tool, not one its own histogram would give."""
+    return otsu_threshold(coarse_frame(grey, cfg), cfg.blur_ksize)
+
+
 def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
-                    cfg: VisionConfig, open_edges: OpenEdges = NO_OPEN_EDGES) -> TipArea:
+                    cfg: VisionConfig, open_edges: OpenEdges = NO_OPEN_EDGES,
+                    threshold: float | None = None) -> TipArea:
     """Tip-area edge points, the searched outline, tip point, tip-area distance and the
     inside-the-tool lookup.
 
     ``grey`` must already be oriented so that the tool enters from the right. ``open_edges``
     (left, top, right, bottom): edges of ``grey`` that cut a larger frame (a window); a tip
     region that would reach across one raises :class:`WindowMiss` (the frame's own result
-    could differ), as does the tip touching it.
+    could differ), as does the tip touching it. ``threshold``: the coarse threshold of the
+    whole frame (:func:`coarse_threshold`; None: Otsu's on ``grey``).
     """
     h, w = grey.shape
     f = cfg.decimation
-    coarse = np.ascontiguousarray(grey[::f, ::f])
-    coarse_mask = segment(coarse, cfg.blur_ksize, cfg.opening_ksize)
+    coarse = coarse_frame(grey, cfg)
+    coarse_mask = segment(coarse, cfg.blur_ksize, cfg.opening_ksize, threshold)
     contour = tool_contour(coarse_mask, cfg.min_tool_area_px / (f * f), body_dir,
                            cfg.entry_side).astype(float) * f
     tip0 = tip_point(contour, body_dir)

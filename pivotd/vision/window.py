@@ -14,8 +14,13 @@ predicted tip (another dark object inside the window, a radius off the previous 
 caller then processes the full frame (:func:`locate_with_fallback`).
 
 The coarse grid (``decimation``) of the window is aligned with the frame's, so the window
-sees the same coarse pixels; its Otsu thresholds see fewer background pixels, which moves
-the result by ~1e-4 px (within 0.002 px on the benchmark images).
+sees the same coarse pixels. Cut from a whole frame in memory, the tool is searched with the
+whole frame's coarse threshold (:func:`pivotd.vision.tiparea.coarse_threshold`, a 1/16 of the
+frame): the coarse tip, the region of interest and everything in it are the frame's, and so
+is the result (to the float rounding of OpenCV's vectorised blur, ~1e-8 px). A camera's
+window alone has only its own histogram: its Otsu threshold differs a little, the coarse tip
+and the region may move by a pixel, and the centre by ~1e-3 px - more where two methods' fit
+values are that close and the winner changes (benchmarks/vision.py (i)).
 """
 
 from __future__ import annotations
@@ -28,8 +33,9 @@ import numpy as np
 from pivotd.errors import DegenerateFit, VisionError
 from pivotd.vision.config import VisionConfig
 from pivotd.vision.locate import locate
+from pivotd.vision.preprocess import to_grey
 from pivotd.vision.projection import body_direction
-from pivotd.vision.tiparea import OpenEdges, WindowMiss, roi_box, search_extent
+from pivotd.vision.tiparea import OpenEdges, WindowMiss, coarse_threshold, roi_box, search_extent
 from pivotd.vision.types import Circle, ViewMeasurement
 
 __all__ = ["TipPrediction", "Window", "WindowMiss", "WindowedResult", "locate_in_window",
@@ -189,15 +195,21 @@ def locate_in_window(image: np.ndarray, window: Window, frame_shape: tuple[int, 
                      config: VisionConfig | None = None,
                      prediction: TipPrediction | None = None) -> ViewMeasurement:
     """Locate the tip in ``window`` of a frame of ``frame_shape`` (H, W); ``image`` is the
-    window's pixels (as a camera delivers them) or the whole frame (cut here). The result is
-    in frame px. Raises :class:`WindowMiss` when the frame's result could differ (see the
-    module docstring) and the pipeline's own errors otherwise."""
+    window's pixels (as a camera delivers them) or the whole frame (cut here: then the
+    tool is searched with the whole frame's coarse threshold, and the result is the frame's).
+    The result is in frame px. Raises :class:`WindowMiss` when the frame's result could
+    differ (see the module docstring) and the pipeline's own errors otherwise."""
+    cfg = config or VisionConfig()
+    threshold = None
     if image.shape[:2] == tuple(frame_shape) and window.shape != tuple(frame_shape):
+        grey = to_grey(image)
+        threshold = coarse_threshold(grey[:, ::-1] if cfg.entry_side == "left" else grey, cfg)
         image = window.crop(image)
     if image.shape[:2] != window.shape:
         raise VisionError(f"window image is {image.shape[1]} x {image.shape[0]} px, the "
                           f"window {window.width} x {window.height} px")
-    m = locate(image, view, azimuth_deg, tilt_deg, config, window.open_edges(frame_shape))
+    m = locate(image, view, azimuth_deg, tilt_deg, cfg, window.open_edges(frame_shape),
+               threshold)
     m = _moved(m, float(window.x0), float(window.y0), frame_shape)
     if prediction is not None:
         why = not_the_predicted_tip(m, prediction)

@@ -61,9 +61,12 @@ def test_the_window_gives_the_full_frames_result(body: str, azimuth: float, tilt
         assert _off(got.bottom_px, full.bottom_px) <= SAME_PX
         assert got.image_shape == image.shape and got.method == full.method
         assert got.tip_points_px[:, 0].min() >= window.x0
+        # cut in memory, the tool is searched with the whole frame's coarse threshold: the
+        # frame's own result (to the float rounding of OpenCV's vectorised blur)
         result = locate_with_fallback(image, window, view, azimuth, tilt, cfg, pred)
         assert result.fallback is None and result.window == window
-        assert _off(result.measurement.centre_px, full.centre_px) <= SAME_PX
+        assert _off(result.measurement.centre_px, full.centre_px) <= 1e-6
+        assert result.measurement.radius_px == pytest.approx(full.radius_px, abs=1e-6)
 
 
 def test_a_prediction_off_by_more_than_the_window_falls_back_to_the_full_frame() -> None:
