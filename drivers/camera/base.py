@@ -144,6 +144,7 @@ class ThreadedCamera(abc.ABC):
         self._last_frame_id: int | None = None
         self._executor: ThreadPoolExecutor | None = None
         self._lock = asyncio.Lock()
+        self.window: tuple[int, int, int, int] | None = None  # delivered window (set_window)
 
     # --- what a backend writes -------------------------------------------------------------
     @abc.abstractmethod
@@ -161,6 +162,14 @@ class ThreadedCamera(abc.ABC):
     def _close_blocking(self) -> None:
         """Release the device (worker thread); best effort, never raises."""
 
+    def _set_window_blocking(self, window: tuple[int, int, int, int] | None
+                             ) -> tuple[int, int, int, int] | None:
+        """Deliver ``window`` (x0, y0, width, height px of the configured frame; None: the
+        whole frame) from the next grab on (worker thread): the window set, widened to the
+        device's increments, or None when refused (then the whole frame stays). Backends
+        whose device can set one override this; the default refuses."""
+        return None
+
     # --- the shell -------------------------------------------------------------------------
     @property
     def is_open(self) -> bool:
@@ -177,6 +186,7 @@ class ThreadedCamera(abc.ABC):
             if self._is_open:
                 return
             await self._call(self._open_blocking)
+            self.window = None  # opened with the configured frame
             self._last_frame_id = None  # a reopened device may count from 0 again
             self._is_open = True
 
@@ -192,6 +202,18 @@ class ThreadedCamera(abc.ABC):
     def _needs_release(self) -> bool:
         """True if a failed open left something to release (backends override)."""
         return False
+
+    async def set_window(self, window: tuple[int, int, int, int] | None
+                         ) -> tuple[int, int, int, int] | None:
+        """The :class:`pivotd.protocols.WindowedCamera` call: deliver ``window`` of the frame
+        from the next grab on (None: the whole frame); the window set or None (refused)."""
+        async with self._lock:
+            if not self._is_open:
+                raise CameraError(f"camera {self.name!r}: set_window on a camera that is not "
+                                  "open")
+            got = await self._call(self._set_window_blocking, window)
+            self.window = got if window is not None else None
+            return self.window
 
     async def grab(self, timeout_s: float | None = None,
                    not_before: float | None = None) -> Frame:
@@ -232,7 +254,7 @@ class ThreadedCamera(abc.ABC):
             exposed = raw.origin_s if raw.origin_s is not None else raw.triggered_s
             return Frame(image=raw.image, timestamp=exposed, camera=self.name,
                          exposure_us=self.exposure_us, sequence=self._sequence,
-                         frame_id=raw.frame_id, not_before=not_before)
+                         frame_id=raw.frame_id, not_before=not_before, window=self.window)
 
     def _stale(self, timeout_s: float, dropped: list[str]) -> StaleFrame:
         return StaleFrame(

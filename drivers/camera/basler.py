@@ -19,6 +19,12 @@ the feeder (:mod:`pivotd.drivers.sim.feeder`) wrote last. The emulator delivers 
 when the ROI is larger than the file; the driver checks every frame's size against the
 configured ROI and raises BadFrame on a mismatch.
 
+Tip windows (``set_window``, pivotd.protocols.WindowedCamera): OffsetX / OffsetY / Width /
+Height of the window within the configured ROI, widened to the device's increments, set with
+the acquisition stopped; a device that refuses keeps the ROI (the caller cuts the window from
+whole frames). Not with ``emulator_image_folder`` (the emulator does not cut fed files at the
+offsets): refused there.
+
 Every SDK call runs on one dedicated worker thread per camera, so the event loop never blocks
 and one camera is never used by two threads at once (drivers/camera/base.py).
 
@@ -38,6 +44,7 @@ the feeder and the camera agree on when a frame shows the robot at rest.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from dataclasses import dataclass, field
@@ -150,6 +157,8 @@ class BaslerCamera(ThreadedCamera):
         self._camera: Any = None
         self._restart_per_grab = folder is not None
         self._expected_shape: tuple[int, int] = (0, 0)
+        self._frame_shape: tuple[int, int] = (0, 0)
+        self._frame_offset: tuple[int, int] = (0, 0)
         self._latch: tuple[Any, Any] | None = None
         self.serial_number = ""
 
@@ -255,6 +264,8 @@ class BaslerCamera(ThreadedCamera):
         self._set(camera.OffsetX, roi.offset_x, "roi.offset_x")
         self._set(camera.OffsetY, roi.offset_y, "roi.offset_y")
         self._expected_shape = (int(camera.Height.Value), int(camera.Width.Value))
+        self._frame_shape = self._expected_shape  # the configured frame (windows are in it)
+        self._frame_offset = (int(camera.OffsetX.Value), int(camera.OffsetY.Value))
         # GigE models name the exposure ExposureTimeAbs, USB/SFNC ones ExposureTime; some (the
         # emulator) expose both and honour only ExposureTimeAbs, so every one present is set.
         exposures = [n for n in (_first_node(node_map, k) for k in EXPOSURE_NODES) if n]
@@ -286,6 +297,61 @@ class BaslerCamera(ThreadedCamera):
                 break
         if not self._restart_per_grab:
             camera.StartGrabbing(pylon.GrabStrategy_OneByOne)
+
+    def _set_window_blocking(self, window: tuple[int, int, int, int] | None
+                             ) -> tuple[int, int, int, int] | None:
+        """OffsetX/OffsetY/Width/Height of ``window`` within the configured ROI, widened to
+        the device's increments; acquisition is stopped meanwhile (the size cannot change
+        while grabbing). A device that refuses keeps the configured frame (None). Not with
+        fed images: the emulator does not cut a fed file at the offsets."""
+        camera = self._camera
+        if camera is None or (window is not None and self._restart_per_grab):
+            return None
+        fh, fw = self._frame_shape
+        ox, oy = self._frame_offset
+        if window is None:
+            x0, y0, w, h = 0, 0, fw, fh
+        else:
+            x0, y0, w, h = (int(v) for v in window)
+            if x0 < 0 or y0 < 0 or w < 1 or h < 1 or x0 + w > fw or y0 + h > fh:
+                return None
+
+        def inc(node: Any) -> int:
+            try:
+                return max(int(node.GetInc()), 1)
+            except genicam.GenericException:
+                return 1
+
+        ix, iy, iw, ih = (inc(n) for n in (camera.OffsetX, camera.OffsetY, camera.Width,
+                                            camera.Height))
+        # widen: the left/top edge down to its increment, the size up to its increment
+        x1, y1 = x0 + w, y0 + h
+        x0 -= (ox + x0) % ix
+        y0 -= (oy + y0) % iy
+        w = min(-(-(x1 - x0) // iw) * iw, fw - x0)
+        h = min(-(-(y1 - y0) // ih) * ih, fh - y0)
+        grabbing = camera.IsGrabbing()
+        if grabbing:
+            camera.StopGrabbing()
+        try:
+            for node, value in ((camera.OffsetX, ox), (camera.OffsetY, oy), (camera.Width, w),
+                                (camera.Height, h), (camera.OffsetX, ox + x0),
+                                (camera.OffsetY, oy + y0)):
+                node.SetValue(value)
+            self._expected_shape = (int(camera.Height.Value), int(camera.Width.Value))
+            got: tuple[int, int, int, int] | None = (x0, y0, w, h)
+        except genicam.GenericException as exc:
+            log.info("camera %r: window %s refused: %s", self.name, window, _first_line(exc))
+            for node, value in ((camera.OffsetX, ox), (camera.OffsetY, oy),
+                                (camera.Width, fw), (camera.Height, fh)):
+                with contextlib.suppress(genicam.GenericException):
+                    node.SetValue(value)
+            self._expected_shape = (int(camera.Height.Value), int(camera.Width.Value))
+            got = None
+        finally:
+            if grabbing:
+                camera.StartGrabbing(pylon.GrabStrategy_OneByOne)
+        return got
 
     def _set(self, node: Any, value: float, key: str) -> None:
         try:

@@ -261,3 +261,54 @@ def test_simulated_cell_feeds_the_emulator_pixel_exact(tmp_path: Path) -> None:
             np.testing.assert_array_equal(got[view], fed[view])
     assert not np.array_equal(grabbed[0]["x"], grabbed[1]["x"])  # fresh noise on every frame
     assert grabbed[0]["x"].min() < 60 < 200 < grabbed[0]["x"].max()  # the tool is in view
+
+
+def test_a_tip_window_set_on_the_camera() -> None:
+    from pivotd.protocols import WindowedCamera
+
+    settings = {"serial_number": "0815-0000",
+                "roi": {"offset_x": 16, "offset_y": 8, "width": 400, "height": 300}}
+
+    async def scenario() -> None:
+        camera = make(settings)
+        assert isinstance(camera, WindowedCamera)
+        await camera.open()
+        try:
+            device = camera.instant_camera
+            whole = await camera.grab(timeout_s=1.0)
+            # (x0, y0) within the configured ROI; an odd offset is widened to the increment
+            got = await camera.set_window((33, 20, 101, 64))
+            assert got is not None
+            x0, y0, w, h = got
+            assert x0 <= 33 and y0 <= 20 and x0 + w >= 134 and y0 + h >= 84
+            assert (device.OffsetX.Value, device.OffsetY.Value) == (16 + x0, 8 + y0)
+            assert (device.Width.Value, device.Height.Value) == (w, h)
+            part = await camera.grab(timeout_s=1.0)
+            # beyond the configured ROI: refused, the window stays
+            assert await camera.set_window((350, 0, 100, 100)) is None
+            assert await camera.set_window(None) is None
+            again = await camera.grab(timeout_s=1.0)
+            assert (device.OffsetX.Value, device.Width.Value) == (16, 400)
+        finally:
+            await camera.close()
+        assert whole.window is None and whole.image.shape == (300, 400)
+        assert part.window == got and part.image.shape == (h, w)
+        assert again.window is None and again.image.shape == (300, 400)
+
+    run(scenario())
+
+
+def test_fed_images_refuse_a_window(tmp_path: Path) -> None:
+    feeder = feeder_for(tmp_path)
+    camera = make({"serial_number": "0815-0000", "emulator_image_folder":
+                   str(feeder.folders["x"])})
+
+    async def scenario() -> None:
+        await camera.open()
+        try:
+            assert await camera.set_window((0, 0, 64, 64)) is None
+            assert camera.window is None
+        finally:
+            await camera.close()
+
+    run(scenario())
