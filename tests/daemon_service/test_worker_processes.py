@@ -239,9 +239,12 @@ def test_calibration_with_worker_processes(tmp_path: Path,
     view_pids, report_pids = seen["pids"]
     assert len(view_pids) == 2 and len(report_pids) == 1
     assert os.getpid() not in (*view_pids, *report_pids)
-    # no view was located here; two per grabbed pair went to the view processes
+    # no view was located here; two per grabbed pair went to the view processes (in the tip
+    # window, with the full frame to fall back on, once a pair was measured)
     assert in_daemon == []
-    assert submitted["view:locate"] >= 2 * 2 * 8 and submitted["view:locate"] % 2 == 0
+    views = submitted["view:locate"] + submitted["view:locate_with_fallback"]
+    assert views >= 2 * 2 * 8 and views % 2 == 0
+    assert submitted["view:locate_with_fallback"] >= 2
     assert submitted["report:write_report"] == 2
     assert vision_measurer._view_workers is None  # stopped with the service
     # the report the process wrote: pictures, plot, summary

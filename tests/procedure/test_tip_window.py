@@ -139,3 +139,27 @@ def test_windows_set_on_the_camera_and_a_camera_that_refuses_them() -> None:
     # the report's pictures of the camera's windows are in frame px (pasted into the frame)
     pictures = [v for k, v in cam.report_images.items() if k.endswith("_x")]
     assert all(p.image.ndim == 2 for p in pictures)
+
+
+@pytest.mark.slow
+def test_the_grid_and_the_repeatability_jobs_in_windows_equal_the_full_frames() -> None:
+    from pivotd.procedure.config import CameraToRobotSettings, RepeatabilitySettings
+
+    results = {}
+    for enabled in (False, True):
+        config = replace(ProcedureConfig(), tip_window=TipWindowSettings(enabled=enabled),
+                         repeatability=RepeatabilitySettings(pairs=3),
+                         camera_to_robot=CameraToRobotSettings(points_per_axis=2))
+        for job_id in (3, 4):
+            rig = make_rig()
+            job = make_job(job_id, rig.tool, rig.robot, rig.cameras, rig.setup, config)
+            results[enabled, job_id] = asyncio.run(job.run(lambda p: None))
+    for job_id in (3, 4):
+        full, win = results[False, job_id], results[True, job_id]
+        assert win.details["tip_window"]["windowed"] >= 2 * (win.image_pairs - 1)
+        assert win.details["tip_window"]["fallbacks"] == 0
+        assert win.rms_mm == pytest.approx(full.rms_mm, rel=1e-6)
+        assert win.max_mm == pytest.approx(full.max_mm, rel=1e-6)
+    # the repeatability's circles, pair by pair (px)
+    np.testing.assert_allclose(results[True, 4].details["pairs"],
+                               results[False, 4].details["pairs"], atol=1e-4)

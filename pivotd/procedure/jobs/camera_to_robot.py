@@ -72,6 +72,9 @@ class CameraToRobotJob(CalibrationJob):
                 joints, shift = j_ref, await self.measure_shift(frames, az, cfg.tilt_deg)
             else:
                 joints = await self.robot.move(self.linear_move(j_ref, d), "grid")
+                # the tip window: a linear move, the tool's orientation unchanged
+                self.expect_tip(joints, tcp, self.config.tip_window.tcp_uncertainty_mm, az,
+                                cfg.tilt_deg)
                 frames = await grab_following(self, i, az, cfg.tilt_deg, f"grid{i:02d}")  # i13a
                 shift = await self.measure_shift(frames, az, cfg.tilt_deg)
                 self.keep_overlay(f"grid{i:02d}", frames, (shift.x.circle, shift.y.circle),

@@ -34,10 +34,12 @@ class RepeatabilityJob(CalibrationJob):
         cfg = self.config.repeatability
         tcp = self.tool.best_tcp_mm
         ref_point = np.asarray(self.cell.reference_point_mm, dtype=float)
-        await self.approach(tcp, ref_point, cfg.azimuth_deg, cfg.tilt_deg)
+        joints = await self.approach(tcp, ref_point, cfg.azimuth_deg, cfg.tilt_deg)
         rows = []
         methods: list[dict[str, str]] = []
         for i in range(1, cfg.pairs + 1):
+            # the tip window: the same pose, the tip where the last pair saw it
+            self.expect_tip(joints, tcp, 0.0, cfg.azimuth_deg, cfg.tilt_deg)
             frames = await grab_following(self, i, cfg.azimuth_deg, cfg.tilt_deg,  # i13a hook
                                           f"repeatability{i:02d}")
             cx, cy = await self.locate_pair(frames, cfg.azimuth_deg, cfg.tilt_deg)

@@ -54,6 +54,7 @@ class VerifyJob(CalibrationJob):
         pivot = pivot_position(j_ref, stored, self.cell.geometry)
         for k, (az, tilt) in enumerate(cfg.orientations_deg, start=2):
             joints = await self.move_to_pivot(stored, pivot, az, tilt, "reorient")
+            self.expect_tip(joints, stored, self.config.tip_window.tcp_uncertainty_mm, az, tilt)
             frames = await grab_following(self, k, az, tilt, f"verify{k:02d}")  # i13a hook
             shift = await self.measure_shift(frames, az, tilt)
             residual = self.residual_mm(shift)
