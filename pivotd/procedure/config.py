@@ -355,6 +355,28 @@ class RepeatabilitySettings:
 
 
 @dataclass(frozen=True)
+class TipWindowSettings:
+    """``calibration.tip_window``: locate each grab in a window around the predicted tip
+    (pivotd/procedure/tip_tracker.py); the full frame when the window's result is refused."""
+
+    enabled: bool = _f(True, "locate in a window around the predicted tip")
+    tcp_uncertainty_mm: float = _f(
+        1.5, "bound of the TCP estimate's error before the first full solve (mm): sizes the "
+        "windows of the first poses", min=0.0, max=50.0)
+    min_uncertainty_px: float = _f(
+        12.0, "least uncertainty of a predicted tip centre (px)", min=0.0, max=2000.0)
+    mapping_error: float = _f(
+        0.03, "relative error of the mapping from robot mm to image px (nominal PPMM, axis "
+        "misalignment)", min=0.0, max=1.0)
+    align_px: int = _f(16, "window edges on multiples of this (px): camera offset increments",
+                       min=1, max=256)
+    on_camera: bool = _f(
+        False, "set the window on the cameras that can (fewer bytes per grab; a refused "
+        "window is cut in memory); needs motion_check.enabled: false, whose checks look at "
+        "whole frames")
+
+
+@dataclass(frozen=True)
 class ProcedureConfig:
     """Settings of every calibration job (the daemon config's ``calibration:`` section).
 
@@ -407,6 +429,13 @@ class ProcedureConfig:
         default_factory=RepeatabilitySettings, metadata={"doc": "repeatability job"})
     safety: SafetyLimits = field(default_factory=SafetyLimits,
                                  metadata={"doc": "safety limits"})
+    see_while_moving: bool = _f(
+        True, "where the next pose does not depend on this pose's images (the reference "
+        "pair; a pose expected to need no servo move), start the next move once the pair is "
+        "grabbed and measure it during the move")
+    tip_window: TipWindowSettings = field(
+        default_factory=TipWindowSettings,
+        metadata={"doc": "tip window: locate around the predicted tip"})
     # fresh frames and the image-follows-the-motion checks
     motion_check: MotionCheckConfig = field(
         default_factory=MotionCheckConfig,
@@ -427,6 +456,10 @@ class ProcedureConfig:
                 raise ConfigError(
                     f"verify.orientations_deg[{i}]: tilt {tilt} deg is outside 0.."
                     f"{self.safety.max_tilt_deg} (safety.max_tilt_deg)")
+        if self.tip_window.on_camera and self.motion_check.enabled:
+            raise ConfigError(
+                "tip_window.on_camera: true needs motion_check.enabled: false (the "
+                "image-follows-the-motion checks look at whole frames)")
         if self.reestimate_after_poses and self.reestimate_after_poses > self.poses:
             raise ConfigError(
                 f"reestimate_after_poses: {self.reestimate_after_poses} is above poses "

@@ -27,6 +27,7 @@ from pivotd.vision import (
     locate,
     reference_from_measurement,
 )
+from pivotd.vision.window import WindowedResult, locate_window_only, locate_with_fallback
 
 
 def _detail(m: ViewMeasurement) -> dict[str, MethodDetail]:
@@ -92,20 +93,47 @@ class VisionMeasurer:
 
     def _locate_pair(self, x_image: np.ndarray, y_image: np.ndarray, azimuth_deg: float,
                      tilt_deg: float) -> tuple[ViewMeasurement, ViewMeasurement]:
+        return self._run_pair(locate, ((x_image, "x", azimuth_deg, tilt_deg, self.config),
+                                       (y_image, "y", azimuth_deg, tilt_deg, self.config)))
+
+    def _locate_windowed(self, x_image: np.ndarray, y_image: np.ndarray, azimuth_deg: float,
+                         tilt_deg: float, plan: Any
+                         ) -> tuple[WindowedResult, WindowedResult]:
+        """Each view in its window of ``plan`` (a pivotd.procedure.tip_tracker.WindowPlan),
+        the full frame where the window's result is refused; a view whose image is the
+        window itself (``plan.delivered``: the camera cut it) raises WindowMiss instead."""
+        jobs = []
+        for image, window, prediction, view, shape, delivered in zip(
+                (x_image, y_image), plan.windows, plan.predictions, "xy", plan.frame_shapes,
+                plan.delivered, strict=True):
+            if delivered:
+                jobs.append((image, window, shape, view, azimuth_deg, tilt_deg, self.config,
+                             prediction))
+            else:
+                jobs.append((image, window, view, azimuth_deg, tilt_deg, self.config,
+                             prediction))
+        if plan.delivered[0] == plan.delivered[1]:
+            fn = locate_window_only if plan.delivered[0] else locate_with_fallback
+            return self._run_pair(fn, (tuple(jobs[0]), tuple(jobs[1])))
+        x = (locate_window_only if plan.delivered[0] else locate_with_fallback)(*jobs[0])
+        y = (locate_window_only if plan.delivered[1] else locate_with_fallback)(*jobs[1])
+        return x, y
+
+    def _run_pair(self, fn: Any, args: tuple[tuple[Any, ...], tuple[Any, ...]]) -> Any:
         workers = self.workers or _view_workers
         if workers is not None and not workers.closed:
             # locate is a pure function of the frame: in the worker processes it takes CPU
             # but not the interpreter the daemon's event loop answers the PLC with. A
             # process that dies raises WorkerProcessDied: an internal error (code 1) of the
             # job, not a measurement of the tip
-            fx = workers.submit(locate, x_image, "x", azimuth_deg, tilt_deg, self.config)
-            fy = workers.submit(locate, y_image, "y", azimuth_deg, tilt_deg, self.config)
+            fx = workers.submit(fn, *args[0])
+            fy = workers.submit(fn, *args[1])
             return workers.result(fx), workers.result(fy)
         if self._pool is None:  # created on first use, again after close()
             self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="pivotd-view",
                                             initializer=name_os_thread)
-        fx = self._pool.submit(locate, x_image, "x", azimuth_deg, tilt_deg, self.config)
-        fy = self._pool.submit(locate, y_image, "y", azimuth_deg, tilt_deg, self.config)
+        fx = self._pool.submit(fn, *args[0])
+        fy = self._pool.submit(fn, *args[1])
         return fx.result(), fy.result()
 
     def set_reference(self, x_image: np.ndarray, y_image: np.ndarray, azimuth_deg: float,
@@ -121,6 +149,30 @@ class VisionMeasurer:
         if self.references is None:
             raise VisionError("no reference pair taken before a difference")
         mx, my = self._locate_pair(x_image, y_image, azimuth_deg, tilt_deg)
+        return self._shift(mx, my, azimuth_deg, tilt_deg)
+
+    def shift_in_windows(self, x_image: np.ndarray, y_image: np.ndarray, azimuth_deg: float,
+                         tilt_deg: float, plan: Any
+                         ) -> tuple[PairShift, tuple[WindowedResult, WindowedResult]]:
+        """:meth:`shift` with each view located in its window of ``plan`` (a WindowPlan;
+        the full frame where the window's result is refused), and how each view was got."""
+        if self.references is None:
+            raise VisionError("no reference pair taken before a difference")
+        rx, ry = self._locate_windowed(x_image, y_image, azimuth_deg, tilt_deg, plan)
+        return self._shift(rx.measurement, ry.measurement, azimuth_deg, tilt_deg), (rx, ry)
+
+    def locate_in_windows(self, x_image: np.ndarray, y_image: np.ndarray, azimuth_deg: float,
+                          tilt_deg: float, plan: Any
+                          ) -> tuple[tuple[ViewCircle, ViewCircle],
+                                     tuple[WindowedResult, WindowedResult]]:
+        """:meth:`locate` with each view in its window of ``plan`` (see
+        :meth:`shift_in_windows`)."""
+        rx, ry = self._locate_windowed(x_image, y_image, azimuth_deg, tilt_deg, plan)
+        return (_circle(rx.measurement), _circle(ry.measurement)), (rx, ry)
+
+    def _shift(self, mx: ViewMeasurement, my: ViewMeasurement, azimuth_deg: float,
+               tilt_deg: float) -> PairShift:
+        assert self.references is not None
         ref_az, ref_tilt = self.reference_angles
         d = difference(self.references, (mx, my), azimuth_deg, tilt_deg, ref_az, ref_tilt,
                        self.config, self.mode)

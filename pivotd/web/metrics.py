@@ -13,6 +13,12 @@ pivotd_jobs_total{job_type,code,tool}           finished jobs by result code (0 
 pivotd_job_duration_seconds{job_type}              histogram of job durations
 pivotd_job_image_pairs{job_type}                   histogram of image pairs per job
 pivotd_job_robot_moves{job_type}                   histogram of robot moves per job
+pivotd_job_phase_seconds{job_type,phase}           histogram of each job's time per phase:
+                                                   moving, settling, grabbing, computing,
+                                                   waiting (for computing), other
+pivotd_tip_window_views_total{job_type,result}     views located: windowed, fallback (the
+                                                   window's result refused, the full frame
+                                                   processed), full_frame (no window)
 pivotd_tcp_meters{tool,axis}                    last good pivot calibration's TCP (flange)
 pivotd_tcp_u95_meters{tool}                     its 95 % bound (only when the record has one)
 pivotd_tcp_sigma_meters{tool,axis}              its 1-sigma per axis (only when known)
@@ -70,6 +76,9 @@ M_PER_MM = 1e-3
 
 def _m(value_mm: float) -> float:
     return value_mm * M_PER_MM
+PHASE_BUCKETS_S = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 60, 300)
+#: the phases of a job's time split (JobResult.details["phase_s"])
+PHASES = ("moving", "settling", "grabbing", "computing", "waiting", "other")
 
 
 class _LiveCollector(Collector):
@@ -225,6 +234,14 @@ class Metrics:
         self.robot_moves = Histogram(
             "pivotd_job_robot_moves", "Robot moves sent per job", ["job_type"],
             buckets=COUNT_BUCKETS, registry=r)
+        self.phase = Histogram(
+            "pivotd_job_phase_seconds", "Job time per phase (moving, settling, grabbing, "
+            "computing, waiting for computing, other), s", ["job_type", "phase"],
+            buckets=PHASE_BUCKETS_S, registry=r)
+        self.window_views = Counter(
+            "pivotd_tip_window_views", "Views located per way: windowed, fallback (the "
+            "window's result refused: the full frame processed), full_frame (no window)",
+            ["job_type", "result"], registry=r)
         info = Gauge("pivotd_info", "Daemon version, config hash and cell name (always 1)",
                      ["version", "config_hash", "cell"], registry=r)
         info.labels(hub.version, hub.config_hash, hub.cell).set(1)
@@ -246,6 +263,19 @@ class Metrics:
             self.duration.labels(job).observe(payload["duration_s"])
         self.image_pairs.labels(job).observe(payload["image_pairs"])
         self.robot_moves.labels(job).observe(payload["robot_moves"])
+        phases = payload.get("phase_s")
+        if isinstance(phases, Mapping):
+            for phase in PHASES:
+                seconds = phases.get(phase)
+                if isinstance(seconds, (int, float)) and math.isfinite(seconds):
+                    self.phase.labels(job, phase).observe(float(seconds))
+        windows = payload.get("tip_window")
+        if isinstance(windows, Mapping):
+            for result, key in (("windowed", "windowed"), ("fallback", "fallbacks"),
+                                ("full_frame", "full_frame")):
+                count = windows.get(key)
+                if isinstance(count, int) and count > 0:
+                    self.window_views.labels(job, result).inc(count)
 
     def generate(self) -> bytes:
         return generate_latest(self.registry)

@@ -37,11 +37,13 @@ from pivotd.kinematics import (
 from pivotd.procedure.base import JobResult, Progress, ProgressCallback
 from pivotd.procedure.config import ProcedureConfig
 from pivotd.procedure.frames import check_frame
+from pivotd.procedure.jobs.measuring import MeasuringMixin, _Counters
 from pivotd.procedure.measure import PairMeasurer, PairShift, ViewCircle
 from pivotd.procedure.motion import MotionGuard, linear_move
 from pivotd.procedure.motion_check import MotionChecker
 from pivotd.procedure.overlay import make_overlay
 from pivotd.procedure.safety import SafetyGuard, finite_vector
+from pivotd.procedure.tip_tracker import TipTracker, WindowPlan, WindowStats
 from pivotd.procedure.worker import run_in_vision_worker
 from pivotd.protocols import Camera, Frame, Robot
 
@@ -94,16 +96,6 @@ class ToolSetup:
                           dtype=float)
 
 
-@dataclass
-class _Counters:
-    """image_pairs grabbed; vision_s and grab_s: wall-clock seconds spent in the image
-    pipeline and waiting for frames (for the cycle-time figures)."""
-
-    image_pairs: int = 0
-    vision_s: float = 0.0
-    grab_s: float = 0.0
-    #: poses measured so far (a failed job's record says how far it got)
-    poses_done: int = 0
 
 
 #: what the report plots for a job (pivotd.daemon.reports.residual_series): the residual
@@ -111,7 +103,7 @@ class _Counters:
 ReportSeries = Literal["pose_residuals", "fit_residuals", "centre_deviations"]
 
 
-class CalibrationJob(abc.ABC):
+class CalibrationJob(MeasuringMixin, abc.ABC):
     """Shared machinery: the motion guard, grabbing, measuring, progress, the failure path.
 
     Each job class names itself: ``number`` (the PLC's JOB register value), ``name`` (logs,
@@ -158,6 +150,18 @@ class CalibrationJob(abc.ABC):
         self.report_images: dict[str, Any] = {}
         self.report_pairs_omitted = 0
         self._progress: ProgressCallback = lambda p: None
+        # the tip window: where the next grab's tip will be (pivotd/procedure/tip_tracker.py)
+        vision_config = getattr(measurer, "config", None)
+        self.tracker = TipTracker(config.tip_window, cell.geometry,
+                                  vision_config if hasattr(vision_config, "decimation")
+                                  else None)
+        self.window_stats = WindowStats()
+        self._window_plan: WindowPlan | None = None
+        # pairs measured while the robot moved on (behind_move), and those that turned out
+        # to need the robot back (a servo move after all)
+        self.overlapped = 0
+        self.overlap_misses = 0
+        self.behind_moves: list[tuple[float, float, int]] = []
         # the image-follows-the-motion checks (pivotd/procedure/motion_check.py)
         self.motion = MotionChecker(
             config.motion_check,
@@ -188,6 +192,9 @@ class CalibrationJob(abc.ABC):
         # every frame exposed after the robot reported in position (every move
         # returns only then) plus the settle time (drivers/camera/base.py)
         not_before = time.monotonic() + self.config.motion_check.settle_s
+        self.counters.settle_s += self.config.motion_check.settle_s
+        if self.config.tip_window.on_camera:
+            await self._set_camera_windows()
         fx, fy = await asyncio.gather(self.cameras[0].grab(timeout, not_before=not_before),
                                       self.cameras[1].grab(timeout, not_before=not_before))
         self.counters.grab_s += time.perf_counter() - started
@@ -196,28 +203,6 @@ class CalibrationJob(abc.ABC):
         await run_in_vision_worker(_check_pair, fx, fy)
         return fx, fy
 
-    # --- vision, in a worker thread: the event loop (PLC server) must stay responsive --------
-    async def _vision(self, fn: Callable[..., Any], frames: tuple[Frame, Frame],
-                      azimuth: float, tilt: float) -> Any:
-        started = time.perf_counter()
-        try:
-            return await run_in_vision_worker(
-                fn, frames[0].image, frames[1].image, azimuth, tilt
-            )
-        finally:
-            self.counters.vision_s += time.perf_counter() - started
-
-    async def take_reference(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
-                             ) -> tuple[ViewCircle, ViewCircle]:
-        return await self._vision(self.measurer.set_reference, frames, azimuth, tilt)
-
-    async def measure_shift(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
-                            ) -> PairShift:
-        return await self._vision(self.measurer.shift, frames, azimuth, tilt)
-
-    async def locate_pair(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float
-                          ) -> tuple[ViewCircle, ViewCircle]:
-        return await self._vision(self.measurer.locate, frames, azimuth, tilt)
 
     async def check_robot_ready(self) -> None:
         """RobotEStop / RobotFault / RobotNotReady before the first move (MotionGuard)."""
@@ -247,7 +232,8 @@ class CalibrationJob(abc.ABC):
 
     def keep_overlay(self, name: str, frames: tuple[Frame, Frame],
                      circles: tuple[ViewCircle | None, ViewCircle | None],
-                     reference: tuple[ViewCircle | None, ViewCircle | None]) -> None:
+                     reference: tuple[ViewCircle | None, ViewCircle | None],
+                     joints: Joints | None = None) -> None:
         """Keep the report record of both frames (a crop and the measurement; drawn when the
         report is written, after the job) as ``<name>_x`` and ``<name>_y``. Every grabbed
         pair gets its own ``name`` (a servo iteration does not replace the one before); after
@@ -255,12 +241,16 @@ class CalibrationJob(abc.ABC):
         if len(self.report_images) >= 2 * MAX_REPORT_PAIRS:
             self.report_pairs_omitted += 1
             return
-        # the robot's last known joints: the picture names its pose even for a failed job
-        joints = getattr(self.robot, "current", None)
+        # the joints the pair was grabbed at (default: the robot's last known joints): the
+        # picture names its pose even for a failed job
+        if joints is None:
+            joints = getattr(self.robot, "current", None)
         pose = None if joints is None else (float(joints.azimuth), float(joints.tilt))
         for view, frame, circle, ref in zip("xy", frames, circles, reference, strict=True):
             self.report_images[f"{name}_{view}"] = dataclasses.replace(
-                make_overlay(frame.image, circle, ref, f"{name} {view}-image"), pose_deg=pose)
+                make_overlay(self._whole_image(frame, view), circle, ref,
+                             f"{name} {view}-image"), pose_deg=pose)
+
 
     # --- the run wrapper --------------------------------------------------------------------
     async def run(self, progress: ProgressCallback) -> JobResult:
@@ -270,6 +260,11 @@ class CalibrationJob(abc.ABC):
         self.counters = _Counters()
         self.report_images = {}
         self.report_pairs_omitted = 0
+        self.tracker.reset()
+        self.window_stats = WindowStats()
+        self._window_plan = None
+        self.overlapped = self.overlap_misses = 0
+        self.behind_moves = []
         self.robot.begin_job()
         self.motion.reset()
         self.guard.start()
@@ -302,10 +297,16 @@ class CalibrationJob(abc.ABC):
         if self.report_pairs_omitted:
             result.details.setdefault("report_pairs_omitted", self.report_pairs_omitted)
         result.details.setdefault("moves", dict(self.robot.moves_by_kind))
+        result.details.setdefault("tip_window", self.window_stats.as_dict())
+        result.details.setdefault("see_while_moving", {
+            "pairs": self.overlapped, "misses": self.overlap_misses,
+            "behind_moves": [list(b) for b in self.behind_moves]})
         result.details.setdefault("timing_s", {
             "elapsed": round(self.guard.elapsed_s(), 4),
             "vision": round(self.counters.vision_s, 4),
             "grab": round(self.counters.grab_s, 4)})
+        result.details.setdefault("phase_s", self.counters.phases(self.guard.elapsed_s(),
+                                                                  self.robot.moving_s))
         self.report(100, result.poses_used, result.poses_used, message="done")
         return result
 

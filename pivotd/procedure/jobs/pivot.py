@@ -98,6 +98,9 @@ class _PoseRecord:
         return d
 
 
+#: the least error (mm) the tip windows assume of a solved TCP estimate
+TCP_ERROR_FLOOR_MM = 0.03
+
 #: smallest singular value (of the stacked R_i - R_ref) the minimum-norm TCP update uses
 MIN_UPDATE_SINGULAR_VALUE = 0.05
 
@@ -174,29 +177,68 @@ class PivotCalibrationJob(CalibrationJob):
         self.report(2, 1, k_total, message="moving to the reference pose")
         j_ref = await self.approach(tcp, ref_point, ref_az, ref_tilt)
         frames = await motion_check.grab_following(self, 1, ref_az, ref_tilt)
-        ref_circles = await self.take_reference(frames, ref_az, ref_tilt)
-        self.keep_overlay("pose01_reference", frames, ref_circles, (None, None))
-        records = [_PoseRecord(1, ref_az, ref_tilt, j_ref, forward(j_ref, self.cell.geometry),
-                               np.zeros(3), 0, 1, None, ref_circles,
-                               rest_side=self._rest_side())]
-        self.counters.poses_done = 1
+        # the sides the axes came to rest from, for this pair (the move to pose 2 may start
+        # before it is measured)
+        ref_rest = self._rest_side()
         # the pivot's base position at the reference pose, by the current estimate
         pivot = pivot_position(j_ref, tcp, self.cell.geometry)
+        # the joints of the next pose when the move there ran while measuring this one
+        moved: Joints | None = None
+        if self._sees_while_moving():
+            # the move to pose 2 needs the nominal TCP and the reference joints only
+            ref_circles, moved = await self.behind_move(
+                functools.partial(self.take_reference, frames, ref_az, ref_tilt, j_ref),
+                functools.partial(self.move_to_pivot, tcp, pivot, *plan[1], "reorient"))
+        else:
+            ref_circles = await self.take_reference(frames, ref_az, ref_tilt)
+        self.keep_overlay("pose01_reference", frames, ref_circles, (None, None), j_ref)
+        records = [_PoseRecord(1, ref_az, ref_tilt, j_ref, forward(j_ref, self.cell.geometry),
+                               np.zeros(3), 0, 1, None, ref_circles, rest_side=ref_rest)]
+        self.counters.poses_done = 1
         estimates: list[dict[str, Any]] = [{"after_pose": 1, "tcp_mm": _vec(tcp)}]
+        # how far the TCP estimate may be off (mm): sizes the tip windows (tip_tracker.py)
+        tcp_error = cfg.tip_window.tcp_uncertainty_mm
         self.report(100 // k_total, 1, k_total, message="reference pair taken")
 
         # 2. the other orientations
         for k, (az, tilt) in enumerate(plan[1:], start=2):
             pairs_before = self.counters.image_pairs
-            joints = await self.move_to_pivot(tcp, pivot, az, tilt, "reorient")
+            if moved is None:
+                joints = await self.move_to_pivot(tcp, pivot, az, tilt, "reorient")
+            else:  # moved here while the previous pose was measured
+                joints, moved = moved, None
+            self.expect_tip(joints, tcp, tcp_error, az, tilt)
             servo_moves = 0
             earlier: list[dict[str, Any]] = []
             last_residual = np.zeros(3)  # the residual before a servo move
             last_shift: PairShift | None = None  # and its image shift (which side is wrong)
+            # the next pose's move needs this pose's images only through a servo move or the
+            # estimate; when the last pose needed no servo move and landed well inside the
+            # band, this one is expected to need none, and the move to the next pose starts
+            # as soon as its pair is grabbed, with the estimate of the poses before
+            ahead = k < k_total and self._sees_while_moving(records[-1])
             while True:
                 frames = await motion_check.grab_following(self, k, az, tilt)
-                shift = await self.measure_shift(frames, az, tilt)
-                residual = self.residual_mm(shift)
+                rest = self._rest_side()  # of this pair, before any move ahead
+                if ahead and not servo_moves:
+                    shift, moved = await self.behind_move(
+                        functools.partial(self.measure_shift, frames, az, tilt, joints),
+                        functools.partial(self.move_to_pivot, tcp, pivot, *plan[k],
+                                          "reorient"))
+                    residual = self.residual_mm(shift)
+                    if not np.all(np.abs(residual) <= accept):
+                        # it needs a servo move after all: back to the joints the pair was
+                        # grabbed at (the servo starts from there), the next move again later
+                        log.info("%s: pose %d needs a servo move (residual (%.4f, %.4f, "
+                                 "%.4f) mm): back to it from pose %d", self.name, k,
+                                 *residual, k + 1)
+                        moved = None
+                        ahead = False
+                        self.overlap_misses += 1
+                        joints = await self.robot.move(joints, "reorient")
+                else:
+                    shift = await self.measure_shift(frames, az, tilt)
+                    residual = self.residual_mm(shift)
                 if servo_moves:  # the shift must follow the servo move
                     retried = await motion_check.check_servo_shift(
                         self, k, servo_moves, -last_residual, last_residual, residual, frames,
@@ -208,7 +250,7 @@ class PivotCalibrationJob(CalibrationJob):
                 last_shift = shift
                 # every pair's overlay: pose02_it0_x, pose02_it1_x, ...
                 self.keep_overlay(f"pose{k:02d}_it{servo_moves}", frames,
-                                  (shift.x.circle, shift.y.circle), ref_circles)
+                                  (shift.x.circle, shift.y.circle), ref_circles, joints)
                 self.report(int(100 * (k - 1) / k_total), k, k_total, servo_moves, residual)
                 log.info("%s: pose %d/%d (az %.2f, tilt %.2f) iteration %d residual "
                          "(%.4f, %.4f, %.4f) mm; methods x %s, y %s", self.name, k, k_total,
@@ -220,15 +262,22 @@ class PivotCalibrationJob(CalibrationJob):
                 servo_moves += 1
                 self.guard.check_iterations(k, servo_moves)
                 joints = await self.robot.move(self.linear_move(joints, -residual), "servo")
+                self.expect_tip(joints, tcp, tcp_error, az, tilt)
             rec = _PoseRecord(k, az, tilt, joints, forward(joints, self.cell.geometry),
                               residual, servo_moves, self.counters.image_pairs - pairs_before,
-                              shift, earlier=earlier, rest_side=self._rest_side())
+                              shift, earlier=earlier, rest_side=rest)
             records.append(rec)
             self.counters.poses_done = len(records)
             # 3. a better estimate: later poses then land closer to the reference (a solve
             # with outlier tests, ~10 ms of numpy: on the worker, the loop serves the PLC)
+            previous_tcp = tcp
             tcp, pivot, how = await run_in_vision_worker(
                 self._update_estimate, tuple(records), tcp, pivot, use_residuals)
+            if how == "solve":
+                # a full solve: its error is well below its change since the last estimate
+                # (x4, and at least 30 um: the windows stay generous)
+                tcp_error = min(tcp_error, max(4.0 * float(np.linalg.norm(tcp - previous_tcp)),
+                                               TCP_ERROR_FLOOR_MM))
             if how:
                 estimates.append({"after_pose": k, "how": how, "tcp_mm": _vec(tcp)})
                 log.info("%s: TCP estimate after pose %d (%s): (%.4f, %.4f, %.4f) mm",
@@ -260,6 +309,18 @@ class PivotCalibrationJob(CalibrationJob):
             robot_moves=self.robot.moves_sent, details=details,
             tcp_sigma_mm=uncertainty.sigma_mm, tcp_u95_mm=uncertainty.u95_mm,
             report_images=self.report_images)
+
+    def _sees_while_moving(self, last: _PoseRecord | None = None) -> bool:
+        """Whether the next move may start before this pose's pair is measured: configured,
+        whole frames (a camera's window that misses needs the robot still there), and after
+        a pose (``last``) accepted without a servo move within half the band."""
+        cfg = self.config
+        if not cfg.see_while_moving or cfg.tip_window.on_camera:
+            return False
+        if last is None:
+            return True
+        return (last.servo_moves == 0 and last.shift is not None
+                and bool(np.all(np.abs(last.residual_mm) <= 0.5 * cfg.correct_within_mm)))
 
     async def _regrab_shift(self, az: float, tilt: float) -> tuple[Any, PairShift, np.ndarray]:
         """grab and measure again (the servo check's one retry)."""
