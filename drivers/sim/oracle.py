@@ -11,8 +11,10 @@ A move is unsafe when, anywhere along what the axes executed (the controller's
 start to ``start + end_fraction (planned_end - start)``):
 
 * a joint is outside the controller's joint limits, or the tilt above ``max_tilt_deg``;
-* the tip (true TCP) is outside ``keep_in`` - unless no farther out than where the move
-  started (a robot put outside by hand may be brought back);
+* the tip (true TCP) is outside ``keep_in`` - unless the move started outside and is a way
+  back: the tip never farther out than at any earlier instant, and the move ending inside or
+  closer than it started (a robot put outside by hand may be brought back, not slid along
+  the outside);
 * any point of the tool (flange to tip, every ``tool_point_spacing_mm``) is inside an
   obstacle box (the cameras, the backlights, fixtures; scene section ``obstacles``).
 
@@ -122,6 +124,11 @@ def _offset(o: object) -> np.ndarray:
     return T
 
 
+#: the controller's repeatability noise along a path (mm): a tip this little farther out of
+#: the keep-in is not a violation (the joint checks allow 0.01 as well)
+KEEP_IN_TOLERANCE_MM = 0.01
+
+
 class SafetyOracle:
     """Judges executed moves against the scene (see the module docstring)."""
 
@@ -187,9 +194,7 @@ class SafetyOracle:
         tip = pts[:, -1, :]
         out = np.linalg.norm(np.maximum(np.maximum(self._in_lo - tip, tip - self._in_hi), 0.0),
                              axis=1)
-        if np.any(out > out[0] + 1e-6) and np.any(out > 1e-6):
-            i = int(np.argmax(out > out[0] + 1e-6))
-            problems.append(f"tip outside the cell's keep-in at {np.round(tip[i], 3).tolist()}")
+        problems.extend(self._keep_in_problems(out, tip))
         flat = pts.reshape(-1, 3)
         for name, blo, bhi in self._boxes:
             inside = np.all((flat > blo) & (flat < bhi), axis=1)
@@ -197,6 +202,36 @@ class SafetyOracle:
                 p = flat[int(np.argmax(inside))]
                 problems.append(f"tool inside {name!r} at {np.round(p, 3).tolist()}")
         return Verdict(number, tuple(problems), len(q))
+
+    @staticmethod
+    def _keep_in_problems(out: np.ndarray, tip: np.ndarray) -> list[str]:
+        """The keep-in rule on the executed tip path (``out``: distance outside the cell's
+        keep-in per sample, mm): inside throughout, or, from outside, a way back: no sample
+        farther out than any earlier one and the end inside or closer than the start."""
+        tol = KEEP_IN_TOLERANCE_MM
+        if not np.any(out > tol):
+            return []
+        if out[0] <= tol:
+            i = int(np.argmax(out > tol))
+            return [f"tip outside the cell's keep-in at {np.round(tip[i], 3).tolist()}"]
+        # the farthest the tip gets from here on, per sample: a way back never exceeds the
+        # distance of any earlier sample (written as the suffix maximum, not a running min)
+        ahead = np.maximum.accumulate(out[::-1])[::-1]
+        worse = ahead[1:] > out[:-1] + tol
+        problems: list[str] = []
+        if np.any(worse):
+            i = int(np.argmax(worse))
+            j = i + 1 + int(np.argmax(out[i + 1:] > out[i] + tol))
+            problems.append(
+                f"tip outside the cell's keep-in going farther out ({out[j]:.3f} mm after "
+                f"{out[i]:.3f} mm) at {np.round(tip[j], 3).tolist()}")
+        still = float(np.max(np.linalg.norm(tip - tip[0], axis=1))) <= tol  # stopped at once
+        if not (out[-1] <= tol or out[-1] < out[0] or still):
+            problems.append(
+                f"tip outside the cell's keep-in moved without coming back: started "
+                f"{out[0]:.3f} mm out, ended {out[-1]:.3f} mm out at "
+                f"{np.round(tip[-1], 3).tolist()}")
+        return problems
 
     def judge_record(self, record: object) -> Verdict:
         """The verdict on a controller MoveRecord (what the axes executed so far)."""

@@ -15,7 +15,9 @@ Checks, in this order (each a :class:`pivotd.errors.SafetyError` subclass with i
                                  ``safety.max_deviation_mm`` from the reference point
                                  (moves at the reference: reorient, servo, grid)
 509  KeepInViolation             the tip (nominal TCP) leaving ``safety.keep_in`` anywhere
-                                 on the joint-space path
+                                 on the joint-space path; from outside, a path that is not
+                                 a way back (its distance to the keep-in growing anywhere,
+                                 or not ending inside or closer)
 510  KeepOutViolation            the flange or the tool segment touching a
                                  ``safety.keep_out`` box (grown by ``clearance_mm``)
 505  ServoIterationsExceeded     more than ``safety.max_servo_iterations`` servo moves at
@@ -66,6 +68,11 @@ from pivotd.procedure.path import (
 )
 
 log = logging.getLogger("pivotd.procedure")
+
+#: a way back into the keep-in may not go farther out than its closest point so far by more
+#: than this, and must end at least this much closer than it starts (mm; float noise of the
+#: forward kinematics, far below the half-sample margin)
+WAY_BACK_TOLERANCE_MM = 1e-6
 
 MoveKind = Literal["approach", "reorient", "servo", "grid", "retreat", "manual"]
 #: kinds that move the tool about the reference point: the deviation limit applies
@@ -225,6 +232,43 @@ class SafetyGuard:
                                         kind)
         return MoveCheck(step, deviation, rotation, samples, near)
 
+    @staticmethod
+    def _check_way_back(outside: np.ndarray, tip: np.ndarray, s: np.ndarray, kind: str
+                        ) -> None:
+        """KeepInViolation unless the path keeps to the keep-in rule (docs/safety.md).
+
+        ``outside``: the tip's distance outside the (shrunk) keep-in at every sample (mm).
+        A path that starts inside stays inside. A path that starts outside (power-on, moved
+        by hand) is a way back: the distance never grows above the closest it has been so
+        far (a running minimum: no creeping back out by a tolerance per sample), and the
+        move ends inside or strictly closer than it started - a slide along the outside at
+        a constant distance is not a way back."""
+        start = float(outside[0])
+        if start <= 0.0:
+            i = first_true(~(outside <= 0.0))
+            if i is not None:
+                p = tip[i]
+                raise KeepInViolation(
+                    f"{kind} move refused: the tip would leave safety.keep_in at "
+                    f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm, {100 * s[i]:.0f} % along the "
+                    "path")
+            return
+        closest = np.minimum.accumulate(outside)
+        i = first_true(~(outside <= closest + WAY_BACK_TOLERANCE_MM))
+        if i is not None:
+            p = tip[i]
+            raise KeepInViolation(
+                f"{kind} move refused: the tip starts {start:.2f} mm outside safety.keep_in "
+                f"and would go farther from it ({float(outside[i]):.2f} mm, after "
+                f"{float(closest[i]):.2f} mm) at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm, "
+                f"{100 * s[i]:.0f} % along the path: from outside only a way back is allowed")
+        end = float(outside[-1])
+        if not (end <= 0.0 or end < start - WAY_BACK_TOLERANCE_MM):
+            raise KeepInViolation(
+                f"{kind} move refused: the tip starts {start:.2f} mm outside safety.keep_in "
+                f"and would end {end:.2f} mm outside, not inside and not closer: from outside "
+                "only a way back is allowed")
+
     def check_path(self, target: Joints, current: Joints, kind: str) -> tuple[int, float]:
         """Keep-in and keep-out along the joint-space line current -> target; returns the
         number of samples and the tip's closest approach to the reference point (mm)."""
@@ -243,17 +287,7 @@ class SafetyGuard:
         else:
             outside = distance_outside_box(path.tip, np.asarray(keep.min_mm, float) + margin,
                                            np.asarray(keep.max_mm, float) - margin)
-        # A path inside stays inside. A robot found outside the keep-in (power-on, moved by
-        # hand) may only come back: no sample farther out than where it starts.
-        allowed = 0.0 if outside[0] <= 0.0 else float(outside[0]) + 1e-6
-        i = first_true(~(outside <= allowed))
-        if i is not None:
-            p = path.tip[i]
-            where = "leave" if allowed == 0.0 else "go farther outside"
-            raise KeepInViolation(
-                f"{kind} move refused: the tip would {where} safety.keep_in at "
-                f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm, {100 * path.s[i]:.0f} % along the "
-                "path")
+        self._check_way_back(outside, path.tip, path.s, kind)
         for name, lo, hi in self._keep_out:
             hit = segments_hit_box(path.flange, path.tip, lo, hi)
             i = first_true(hit)

@@ -176,8 +176,39 @@ def test_keep_in_box_and_sphere() -> None:
     # a robot found outside may come back, never go farther out
     outside = HOME.replace(z=140.0)
     guard.check_target(HOME.replace(z=130.0), outside, "manual")
-    with pytest.raises(KeepInViolation, match="farther outside"):
+    with pytest.raises(KeepInViolation, match="would go farther from it"):
         guard.check_target(HOME.replace(z=145.0), outside, "manual")
+
+
+#: the default keep-in about the reference point (0, 0, 0): x and y -44 .. 44 mm, z -19 ..
+#: 149 mm; the guard shrinks it by a quarter millimetre (half a sample step)
+def _tip_at(x: float, y: float, z: float) -> Joints:
+    return Joints(x, y, z + 120.0)  # tilt 0, nominal TCP (0, 0, -120): the tip 120 mm below
+
+
+def test_from_outside_the_keep_in_only_a_way_back_passes() -> None:
+    guard = _guard()
+    start = _tip_at(-59.9, -40.0, 60.0)  # 16.15 mm outside the shrunk keep-in's x face
+    # a slide along the outside at a constant distance, 80 mm: never farther out, never closer
+    with pytest.raises(KeepInViolation, match="end 16.15 mm outside, not inside and not "
+                                              "closer") as info:
+        guard.check_target(_tip_at(-59.9, 40.0, 60.0), start, "manual")
+    assert info.value.code == 509
+    # the slide of the field: from the corner region 265 mm along the outside to the far
+    # corner region, no sample farther out than the start: closer first, then farther again
+    corner = _tip_at(-59.9, -130.0, 60.0)
+    with pytest.raises(KeepInViolation, match="would go farther from it"):
+        guard.check_target(_tip_at(-59.9, 135.0, 60.0), corner, "manual")
+    with pytest.raises(KeepInViolation, match="would go farther from it"):
+        guard.check_target(_tip_at(-59.9, 129.0, 60.0), corner, "manual")  # same distance
+    # ways back: straight in, diagonally in, and part of the way (ending closer)
+    assert guard.check_target(_tip_at(0.0, 0.0, 60.0), start, "manual").samples > 100
+    guard.check_target(_tip_at(-30.0, 20.0, 70.0), start, "manual")
+    guard.check_target(_tip_at(-50.0, -40.0, 60.0), start, "manual")
+    guard.check_target(_tip_at(-59.9, -60.0, 60.0), corner, "manual")
+    # a rotation about the tip from outside: the tip does not come closer
+    with pytest.raises(KeepInViolation, match="not inside and not closer"):
+        guard.check_target(start.replace(azimuth=20.0), start, "manual")
 
 
 def test_a_long_reorientation_is_split_until_every_segment_passes() -> None:

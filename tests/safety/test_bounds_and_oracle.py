@@ -126,6 +126,25 @@ def test_the_oracle_passes_the_calibration_poses_and_flags_real_collisions() -> 
         "non-finite joints executed",)
 
 
+def test_the_oracle_flags_a_slide_along_the_outside_of_the_keep_in() -> None:
+    oracle = _oracle()  # the cell's keep-in: x, y -50 .. 50 mm, z -30 .. 160 mm
+
+    def tip(x: float, y: float, z: float) -> np.ndarray:
+        return np.array([x, y, z + 120.0, 0.0, 0.0])  # tilt 0, true TCP (0, 0, -120)
+
+    # 15.9 mm outside, 265 mm along the outside: never farther out than the start
+    slide = oracle.judge(1, tip(-65.9, -136.0, 60.0), tip(-65.9, 129.0, 60.0))
+    assert any("going farther out" in p for p in slide.problems)
+    constant = oracle.judge(2, tip(-65.9, -40.0, 60.0), tip(-65.9, 40.0, 60.0))
+    assert constant.problems == (
+        "tip outside the cell's keep-in moved without coming back: started 15.900 mm out, "
+        "ended 15.900 mm out at [-65.9, 40.0, 60.0]",)
+    assert oracle.judge(3, tip(-65.9, -40.0, 60.0), tip(0.0, 0.0, 60.0)).safe
+    assert oracle.judge(4, tip(-65.9, -40.0, 60.0), tip(-55.0, -30.0, 70.0)).safe
+    leave = oracle.judge(5, tip(0.0, 0.0, 60.0), tip(-60.0, 0.0, 60.0))
+    assert any(p.startswith("tip outside the cell's keep-in at") for p in leave.problems)
+
+
 def test_the_oracle_samples_finely_enough_to_catch_a_thin_obstacle() -> None:
     thin = ObstaclesSection(boxes=(*DEFAULT_OBSTACLES,))
     from pivotd.drivers.sim.oracle import ObstacleBox
