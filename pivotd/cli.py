@@ -42,6 +42,41 @@ class OneLineParser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
+    def parse_known_args(self, args: Sequence[str] | None = None,  # type: ignore[override]
+                         namespace: argparse.Namespace | None = None
+                         ) -> tuple[argparse.Namespace, list[str]]:
+        return super().parse_known_args(
+            None if args is None else numbers_joined(self, list(args)), namespace)
+
+
+def numbers_joined(parser: argparse.ArgumentParser, args: list[str]) -> list[str]:
+    """``args`` with every value of a numeric option of ``parser`` that starts with ``-``
+    joined to its option (``--x -1e308`` -> ``--x=-1e308``): argparse takes ``-1e308``,
+    ``-inf`` or ``-1e-3`` for options otherwise, and the command would never see (and refuse
+    with its own message) the number."""
+    out: list[str] = []
+    i = 0
+    while i < len(args):
+        token = args[i]
+        action = parser._option_string_actions.get(token)  # noqa: SLF001 - argparse's table
+        if (action is not None and action.nargs is None and action.type in (float, int)
+                and i + 1 < len(args) and args[i + 1].startswith("-")
+                and _is_number(args[i + 1])):
+            out.append(f"{token}={args[i + 1]}")
+            i += 2
+            continue
+        out.append(token)
+        i += 1
+    return out
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
 
 def _version() -> str:
     """The installed distribution's version (the source tree's pyproject when not installed)."""

@@ -124,6 +124,12 @@ class RobotGeometry:
 IDEAL_GEOMETRY = RobotGeometry()
 
 
+def _number(value: float) -> str:
+    """A joint value for a message: four decimals, or %g when that would print hundreds of
+    digits (a target of 1e308 mm is refused in one readable line)."""
+    return f"{value:.4f}" if abs(value) < 1e9 else f"{value:g}"
+
+
 @dataclass(frozen=True)
 class RobotLimits:
     """Joint limits (inclusive). Defaults: x, y, z within +-200 mm of the home position,
@@ -159,9 +165,11 @@ class RobotLimits:
             if not np.isfinite(value):
                 out.append(f"{name} {value} {unit} is not a finite number")
             elif value < a:
-                out.append(f"{name} {value:.4f} {unit} is below the lower limit {a:.4f} {unit}")
+                out.append(f"{name} {_number(value)} {unit} is below the lower limit "
+                           f"{_number(a)} {unit}")
             elif value > b:
-                out.append(f"{name} {value:.4f} {unit} is above the upper limit {b:.4f} {unit}")
+                out.append(f"{name} {_number(value)} {unit} is above the upper limit "
+                           f"{_number(b)} {unit}")
         return out
 
     def contains(self, joints: Joints) -> bool:

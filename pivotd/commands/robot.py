@@ -17,8 +17,11 @@ latched controller fault (and the simulated e-stop) once its cause is fixed.
 
 ``move`` and ``reset-fault`` take the robot lock of the config's state dir
 (pivotd.daemon.robot_lock): while a ``pivotd run`` of that state dir holds the robot they
-refuse with error 209 and move nothing. Lengths mm, angles deg; ``--speed`` is a fraction of
-the controller's maximum speed (0 < speed <= 1), capped further by the guard.
+refuse with error 209 and move nothing. A move to where the robot already is (within the
+guard's 0.002 mm / deg) sends nothing and says so in one line. Numbers may be negative in any
+form (``--x -1e1``, ``--x -inf``: refused by the guard, not taken for options). Lengths mm,
+angles deg; ``--speed`` is a fraction of the controller's maximum speed (0 < speed <= 1),
+capped further by the guard.
 """
 
 from __future__ import annotations
@@ -56,6 +59,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             p.add_argument("--tool", type=int, default=None, metavar="N",
                            help="the mounted tool (its nominal TCP is checked against the "
                            "zones; default: the lowest tool number)")
+
+
+def already_there(actual: Any, target: Any) -> bool:
+    """True when ``target`` is within the motion guard's "already there" tolerance of
+    ``actual`` on every axis (a NaN target never is)."""
+    import numpy as np
+
+    from pivotd.procedure.motion import ALREADY_THERE_DEG, ALREADY_THERE_MM
+
+    delta = np.abs(target.as_array() - actual.as_array())
+    return bool(np.all(delta[:3] <= ALREADY_THERE_MM) and np.all(delta[3:] <= ALREADY_THERE_DEG))
 
 
 def _fmt(joints: Any) -> str:
@@ -154,5 +168,8 @@ async def _act(robot: Any, config: Any, args: argparse.Namespace) -> str:
     guard.move_timeout_s = args.timeout
     actual = await guard.read_joints()
     target = actual.replace(**{a: getattr(args, a) for a in AXES if getattr(args, a) is not None})
+    if already_there(actual, target):
+        # nothing to send (and nothing to check: the robot does not move)
+        return f"robot ({driver}): already at {_fmt(actual)}; nothing to move"
     reached = await guard.move(target, "manual")
     return f"robot ({driver}): moved to {_fmt(reached)} (speed {guard.last_speed:.3g})"

@@ -145,3 +145,39 @@ def test_unreachable_controller_is_one_line_from_the_real_command() -> None:
     assert len(lines) == 1, done.stderr
     assert f"cannot connect to 127.0.0.1:{port}: check that the controller" in lines[0]
     assert "next attempt" not in lines[0] and "lost" not in lines[0]
+
+
+def test_a_move_to_where_the_robot_is_is_a_no_op_line(
+        served: ServedController, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["robot", "move", *served.args(), "--x", "1", "--y", "2.0"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out == ["robot (modbus-tcp): already at x=1.0000 mm, y=2.0000 mm, z=3.0000 mm, "
+                   "azimuth=4.0000 deg, tilt=5.0000 deg; nothing to move"]
+    assert served.controller.moves_accepted == 0
+
+
+@pytest.mark.parametrize(("options", "line"), [
+    (["--x", "-1e308"], "pivotd robot: manual move refused, joint limit: x -1e+308 mm is "
+                        "below the lower limit"),
+    (["--x", "1e308"], "pivotd robot: manual move refused, joint limit: x 1e+308 mm is "
+                       "above the upper limit"),
+    (["--x", "-inf"], "pivotd robot: manual move target: x=-inf is not a finite number"),
+    (["--z", "-1e309"], "pivotd robot: manual move target: z=-inf is not a finite number"),
+    (["--tilt", "-1e-3", "--timeout", "-5e1"], "pivotd robot: --timeout -50: expected 0 < S"),
+    (["--x", "1", "--speed", "-1e-1"], "pivotd robot: --speed -0.1: expected 0 < speed <= 1"),
+])
+def test_negative_and_huge_numbers_reach_the_command_and_are_refused_in_one_line(
+        served: ServedController, capsys: pytest.CaptureFixture[str], options: list[str],
+        line: str) -> None:
+    assert main(["robot", "move", *served.args(), *options]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(line), err
+    assert served.controller.moves_accepted == 0
+
+
+def test_a_negative_number_in_exponent_form_is_a_move(
+        served: ServedController, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["robot", "move", *served.args(), "--x", "-1.5e1", "--z", "1.2e2",
+                 "--speed", "1"]) == 0
+    assert capsys.readouterr().out.startswith("robot (modbus-tcp): moved to x=-15.00")
+    assert served.controller.true_joints.x == pytest.approx(-15.0, abs=0.006)
