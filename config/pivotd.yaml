@@ -86,6 +86,8 @@ calibration:
       - {name: camera y, min_mm: [-252.0, -37.0, -37.0], max_mm: [-68.0, 37.0, 37.0]}
       - {name: backlight y, min_mm: [58.0, -42.0, -37.0], max_mm: [77.0, 42.0, 37.0]}
     clearance_mm: 4.0                   # kept from every keep-out box (docs/safety.md)
+    floor_z_mm: -30.0                   # the cell floor: no tool of the table below it
+    tool_check: {max_tip_error_mm: 2.5, radius_tolerance: 0.2}  # confirming the mounted tool
     max_speed_mm_s: 50.0                # per linear axis
     max_speed_deg_s: 30.0               # per rotary axis
     near_reference_mm: 20.0             # tip this close to the reference: near the cameras

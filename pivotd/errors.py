@@ -293,6 +293,14 @@ class KeepOutViolation(SafetyError):
     sent."""
 
     code = 510
+
+
+class ToolMismatch(SafetyError):
+    """The mounted tool is not the tool the job was started for: the tip was not where that
+    tool's nominal TCP puts it, or its radius was not the table's; the job stopped where it
+    looked and moved no further."""
+
+    code = 511
 # --- trustworthy results (issue 13, i13b): 103-104, 405-409 ----------------------------------
 class StateDirNotWritable(StateError):
     """The state directory cannot be written (read-only, missing permission, full): found at

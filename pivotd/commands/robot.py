@@ -3,7 +3,8 @@ calibration.
 
     pivotd robot status --config F
     pivotd robot joints --config F
-    pivotd robot move --config F --x 10 --tilt 20 [--speed 0.2] [--timeout 60] [--tool 1]
+    pivotd robot move --config F --x 10 --tilt 20 [--speed 0.2] [--timeout 60]
+                      [--tool N [--confirmed]]
     pivotd robot reset-fault --config F
 
 Uses the robot driver and settings of the daemon config (``robot:``), connects, does one thing
@@ -11,8 +12,11 @@ and prints one line (or one error line on stderr, exit 2). ``move`` starts from 
 joints: axes not given keep their current value; the move goes through the motion guard
 (pivotd.procedure.motion, docs/safety.md) as a "manual" move: the joint limits (config and
 controller), ``calibration.safety.max_move.manual``, the keep-in and keep-out zones along the
-whole path with the nominal TCP of ``--tool`` (default: the lowest tool number), the speed
-caps and the controller's readiness - before anything is sent. ``reset-fault`` clears a
+whole path with the nominal TCP and tip radius of *every* tool of the table (the tool in the
+gripper is not known: a wrong ``--tool`` must not drive a longer tool into the cell) - or,
+with ``--tool N --confirmed`` once ``pivotd camera grab`` has shown tool N mounted, of tool N
+alone - the cell floor, the speed caps and the controller's readiness - before anything is
+sent. ``reset-fault`` clears a
 latched controller fault (and the simulated e-stop) once its cause is fixed.
 
 ``move`` and ``reset-fault`` take the robot lock of the config's state dir
@@ -57,8 +61,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             p.add_argument("--timeout", type=float, default=60.0, metavar="S",
                            help="in-position timeout in s (default 60)")
             p.add_argument("--tool", type=int, default=None, metavar="N",
-                           help="the mounted tool (its nominal TCP is checked against the "
-                           "zones; default: the lowest tool number)")
+                           help="the tool the move is for (default: the lowest tool number); "
+                           "every tool of the table is checked against the zones unless "
+                           "--confirmed")
+            p.add_argument("--confirmed", action="store_true",
+                           help="tool N is known to be mounted (seen with `pivotd camera "
+                           "grab`): check its geometry alone")
 
 
 def already_there(actual: Any, target: Any) -> bool:
@@ -89,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"--speed {args.speed:g}: expected 0 < speed <= 1")
         if not 0.0 < args.timeout <= 3600.0:
             raise CliError(f"--timeout {args.timeout:g}: expected 0 < S <= 3600")
+        if args.confirmed and args.tool is None:
+            raise CliError("--confirmed: give --tool N, the tool seen mounted")
     config = load_config(args.config or default_config_path(), args.overrides)
     print(asyncio.run(_run(config, args)))
     return 0
@@ -120,13 +130,16 @@ async def _run(config: Any, args: argparse.Namespace) -> str:
             lock.release()
 
 
-def guard_for(config: Any, robot: Any, tool_id: int | None = None) -> Any:
+def guard_for(config: Any, robot: Any, tool_id: int | None = None,
+              confirmed: bool = False) -> Any:
     """The motion guard of a commissioning move: the config's safety limits, the driver's
-    joint limits, the cell's reference point and geometry, the tool's nominal TCP."""
+    joint limits, the cell's reference point and geometry, the tool table (every tool's
+    geometry checked unless ``confirmed``: the operator has seen tool ``tool_id`` mounted)."""
     from pivotd.errors import CliError
     from pivotd.kinematics import DEFAULT_LIMITS
     from pivotd.procedure.motion import MotionGuard
     from pivotd.procedure.safety import SafetyGuard
+    from pivotd.procedure.tool_table import table_of
 
     if tool_id is None:
         tool_id = min(config.tools)
@@ -136,12 +149,16 @@ def guard_for(config: Any, robot: Any, tool_id: int | None = None) -> Any:
     limits = getattr(robot, "limits", None) or DEFAULT_LIMITS
     cal = config.calibration
     guard = SafetyGuard(cal.safety, limits, config.cell.reference_point_mm,
-                        config.tools[tool_id].nominal_tcp_mm, config.cell.geometry)
+                        config.tools[tool_id].nominal_tcp_mm, config.cell.geometry,
+                        tools=table_of(config.tools), tool_id=tool_id,
+                        tip_radius_mm=config.tools[tool_id].tip_radius_mm)
+    if confirmed:
+        guard.confirm_tool()
     return MotionGuard(robot, guard, speed=1.0, move_timeout_s=cal.move_timeout_s)
 
 
 async def _act(robot: Any, config: Any, args: argparse.Namespace) -> str:
-    from pivotd.errors import RobotConnectionLost, RobotError
+    from pivotd.errors import KeepInViolation, KeepOutViolation, RobotConnectionLost, RobotError
 
     driver = config.robot.get("driver", "?")
     if args.robot_command == "status":
@@ -163,7 +180,7 @@ async def _act(robot: Any, config: Any, args: argparse.Namespace) -> str:
         s = await robot.status()
         return (f"robot ({driver}): fault reset; "
                 f"{'ready' if s.ready else 'not ready'}, fault code {s.fault_code}")
-    guard = guard_for(config, robot, args.tool)
+    guard = guard_for(config, robot, args.tool, args.confirmed)
     guard.speed = args.speed
     guard.move_timeout_s = args.timeout
     actual = await guard.read_joints()
@@ -171,5 +188,12 @@ async def _act(robot: Any, config: Any, args: argparse.Namespace) -> str:
     if already_there(actual, target):
         # nothing to send (and nothing to check: the robot does not move)
         return f"robot ({driver}): already at {_fmt(actual)}; nothing to move"
-    reached = await guard.move(target, "manual")
+    try:
+        reached = await guard.move(target, "manual")
+    except (KeepInViolation, KeepOutViolation) as exc:
+        if "as if tool" not in str(exc):
+            raise
+        tool = guard.guard.tool_id
+        raise type(exc)(f"{exc}; once `pivotd camera grab` shows tool {tool} mounted, give "
+                        f"--tool {tool} --confirmed") from exc
     return f"robot ({driver}): moved to {_fmt(reached)} (speed {guard.last_speed:.3g})"

@@ -253,13 +253,14 @@ class Service:
     def job_factory(self, job_id: int, tool_id: int) -> Job:
         """The job for (JOB, TOOL_ID), built from the current config (DaemonCore calls it)."""
         from pivotd.procedure.jobs import ToolSetup
+        from pivotd.procedure.tool_table import table_of
 
         assert self.devices is not None
         config = self.config
         tool = config.tool(tool_id)
         setup = ToolSetup(tool_id, tool.nominal_tcp_mm,
                           self.tools.calibrated_tcp_mm.get(tool_id),
-                          tip_radius_mm=tool.tip_radius_mm)
+                          tip_radius_mm=tool.tip_radius_mm, table=table_of(config.tools))
         # issue 14: the measured PPMM (stored with the transform) replaces the nominal one,
         # and the tool table's tip radius becomes the vision's radius prior (px)
         from pivotd.calibration.ppmm import measured_cell, vision_with_tip_prior

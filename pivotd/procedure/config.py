@@ -148,6 +148,29 @@ class MoveLengths:
     manual: MoveLength = _f(MoveLength(400.0, 720.0), "`pivotd robot move` (commissioning)")
 
 
+#: the default cell floor (``safety.floor_z_mm`` null): this far below the reference point
+#: (mm). The simulated cell's table is there (config/scenes/default.yaml: the physical
+#: keep-in's lower z); 11 mm below the default keep-in, so a correct tool never comes near it
+DEFAULT_FLOOR_BELOW_REFERENCE_MM = 30.0
+
+
+@dataclass(frozen=True)
+class ToolCheck:
+    """How a job confirms the mounted tool before it moves near the cameras (docs/safety.md):
+    the tip seen where the named tool's nominal TCP puts it and its radius the table's."""
+
+    max_tip_error_mm: float = _f(
+        2.5, "the tip must be seen within this distance of where the named tool's nominal TCP "
+        "puts it (mm); two tools of the table whose tips differ by less cannot be told apart",
+        min=0.05, max=20.0)
+    radius_tolerance: float = _f(
+        0.2, "the measured tip radius may differ from the table's tip_radius_mm by this "
+        "fraction of it", min=0.01, max=1.0)
+    empty_dark_fraction: float = _f(
+        0.002, "a view is empty (no tool in it) when less than this fraction of its pixels "
+        "is dark", min=0.0, max=0.1)
+
+
 @dataclass(frozen=True)
 class SafetyLimits:
     """Limits checked before every move; a move outside them is never sent (5xx errors).
@@ -195,6 +218,12 @@ class SafetyLimits:
     near_speed_deg_s: float = _f(
         20.0, "rotary axis speed cap near the cameras (deg/s)", min=0.1,
         max=ENVELOPE_SPEED_DEG_S)
+    floor_z_mm: float | None = _f(
+        None, "the cell floor (base z, mm): no point of the flange or of any tool of the "
+        "table below it (a keep-out grown by clearance_mm); null: "
+        "DEFAULT_FLOOR_BELOW_REFERENCE_MM below cell.reference_point_mm",
+        min=-ENVELOPE_LINEAR_MM, max=ENVELOPE_LINEAR_MM)
+    tool_check: ToolCheck = _f(ToolCheck(), "confirming the mounted tool (mm, fraction)")
     approach_clearance_mm: float = _f(
         10.0, "a job's first approach stops this far above (base +z) its first pose, then "
         "descends (mm)", min=0.0, max=200.0)

@@ -34,7 +34,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Awaitable, Callable, Sequence
 
 import numpy as np
 
@@ -59,6 +59,7 @@ from pivotd.procedure.safety import (
     finite_joints,
     finite_vector,
 )
+from pivotd.procedure.tool_table import ApproachStop, approach_stops
 from pivotd.procedure.worker import run_in_vision_worker
 from pivotd.protocols import ControllerLimits, Robot
 
@@ -71,6 +72,9 @@ MAX_SPLIT_DEPTH = 5
 #: noise) is not sent: the robot is already there
 ALREADY_THERE_MM = 0.002
 ALREADY_THERE_DEG = 0.002
+#: what the approach calls at each of its stops (the job's tool check): rules tools out on the
+#: guard or raises (ToolMismatch) - the robot then moves no further
+LookAtStop = Callable[[ApproachStop, Joints], Awaitable[None]]
 #: smallest speed fraction ever sent (the controller accepts (0, 1])
 MIN_SPEED_FRACTION = 1e-4
 
@@ -320,10 +324,15 @@ class MotionGuard:
         return reached
 
     async def approach(self, tcp_mm: np.ndarray, point_mm: np.ndarray, azimuth: float,
-                       tilt: float) -> Joints:
+                       tilt: float, look: LookAtStop | None = None) -> Joints:
         """A job's first move: lift straight up if the tip is below the pre-pose, go to the
-        pre-pose ``approach_clearance_mm`` above the first pose (base +z), then descend at
-        ``descent_speed_mm_s``. Returns the reported joints at the first pose."""
+        pre-pose ``approach_clearance_mm`` above the standoff, then descend at
+        ``descent_speed_mm_s`` through the stops of
+        :func:`pivotd.procedure.tool_table.approach_stops` (``look(stop, joints)`` at each:
+        it rules tools out or raises; the last stop is the first pose). The standoff is the
+        first stop: where no tool of the table still a candidate has its tip lower than the
+        first pose's point. Without ``look`` the descent goes straight to the first pose.
+        Returns the reported joints at the first pose."""
         self._narrow_limits()
         lim = self.guard.limits
         g = self.guard.geometry
@@ -332,8 +341,12 @@ class MotionGuard:
         # the job's own azimuth, not the nearest equivalent: its later poses follow the plan
         # from there (an approach may turn farther; max_move.approach allows it)
         target = self.about_pivot(tcp_mm, point, azimuth, tilt)
-        up = np.array([0.0, 0.0, lim.approach_clearance_mm])
-        if lim.approach_clearance_mm > 0.0:
+        stops = [ApproachStop(0.0, (self.guard.tool_id,))]
+        if look is not None and not self.guard.confirmed:
+            stops = approach_stops(target, self.guard.tools, self.guard.tool_id,
+                                   self.guard.candidates, lim.tool_check.max_tip_error_mm, g)
+        up = np.array([0.0, 0.0, stops[0].lift_mm + lim.approach_clearance_mm])
+        if up[2] > 0.0:
             nominal = self.guard.nominal_tcp_mm
             tip_now = pivot_position(start, nominal, g)
             tip_pre = pivot_position(target, nominal, g) + up
@@ -342,8 +355,16 @@ class MotionGuard:
                 await self.move(_linear(start, np.array([0.0, 0.0, rise]), g), "retreat")
             await self.move_about_pivot(tcp_mm, point + up, azimuth, tilt, "approach",
                                         unwrap=False)
-            target = self.about_pivot(tcp_mm, point, azimuth, tilt)
-        return await self.move(target, "approach", cap_mm_s=lim.descent_speed_mm_s)
+        reached = start
+        for stop in stops:
+            if not set(stop.expected) & set(self.guard.candidates):
+                continue  # every tool this stop is for was ruled out at an earlier one
+            joints = self.about_pivot(tcp_mm, point + np.array([0.0, 0.0, stop.lift_mm]),
+                                      azimuth, tilt)
+            reached = await self.move(joints, "approach", cap_mm_s=lim.descent_speed_mm_s)
+            if look is not None:
+                await look(stop, reached)
+        return reached
 
     async def stop_quietly(self) -> None:
         """Stop the robot; never raises (a lost link cannot be stopped through it, and the

@@ -26,6 +26,10 @@ Checks, in this order (each a :class:`pivotd.errors.SafetyError` subclass with i
 
 Every comparison is written ``not (value <= limit)`` so that NaN and +-inf fail it.
 
+The path checks are made for every *candidate* tool of the tool table until the job has
+confirmed the mounted tool (pivotd/procedure/tool_table.py, tool_check.py): a wrong tool
+number cannot drive the real tip anywhere the guard did not check.
+
 The deviation check uses the tool's *nominal* TCP, a fixed physical point on the tool: the
 true tip is within a millimetre or so of it, so a ball about the reference point bounds where
 the tip can go whatever the running TCP estimate says. The path checks use it for the same
@@ -37,7 +41,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -57,15 +61,21 @@ from pivotd.errors import (
 )
 from pivotd.joints import AXIS_NAMES, Joints
 from pivotd.kinematics import IDEAL_GEOMETRY, RobotGeometry, RobotLimits, pivot_position
-from pivotd.procedure.config import SafetyLimits, keep_in_about
+from pivotd.procedure.config import (
+    DEFAULT_FLOOR_BELOW_REFERENCE_MM,
+    SafetyLimits,
+    keep_in_about,
+)
 from pivotd.procedure.path import (
     MAX_SAMPLE_STEP_MM,
+    PathSamples,
     distance_outside_box,
     distance_outside_sphere,
     first_true,
     sample_path,
     segments_hit_box,
 )
+from pivotd.procedure.tool_table import ToolGeometry, tool_table
 
 log = logging.getLogger("pivotd.procedure")
 
@@ -132,8 +142,12 @@ def intersect_limits(a: RobotLimits, b: RobotLimits | None) -> RobotLimits:
 class SafetyGuard:
     """Checks moves against the joint limits, the procedure's limits and the zones.
 
-    reference_point_mm: the cell's reference point (base frame, mm); nominal_tcp_mm: the tool's
-    nominal TCP (flange frame, mm); clock: seconds, monotonic (injectable for tests).
+    reference_point_mm: the cell's reference point (base frame, mm); nominal_tcp_mm: the
+    named tool's nominal TCP (flange frame, mm); clock: seconds, monotonic (injectable for
+    tests). ``tools``: the tool table (:class:`ToolGeometry`; the named tool ``tool_id`` is
+    added with ``nominal_tcp_mm`` and ``tip_radius_mm``). Until :meth:`confirm_tool`, every
+    path is checked for every *candidate* tool of the table (module pivotd.procedure.
+    tool_table); :meth:`rule_out` drops candidates the approach has seen are not mounted.
     ``joint_limits`` may be narrowed later to the controller's (:meth:`narrow_limits`).
     """
 
@@ -145,6 +159,9 @@ class SafetyGuard:
         nominal_tcp_mm: np.ndarray | tuple[float, float, float],
         geometry: RobotGeometry = IDEAL_GEOMETRY,
         clock: Callable[[], float] = time.monotonic,
+        tools: Sequence[ToolGeometry] = (),
+        tool_id: int = 0,
+        tip_radius_mm: float | None = None,
     ) -> None:
         self.limits = limits
         self.joint_limits = joint_limits
@@ -156,9 +173,73 @@ class SafetyGuard:
         self.keep_in = limits.keep_in or keep_in_about(tuple(self.reference_point_mm))
         self.paths_checked = 0
         self.samples_checked = 0
-        grow = limits.clearance_mm + MAX_SAMPLE_STEP_MM / 2
-        self._keep_out = [(b.name, np.asarray(b.min_mm, float) - grow,
-                           np.asarray(b.max_mm, float) + grow) for b in limits.keep_out]
+        named_radius = tip_radius_mm
+        if named_radius is None:
+            named_radius = next((t.tip_radius_mm for t in tools if t.tool_id == tool_id), 0.0)
+        self.tool_id = tool_id
+        self.tools = tool_table(
+            ToolGeometry(tool_id, tuple(float(v) for v in self.nominal_tcp_mm),  # type: ignore
+                         float(named_radius)), tools)
+        for tool in self.tools.values():
+            finite_vector(tool.nominal_tcp_mm, f"tool {tool.tool_id}'s nominal TCP")
+        self.candidates: tuple[int, ...] = tuple(self.tools)
+        floor = limits.floor_z_mm
+        if floor is None:
+            floor = float(self.reference_point_mm[2]) - DEFAULT_FLOOR_BELOW_REFERENCE_MM
+        self.floor_z_mm = float(floor)
+        self._zones = [(b.name, np.asarray(b.min_mm, float), np.asarray(b.max_mm, float))
+                       for b in limits.keep_out]
+
+    # --- the mounted tool -------------------------------------------------------------------
+    @property
+    def confirmed(self) -> bool:
+        """True once the candidates are the named tool alone."""
+        return self.candidates == (self.tool_id,)
+
+    def reset_tool(self) -> None:
+        """Every tool of the table a candidate again (a job's start: a tool may have been
+        changed since the last job)."""
+        self.candidates = tuple(self.tools)
+
+    def confirm_tool(self) -> None:
+        """The named tool is mounted (seen): its geometry alone from now on."""
+        self.candidates = (self.tool_id,)
+
+    def rule_out(self, tool_ids: Sequence[int]) -> None:
+        """Tools seen not to be mounted: no longer checked (never the named tool)."""
+        self.candidates = tuple(k for k in self.candidates
+                                if k == self.tool_id or k not in tool_ids)
+
+    def _grow_for(self, tool: ToolGeometry) -> float:
+        """How much the keep-outs and the floor grow for ``tool`` (mm): the clearance, half a
+        sample step and the tool's tip radius (the segment test is of the tool's axis)."""
+        return self.limits.clearance_mm + MAX_SAMPLE_STEP_MM / 2 + tool.tip_radius_mm
+
+    def _check_floor(self, path: PathSamples, tool: ToolGeometry, who: str) -> None:
+        """The cell floor, a keep-out below ``floor_z_mm`` (grown like the boxes), for the
+        whole tool (its lowest point is the flange or the tip). A tool found in it (a long
+        tool of the table not confirmed yet, low) may only come out: the same way-back rule
+        as the keep-in's, on how deep the tool is in."""
+        top = self.floor_z_mm + self._grow_for(tool)
+        lowest = np.minimum(path.flange[:, 2], path.tip[:, 2])
+        depth = np.where(np.isfinite(lowest), np.maximum(top - lowest, 0.0), np.inf)
+        name = f"keep-out 'cell floor' (safety.floor_z_mm {self.floor_z_mm:g} mm, with " \
+               f"{self.limits.clearance_mm:g} mm clearance)"
+        start = float(depth[0])
+        if start <= 0.0:
+            i = first_true(~(depth <= 0.0))
+            if i is not None:
+                raise KeepOutViolation(
+                    f"{who}: the tool would touch {name} {100 * path.s[i]:.0f} % along the "
+                    f"path, its lowest point at z {float(lowest[i]):.2f} mm")
+            return
+        closest = np.minimum.accumulate(depth)
+        i = first_true(~(depth <= closest + WAY_BACK_TOLERANCE_MM))
+        end = float(depth[-1])
+        if i is not None or not (end <= 0.0 or end < start - WAY_BACK_TOLERANCE_MM):
+            raise KeepOutViolation(
+                f"{who}: the tool starts {start:.2f} mm into {name} and would not come "
+                "straight out of it: from there only a way up is allowed")
 
     def narrow_limits(self, controller_limits: RobotLimits | None) -> None:
         """Use the intersection of the configured and the controller's joint limits."""
@@ -233,7 +314,7 @@ class SafetyGuard:
         return MoveCheck(step, deviation, rotation, samples, near)
 
     @staticmethod
-    def _check_way_back(outside: np.ndarray, tip: np.ndarray, s: np.ndarray, kind: str
+    def _check_way_back(outside: np.ndarray, tip: np.ndarray, s: np.ndarray, who: str
                         ) -> None:
         """KeepInViolation unless the path keeps to the keep-in rule (docs/safety.md).
 
@@ -249,7 +330,7 @@ class SafetyGuard:
             if i is not None:
                 p = tip[i]
                 raise KeepInViolation(
-                    f"{kind} move refused: the tip would leave safety.keep_in at "
+                    f"{who}: the tip would leave safety.keep_in at "
                     f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm, {100 * s[i]:.0f} % along the "
                     "path")
             return
@@ -258,27 +339,42 @@ class SafetyGuard:
         if i is not None:
             p = tip[i]
             raise KeepInViolation(
-                f"{kind} move refused: the tip starts {start:.2f} mm outside safety.keep_in "
+                f"{who}: the tip starts {start:.2f} mm outside safety.keep_in "
                 f"and would go farther from it ({float(outside[i]):.2f} mm, after "
                 f"{float(closest[i]):.2f} mm) at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm, "
                 f"{100 * s[i]:.0f} % along the path: from outside only a way back is allowed")
         end = float(outside[-1])
         if not (end <= 0.0 or end < start - WAY_BACK_TOLERANCE_MM):
             raise KeepInViolation(
-                f"{kind} move refused: the tip starts {start:.2f} mm outside safety.keep_in "
+                f"{who}: the tip starts {start:.2f} mm outside safety.keep_in "
                 f"and would end {end:.2f} mm outside, not inside and not closer: from outside "
                 "only a way back is allowed")
 
     def check_path(self, target: Joints, current: Joints, kind: str) -> tuple[int, float]:
-        """Keep-in and keep-out along the joint-space line current -> target; returns the
-        number of samples and the tip's closest approach to the reference point (mm)."""
-        lim = self.limits
-        try:
-            path = sample_path(current, target, self.nominal_tcp_mm, self.geometry)
-        except ValueError as exc:
-            raise MoveTooLong(f"{kind} move refused: {exc}") from exc
-        self.paths_checked += 1
-        self.samples_checked += len(path.s)
+        """Keep-in and keep-out along the joint-space line current -> target, for every
+        candidate tool (the named one first); returns the number of samples and the named
+        tool's tip's closest approach to the reference point (mm)."""
+        near = math.inf
+        samples = 0
+        for tool_id in (self.tool_id, *(k for k in self.candidates if k != self.tool_id)):
+            tool = self.tools[tool_id]
+            who = f"{kind} move refused" if tool_id == self.tool_id else (
+                f"{kind} move refused as if tool {tool_id} were mounted (the mounted tool is "
+                "not confirmed yet)")
+            try:
+                path = sample_path(current, target, tool.tcp, self.geometry)
+            except ValueError as exc:
+                raise MoveTooLong(f"{kind} move refused: {exc}") from exc
+            self.paths_checked += 1
+            self.samples_checked += len(path.s)
+            self._check_zones(path, tool, who)
+            if tool_id == self.tool_id:
+                samples = len(path.s)
+                near = float(np.min(np.linalg.norm(path.tip - self.reference_point_mm,
+                                                   axis=1)))
+        return samples, near
+
+    def _check_zones(self, path: PathSamples, tool: ToolGeometry, who: str) -> None:
         keep = self.keep_in
         margin = MAX_SAMPLE_STEP_MM / 2
         if keep.shape == "sphere":
@@ -287,15 +383,15 @@ class SafetyGuard:
         else:
             outside = distance_outside_box(path.tip, np.asarray(keep.min_mm, float) + margin,
                                            np.asarray(keep.max_mm, float) - margin)
-        self._check_way_back(outside, path.tip, path.s, kind)
-        for name, lo, hi in self._keep_out:
+        self._check_way_back(outside, path.tip, path.s, who)
+        self._check_floor(path, tool, who)
+        grow = self._grow_for(tool)
+        for name, lo, hi in ((n, a - grow, b + grow) for n, a, b in self._zones):
             hit = segments_hit_box(path.flange, path.tip, lo, hi)
             i = first_true(hit)
             if i is not None:
                 p = path.flange[i]
                 raise KeepOutViolation(
-                    f"{kind} move refused: the tool would touch keep-out {name!r} (with "
-                    f"{lim.clearance_mm:g} mm clearance) {100 * path.s[i]:.0f} % along the "
-                    f"path, flange at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm")
-        near = float(np.min(np.linalg.norm(path.tip - self.reference_point_mm, axis=1)))
-        return len(path.s), near
+                    f"{who}: the tool would touch keep-out {name!r} (with "
+                    f"{self.limits.clearance_mm:g} mm clearance) {100 * path.s[i]:.0f} % "
+                    f"along the path, flange at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm")

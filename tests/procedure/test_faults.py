@@ -102,11 +102,12 @@ def test_camera_faults_the_vision_copes_with(fault: dict[str, Any]) -> None:
     # tools points ~7 deg away from the commanded direction: within the stem check's 10 deg,
     # set for the small frames' clipped stems, so that check does not end it earlier)
     ({"kind": "second_tool"}, 401),
-    # the second tool appears in the x camera's view from its 6th frame on (pose 4): that
+    # the second tool appears in the x camera's view from its 7th frame on (pose 4; the
+    # first frame is the tool check's look at the first pose): that
     # view follows it and the servo moves the pose by about 1.3 mm: the poses no longer share
     # one pivot, the residuals say so and the 95 % bound (~1.4 mm) is far above the gate:
     # 403, never a success
-    ({"kind": "second_tool", "camera": "x", "from_grab": 6}, 403),
+    ({"kind": "second_tool", "camera": "x", "from_grab": 7}, 403),
 ])
 def test_second_tool_ends_the_job_with_its_code(fault: dict[str, Any], code: int) -> None:
     rig = make_rig(camera_faults=[fault])

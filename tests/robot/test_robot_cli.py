@@ -22,9 +22,8 @@ from .robot_support import controller_settings
 class ServedController:
     """A controller served over Modbus TCP from a thread (the CLI runs its own asyncio loop)."""
 
-    def __init__(self) -> None:
-        self.controller = SimRobotController(
-            controller_settings(home=Joints(1, 2, 3, 4, 5)), SimClock(50.0))
+    def __init__(self, home: Joints = Joints(1, 2, 3, 4, 5)) -> None:
+        self.controller = SimRobotController(controller_settings(home=home), SimClock(50.0))
         self.loop = asyncio.new_event_loop()
         self.ready = threading.Event()
         self.port = 0
@@ -181,3 +180,32 @@ def test_a_negative_number_in_exponent_form_is_a_move(
                  "--speed", "1"]) == 0
     assert capsys.readouterr().out.startswith("robot (modbus-tcp): moved to x=-15.00")
     assert served.controller.true_joints.x == pytest.approx(-15.0, abs=0.006)
+
+
+#: tools 1 (TCP z 120 mm) and 2 (60 mm) in the table
+TWO_TOOLS = ["--set", "tools={1: {nominal_tcp_mm: [0, 0, -120], tip_radius_mm: 0.5}, "
+             "2: {nominal_tcp_mm: [0, 0, -60], tip_radius_mm: 0.5}}"]
+
+
+def test_a_move_checks_every_tool_of_the_table_until_one_is_confirmed(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    with ServedController(home=Joints(0, 0, 140)) as served:
+        # --tool 2 --z 61: tool 2's tip 1 mm above the reference point; tool 1, if it is the
+        # one mounted, 59 mm below: refused, nothing sent
+        assert main(["robot", "move", *served.args(), *TWO_TOOLS, "--tool", "2",
+                     "--z", "61"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1
+        assert err[0].startswith("pivotd robot: manual move refused as if tool 1 were mounted "
+                                 "(the mounted tool is not confirmed yet): the tip would leave "
+                                 "safety.keep_in"), err
+        assert err[0].endswith("once `pivotd camera grab` shows tool 2 mounted, give --tool 2 "
+                               "--confirmed")
+        assert served.controller.moves_accepted == 0
+        assert main(["robot", "move", *served.args(), *TWO_TOOLS, "--tool", "2", "--confirmed",
+                     "--z", "61", "--speed", "1"]) == 0
+        assert capsys.readouterr().out.startswith("robot (modbus-tcp): moved to x=0.0000 mm")
+        assert served.controller.true_joints.z == pytest.approx(61.0, abs=0.006)
+        assert served.controller.moves_accepted == 1
+    assert main(["robot", "move", "--confirmed", "--z", "61"]) == 2
+    assert "--confirmed: give --tool N, the tool seen mounted" in capsys.readouterr().err

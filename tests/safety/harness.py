@@ -55,6 +55,7 @@ from pivotd.procedure.config import (
 )
 from pivotd.procedure.jobs import CellSetup, ToolSetup, make_job
 from pivotd.procedure.measure import PairShift, ViewCircle, ViewShift
+from pivotd.procedure.tool_table import ToolGeometry
 from pivotd.protocols import Frame
 
 TICK_S = 0.04  # simulated seconds per ticker turn
@@ -169,7 +170,8 @@ class FuzzMeasurer:
         out = []
         for view in "xy":
             u, v = self._lie(self._uv(view))
-            out.append(ViewCircle((float(u), float(v)), (float(u) - 180.0, float(v)), 180.0, "raw"))
+            r = float(self.cell.scene.tool.tip_radius_mm) * PPMM  # the mounted tool's tip
+            out.append(ViewCircle((float(u), float(v)), (float(u) - r, float(v)), r, "raw"))
         return out[0], out[1]
 
     def _lie(self, d: np.ndarray) -> np.ndarray:
@@ -214,7 +216,11 @@ class Harness:
     """One fuzz sequence (see the module docstring). Call ``run(coro)`` for every step."""
 
     def __init__(self, seed: int, nominal_error_mm: tuple[float, float, float] = (0, 0, 0),
-                 state_dir: Path | None = None) -> None:
+                 state_dir: Path | None = None, table: tuple[ToolGeometry, ...] = (),
+                 mounted: int | None = None) -> None:
+        """``table``: a tool table (the PLC's TOOL_ID picks the job's tool from it; empty:
+        tool 1 with the scene's TCP + ``nominal_error_mm``); ``mounted``: the table's tool
+        really in the gripper (its nominal TCP + ``nominal_error_mm``, its tip radius)."""
         self.loop = asyncio.new_event_loop()
         self.rng = np.random.default_rng(seed)
         self.plan = Plan(rng=self.rng)
@@ -222,7 +228,16 @@ class Harness:
         self.clock = SimClock(1.0, monotonic=self.time)
         robot = dict(_SCENE["robot"], max_speed_mm_s=300.0, max_speed_deg_s=200.0,
                      accel_mm_s2=3000.0, accel_deg_s2=2000.0, settle_s=0.04)
-        scene = scene_from_mapping(dict(_SCENE, seed=seed % (2**31 - 1), robot=robot))
+        self.table = {t.tool_id: t for t in table}
+        self.mounted = mounted if mounted is not None else (min(self.table) if table else 1)
+        tool_section = dict(_SCENE["tool"])
+        if table:
+            true = self.table[self.mounted]
+            tool_section.update(true_tcp_mm=[float(a) + float(e) for a, e in zip(
+                true.nominal_tcp_mm, nominal_error_mm, strict=True)],
+                tip_radius_mm=true.tip_radius_mm)
+        scene = scene_from_mapping(dict(_SCENE, seed=seed % (2**31 - 1), robot=robot,
+                                        tool=tool_section))
         self.cell = SimCell(scene, self.clock)
         self.oracle = self.cell.oracle()
         self.robot = SimRobot("robot", self.cell.controller,
@@ -240,7 +255,9 @@ class Harness:
             self._tmp = tempfile.TemporaryDirectory(prefix="pivotd-fuzz-")
             state_dir = Path(self._tmp.name)
         self.store = ResultStore(state_dir)
-        self.core = DaemonCore(self._job, [1], self.store, safe_stop=self._safe_stop)
+        self.core = DaemonCore(self._job, sorted(self.table) or [1], self.store,
+                               safe_stop=self._safe_stop)
+        self.jobs_started: list[tuple[int, float]] = []  # (named tool, simulated start time)
         self.seq = 0
         self.events: list[Event] = []
         self.allow_motion_at: list[float] = []  # accepted Start / Unhold times
@@ -255,10 +272,20 @@ class Harness:
     def _job(self, job_id: int, tool_id: int) -> Any:
         import pivotd.procedure.jobs.base as base
         import pivotd.procedure.jobs.pivot as pivot
+        import pivotd.procedure.motion as motion
 
         base.run_in_vision_worker = self._inline  # type: ignore[assignment]
         pivot.run_in_vision_worker = self._inline  # type: ignore[assignment]
-        return make_job(job_id, self.tool, self.robot, self.cameras, self.setup, self.config,
+        # the guard's path checks too: on a thread they take real time, during which the
+        # fake clock runs on and the controller's comm watchdog would see no HEARTBEAT_IN
+        motion.run_in_vision_worker = self._inline  # type: ignore[assignment]
+        tool = self.tool
+        if self.table:
+            named = self.table[tool_id]
+            tool = ToolSetup(tool_id, named.nominal_tcp_mm, tip_radius_mm=named.tip_radius_mm,
+                             table=tuple(self.table.values()))
+        self.jobs_started.append((tool_id, self.now()))
+        return make_job(job_id, tool, self.robot, self.cameras, self.setup, self.config,
                         measurer=self.measurer, clock=self.time)
 
     async def _safe_stop(self) -> None:
@@ -303,12 +330,12 @@ class Harness:
     def wait(self, ticks: int) -> None:
         self.run(self._wait_ticks(ticks))
 
-    def command(self, command: Command, job: int = 1) -> bool:
+    def command(self, command: Command, job: int = 1, tool: int = 1) -> bool:
         async def step() -> bool:
             self.seq = self.seq % 0xFFFF + 1
             t = self.now()
             accepted = self.core.command(command, self.seq, job if command == Command.START
-                                         else 0, 1 if command == Command.START else 0)
+                                         else 0, tool if command == Command.START else 0)
             if accepted and command in STOPPING:
                 self.events.append(Event(command.name.lower(), t))
             if accepted and command in (Command.START, Command.UNHOLD):
@@ -324,15 +351,16 @@ class Harness:
 
         return self.run(step())
 
-    def start_job(self, job: int) -> bool:
-        """Clear / Reset as the state needs, then Start ``job`` (what a PLC program does)."""
+    def start_job(self, job: int, tool: int = 1) -> bool:
+        """Clear / Reset as the state needs, then Start ``job`` with TOOL_ID ``tool`` (what a
+        PLC program does)."""
         if self.core.state == State.ABORTED:
             self.command(Command.CLEAR)
             self.wait(2)
         if self.core.state in (State.STOPPED, State.COMPLETE):
             self.command(Command.RESET)
             self.wait(2)
-        return self.command(Command.START, job)
+        return self.command(Command.START, job, tool)
 
     def robot_fault(self, kind: str) -> None:
         """Arm one of the scene's robot faults for the next move (or trigger it now)."""
@@ -432,10 +460,47 @@ class Harness:
             relevant = [r for r in log if r.t_start < window_end]
             for r in motion_after(relevant, event.t, event.grace, now):
                 late.append((event.kind, event.t, r.number, r.t_start, r.t_end))
+        below = self.below_standoff(log)
         assert not unsafe, f"unsafe moves: {[(v.move, v.problems) for v in unsafe]}"
+        assert not below, f"a wrong tool's tip below the standoff: {below}"
         assert not late, (f"motion after a stop event: {late}; accepted Start/Unhold at "
                           f"{self.allow_motion_at}; events {self.events}")
-        return {"moves": len(log), "unsafe": len(unsafe), "late": len(late)}
+        return {"moves": len(log), "unsafe": len(unsafe), "late": len(late),
+                "below_standoff": len(below)}
+
+    def lowest_pivot_z(self, record: Any) -> float:
+        """The lowest the mounted tool's true pivot got along an executed move (base z, mm;
+        sampled finely: the oracle's own path samples)."""
+        start = np.asarray(record.start, float)
+        planned = np.asarray(record.planned_end, float)
+        f = 1.0 if record.end_fraction is None else float(record.end_fraction)
+        q, pts = self.oracle._samples(start, start + f * (planned - start))  # noqa: SLF001
+        return float(np.min(pts[:, -1, 2]))
+
+    def below_standoff(self, log: list[Any]) -> list[tuple[int, int, float]]:
+        """Moves of a job started with a tool the mounted one is longer than (its tip lower,
+        by more than the tool check's distance) that took the true pivot below the first
+        pose's point (the cell's reference point) by more than the 0.05 mm the robot's
+        repeatability and the true tool's error allow: (move, named tool, lowest z)."""
+        if not self.table:
+            return []
+        out = []
+        mounted = self.table[self.mounted]
+        tol = self.config.safety.tool_check.max_tip_error_mm
+        floor_z = float(self.setup.reference_point_mm[2]) - 0.05 - float(
+            np.max(np.abs(np.asarray(self.cell.true_tcp_mm) - mounted.tcp)))
+        for named, t0 in self.jobs_started:
+            longer = mounted.tcp[2] < self.table[named].tcp[2] - tol  # tilt 0: tcp z < 0
+            if not longer:
+                continue
+            later = [t for _, t in self.jobs_started if t > t0]
+            t1 = min(later) if later else math.inf
+            for r in log:
+                if t0 <= r.t_start < t1:
+                    z = self.lowest_pivot_z(r)
+                    if z < floor_z:
+                        out.append((r.number, named, round(z, 3)))
+        return out
 
     def close(self) -> None:
         async def shutdown() -> None:

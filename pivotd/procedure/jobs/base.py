@@ -26,6 +26,7 @@ from pivotd.calibration.camera_transform import (
 from pivotd.errors import (
     JobTimeout,
     PivotdError,
+    ToolMismatch,
 )
 from pivotd.joints import Joints
 from pivotd.kinematics import (
@@ -42,6 +43,9 @@ from pivotd.procedure.motion import MotionGuard, linear_move
 from pivotd.procedure.motion_check import MotionChecker  # i13a: image follows the motion
 from pivotd.procedure.overlay import make_overlay
 from pivotd.procedure.safety import SafetyGuard, finite_vector
+from pivotd.procedure.tool_check import judge_stop
+from pivotd.procedure.tool_check import look as look_at_pair
+from pivotd.procedure.tool_table import ApproachStop, ToolGeometry
 from pivotd.procedure.worker import run_in_vision_worker
 from pivotd.protocols import Camera, Frame, Robot
 
@@ -77,12 +81,15 @@ class ToolSetup:
 
     nominal_tcp_mm starts the pivot calibration; tcp_mm (a stored calibration, if any) is what
     the verify job checks (the nominal when None). tip_radius_mm: the tool table's tip radius
-    (the PPMM width cross-check, issue 14; None: unknown)."""
+    (the PPMM width cross-check and the tool check; None: unknown)."""
 
     tool_id: int
     nominal_tcp_mm: Vector3
     tcp_mm: Vector3 | None = None
     tip_radius_mm: float | None = None
+    #: the cell's whole tool table (the named tool included or not): until the job has seen
+    #: the mounted tool, every path is checked for each of them (docs/safety.md)
+    table: tuple[ToolGeometry, ...] = ()
 
     @property
     def best_tcp_mm(self) -> np.ndarray:
@@ -147,7 +154,8 @@ class CalibrationJob(abc.ABC):
             finite_vector(stored_transform.matrix, "stored camera-to-robot transform")
         self.stored_transform = stored_transform
         self.guard = SafetyGuard(config.safety, cell.joint_limits, cell.reference_point_mm,
-                                 tool.nominal_tcp_mm, cell.geometry, clock)
+                                 tool.nominal_tcp_mm, cell.geometry, clock, tools=tool.table,
+                                 tool_id=tool.tool_id, tip_radius_mm=tool.tip_radius_mm)
         self.robot = MotionGuard(robot, self.guard, config.speed, config.move_timeout_s)
         self.counters = _Counters()
         self.report_images: dict[str, Any] = {}
@@ -175,8 +183,9 @@ class CalibrationJob(abc.ABC):
             "residual from the images")
 
     # --- driver calls ---------------------------------------------------------------------
-    async def grab_pair(self) -> tuple[Frame, Frame]:
-        """One frame from each camera, grabbed together."""
+    async def grab_pair(self, count: bool = True) -> tuple[Frame, Frame]:
+        """One frame from each camera, grabbed together (``count`` False: a look of the tool
+        check, not one of the job's image pairs)."""
         self.guard.check_time()
         timeout = self.config.grab_timeout_s
         started = time.perf_counter()
@@ -186,7 +195,7 @@ class CalibrationJob(abc.ABC):
         fx, fy = await asyncio.gather(self.cameras[0].grab(timeout, not_before=not_before),
                                       self.cameras[1].grab(timeout, not_before=not_before))
         self.counters.grab_s += time.perf_counter() - started
-        self.counters.image_pairs += 1
+        self.counters.image_pairs += 1 if count else 0
         # statistics over two full frames (a few ms): on the worker, not the event loop
         await run_in_vision_worker(_check_pair, fx, fy)
         return fx, fy
@@ -220,8 +229,39 @@ class CalibrationJob(abc.ABC):
 
     async def approach(self, tcp_mm: np.ndarray, point_mm: np.ndarray, azimuth: float,
                        tilt: float) -> Joints:
-        """The job's first move: pre-pose above ``point_mm``, then the slow descent."""
-        return await self.robot.approach(tcp_mm, point_mm, azimuth, tilt)
+        """The job's first move: pre-pose above the standoff, then the slow descent through
+        the tool check's stops to the first pose, where the mounted tool is confirmed."""
+        async def look(stop: ApproachStop, joints: Joints) -> None:
+            await self._look_at_stop(stop, joints, azimuth, tilt)
+
+        return await self.robot.approach(tcp_mm, point_mm, azimuth, tilt, look)
+
+    async def _look_at_stop(self, stop: ApproachStop, joints: Joints, azimuth: float,
+                            tilt: float) -> None:
+        """The tool check at one stop of the approach (pivotd/procedure/tool_check.py): rule
+        tools out, confirm the named one, or fail with 511 (its pictures in the report)."""
+        frames = await self.grab_pair(count=False)
+        mapping = self.cell.mapping
+        ppmm = getattr(mapping, "ppmm", None)
+        ppmm = float(ppmm) if isinstance(ppmm, int | float) else None
+        sighting = await run_in_vision_worker(
+            look_at_pair, frames, self.measurer, azimuth, tilt,
+            np.asarray(self.cell.reference_point_mm, float), self.mapping, ppmm,
+            float(self.cell.y_scale), self.config.safety.tool_check)
+        try:
+            ruled_out = judge_stop(sighting, stop, joints, self.guard.tools, self.tool.tool_id,
+                                   self.config.safety.tool_check, self.cell.geometry)
+        except ToolMismatch:
+            self.keep_overlay(f"tool_check_{stop.lift_mm:.0f}mm", frames, sighting.circles,
+                              (None, None))
+            raise
+        if ruled_out:
+            log.info("%s: tool check %.1f mm above the first pose: nothing in view, tool(s) %s "
+                     "not mounted", self.name, stop.lift_mm, ", ".join(map(str, ruled_out)))
+            self.guard.rule_out(ruled_out)
+        else:
+            log.info("%s: tool %d confirmed at its first pose", self.name, self.tool.tool_id)
+            self.guard.confirm_tool()
 
     async def move_to_pivot(self, tcp_mm: np.ndarray, point_mm: np.ndarray, azimuth: float,
                             tilt: float, kind: str = "reorient") -> Joints:
@@ -267,6 +307,7 @@ class CalibrationJob(abc.ABC):
         self.report_pairs_omitted = 0
         self.robot.begin_job()
         self.motion.reset()  # i13a hook
+        self.guard.reset_tool()  # a tool may have been changed since: confirm it again
         self.guard.start()
         log.info("%s: tool %d started", self.name, self.tool.tool_id)
         # The guard checks the job timeout (its clock) before every move and grab; this
