@@ -269,6 +269,13 @@ class RobotBusy(RobotError):
     code = 209
 
 
+class RobotOwnedElsewhere(RobotError):
+    """The robot controller is leased by another master (another pivotd, a CLI on another
+    host, a teach pendant program): its ownership lease refuses our commands (STOP works)."""
+
+    code = 210
+
+
 class NonFiniteValue(SafetyError):
     """A NaN or infinite value where a move, a joint reading, a TCP estimate, a residual or
     the stored camera transform needs a number; nothing was sent."""

@@ -20,6 +20,11 @@ driver reconnects on the next call with a bounded exponential backoff (``reconne
 a timeout the link is closed and reopened, so a late answer can never be taken for the answer of
 the next request.
 
+Ownership (map 1.2, ``lease_s`` > 0): the driver takes the controller's ownership lease at
+connect with a random token, renews it with every HEARTBEAT_IN write, sends the token with
+every command and releases it at close (drivers/robot/lease.py); another master's lease is
+RobotOwnedElsewhere (210).
+
 Errors (pivotd.errors): RobotConnectionLost (link down, controller unreachable), RobotTimeout
 (no answer within ``timeout_s``; a move not in position within its timeout), RobotRefused (a
 Modbus exception answer, a rejected command), RobotFault (fault bit, with the fault code),
@@ -37,6 +42,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, TypeVar
 
 from pivotd.configtools import from_mapping
+from pivotd.drivers.robot.lease import LeaseHolder
 from pivotd.errors import (
     ConfigError,
     RobotConnectionLost,
@@ -70,6 +76,8 @@ POLLED_REGISTERS: tuple[str, ...] = (
     "heartbeat", "status", "ack_seq", "done_seq", "fault_code", "reject_reason",
     "actual_x", "actual_y", "actual_z", "actual_azimuth", "actual_tilt",
 )
+#: polled too when the lease is used (map 1.2): who owns the controller, since when
+LEASE_REGISTERS: tuple[str, ...] = ("lease_owner", "lease_age_s")
 
 
 @dataclass(frozen=True)
@@ -102,6 +110,10 @@ class _CommonSettings:
     heartbeat_interval_s: float = field(default=0.1, metadata={
         "min": 0.0, "max": 10.0, "doc": "HEARTBEAT_IN is written with the status poll, at most "
         "this often (real s; well below the controller's comm timeout, default 0.5 s)"})
+    lease_s: float = field(default=2.0, metadata={
+        "min": 0.0, "max": 60.0, "doc": "the ownership lease asked for at connect and renewed "
+        "with every HEARTBEAT_IN write (real s; docs/robot-register-map.md); 0: a controller "
+        "of map 1.1 without the lease"})
     read_controller_limits: bool = field(default=True, metadata={
         "doc": "at connect, read the limits group (joint limits, axis speeds, comm timeout); "
         "false for a controller without it (the guard then assumes the hard envelope's "
@@ -218,7 +230,6 @@ class _ModbusRobot(abc.ABC):
         self._next_attempt = 0.0
         self._closed = True
         self._verified = False
-        self._spans = register_map.read_spans(POLLED_REGISTERS)
         self.controller_limits: ControllerLimits | None = None
         self._stop_pending = False
         self._hb_written = -1e9  # loop time of the last HEARTBEAT_IN write
@@ -228,6 +239,9 @@ class _ModbusRobot(abc.ABC):
         self.connections = 0  # successful connects; > 1 means the driver reconnected
         self.answers = 0  # good answers received; 0: the controller has never answered
         self._connect_error = ""  # why the last connect attempt failed (for the message)
+        self.lease = LeaseHolder(name, settings.lease_s)
+        self._polled = POLLED_REGISTERS + (LEASE_REGISTERS if self.lease.enabled else ())
+        self._spans = register_map.read_spans(self._polled)
 
     # --- to be provided by the transport subclasses -----------------------------------------
     @abc.abstractmethod
@@ -265,6 +279,28 @@ class _ModbusRobot(abc.ABC):
         self._hb_seen = None
         if self.settings.read_controller_limits:
             await self._read_controller_limits()
+        if self.lease.enabled:
+            await self._take_lease()
+
+    async def _take_lease(self) -> None:
+        """Ask for the ownership lease with a new token; RobotOwnedElsewhere if another
+        master holds it. The controller starts the lease's sequence numbers at 0."""
+        token = self.lease.start()
+        self._hb_out = self._hb_out % 0xFFFF + 1
+        await self._write_values({"heartbeat_in": self._hb_out, "lease_token": token,
+                                  "lease_s": self.lease.lease_s})
+        self._hb_written = asyncio.get_running_loop().time()
+        v = await self._read_values(LEASE_REGISTERS, self.map.read_spans(LEASE_REGISTERS))
+        if int(v["lease_owner"]) != token:
+            self.lease.token = 0
+            raise self.lease.owned_elsewhere(int(v["lease_owner"]), float(v["lease_age_s"]),
+                                             self._where())
+        self.lease.check(token, float(v["lease_age_s"]))
+        # a new lease starts the sequence numbers at 0; a renewed one (reconnect) goes on
+        self._seq = int((await self._read_values(("seq",), self.map.read_spans(("seq",))))
+                        ["seq"])
+        log.info("robot %s: ownership lease taken (token %#010x, %g s)", self.name, token,
+                 self.lease.lease_s)
 
     async def _read_controller_limits(self) -> None:
         """The limits group (register map LIMIT_REGISTERS) -> ``controller_limits``; a
@@ -286,7 +322,15 @@ class _ModbusRobot(abc.ABC):
                  v["max_speed_deg_s"], v["comm_timeout_s"])
 
     async def close(self) -> None:
-        """Close the link; safe to call twice."""
+        """Release the ownership lease (best effort) and close the link; safe to call twice."""
+        if self.lease.token and self._client is not None and not self._closed:
+            try:
+                await self._write_values({"lease_token": self.lease.token, "lease_s": 0.0})
+                self.lease.token = 0
+            except RobotError as exc:
+                # kept: a reconnect of this driver renews its own lease instead of finding
+                # itself "another master" until the old one runs out
+                log.debug("robot %s: releasing the lease failed: %s", self.name, exc)
         self._closed = True
         async with self._lock:
             self._drop_client()
@@ -442,7 +486,7 @@ class _ModbusRobot(abc.ABC):
             await self._request(f"write {len(regs)} registers at {address}", call)
 
     # --- the Robot protocol -------------------------------------------------------------------
-    async def _poll(self) -> dict[str, float]:
+    async def _poll(self, beat: bool = False) -> dict[str, float]:
         """One status poll: write HEARTBEAT_IN (at most every ``heartbeat_interval_s``: the
         controller halts a move when it stops changing), read the status group, check that
         the controller's HEARTBEAT advances
@@ -457,11 +501,19 @@ class _ModbusRobot(abc.ABC):
                 self._stop_pending = True
                 raise
         loop = asyncio.get_running_loop()
-        if loop.time() - self._hb_written >= self.settings.heartbeat_interval_s:
+        if beat or loop.time() - self._hb_written >= self.settings.heartbeat_interval_s:
             self._hb_out = self._hb_out % 0xFFFF + 1
-            await self._write_values({"heartbeat_in": self._hb_out})
+            beat: dict[str, float] = {"heartbeat_in": self._hb_out}
+            if self.lease.token:  # the lease is renewed with the heartbeat
+                beat.update(lease_token=self.lease.token, lease_s=self.lease.lease_s)
+            await self._write_values(beat)
             self._hb_written = loop.time()
-        values = await self._read_values(POLLED_REGISTERS, self._spans)
+        values = await self._read_values(self._polled, self._spans)
+        if self.lease.token and self.lease.check(int(values["lease_owner"]),
+                                                 float(values["lease_age_s"]), self._where()):
+            log.warning("robot %s: the ownership lease had lapsed and was taken again; "
+                        "sequence numbers restart", self.name)
+            self._seq = int(values["ack_seq"])
         now = loop.time()
         beat = int(values["heartbeat"])
         if self._hb_seen is None or beat != self._hb_seen[0]:
@@ -512,12 +564,23 @@ class _ModbusRobot(abc.ABC):
     async def _command(self, code: int, extra: Mapping[str, float] | None = None) -> int:
         """Write ``extra`` registers, the command code and a new sequence number; wait for the
         acknowledgement. Returns the sequence number. Never re-sends the write."""
+        if self.lease.token and code != self.map.cmd_stop:
+            # renew the lease first (one heartbeat write, one status read): after a quiet
+            # spell longer than the comm timeout it has lapsed; the poll takes it again and
+            # the sequence numbers restart
+            await self._poll(beat=True)
         seq = self._next_seq()
         values: dict[str, float] = dict(extra or {})
         values["command"] = code
         values["seq"] = seq
+        if self.lease.token:
+            # the token says who commands; HEARTBEAT_IN (unchanged) makes it one request
+            values.update(heartbeat_in=self._hb_out, lease_token=self.lease.token)
         try:
             await self._write_values(values)
+        except RobotRefused:
+            await self._check_owner()
+            raise
         except (RobotTimeout, RobotConnectionLost) as exc:
             # The write may or may not have arrived: ask the controller instead of re-sending.
             try:
@@ -543,6 +606,16 @@ class _ModbusRobot(abc.ABC):
                 raise RobotTimeout(f"robot {self.name!r}: command seq {seq} not acknowledged "
                                    f"within {self.settings.ack_timeout_s:g} s")
             await asyncio.sleep(self.settings.poll_interval_s)
+
+    async def _check_owner(self) -> None:
+        """After a refused command write: RobotOwnedElsewhere if that is why."""
+        if not self.lease.token:
+            return
+        try:
+            v = await self._read_values(LEASE_REGISTERS, self.map.read_spans(LEASE_REGISTERS))
+        except RobotError:
+            return
+        self.lease.check(int(v["lease_owner"]), float(v["lease_age_s"]), self._where())
 
     def _raise_state(
         self, values: Mapping[str, float], bits: Mapping[str, bool], what: str

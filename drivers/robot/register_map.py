@@ -46,7 +46,7 @@ _STRUCT: dict[str, tuple[str, int]] = {
     "float32": (">f", 2),
 }
 
-MAP_VERSION = 0x0101  # 1.1: the limits group (controller limits, speeds, comm timeout)
+MAP_VERSION = 0x0102  # 1.2: the ownership lease (1.1: the limits group)
 TEST_FLOAT = 123456.0  # registers 0x47F1 0x2000 in ABCD: integrators check word order with it
 
 
@@ -87,6 +87,7 @@ STATUS_REGISTERS: tuple[str, ...] = (
     "map_version", "heartbeat", "status", "ack_seq", "done_seq", "fault_code", "reject_reason",
     "moves_accepted", "test_float",
     "actual_x", "actual_y", "actual_z", "actual_azimuth", "actual_tilt",
+    "lease_owner", "lease_age_s", "lease_left_s",
 )
 #: what the controller reports about itself (read once at connect; read-only): joint limits,
 #: axis speeds at speed fraction 1 and the comm timeout of its HEARTBEAT_IN watchdog
@@ -99,7 +100,7 @@ LIMIT_REGISTERS: tuple[str, ...] = (
 STATUS_REGISTERS = STATUS_REGISTERS + LIMIT_REGISTERS
 COMMAND_REGISTERS: tuple[str, ...] = (
     "target_x", "target_y", "target_z", "target_azimuth", "target_tilt",
-    "speed", "command", "seq", "heartbeat_in",
+    "speed", "command", "seq", "heartbeat_in", "lease_token", "lease_s",
 )
 
 
@@ -133,6 +134,9 @@ class RegisterMap:
     actual_z: RegisterSpec = _reg(14, "float32")
     actual_azimuth: RegisterSpec = _reg(16, "float32")
     actual_tilt: RegisterSpec = _reg(18, "float32")
+    lease_owner: RegisterSpec = _reg(20, "uint32")
+    lease_age_s: RegisterSpec = _reg(22, "float32")
+    lease_left_s: RegisterSpec = _reg(24, "float32")
     limit_lower_x: RegisterSpec = _reg(64, "float32")
     limit_lower_y: RegisterSpec = _reg(66, "float32")
     limit_lower_z: RegisterSpec = _reg(68, "float32")
@@ -155,6 +159,8 @@ class RegisterMap:
     command: RegisterSpec = _reg(44)
     seq: RegisterSpec = _reg(45)
     heartbeat_in: RegisterSpec = _reg(46)
+    lease_token: RegisterSpec = _reg(47, "uint32")
+    lease_s: RegisterSpec = _reg(49, "float32")
     bit_ready: int = field(default=0, metadata={"min": 0, "max": 15})
     bit_moving: int = field(default=1, metadata={"min": 0, "max": 15})
     bit_in_position: int = field(default=2, metadata={"min": 0, "max": 15})

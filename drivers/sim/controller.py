@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pivotd.drivers.sim.clock import SimClock
+from pivotd.drivers.sim.lease import Lease
 from pivotd.errors import ConfigError
 from pivotd.joints import AXIS_NAMES, Joints
 from pivotd.kinematics import RobotGeometry, RobotLimits
@@ -184,6 +185,9 @@ class ControllerSettings:
         "controller itself, the simulated cell uses it to place the flange"})
     faults: RobotFaults = field(default_factory=RobotFaults, metadata={
         "doc": "faults on demand"})
+    lease_required: bool = field(default=True, metadata={
+        "doc": "MOVE and RESET_FAULT only from the owner of an unexpired ownership lease "
+        "(STOP from anyone); false: a controller of map 1.1 without the lease"})
 
     def validate(self) -> None:
         """Cross-field checks (called by pivotd.configtools.from_mapping)."""
@@ -214,6 +218,9 @@ class ControllerSnapshot:
     command: int
     cmd_seq: int
     heartbeat_in: int
+    lease_owner: int = 0
+    lease_age_s: float = 0.0
+    lease_left_s: float = 0.0
 
     @property
     def status_bits(self) -> int:
@@ -393,6 +400,11 @@ class SimRobotController:
         self._hb_in_changed_real: float | None = None
         self._frozen_heartbeat: int | None = None
         self.comm_trips = 0
+        # the ownership lease (drivers/sim/lease.py) and the token of the last command write
+        self.lease = Lease()
+        self._cmd_token = 0
+        self.foreign_writes_refused = 0  # command writes refused: not the lease owner
+        self.foreign_stops = 0  # STOPs run for a master that does not own the lease
         # called with (move number, start true joints, commanded goal) as (5,) arrays when a
         # move starts (the goal: the target after command rounding, before the noise):
         # the simulated cell's unobserved robot error (drivers/sim/unobserved.py)
@@ -463,6 +475,9 @@ class SimRobotController:
                 command=self._command,
                 cmd_seq=self._cmd_seq,
                 heartbeat_in=self._heartbeat_in,
+                lease_owner=self.lease.owner,
+                lease_age_s=self.lease.age_s(self.clock.real_now()),
+                lease_left_s=self.lease.left_s(self.clock.real_now()),
             )
 
     def _heartbeat(self) -> int:
@@ -509,18 +524,30 @@ class SimRobotController:
         command: int | None = None,
         seq: int | None = None,
         heartbeat_in: int | None = None,
+        lease_token: int | None = None,
+        lease_s: float | None = None,
     ) -> None:
         """One write request: store the given registers, then run the command if ``seq`` changed.
 
         All values are checked first (:meth:`check_write`); a refused write changes nothing but
         the counters. A new ``seq`` runs the command code held (``command`` if given, else the
         stored one): MOVE to the stored target at the stored speed, STOP, RESET_FAULT, NONE.
+
+        Ownership (drivers/sim/lease.py): ``lease_token`` is the writer's session token (kept
+        for the commands that follow), ``lease_s`` a lease request. With ``lease_required``,
+        a write of the target, speed, command or a new ``seq`` (other than a STOP) from a
+        token that does not own the lease is refused (ControllerRefusal 03, nothing stored);
+        a STOP from anyone halts the axes, but only the owner's STOP moves ACK/DONE (the
+        sequence numbers belong to the lease).
         """
         with self._lock:
             self._advance()
-            if heartbeat_in is not None and target is None and speed is None \
-                    and command is None and seq is None:
-                # the client's keep-alive (every poll): counted apart from the real writes
+            token = self._cmd_token if lease_token is None else int(lease_token)
+            if lease_s is not None:
+                self._request_lease(token, float(lease_s))
+            if target is None and speed is None and command is None and seq is None:
+                # the client's keep-alive (every poll: HEARTBEAT_IN, the lease's renewal)
+                # and lease requests: counted apart from the real writes
                 self.heartbeats_received += 1
             else:
                 self.writes_received += 1
@@ -529,9 +556,29 @@ class SimRobotController:
                     target=target, speed=speed, command=command, seq=seq,
                     heartbeat_in=heartbeat_in,
                 )
+                if lease_token is not None and not 0 <= lease_token <= 0xFFFFFFFF:
+                    raise ControllerRefusal(f"lease token {lease_token} is not a u32")
+                runs = command if command is not None else self._command
+                stop = seq is not None and seq != self._cmd_seq and runs == Command.STOP
+                commanding = (target is not None or speed is not None or command is not None
+                              or (seq is not None and seq != self._cmd_seq))
+                if stop and self.lease.owner and not self.lease.owned_by(token):
+                    # STOP from anyone: the axes halt; the lease's ACK/DONE stay its own
+                    self._halt("stop")
+                    self.foreign_stops += 1
+                    return
+                if commanding and self.settings.lease_required \
+                        and not self.lease.owned_by(token):
+                    self.foreign_writes_refused += 1
+                    owner = (f"owned by token {self.lease.owner:#010x}" if self.lease.owner
+                             else "not leased")
+                    raise ControllerRefusal(f"command from token {token:#010x}: the controller "
+                                            f"is {owner}")
             except ControllerRefusal:
                 self.writes_refused += 1
                 raise
+            if lease_token is not None:
+                self._cmd_token = int(lease_token)
             if target is not None:
                 self._target = target
                 self.targets_written.append(target)
@@ -548,6 +595,20 @@ class SimRobotController:
                 self._execute(self._cmd_seq, Command(self._command))
 
     # --- internals (call with the lock held) ------------------------------------------------
+    def _expire_lease(self) -> None:
+        """End a lease that ran out; an ownerless robot halts."""
+        if self.lease.expire(self.clock.real_now()) and self._motion is not None \
+                and not self._motion.arrived:
+            self._halt("lease expired")
+
+    def _request_lease(self, token: int, lease_s: float) -> None:
+        """A lease request; a new owner starts its own sequence numbers at 0."""
+        before = self.lease.owner
+        if self.lease.request(token, lease_s, self.clock.real_now()) and before != token:
+            self._cmd_seq = self._ack_seq = self._done_seq = 0
+            self._rejected = False
+            self._reject_reason = int(RejectReason.NONE)
+
     def _reported(self) -> np.ndarray:
         s = self.settings
         f = self.faults
@@ -658,6 +719,7 @@ class SimRobotController:
 
     def _advance(self) -> None:
         """Bring the state up to clock.now()."""
+        self._expire_lease()
         m = self._motion
         if m is None:
             return
@@ -673,6 +735,7 @@ class SimRobotController:
             self._in_position = False
             self._fault_code = FAULT_CODE_COMM_LOST
             self.comm_trips += 1
+            self.lease.release()  # the master's link is gone: so is its lease
             return
         if m.stop_at_fraction is not None:
             t_stop = m.time_of_fraction(m.stop_at_fraction)

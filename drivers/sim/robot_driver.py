@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pivotd.configtools import from_mapping
+from pivotd.drivers.robot.lease import LeaseHolder
 from pivotd.drivers.sim.controller import (
     Command,
     ControllerRefusal,
@@ -53,6 +54,9 @@ class SimRobotSettings:
         "min": 0.05, "max": 60.0, "doc": "the controller's HEARTBEAT unchanged this long "
         "(real seconds, at least 3 heartbeat periods of the simulated clock) is a frozen "
         "controller: error 207"})
+    lease_s: float = field(default=2.0, metadata={
+        "min": 0.0, "max": 60.0, "doc": "the ownership lease asked for at connect and renewed "
+        "with every poll (the controller clock's real s); 0: none"})
 
 
 class SimRobot:
@@ -83,6 +87,7 @@ class SimRobot:
         self.connections = 0
         self._hb_out = 0  # what we write to HEARTBEAT_IN
         self._hb_seen: tuple[int, float] | None = None  # (controller HEARTBEAT, when changed)
+        self.lease = LeaseHolder(name, self.settings.lease_s)
 
     @classmethod
     def from_config(cls, name: str, settings: Mapping[str, Any], context: Any = None
@@ -103,8 +108,19 @@ class SimRobot:
         self.connections += 1  # links established (the motion guard's lost-link check)
         self._hb_seen = None
         snap = self.controller.snapshot()
-        self._seq = snap.cmd_seq
         self._hb_out = snap.heartbeat_in  # continue it: the same value is no heartbeat
+        if self.lease.enabled:
+            token = self.lease.start()
+            self._hb_out = self._hb_out % 0xFFFF + 1
+            self.controller.write(heartbeat_in=self._hb_out, lease_token=token,
+                                  lease_s=self.lease.lease_s)
+            snap = self.controller.snapshot()
+            if snap.lease_owner != token:
+                self.lease.token = 0
+                self._connected = False
+                raise self.lease.owned_elsewhere(snap.lease_owner, snap.lease_age_s)
+            self.lease.check(token, snap.lease_age_s)
+        self._seq = snap.cmd_seq  # 0 for a new lease; a renewed one goes on
         if self._stop_pending:
             await self.stop()
         cs = self.controller.settings
@@ -122,11 +138,15 @@ class SimRobot:
         state, check that the controller's HEARTBEAT advances (RobotHeartbeatLost)."""
         self._check_link()
         self._hb_out = self._hb_out % 0xFFFF + 1
+        lease = ({"lease_token": self.lease.token, "lease_s": self.lease.lease_s}
+                 if self.lease.token else {})
         try:
-            self.controller.write(heartbeat_in=self._hb_out)
+            self.controller.write(heartbeat_in=self._hb_out, **lease)
         except ControllerRefusal as exc:  # pragma: no cover - 1..65535 is always valid
             raise RobotRefused(f"robot {self.name!r}: heartbeat refused: {exc}") from exc
         snap = self.controller.snapshot()
+        if self.lease.check(snap.lease_owner, snap.lease_age_s):
+            self._seq = snap.cmd_seq  # the lease had lapsed and was taken again: from 0
         now = self.controller.clock.real_now()
         if self._hb_seen is None or snap.heartbeat != self._hb_seen[0]:
             self._hb_seen = (snap.heartbeat, now)
@@ -137,6 +157,9 @@ class SimRobot:
         return snap
 
     async def close(self) -> None:
+        if self._connected and self.lease.token:
+            self.controller.write(lease_token=self.lease.token, lease_s=0.0)  # release
+        self.lease.token = 0
         self._connected = False
 
     def _check_link(self) -> None:
@@ -167,10 +190,16 @@ class SimRobot:
             raise err
 
     def _command(self, command: Command, **values: Any) -> int:
+        if self.lease.token and command != Command.STOP:
+            self._poll()  # renews the lease (taken again if it lapsed: the seq restarts)
         self._seq = self._seq % 0xFFFF + 1
+        if self.lease.token:
+            values["lease_token"] = self.lease.token
         try:
             self.controller.write(command=int(command), seq=self._seq, **values)
         except ControllerRefusal as exc:
+            snap = self.controller.snapshot()
+            self.lease.check(snap.lease_owner, snap.lease_age_s)  # owned elsewhere: 210
             raise RobotRefused(f"robot {self.name!r}: controller refused the write: {exc}") \
                 from exc
         snap = self.controller.snapshot()

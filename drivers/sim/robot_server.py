@@ -233,6 +233,12 @@ class RobotModbusServer:
             "command": snap.command,
             "seq": snap.cmd_seq,
             "heartbeat_in": snap.heartbeat_in,
+            "lease_owner": snap.lease_owner,
+            "lease_age_s": snap.lease_age_s,
+            "lease_left_s": snap.lease_left_s,
+            # what a master wrote last; never the owner's token (a read gives nobody a lease)
+            "lease_token": 0,
+            "lease_s": 0.0,
         }
         settings = self.controller.settings
         values["max_speed_mm_s"] = settings.max_speed_mm_s
@@ -312,6 +318,10 @@ class RobotModbusServer:
             kwargs["seq"] = int(decoded["seq"])
         if "heartbeat_in" in touched:
             kwargs["heartbeat_in"] = int(decoded["heartbeat_in"])
+        if "lease_token" in touched:
+            kwargs["lease_token"] = int(decoded["lease_token"])
+        if "lease_s" in touched:
+            kwargs["lease_s"] = float(decoded["lease_s"])
         try:
             self.controller.write(**kwargs)  # type: ignore[arg-type]
         except ControllerRefusal as exc:

@@ -19,9 +19,11 @@ alone - the cell floor, the speed caps and the controller's readiness - before a
 sent. ``reset-fault`` clears a
 latched controller fault (and the simulated e-stop) once its cause is fixed.
 
-``move`` and ``reset-fault`` take the robot lock of the config's state dir
-(pivotd.daemon.robot_lock): while a ``pivotd run`` of that state dir holds the robot they
-refuse with error 209 and move nothing. A move to where the robot already is (within the
+``move`` and ``reset-fault`` take the robot locks (pivotd.daemon.robot_lock): the config's
+state dir's and the host-wide one of the controller's endpoint; while a ``pivotd run`` holds
+either (of this state dir or of any other one on this host talking to the same controller)
+they refuse with error 209 and move nothing. Across hosts the controller's ownership lease
+refuses a second master (error 210). A move to where the robot already is (within the
 guard's 0.002 mm / deg) sends nothing and says so in one line. Numbers may be negative in any
 form (``--x -1e1``, ``--x -inf``: refused by the guard, not taken for options). Lengths mm,
 angles deg; ``--speed`` is a fraction of the controller's maximum speed (0 < speed <= 1),
@@ -105,13 +107,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 async def _run(config: Any, args: argparse.Namespace) -> str:
-    from pivotd.daemon.robot_lock import RobotLock
+    from pivotd.daemon.robot_lock import RobotLock, robot_endpoint
     from pivotd.devices import open_robot, open_sim_cell
 
     lock = None
     if args.robot_command in ("move", "reset-fault"):
         # refuse before connecting: a running daemon owns the link and the robot
-        lock = RobotLock(config.state_dir, f"pivotd robot {args.robot_command}")
+        lock = RobotLock(config.state_dir, f"pivotd robot {args.robot_command}",
+                         robot_endpoint(config.robot))
         lock.acquire()
     try:
         sim_cell = open_sim_cell(config) if config.robot.get("driver") == "sim" else None

@@ -400,9 +400,9 @@ class Service:
         await asyncio.get_running_loop().run_in_executor(
             None, recover_incomplete_reports, self.config.report_dir, self.store.records())
         # one owner of the robot: `pivotd robot move` refuses while this daemon holds it
-        from pivotd.daemon.robot_lock import RobotLock
+        from pivotd.daemon.robot_lock import RobotLock, robot_endpoint
 
-        self.robot_lock = RobotLock(config.state_dir, "pivotd run")
+        self.robot_lock = RobotLock(config.state_dir, "pivotd run", robot_endpoint(config.robot))
         self.robot_lock.acquire()
         self.notifier.status("connecting devices")
         opener = self.device_opener or open_devices

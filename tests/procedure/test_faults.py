@@ -147,6 +147,7 @@ def test_robot_connection_lost_over_modbus() -> None:
 
     async def main() -> BaseException:
         endpoint = await rig.cell.start_robot_tcp()
+        await rig.robot.close()  # the rig's in-process driver lets go of the ownership lease
         robot = ModbusTcpRobot("robot", ModbusTcpSettings(host=endpoint.host, port=endpoint.port))
         await robot.connect()
         rig.cell.controller.set_faults(RobotFaults(drop_connection_after_requests=10))

@@ -8,6 +8,7 @@ import pytest
 from pivotd.drivers.robot.register_map import (
     COMMAND_REGISTERS,
     DEFAULT_REGISTER_MAP,
+    MAP_VERSION,
     STATUS_REGISTERS,
     RegisterSpec,
     decode_value,
@@ -53,12 +54,26 @@ def test_default_map_matches_the_documented_layout() -> None:
         "limit_upper_y": 76, "limit_upper_z": 78, "limit_upper_azimuth": 80,
         "limit_upper_tilt": 82, "max_speed_mm_s": 84, "max_speed_deg_s": 86,
         "comm_timeout_s": 88,
+        "lease_owner": 20, "lease_age_s": 22, "lease_left_s": 24, "lease_token": 47,
+        "lease_s": 49,
     }
     with open("docs/robot-register-map.md", encoding="utf-8") as fh:
         doc = fh.read()
-    for row in ("| 2 | STATUS |", "| 8-9 | TEST_FLOAT |", "| 18-19 | ACTUAL_TILT |",
-                "| 32-33 | TARGET_X |", "| 44 | COMMAND |", "| 45 | SEQ |"):
-        assert row in doc
+    assert f"| 0 | MAP_VERSION | u16 | {MAP_VERSION:#06x} " in doc
+    # every register of the map has its row (address range, name, type) in the doc; the
+    # limits group is documented per group of five
+    types = {"uint16": "u16", "int16": "i16", "uint32": "u32", "int32": "i32", "float32": "f32"}
+    for name in STATUS_REGISTERS + COMMAND_REGISTERS:
+        spec = m.spec(name)
+        if name.startswith("limit_"):
+            assert name.upper().rsplit("_", 1)[0] + "_X" in doc, name  # LIMIT_LOWER_X ..
+            continue
+        where = str(spec.address) if spec.count == 1 else \
+            f"{spec.address}-{spec.address + spec.count - 1}"
+        row = f"| {where} | {name.upper()} | {types[spec.datatype]} |"
+        if name == "status":
+            row = f"| {where} | STATUS | bits |"
+        assert row in doc, row
 
 
 def test_one_read_and_one_write_for_a_move_with_the_default_map() -> None:

@@ -118,7 +118,8 @@ def test_write_timeout_is_never_resent_blindly(kind: str) -> None:
 
     async def body() -> None:
         async with rig(kind, controller_settings(time_per_move_s=0.5)) as r:
-            arm(r, slow_response_s=0.8, slow_count=1, slow_after_requests=0)
+            # the move's write: after the lease renewal before it (a write and a read)
+            arm(r, slow_response_s=0.8, slow_count=1, slow_after_requests=2)
             actual = await r.robot.move_to(TARGET, timeout_s=5.0)
             assert actual.z == pytest.approx(3.0, abs=0.006)
             assert r.controller.moves_accepted == 1

@@ -53,6 +53,8 @@ def move_block(target: Joints, speed: float, command: int, seq: int) -> list[int
 @contextlib.asynccontextmanager
 async def served(time_scale: float = TIME_SCALE, **settings: Any
                  ) -> AsyncIterator[tuple[SimRobotController, AsyncModbusTcpClient, Any]]:
+    # a client of the raw registers without the ownership lease (tested on its own below)
+    settings.setdefault("lease_required", False)
     controller = SimRobotController(controller_settings(**settings), SimClock(time_scale))
     endpoint = await start_tcp(controller, "127.0.0.1", 0)
     client = AsyncModbusTcpClient("127.0.0.1", port=endpoint.port, timeout=1, retries=0)
@@ -72,7 +74,7 @@ async def status_block(client: Any) -> list[int]:
 
 def test_port_zero_reports_the_bound_port_and_stop_frees_it() -> None:
     async def body() -> None:
-        controller = SimRobotController(controller_settings())
+        controller = SimRobotController(controller_settings(lease_required=False))
         endpoint = await start_tcp(controller, "127.0.0.1", 0)
         assert endpoint.port > 0 and endpoint.host == "127.0.0.1"
         assert f"127.0.0.1:{endpoint.port}" in endpoint.describe()
@@ -91,7 +93,7 @@ def test_read_every_status_register() -> None:
         home = Joints(1.25, -2.5, 3.75, 45.0, 10.5)
         async with served(home=home) as (controller, client, _):
             regs = await status_block(client)
-            assert regs[0] == MAP_VERSION == 0x0101
+            assert regs[0] == MAP_VERSION == 0x0102
             assert regs[2] == 0b101  # ready, in position
             assert regs[3:8] == [0, 0, 0, 0, 0]  # ack, done, fault, reject, moves
             assert regs[8:10] == [0x47F1, 0x2000]  # TEST_FLOAT 123456.0 in ABCD
@@ -143,16 +145,16 @@ def test_exception_02_for_read_only_and_undefined_registers() -> None:
     async def body() -> None:
         async with served() as (controller, client, _):
             before = controller.snapshot()
-            for address in range(0, 20):
+            for address in range(0, 26):
                 rr = await client.write_register(address, 1, device_id=1)
                 assert rr.isError() and rr.exception_code == 2, address
             # a block write that overlaps the status group is refused whole
             rr = await client.write_registers(18, [0, 0] + f32(1.0), device_id=1)
             assert rr.isError() and rr.exception_code == 2
-            for address, count in ((20, 1), (31, 1), (47, 1), (100, 2), (15, 10), (40, 10)):
+            for address, count in ((26, 1), (31, 1), (51, 1), (100, 2), (20, 10), (45, 10)):
                 rr = await client.read_holding_registers(address, count=count, device_id=1)
                 assert rr.isError() and rr.exception_code == 2, (address, count)
-            rr = await client.write_register(47, 1, device_id=1)
+            rr = await client.write_register(51, 1, device_id=1)
             assert rr.isError() and rr.exception_code == 2
             assert controller.writes_received == 0  # refused before reaching the controller
             after = controller.snapshot()
@@ -295,7 +297,8 @@ def test_custom_register_map_served_and_driven() -> None:
     rmap = register_map_from_config(overrides)
 
     async def body() -> None:
-        controller = SimRobotController(controller_settings(), SimClock(TIME_SCALE))
+        controller = SimRobotController(controller_settings(lease_required=False),
+                                        SimClock(TIME_SCALE))
         endpoint = await start_tcp(controller, "127.0.0.1", 0, register_map=rmap)
         robot = ModbusTcpRobot.from_config(
             "robot", {"host": "127.0.0.1", "port": endpoint.port, "register_map": overrides})
@@ -323,7 +326,8 @@ def test_custom_register_map_served_and_driven() -> None:
 def test_rtu_through_socat_pty_pair() -> None:
     async def body() -> None:
         with socat_pair() as pair:
-            controller = SimRobotController(controller_settings(), SimClock(TIME_SCALE))
+            controller = SimRobotController(controller_settings(lease_required=False),
+                                        SimClock(TIME_SCALE))
             endpoint = await start_rtu(controller, pair.b, baudrate=115200, parity="N")
             client = AsyncModbusSerialClient(pair.a, baudrate=115200, parity="N", timeout=1,
                                              retries=0)
@@ -360,7 +364,8 @@ def test_mbpoll_reads_the_test_float_in_abcd() -> None:
     assert mbpoll, "mbpoll is not installed (apt-get install -y mbpoll; .ci/run does it)"
 
     async def body() -> str:
-        controller = SimRobotController(controller_settings(home=Joints(12.5, 0, 0, 0, 0)))
+        controller = SimRobotController(controller_settings(home=Joints(12.5, 0, 0, 0, 0),
+                                                             lease_required=False))
         endpoint = await start_tcp(controller, "127.0.0.1", 0)
         try:
             proc = await asyncio.create_subprocess_exec(

@@ -36,6 +36,8 @@ def manual(time_scale: float = 1.0, **settings: object
            ) -> tuple[SimRobotController, ManualTime]:
     t = ManualTime()
     clock = SimClock(time_scale, monotonic=t)
+    # the motion model without the ownership lease (tests/robot/test_lease.py has that)
+    settings.setdefault("lease_required", False)
     return SimRobotController(ControllerSettings(**settings), clock), t  # type: ignore[arg-type]
 
 

@@ -30,8 +30,9 @@ class _Time:
 
 def _controller(**settings: object) -> tuple[SimRobotController, _Time]:
     t = _Time()
+    # a raw client of the registers without the ownership lease (tests/robot/test_lease.py)
     base = ControllerSettings(time_per_move_s=10.0, settle_s=0.0, repeatability_mm=0.0,
-                              repeatability_deg=0.0)
+                              repeatability_deg=0.0, lease_required=False)
     from dataclasses import replace
 
     return SimRobotController(replace(base, **settings), SimClock(1.0, monotonic=t)), t

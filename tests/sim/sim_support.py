@@ -39,6 +39,9 @@ def small_scene(**overrides: Any) -> Scene:
 class Driver:
     """Moves a cell's controller directly (no Modbus) with hand-driven time."""
 
+    #: this test master's session token (the controller's ownership lease)
+    TOKEN = 0x5E55_1011
+
     def __init__(self, cell: SimCell, time: ManualTime) -> None:
         self.cell = cell
         self.time = time
@@ -46,8 +49,10 @@ class Driver:
 
     def move(self, joints: Joints, wait_s: float = 60.0) -> Joints:
         """Command a move, let ``wait_s`` simulated seconds pass, return the true joints."""
-        self.cell.controller.write(target=joints, speed=1.0, command=int(Command.MOVE),
-                                   seq=next(self._seq) & 0xFFFF)
+        c = self.cell.controller
+        c.write(lease_token=self.TOKEN, lease_s=60.0)  # take / renew the lease
+        c.write(target=joints, speed=1.0, command=int(Command.MOVE),
+                seq=next(self._seq) & 0xFFFF, lease_token=self.TOKEN)
         self.time.now += wait_s / self.cell.clock.time_scale
         assert self.cell.controller.snapshot().in_position
         return self.cell.controller.true_joints

@@ -315,7 +315,9 @@ def test_feeder_source_only_gives_frames_of_a_robot_at_rest() -> None:
     frames = cell.feed_frames()
     assert set(frames) == {"x", "y"}  # at rest at home
     home = cell.controller.true_joints
-    cell.controller.write(target=home.replace(x=home.x + 0.5), command=Command.MOVE, seq=1)
+    cell.controller.write(lease_token=7, lease_s=60.0)  # the ownership lease first
+    cell.controller.write(target=home.replace(x=home.x + 0.5), command=Command.MOVE, seq=1,
+                          lease_token=7)
     assert cell.controller.snapshot().moving
     assert cell.feed_frames() == {}  # moving: nothing is fed
     deadline = time.monotonic() + 30.0

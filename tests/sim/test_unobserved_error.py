@@ -115,7 +115,8 @@ def test_the_cameras_see_the_unobserved_error_the_encoders_do_not() -> None:
                   "settle_s": 0.0}})
     cell = SimCell.from_scene(scene)
     c = cell.controller
-    c.write(target=Joints(1.0, 0.0, 120.0, 0.0, 0.0), speed=1.0, command=1, seq=1)
+    c.write(lease_token=7, lease_s=60.0)  # the ownership lease first
+    c.write(target=Joints(1.0, 0.0, 120.0, 0.0, 0.0), speed=1.0, command=1, seq=1, lease_token=7)
     deadline = time.monotonic() + 5.0
     while not c.snapshot().in_position and time.monotonic() < deadline:
         time.sleep(0.001)
