@@ -1,11 +1,13 @@
 """The master's side of the controller's ownership lease (docs/robot-register-map.md,
 "Ownership"), shared by the Modbus drivers and the in-process simulated one.
 
-A driver takes the lease at connect with a random session token, renews it with every
-HEARTBEAT_IN write, writes the token with every command, releases it at close, and checks
-LEASE_OWNER on every status poll: another token there is RobotOwnedElsewhere (210), an
-expired lease taken again (its LEASE_AGE_S restarted) means the controller restarted the
-sequence numbers, so the driver does too.
+A driver asks for the lease at connect with a random session token, renews it with every
+HEARTBEAT_IN write (and right before every MOVE and RESET_FAULT), writes the token with every
+command, releases it at close, and checks LEASE_OWNER on every status poll. Another master
+holding it does not stop reading (``pivotd robot status``, a daemon restarted while its dead
+predecessor's lease runs out); a MOVE or RESET_FAULT then is RobotOwnedElsewhere (210), and
+so is losing a held lease to another token. An expired lease taken again (its LEASE_AGE_S
+restarted) means the controller restarted the sequence numbers, so the driver does too.
 """
 
 from __future__ import annotations
@@ -21,12 +23,15 @@ def new_token() -> int:
 
 
 class LeaseHolder:
-    """What a driver knows about its lease: ``token`` (0: none taken), ``lease_s``."""
+    """What a driver knows about its lease: ``token`` (0: none asked for yet), ``lease_s``,
+    ``held`` (the controller said we own it) and the other master seen last (``foreign``)."""
 
     def __init__(self, robot: str, lease_s: float) -> None:
         self.robot = robot
         self.lease_s = float(lease_s)
         self.token = 0
+        self.held = False
+        self.foreign: tuple[int, float] | None = None
         self._age = -1.0
 
     @property
@@ -49,17 +54,27 @@ class LeaseHolder:
             "`pivotd robot` command on another host) or wait until its lease runs out")
 
     def check(self, owner: int, age_s: float, where: str = "") -> bool:
-        """After a poll: raise RobotOwnedElsewhere if another token owns the controller;
-        True when our lease was granted anew since the last check (the controller restarted
-        the sequence numbers at 0), False otherwise (also when nobody owns it: the next
-        renewal takes it again)."""
+        """After a poll (LEASE_OWNER, LEASE_AGE_S). True when our lease was granted anew
+        since the last check (the controller restarted the sequence numbers at 0). Another
+        master holding it is remembered (reads go on; :meth:`require` refuses commands), and
+        is RobotOwnedElsewhere at once when it took the lease from us."""
         if not self.enabled or self.token == 0:
             return False
-        if owner not in (0, self.token):
+        if owner == self.token:
+            self.held, self.foreign = True, None
+            regranted = age_s < self._age
+            self._age = age_s
+            return regranted
+        lost = self.held
+        self.held, self._age = False, -1.0
+        self.foreign = (owner, age_s) if owner else None
+        if lost and owner:
             raise self.owned_elsewhere(owner, age_s, where)
-        if owner != self.token:
-            self._age = -1.0
-            return False
-        regranted = age_s < self._age
-        self._age = age_s
-        return regranted
+        return False
+
+    def require(self, where: str = "") -> None:
+        """Before a MOVE or RESET_FAULT (after renewing): RobotOwnedElsewhere unless held."""
+        if self.enabled and self.token and not self.held:
+            owner, age = self.foreign or (0, 0.0)
+            if owner:
+                raise self.owned_elsewhere(owner, age, where)

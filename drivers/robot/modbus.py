@@ -291,16 +291,17 @@ class _ModbusRobot(abc.ABC):
                                   "lease_s": self.lease.lease_s})
         self._hb_written = asyncio.get_running_loop().time()
         v = await self._read_values(LEASE_REGISTERS, self.map.read_spans(LEASE_REGISTERS))
-        if int(v["lease_owner"]) != token:
-            self.lease.token = 0
-            raise self.lease.owned_elsewhere(int(v["lease_owner"]), float(v["lease_age_s"]),
-                                             self._where())
-        self.lease.check(token, float(v["lease_age_s"]))
+        self.lease.check(int(v["lease_owner"]), float(v["lease_age_s"]), self._where())
         # a new lease starts the sequence numbers at 0; a renewed one (reconnect) goes on
         self._seq = int((await self._read_values(("seq",), self.map.read_spans(("seq",))))
                         ["seq"])
-        log.info("robot %s: ownership lease taken (token %#010x, %g s)", self.name, token,
-                 self.lease.lease_s)
+        if self.lease.held:
+            log.info("robot %s: ownership lease taken (token %#010x, %g s)", self.name, token,
+                     self.lease.lease_s)
+        else:
+            log.warning("robot %s: %s", self.name,
+                        self.lease.owned_elsewhere(int(v["lease_owner"]),
+                                                   float(v["lease_age_s"]), self._where()))
 
     async def _read_controller_limits(self) -> None:
         """The limits group (register map LIMIT_REGISTERS) -> ``controller_limits``; a
@@ -569,6 +570,7 @@ class _ModbusRobot(abc.ABC):
             # spell longer than the comm timeout it has lapsed; the poll takes it again and
             # the sequence numbers restart
             await self._poll(beat=True)
+            self.lease.require(self._where())
         seq = self._next_seq()
         values: dict[str, float] = dict(extra or {})
         values["command"] = code

@@ -115,11 +115,7 @@ class SimRobot:
             self.controller.write(heartbeat_in=self._hb_out, lease_token=token,
                                   lease_s=self.lease.lease_s)
             snap = self.controller.snapshot()
-            if snap.lease_owner != token:
-                self.lease.token = 0
-                self._connected = False
-                raise self.lease.owned_elsewhere(snap.lease_owner, snap.lease_age_s)
-            self.lease.check(token, snap.lease_age_s)
+            self.lease.check(snap.lease_owner, snap.lease_age_s)  # another owner: no moves
         self._seq = snap.cmd_seq  # 0 for a new lease; a renewed one goes on
         if self._stop_pending:
             await self.stop()
@@ -192,6 +188,7 @@ class SimRobot:
     def _command(self, command: Command, **values: Any) -> int:
         if self.lease.token and command != Command.STOP:
             self._poll()  # renews the lease (taken again if it lapsed: the seq restarts)
+            self.lease.require()
         self._seq = self._seq % 0xFFFF + 1
         if self.lease.token:
             values["lease_token"] = self.lease.token

@@ -89,16 +89,18 @@ def test_the_comm_watchdog_ends_the_lease_with_the_move() -> None:
     assert snap.fault_code == 20 and snap.lease_owner == 0
 
 
-def test_a_second_master_is_refused_at_connect_and_its_stop_still_works() -> None:
+def test_a_second_master_may_read_but_not_command() -> None:
     async def body() -> None:
         async with rig("modbus-tcp", controller_settings(time_per_move_s=2.0)) as r:
             assert r.controller.snapshot().lease_owner == r.robot.lease.token != 0
             other = ModbusTcpRobot.from_config(
                 "other", {"host": "127.0.0.1", "port": r.endpoint.port, "timeout_s": 0.5},
                 DriverContext(key_path="robot"))
-            with pytest.raises(RobotOwnedElsewhere) as info:
-                await other.connect()
-            assert info.value.code == 210
+            await other.connect()  # reading is fine (status, joints) ...
+            assert (await other.status()).connected and not other.lease.held
+            with pytest.raises(RobotOwnedElsewhere) as info:  # ... commanding is not
+                await other.move_to(Joints(0, 0, 9, 0, 0), timeout_s=5.0)
+            assert info.value.code == 210 and r.controller.moves_accepted == 0
             token = r.robot.lease.token
             assert (f"robot 'other' at 127.0.0.1:{r.endpoint.port}: robot is owned by another "
                     f"master (token {token:#010x}, since ") in str(info.value)
