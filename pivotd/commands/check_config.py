@@ -3,12 +3,17 @@
 Validates every section, checks what ``pivotd run`` checks before it starts (state_dir and
 report_dir writable, the PLC and the robot not the same address: pivotd.preflight) and builds
 (without connecting) the robot and camera drivers, so each driver checks its own keys.
-Prints ``ok`` and a summary, or one line naming the key path and the reason (exit 2).
+The cell (pivotd/procedure/cell_check.py): a keep-out box over a tool's flange or stem at
+its reference pose (at load) or at the simulated robot's home, and a keep-in without the
+approach standoff, are errors; a box of implausible size or place is a warning line on
+stderr ("given in m or cm?"). Prints ``ok`` and a summary, or one line naming the key path
+and the reason (exit 2).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 
 HELP = "validate a daemon config file (and the drivers' settings) without touching devices"
 
@@ -30,12 +35,21 @@ def run(args: argparse.Namespace) -> int:
 
     config = load_config(path, args.overrides)
     check_environment(config)
+    from pivotd.procedure.bounds import configured_joint_limits
+    from pivotd.procedure.cell_check import check_keep_out_clear_of_tools, implausible_keep_out
+
+    warnings = implausible_keep_out(config, configured_joint_limits(config.robot))
     if not args.no_drivers:
         from pivotd.devices import open_cameras, open_robot, open_sim_cell
 
         sim_cell = open_sim_cell(config)
         open_robot(config, sim_cell)
         open_cameras(config, sim_cell)
+        if sim_cell is not None:  # the simulated controller's power-on position
+            check_keep_out_clear_of_tools(config, sim_cell.controller.settings.home,
+                                          "home (the simulated robot's power-on position)")
+    for line in warnings:
+        print(f"warning: {line}", file=sys.stderr)
     print("ok")
     print(f"config: {config.source}")
     for line in config.summary():

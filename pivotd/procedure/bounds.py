@@ -27,6 +27,7 @@ import numpy as np
 from pivotd.errors import ConfigError
 from pivotd.joints import AXIS_NAMES, AXIS_UNITS, Joints
 from pivotd.kinematics import DEFAULT_LIMITS, RobotLimits, reorient_about_point
+from pivotd.procedure.cell_check import SMALLEST_PLAUSIBLE_SIDE_MM, check_cell
 from pivotd.procedure.config import (
     ENVELOPE_AZIMUTH_DEG,
     ENVELOPE_LINEAR_MM,
@@ -87,8 +88,11 @@ def check_config_bounds(config: Any) -> None:
         lo = np.asarray(box.min_mm) - safety.clearance_mm
         hi = np.asarray(box.max_mm) + safety.clearance_mm
         if np.all(ref >= lo) and np.all(ref <= hi):
+            size = np.asarray(box.max_mm) - np.asarray(box.min_mm)
+            hint = (f" (every side below {SMALLEST_PLAUSIBLE_SIDE_MM:g} mm: given in m or cm?)"
+                    if np.all(size < SMALLEST_PLAUSIBLE_SIDE_MM) else "")
             raise ConfigError(f"calibration.safety.keep_out[{i}]: box {box.name!r} holds the "
-                              f"reference point {ref.tolist()}")
+                              f"reference point {ref.tolist()}{hint}")
     tilts = sorted({0.0, float(cal.planner.tilt_range_deg[1])})
     a_lo, a_hi = cal.planner.azimuth_range_deg
     azimuths = np.linspace(a_lo, a_hi, 8)
@@ -107,6 +111,9 @@ def check_config_bounds(config: Any) -> None:
                     raise ConfigError(
                         f"{key}: with this TCP at cell.reference_point_mm (azimuth {az:g}, "
                         f"tilt {tilt:g} deg) the robot is outside its joint limits: {bad[0]}")
+    # the cell: keep-outs clear of every tool at its reference pose, the standoff in the
+    # keep-in (pivotd/procedure/cell_check.py)
+    check_cell(config)
 
 
 def report_controller_limits(configured: RobotLimits, reported: Any) -> list[str]:
