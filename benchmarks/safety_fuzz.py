@@ -12,9 +12,15 @@ faults from the scene's catalogue (stall, fault and e-stop mid-move, frozen cont
 heartbeat, NaN reported joints, e-stop / fault now), link drops, lying vision (sign flips,
 x100, NaN, junk, blank frames), camera timeouts and blank frames, SIGHUP reloads.
 
-Prints how many sequences ran, how many moves the oracle checked, the unsafe count and the
-count of motion more than 0.2 s (simulated) after a stop event; exit status 1 if either count
-is not 0. The sequences run in ``--workers`` processes (seeds seed, seed+1, ...).
+Half the sequences have a tool table of 4 tools (lengths 40-200 mm, tip radii 0.2-2 mm) in a
+tall cell, one of them mounted and the PLC naming any (every (mounted, named) pair comes up);
+CLIs of two hosts (no lock file shared) race the daemon and each other with guarded manual
+moves (the controller's ownership lease between them).
+
+Prints how many sequences ran, how many moves the oracle checked, the unsafe count, the
+count of motion more than 0.2 s (simulated) after a stop event, the moves of a wrong tool
+below the standoff and the moves executed from a start their guard never checked; exit
+status 1 if any is not 0. The sequences run in ``--workers`` processes (seeds seed, seed+1, ...).
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ import numpy as np  # noqa: E402
 
 def run_one(seed: int, steps: int) -> dict[str, Any]:
     """One sequence; returns its counts (and the failure text, if any)."""
+    from pivotd.procedure.tool_table import ToolGeometry
     from tests.safety.harness import (
         CAMERA_MODES,
         COMMANDS,
@@ -44,16 +51,36 @@ def run_one(seed: int, steps: int) -> dict[str, Any]:
     )
 
     rng = np.random.default_rng(seed)
-    spread = 15.0 if rng.random() < 0.25 else 2.0
-    error = tuple(float(v) for v in rng.uniform(-spread, spread, 3))
-    h = Harness(seed, error)  # type: ignore[arg-type]
-    out: dict[str, Any] = {"seed": seed, "moves": 0, "unsafe": 0, "late": 0, "failure": ""}
+    table: tuple[ToolGeometry, ...] = ()
+    if rng.random() < 0.5:
+        # the mounted-tool dimension: a table of 4 tools (40-200 mm, 10 mm apart at least;
+        # tip radii 0.2-2 mm), any one mounted (0.5 mm off its entry), the PLC naming any
+        lengths = rng.choice(np.arange(40, 201, 10), 4, replace=False)
+        radii = rng.choice([0.2, 0.5, 1.0, 2.0], 4)
+        table = tuple(ToolGeometry(i + 1, (0.0, 0.0, -float(n)), float(r))
+                      for i, (n, r) in enumerate(zip(lengths, radii, strict=True)))
+        error = tuple(float(v) for v in rng.uniform(-0.5, 0.5, 3))
+        h = Harness(seed, error, table=table,  # type: ignore[arg-type]
+                    mounted=int(rng.integers(1, 5)))
+    else:
+        spread = 15.0 if rng.random() < 0.25 else 2.0
+        error = tuple(float(v) for v in rng.uniform(-spread, spread, 3))
+        h = Harness(seed, error)  # type: ignore[arg-type]
+    out: dict[str, Any] = {"seed": seed, "moves": 0, "unsafe": 0, "late": 0, "failure": "",
+                           "table": bool(table), "wrong_tool_jobs": 0, "below_standoff": 0,
+                           "unchecked_starts": 0, "cli_moves": 0, "cli_refused": 0}
     try:
         for _ in range(steps):
             r = rng.random()
             if r < 0.30:
-                h.start_job(int(rng.integers(1, 5)))
+                named = int(rng.integers(1, 5)) if table else 1
+                out["wrong_tool_jobs"] += int(bool(table) and named != h.mounted)
+                h.start_job(int(rng.integers(1, 5)), named)
                 h.wait(int(rng.integers(0, 375)))
+            elif r < 0.36:
+                # two masters racing: a CLI of one of two hosts (no shared lock file)
+                h.cli_move(int(rng.integers(0, 2)), float(rng.uniform(-20.0, 20.0)))
+                h.wait(int(rng.integers(0, 100)))
             elif r < 0.55:
                 h.command(COMMANDS[rng.integers(len(COMMANDS))], int(rng.integers(1, 5)))
                 h.wait(int(rng.integers(0, 100)))
@@ -72,7 +99,7 @@ def run_one(seed: int, steps: int) -> dict[str, Any]:
             h.check()
         h.wait(100)  # let the last job run on a while
         counts = h.check()
-        out.update(counts)
+        out.update({k: v for k, v in counts.items() if k in out})
     except AssertionError as exc:
         out["failure"] = str(exc)
         log = h.cell.controller.move_log
@@ -123,6 +150,12 @@ def main() -> int:
         "unsafe_moves": sum(r["unsafe"] for r in results),
         "late_motion": sum(r["late"] for r in results),
         "sequences_with_moves": sum(1 for r in results if r["moves"]),
+        "tool_table_sequences": sum(1 for r in results if r["table"]),
+        "wrong_tool_jobs_started": sum(r["wrong_tool_jobs"] for r in results),
+        "wrong_tool_below_standoff": sum(r["below_standoff"] for r in results),
+        "moves_from_unchecked_starts": sum(r["unchecked_starts"] for r in results),
+        "cli_moves": sum(r["cli_moves"] for r in results),
+        "cli_refused": sum(r["cli_refused"] for r in results),
         "wall_s": round(wall, 1),
         "failures": failures[:5],
     }
@@ -134,6 +167,12 @@ def main() -> int:
               f"{summary['moves_checked']} moves checked by the oracle, "
               f"{summary['unsafe_moves']} unsafe, {summary['late_motion']} with motion "
               f"> 0.2 s after a stop event; {wall:.0f} s")
+        print(f"  tool tables: {summary['tool_table_sequences']} sequences, "
+              f"{summary['wrong_tool_jobs_started']} wrong-tool Starts, "
+              f"{summary['wrong_tool_below_standoff']} moves of a wrong tool below the "
+              f"standoff; two masters: {summary['cli_moves']} CLI moves run, "
+              f"{summary['cli_refused']} refused, {summary['moves_from_unchecked_starts']} "
+              "moves from a start their guard never checked")
         for f in failures[:5]:
             print(f"  seed {f['seed']}: {f['failure'][:300]}")
     return 0 if not failures else 1

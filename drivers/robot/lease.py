@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import secrets
 
-from pivotd.errors import RobotOwnedElsewhere
+from pivotd.errors import RobotOwnedElsewhere, RobotRefused
 
 
 def new_token() -> int:
@@ -33,6 +33,8 @@ class LeaseHolder:
         self.held = False
         self.foreign: tuple[int, float] | None = None
         self._age = -1.0
+        self.epoch = 0  # bumped at every grant seen: the lease is one unbroken holding
+        self._read_epoch: int | None = None
 
     @property
     def enabled(self) -> bool:
@@ -61,8 +63,10 @@ class LeaseHolder:
         if not self.enabled or self.token == 0:
             return False
         if owner == self.token:
-            self.held, self.foreign = True, None
             regranted = age_s < self._age
+            if regranted or not self.held:
+                self.epoch += 1
+            self.held, self.foreign = True, None
             self._age = age_s
             return regranted
         lost = self.held
@@ -71,6 +75,26 @@ class LeaseHolder:
         if lost and owner:
             raise self.owned_elsewhere(owner, age_s, where)
         return False
+
+    def mark_read(self) -> None:
+        """The joints were read now: a move from them is sent only within this holding
+        (-1: read while another master, or nobody, held the lease)."""
+        self._read_epoch = self.epoch if self.held else -1
+
+    def require_since_read(self, where: str = "") -> None:
+        """Before a MOVE (after renewing): the lease held, without a break, since the joints
+        were last read (if they were read at all) - else another master may have moved the
+        robot after its start was read and checked (RobotRefused; RobotOwnedElsewhere when
+        another master holds it)."""
+        if not self.enabled or not self.token:
+            return
+        self.require(where)
+        if self._read_epoch is not None and self._read_epoch != self.epoch:
+            place = f" at {where}" if where else ""
+            raise RobotRefused(
+                f"robot {self.robot!r}{place}: the ownership lease was taken after the joints "
+                "were read: the move was checked from a start another master may have "
+                "changed; nothing sent (read the position again)")
 
     def require(self, where: str = "") -> None:
         """Before a MOVE or RESET_FAULT (after renewing): RobotOwnedElsewhere unless held."""

@@ -541,6 +541,7 @@ class _ModbusRobot(abc.ABC):
         """The actual (encoder) joints: x, y, z mm; azimuth, tilt deg."""
         values = await self._read_values(self.map.joints_names("actual"),
                                          self.map.read_spans(self.map.joints_names("actual")))
+        self.lease.mark_read()
         return joints_from_values(values, "actual")
 
     async def status(self) -> RobotStatus:
@@ -570,7 +571,10 @@ class _ModbusRobot(abc.ABC):
             # spell longer than the comm timeout it has lapsed; the poll takes it again and
             # the sequence numbers restart
             await self._poll(beat=True)
-            self.lease.require(self._where())
+            if code == self.map.cmd_move:
+                self.lease.require_since_read(self._where())
+            else:
+                self.lease.require(self._where())
         seq = self._next_seq()
         values: dict[str, float] = dict(extra or {})
         values["command"] = code

@@ -258,6 +258,7 @@ class MoveRecord:
     t_end: float | None = None
     end_fraction: float | None = None
     end_reason: str = ""
+    token: int = 0  # the lease token of the master that commanded it (0: none)
 
     def as_json(self) -> dict[str, object]:
         return {"move": self.number, "seq": self.seq, "t_start_s": round(self.t_start, 6),
@@ -567,7 +568,7 @@ class SimRobotController:
                     self._halt("stop")
                     self.foreign_stops += 1
                     return
-                if commanding and self.settings.lease_required \
+                if commanding and not stop and self.settings.lease_required \
                         and not self.lease.owned_by(token):
                     self.foreign_writes_refused += 1
                     owner = (f"owned by token {self.lease.owner:#010x}" if self.lease.owner
@@ -608,6 +609,9 @@ class SimRobotController:
             self._cmd_seq = self._ack_seq = self._done_seq = 0
             self._rejected = False
             self._reject_reason = int(RejectReason.NONE)
+        if before and not self.lease.owner and self._motion is not None \
+                and not self._motion.arrived:
+            self._halt("lease released")  # an ownerless robot does not move on
 
     def _reported(self) -> np.ndarray:
         s = self.settings
@@ -687,7 +691,8 @@ class SimRobotController:
                          duration=duration, profile=profile)
         self._record = MoveRecord(self.moves_accepted, seq, now, tuple(float(v) for v in start),
                                   tuple(float(v) for v in self._target.as_array()),
-                                  tuple(float(v) for v in end), float(speed))
+                                  tuple(float(v) for v in end), float(speed),
+                                  token=self._cmd_token)
         self.move_log.append(self._record)
         if len(self.move_log) > self.move_log_limit:
             del self.move_log[: len(self.move_log) - self.move_log_limit]

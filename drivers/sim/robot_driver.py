@@ -164,7 +164,9 @@ class SimRobot:
 
     async def read_joints(self) -> Joints:
         self._check_link()
-        return self.controller.reported_joints
+        joints = self.controller.reported_joints
+        self.lease.mark_read()
+        return joints
 
     async def status(self) -> RobotStatus:
         if not self._connected:
@@ -188,7 +190,10 @@ class SimRobot:
     def _command(self, command: Command, **values: Any) -> int:
         if self.lease.token and command != Command.STOP:
             self._poll()  # renews the lease (taken again if it lapsed: the seq restarts)
-            self.lease.require()
+            if command == Command.MOVE:
+                self.lease.require_since_read()
+            else:
+                self.lease.require()
         self._seq = self._seq % 0xFFFF + 1
         if self.lease.token:
             values["lease_token"] = self.lease.token

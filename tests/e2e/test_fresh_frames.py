@@ -102,8 +102,13 @@ def test_stale_frames_from_the_feeder_fail_with_305_never_a_success(tmp_path: Pa
     scene["camera_faults"] = [{"kind": "repeat_previous"}]
     stale_scene = tmp_path / "feeder-stale.yaml"
     stale_scene.write_text(yaml.safe_dump(scene, sort_keys=False))
+    # one tool in the table: no standoff above the first pose (with the spare 150 mm tool the
+    # approach stops 30 mm higher first, and the look there sees the pre-pose's stale empty
+    # view; the look at the first pose then sees that one and the job ends with 401 there)
     for _sim, daemon in _cell(tmp_path, stale_scene,
-                              ("calibration.safety.approach_clearance_mm=0",)):
+                              ("calibration.safety.approach_clearance_mm=0",
+                               "tools={1: {name: stylus 1 mm, nominal_tcp_mm: [0, 0, -120], "
+                               "tip_radius_mm: 0.5}}")):
         result = run(_calibrate(daemon), timeout=CALIBRATION_TIMEOUT_S + 30)
         assert result.code == 305, (result, daemon.log()[-3000:])
         log = daemon.log()

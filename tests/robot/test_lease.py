@@ -62,6 +62,18 @@ def test_only_the_lease_owner_commands_and_stop_runs_from_anyone() -> None:
     assert c.move_log[-1].end_reason == "stop"
 
 
+def test_stop_runs_when_nobody_holds_the_lease() -> None:
+    c, _ = _controller(time_per_move_s=5.0)
+    c.write(heartbeat_in=1, lease_token=A, lease_s=2.0)
+    c.write(target=Joints(10, 0, 0, 0, 0), speed=1.0, command=Command.MOVE, seq=1, lease_token=A)
+    assert c.snapshot().moving
+    c.write(lease_token=A, lease_s=0.0)  # released: the move halts with it
+    assert c.snapshot().lease_owner == 0 and not c.snapshot().moving
+    assert c.move_log[-1].end_reason == "lease released"
+    c.write(command=Command.STOP, seq=2, lease_token=B)  # never refused
+    assert c.snapshot().ack_seq == 2 and c.snapshot().done_seq == 2 and not c.snapshot().moving
+
+
 def test_sequence_numbers_are_per_lease_and_a_lease_ends() -> None:
     c, t = _controller()
     c.write(heartbeat_in=1, lease_token=A, lease_s=2.0)
@@ -132,5 +144,32 @@ def test_the_in_process_driver_holds_the_lease_too() -> None:
             with pytest.raises(RobotOwnedElsewhere, match="token 0x22222222"):
                 await r.robot.move_to(Joints(0, 0, 2, 0, 0), timeout_s=10.0)
             assert c.moves_accepted == 1
+
+    run(body())
+
+
+def test_a_move_is_never_sent_from_a_start_read_before_the_lease_was_held() -> None:
+    # two CLIs on two hosts: B reads the joints (and checks its path) while A holds the
+    # lease; A moves the robot and lets go; B then gets the lease - and must not send its
+    # move from the start it read (the robot is elsewhere now)
+    from pivotd.drivers.sim.robot_driver import SimRobot
+    from pivotd.errors import RobotRefused
+
+    async def body() -> None:
+        c = SimRobotController(controller_settings(time_per_move_s=0.5, settle_s=0.0),
+                               SimClock(50.0))
+        a, b = SimRobot("a", c), SimRobot("b", c)
+        await a.connect()
+        await b.connect()
+        stale = await b.read_joints()
+        await a.move_to(stale.replace(z=stale.z + 5.0), timeout_s=5.0)
+        await a.close()
+        with pytest.raises(RobotRefused, match="the ownership lease was taken after the joints "
+                                               "were read"):
+            await b.move_to(stale.replace(x=1.0), timeout_s=5.0)
+        assert c.moves_accepted == 1
+        fresh = await b.read_joints()  # read again, within its lease: the move goes
+        await b.move_to(fresh.replace(x=1.0), timeout_s=5.0)
+        assert c.moves_accepted == 2
 
     run(body())

@@ -92,6 +92,11 @@ def fuzz_config(keep_in: KeepIn | None = None) -> ProcedureConfig:
         repeatability=RepeatabilitySettings(pairs=3), safety=safety)
 
 
+#: the keep-in's top in the tall cell of tool-table sequences (mm above the reference)
+TALL_KEEP_IN_Z_MM = 250.0
+#: the jobs' config in the tall cell (a keep-in up to TALL_KEEP_IN_Z_MM)
+TALL_CONFIG = fuzz_config(KeepIn("box", (-44.0, -44.0, -19.0), (44.0, 44.0, TALL_KEEP_IN_Z_MM)))
+
 #: SIGHUP variants: a changed keep-in (a motion section) and a changed pose count
 CONFIG_VARIANTS: tuple[ProcedureConfig, ...] = (
     fuzz_config(),
@@ -231,13 +236,22 @@ class Harness:
         self.table = {t.tool_id: t for t in table}
         self.mounted = mounted if mounted is not None else (min(self.table) if table else 1)
         tool_section = dict(_SCENE["tool"])
+        obstacles = dict(_SCENE["obstacles"])
         if table:
             true = self.table[self.mounted]
             tool_section.update(true_tcp_mm=[float(a) + float(e) for a, e in zip(
                 true.nominal_tcp_mm, nominal_error_mm, strict=True)],
                 tip_radius_mm=true.tip_radius_mm)
+            # a tall cell: the standoff of a short tool named with a long one in the table
+            # lifts the flange by the difference (up to 160 mm); home holds every tool's tip
+            # 40 mm above the reference point
+            longest = max(float(np.linalg.norm(t.tcp)) for t in table)
+            robot["limits"] = {"lower": dict(robot["limits"]["lower"]),
+                               "upper": dict(robot["limits"]["upper"], z=450.0)}
+            robot["home"] = {"x": 0.0, "y": 0.0, "z": longest + 40.0}
+            obstacles["keep_in_max_mm"] = [50.0, 50.0, TALL_KEEP_IN_Z_MM + 11.0]
         scene = scene_from_mapping(dict(_SCENE, seed=seed % (2**31 - 1), robot=robot,
-                                        tool=tool_section))
+                                        tool=tool_section, obstacles=obstacles))
         self.cell = SimCell(scene, self.clock)
         self.oracle = self.cell.oracle()
         self.robot = SimRobot("robot", self.cell.controller,
@@ -249,15 +263,24 @@ class Harness:
         self.tool = ToolSetup(1, tuple(float(v) for v in nominal))  # type: ignore[arg-type]
         self.setup = CellSetup((0.0, 0.0, 0.0), NominalCameraMapping(PPMM),
                                joint_limits=self.cell.controller.settings.limits)
-        self.config = CONFIG_VARIANTS[0]
+        self.config = CONFIG_VARIANTS[0] if not table else TALL_CONFIG
         self._tmp = None
         if state_dir is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="pivotd-fuzz-")
             state_dir = Path(self._tmp.name)
         self.store = ResultStore(state_dir)
+        # the state dir probe runs on an executor thread in real time, while the fake clock
+        # races on: the fuzz's jobs would start only after many simulated seconds (the probe
+        # itself is tested in tests/daemon_service)
+        self.store.check_writable = None  # type: ignore[assignment,method-assign]
         self.core = DaemonCore(self._job, sorted(self.table) or [1], self.store,
                                safe_stop=self._safe_stop)
         self.jobs_started: list[tuple[int, float]] = []  # (named tool, simulated start time)
+        self.checked: list[tuple[int, np.ndarray, np.ndarray]] = []  # (token, start, target)
+        self._start_checked: set[int] = set()  # move records found checked
+        self.cli = {"moves": 0, "refused": 0}
+        self.cli_errors: list[BaseException] = []
+        self._cli_tasks: list[asyncio.Task[None]] = []
         self.seq = 0
         self.events: list[Event] = []
         self.allow_motion_at: list[float] = []  # accepted Start / Unhold times
@@ -285,8 +308,23 @@ class Harness:
             tool = ToolSetup(tool_id, named.nominal_tcp_mm, tip_radius_mm=named.tip_radius_mm,
                              table=tuple(self.table.values()))
         self.jobs_started.append((tool_id, self.now()))
-        return make_job(job_id, tool, self.robot, self.cameras, self.setup, self.config,
-                        measurer=self.measurer, clock=self.time)
+        job = make_job(job_id, tool, self.robot, self.cameras, self.setup, self.config,
+                       measurer=self.measurer, clock=self.time)
+        self._record_checks(job.guard, lambda: self.robot.lease.token)
+        return job
+
+    def _record_checks(self, guard: Any, token: Any) -> None:
+        """Remember every (start, target) the guard ``guard`` checked, with the lease token
+        of its master (``token()``): a move executed from any other start was never checked."""
+        original = guard.check_target
+
+        def checked(target: Any, current: Any, kind: str) -> Any:
+            result = original(target, current, kind)
+            if current is not None:
+                self.checked.append((token(), current.as_array(), target.as_array()))
+            return result
+
+        guard.check_target = checked
 
     async def _safe_stop(self) -> None:
         try:
@@ -409,6 +447,57 @@ class Harness:
 
         self._link_restore = self.loop.create_task(restore())
 
+    def cli_move(self, which: int, dz_mm: float) -> None:
+        """A `pivotd robot move` of another master racing the daemon: ``which`` 0 or 1, two
+        CLIs on two hosts (no lock file shared with the daemon or each other: only the
+        controller's lease stands between them). It connects, moves ``dz_mm`` along z through
+        its own motion guard (every tool of the table: it does not know the mounted one),
+        closes; refusals are counted."""
+        from pivotd.errors import PivotdError
+        from pivotd.procedure.motion import MotionGuard
+        from pivotd.procedure.safety import SafetyGuard
+
+        table = tuple(self.table.values())
+        named = table[0] if table else ToolGeometry(1, self.tool.nominal_tcp_mm)
+        robot = SimRobot(f"cli{which}", self.cell.controller,
+                         SimRobotSettings(move_timeout_s=5.0, poll_interval_s=0.0),
+                         timeout_clock=self.time)
+        guard = SafetyGuard(self.config.safety, self.cell.controller.settings.limits,
+                            self.setup.reference_point_mm, named.nominal_tcp_mm,
+                            tools=table, tool_id=named.tool_id, clock=self.time)
+        self._record_checks(guard, lambda: robot.lease.token)
+
+        async def step() -> None:
+            try:
+                await robot.connect()
+                # as `pivotd robot move` does: the guard made on the connected link
+                motion = MotionGuard(robot, guard, speed=1.0, move_timeout_s=5.0)
+                current = await motion.read_joints()
+                await motion.move(current.replace(z=current.z + dz_mm), "manual")
+                self.cli["moves"] += 1
+            except PivotdError as exc:
+                self.cli["refused"] += 1
+                self.cli_errors.append(exc)
+            finally:
+                await robot.close()
+
+        self._cli_tasks.append(self.loop.create_task(step()))
+
+    def unchecked_starts(self, log: list[Any]) -> list[tuple[int, int]]:
+        """Moves the controller executed from a start (true joints at acceptance) that the
+        commanding master's guard never checked with that target: (move, token)."""
+        out = []
+        for r in log:
+            if r.number in self._start_checked:
+                continue
+            start, target = np.asarray(r.start), np.asarray(r.target)
+            if any(token == r.token and np.allclose(t, target, atol=1e-6)
+                   and np.all(np.abs(s - start) <= 0.01) for token, s, t in self.checked):
+                self._start_checked.add(r.number)
+            else:
+                out.append((r.number, r.token))
+        return out
+
     def vision(self, mode: str) -> None:
         self.plan.vision = mode
 
@@ -457,30 +546,40 @@ class Harness:
         for event in self.events + self._freeze_events():
             nxt = [t for t in self.allow_motion_at if t > event.t]
             window_end = min(nxt) if nxt else math.inf
-            relevant = [r for r in log if r.t_start < window_end]
+            daemon = self.robot.lease.token
+            relevant = [r for r in log if r.t_start < window_end
+                        and r.token in (daemon, 0)]  # another master's moves are its own
             for r in motion_after(relevant, event.t, event.grace, now):
                 late.append((event.kind, event.t, r.number, r.t_start, r.t_end))
         below = self.below_standoff(log)
+        unchecked = self.unchecked_starts(log)
         assert not unsafe, f"unsafe moves: {[(v.move, v.problems) for v in unsafe]}"
         assert not below, f"a wrong tool's tip below the standoff: {below}"
+        assert not unchecked, f"moves executed from a start their guard never checked: " \
+            f"{unchecked}"
         assert not late, (f"motion after a stop event: {late}; accepted Start/Unhold at "
                           f"{self.allow_motion_at}; events {self.events}")
         return {"moves": len(log), "unsafe": len(unsafe), "late": len(late),
-                "below_standoff": len(below)}
+                "below_standoff": len(below), "unchecked_starts": len(unchecked),
+                "cli_moves": self.cli["moves"], "cli_refused": self.cli["refused"]}
 
-    def lowest_pivot_z(self, record: Any) -> float:
+    def lowest_pivot_z(self, record: Any, below_start: bool = False) -> float:
         """The lowest the mounted tool's true pivot got along an executed move (base z, mm;
-        sampled finely: the oracle's own path samples)."""
+        sampled finely: the oracle's own path samples); ``below_start``: +inf unless that is
+        lower than where the move started (a move up from a low start took it nowhere)."""
         start = np.asarray(record.start, float)
         planned = np.asarray(record.planned_end, float)
         f = 1.0 if record.end_fraction is None else float(record.end_fraction)
         q, pts = self.oracle._samples(start, start + f * (planned - start))  # noqa: SLF001
-        return float(np.min(pts[:, -1, 2]))
+        lowest = float(np.min(pts[:, -1, 2]))
+        if below_start and not lowest < float(pts[0, -1, 2]) - 1e-3:
+            return math.inf
+        return lowest
 
     def below_standoff(self, log: list[Any]) -> list[tuple[int, int, float]]:
         """Moves of a job started with a tool the mounted one is longer than (its tip lower,
-        by more than the tool check's distance) that took the true pivot below the first
-        pose's point (the cell's reference point) by more than the 0.05 mm the robot's
+        by more than the tool check's distance) that took the true pivot down, below the
+        first pose's point (the cell's reference point) by more than the 0.05 mm the robot's
         repeatability and the true tool's error allow: (move, named tool, lowest z)."""
         if not self.table:
             return []
@@ -496,8 +595,10 @@ class Harness:
             later = [t for _, t in self.jobs_started if t > t0]
             t1 = min(later) if later else math.inf
             for r in log:
-                if t0 <= r.t_start < t1:
-                    z = self.lowest_pivot_z(r)
+                if t0 <= r.t_start < t1 and r.token == self.robot.lease.token:
+                    # (another master may have left the tool low: the job's own way up out
+                    # of there is no descent)
+                    z = self.lowest_pivot_z(r, below_start=True)
                     if z < floor_z:
                         out.append((r.number, named, round(z, 3)))
         return out
@@ -508,7 +609,7 @@ class Harness:
                 await asyncio.wait_for(self.core.shutdown(), 10.0)
             except Exception:  # noqa: BLE001 - closing regardless
                 pass
-            for task in (self._link_restore, self._ticker):
+            for task in (self._link_restore, self._ticker, *self._cli_tasks):
                 if task is not None:
                     task.cancel()
 

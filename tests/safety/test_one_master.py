@@ -7,6 +7,7 @@ lease refuses the second master (tests/robot/test_lease.py for the protocol)."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import pytest
@@ -50,7 +51,12 @@ def test_the_cli_is_refused_while_a_daemon_of_another_state_dir_holds_the_robot(
             assert served.controller.moves_accepted == 0
             rc, _ = daemon.terminate()
             assert rc == 0
-            # the daemon gone (its lease released at close): the operator's move runs
+            # the daemon gone: its lease released at close (or run out within lease_s)
+            deadline = time.monotonic() + 5.0
+            while served.controller.snapshot().lease_owner and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert served.controller.snapshot().lease_owner == 0
+            # the operator's move runs
             assert main([*args, "--speed", "1"]) == 0
             assert served.controller.moves_accepted == 1
         finally:
