@@ -262,6 +262,7 @@ def test_pivot_over_loopback_modbus() -> None:
 
     async def main():  # noqa: ANN202
         endpoint = await rig.cell.start_robot_tcp()
+        await rig.robot.close()  # the rig's in-process driver lets go of the ownership lease
         robot = ModbusTcpRobot("robot", ModbusTcpSettings(host=endpoint.host, port=endpoint.port))
         await robot.connect()
         try:
