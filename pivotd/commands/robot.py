@@ -119,6 +119,9 @@ async def _run(config: Any, args: argparse.Namespace) -> str:
     try:
         sim_cell = open_sim_cell(config) if config.robot.get("driver") == "sim" else None
         robot = open_robot(config, sim_cell)
+        lease = getattr(robot, "lease", None)
+        if lease is not None and args.robot_command in ("status", "joints"):
+            lease.lease_s = 0.0  # only reading: never take the lease from a daemon
         try:
             await robot.connect()
             try:

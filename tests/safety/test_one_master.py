@@ -49,6 +49,12 @@ def test_the_cli_is_refused_while_a_daemon_of_another_state_dir_holds_the_robot(
                                    "SIGTERM to its pid), or pause its job with the PLC's Hold "
                                    "command and stop it then")
             assert served.controller.moves_accepted == 0
+            # reading needs neither lock nor lease: the daemon keeps its lease
+            owner = served.controller.snapshot().lease_owner
+            assert main(["robot", "joints", *_robot_args(served), "--set",
+                         f"state_dir={operator_state}"]) == 0
+            assert capsys.readouterr().out.startswith("robot (modbus-tcp): x=0.0000 mm")
+            assert served.controller.snapshot().lease_owner == owner
             rc, _ = daemon.terminate()
             assert rc == 0
             # the daemon gone: its lease released at close (or run out within lease_s)
