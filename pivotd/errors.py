@@ -287,6 +287,13 @@ class RobotBusy(RobotError):
     code = 209
 
 
+class RobotOwnedElsewhere(RobotError):
+    """The robot controller is leased by another master (another pivotd, a CLI on another
+    host, a teach pendant program): its ownership lease refuses our commands (STOP works)."""
+
+    code = 211
+
+
 class NonFiniteValue(SafetyError):
     """A NaN or infinite value where a move, a joint reading, a TCP estimate, a residual or
     the stored camera transform needs a number; nothing was sent."""
@@ -311,6 +318,14 @@ class KeepOutViolation(SafetyError):
     sent."""
 
     code = 510
+
+
+class ToolMismatch(SafetyError):
+    """The mounted tool is not the tool the job was started for: the tip was not where that
+    tool's nominal TCP puts it, or its radius was not the table's; the job stopped where it
+    looked and moved no further."""
+
+    code = 511
 # --- trustworthy results: 103-104, 405-409 ----------------------------------
 class StateDirNotWritable(StateError):
     """The state directory cannot be written (read-only, missing permission, full): found at

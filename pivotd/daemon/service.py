@@ -255,6 +255,7 @@ class Service:
     def job_factory(self, job_id: int, tool_id: int) -> Job:
         """The job for (JOB, TOOL_ID), built from the current config (DaemonCore calls it)."""
         from pivotd.procedure.jobs import ToolSetup
+        from pivotd.procedure.tool_table import table_of
 
         assert self.devices is not None
         config = self.config
@@ -262,7 +263,7 @@ class Service:
         setup = ToolSetup(tool_id, tool.nominal_tcp_mm,
                           self.tools.calibrated_tcp_mm.get(tool_id),
                           tip_radius_mm=tool.tip_radius_mm,
-                          tip_roundness_mm=tool.tip_roundness_mm)
+                          tip_roundness_mm=tool.tip_roundness_mm, table=table_of(config.tools))
         # the measured PPMM (stored with the transform) replaces the nominal one,
         # and the tool table's tip radius becomes the vision's radius prior (px)
         from pivotd.calibration.ppmm import measured_cell, vision_with_tip_prior
@@ -405,9 +406,9 @@ class Service:
         await asyncio.get_running_loop().run_in_executor(
             None, recover_incomplete_reports, self.config.report_dir, self.store.records())
         # one owner of the robot: `pivotd robot move` refuses while this daemon holds it
-        from pivotd.daemon.robot_lock import RobotLock
+        from pivotd.daemon.robot_lock import RobotLock, robot_endpoint
 
-        self.robot_lock = RobotLock(config.state_dir, "pivotd run")
+        self.robot_lock = RobotLock(config.state_dir, "pivotd run", robot_endpoint(config.robot))
         self.robot_lock.acquire()
         self.notifier.status("connecting devices")
         opener = self.device_opener or open_devices

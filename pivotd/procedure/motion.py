@@ -35,7 +35,7 @@ import asyncio
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Awaitable, Callable, Sequence
 
 import numpy as np
 
@@ -60,6 +60,7 @@ from pivotd.procedure.safety import (
     finite_joints,
     finite_vector,
 )
+from pivotd.procedure.tool_table import ApproachStop, approach_stops
 from pivotd.procedure.worker import run_in_vision_worker
 from pivotd.protocols import ControllerLimits, Robot
 
@@ -77,6 +78,10 @@ ALREADY_THERE_DEG = 0.002
 #: step is above the ~0.001 deg by which a servo move re-commands the rotary axes where the
 #: encoders say they are (not a move of their gears)
 APPROACH_STEP = np.array([1e-5, 1e-5, 1e-5, 0.005, 0.005])
+
+#: what the approach calls at each of its stops (the job's tool check): rules tools out on the
+#: guard or raises (ToolMismatch) - the robot then moves no further
+LookAtStop = Callable[[ApproachStop, Joints], Awaitable[None]]
 #: smallest speed fraction ever sent (the controller accepts (0, 1])
 MIN_SPEED_FRACTION = 1e-4
 #: Planned moves stay this far inside a joint limit (mm): the controller rounds targets.
@@ -349,10 +354,15 @@ class MotionGuard:
         return reached
 
     async def approach(self, tcp_mm: np.ndarray, point_mm: np.ndarray, azimuth: float,
-                       tilt: float) -> Joints:
+                       tilt: float, look: LookAtStop | None = None) -> Joints:
         """A job's first move: lift straight up if the tip is below the pre-pose, go to the
-        pre-pose ``approach_clearance_mm`` above the first pose (base +z), then descend at
-        ``descent_speed_mm_s``. Returns the reported joints at the first pose."""
+        pre-pose ``approach_clearance_mm`` above the standoff, then descend at
+        ``descent_speed_mm_s`` through the stops of
+        :func:`pivotd.procedure.tool_table.approach_stops` (``look(stop, joints)`` at each:
+        it rules tools out or raises; the last stop is the first pose). The standoff is the
+        first stop: where no tool of the table still a candidate has its tip lower than the
+        first pose's point. Without ``look`` the descent goes straight to the first pose.
+        Returns the reported joints at the first pose."""
         self._narrow_limits()
         lim = self.guard.limits
         g = self.guard.geometry
@@ -361,7 +371,14 @@ class MotionGuard:
         # the job's own azimuth, not the nearest equivalent: its later poses follow the plan
         # from there (an approach may turn farther; max_move.approach allows it)
         target = self.about_pivot(tcp_mm, point, azimuth, tilt)
-        clearance = self._approach_clearance(tcp_mm, point, azimuth, tilt, target)
+        stops = [ApproachStop(0.0, (self.guard.tool_id,))]
+        if look is not None and not self.guard.confirmed:
+            stops = approach_stops(target, self.guard.tools, self.guard.tool_id,
+                                   self.guard.candidates, lim.tool_check.max_tip_error_mm, g)
+        # the pre-pose above the standoff, within the z joint limit (a stop the limit leaves
+        # no room for is refused by the guard when the descent gets there)
+        clearance = self._approach_clearance(tcp_mm, point, azimuth, tilt, target,
+                                             stops[0].lift_mm + lim.approach_clearance_mm)
         up = np.array([0.0, 0.0, clearance])
         if clearance > 0.0:
             nominal = self.guard.nominal_tcp_mm
@@ -374,17 +391,24 @@ class MotionGuard:
                 await self.move(_linear(start, np.array([0.0, 0.0, rise]), g), "retreat")
             await self.move_about_pivot(tcp_mm, point + up, azimuth, tilt, "approach",
                                         unwrap=False)
-            target = self.about_pivot(tcp_mm, point, azimuth, tilt)
-        return await self.move(target, "approach", cap_mm_s=lim.descent_speed_mm_s)
+        reached = start
+        for stop in stops:
+            if not set(stop.expected) & set(self.guard.candidates):
+                continue  # every tool this stop is for was ruled out at an earlier one
+            joints = self.about_pivot(tcp_mm, point + np.array([0.0, 0.0, stop.lift_mm]),
+                                      azimuth, tilt)
+            reached = await self.move(joints, "approach", cap_mm_s=lim.descent_speed_mm_s)
+            if look is not None:
+                await look(stop, reached)
+        return reached
 
     def _approach_clearance(self, tcp_mm: np.ndarray, point: np.ndarray, azimuth: float,
-                            tilt: float, target: Joints) -> float:
-        """The pre-pose height above the first pose (mm, base +z): ``approach_clearance_mm``,
-        or less when the z joint limit leaves less room above the first pose (a long tool,
-        e.g. a 200 mm stylus, puts the flange near the top of the z axis); 0: no pre-pose, the
-        approach goes straight to the first pose at the descent speed (its path is checked
-        against the zones like every move's)."""
-        wanted = self.guard.limits.approach_clearance_mm
+                            tilt: float, target: Joints, wanted: float) -> float:
+        """The pre-pose height above the first pose (mm, base +z): ``wanted`` (the standoff's
+        lift plus ``approach_clearance_mm``), or less when the z joint limit leaves less room
+        above the first pose (a long tool, e.g. a 200 mm stylus, puts the flange near the top
+        of the z axis); 0: no pre-pose, the approach goes straight to the first pose at the
+        descent speed (its path is checked against the zones like every move's)."""
         if wanted <= 0.0:
             return 0.0
         pre = self.about_pivot(tcp_mm, point + np.array([0.0, 0.0, wanted]), azimuth, tilt)

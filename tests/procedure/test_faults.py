@@ -104,11 +104,12 @@ def test_camera_faults_the_vision_copes_with(fault: dict[str, Any]) -> None:
     # tools points ~7 deg away from the commanded direction: within the stem check's 10 deg,
     # set for the small frames' clipped stems, so that check does not end it earlier)
     ({"kind": "second_tool"}, 401),
-    # the second tool appears in the x camera's view from its 6th frame on (pose 4); located
-    # on the full frames (no tip window) that view follows it and the servo moves the pose by
-    # about 1.3 mm: the poses no longer share one pivot, the residuals say so and the 95 %
-    # bound (~1.4 mm) is far above the gate: 403, never a success
-    ({"kind": "second_tool", "camera": "x", "from_grab": 6}, 403),
+    # the second tool appears in the x camera's view from its 7th frame on (pose 4; the first
+    # frame is the tool check's look at the first pose); located on the full frames (no tip
+    # window) that view follows it and the servo moves the pose by about 1.3 mm: the poses no
+    # longer share one pivot, the residuals say so and the 95 % bound (~1.4 mm) is far above
+    # the gate: 403, never a success
+    ({"kind": "second_tool", "camera": "x", "from_grab": 7}, 403),
 ])
 def test_second_tool_ends_the_job_with_its_code(fault: dict[str, Any], code: int) -> None:
     rig = make_rig(camera_faults=[fault])
@@ -163,6 +164,7 @@ def test_robot_connection_lost_over_modbus() -> None:
 
     async def main() -> BaseException:
         endpoint = await rig.cell.start_robot_tcp()
+        await rig.robot.close()  # the rig's in-process driver lets go of the ownership lease
         robot = ModbusTcpRobot("robot", ModbusTcpSettings(host=endpoint.host, port=endpoint.port))
         await robot.connect()
         rig.cell.controller.set_faults(RobotFaults(drop_connection_after_requests=10))

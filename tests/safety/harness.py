@@ -55,6 +55,7 @@ from pivotd.procedure.config import (
 )
 from pivotd.procedure.jobs import CellSetup, ToolSetup, make_job
 from pivotd.procedure.measure import PairShift, ViewCircle, ViewShift
+from pivotd.procedure.tool_table import ToolGeometry
 from pivotd.protocols import Frame
 
 TICK_S = 0.04  # simulated seconds per ticker turn
@@ -90,6 +91,11 @@ def fuzz_config(keep_in: KeepIn | None = None) -> ProcedureConfig:
         camera_to_robot=CameraToRobotSettings(points_per_axis=2, step_mm=0.5),
         repeatability=RepeatabilitySettings(pairs=3), safety=safety)
 
+
+#: the keep-in's top in the tall cell of tool-table sequences (mm above the reference)
+TALL_KEEP_IN_Z_MM = 250.0
+#: the jobs' config in the tall cell (a keep-in up to TALL_KEEP_IN_Z_MM)
+TALL_CONFIG = fuzz_config(KeepIn("box", (-44.0, -44.0, -19.0), (44.0, 44.0, TALL_KEEP_IN_Z_MM)))
 
 #: SIGHUP variants: a changed keep-in (a motion section) and a changed pose count
 CONFIG_VARIANTS: tuple[ProcedureConfig, ...] = (
@@ -169,7 +175,8 @@ class FuzzMeasurer:
         out = []
         for view in "xy":
             u, v = self._lie(self._uv(view))
-            out.append(ViewCircle((float(u), float(v)), (float(u) - 180.0, float(v)), 180.0, "raw"))
+            r = float(self.cell.scene.tool.tip_radius_mm) * PPMM  # the mounted tool's tip
+            out.append(ViewCircle((float(u), float(v)), (float(u) - r, float(v)), r, "raw"))
         return out[0], out[1]
 
     def _lie(self, d: np.ndarray) -> np.ndarray:
@@ -214,7 +221,11 @@ class Harness:
     """One fuzz sequence (see the module docstring). Call ``run(coro)`` for every step."""
 
     def __init__(self, seed: int, nominal_error_mm: tuple[float, float, float] = (0, 0, 0),
-                 state_dir: Path | None = None) -> None:
+                 state_dir: Path | None = None, table: tuple[ToolGeometry, ...] = (),
+                 mounted: int | None = None) -> None:
+        """``table``: a tool table (the PLC's TOOL_ID picks the job's tool from it; empty:
+        tool 1 with the scene's TCP + ``nominal_error_mm``); ``mounted``: the table's tool
+        really in the gripper (its nominal TCP + ``nominal_error_mm``, its tip radius)."""
         self.loop = asyncio.new_event_loop()
         self.rng = np.random.default_rng(seed)
         self.plan = Plan(rng=self.rng)
@@ -222,7 +233,25 @@ class Harness:
         self.clock = SimClock(1.0, monotonic=self.time)
         robot = dict(_SCENE["robot"], max_speed_mm_s=300.0, max_speed_deg_s=200.0,
                      accel_mm_s2=3000.0, accel_deg_s2=2000.0, settle_s=0.04)
-        scene = scene_from_mapping(dict(_SCENE, seed=seed % (2**31 - 1), robot=robot))
+        self.table = {t.tool_id: t for t in table}
+        self.mounted = mounted if mounted is not None else (min(self.table) if table else 1)
+        tool_section = dict(_SCENE["tool"])
+        obstacles = dict(_SCENE["obstacles"])
+        if table:
+            true = self.table[self.mounted]
+            tool_section.update(true_tcp_mm=[float(a) + float(e) for a, e in zip(
+                true.nominal_tcp_mm, nominal_error_mm, strict=True)],
+                tip_radius_mm=true.tip_radius_mm)
+            # a tall cell: the standoff of a short tool named with a long one in the table
+            # lifts the flange by the difference (up to 160 mm); home holds every tool's tip
+            # 40 mm above the reference point
+            longest = max(float(np.linalg.norm(t.tcp)) for t in table)
+            robot["limits"] = {"lower": dict(robot["limits"]["lower"]),
+                               "upper": dict(robot["limits"]["upper"], z=450.0)}
+            robot["home"] = {"x": 0.0, "y": 0.0, "z": longest + 40.0}
+            obstacles["keep_in_max_mm"] = [50.0, 50.0, TALL_KEEP_IN_Z_MM + 11.0]
+        scene = scene_from_mapping(dict(_SCENE, seed=seed % (2**31 - 1), robot=robot,
+                                        tool=tool_section, obstacles=obstacles))
         self.cell = SimCell(scene, self.clock)
         self.oracle = self.cell.oracle()
         self.robot = SimRobot("robot", self.cell.controller,
@@ -234,13 +263,24 @@ class Harness:
         self.tool = ToolSetup(1, tuple(float(v) for v in nominal))  # type: ignore[arg-type]
         self.setup = CellSetup((0.0, 0.0, 0.0), NominalCameraMapping(PPMM),
                                joint_limits=self.cell.controller.settings.limits)
-        self.config = CONFIG_VARIANTS[0]
+        self.config = CONFIG_VARIANTS[0] if not table else TALL_CONFIG
         self._tmp = None
         if state_dir is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="pivotd-fuzz-")
             state_dir = Path(self._tmp.name)
         self.store = ResultStore(state_dir)
-        self.core = DaemonCore(self._job, [1], self.store, safe_stop=self._safe_stop)
+        # the state dir probe runs on an executor thread in real time, while the fake clock
+        # races on: the fuzz's jobs would start only after many simulated seconds (the probe
+        # itself is tested in tests/daemon_service)
+        self.store.check_writable = None  # type: ignore[assignment,method-assign]
+        self.core = DaemonCore(self._job, sorted(self.table) or [1], self.store,
+                               safe_stop=self._safe_stop)
+        self.jobs_started: list[tuple[int, float]] = []  # (named tool, simulated start time)
+        self.checked: list[tuple[int, np.ndarray, np.ndarray]] = []  # (token, start, target)
+        self._start_checked: set[int] = set()  # move records found checked
+        self.cli = {"moves": 0, "refused": 0}
+        self.cli_errors: list[BaseException] = []
+        self._cli_tasks: list[asyncio.Task[None]] = []
         self.seq = 0
         self.events: list[Event] = []
         self.allow_motion_at: list[float] = []  # accepted Start / Unhold times
@@ -255,11 +295,36 @@ class Harness:
     def _job(self, job_id: int, tool_id: int) -> Any:
         import pivotd.procedure.jobs.base as base
         import pivotd.procedure.jobs.pivot as pivot
+        import pivotd.procedure.motion as motion
 
         base.run_in_vision_worker = self._inline  # type: ignore[assignment]
         pivot.run_in_vision_worker = self._inline  # type: ignore[assignment]
-        return make_job(job_id, self.tool, self.robot, self.cameras, self.setup, self.config,
-                        measurer=self.measurer, clock=self.time)
+        # the guard's path checks too: on a thread they take real time, during which the
+        # fake clock runs on and the controller's comm watchdog would see no HEARTBEAT_IN
+        motion.run_in_vision_worker = self._inline  # type: ignore[assignment]
+        tool = self.tool
+        if self.table:
+            named = self.table[tool_id]
+            tool = ToolSetup(tool_id, named.nominal_tcp_mm, tip_radius_mm=named.tip_radius_mm,
+                             table=tuple(self.table.values()))
+        self.jobs_started.append((tool_id, self.now()))
+        job = make_job(job_id, tool, self.robot, self.cameras, self.setup, self.config,
+                       measurer=self.measurer, clock=self.time)
+        self._record_checks(job.guard, lambda: self.robot.lease.token)
+        return job
+
+    def _record_checks(self, guard: Any, token: Any) -> None:
+        """Remember every (start, target) the guard ``guard`` checked, with the lease token
+        of its master (``token()``): a move executed from any other start was never checked."""
+        original = guard.check_target
+
+        def checked(target: Any, current: Any, kind: str) -> Any:
+            result = original(target, current, kind)
+            if current is not None:
+                self.checked.append((token(), current.as_array(), target.as_array()))
+            return result
+
+        guard.check_target = checked
 
     async def _safe_stop(self) -> None:
         try:
@@ -303,12 +368,12 @@ class Harness:
     def wait(self, ticks: int) -> None:
         self.run(self._wait_ticks(ticks))
 
-    def command(self, command: Command, job: int = 1) -> bool:
+    def command(self, command: Command, job: int = 1, tool: int = 1) -> bool:
         async def step() -> bool:
             self.seq = self.seq % 0xFFFF + 1
             t = self.now()
             accepted = self.core.command(command, self.seq, job if command == Command.START
-                                         else 0, 1 if command == Command.START else 0)
+                                         else 0, tool if command == Command.START else 0)
             if accepted and command in STOPPING:
                 self.events.append(Event(command.name.lower(), t))
             if accepted and command in (Command.START, Command.UNHOLD):
@@ -324,15 +389,16 @@ class Harness:
 
         return self.run(step())
 
-    def start_job(self, job: int) -> bool:
-        """Clear / Reset as the state needs, then Start ``job`` (what a PLC program does)."""
+    def start_job(self, job: int, tool: int = 1) -> bool:
+        """Clear / Reset as the state needs, then Start ``job`` with TOOL_ID ``tool`` (what a
+        PLC program does)."""
         if self.core.state == State.ABORTED:
             self.command(Command.CLEAR)
             self.wait(2)
         if self.core.state in (State.STOPPED, State.COMPLETE):
             self.command(Command.RESET)
             self.wait(2)
-        return self.command(Command.START, job)
+        return self.command(Command.START, job, tool)
 
     def robot_fault(self, kind: str) -> None:
         """Arm one of the scene's robot faults for the next move (or trigger it now)."""
@@ -380,6 +446,57 @@ class Harness:
             await self.robot.connect()
 
         self._link_restore = self.loop.create_task(restore())
+
+    def cli_move(self, which: int, dz_mm: float) -> None:
+        """A `pivotd robot move` of another master racing the daemon: ``which`` 0 or 1, two
+        CLIs on two hosts (no lock file shared with the daemon or each other: only the
+        controller's lease stands between them). It connects, moves ``dz_mm`` along z through
+        its own motion guard (every tool of the table: it does not know the mounted one),
+        closes; refusals are counted."""
+        from pivotd.errors import PivotdError
+        from pivotd.procedure.motion import MotionGuard
+        from pivotd.procedure.safety import SafetyGuard
+
+        table = tuple(self.table.values())
+        named = table[0] if table else ToolGeometry(1, self.tool.nominal_tcp_mm)
+        robot = SimRobot(f"cli{which}", self.cell.controller,
+                         SimRobotSettings(move_timeout_s=5.0, poll_interval_s=0.0),
+                         timeout_clock=self.time)
+        guard = SafetyGuard(self.config.safety, self.cell.controller.settings.limits,
+                            self.setup.reference_point_mm, named.nominal_tcp_mm,
+                            tools=table, tool_id=named.tool_id, clock=self.time)
+        self._record_checks(guard, lambda: robot.lease.token)
+
+        async def step() -> None:
+            try:
+                await robot.connect()
+                # as `pivotd robot move` does: the guard made on the connected link
+                motion = MotionGuard(robot, guard, speed=1.0, move_timeout_s=5.0)
+                current = await motion.read_joints()
+                await motion.move(current.replace(z=current.z + dz_mm), "manual")
+                self.cli["moves"] += 1
+            except PivotdError as exc:
+                self.cli["refused"] += 1
+                self.cli_errors.append(exc)
+            finally:
+                await robot.close()
+
+        self._cli_tasks.append(self.loop.create_task(step()))
+
+    def unchecked_starts(self, log: list[Any]) -> list[tuple[int, int]]:
+        """Moves the controller executed from a start (true joints at acceptance) that the
+        commanding master's guard never checked with that target: (move, token)."""
+        out = []
+        for r in log:
+            if r.number in self._start_checked:
+                continue
+            start, target = np.asarray(r.start), np.asarray(r.target)
+            if any(token == r.token and np.allclose(t, target, atol=1e-6)
+                   and np.all(np.abs(s - start) <= 0.01) for token, s, t in self.checked):
+                self._start_checked.add(r.number)
+            else:
+                out.append((r.number, r.token))
+        return out
 
     def vision(self, mode: str) -> None:
         self.plan.vision = mode
@@ -429,13 +546,62 @@ class Harness:
         for event in self.events + self._freeze_events():
             nxt = [t for t in self.allow_motion_at if t > event.t]
             window_end = min(nxt) if nxt else math.inf
-            relevant = [r for r in log if r.t_start < window_end]
+            daemon = self.robot.lease.token
+            relevant = [r for r in log if r.t_start < window_end
+                        and r.token in (daemon, 0)]  # another master's moves are its own
             for r in motion_after(relevant, event.t, event.grace, now):
                 late.append((event.kind, event.t, r.number, r.t_start, r.t_end))
+        below = self.below_standoff(log)
+        unchecked = self.unchecked_starts(log)
         assert not unsafe, f"unsafe moves: {[(v.move, v.problems) for v in unsafe]}"
+        assert not below, f"a wrong tool's tip below the standoff: {below}"
+        assert not unchecked, f"moves executed from a start their guard never checked: " \
+            f"{unchecked}"
         assert not late, (f"motion after a stop event: {late}; accepted Start/Unhold at "
                           f"{self.allow_motion_at}; events {self.events}")
-        return {"moves": len(log), "unsafe": len(unsafe), "late": len(late)}
+        return {"moves": len(log), "unsafe": len(unsafe), "late": len(late),
+                "below_standoff": len(below), "unchecked_starts": len(unchecked),
+                "cli_moves": self.cli["moves"], "cli_refused": self.cli["refused"]}
+
+    def lowest_pivot_z(self, record: Any, below_start: bool = False) -> float:
+        """The lowest the mounted tool's true pivot got along an executed move (base z, mm;
+        sampled finely: the oracle's own path samples); ``below_start``: +inf unless that is
+        lower than where the move started (a move up from a low start took it nowhere)."""
+        start = np.asarray(record.start, float)
+        planned = np.asarray(record.planned_end, float)
+        f = 1.0 if record.end_fraction is None else float(record.end_fraction)
+        q, pts = self.oracle._samples(start, start + f * (planned - start))  # noqa: SLF001
+        lowest = float(np.min(pts[:, -1, 2]))
+        if below_start and not lowest < float(pts[0, -1, 2]) - 1e-3:
+            return math.inf
+        return lowest
+
+    def below_standoff(self, log: list[Any]) -> list[tuple[int, int, float]]:
+        """Moves of a job started with a tool the mounted one is longer than (its tip lower,
+        by more than the tool check's distance) that took the true pivot down, below the
+        first pose's point (the cell's reference point) by more than the 0.05 mm the robot's
+        repeatability and the true tool's error allow: (move, named tool, lowest z)."""
+        if not self.table:
+            return []
+        out = []
+        mounted = self.table[self.mounted]
+        tol = self.config.safety.tool_check.max_tip_error_mm
+        floor_z = float(self.setup.reference_point_mm[2]) - 0.05 - float(
+            np.max(np.abs(np.asarray(self.cell.true_tcp_mm) - mounted.tcp)))
+        for named, t0 in self.jobs_started:
+            longer = mounted.tcp[2] < self.table[named].tcp[2] - tol  # tilt 0: tcp z < 0
+            if not longer:
+                continue
+            later = [t for _, t in self.jobs_started if t > t0]
+            t1 = min(later) if later else math.inf
+            for r in log:
+                if t0 <= r.t_start < t1 and r.token == self.robot.lease.token:
+                    # (another master may have left the tool low: the job's own way up out
+                    # of there is no descent)
+                    z = self.lowest_pivot_z(r, below_start=True)
+                    if z < floor_z:
+                        out.append((r.number, named, round(z, 3)))
+        return out
 
     def close(self) -> None:
         async def shutdown() -> None:
@@ -443,7 +609,7 @@ class Harness:
                 await asyncio.wait_for(self.core.shutdown(), 10.0)
             except Exception:  # noqa: BLE001 - closing regardless
                 pass
-            for task in (self._link_restore, self._ticker):
+            for task in (self._link_restore, self._ticker, *self._cli_tasks):
                 if task is not None:
                     task.cancel()
 
