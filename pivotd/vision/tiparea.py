@@ -250,6 +250,9 @@ def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
         run = _contiguous_run(np.where(near_border[:, None], np.inf, pix),
                               int(np.argmin(pix @ np.asarray(body_dir))), search)
         pix = pix[np.sort(run)]
+    if len(pix) < 8:
+        # nothing of the outline is left away from the frame's edge: no tip to measure
+        raise VisionError("the tool's outline near the tip lies on the image border")
     if cfg.edges == "pixel":
         outline = pix
     else:

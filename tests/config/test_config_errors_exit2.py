@@ -73,7 +73,7 @@ LIMITS_INVERTED = ("robot.limits={lower: {x: 5, y: -1, z: -1, azimuth: -1, tilt:
         (["robot.speed_cap=1"], "robot.speed_cap: unknown key (known here: ack_timeout_s, "
          "heartbeat_timeout_s, lease_s, limits, move_timeout_s, poll_interval_s)"),
         (["cameras.x.exposure=1"], "cameras.x.exposure: unknown key (known here: "
-         "grab_timeout_s, view)"),
+         "grab_timeout_s, view, windows)"),
         (["robot.driver=modbus"], "robot.driver: unknown driver 'modbus' (known: modbus-rtu, "
          "modbus-tcp, sim)"),
         (["cameras.y.driver=pylon"], "cameras.y.driver: unknown driver 'pylon' (known: "

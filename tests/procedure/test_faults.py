@@ -184,9 +184,10 @@ def test_robot_connection_lost_over_modbus() -> None:
 
 
 def test_a_failed_job_says_how_far_it_got() -> None:
-    """A camera timeout at the 3rd grab: the job measured the reference pose, grabbed two
-    pairs and moved the robot; work_done (what the failure's history record keeps) says so."""
-    rig = make_rig(camera_faults=[{"kind": "timeout", "from_grab": 3, "grabs": 1}])
+    """A camera timeout at the 4th grab (the 1st is the tool check's look at the first pose,
+    not a calibration pair): the job measured the reference pose, grabbed two pairs and moved
+    the robot; work_done (what the failure's history record keeps) says so."""
+    rig = make_rig(camera_faults=[{"kind": "timeout", "from_grab": 4, "grabs": 1}])
     job = make_job(1, rig.tool, rig.robot, rig.cameras, rig.setup, ProcedureConfig())
     with pytest.raises(Exception) as info:
         asyncio.run(job.run(lambda p: None))

@@ -80,12 +80,12 @@ def test_a_pose_that_needs_a_servo_move_after_all_brings_the_robot_back(
 @pytest.mark.parametrize("see_while_moving", [False, True])
 def test_a_failed_measurement_stops_the_job_before_the_move_after_next(
         see_while_moving: bool) -> None:
-    # the tool out of the x camera's view at pose 5's grab (grab 7: the reference, two poses
-    # with a servo move each, pose 4): the vision refuses it (401); the motion check, which
-    # would refuse it at the grab already, is off
+    # the tool out of the x camera's view at pose 5's grab (grab 8: the tool check's look at
+    # the first pose, the reference, two poses with a servo move each, pose 4): the vision
+    # refuses it (401); the motion check, which would refuse it at the grab already, is off
     config = replace(ProcedureConfig(), see_while_moving=see_while_moving,
                      motion_check=MotionCheckConfig(enabled=False))
-    rig = make_rig(camera_faults=[{"kind": "out_of_view", "camera": "x", "from_grab": 7,
+    rig = make_rig(camera_faults=[{"kind": "out_of_view", "camera": "x", "from_grab": 8,
                                    "grabs": 1}])
     job = make_job(1, rig.tool, rig.robot, rig.cameras, rig.setup, config)
     with pytest.raises(VisionError) as info:

@@ -128,10 +128,14 @@ class Plan:
 
 
 class FuzzCamera:
-    def __init__(self, view: str, plan: Plan) -> None:
+    def __init__(self, view: str, plan: Plan, cell: SimCell) -> None:
         self.name = f"fuzz-{view}"
         self.plan = plan
+        self.cell = cell
         self.sequence = 0
+        #: the true pivot (base, mm) when the last frame was grabbed: what that frame shows,
+        #: also when it is measured later, during the next move (seeing while moving)
+        self.truth_mm: np.ndarray | None = None
 
     async def open(self) -> None:
         return None
@@ -146,6 +150,7 @@ class FuzzCamera:
         self.sequence += 1
         if self.plan.camera == "timeout":
             raise CameraTimeout(f"{self.name}: no frame (fuzz)")
+        self.truth_mm = self.cell.true_pivot_mm()
         level = 0 if self.plan.camera == "blank" else 200
         return Frame(np.full((16, 16), level, np.uint8), 0.0, self.name, 1000.0, self.sequence)
 
@@ -153,9 +158,11 @@ class FuzzCamera:
 class FuzzMeasurer:
     """The true pivot through ideal telecentric cameras, corrupted as ``plan.vision`` says."""
 
-    def __init__(self, cell: SimCell, plan: Plan) -> None:
+    def __init__(self, cell: SimCell, plan: Plan,
+                 cameras: dict[str, FuzzCamera] | None = None) -> None:
         self.cell = cell
         self.plan = plan
+        self.cameras = cameras or {}
         self.reference: dict[str, np.ndarray] = {}
 
     def _uv(self, view: str) -> np.ndarray:
@@ -163,7 +170,9 @@ class FuzzMeasurer:
         outside the camera's field of view: no vision, lying or not, reports a tip it cannot
         see (this is what stops a job whose nominal TCP is grossly wrong at its reference
         pair: the guard checks paths with the nominal TCP, good to the field of view)."""
-        p = self.cell.true_pivot_mm()
+        camera = self.cameras.get(view)
+        grabbed = camera.truth_mm if camera is not None else None
+        p = grabbed if grabbed is not None else self.cell.true_pivot_mm()
         d = p - np.asarray(self.cell.scene.reference_mm, float)
         uv = np.array([d[2], d[0] if view == "x" else d[1]]) * PPMM
         model = self.cell.camera_models[view]
@@ -257,8 +266,9 @@ class Harness:
         self.robot = SimRobot("robot", self.cell.controller,
                               SimRobotSettings(move_timeout_s=5.0, poll_interval_s=0.0),
                               timeout_clock=self.time)
-        self.cameras = (FuzzCamera("x", self.plan), FuzzCamera("y", self.plan))
-        self.measurer = FuzzMeasurer(self.cell, self.plan)
+        self.cameras = (FuzzCamera("x", self.plan, self.cell),
+                        FuzzCamera("y", self.plan, self.cell))
+        self.measurer = FuzzMeasurer(self.cell, self.plan, dict(zip("xy", self.cameras, strict=True)))
         nominal = np.asarray(scene.tool.true_tcp_mm) + np.asarray(nominal_error_mm, float)
         self.tool = ToolSetup(1, tuple(float(v) for v in nominal))  # type: ignore[arg-type]
         self.setup = CellSetup((0.0, 0.0, 0.0), NominalCameraMapping(PPMM),
