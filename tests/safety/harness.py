@@ -268,7 +268,8 @@ class Harness:
                               timeout_clock=self.time)
         self.cameras = (FuzzCamera("x", self.plan, self.cell),
                         FuzzCamera("y", self.plan, self.cell))
-        self.measurer = FuzzMeasurer(self.cell, self.plan, dict(zip("xy", self.cameras, strict=True)))
+        self.measurer = FuzzMeasurer(self.cell, self.plan,
+                                     dict(zip("xy", self.cameras, strict=True)))
         nominal = np.asarray(scene.tool.true_tcp_mm) + np.asarray(nominal_error_mm, float)
         self.tool = ToolSetup(1, tuple(float(v) for v in nominal))  # type: ignore[arg-type]
         self.setup = CellSetup((0.0, 0.0, 0.0), NominalCameraMapping(PPMM),
