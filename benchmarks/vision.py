@@ -17,12 +17,17 @@ Prints, in one run and single-threaded:
      azimuths, misaligned cameras, noise, vignetting, dust: centre RMS/max and bottom RMS per
      shape and over all (targets: centre RMS <= 0.02 px, max <= 0.05 px, bottom RMS <= 0.05 px);
  (h) images from a renderer independent of the project's (tests/vision/independent_render.py:
-     a pencil profile rasterised by supersampling, tilt 0) over tip radii and cone angles.
+     a pencil profile rasterised by supersampling, tilt 0) over tip radii and cone angles;
+ (i) the geometric edge: radius error beside centre error over edge profiles (a bright halo
+     outside the silhouette of 15-50 %, a +-15 % backlight gradient, low contrast 150/70 grey,
+     blur up to 3 px, combinations), 1280x1024 and 2448x2048 frames, tilts 0-50 deg, with the
+     fitted edge model (default) against the mid-level edge (the baseline, same images)
+     (targets: radius error max <= 0.05 px, centre RMS <= 0.02 px).
 Every pair is rendered with the cameras slightly off the robot axes (``CAMERAS``: 0.2-0.4 deg
 about each base axis); the pipeline is not told.
 
 Run: ``.venv/bin/python benchmarks/vision.py`` (``--quick`` for a smaller set, ``--sweep-only``
-for (g) and (h) alone).
+for (g) and (h) alone, ``--edges-only`` for (i) alone).
 """
 
 from __future__ import annotations
@@ -223,6 +228,85 @@ def independent(cfg: VisionConfig) -> dict[str, float]:
             "bottom_rms": float(np.sqrt((b ** 2).mean())), "views": len(e)}
 
 
+EDGE_CASES: dict[str, dict[str, float]] = {
+    "plain": {},
+    "halo 30 % / 1.5 px": {"halo_amplitude": 0.3, "halo_width_px": 1.5},
+    "halo 15 % / 0.8 px": {"halo_amplitude": 0.15, "halo_width_px": 0.8},
+    "halo 50 % / 3 px, blur 2": {"halo_amplitude": 0.5, "halo_width_px": 3.0,
+                                 "blur_sigma_px": 2.0},
+    "gradient +-15 %": {"backlight_gradient": 0.15, "backlight_gradient_deg": 35.0},
+    "low contrast 150/70": {"background_grey": 150.0, "tool_grey": 70.0},
+    "blur 3 px": {"blur_sigma_px": 3.0},
+    "halo, gradient, 150/70": {"halo_amplitude": 0.25, "halo_width_px": 1.5,
+                               "backlight_gradient": 0.15, "backlight_gradient_deg": 200.0,
+                               "background_grey": 150.0, "tool_grey": 70.0},
+    "halo, gradient, blur 3": {"halo_amplitude": 0.3, "halo_width_px": 2.0,
+                               "backlight_gradient": 0.15, "backlight_gradient_deg": 120.0,
+                               "blur_sigma_px": 3.0},
+}
+SMALL_CAMERAS = (CameraModel("x", width_px=1280, height_px=1024, ppmm=180.0,
+                             misalignment_deg=(0.3, -0.2, 0.4)),
+                 CameraModel("y", width_px=1280, height_px=1024, ppmm=180.0,
+                             misalignment_deg=(-0.25, 0.35, -0.3)))
+
+
+def edge_cases(per_case: int, seed: int) -> dict[str, dict[str, dict[str, float]]]:
+    """(i): per edge case, for the edge model and the mid-level edge, radius error (mean,
+    max |.|) and centre error (RMS, max), px, over ``per_case`` pairs (both views)."""
+    rng = np.random.default_rng(seed)
+    configs = {"model": VisionConfig(), "mid-level": VisionConfig(edge_position="mid-level")}
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    every: dict[str, dict[str, list[float]]] = {k: {"r": [], "c": []} for k in configs}
+    for name, keys in EDGE_CASES.items():
+        errs: dict[str, dict[str, list[float]]] = {k: {"r": [], "c": []} for k in configs}
+        for i in range(per_case):
+            shape = ToolShape(body=SHAPES[i % len(SHAPES)])
+            tilt = float(np.linspace(0.0, 50.0, per_case)[i]) if per_case > 1 else 20.0
+            az = float(rng.uniform(0.0, 360.0))
+            cams = SMALL_CAMERAS if i % 2 else CAMERAS
+            cond = ImagingConditions(**keys)
+            pair = render_pair(shape, rng.uniform(-0.05, 0.05, 3), az, tilt, cond, cameras=cams,
+                               rng=rng)
+            for view, rv in zip(("x", "y"), pair, strict=True):
+                for label, cfg in configs.items():
+                    m = locate(rv.image, view, az, tilt, cfg)
+                    dr = m.radius_px - rv.truth.radius_px
+                    dc = float(np.hypot(*np.subtract(m.centre_px, rv.truth.centre_px)))
+                    for bucket in (errs[label], every[label]):
+                        bucket["r"].append(dr)
+                        bucket["c"].append(dc)
+        out[name] = {label: _edge_figures(e) for label, e in errs.items()}
+    out["all"] = {label: _edge_figures(e) for label, e in every.items()}
+    return out
+
+
+def _edge_figures(e: dict[str, list[float]]) -> dict[str, float]:
+    r, c = np.array(e["r"]), np.array(e["c"])
+    return {"radius_mean": float(r.mean()), "radius_max": float(np.abs(r).max()),
+            "centre_rms": float(np.sqrt((c ** 2).mean())), "centre_max": float(c.max()),
+            "views": len(r)}
+
+
+def report_edges(per_case: int) -> bool:
+    res = edge_cases(per_case, seed=23)
+    print(f"(i) geometric edge, {per_case} pairs per case (4 shapes, tilts 0-50 deg, half on "
+          "1280x1024 frames), both views; radius error mean / max |.|, centre RMS / max, px:")
+    print("    case                        edge model                          "
+          "mid-level edge (baseline)")
+    for name, r in res.items():
+        m, b = r["model"], r["mid-level"]
+        print(f"    {name[:26]:26s}  r {m['radius_mean']:+.3f} / {m['radius_max']:.3f}  "
+              f"c {m['centre_rms']:.4f} / {m['centre_max']:.4f}    "
+              f"r {b['radius_mean']:+.3f} / {b['radius_max']:.3f}  "
+              f"c {b['centre_rms']:.4f} / {b['centre_max']:.4f}")
+    a = res["all"]
+    ratio = a["model"]["radius_max"] / max(a["mid-level"]["radius_max"], 1e-9)
+    met = a["model"]["radius_max"] <= 0.05 and a["model"]["centre_rms"] <= 0.02
+    print(f"    radius error max ratio model / mid-level {ratio:.3f}; targets (radius error max "
+          f"<= 0.05 px, centre RMS <= 0.02 px): {'met' if met else 'MISSED'}")
+    return met
+
+
 def report_sweep(per_shape: int) -> bool:
     cfg = VisionConfig()
     res = sweep(cfg, per_shape, seed=17)
@@ -248,11 +332,14 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="fewer pairs (for a smoke run)")
     parser.add_argument("--sweep-only", action="store_true", help="only (g) and (h)")
     parser.add_argument("--timing-only", action="store_true", help="only (a)-(c)")
+    parser.add_argument("--edges-only", action="store_true", help="only (i)")
     parser.add_argument("--per-shape", type=int, default=6, help="poses per shape in (g)")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     if args.sweep_only:
         return 0 if report_sweep(3 if args.quick else args.per_shape) else 1
+    if args.edges_only:
+        return 0 if report_edges(2 if args.quick else 8) else 1
     n_pairs = 8 if args.quick else 40
     t_loc, t_floor = timing(repeats=5 if args.quick else 9, pairs=4 if args.quick else 8)
     print("vision benchmark (single thread, 2448x2048 pairs)")
@@ -273,7 +360,9 @@ def main() -> int:
         dif = difference_accuracy(cfg, n_pairs // 2, seed=13)
         print(f"(f) {label}: difference (bottom shift) error over {dif['views']} views: "
               f"RMS {dif['rms']:.4f} px, max {dif['max']:.4f} px")
-    return 0 if report_sweep(3 if args.quick else args.per_shape) else 1
+    swept = report_sweep(3 if args.quick else args.per_shape)
+    edges = report_edges(2 if args.quick else 8)
+    return 0 if swept and edges else 1
 
 
 if __name__ == "__main__":

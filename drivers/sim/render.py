@@ -27,8 +27,15 @@ Image formation
    covered fraction of the unit pixel square is the trapezoidal CDF of n . (x, y). Only the
    8x8-pixel tiles crossed by an edge are evaluated per pixel (the distance is 1-Lipschitz).
 2. Optical blur: Gaussian PSF ``blur_sigma_px``.
+   Before the blur, an optional bright **halo** just outside the silhouette (the diffraction
+   fringe of a backlit edge, or light scattered by a glossy tool): the uncovered part of a
+   pixel at distance d >= 0 px outside the edge is brightened by
+   ``halo_amplitude * exp(-d / halo_width_px)`` (relative to the background).
 3. Vignetting: multiplicative ``1 - vignetting * rho^2``, rho = distance from the image centre
-   over the half diagonal (``vignetting`` is the relative fall-off in the corners).
+   over the half diagonal (``vignetting`` is the relative fall-off in the corners); an optional
+   linear **backlight gradient**: multiplicative ``1 + backlight_gradient * g``, g running
+   from -1 to +1 across the frame along the direction ``backlight_gradient_deg`` (image deg
+   from +x towards +y).
 4. Fixed dust: dark Gaussian blobs at positions drawn from ``dust_seed`` only, so the same
    dust appears in every frame (a bias, not noise).
 5. Noise: Gaussian approximation of shot noise (variance proportional to the signal) plus read
@@ -177,6 +184,11 @@ class ImagingConditions:
     Dust: ``dust_count`` dark Gaussian blobs of sigma in ``dust_sigma_px`` (px) and peak
     attenuation up to ``dust_depth``, placed by ``dust_seed`` (fixed across frames).
     ``second_object``: a large dark block in the lower left of the frame (a fixture).
+    ``halo_amplitude`` / ``halo_width_px``: a bright fringe outside the silhouette, peak
+    relative brightening at the edge and its exponential decay length (px); 0: none.
+    ``backlight_gradient`` / ``backlight_gradient_deg``: relative linear fall-off of the
+    backlight across the frame (0.15: +-15 %) and the direction (deg in the image, from +x
+    towards +y) in which it brightens.
     ``seed``: seed of the noise generator when ``render_view`` gets no ``rng``.
     """
 
@@ -191,7 +203,21 @@ class ImagingConditions:
     dust_depth: float = 0.35
     dust_seed: int = 7
     second_object: bool = False
+    halo_amplitude: float = 0.0
+    halo_width_px: float = 1.5
+    backlight_gradient: float = 0.0
+    backlight_gradient_deg: float = 0.0
     seed: int | None = None
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.halo_amplitude <= 2.0:
+            raise ValueError(f"halo_amplitude must be within 0..2, got {self.halo_amplitude}")
+        if not 0.1 <= self.halo_width_px <= 20.0:
+            raise ValueError(f"halo_width_px must be within 0.1..20 px, got "
+                             f"{self.halo_width_px}")
+        if not 0.0 <= self.backlight_gradient < 1.0:
+            raise ValueError(f"backlight_gradient must be within 0..1, got "
+                             f"{self.backlight_gradient}")
 
 
 @dataclass(frozen=True)
@@ -348,6 +374,14 @@ def _pixel_coverage(d: np.ndarray, nx: np.ndarray, ny: np.ndarray) -> np.ndarray
 
 def _coverage_image(scene: _Scene, width: int, height: int) -> np.ndarray:
     """Exact area coverage (0..1, float32, H x W) of every pixel by the dark silhouette."""
+    return _coverage_and_distance(scene, width, height)[0]
+
+
+def _coverage_and_distance(scene: _Scene, width: int, height: int, halo_reach_px: float = 0.0,
+                           ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Exact area coverage (0..1, float32, H x W) of every pixel by the dark silhouette and,
+    with ``halo_reach_px`` > 0, the distance (px, float32, +inf far away) of every pixel centre
+    outside the silhouette within that reach (0 inside)."""
     tiles_x = -(-width // _TILE)
     tiles_y = -(-height // _TILE)
     tcx = (np.arange(tiles_x) * _TILE + (_TILE - 1) / 2.0)[None, :]
@@ -358,9 +392,13 @@ def _coverage_image(scene: _Scene, width: int, height: int) -> np.ndarray:
     # farther than its half diagonal plus a margin from the edge is uniform.
     reach = _TILE * math.sqrt(0.5) + 1.5
     inside_tiles = d_tile < -reach
-    edge_tiles = np.abs(d_tile) <= reach
+    edge_tiles = (d_tile >= -reach) & (d_tile <= reach + halo_reach_px)
     cov = np.repeat(np.repeat(inside_tiles.astype(np.float32), _TILE, 0), _TILE, 1)
     cov = np.ascontiguousarray(cov[:height, :width])
+    dist = None
+    if halo_reach_px > 0:
+        dist = np.full((height, width), np.inf, np.float32)
+        dist[cov > 0] = 0.0
     ty, tx = np.nonzero(edge_tiles)
     if ty.size:
         offs = np.arange(_TILE)
@@ -371,8 +409,11 @@ def _coverage_image(scene: _Scene, width: int, height: int) -> np.ndarray:
         qx = px[valid]
         qy = py[valid]
         d, nx, ny = _scene_sdf(scene, qx, qy)
-        cov[qy.astype(np.intp), qx.astype(np.intp)] = _pixel_coverage(d, nx, ny)
-    return cov
+        iy, ix = qy.astype(np.intp), qx.astype(np.intp)
+        cov[iy, ix] = _pixel_coverage(d, nx, ny)
+        if dist is not None:
+            dist[iy, ix] = np.maximum(d, 0.0)
+    return cov, dist
 
 
 def _build_scene(
@@ -434,6 +475,20 @@ def _vignetting_map(width: int, height: int, vignetting: float) -> np.ndarray:
     return vmap
 
 
+@lru_cache(maxsize=4)
+def _gradient_map(width: int, height: int, gradient: float, angle_deg: float) -> np.ndarray:
+    """1 + gradient * g, g linear from -1 to +1 across the frame along ``angle_deg``."""
+    a = math.radians(angle_deg)
+    ca, sa = math.cos(a), math.sin(a)
+    xs = np.arange(width, dtype=np.float32) - (width - 1) / 2.0
+    ys = np.arange(height, dtype=np.float32) - (height - 1) / 2.0
+    along = ca * xs[None, :] + sa * ys[:, None]
+    half = 0.5 * (abs(ca) * (width - 1) + abs(sa) * (height - 1))
+    gmap = (1.0 + gradient * along / max(half, 1.0)).astype(np.float32)
+    gmap.setflags(write=False)
+    return gmap
+
+
 def _apply_dust(image: np.ndarray, conditions: ImagingConditions) -> None:
     """Multiply fixed dark Gaussian blobs into ``image`` in place."""
     if conditions.dust_count <= 0 or conditions.dust_depth <= 0:
@@ -476,15 +531,24 @@ def render_view(
         rng = np.random.default_rng(conditions.seed)
     width, height = camera.width_px, camera.height_px
     scene = _build_scene(shape, pivot, axis_v, camera, conditions)
-    coverage = _coverage_image(scene, width, height)
+    halo = conditions.halo_amplitude > 0
+    reach = 8.0 * conditions.halo_width_px if halo else 0.0
+    coverage, dist = _coverage_and_distance(scene, width, height, reach)
     bg = float(conditions.background_grey)
     fg = float(conditions.tool_grey)
     image = (bg - (bg - fg) * coverage).astype(np.float32)
+    if halo and dist is not None:
+        # the uncovered part of each pixel is brightened (the fringe lies outside the tool)
+        fringe = np.exp(-dist / np.float32(conditions.halo_width_px))
+        image += (bg * conditions.halo_amplitude) * fringe * (1.0 - coverage)
     if conditions.blur_sigma_px > 0:
         image = cv2.GaussianBlur(image, (0, 0), conditions.blur_sigma_px,
                                  borderType=cv2.BORDER_REPLICATE)
     if conditions.vignetting:
         image *= _vignetting_map(width, height, float(conditions.vignetting))
+    if conditions.backlight_gradient:
+        image *= _gradient_map(width, height, float(conditions.backlight_gradient),
+                               float(conditions.backlight_gradient_deg))
     _apply_dust(image, conditions)
     if conditions.noise_sigma_grey > 0:
         read2 = min(conditions.read_noise_grey, conditions.noise_sigma_grey) ** 2

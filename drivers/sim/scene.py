@@ -223,6 +223,16 @@ class ImagingSection:
     dust_seed: int | None = _f(None, "seed of the dust pattern; null: from seed and the view",
                                min=0, max=2**31 - 1)
     second_object: bool = _f(False, "a large dark fixture in the lower left of the frame")
+    halo_amplitude: float = _f(
+        0.0, "bright fringe just outside the silhouette (diffraction, scatter): peak relative "
+        "brightening at the edge; 0: none", min=0.0, max=2.0)
+    halo_width_px: float = _f(1.5, "decay length of the fringe (px)", min=0.1, max=20.0)
+    backlight_gradient: float = _f(
+        0.0, "relative linear fall-off of the backlight across the frame (0.15: +-15 %)",
+        min=0.0, max=0.9)
+    backlight_gradient_deg: float = _f(
+        0.0, "direction in which the backlight brightens (image deg from +x towards +y)",
+        min=-360.0, max=360.0)
 
     def validate(self) -> None:
         if self.tool_grey >= self.background_grey:
@@ -243,7 +253,9 @@ class ImagingSection:
             dust_count=self.dust_count, dust_sigma_px=tuple(self.dust_sigma_px),
             dust_depth=self.dust_depth,
             dust_seed=self.dust_seed if self.dust_seed is not None else dust_seed,
-            second_object=self.second_object)
+            second_object=self.second_object, halo_amplitude=self.halo_amplitude,
+            halo_width_px=self.halo_width_px, backlight_gradient=self.backlight_gradient,
+            backlight_gradient_deg=self.backlight_gradient_deg)
 
 
 @dataclass(frozen=True)

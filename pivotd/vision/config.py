@@ -41,6 +41,9 @@ class VisionConfig:
     * ``edges``: "subpixel" (iso-contour at the mid level of the flat-field-normalised,
       blurred ROI) or "pixel" (the thesis's pixel contour from findContours).
     * ``subpixel_blur_sigma_px``: extra Gaussian smoothing (px) before the iso-contour.
+    * ``edge_position``: "profile" (the mid-level points moved onto the geometric edge of the
+      view's fitted edge model: blur, halo/fringe, levels, :mod:`pivotd.vision.edgeprofile`)
+      or "mid-level" (the iso-contour itself, exact only for a symmetric step edge).
 
     Data selection (registry names in ``methods``):
 
@@ -104,6 +107,7 @@ class VisionConfig:
     border_margin_px: int = 3
     edges: Literal["subpixel", "pixel"] = "subpixel"
     subpixel_blur_sigma_px: float = 1.0
+    edge_position: Literal["profile", "mid-level"] = "profile"
     methods: tuple[str, ...] = field(default=ALL_METHODS)
     selection_k: float = 3.0
     selection_floor_px: float = 0.05
@@ -180,6 +184,9 @@ class VisionConfig:
             raise ValueError(f"entry_side must be 'right' or 'left', got {self.entry_side!r}")
         if self.edges not in ("subpixel", "pixel"):
             raise ValueError(f"edges must be 'subpixel' or 'pixel', got {self.edges!r}")
+        if self.edge_position not in ("profile", "mid-level"):
+            raise ValueError("edge_position must be 'profile' or 'mid-level', got "
+                             f"{self.edge_position!r}")
         for key in ("x_image_y_sign", "y_image_y_sign"):
             if getattr(self, key) not in (1, -1):
                 raise ValueError(f"{key} must be +1 or -1")

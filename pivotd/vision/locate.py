@@ -25,11 +25,12 @@ from pivotd.vision.arc import SphereArc, find_sphere_arc, polar_deg
 from pivotd.vision.circlefit import circle_rms, geometric_fit, hyper_fit
 from pivotd.vision.config import VisionConfig
 from pivotd.vision.contour import tip_area, tip_point, tool_contour
+from pivotd.vision.edgeprofile import EdgeProfile
 from pivotd.vision.fitvalue import self_fit
 from pivotd.vision.methods import REGISTRY, TipData
 from pivotd.vision.preprocess import segment, to_grey
 from pivotd.vision.projection import body_direction
-from pivotd.vision.subpixel import subpixel_edges
+from pivotd.vision.subpixel import profiled_edges, subpixel_edges
 from pivotd.vision.types import Circle, MethodResult, ViewMeasurement
 
 
@@ -73,7 +74,8 @@ class TipArea:
     the edge points), ``area_px`` (the tip-area distance used) and ``inside`` (N x 2 points ->
     bool, True inside the tool silhouette). ``outline``: the edge points (M x 2, ordered
     along the contour) of the whole searched outline around the tip (``arc_search_factor``
-    radii; the tip area when the arc selection is off); ``radius_px``: the radius estimate."""
+    radii; the tip area when the arc selection is off); ``radius_px``: the radius estimate;
+    ``profile``: the fitted edge model (``edge_position: profile``), else None."""
 
     points: np.ndarray
     tip: np.ndarray
@@ -81,6 +83,7 @@ class TipArea:
     inside: Callable[[np.ndarray], np.ndarray]
     outline: np.ndarray | None = None
     radius_px: float = 0.0
+    profile: EdgeProfile | None = None
 
 
 def _contiguous_run(pix: np.ndarray, tip_index: int, distance_px: float,
@@ -211,13 +214,19 @@ def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
         run = _contiguous_run(np.where(near_border[:, None], np.inf, pix),
                               int(np.argmin(pix @ np.asarray(body_dir))), search)
         pix = pix[np.sort(run)]
+    profile = None
     if cfg.edges == "pixel":
         outline = pix
     else:
         band = np.zeros(mask.shape, np.uint8)
         band[pix[:, 1].astype(int), pix[:, 0].astype(int)] = 1
         band = cv2.dilate(band, np.ones((7, 7), np.uint8)).astype(bool)
-        sub = subpixel_edges(roi, tool_mask, band, cfg.subpixel_blur_sigma_px, mask)
+        profile = None
+        if cfg.edge_position == "profile":
+            sub, profile = profiled_edges(roi, tool_mask, band, cfg.subpixel_blur_sigma_px,
+                                          mask)
+        else:
+            sub = subpixel_edges(roi, tool_mask, band, cfg.subpixel_blur_sigma_px, mask)
         if len(sub) < 8:
             raise VisionError("no sub-pixel edge found in the tip region")
         outline = sub[_order_along(sub, pix)]
@@ -235,7 +244,7 @@ def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
         iy = np.clip(np.rint(q[:, 1] - y0).astype(int), 0, tool_mask.shape[0] - 1)
         return tool_mask[iy, ix] > 0
 
-    return TipArea(pts, tip, float(area_px), inside, outline, float(radius))
+    return TipArea(pts, tip, float(area_px), inside, outline, float(radius), profile)
 
 
 def implausible(circle: Circle, selected: np.ndarray, area: TipArea,
@@ -371,6 +380,11 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
                                          _IMPLAUSIBLE + why)
             refused.append((self_fit(pts, circle, cfg.fit_ring_px), name, why))
             continue
+        rms = circle_rms(circle, selected)
+        if area.profile is not None:
+            # the blurred disc's iso-contour lies sigma^2 / 2R inside the circle
+            circle = Circle(circle.cx, circle.cy,
+                            circle.r + area.profile.curvature_correction_px(circle.r))
         if flip:
             circle = Circle(w - 1 - circle.cx, circle.cy, circle.r)
             bottom = (circle.cx + circle.r, circle.cy)
@@ -380,7 +394,7 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
             score_pts = pts
         chosen = score_pts[keep]
         results[name] = MethodResult(
-            name=name, circle=circle, n_points=len(chosen), rms_px=circle_rms(circle, chosen),
+            name=name, circle=circle, n_points=len(chosen), rms_px=rms,
             score=self_fit(score_pts, circle, cfg.fit_ring_px), bottom_px=bottom,
             selected_px=chosen)
     ok = [r for r in results.values() if r.circle is not None]
@@ -404,4 +418,5 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
         radius_px=winner.circle.r, method=winner.name, methods=results,
         tip_points_px=tip_points, image_shape=(h, w), entry_side=cfg.entry_side,
         arcs_deg=tuple((-b, -a) for a, b in arcs_deg[::-1]) if flip else arcs_deg,
-        arc_ends=tuple((b, a) for a, b in arc_ends[::-1]) if flip else arc_ends)
+        arc_ends=tuple((b, a) for a, b in arc_ends[::-1]) if flip else arc_ends,
+        edge_profile=area.profile)

@@ -6,6 +6,11 @@ and background levels is located by linear interpolation on every pixel-grid edg
 crosses it (the vertices of a marching-squares iso-contour). For a straight edge under a
 symmetric PSF that level is exactly the geometric edge; on a circle it moves the edge radially
 by about sigma^2 / (2R), which changes the radius and leaves the centre unbiased.
+
+A real backlit edge is not a symmetric step (a bright fringe outside it, see
+:mod:`pivotd.vision.edgeprofile`): :func:`profiled_edges` samples the normalised profile
+across the whole edge, fits the edge model once per view and moves every mid-level point along
+its normal onto the model's geometric edge.
 """
 
 from __future__ import annotations
@@ -14,6 +19,14 @@ import cv2
 import numpy as np
 
 from pivotd.errors import VisionError
+from pivotd.vision.edgeprofile import EdgeProfile, fit_edge_profile
+
+# the edge profile is sampled up to this far (px) from the mid-level edge, every
+# PROFILE_STEP_PX, along the normals of at most PROFILE_MAX_POINTS edge points (evenly thinned:
+# the model has 6 parameters)
+PROFILE_REACH_PX = 12.0
+PROFILE_STEP_PX = 0.25
+PROFILE_MAX_POINTS = 200
 
 
 def _background_plane(roi: np.ndarray, tool_mask: np.ndarray,
@@ -79,7 +92,65 @@ def iso_crossings(field: np.ndarray, level: float, band: np.ndarray) -> np.ndarr
 
 def subpixel_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
                    blur_sigma_px: float, dark_mask: np.ndarray | None = None) -> np.ndarray:
-    """Sub-pixel edge points (N x 2, ROI px) of the tool within ``band`` (bool, ROI shape).
+    """Sub-pixel edge points (N x 2, ROI px) of the tool within ``band`` (bool, ROI shape):
+    the mid-level iso-contour (see the module docstring)."""
+    return _mid_level_edges(roi, tool_mask, band, blur_sigma_px, dark_mask)[0]
+
+
+def profiled_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
+                   blur_sigma_px: float, dark_mask: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, EdgeProfile]:
+    """Geometric edge points (N x 2, ROI px) within ``band`` and the view's fitted edge model.
+
+    The mid-level points, each moved along its outward normal (the blurred image's Sobel
+    gradient at the nearest pixel) by the model's offset. The profile is sampled in the same
+    normalised, blurred field along the normals of up to ``PROFILE_MAX_POINTS`` edge points,
+    every ``PROFILE_STEP_PX`` out to ``PROFILE_REACH_PX`` on both sides (bilinear: on random
+    sub-pixel phases its error averages to a symmetric extra blur, which the fitted sigma
+    takes); per distance the median over the points is fitted.
+    """
+    pts, img, coef, level, tool_level = _mid_level_edges(roi, tool_mask, band, blur_sigma_px,
+                                                         dark_mask)
+    h, w = roi.shape
+    if len(pts) < 8:
+        raise VisionError("no sub-pixel edge found in the tip region")
+    ix = np.clip(np.rint(pts[:, 0]).astype(int), 1, w - 2)
+    iy = np.clip(np.rint(pts[:, 1]).astype(int), 1, h - 2)
+    gx = (img[iy - 1, ix + 1] + 2 * img[iy, ix + 1] + img[iy + 1, ix + 1]
+          - img[iy - 1, ix - 1] - 2 * img[iy, ix - 1] - img[iy + 1, ix - 1])
+    gy = (img[iy + 1, ix - 1] + 2 * img[iy + 1, ix] + img[iy + 1, ix + 1]
+          - img[iy - 1, ix - 1] - 2 * img[iy - 1, ix] - img[iy - 1, ix + 1])
+    norm = np.hypot(gx, gy)
+    good = norm > 0
+    normals = np.zeros_like(pts)
+    normals[good, 0] = gx[good] / norm[good]
+    normals[good, 1] = gy[good] / norm[good]
+    use = np.flatnonzero(good)
+    use = use[:: max(len(use) // PROFILE_MAX_POINTS, 1)]
+    offsets = np.arange(-PROFILE_REACH_PX, PROFILE_REACH_PX + 1e-9, PROFILE_STEP_PX)
+    sx = (pts[use, 0, None] + offsets[None, :] * normals[use, 0, None]).astype(np.float32)
+    sy = (pts[use, 1, None] + offsets[None, :] * normals[use, 1, None]).astype(np.float32)
+    # only normals that stay inside the ROI (a plain median then, no NaN handling)
+    inside = ((sx >= 0) & (sy >= 0) & (sx <= w - 1) & (sy <= h - 1)).all(axis=1)
+    sx, sy = sx[inside], sy[inside]
+    if len(sx) < 8:
+        raise VisionError("no edge profile in the tip region: the edge runs along the ROI border")
+    values = cv2.remap(img, sx, sy, cv2.INTER_LINEAR)
+    values = values / (coef[0] + coef[1] * (sx - w / 2.0) + coef[2] * (sy - h / 2.0))
+    counts = np.full(offsets.size, len(sx))
+    medians = np.median(values, axis=0)
+    # single-sample noise: the spread across the points far outside the edge
+    far = values[:, offsets >= PROFILE_REACH_PX - 3.0]
+    noise = float(1.4826 * np.median(np.abs(far - np.median(far, axis=0))))
+    profile = fit_edge_profile(offsets, medians, counts, max(noise, 0.002), tool_level,
+                               float(np.hypot(blur_sigma_px, 1.0)))
+    return pts + profile.offset_px * normals, profile
+
+
+def _mid_level_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
+                     blur_sigma_px: float, dark_mask: np.ndarray | None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """(points N x 2 ROI px, blurred ROI float32, background plane, level, tool level).
 
     The field is blur(ROI) / plane evaluated only at the band pixels (the plane is smooth,
     so dividing after the small blur equals dividing before it to far below 1e-3 px).
@@ -94,7 +165,7 @@ def subpixel_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
         img = cv2.GaussianBlur(img, (0, 0), blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
     found = cv2.findNonZero(band.view(np.uint8))
     if found is None:
-        return np.empty((0, 2))
+        return np.empty((0, 2)), img, coef, level, tool_level
     found = found.reshape(-1, 2)  # (N, 1, 2) or (N, 2) by OpenCV version
     bx, by = found[:, 0], found[:, 1]
     row_gain = coef[2] * (np.arange(h) - h / 2.0)
@@ -124,4 +195,5 @@ def subpixel_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
     cross = v0 * v1 < 0
     out_x.append(vx[cross].astype(float))
     out_y.append(vy[cross] + v0[cross] / (v0[cross] - v1[cross]))
-    return np.column_stack([np.concatenate(out_x), np.concatenate(out_y)])
+    pts = np.column_stack([np.concatenate(out_x), np.concatenate(out_y)])
+    return pts, img, coef, level, tool_level

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -84,7 +85,8 @@ class ViewMeasurement:
     (start, end) deg from the tip direction, positive from image +x towards image +y;
     ``arc_ends``: per arc how its ends were found ("tangent": the foot of a tangent flank,
     "corner": a stem, flat or junction, "search": the searched outline ended, "tip-area": no
-    arc found, the tip area was used).
+    arc found, the tip area was used). ``edge_profile``: the view's fitted edge model
+    (:class:`pivotd.vision.edgeprofile.EdgeProfile`; None for the mid-level or pixel edges).
     """
 
     view: str
@@ -98,6 +100,7 @@ class ViewMeasurement:
     entry_side: str = "right"
     arcs_deg: tuple[tuple[float, float], ...] = ()
     arc_ends: tuple[tuple[str, str], ...] = ()
+    edge_profile: object | None = field(default=None, compare=False)
 
     @property
     def arc_deg(self) -> tuple[float, float] | None:
@@ -119,6 +122,8 @@ class ViewMeasurement:
             "arc_deg": self.arc_deg,
             "arcs_deg": [list(a) for a in self.arcs_deg],
             "arc_ends": [list(e) for e in self.arc_ends],
+            "edge_profile": (None if self.edge_profile is None
+                             else dataclasses.asdict(self.edge_profile)),
             "methods": {
                 name: {
                     "centre_px": None if m.circle is None else [m.circle.cx, m.circle.cy],
