@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -114,3 +115,39 @@ def test_render_speed() -> None:
         render_view(*args)
         best = min(best, time.perf_counter() - t0)
     assert best < 0.8
+
+
+def test_halo_brightens_just_outside_the_edge_and_decays() -> None:
+    """The fringe: along the row through the tip centre, the background d px left of the
+    tip (outside) is 225 (1 + a exp(-d / w)); inside the tool nothing changes."""
+    cam = CameraModel("x", width_px=256, height_px=192, ppmm=180.0)
+    cond = replace(CLEAN, halo_amplitude=0.4, halo_width_px=2.0)
+    plain = render_view(ToolShape(body="cylinder"), (0, 0, 0), tool_axis(0, 0), cam, CLEAN)
+    halo = render_view(ToolShape(body="cylinder"), (0, 0, 0), tool_axis(0, 0), cam, cond)
+    cx, cy = plain.truth.centre_px
+    row = int(round(cy))
+    edge_x = cx - plain.truth.radius_px  # the tip's extreme point (image -x)
+    for d in (2.0, 4.0, 8.0):
+        x = int(round(edge_x - d))
+        dist = edge_x - x
+        expected = 225.0 * (1.0 + 0.4 * np.exp(-dist / 2.0))
+        assert float(halo.image[row, x]) == pytest.approx(min(expected, 255.0), abs=1.0)
+        assert float(plain.image[row, x]) == pytest.approx(225.0, abs=0.6)
+    inside = int(round(cx))
+    assert halo.image[row, inside] == plain.image[row, inside]
+    assert halo.truth == plain.truth
+
+
+def test_backlight_gradient_is_linear_across_the_frame() -> None:
+    cam = CameraModel("x", width_px=200, height_px=100, ppmm=50.0, reference_mm=(50, 0, 0))
+    cond = replace(CLEAN, backlight_gradient=0.1, backlight_gradient_deg=0.0,
+                   background_grey=200.0)
+    img = render_view(ToolShape(), (0, 0, 0), tool_axis(0, 0), cam, cond).image.astype(float)
+    # the tool is out of the frame (reference 50 mm away): backlight only
+    assert img[50, 0] == pytest.approx(180.0, abs=0.6)
+    assert img[50, 199] == pytest.approx(220.0, abs=0.6)
+    assert img[50, 100] == pytest.approx(200.0, abs=0.7)
+    with pytest.raises(ValueError, match="backlight_gradient"):
+        ImagingConditions(backlight_gradient=1.5)
+    with pytest.raises(ValueError, match="halo_amplitude"):
+        ImagingConditions(halo_amplitude=-0.1)
