@@ -91,6 +91,14 @@ class ToolShape:
     ``asymmetry``: relative out-of-roundness of the tip (0: a sphere), the projected tip's
     radius ``r (1 + asymmetry cos 2 (phi - asymmetry_angle_deg))``, phi from the projected
     axis (0: elongated along the axis, 45: skewed, 90: flattened along it).
+
+    Faults of the tool's build, in the tool's frame (z: the flange axis, from the tip towards
+    the flange; x: the flange x axis, ``frame_x`` of :func:`render_view`):
+    ``stem_angle_deg``: the body's axis leaves the ball tilted by this angle off z (a bent
+    stem, or a tool clamped crooked: seen from the tip they look alike), towards the
+    direction ``stem_angle_azimuth_deg`` about z from x; ``ball_offset_mm``: the ball's
+    centre (the pivot) lies this far off the body's axis, perpendicular to it, towards
+    ``ball_offset_azimuth_deg`` (an eccentric ball).
     """
 
     tip_radius_mm: float = 0.5
@@ -100,6 +108,30 @@ class ToolShape:
     wear_flat_mm: float = 0.0
     asymmetry: float = 0.0
     asymmetry_angle_deg: float = 0.0
+    stem_angle_deg: float = 0.0
+    stem_angle_azimuth_deg: float = 0.0
+    ball_offset_mm: float = 0.0
+    ball_offset_azimuth_deg: float = 0.0
+
+    def stem_geometry(self, axis: ArrayLike, frame_x: ArrayLike | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """(unit direction of the body's axis from the ball towards the flange, the ball
+        centre's offset from that axis, mm), both in the base frame, for a tool whose flange
+        axis (tip to flange) is ``axis`` and whose frame x axis is ``frame_x`` (None: a fixed
+        perpendicular of ``axis``)."""
+        z = np.asarray(axis, dtype=float).reshape(3)
+        z = z / np.linalg.norm(z)
+        x = _perpendicular(z, frame_x)
+        y = np.cross(z, x)
+        a = math.radians(self.stem_angle_deg)
+        b = math.radians(self.stem_angle_azimuth_deg)
+        stem = math.cos(a) * z + math.sin(a) * (math.cos(b) * x + math.sin(b) * y)
+        c = math.radians(self.ball_offset_azimuth_deg)
+        radial = math.cos(c) * x + math.sin(c) * y
+        radial = radial - (radial @ stem) * stem  # perpendicular to the body's axis
+        norm = float(np.linalg.norm(radial))
+        offset = self.ball_offset_mm * radial / norm if norm > 0 else np.zeros(3)
+        return stem, offset
 
     def __post_init__(self) -> None:
         if self.body not in BODY_KINDS:
@@ -116,6 +148,12 @@ class ToolShape:
                              f"{self.wear_flat_mm}")
         if not abs(self.asymmetry) < 0.2:
             raise ValueError(f"asymmetry must be within -0.2..0.2, got {self.asymmetry}")
+        if not 0.0 <= self.stem_angle_deg <= 10.0:
+            raise ValueError(f"stem_angle_deg must be within 0..10 deg, got "
+                             f"{self.stem_angle_deg}")
+        if not 0.0 <= self.ball_offset_mm < self.tip_radius_mm:
+            raise ValueError(f"ball_offset_mm must be within 0..tip_radius_mm, got "
+                             f"{self.ball_offset_mm}")
 
     def resolved_body_radius_mm(self) -> float:
         """The body (shaft) radius in mm after applying the shape's default."""
@@ -132,6 +170,19 @@ class ToolShape:
         if self.cone_half_angle_deg is not None:
             return float(self.cone_half_angle_deg)
         return _DEFAULT_CONE_HALF_ANGLE_DEG[self.body]
+
+
+def _perpendicular(z: np.ndarray, frame_x: ArrayLike | None) -> np.ndarray:
+    """``frame_x`` made perpendicular to the unit ``z`` and normalised; None (or parallel to
+    z): base x (or base y when z is near x) made perpendicular."""
+    if frame_x is not None:
+        x = np.asarray(frame_x, dtype=float).reshape(3)
+        x = x - (x @ z) * z
+        if np.linalg.norm(x) > 1e-9:
+            return x / np.linalg.norm(x)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = ref - (ref @ z) * z
+    return x / np.linalg.norm(x)
 
 
 @dataclass(frozen=True)
@@ -418,12 +469,15 @@ def _coverage_and_distance(scene: _Scene, width: int, height: int, halo_reach_px
 
 def _build_scene(
     shape: ToolShape, pivot_mm: np.ndarray, axis: np.ndarray, camera: CameraModel,
-    conditions: ImagingConditions,
+    conditions: ImagingConditions, frame_x: ArrayLike | None = None,
 ) -> _Scene:
     e_u, e_v = camera.image_axes()
     cx, cy = project_point(camera, pivot_mm)
     ppmm = camera.ppmm
-    u2 = np.array([axis @ e_u, axis @ e_v])  # image displacement per mm along the axis, / ppmm
+    stem, offset = shape.stem_geometry(axis, frame_x)
+    # the body's axis starts at the ball centre less the ball's offset from it
+    bx, by = project_point(camera, pivot_mm - offset)
+    u2 = np.array([stem @ e_u, stem @ e_v])  # image displacement per mm along the body, / ppmm
     foreshortening = float(np.hypot(*u2))
     if foreshortening < 1e-6:
         raise ValueError("the tool axis is parallel to the viewing direction")
@@ -435,8 +489,8 @@ def _build_scene(
     far_px = 2.0 * (camera.width_px + camera.height_px + abs(cx) + abs(cy))
 
     def piece(s0_mm: float, s1_mm: float | None, rho0_mm: float, slope: float) -> _Cone2D:
-        start_x = cx + ppmm * s0_mm * foreshortening * ux
-        start_y = cy + ppmm * s0_mm * foreshortening * uy
+        start_x = bx + ppmm * s0_mm * foreshortening * ux
+        start_y = by + ppmm * s0_mm * foreshortening * uy
         length = far_px if s1_mm is None else ppmm * (s1_mm - s0_mm) * foreshortening
         return _Cone2D(start_x, start_y, ux, uy, length, ppmm * rho0_mm, slope / foreshortening)
 
@@ -515,11 +569,15 @@ def render_view(
     camera: CameraModel,
     conditions: ImagingConditions,
     rng: np.random.Generator | None = None,
+    frame_x: ArrayLike | None = None,
 ) -> RenderedView:
     """Render one camera's view of the tool with the pivot at ``pivot_mm`` (base frame, mm).
 
-    ``axis``: vector from the tip towards the flange (normalised here). The noise comes from
-    ``rng`` (default: a generator seeded with ``conditions.seed``); the dust is fixed.
+    ``axis``: vector from the tip towards the flange (normalised here), the flange z axis.
+    ``frame_x``: the tool frame's x axis (the flange x axis, base frame) that the shape's
+    stem-angle and ball-offset azimuths refer to (None: a fixed perpendicular of ``axis``).
+    The noise comes from ``rng`` (default: a generator seeded with ``conditions.seed``); the
+    dust is fixed.
     """
     pivot = np.asarray(pivot_mm, dtype=float).reshape(3)
     axis_v = np.asarray(axis, dtype=float).reshape(3)
@@ -530,7 +588,7 @@ def render_view(
     if rng is None:
         rng = np.random.default_rng(conditions.seed)
     width, height = camera.width_px, camera.height_px
-    scene = _build_scene(shape, pivot, axis_v, camera, conditions)
+    scene = _build_scene(shape, pivot, axis_v, camera, conditions, frame_x)
     halo = conditions.halo_amplitude > 0
     reach = 8.0 * conditions.halo_width_px if halo else 0.0
     coverage, dist = _coverage_and_distance(scene, width, height, reach)

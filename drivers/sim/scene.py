@@ -186,7 +186,24 @@ class ToolSection:
         0.0, "orientation of the out-of-roundness from the projected axis (deg): "
         "r (1 + a cos 2 (phi - angle))", min=-180.0, max=180.0)
 
+    stem_angle_deg: float = _f(
+        0.0, "the body's axis off the flange axis (deg): a bent stem or a crooked mounting",
+        min=0.0, max=10.0)
+    stem_angle_azimuth_deg: float = _f(
+        0.0, "direction of the stem angle about the flange z axis, from flange x (deg)",
+        min=-360.0, max=360.0)
+    ball_offset_mm: float = _f(
+        0.0, "the ball centre's offset from the body's axis (mm): an eccentric ball",
+        min=0.0, max=1.0)
+    ball_offset_azimuth_deg: float = _f(
+        0.0, "direction of the ball offset about the flange z axis, from flange x (deg)",
+        min=-360.0, max=360.0)
+
     def validate(self) -> None:
+        if self.ball_offset_mm >= self.tip_radius_mm:
+            raise ConfigError(
+                f"ball_offset_mm: {self.ball_offset_mm} must be below tip_radius_mm "
+                f"{self.tip_radius_mm}")
         if self.wear_flat_mm >= self.tip_radius_mm:
             raise ConfigError(
                 f"wear_flat_mm: {self.wear_flat_mm} must be below tip_radius_mm "
@@ -197,7 +214,10 @@ class ToolSection:
         return ToolShape(
             tip_radius_mm=self.tip_radius_mm, body=self.body, body_radius_mm=self.body_radius_mm,
             cone_half_angle_deg=self.cone_half_angle_deg, wear_flat_mm=self.wear_flat_mm,
-            asymmetry=self.asymmetry, asymmetry_angle_deg=self.asymmetry_angle_deg)
+            asymmetry=self.asymmetry, asymmetry_angle_deg=self.asymmetry_angle_deg,
+            stem_angle_deg=self.stem_angle_deg, stem_angle_azimuth_deg=self.stem_angle_azimuth_deg,
+            ball_offset_mm=self.ball_offset_mm,
+            ball_offset_azimuth_deg=self.ball_offset_azimuth_deg)
 
 
 # --- cameras ----------------------------------------------------------------------------------

@@ -454,18 +454,20 @@ class SimCell:
         if "second_object" in kinds:
             cond = dataclasses.replace(cond, second_object=True)
         pivot = self.true_pivot_mm(joints)
-        axis = self.true_axis(joints)
+        pose = self.true_pose(joints)
+        axis = pose[:3, 2].copy()
+        frame_x = pose[:3, 0].copy()  # the tool frame's x: the shape's fault azimuths
         e_u, e_v = camera.image_axes()
         truth: ViewTruth | None
         if "out_of_view" in kinds:
             image = self._background(view, cond).copy()
             truth = None
         else:
-            image, truth = self._tool_image(view, pivot, axis, cond)
+            image, truth = self._tool_image(view, pivot, axis, cond, frame_x)
         for fault in faults:
             if fault.kind == "second_tool" and truth is not None:
                 other = pivot + e_u * fault.offset_mm[0] + e_v * fault.offset_mm[1]
-                second, _ = self._tool_image(view, other, axis, cond)
+                second, _ = self._tool_image(view, other, axis, cond, frame_x)
                 np.minimum(image, second, out=image)
             elif fault.kind == "dust_on_tip" and truth is not None:
                 _stick_particle(image, truth, fault, camera.ppmm, cond)
@@ -500,7 +502,8 @@ class SimCell:
         return background
 
     def _tool_image(self, view: str, pivot: np.ndarray, axis: np.ndarray,
-                    cond: ImagingConditions) -> tuple[np.ndarray, ViewTruth]:
+                    cond: ImagingConditions, frame_x: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, ViewTruth]:
         """Noise-free frame (float32, writable) of the tool at ``pivot`` / ``axis``, and the
         renderer's truth.
 
@@ -513,9 +516,11 @@ class SimCell:
         """
         camera = self.camera_models[view]
         quiet = dataclasses.replace(cond, noise_sigma_grey=0.0, read_noise_grey=0.0)
-        roi = None if cond.second_object else self._tool_region(camera, pivot, axis, cond)
+        roi = (None if cond.second_object
+               else self._tool_region(camera, pivot, axis, cond, frame_x))
         if roi is None:
-            rendered = render_view(self.tool_shape, pivot, axis, camera, quiet)
+            rendered = render_view(self.tool_shape, pivot, axis, camera, quiet,
+                                   frame_x=frame_x)
             return rendered.image.astype(np.float32), rendered.truth
         x0, y0, x1, y1 = roi
         e_u, e_v = camera.image_axes()
@@ -527,7 +532,7 @@ class SimCell:
         window = dataclasses.replace(camera, width_px=width, height_px=height,
                                      reference_mm=tuple(float(v) for v in reference))
         flat = dataclasses.replace(quiet, vignetting=0.0, dust_count=0)
-        rendered = render_view(self.tool_shape, pivot, axis, window, flat)
+        rendered = render_view(self.tool_shape, pivot, axis, window, flat, frame_x=frame_x)
         image = self._background(view, cond).copy()
         flat_background = np.float32(np.floor(cond.background_grey + 0.5))
         image[y0:y1, x0:x1] *= rendered.image.astype(np.float32) / flat_background
@@ -538,20 +543,24 @@ class SimCell:
         return image, truth
 
     def _tool_region(self, camera: CameraModel, pivot: np.ndarray, axis: np.ndarray,
-                     cond: ImagingConditions) -> tuple[int, int, int, int] | None:
+                     cond: ImagingConditions, frame_x: np.ndarray | None = None
+                     ) -> tuple[int, int, int, int] | None:
         """Pixel box (x0, y0, x1, y1), end exclusive, outside which the tool leaves the
         frame untouched; None when it is most of the frame (render all of it then)."""
         from pivotd.drivers.sim.render import project_point
 
         e_u, e_v = camera.image_axes()
-        direction = np.array([float(axis @ e_u), float(axis @ e_v)])
+        # the body runs along its own axis (a bent stem), from the ball less its offset
+        stem, offset = self.tool_shape.stem_geometry(axis, frame_x)
+        pivot = pivot - offset
+        direction = np.array([float(stem @ e_u), float(stem @ e_v)])
         length = float(np.hypot(*direction))
         if length < 1e-6:
             return None
         direction /= length
         shape = self.tool_shape
         reach_mm = max(shape.tip_radius_mm * (1.0 + abs(shape.asymmetry)),
-                       shape.resolved_body_radius_mm())
+                       shape.resolved_body_radius_mm()) + shape.ball_offset_mm
         # body radius, blur tails and the renderer's 8 px tiles, with room to spare
         half = camera.ppmm * reach_mm + 4.0 * cond.blur_sigma_px + 24.0
         cx, cy = project_point(camera, pivot)

@@ -54,6 +54,7 @@ import time
 from collections.abc import Awaitable, Callable, Collection
 from typing import Any, Protocol
 
+from pivotd.calibration.tool_health import ToolHealth, change_since
 from pivotd.daemon import packml
 from pivotd.daemon.packml import Command, State
 from pivotd.errors import CommandNotAllowed, PivotdError, PlcWatchdogExpired, ShuttingDown
@@ -514,7 +515,32 @@ class DaemonCore:
                 robot_moves=result.robot_moves,
                 details=result.details,
             )
+            if result.health is not None:
+                record["health"] = self._health_record(result)
         return record
+
+    def _health_record(self, result: JobResult) -> dict[str, Any]:
+        """The record's ``health``: the figures, their change since the tool's first
+        calibration with figures (``change_since_first``; None for that first one) and the
+        verdict against the tool table's limits (``verdict``)."""
+        health = result.health
+        out: dict[str, Any] = health.to_json_dict()
+        first_of = getattr(self.result_store, "first_health", None)
+        first = first_of(self._tool_id) if first_of is not None else None
+        out["change_since_first"] = None
+        if first is not None:
+            try:
+                baseline = ToolHealth.from_json_dict(first["health"])
+            except (KeyError, TypeError, ValueError):
+                log.warning("tool %s: the first health record (seq %s) is unreadable",
+                            self._tool_id, first.get("seq"))
+            else:
+                out["change_since_first"] = change_since(baseline, health)
+                out["first_seq"] = first.get("seq")
+                out["first_time"] = first.get("time")
+        verdict = result.health_verdict
+        out["verdict"] = None if verdict is None else verdict.to_json_dict()
+        return out
 
     async def _store(self, record: dict[str, Any], result: JobResult | None) -> None:
         """Append to the history (in a worker thread: it fsyncs), then the on_result hook."""

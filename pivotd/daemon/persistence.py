@@ -111,6 +111,9 @@ class ResultStore:
         self.transform_path = self.state_dir / TRANSFORM_FILE
         self._lock = threading.Lock()
         self._last: dict[int, dict[str, Any]] = {}
+        # per tool its first successful record with tool-health figures (the baseline the
+        # later figures' change is measured from)
+        self._first_health: dict[int, dict[str, Any]] = {}
         self.records_read = 0
         self.torn_lines = 0
         self._load()
@@ -170,6 +173,9 @@ class ResultStore:
         tool = record.get("tool_id")
         if isinstance(tool, int) and not isinstance(tool, bool):
             self._last[tool] = record
+            if (tool not in self._first_health and record.get("code") == 0
+                    and isinstance(record.get("health"), dict)):
+                self._first_health[tool] = record
 
     # the write and fsync calls of append, looked up at call time (tests inject faults: a
     # full disk after part of a line, EIO, a failed fsync)
@@ -220,6 +226,9 @@ class ResultStore:
             if new:
                 fsync_dir(self.state_dir)
             self._last[clean["tool_id"]] = clean
+            if (clean["tool_id"] not in self._first_health and clean.get("code") == 0
+                    and isinstance(clean.get("health"), dict)):
+                self._first_health[clean["tool_id"]] = clean
         return clean
 
     def _cut_fragment(self, fd: int) -> int:
@@ -276,6 +285,12 @@ class ResultStore:
         """The last record per tool id (a copy)."""
         with self._lock:
             return dict(self._last)
+
+    def first_health(self, tool_id: int) -> dict[str, Any] | None:
+        """The tool's first successful record with tool-health figures (``health``), or
+        None."""
+        with self._lock:
+            return self._first_health.get(tool_id)
 
     def records(self) -> Iterator[dict[str, Any]]:
         """Every record in the file, oldest first, read one line at a time (the history of a

@@ -20,11 +20,12 @@ from pathlib import Path
 from typing import Any
 
 from pivotd.daemon.persistence import atomic_write_text
+from pivotd.daemon.report_health import health_section
 
 #: Top-level record keys shown in the headline table (the rest: "other fields").
 HEADLINE = ("code", "message", "tcp_mm", "tcp_u95_mm", "tcp_sigma_mm", "pivot_mm", "rms_mm",
             "max_mm", "poses_used", "image_pairs", "robot_moves", "duration_s", "simulated")
-_SKIP = {"report", "files", "details", "job", "job_id", "tool_id", "seq", "time"}
+_SKIP = {"report", "files", "details", "job", "job_id", "tool_id", "seq", "time", "health"}
 
 _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:1.5em;color:#222}
@@ -184,6 +185,7 @@ def render_index(summary: Mapping[str, Any], tool_names: Mapping[int, str] | Non
             parts.append("<p>The figures behind it:</p>" + _value(details))
         parts.append("</div>")
     parts.append("<h2>Result</h2>" + _headline(summary))
+    parts.append(health_section(summary))
     if "residuals.png" in files:
         parts.append('<h2>Residuals and quality limits</h2><a href="residuals.png">'
                      '<img src="residuals.png" alt="residual plot" style="max-width:100%">'

@@ -74,6 +74,11 @@ class JobResult:
     # the 95 % bound on the 3-D error, mm; None when the job does not measure a TCP
     tcp_sigma_mm: tuple[float, float, float] | None = None
     tcp_u95_mm: float | None = None
+    # the tool-health figures (pivotd/calibration/tool_health.py ToolHealth) and their
+    # verdict against the tool table's limits (pivotd/calibration/tool_limits.py); None when
+    # the job does not measure them
+    health: Any = None
+    health_verdict: Any = None
 
 
 class Job(Protocol):

@@ -53,6 +53,15 @@ class ViewCircle:
     # issue 14: the sphere arc(s) the methods chose from, (start, end) deg from the tip
     # direction (pivotd.vision.ViewMeasurement.arcs_deg); in the history record
     arcs_deg: tuple[tuple[float, float], ...] = ()
+    # the tool-health inputs (pivotd/calibration/tool_health.py): the radius' 1-sigma, the
+    # tip point's inset into the circle (px) and the body's axis (image direction deg, the
+    # centre's offset from it px, their 1-sigma); NaN when not measured
+    radius_sigma_px: float = float("nan")
+    tip_inset_px: float = float("nan")
+    stem_angle_deg: float = float("nan")
+    stem_angle_sigma_deg: float = float("nan")
+    stem_offset_px: float = float("nan")
+    stem_offset_sigma_px: float = float("nan")
 
 
 @dataclass(frozen=True)

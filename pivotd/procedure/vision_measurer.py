@@ -52,9 +52,17 @@ def _circle(m: ViewMeasurement, winner: str | None = None,
     if won is None or won.circle is None or won.bottom_px is None:
         won = m.methods[m.method]
     assert won.circle is not None and won.bottom_px is not None
+    stem = m.stem_axis
+    nan = math.nan
     return ViewCircle((float(won.circle.cx), float(won.circle.cy)),
                       (float(won.bottom_px[0]), float(won.bottom_px[1])), float(won.circle.r),
-                      won.name, fits, m.tip_points_px, _detail(m), m.arcs_deg)
+                      won.name, fits, m.tip_points_px, _detail(m), m.arcs_deg,
+                      radius_sigma_px=float(m.radius_sigma_px),
+                      tip_inset_px=float(m.tip_inset_px),
+                      stem_angle_deg=nan if stem is None else float(stem.angle_deg),
+                      stem_angle_sigma_deg=nan if stem is None else float(stem.angle_sigma_deg),
+                      stem_offset_px=nan if stem is None else float(stem.offset_px),
+                      stem_offset_sigma_px=nan if stem is None else float(stem.offset_sigma_px))
 
 
 def _view_shift(d: ViewDifference) -> ViewShift:

@@ -44,6 +44,9 @@ class VisionConfig:
     * ``edge_position``: "profile" (the mid-level points moved onto the geometric edge of the
       view's fitted edge model: blur, halo/fringe, levels, :mod:`pivotd.vision.edgeprofile`)
       or "mid-level" (the iso-contour itself, exact only for a symmetric step edge).
+    * ``stem_axis``: also measure the body's axis (the midline of its two edges, cut from past
+      the ball to the frame edge) and the tip centre's offset from it
+      (:mod:`pivotd.vision.stemaxis`, the tool-health figures).
 
     Data selection (registry names in ``methods``):
 
@@ -108,6 +111,7 @@ class VisionConfig:
     edges: Literal["subpixel", "pixel"] = "subpixel"
     subpixel_blur_sigma_px: float = 1.0
     edge_position: Literal["profile", "mid-level"] = "profile"
+    stem_axis: bool = True
     methods: tuple[str, ...] = field(default=ALL_METHODS)
     selection_k: float = 3.0
     selection_floor_px: float = 0.05

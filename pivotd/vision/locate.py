@@ -30,6 +30,7 @@ from pivotd.vision.fitvalue import self_fit
 from pivotd.vision.methods import REGISTRY, TipData
 from pivotd.vision.preprocess import segment, to_grey
 from pivotd.vision.projection import body_direction
+from pivotd.vision.stemaxis import measure_stem_axis
 from pivotd.vision.subpixel import profiled_edges, subpixel_edges
 from pivotd.vision.types import Circle, MethodResult, ViewMeasurement
 
@@ -413,10 +414,40 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
             f"({winner.name}, r {winner.circle.r:.1f} px) < {cfg.min_score:g}")
     tip_points = np.column_stack([w - 1 - pts[:, 0], pts[:, 1]]) if flip else pts
     assert winner.circle is not None and winner.bottom_px is not None
+    # the radius' 1-sigma from the winner's fit (neighbouring edge points are correlated by
+    # the blur: about two per independent sample) and the tip point's inset into the circle
+    # (a worn flat), both in px
+    radius_sigma = _radius_sigma(winner.selected_px, winner.circle, winner.rms_px)
+    oriented = winner.circle if not flip else Circle(w - 1 - winner.circle.cx,
+                                                     winner.circle.cy, winner.circle.r)
+    inset = float(oriented.r - ((oriented.cx - area.tip[0]) * body_dir[0]
+                                + (oriented.cy - area.tip[1]) * body_dir[1]))
+    stem = None
+    if cfg.stem_axis:
+        c = winner.circle
+        stem = measure_stem_axis(grey, (w - 1 - c.cx if flip else c.cx, c.cy), c.r, body_dir)
+        if stem is not None and flip:  # back into the caller's (mirrored) image
+            stem = replace(stem, angle_deg=180.0 - stem.angle_deg, offset_px=-stem.offset_px)
     return ViewMeasurement(
         view=view, centre_px=winner.circle.centre_px, bottom_px=winner.bottom_px,
         radius_px=winner.circle.r, method=winner.name, methods=results,
         tip_points_px=tip_points, image_shape=(h, w), entry_side=cfg.entry_side,
         arcs_deg=tuple((-b, -a) for a, b in arcs_deg[::-1]) if flip else arcs_deg,
         arc_ends=tuple((b, a) for a, b in arc_ends[::-1]) if flip else arc_ends,
-        edge_profile=area.profile)
+        edge_profile=area.profile, stem_axis=stem, radius_sigma_px=radius_sigma,
+        tip_inset_px=inset)
+
+
+def _radius_sigma(points: np.ndarray, circle: Circle, rms_px: float) -> float:
+    """1-sigma (px) of a geometric circle fit's radius: rms^2 (J'J)^-1 with J the fit's
+    Jacobian at ``points``, doubled in variance for the blur's correlation of neighbours."""
+    if len(points) < 4 or not math.isfinite(rms_px):
+        return math.nan
+    v = points - np.array([circle.cx, circle.cy])
+    d = np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-9)
+    jac = np.column_stack([v[:, 0] / d, v[:, 1] / d, np.ones(len(points))])
+    try:
+        cov = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return math.nan
+    return float(rms_px * math.sqrt(2.0 * max(cov[2, 2], 0.0)))

@@ -87,6 +87,11 @@ class ViewMeasurement:
     "corner": a stem, flat or junction, "search": the searched outline ended, "tip-area": no
     arc found, the tip area was used). ``edge_profile``: the view's fitted edge model
     (:class:`pivotd.vision.edgeprofile.EdgeProfile`; None for the mid-level or pixel edges).
+    ``stem_axis``: the body's axis and the centre's offset from it
+    (:class:`pivotd.vision.stemaxis.StemAxis`; None when off or not measurable).
+    ``radius_sigma_px``: 1-sigma of the winner's radius from its fit; ``tip_inset_px``: how
+    far the silhouette's extreme point towards the tip lies inside the circle (px, ~0 for a
+    sphere, the depth of a worn flat).
     """
 
     view: str
@@ -101,6 +106,9 @@ class ViewMeasurement:
     arcs_deg: tuple[tuple[float, float], ...] = ()
     arc_ends: tuple[tuple[str, str], ...] = ()
     edge_profile: object | None = field(default=None, compare=False)
+    stem_axis: object | None = field(default=None, compare=False)
+    radius_sigma_px: float = math.nan
+    tip_inset_px: float = math.nan
 
     @property
     def arc_deg(self) -> tuple[float, float] | None:
@@ -124,6 +132,9 @@ class ViewMeasurement:
             "arc_ends": [list(e) for e in self.arc_ends],
             "edge_profile": (None if self.edge_profile is None
                              else dataclasses.asdict(self.edge_profile)),
+            "stem_axis": None if self.stem_axis is None else self.stem_axis.as_dict(),
+            "radius_sigma_px": self.radius_sigma_px,
+            "tip_inset_px": self.tip_inset_px,
             "methods": {
                 name: {
                     "centre_px": None if m.circle is None else [m.circle.cx, m.circle.cy],

@@ -134,3 +134,46 @@ def test_a_long_history_loads_with_the_last_record_per_tool(tmp_path: Path) -> N
     assert {k: v["seq"] for k, v in store.last_results().items()} == {
         t: 19999 - ((19999 - (t - 1)) % 7) for t in range(1, 8)}
     assert sum(1 for _ in store.records()) == 20000
+
+
+def _health(radius_um: float) -> dict:
+    return {"tip_radius_um": radius_um, "tip_radius_u95_um": 0.5,
+            "out_of_roundness_um": 0.2, "out_of_roundness_u95_um": 0.1,
+            "radius_spread_um": 0.2, "flat_um": 0.0, "ball_offset_um": 1.0,
+            "ball_offset_u95_um": 0.1, "stem_angle_deg": 0.01, "stem_angle_u95_deg": 0.03,
+            "ball_offset_um_xy": [1.0, 0.0], "stem_tilt_deg_xy": [0.01, 0.0], "views": 16,
+            "axis_views": 16}
+
+
+def test_first_health_per_tool_survives_a_restart(tmp_path: Path) -> None:
+    store = ResultStore(tmp_path)
+    store.append({"tool_id": 1, "seq": 1, "code": 403, "health": _health(499.0)})  # failed
+    store.append({"tool_id": 1, "seq": 2, "code": 0})  # no figures
+    store.append({"tool_id": 1, "seq": 3, "code": 0, "health": _health(500.0)})
+    store.append({"tool_id": 1, "seq": 4, "code": 0, "health": _health(497.0)})
+    store.append({"tool_id": 2, "seq": 5, "code": 0, "health": _health(300.0)})
+    assert store.first_health(1)["seq"] == 3
+    assert store.first_health(2)["seq"] == 5
+    assert store.first_health(3) is None
+    again = ResultStore(tmp_path)
+    assert again.first_health(1)["seq"] == 3
+
+
+def test_the_record_has_the_change_since_the_first_calibration(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from pivotd.calibration.tool_health import ToolHealth
+    from pivotd.daemon.core import DaemonCore
+    from pivotd.procedure.base import JobResult
+
+    store = ResultStore(tmp_path)
+    fake = SimpleNamespace(result_store=store, _tool_id=1)
+    now = ToolHealth.from_json_dict(_health(497.0))
+    first = DaemonCore._health_record(fake, JobResult("pivot-calibration", 1, health=now))
+    assert first["change_since_first"] is None and first["tip_radius_um"] == 497.0
+    store.append({"tool_id": 1, "seq": 7, "time": 100, "code": 0, "health": _health(500.0)})
+    rec = DaemonCore._health_record(fake, JobResult("pivot-calibration", 1, health=now))
+    assert rec["first_seq"] == 7 and rec["first_time"] == 100
+    assert rec["change_since_first"]["tip_radius_um"]["change"] == pytest.approx(-3.0)
+    assert rec["change_since_first"]["tip_radius_um"]["u95"] == pytest.approx(0.5 * 2 ** 0.5)
+    assert rec["verdict"] is None

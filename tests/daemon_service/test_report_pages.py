@@ -253,3 +253,24 @@ def test_failed_job_report_keeps_its_pictures_and_the_journal_names_it(
     assert lines[-1] == (f"job pivot-calibration tool 1 (seq 4) FAILED with error 202: robot "
                          f"'robot': move seq 3 not in position (40.4 s); report {folder}")
     assert caplog.records[-1].levelno == logging.ERROR
+
+
+def test_the_tool_health_section_shows_figures_changes_limits_and_verdict() -> None:
+    from pivotd.daemon.report_html import render_index
+
+    health = {"tip_radius_um": 497.1, "tip_radius_u95_um": 0.5,
+              "out_of_roundness_um": 12.0, "out_of_roundness_u95_um": 0.2,
+              "ball_offset_um": 1.0, "ball_offset_u95_um": 0.1, "stem_angle_deg": 0.01,
+              "stem_angle_u95_deg": 0.03,
+              "change_since_first": {"tip_radius_um": {"change": -2.9, "u95": 0.7}},
+              "verdict": {"in_spec": False, "code": 420, "message": "out-of-roundness 12 um",
+                          "limits": {"out_of_roundness_um": 5.0},
+                          "out": [{"figure": "out_of_roundness_um"}]}}
+    page = render_index({"code": 0, "job": "pivot-calibration", "tool_id": 1, "seq": 3,
+                         "health": health})
+    assert "<h2>Tool health</h2>" in page
+    assert "TOOL OUT OF SPECIFICATION, code 420" in page
+    assert "497.10" in page and "-2.90" in page and "&plusmn;" in page
+    assert page.count('<span class="badge fail">OUT</span>') == 1
+    # no health: no section
+    assert "Tool health" not in render_index({"code": 0, "job": "verify", "tool_id": 1})

@@ -275,3 +275,21 @@ def test_pivot_over_loopback_modbus() -> None:
     error_um = (np.asarray(result.tcp_mm) - rig.cell.true_tcp_mm) * 1000.0
     assert np.linalg.norm(error_um) <= 1.5, error_um
     assert result.robot_moves == rig.cell.controller.moves_accepted
+
+
+def test_pivot_reports_the_tools_health() -> None:
+    """A bent (0.3 deg), eccentric (12 um) tool in the default cell (cameras slightly off
+    their axes, PPMM off nominal): the calibration passes and its health figures find both
+    faults within their bounds, in the tool's frame."""
+    rig, result, error_um, _ = _run_pivot(tool={
+        "asymmetry": 0.0, "stem_angle_deg": 0.3, "stem_angle_azimuth_deg": 30.0,
+        "ball_offset_mm": 0.012, "ball_offset_azimuth_deg": 120.0})
+    assert np.linalg.norm(error_um) <= 2.0, error_um
+    h = result.health
+    assert h is not None and h.views == 16 and h.axis_views == 16
+    assert abs(h.stem_angle_deg - 0.3) <= h.stem_angle_u95_deg, h
+    assert np.degrees(np.arctan2(h.stem_tilt_deg_xy[1], h.stem_tilt_deg_xy[0])) == \
+        pytest.approx(30.0, abs=10.0)
+    assert abs(h.ball_offset_um - 12.0) <= max(h.ball_offset_u95_um, 0.3), h
+    assert abs(h.tip_radius_um - 500.0) <= h.tip_radius_u95_um, h
+    assert h.out_of_roundness_um < 1.0

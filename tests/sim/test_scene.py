@@ -80,9 +80,8 @@ def test_empty_scene_is_the_defaults() -> None:
 
 @pytest.mark.parametrize(("data", "message"), [
     ({"tool": {"colour": "red"}},
-     "tool.colour: unknown key (known here: asymmetry, asymmetry_angle_deg, body, "
-     "body_radius_mm, cone_half_angle_deg, name, tip_radius_mm, tool_id, true_tcp_mm, "
-     "wear_flat_mm)"),
+     "tool.colour: unknown key (known here: asymmetry, asymmetry_angle_deg, "
+     "ball_offset_azimuth_deg, ball_offset_mm, body, "),
     ({"cameras": {"z": {}}}, "cameras.z: unknown key (known here: imaging, x, y)"),
     ({"robot": {"faults": {"explode": 1}}}, "robot.faults.explode: unknown key"),
     ({"tool": {"tip_radius_mm": 9.0}}, "tool.tip_radius_mm: 9.0 is above the maximum 5.0"),

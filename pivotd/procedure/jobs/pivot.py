@@ -27,6 +27,7 @@ from pivotd.kinematics import (
 from pivotd.procedure import motion_check  # i13a: the image must follow the motion
 from pivotd.procedure.base import JobResult
 from pivotd.procedure.config import ProcedureConfig
+from pivotd.procedure.health import health_views, measure_health
 from pivotd.procedure.jobs.base import (
     CalibrationJob,
     _vec,
@@ -228,6 +229,7 @@ class PivotCalibrationJob(CalibrationJob):
         # 95 % bound - on the worker, off the event loop
         solution, uncertainty, gate = await run_in_vision_worker(
             self._final_solution, tuple(records), use_residuals)
+        health = measure_health(self.health_views(records), self.name)
         details = {
             "mode": cfg.difference_mode,
             "residual_correction": use_residuals,
@@ -248,7 +250,22 @@ class PivotCalibrationJob(CalibrationJob):
             poses_used=solution.poses_used, image_pairs=self.counters.image_pairs,
             robot_moves=self.robot.moves_sent, details=details,
             tcp_sigma_mm=uncertainty.sigma_mm, tcp_u95_mm=uncertainty.u95_mm,
-            report_images=self.report_images)
+            report_images=self.report_images, health=health)
+
+    def health_views(self, records: Sequence[_PoseRecord]) -> list:
+        """The tool-health inputs: both views of every pose (the reference pose's located
+        circles, the others' current circles) with the pose's flange rotation."""
+        mapping = self.cell.mapping
+        observations = []
+        for r in records:
+            if r.reference is not None:
+                observations.append((r.pose, *r.reference))
+            elif r.shift is not None:
+                observations.append((r.pose, r.shift.x.circle, r.shift.y.circle))
+        ppmm = float(mapping.ppmm)
+        return health_views(observations, ppmm, ppmm / float(self.cell.y_scale),
+                            int(getattr(mapping, "image_y_sign_x", 1)),
+                            int(getattr(mapping, "image_y_sign_y", 1)))
 
     async def _regrab_shift(self, az: float, tilt: float) -> tuple[Any, PairShift, np.ndarray]:
         """i13a hook: grab and measure again (the servo check's one retry)."""

@@ -1,0 +1,160 @@
+"""The tool body's axis in one view, and where the tip circle's centre lies off it.
+
+A rod tool's body (stem, cone, cylinder) is a solid of revolution about its axis, so in an
+orthographic view the midpoint of its two silhouette edges lies on the projected axis
+whatever the body's radius or profile, and whatever the edge profile (a halo or blur moves
+both edges alike). The body is cut at stations along the expected direction, from past the
+ball to the frame's edge; on each cut the two edges are found at sub-pixel precision (the
+level halfway between the body's and the backlight's grey of that cut, linear
+interpolation) and their midpoint is an axis point. A line through the midpoints is the axis:
+its direction (deg) and the tip circle centre's signed distance from it (px).
+
+Image px, x right, y down; angles deg from image +x towards +y. Pure (numpy, OpenCV).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+#: the first cut lies this many tip radii (plus 8 px) beyond the tip centre: past the ball
+START_RADII = 1.6
+#: at most this many cuts, at least this far apart (px)
+MAX_STATIONS = 40
+MIN_SPACING_PX = 12.0
+#: samples along a cut (px)
+CUT_STEP_PX = 0.5
+
+
+@dataclass(frozen=True)
+class StemAxis:
+    """The body's axis in one view.
+
+    ``angle_deg``: its image direction from the tip towards the body (deg from +x towards
+    +y); ``offset_px``: the signed distance of the tip circle's centre from the axis, along
+    the axis direction turned +90 deg (px); ``angle_sigma_deg`` / ``offset_sigma_px``: their
+    1-sigma from the line fit's residuals; ``stations``: cuts used; ``span_px``: how far
+    along the axis they reach.
+    """
+
+    angle_deg: float
+    offset_px: float
+    angle_sigma_deg: float
+    offset_sigma_px: float
+    stations: int
+    span_px: float
+
+    def as_dict(self) -> dict[str, float | int]:
+        return {"angle_deg": self.angle_deg, "offset_px": self.offset_px,
+                "angle_sigma_deg": self.angle_sigma_deg,
+                "offset_sigma_px": self.offset_sigma_px, "stations": self.stations,
+                "span_px": self.span_px}
+
+
+def _cut_midpoint(profile: np.ndarray, t: np.ndarray) -> tuple[float, float] | None:
+    """(midpoint, width) of the dark run around t = 0 on one cut, or None if the cut does
+    not hold the whole body between backlight on both sides."""
+    valid = np.isfinite(profile)
+    if valid.sum() < 16:
+        return None
+    bright = float(np.percentile(profile[valid], 95))
+    dark = float(np.percentile(profile[valid], 5))
+    if not bright - dark > 20.0:
+        return None
+    level = 0.5 * (bright + dark)
+    below = profile < level  # NaN compares False: outside the frame counts as bright
+    centre = int(np.argmin(np.abs(t)))
+    if not below[centre]:
+        # the axis is near t = 0 (within the ball offset): take the nearest dark sample
+        darks = np.flatnonzero(below)
+        if darks.size == 0:
+            return None
+        centre = int(darks[np.argmin(np.abs(darks - centre))])
+        if abs(t[centre]) > 0.5 * (t[-1] - t[0]) * 0.2:
+            return None
+    lo = centre
+    while lo > 0 and below[lo - 1]:
+        lo -= 1
+    hi = centre
+    while hi < len(below) - 1 and below[hi + 1]:
+        hi += 1
+    if lo == 0 or hi == len(below) - 1 or not (valid[lo - 1] and valid[hi + 1]):
+        return None  # the run reaches the end of the cut (or the frame): not the whole body
+
+    def crossing(a: int, b: int) -> float:
+        fa, fb = profile[a] - level, profile[b] - level
+        return float(t[a] + (t[b] - t[a]) * fa / (fa - fb))
+
+    left = crossing(lo - 1, lo)
+    right = crossing(hi, hi + 1)
+    return 0.5 * (left + right), right - left
+
+
+def measure_stem_axis(grey: np.ndarray, centre_px: tuple[float, float], radius_px: float,
+                      body_dir: tuple[float, float], reach_px: float | None = None
+                      ) -> StemAxis | None:
+    """The body's axis in ``grey`` (uint8 H x W, the tool entering from the right) for a tip
+    circle at ``centre_px`` with ``radius_px`` and the expected image direction ``body_dir``
+    (unit, tip -> body); ``reach_px``: half length of a cut (default 4 radii + 24 px: wider
+    bodies than that are not cut whole). None when fewer than 4 cuts hold the whole body."""
+    h, w = grey.shape
+    ux, uy = body_dir
+    norm = math.hypot(ux, uy)
+    if norm < 1e-9:
+        return None
+    ux, uy = ux / norm, uy / norm
+    nx, ny = -uy, ux
+    cx, cy = centre_px
+    reach = float(reach_px) if reach_px is not None else 4.0 * radius_px + 24.0
+    d0 = START_RADII * radius_px + 8.0
+    # how far along the axis the frame lasts (the centre line, 4 px margin)
+    d_end = math.inf
+    for c, u, size in ((cx, ux, w), (cy, uy, h)):
+        if u > 1e-9:
+            d_end = min(d_end, (size - 5 - c) / u)
+        elif u < -1e-9:
+            d_end = min(d_end, (4 - c) / u)
+    if not d_end > d0 + 3 * MIN_SPACING_PX:
+        return None
+    n = int(min(MAX_STATIONS, (d_end - d0) // MIN_SPACING_PX + 1))
+    d = np.linspace(d0, d_end, n)
+    t = np.arange(-reach, reach + 1e-9, CUT_STEP_PX)
+    sx = (cx + d[:, None] * ux + t[None, :] * nx).astype(np.float32)
+    sy = (cy + d[:, None] * uy + t[None, :] * ny).astype(np.float32)
+    cuts = cv2.remap(grey.astype(np.float32), sx, sy, cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+    along, mids = [], []
+    for k in range(n):
+        found = _cut_midpoint(cuts[k], t)
+        if found is not None:
+            along.append(d[k])
+            mids.append(found[0])
+    if len(along) < 4:
+        return None
+    a = np.asarray(along)
+    m = np.asarray(mids)
+    keep = np.ones(a.size, bool)
+    for _ in range(2):  # one robust pass: a cut through dust or a fixture drops out
+        coef = np.polyfit(a[keep], m[keep], 1)
+        res = m - np.polyval(coef, a)
+        mad = 1.4826 * float(np.median(np.abs(res[keep] - np.median(res[keep]))))
+        new = np.abs(res) <= max(4.0 * mad, 0.05)
+        if new.sum() < 4 or (new == keep).all():
+            break
+        keep = new
+    a, m = a[keep], m[keep]
+    slope, intercept = np.polyfit(a, m, 1)
+    res = m - (slope * a + intercept)
+    dof = max(a.size - 2, 1)
+    s2 = float(res @ res) / dof
+    am = a.mean()
+    sxx = float(((a - am) ** 2).sum())
+    sigma_slope = math.sqrt(s2 / sxx) if sxx > 0 else math.inf
+    sigma_icpt = math.sqrt(s2 * (1.0 / a.size + am * am / sxx)) if sxx > 0 else math.inf
+    angle = math.degrees(math.atan2(uy, ux) + math.atan(slope))
+    return StemAxis(angle_deg=angle, offset_px=-float(intercept),
+                    angle_sigma_deg=math.degrees(sigma_slope), offset_sigma_px=sigma_icpt,
+                    stations=int(a.size), span_px=float(a.max() - a.min()))
