@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
+from pivotd.calibration.tool_limits import ToolLimits
 from pivotd.configtools import from_mapping, load_yaml, set_key
 from pivotd.errors import ConfigError
 from pivotd.kinematics import RobotGeometry
@@ -204,11 +205,38 @@ class CellConfig:
 
 @dataclass(frozen=True)
 class ToolConfig:
-    """One tool of the tool table: nominal TCP (flange -> pivot, mm) and tip radius (mm)."""
+    """One tool of the tool table: nominal TCP (flange -> pivot, mm) and tip radius (mm),
+    and the optional tool-health limits (docs/tool-health.md): the tip radius may differ from
+    ``tip_radius_mm`` by ``tip_radius_tolerance_mm``; out-of-roundness, stem angle to the
+    flange axis and ball offset from the stem axis at most ``max_roundness_mm``,
+    ``max_stem_angle_deg``, ``max_ball_offset_mm`` (null: not checked)."""
 
     name: str = ""
     nominal_tcp_mm: tuple[float, float, float] = (0.0, 0.0, -120.0)
     tip_radius_mm: float = field(default=0.5, metadata={"min": 0.01, "max": 50.0})
+    tip_radius_tolerance_mm: float | None = field(default=None,
+                                                  metadata={"min": 0.0, "max": 5.0})
+    max_roundness_mm: float | None = field(default=None, metadata={"min": 0.0, "max": 5.0})
+    max_stem_angle_deg: float | None = field(default=None, metadata={"min": 0.0, "max": 10.0})
+    max_ball_offset_mm: float | None = field(default=None, metadata={"min": 0.0, "max": 5.0})
+
+    def validate(self) -> None:
+        if (self.tip_radius_tolerance_mm is not None
+                and self.tip_radius_tolerance_mm >= self.tip_radius_mm):
+            raise ConfigError(
+                f"tip_radius_tolerance_mm: {self.tip_radius_tolerance_mm} must be below "
+                f"tip_radius_mm {self.tip_radius_mm} (a tolerance, not a radius)")
+        for key in ("max_roundness_mm", "max_ball_offset_mm"):
+            value = getattr(self, key)
+            if value is not None and value >= self.tip_radius_mm:
+                raise ConfigError(f"{key}: {value} must be below tip_radius_mm "
+                                  f"{self.tip_radius_mm}")
+
+    def limits(self) -> ToolLimits:
+        """The tool-health limits (pivotd/calibration/tool_limits.py)."""
+        return ToolLimits(self.tip_radius_mm, self.tip_radius_tolerance_mm,
+                          self.max_roundness_mm, self.max_stem_angle_deg,
+                          self.max_ball_offset_mm)
 
 
 @dataclass(frozen=True)

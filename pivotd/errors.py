@@ -322,6 +322,14 @@ class ImplausibleResiduals(CalibrationError):
     code = 406
 
 
+class ToolOutOfSpecification(CalibrationError):
+    """The tool's health figures are beyond the tool table's limits (a worn, bent, eccentric
+    or crooked tool). Never a job's failure: the calibration's result stands, the verdict is
+    reported beside it (the PLC's HEALTH block and status bit, docs/tool-health.md)."""
+
+    code = 420
+
+
 class UncertaintyUnknown(CalibrationError):
     """No uncertainty can be given for the result (no degrees of freedom left, non-finite
     figures), so it is not reported as a success."""

@@ -57,7 +57,13 @@ from typing import Any, Protocol
 from pivotd.calibration.tool_health import ToolHealth, change_since
 from pivotd.daemon import packml
 from pivotd.daemon.packml import Command, State
-from pivotd.errors import CommandNotAllowed, PivotdError, PlcWatchdogExpired, ShuttingDown
+from pivotd.errors import (
+    CommandNotAllowed,
+    PivotdError,
+    PlcWatchdogExpired,
+    ShuttingDown,
+    ToolOutOfSpecification,
+)
 from pivotd.plc import registers as reg
 from pivotd.procedure.base import JOB_NAMES, Job, JobResult, Progress
 
@@ -618,6 +624,8 @@ class DaemonCore:
         tool; RESULT_SEQ is written last. Missing keys (a record from an older version) are
         served as NaN / 0 (see pivotd.plc.registers)."""
         self._shown = record
+        # the tool-health block belongs to the result: written before it (RESULT_SEQ last)
+        self.image.show_record("health", record)
         self.image.show_record("result", record, last="seq")
         tool = _int(record.get("tool_id")) if record else (tool_id or 0)
         self.image.show_record("last_good", self._last_good_by_tool.get(tool), last="seq")
@@ -680,6 +688,9 @@ class DaemonCore:
             bits |= 1 << reg.Bit.SIMULATED
         if self._shown is not None and _int(self._shown.get("code")) == 0:
             bits |= 1 << reg.Bit.RESULT_VALID
+        if self._shown is not None and _int(reg.record_value(
+                self._shown, "health.verdict.code")) == ToolOutOfSpecification.code:
+            bits |= 1 << reg.Bit.TOOL_OUT_OF_SPEC
         self.image.set_u16(reg.STATUS_BITS, bits)
 
     def _poll_health(self) -> None:

@@ -259,7 +259,7 @@ class Service:
         tool = config.tool(tool_id)
         setup = ToolSetup(tool_id, tool.nominal_tcp_mm,
                           self.tools.calibrated_tcp_mm.get(tool_id),
-                          tip_radius_mm=tool.tip_radius_mm)
+                          tip_radius_mm=tool.tip_radius_mm, limits=tool.limits())
         # issue 14: the measured PPMM (stored with the transform) replaces the nominal one,
         # and the tool table's tip radius becomes the vision's radius prior (px)
         from pivotd.calibration.ppmm import measured_cell, vision_with_tip_prior

@@ -33,7 +33,7 @@ Access = Literal["ro", "rw"]
 #: words per value of each type
 WIDTH: dict[str, int] = {"u16": 1, "i16": 1, "u32": 2, "float32": 2}
 
-MAP_VERSION_VALUE = 2
+MAP_VERSION_VALUE = 3
 TEST_FLOAT_VALUE = 123456.0
 
 
@@ -43,7 +43,9 @@ class Register:
 
     ``count``: values of ``type`` in a row (3 for x, y, z); ``block``: which record block the
     row belongs to (``result`` / ``last_good``) and ``key`` the history-record key it shows;
-    ``unit``: mm, s, %, bits, or "" for plain numbers.
+    ``unit``: mm, s, %, bits, or "" for plain numbers. ``key`` may be a dotted path into the
+    record (``health.verdict.code``); ``scale``: the served value is the record's times this
+    (the health record's um as mm: 0.001).
     """
 
     name: str
@@ -55,6 +57,7 @@ class Register:
     count: int = 1
     block: str = ""
     key: str = ""
+    scale: float = 1.0
 
     @property
     def words(self) -> int:
@@ -71,7 +74,7 @@ class Register:
 
 
 R = Register
-#: The register map (MAP_VERSION 2). Addresses not listed are reserved and read 0.
+#: The register map (MAP_VERSION 3). Addresses not listed are reserved and read 0.
 TABLE: tuple[Register, ...] = (
     # --- status block 0-15 (read in one request) ---
     R("MAP_VERSION", 0, "u16", "ro", f"{MAP_VERSION_VALUE}; changes with any layout change"),
@@ -146,6 +149,35 @@ TABLE: tuple[Register, ...] = (
       unit="mm", block="last_good", key="tcp_u95_mm"),
     R("LAST_GOOD_TIME", 75, "u32", "ro", "unix time of the last good result", unit="s",
       block="last_good", key="time"),
+    # --- tool-health block 80-99: the tool-health figures of the result block's result ---
+    R("HEALTH_CODE", 80, "u16", "ro",
+      "0: the tool is within its limits (or the tool table gives none, or the result has no "
+      "figures); 420: tool out of specification (HEALTH_OUT says which figure)",
+      block="health", key="health.verdict.code"),
+    R("HEALTH_OUT", 81, "u16", "ro",
+      "figures beyond their limit: 1 tip radius, 2 out-of-roundness, 4 stem angle, 8 ball "
+      "offset", unit="bits", block="health", key="health.verdict.out_bits"),
+    R("TIP_RADIUS_MM", 82, "float32", "ro", "measured tip radius; NaN: no figures", unit="mm",
+      block="health", key="health.tip_radius_um", scale=0.001),
+    R("TIP_RADIUS_U95_MM", 84, "float32", "ro", "its 95 % bound", unit="mm", block="health",
+      key="health.tip_radius_u95_um", scale=0.001),
+    R("ROUNDNESS_MM", 86, "float32", "ro",
+      "out-of-roundness: spread of the radius over views and orientations, or a flat's depth",
+      unit="mm", block="health", key="health.out_of_roundness_um", scale=0.001),
+    R("ROUNDNESS_U95_MM", 88, "float32", "ro", "its 95 % bound", unit="mm", block="health",
+      key="health.out_of_roundness_u95_um", scale=0.001),
+    R("BALL_OFFSET_MM", 90, "float32", "ro", "ball centre's offset from the stem axis",
+      unit="mm", block="health", key="health.ball_offset_um", scale=0.001),
+    R("BALL_OFFSET_U95_MM", 92, "float32", "ro", "its 95 % bound", unit="mm", block="health",
+      key="health.ball_offset_u95_um", scale=0.001),
+    R("STEM_ANGLE_DEG", 94, "float32", "ro", "stem axis' angle to the flange axis",
+      unit="deg", block="health", key="health.stem_angle_deg"),
+    R("STEM_ANGLE_U95_DEG", 96, "float32", "ro", "its 95 % bound", unit="deg",
+      block="health", key="health.stem_angle_u95_deg"),
+    R("TIP_RADIUS_CHANGE_MM", 98, "float32", "ro",
+      "tip radius now less at the tool's first calibration with figures; NaN for that one",
+      unit="mm", block="health", key="health.change_since_first.tip_radius_um.change",
+      scale=0.001),
 )
 del R
 
@@ -169,6 +201,7 @@ def _span(block: str) -> tuple[int, int]:
 STATUS_BLOCK = (0, WRITABLE.start)
 RESULT_BLOCK = _span("result")
 LAST_GOOD_BLOCK = _span("last_good")
+HEALTH_BLOCK = _span("health")
 
 # Module constants: every row's name is its first address (reg.STATE == 2, ...). Listed here
 # explicitly so that linters and readers see them; _check_table() proves they match TABLE.
@@ -207,6 +240,17 @@ LAST_GOOD_JOB = ADDRESS["LAST_GOOD_JOB"]
 LAST_GOOD_TCP_MM = ADDRESS["LAST_GOOD_TCP_MM"]
 LAST_GOOD_U95_MM = ADDRESS["LAST_GOOD_U95_MM"]
 LAST_GOOD_TIME = ADDRESS["LAST_GOOD_TIME"]
+HEALTH_CODE = ADDRESS["HEALTH_CODE"]
+HEALTH_OUT = ADDRESS["HEALTH_OUT"]
+TIP_RADIUS_MM = ADDRESS["TIP_RADIUS_MM"]
+TIP_RADIUS_U95_MM = ADDRESS["TIP_RADIUS_U95_MM"]
+ROUNDNESS_MM = ADDRESS["ROUNDNESS_MM"]
+ROUNDNESS_U95_MM = ADDRESS["ROUNDNESS_U95_MM"]
+BALL_OFFSET_MM = ADDRESS["BALL_OFFSET_MM"]
+BALL_OFFSET_U95_MM = ADDRESS["BALL_OFFSET_U95_MM"]
+STEM_ANGLE_DEG = ADDRESS["STEM_ANGLE_DEG"]
+STEM_ANGLE_U95_DEG = ADDRESS["STEM_ANGLE_U95_DEG"]
+TIP_RADIUS_CHANGE_MM = ADDRESS["TIP_RADIUS_CHANGE_MM"]
 
 
 class Bit:
@@ -222,6 +266,7 @@ class Bit:
     CAMERA_X_OK = 7
     CAMERA_Y_OK = 8
     RESULT_VALID = 9
+    TOOL_OUT_OF_SPEC = 10
 
 
 #: (bit, name, set while) of STATUS_BITS, for the docs and `pivotd status`.
@@ -240,6 +285,8 @@ STATUS_BIT_TABLE: tuple[tuple[int, str, str], ...] = (
     (Bit.CAMERA_Y_OK, "camera y ok", ""),
     (Bit.RESULT_VALID, "result valid", "the result block holds a successful result "
      "(RESULT_CODE 0)"),
+    (Bit.TOOL_OUT_OF_SPEC, "tool out of spec", "the shown result's tool-health figures are "
+     "beyond the tool table's limits (HEALTH_CODE 420; the result itself may be good)"),
 )
 
 
@@ -329,14 +376,28 @@ def decode_row(row: Register, words: Sequence[int]) -> Any:
 
 
 def decode_block(block: str, words: Sequence[int], start: int) -> dict[str, Any]:
-    """The rows of ``block`` (``result``/``last_good``) decoded from words read at ``start``,
-    keyed by record key (``tcp_mm`` -> (x, y, z), ...)."""
+    """The rows of ``block`` (``result``/``last_good``/``health``) decoded from words read at
+    ``start``, keyed by record key (``tcp_mm`` -> (x, y, z), ...) in the record's units (a
+    scaled row divided back)."""
     out: dict[str, Any] = {}
     for row in TABLE:
         if row.block == block:
             i = row.address - start
-            out[row.key] = decode_row(row, words[i:i + row.words])
+            value = decode_row(row, words[i:i + row.words])
+            if row.scale != 1.0 and isinstance(value, float):
+                value = value / row.scale
+            out[row.key] = value
     return out
+
+
+def record_value(record: Mapping[str, Any], key: str) -> Any:
+    """The record's value at ``key``, a dotted path (None when any step is missing)."""
+    value: Any = record
+    for part in key.split("."):
+        if not isinstance(value, Mapping):
+            return None
+        value = value.get(part)
+    return value
 
 
 def _number(value: Any) -> float | None:
@@ -388,7 +449,11 @@ class RegisterImage:
         rows = [row for row in TABLE if row.block == block]
         rows.sort(key=lambda row: row.key == last)
         for row in rows:
-            self.words[row.address:row.end] = encode_row(row, r.get(row.key))
+            value = record_value(r, row.key)
+            if row.scale != 1.0 and isinstance(value, (int, float)) and not isinstance(
+                    value, bool):
+                value = value * row.scale
+            self.words[row.address:row.end] = encode_row(row, value)
 
 
 def markdown_table() -> str:

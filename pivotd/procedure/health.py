@@ -11,6 +11,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from pivotd.calibration.tool_health import HealthView, ToolHealth, tool_health, view_axes
+from pivotd.calibration.tool_limits import HealthVerdict, ToolLimits, judge
 from pivotd.errors import DegenerateFit
 from pivotd.procedure.measure import ViewCircle
 
@@ -56,3 +57,15 @@ def measure_health(views: list[HealthView], job: str) -> ToolHealth | None:
     except (DegenerateFit, np.linalg.LinAlgError, ValueError) as exc:
         log.warning("%s: no tool-health figures (%s)", job, exc)
         return None
+
+
+def verdict_for(health: ToolHealth | None, limits: ToolLimits | None, job: str
+                ) -> HealthVerdict | None:
+    """The verdict against the tool table's limits (None: no figures or no limits); an
+    out-of-specification tool is logged, never a failure of the job."""
+    if health is None or limits is None:
+        return None
+    verdict = judge(health, limits)
+    if verdict is not None and not verdict.in_spec:
+        log.warning("%s: %s", job, verdict.message)
+    return verdict

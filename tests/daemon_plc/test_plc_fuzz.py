@@ -34,7 +34,7 @@ from pivotd.plc.server import ServerLimits
 from .plc_support import FakeStore, cell, run
 from .raw import RawClient, adu
 
-COUNT = 77
+COUNT = 100
 TOOLS = (1, 2, 3)
 COMMANDS = {1, 2, 3, 4, 5, 8, 9}
 JOBS = {0, 1, 2, 3, 4}
@@ -110,7 +110,7 @@ class Model:
 
     def image(self) -> list[int]:
         words = [0] * COUNT
-        words[0] = 2
+        words[0] = 3
         words[2] = self.state
         bits = HEALTH_BITS
         if self.state == IDLE:
@@ -129,6 +129,8 @@ class Model:
         good = [r for r in RECORDS if r["tool_id"] == self.shown_tool and r["code"] == 0]
         best = max(good, key=lambda r: r["time"]) if good else None
         words[64:77] = last_good_words(best, self.shown_tool)
+        # the tool-health block: these records carry no figures (0, 0, then NaN)
+        words[80:100] = [0, 0] + f32(None) * 9
         return words
 
     # --- one request: (answer PDU, command triggered) ---------------------------------

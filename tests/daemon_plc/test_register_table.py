@@ -9,6 +9,8 @@ import re
 import struct
 from pathlib import Path
 
+import pytest
+
 from pivotd.plc import registers as reg
 from pivotd.plc.client import LastGood, PlcResult
 
@@ -49,7 +51,7 @@ def test_docs_table_parsed_matches_every_row() -> None:
         assert parsed[r.name] == (r.address, r.end - 1, access, r.type_text, r.unit), r.name
 
 
-# The documented map, written out (MAP_VERSION 2).
+# The documented map, written out (MAP_VERSION 3).
 DOCUMENTED = {
     "MAP_VERSION": 0, "HEARTBEAT_OUT": 1, "STATE": 2, "STATUS_BITS": 3, "ACK_SEQ": 4,
     "DONE_SEQ": 5, "ERROR_CODE": 6, "PROGRESS": 7, "POSE_INDEX": 8, "ACTIVE_JOB": 9,
@@ -58,18 +60,47 @@ DOCUMENTED = {
     "RESULT_JOB": 35, "TCP_MM": 36, "PIVOT_MM": 42, "RMS_MM": 48, "MAX_MM": 50,
     "POSES_USED": 52, "RESULT_TIME": 53, "TCP_SIGMA_MM": 55, "TCP_U95_MM": 61,
     "LAST_GOOD_SEQ": 64, "LAST_GOOD_TOOL": 65, "LAST_GOOD_JOB": 66, "LAST_GOOD_TCP_MM": 67,
-    "LAST_GOOD_U95_MM": 73, "LAST_GOOD_TIME": 75,
+    "LAST_GOOD_U95_MM": 73, "LAST_GOOD_TIME": 75, "HEALTH_CODE": 80, "HEALTH_OUT": 81,
+    "TIP_RADIUS_MM": 82, "TIP_RADIUS_U95_MM": 84, "ROUNDNESS_MM": 86, "ROUNDNESS_U95_MM": 88,
+    "BALL_OFFSET_MM": 90, "BALL_OFFSET_U95_MM": 92, "STEM_ANGLE_DEG": 94,
+    "STEM_ANGLE_U95_DEG": 96, "TIP_RADIUS_CHANGE_MM": 98,
 }
 
 
 def test_addresses_and_blocks_are_the_documented_ones() -> None:
     assert reg.ADDRESS == DOCUMENTED
-    assert reg.MAP_VERSION_VALUE == 2
-    assert reg.REGISTER_COUNT == 77
+    assert reg.MAP_VERSION_VALUE == 3
+    assert reg.REGISTER_COUNT == 100
     assert (reg.WRITABLE.start, reg.WRITABLE.stop) == (16, 21)
     assert reg.STATUS_BLOCK == (0, 16)
     assert reg.RESULT_BLOCK == (32, 31)
     assert reg.LAST_GOOD_BLOCK == (64, 13)
+    assert reg.HEALTH_BLOCK == (80, 20)
+
+
+def test_health_block_raw_words_in_mm_and_missing_as_nan() -> None:
+    """The record's health figures (um) served in mm (deg as they are), the verdict's code
+    and bits; a record without figures: 0 and NaN."""
+    image = reg.RegisterImage()
+    record = dict(GOOD, health={
+        "tip_radius_um": 497.5, "tip_radius_u95_um": 0.5, "out_of_roundness_um": 12.0,
+        "out_of_roundness_u95_um": 0.25, "ball_offset_um": 3.0, "ball_offset_u95_um": 0.125,
+        "stem_angle_deg": 0.25, "stem_angle_u95_deg": 0.03125,
+        "change_since_first": {"tip_radius_um": {"change": -2.5, "u95": 0.7}},
+        "verdict": {"code": 420, "out_bits": 2}})
+    image.show_record("health", record)
+    words = image.read(80, 20)
+    assert words[:2] == [420, 2]
+    assert words[2:4] == f32(0.4975) and words[4:6] == f32(0.0005)
+    assert words[6:8] == f32(0.012) and words[8:10] == f32(0.00025)
+    assert words[10:12] == f32(0.003) and words[12:14] == f32(0.000125)
+    assert words[14:16] == f32(0.25) and words[16:18] == f32(0.03125)
+    assert words[18:20] == f32(-0.0025)
+    decoded = reg.decode_block("health", words, 80)
+    assert decoded["health.tip_radius_um"] == pytest.approx(497.5, rel=1e-6)
+    assert decoded["health.verdict.code"] == 420
+    image.show_record("health", GOOD)
+    assert image.read(80, 2) == [0, 0] and image.read(82, 18) == NAN * 9
 
 
 def f32(value: float) -> list[int]:
@@ -136,3 +167,26 @@ def test_every_register_name_in_the_docs_prose_exists() -> None:
     mentioned = set(re.findall(r"\b(?:RESULT|LAST_GOOD|TCP)_[A-Z0-9_]+\b", text))
     assert mentioned <= set(reg.BY_NAME) | {"TCP_MM", "RESULT_BLOCK"}, \
         mentioned - set(reg.BY_NAME)
+
+
+def test_a_worn_tools_good_result_sets_the_out_of_spec_bit_and_block() -> None:
+    """RESULT_CODE 0 (the TCP is good) with HEALTH_CODE 420 and STATUS_BITS b10; selecting a
+    tool whose result has no figures clears both."""
+    worn = dict(GOOD, seq=8, time=1_765_000_200, health={
+        "tip_radius_um": 500.0, "out_of_roundness_um": 12.0,
+        "verdict": {"code": 420, "out_bits": 2}})
+    other = dict(GOOD, seq=9, tool_id=3, time=1_765_000_100)
+
+    async def body() -> None:
+        async with cell(store=FakeStore([other, worn])) as c:
+            words = await c.snapshot()
+            assert words[32:34] == [8, 0]
+            assert words[80:82] == [420, 2]
+            assert words[86:88] == f32(0.012)
+            assert words[3] & (1 << 10) and words[3] & (1 << 9)
+            assert await c.write(20, [3]) == 0  # tool 3: a result without figures
+            words = await c.snapshot()
+            assert words[32] == 9 and words[80:82] == [0, 0] and words[82:84] == NAN
+            assert not words[3] & (1 << 10)
+
+    run(body())

@@ -77,12 +77,15 @@ class ToolSetup:
 
     nominal_tcp_mm starts the pivot calibration; tcp_mm (a stored calibration, if any) is what
     the verify job checks (the nominal when None). tip_radius_mm: the tool table's tip radius
-    (the PPMM width cross-check, issue 14; None: unknown)."""
+    (the PPMM width cross-check, issue 14; None: unknown). limits: the tool-health limits
+    (ToolLimits) the health figures are judged against."""
 
     tool_id: int
     nominal_tcp_mm: Vector3
     tcp_mm: Vector3 | None = None
     tip_radius_mm: float | None = None
+    # the tool table's tool-health limits (pivotd/calibration/tool_limits.py; None: none)
+    limits: Any = None
 
     @property
     def best_tcp_mm(self) -> np.ndarray:

@@ -27,7 +27,7 @@ from pivotd.kinematics import (
 from pivotd.procedure import motion_check  # i13a: the image must follow the motion
 from pivotd.procedure.base import JobResult
 from pivotd.procedure.config import ProcedureConfig
-from pivotd.procedure.health import health_views, measure_health
+from pivotd.procedure.health import health_views, measure_health, verdict_for
 from pivotd.procedure.jobs.base import (
     CalibrationJob,
     _vec,
@@ -250,7 +250,8 @@ class PivotCalibrationJob(CalibrationJob):
             poses_used=solution.poses_used, image_pairs=self.counters.image_pairs,
             robot_moves=self.robot.moves_sent, details=details,
             tcp_sigma_mm=uncertainty.sigma_mm, tcp_u95_mm=uncertainty.u95_mm,
-            report_images=self.report_images, health=health)
+            report_images=self.report_images, health=health,
+            health_verdict=verdict_for(health, self.tool.limits, self.name))
 
     def health_views(self, records: Sequence[_PoseRecord]) -> list:
         """The tool-health inputs: both views of every pose (the reference pose's located
