@@ -32,7 +32,14 @@ from pivotd.errors import CliError
 HELP = "print the results history (time, job, tool, TCP, u95, RMS, code) and the last good TCP"
 
 CSV_COLUMNS = ("time_utc", "time", "seq", "job", "tool_id", "tcp_x_mm", "tcp_y_mm",
-               "tcp_z_mm", "tcp_u95_mm", "rms_mm", "code", "message", "last_good")
+               "tcp_z_mm", "tcp_u95_mm", "rms_mm", "code", "message", "last_good",
+               "health_code", "tip_radius_um", "out_of_roundness_um", "ball_offset_um",
+               "stem_angle_deg")
+#: the tool-health figures of the table's summary lines: (key, label, unit, digits)
+HEALTH_FIGURES = (("tip_radius_um", "tip radius", "um", 2),
+                  ("out_of_roundness_um", "out-of-roundness", "um", 2),
+                  ("ball_offset_um", "ball offset", "um", 2),
+                  ("stem_angle_deg", "stem angle", "deg", 4))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -139,11 +146,63 @@ def _row(record: dict[str, Any]) -> list[str]:
     return [_utc(record.get("time")), str(record.get("seq", "")), str(record.get("job", "")),
             str(record.get("tool_id", "")), tcp_text, _fmt(record.get("tcp_u95_mm")),
             _fmt(record.get("rms_mm")), str(record.get("code", "")),
-            message if len(message) <= 60 else message[:57] + "..."]
+            message if len(message) <= 60 else message[:57] + "...", _health_cell(record)]
 
 
 HEADER = ["time (UTC)", "seq", "job", "tool", "TCP x, y, z (mm)", "u95 mm", "RMS mm", "code",
-          "message"]
+          "message", "tool health"]
+
+
+def _verdict(record: dict[str, Any]) -> dict[str, Any] | None:
+    health = record.get("health")
+    verdict = health.get("verdict") if isinstance(health, dict) else None
+    return verdict if isinstance(verdict, dict) else None
+
+
+def _health_cell(record: dict[str, Any]) -> str:
+    """"in spec", "OUT 420 (figures)", "figures" (no limits) or "" (no figures)."""
+    if not isinstance(record.get("health"), dict):
+        return ""
+    verdict = _verdict(record)
+    if verdict is None:
+        return "figures"
+    if verdict.get("in_spec"):
+        return "in spec"
+    figures = ", ".join(str(o.get("figure", "")).rsplit("_", 1)[0]
+                        for o in verdict.get("out") or [] if isinstance(o, dict))
+    return f"OUT {verdict.get('code')} ({figures})"
+
+
+def health_lines(records: list[dict[str, Any]]) -> list[str]:
+    """Per tool its newest record with tool-health figures: each figure with its 95 % bound
+    and change since the first calibration, and the verdict naming the figure that is out
+    and its limit."""
+    newest: dict[int, dict[str, Any]] = {}
+    for r in records:
+        if isinstance(r.get("health"), dict) and isinstance(r.get("tool_id"), int):
+            newest[r["tool_id"]] = r
+    lines = ["", "tool health per tool (newest record with figures):"]
+    if not newest:
+        return lines + ["  none"]
+    for tool in sorted(newest):
+        r = newest[tool]
+        h = r["health"]
+        change = h.get("change_since_first") if isinstance(h.get("change_since_first"),
+                                                            dict) else {}
+        parts = []
+        for key, label, unit, digits in HEALTH_FIGURES:
+            u_key = key.replace("_um", "_u95_um").replace("_deg", "_u95_deg")
+            text = f"{label} {_fmt(h.get(key), digits)} +- {_fmt(h.get(u_key), digits)} {unit}"
+            c = change.get(key) if isinstance(change.get(key), dict) else None
+            if c is not None:
+                text += f" (change {_fmt(c.get('change'), digits)})"
+            parts.append(text)
+        verdict = _verdict(r)
+        state = ("no limits" if verdict is None else
+                 "in specification" if verdict.get("in_spec") else str(verdict.get("message")))
+        lines.append(f"  tool {tool}: {'; '.join(parts)}; {r.get('job')} seq {r.get('seq')} "
+                     f"at {_utc(r.get('time'))} UTC: {state}")
+    return lines
 
 
 def format_table(records: list[dict[str, Any]], last_good: dict[int, dict[str, Any]]) -> str:
@@ -165,6 +224,7 @@ def format_table(records: list[dict[str, Any]], last_good: dict[int, dict[str, A
             f"  tool {tool}: ({', '.join(f'{v:.4f}' for v in tcp)}) mm, u95 "
             f"{'n/a' if u95 is None else f'{u95:.4f} mm'}, {r.get('job')} seq {r.get('seq')} "
             f"at {_utc(r.get('time'))} UTC")
+    lines += health_lines(records)
     return "\n".join(lines)
 
 
@@ -173,7 +233,16 @@ def _csv_row(record: dict[str, Any], good: bool) -> list[Any]:
     return [_utc(record.get("time")), record.get("time"), record.get("seq"), record.get("job"),
             record.get("tool_id"), *tcp, _number(record.get("tcp_u95_mm")),
             _number(record.get("rms_mm")), record.get("code"), record.get("message", ""),
-            1 if good else 0]
+            1 if good else 0, *_csv_health(record)]
+
+
+def _csv_health(record: dict[str, Any]) -> list[Any]:
+    health = record.get("health")
+    if not isinstance(health, dict):
+        return [None] * 5
+    verdict = _verdict(record)
+    return [0 if verdict is None else verdict.get("code"),
+            *(_number(health.get(key)) for key, *_ in HEALTH_FIGURES)]
 
 
 def state_dir_of(args: argparse.Namespace) -> Path:

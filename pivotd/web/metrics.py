@@ -17,6 +17,10 @@ pivotd_tcp_u95_mm{tool}                         its 95 % bound (only when the re
 pivotd_tcp_sigma_mm{tool,axis}                  its 1-sigma per axis (only when known)
 pivotd_tcp_change_mm{tool}                      3-D TCP change vs the previous calibration
 pivotd_tcp_change_axis_mm{tool,axis}            the same per axis (new - previous)
+pivotd_tool_health{tool,figure}                 last health figures (tip_radius_mm,
+                                                roundness_mm, ball_offset_mm, stem_angle_deg)
+pivotd_tool_health_u95{tool,figure}             their 95 % bounds
+pivotd_tool_out_of_spec{tool}                   1: beyond a tool-table limit (code 420)
 pivotd_last_result_timestamp_seconds{tool,job_type}  unix time of the last result
 pivotd_plc_requests_total{kind}                 PLC reads / writes that reached the core
 pivotd_plc_exceptions_total{code}               Modbus exception answers to PLC writes
@@ -144,6 +148,40 @@ class _LiveCollector(Collector):
                     if d is not None:
                         change_axis.add_metric([label, axis], d)
         yield from (tcp, u95, sigma, change, change_axis, when)
+        yield from self._health()
+
+    def _health(self) -> Iterator[Metric]:
+        """The newest result with tool-health figures per tool (mm and deg, as every
+        interface of pivotd)."""
+        value = GaugeMetricFamily("pivotd_tool_health", "tool-health figures of the newest "
+                                  "result that has them (mm, deg)", labels=["tool", "figure"])
+        bound = GaugeMetricFamily("pivotd_tool_health_u95", "their 95 % bounds (mm, deg)",
+                                  labels=["tool", "figure"])
+        out = GaugeMetricFamily("pivotd_tool_out_of_spec", "1 when the tool's newest health "
+                                "figures are beyond a tool-table limit (code 420)",
+                                labels=["tool"])
+        for tool in self.hub.tools():
+            newest = next((r for r in reversed(self.hub.results(tool)) if r.get("health")),
+                          None)
+            if newest is None:
+                continue
+            h = newest["health"]
+            label = str(tool)
+            for name, key, scale in HEALTH_METRICS:
+                if h.get(key) is not None:
+                    value.add_metric([label, name], h[key] * scale)
+                u = h.get(key.replace("_um", "_u95_um").replace("_deg", "_u95_deg"))
+                if u is not None:
+                    bound.add_metric([label, name], u * scale)
+            out.add_metric([label], 1.0 if h.get("in_spec") is False else 0.0)
+        yield from (value, bound, out)
+
+
+#: (metric figure label, health summary key, scale to mm / deg)
+HEALTH_METRICS = (("tip_radius_mm", "tip_radius_um", 0.001),
+                  ("roundness_mm", "out_of_roundness_um", 0.001),
+                  ("ball_offset_mm", "ball_offset_um", 0.001),
+                  ("stem_angle_deg", "stem_angle_deg", 1.0))
 
 
 class Metrics:

@@ -58,4 +58,34 @@ def result_summary(record: Mapping[str, Any], report: str | None = None) -> dict
         "robot_moves": int(record.get("robot_moves") or 0),
         "simulated": bool(record.get("simulated")),
         "report": report,
+        "health": health_summary(record),
     }
+
+
+#: the tool-health figures a summary carries (um, deg; docs/tool-health.md)
+HEALTH_FIGURES = ("tip_radius_um", "tip_radius_u95_um", "out_of_roundness_um",
+                  "out_of_roundness_u95_um", "ball_offset_um", "ball_offset_u95_um",
+                  "stem_angle_deg", "stem_angle_u95_deg")
+
+
+def health_summary(record: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The record's tool-health figures (um, deg), their change since the tool's first
+    calibration (``{figure: change}``, None for that first one) and the verdict
+    (``in_spec``: True / False, None without limits; ``code`` 0 / 420; ``message``; ``out``:
+    the figures beyond their limit; ``limits``); None when the record has no figures."""
+    health = record.get("health")
+    if not isinstance(health, Mapping):
+        return None
+    out: dict[str, Any] = {k: _finite(health.get(k)) for k in HEALTH_FIGURES}
+    change = health.get("change_since_first")
+    out["change_since_first"] = ({k: _finite(v.get("change")) for k, v in change.items()
+                                  if isinstance(v, Mapping)}
+                                 if isinstance(change, Mapping) else None)
+    verdict = health.get("verdict") if isinstance(health.get("verdict"), Mapping) else None
+    out["in_spec"] = None if verdict is None else bool(verdict.get("in_spec"))
+    out["code"] = 0 if verdict is None else int(verdict.get("code") or 0)
+    out["message"] = "" if verdict is None else str(verdict.get("message") or "")
+    out["out"] = [] if verdict is None else [str(o.get("figure")) for o in
+                                             verdict.get("out") or [] if isinstance(o, Mapping)]
+    out["limits"] = None if verdict is None else verdict.get("limits")
+    return out

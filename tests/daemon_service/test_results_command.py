@@ -88,3 +88,28 @@ def test_since_formats(text: str, expected: float) -> None:
     from pivotd.commands.results import parse_since
 
     assert parse_since(text) == expected
+
+
+def test_tool_health_column_summary_and_csv(tmp_path: Path, capsys) -> None:
+    store = ResultStore(tmp_path)
+    health = {"tip_radius_um": 499.2, "tip_radius_u95_um": 0.5, "out_of_roundness_um": 12.0,
+              "out_of_roundness_u95_um": 0.2, "ball_offset_um": 2.0, "ball_offset_u95_um": 0.1,
+              "stem_angle_deg": 0.01, "stem_angle_u95_deg": 0.03,
+              "change_since_first": {"tip_radius_um": {"change": -0.8, "u95": 0.7}},
+              "verdict": {"in_spec": False, "code": 420,
+                          "message": "tool out of specification: out-of-roundness 12.0 um > 5 um",
+                          "out": [{"figure": "out_of_roundness_um", "limit": 5.0}]}}
+    store.append(dict(seq=1, code=0, job="pivot-calibration", tool_id=1,
+                      tcp_mm=[0.1, 0.2, -120.0], time=T0, health=health))
+    store.append(dict(seq=2, code=0, job="verify", tool_id=1, tcp_mm=None, time=T0 + 10))
+    rc, out = run(capsys, "--state-dir", str(tmp_path))
+    assert rc == 0
+    assert "tool health" in out.splitlines()[1]
+    assert "OUT 420 (out_of_roundness)" in out
+    assert ("tool 1: tip radius 499.20 +- 0.50 um (change -0.80); out-of-roundness 12.00 "
+            "+- 0.20 um") in out
+    assert "out-of-roundness 12.0 um > 5 um" in out
+    rc, out = run(capsys, "--state-dir", str(tmp_path), "--csv")
+    rows = list(csv.DictReader(io.StringIO(out)))
+    assert rows[0]["health_code"] == "420" and rows[0]["out_of_roundness_um"] == "12.0"
+    assert rows[1]["health_code"] == "" and rows[1]["tip_radius_um"] == ""

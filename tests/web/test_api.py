@@ -314,3 +314,45 @@ def test_live_image_pair_follows_the_job_at_most_every_interval(tmp_path: Path,
             assert (await r.read())[:4] == b"\x89PNG"
 
     _serve(hub, scenario)
+
+
+def _health(radius_um: float, in_spec: bool | None) -> dict[str, Any]:
+    verdict = None if in_spec is None else {
+        "in_spec": in_spec, "code": 0 if in_spec else 420,
+        "message": "" if in_spec else "tool out of specification: stem angle 0.300 deg > 0.2 deg",
+        "out": [] if in_spec else [{"figure": "stem_angle_deg"}],
+        "limits": {"stem_angle_deg": 0.2}}
+    return {"tip_radius_um": radius_um, "tip_radius_u95_um": 0.5, "out_of_roundness_um": 1.0,
+            "out_of_roundness_u95_um": 0.2, "ball_offset_um": 2.0, "ball_offset_u95_um": 0.1,
+            "stem_angle_deg": 0.3 if in_spec is False else 0.01, "stem_angle_u95_deg": 0.03,
+            "change_since_first": {"tip_radius_um": {"change": -1.5, "u95": 0.7}},
+            "verdict": verdict}
+
+
+def test_tool_health_in_the_api_and_the_metrics(tmp_path: Path) -> None:
+    """The result summary (the API and MQTT payload) carries the figures, their change and
+    the verdict; /metrics the newest figures in mm / deg and the out-of-spec flag."""
+    history = [record(1, 1, 0, [0.2, -0.1, -120.5], T0, health=_health(500.0, True)),
+               record(1, 1, 0, [0.2, -0.1, -120.5], T0 + 100, health=_health(498.5, False)),
+               record(2, 1, 0, [0.2, -0.1, -120.5], T0 + 50, health=_health(300.0, None)),
+               record(2, 2, 0, [0.2, -0.1, -120.5], T0 + 60)]
+    hub = _hub(tmp_path, history)
+    summary = hub.results(1)[-1]
+    h = summary["health"]
+    assert h["tip_radius_um"] == 498.5 and h["stem_angle_deg"] == 0.3
+    assert h["in_spec"] is False and h["code"] == 420 and h["out"] == ["stem_angle_deg"]
+    assert "stem angle 0.300 deg > 0.2 deg" in h["message"]
+    assert h["change_since_first"] == {"tip_radius_um": -1.5}
+    assert h["limits"] == {"stem_angle_deg": 0.2}
+    assert hub.results(2)[-1]["health"] is None  # a verify without figures
+    s = _samples(Metrics(hub).generate().decode())
+    key = lambda name, **labels: (name, tuple(sorted(labels.items())))  # noqa: E731
+    assert s[key("pivotd_tool_health", tool="1", figure="tip_radius_mm")] == pytest.approx(
+        0.4985)
+    assert s[key("pivotd_tool_health", tool="1", figure="stem_angle_deg")] == 0.3
+    assert s[key("pivotd_tool_health_u95", tool="1", figure="ball_offset_mm")] == \
+        pytest.approx(0.0001)
+    assert s[key("pivotd_tool_out_of_spec", tool="1")] == 1
+    # tool 2: the newest result with figures (the verify after it has none), no limits
+    assert s[key("pivotd_tool_health", tool="2", figure="tip_radius_mm")] == pytest.approx(0.3)
+    assert s[key("pivotd_tool_out_of_spec", tool="2")] == 0

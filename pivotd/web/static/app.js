@@ -82,6 +82,9 @@
         cells.push("-", "no result yet", "n/a", "n/a", "n/a", "n/a", "-", "-");
       }
       cells.push(t.last_good ? triple(t.last_good.tcp_mm) : "n/a");
+      const h = r && r.health;
+      cells.push(!h ? "n/a" : (h.in_spec === false ? "OUT (" + h.code + "): " + h.message
+        : (h.in_spec ? "in spec" : "figures only")));
       cells.forEach((c, i) => {
         const td = document.createElement("td");
         if (i === 8 && r && r.report) {
@@ -91,6 +94,7 @@
           td.appendChild(a);
         } else td.textContent = c;
         if (i === 2 && r) td.className = r.ok ? "ok result" : "bad result";
+        if (i === 10 && h && h.in_spec !== null) td.className = h.in_spec ? "ok health-verdict" : "bad health-verdict";
         tr.appendChild(td);
       });
       rows.push(tr);
@@ -159,6 +163,48 @@
     });
     el("text", { x: L, y: 3 * (PH + G) + 14 }, svg).textContent = utc(t0);
     el("text", { x: W - R - 120, y: 3 * (PH + G) + 14 }, svg).textContent = utc(t1);
+    drawHealth(box, tool, results);
+  }
+  // --- tool-health trend: per figure its value over time, the limit as a dashed line, a
+  // result beyond a limit in red (beside the drift plot, same time axis per tool)
+  const HEALTH_PANELS = [
+    ["tip_radius_um", "tip radius (\u00b5m)", "tip_radius_um"],
+    ["out_of_roundness_um", "out-of-roundness (\u00b5m)", "out_of_roundness_um"],
+    ["ball_offset_um", "ball offset (\u00b5m)", "ball_offset_um"],
+    ["stem_angle_deg", "stem angle (deg)", "stem_angle_deg"],
+  ];
+  function drawHealth(box, tool, results) {
+    const pts = results.filter((r) => r.health && r.time);
+    if (!pts.length) return;
+    const h4 = document.createElement("h3"); h4.textContent = "tool " + tool + " health"; box.appendChild(h4);
+    let t0 = Math.min(...pts.map((r) => r.time)), t1 = Math.max(...pts.map((r) => r.time));
+    if (t1 - t0 < 1) { t0 -= 30; t1 += 30; }
+    const W = 960, PH = 70, L = 60, R = 10, G = 14;
+    const svg = el("svg", { viewBox: "0 0 " + W + " " + (4 * (PH + G) + 20), role: "img", "aria-label": "tool health of tool " + tool, id: "health-" + tool }, box);
+    const X = (t) => L + (W - L - R) * (t - t0) / (t1 - t0);
+    HEALTH_PANELS.forEach(([key, label, limitKey], k) => {
+      const top = k * (PH + G) + 4;
+      const vals = pts.map((r) => r.health[key]).filter((v) => v !== null && isFinite(v));
+      const lastLimits = (pts[pts.length - 1].health.limits || {})[limitKey];
+      const limits = lastLimits === undefined || lastLimits === null ? [] : [].concat(lastLimits);
+      const all = vals.concat(limits);
+      if (!all.length) return;
+      let lo = Math.min(...all), hi = Math.max(...all);
+      if (hi - lo < 1e-6) { lo -= 1; hi += 1; } else { const m = 0.1 * (hi - lo); lo -= m; hi += m; }
+      const Y = (v) => top + PH - PH * (v - lo) / (hi - lo);
+      el("rect", { x: L, y: top, width: W - L - R, height: PH, fill: "#fff", class: "axis-line", "fill-opacity": 1 }, svg);
+      el("text", { x: 4, y: top + 12 }, svg).textContent = label;
+      limits.forEach((v) => el("line", { x1: L, x2: W - R, y1: Y(v), y2: Y(v), class: "limit-line" }, svg));
+      const line = pts.filter((r) => r.health[key] !== null).map((r) => X(r.time).toFixed(1) + "," + Y(r.health[key]).toFixed(1));
+      el("polyline", { points: line.join(" "), class: "series" }, svg);
+      pts.forEach((r) => {
+        const v = r.health[key];
+        if (v === null || !isFinite(v)) return;
+        const out = (r.health.out || []).indexOf(key) >= 0;
+        const c = el("circle", { cx: X(r.time), cy: Y(v), r: 3, class: out ? "health-out" : "cal" }, svg);
+        el("title", {}, c).textContent = r.job + " " + utc(r.time) + ": " + mm(v, 3) + (out ? " OUT of specification" : "");
+      });
+    });
   }
   function loadDrift(tool) {
     fetch("/api/results?tool=" + tool).then((r) => r.ok ? r.json() : null).then((d) => {
