@@ -525,6 +525,19 @@ class DaemonCore:
                 record["health"] = self._health_record(result)
         return record
 
+    def _change_since_first(self, health: dict[str, Any]) -> dict[str, Any] | None:
+        """The change of a failure's figures since the tool's first calibration (None: no
+        first one, or unreadable figures)."""
+        first_of = getattr(self.result_store, "first_health", None)
+        first = first_of(self._tool_id) if first_of is not None else None
+        if first is None:
+            return None
+        try:
+            return change_since(ToolHealth.from_json_dict(first["health"]),
+                                ToolHealth.from_json_dict(health))
+        except (KeyError, TypeError, ValueError):
+            return None
+
     def _health_record(self, result: JobResult) -> dict[str, Any]:
         """The record's ``health``: the figures, their change since the tool's first
         calibration with figures (``change_since_first``; None for that first one) and the
@@ -600,6 +613,10 @@ class DaemonCore:
         record = self._record(code, message, None)
         if details:
             record["details"] = details
+            health = details.get("health")
+            if isinstance(health, dict):  # a failed health check's figures (job 5, 420)
+                record["health"] = {**health, "change_since_first": self._change_since_first(
+                    health)}
         try:
             # i13a: the report writer reads report_images of the result it is given
             await self._store(record, _FailureImages(images) if images else None)

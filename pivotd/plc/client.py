@@ -107,7 +107,8 @@ CMD_RESET, CMD_START, CMD_STOP, CMD_HOLD, CMD_UNHOLD, CMD_ABORT, CMD_CLEAR = 1, 
 # resolved on first use so that importing the client stays light
 _JOB_CONSTANTS = {"JOB_PIVOT": "PivotCalibrationJob", "JOB_VERIFY": "VerifyJob",
                   "JOB_CAMERA_TO_ROBOT": "CameraToRobotJob",
-                  "JOB_REPEATABILITY": "RepeatabilityJob"}
+                  "JOB_REPEATABILITY": "RepeatabilityJob",
+                  "JOB_VERIFY_HEALTH": "VerifyHealthJob"}
 
 
 def __getattr__(name: str) -> int:

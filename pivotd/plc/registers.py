@@ -103,8 +103,8 @@ TABLE: tuple[Register, ...] = (
       "a value different from the one held here is a new command; the same value again is a "
       "no-op"),
     R("JOB", 19, "u16", "rw",
-      "1 pivot calibration, 2 verify, 3 camera-to-robot calibration, 4 repeatability "
-      "(0 = none)"),
+      "1 pivot calibration, 2 verify, 3 camera-to-robot calibration, 4 repeatability, "
+      "5 verify health (0 = none)"),
     R("TOOL_ID", 20, "u16", "rw",
       "a tool of the config's tool table (0 = none); a non-zero write selects the tool the "
       "result and last-good blocks show"),

@@ -37,7 +37,7 @@ from .raw import RawClient, adu
 COUNT = 100
 TOOLS = (1, 2, 3)
 COMMANDS = {1, 2, 3, 4, 5, 8, 9}
-JOBS = {0, 1, 2, 3, 4}
+JOBS = {0, 1, 2, 3, 4, 5}
 STOPPED, IDLE, ABORTED = 2, 4, 9
 # PackML, quiescent states only (docs/plc-register-map.md "commands" table)
 TRANSITIONS = {

@@ -42,10 +42,11 @@ def _refusals(caplog) -> list[str]:
          "config)"),
         (reg.CMD_CODE, [2, 7, 0, 1], 3,
          "Start (CMD_SEQ 7) of JOB 0 TOOL_ID 1: Start needs a job (known: 1 pivot-calibration, "
-         "2 verify, 3 camera-to-robot-calibration, 4 repeatability) and a configured tool "
+         "2 verify, 3 camera-to-robot-calibration, 4 repeatability, 5 verify-health) and a "
+         "configured tool "
          "(configured tools: 1, 2)"),
         (reg.JOB, [9], 3, "JOB 9 is not a job (known: 1 pivot-calibration, 2 verify, "
-         "3 camera-to-robot-calibration, 4 repeatability)"),
+         "3 camera-to-robot-calibration, 4 repeatability, 5 verify-health)"),
         (reg.CMD_CODE, [6], 3, "CMD_CODE 6 is not a command (valid: 1 Reset, 2 Start, 3 Stop, "
          "4 Hold, 5 Unhold, 8 Abort, 9 Clear)"),
         (0, [1], 2, "write to registers 0-0: only 16-20 are writable"),

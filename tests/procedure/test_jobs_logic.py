@@ -110,11 +110,12 @@ def test_each_job_class_carries_its_plc_number_name_and_series() -> None:
 
     assert {n: c.name for n, c in JOB_CLASSES.items()} == JOB_NAMES == {
         1: "pivot-calibration", 2: "verify", 3: "camera-to-robot-calibration",
-        4: "repeatability"}
-    assert [JOB_CLASSES[n].report_series for n in (1, 2, 3, 4)] == [
-        "pose_residuals", "pose_residuals", "fit_residuals", "centre_deviations"]
+        4: "repeatability", 5: "verify-health"}
+    assert [JOB_CLASSES[n].report_series for n in (1, 2, 3, 4, 5)] == [
+        "pose_residuals", "pose_residuals", "fit_residuals", "centre_deviations",
+        "fit_residuals"]
     assert (plc_client.JOB_PIVOT, plc_client.JOB_VERIFY, plc_client.JOB_CAMERA_TO_ROBOT,
-            plc_client.JOB_REPEATABILITY) == (1, 2, 3, 4)
+            plc_client.JOB_REPEATABILITY, plc_client.JOB_VERIFY_HEALTH) == (1, 2, 3, 4, 5)
     assert [n for n, c in JOB_CLASSES.items() if c.sets_tool_tcp] == [1]
 
 

@@ -293,3 +293,36 @@ def test_pivot_reports_the_tools_health() -> None:
     assert abs(h.ball_offset_um - 12.0) <= max(h.ball_offset_u95_um, 0.3), h
     assert abs(h.tip_radius_um - 500.0) <= h.tip_radius_u95_um, h
     assert h.out_of_roundness_um < 1.0
+
+
+def _health_job(limits, **tool):  # noqa: ANN001, ANN003, ANN202
+    from pivotd.calibration.tool_limits import ToolLimits
+
+    rig = make_rig(tool={"asymmetry": 0.0, **tool})
+    setup = replace(rig.tool, limits=ToolLimits(0.5, **limits))
+    job = make_job(5, setup, rig.robot, rig.cameras, rig.setup, ProcedureConfig())
+    return rig, job
+
+
+def test_verify_health_passes_a_good_tool_and_fails_a_bent_one() -> None:
+    """Job 5: four orientations, no calibration: a good tool passes with its figures; a
+    stem bent 0.4 deg fails with 420 against max_stem_angle_deg 0.2, the figures in the
+    failure's details."""
+    from pivotd.errors import ToolOutOfSpecification
+
+    rig, job = _health_job({"max_stem_angle_deg": 0.2, "tip_radius_tolerance_mm": 0.005})
+    result = asyncio.run(job.run(lambda p: None))
+    assert result.tcp_mm is None and result.poses_used == 4
+    assert result.health is not None and result.health_verdict.in_spec
+    assert abs(result.health.tip_radius_um - 500.0) <= result.health.tip_radius_u95_um
+    assert result.health.stem_angle_deg < 0.05
+    assert result.image_pairs == 4 and rig.robot_is_stopped()
+    rig, job = _health_job({"max_stem_angle_deg": 0.2}, stem_angle_deg=0.4,
+                           stem_angle_azimuth_deg=200.0)
+    with pytest.raises(ToolOutOfSpecification) as exc:
+        asyncio.run(job.run(lambda p: None))
+    assert exc.value.code == 420 and "stem angle" in str(exc.value)
+    health = exc.value.details["health"]
+    assert abs(health["stem_angle_deg"] - 0.4) <= max(health["stem_angle_u95_deg"], 0.03)
+    assert health["verdict"]["out"][0]["figure"] == "stem_angle_deg"
+    assert rig.robot_is_stopped()

@@ -7,6 +7,8 @@
 * :class:`VerifyJob` (job 2): how far the stored TCP is off at a few orientations, no servo.
 * :class:`CameraToRobotJob` (job 3): the 3x4 camera-to-robot transform from a grid of moves.
 * :class:`RepeatabilityJob` (job 4): N pairs at one pose, covariance of centres and radii.
+* :class:`VerifyHealthJob` (job 5): the tool-health figures at a few orientations, pass/fail
+  against the tool table's limits, no calibration.
 
 Every job: checks the robot's status, runs under the safety guard (a move outside the limits is
 never sent), the job timeout and cancellation; on any failure or cancellation it stops the
@@ -37,12 +39,14 @@ from pivotd.procedure.jobs.camera_to_robot import CameraToRobotJob, grid_offsets
 from pivotd.procedure.jobs.pivot import PivotCalibrationJob
 from pivotd.procedure.jobs.repeatability import RepeatabilityJob
 from pivotd.procedure.jobs.verify import VerifyJob
+from pivotd.procedure.jobs.verify_health import VerifyHealthJob
 from pivotd.procedure.measure import PairMeasurer
 from pivotd.protocols import Camera, Robot
 
 __all__ = [
     "JOB_CLASSES", "MAX_REPORT_PAIRS", "CalibrationJob", "CameraToRobotJob", "CellSetup",
-    "PivotCalibrationJob", "RepeatabilityJob", "ReportSeries", "ToolSetup", "VerifyJob",
+    "PivotCalibrationJob", "RepeatabilityJob", "ReportSeries", "ToolSetup", "VerifyHealthJob",
+    "VerifyJob",
     "baseline_config", "cameras_pair", "grid_offsets", "job_class", "make_job",
 ]
 
@@ -59,7 +63,7 @@ def _table(*classes: type[CalibrationJob]) -> dict[int, type[CalibrationJob]]:
 
 #: PLC JOB register value -> job class (the one table; JOB_NAMES derives from it)
 JOB_CLASSES: dict[int, type[CalibrationJob]] = _table(
-    PivotCalibrationJob, VerifyJob, CameraToRobotJob, RepeatabilityJob)
+    PivotCalibrationJob, VerifyJob, CameraToRobotJob, RepeatabilityJob, VerifyHealthJob)
 
 
 def job_class(job_id: int) -> type[CalibrationJob]:
@@ -85,7 +89,7 @@ def make_job(job_id: int, tool: ToolSetup, robot: Robot, cameras: Any, cell: Cel
              measurer: PairMeasurer | None = None, vision_config: Any = None,
              clock: Callable[[], float] = time.monotonic) -> CalibrationJob:
     """The job for the PLC's JOB register value (JOB_CLASSES: 1 pivot calibration, 2 verify,
-    3 camera-to-robot calibration, 4 repeatability).
+    3 camera-to-robot calibration, 4 repeatability, 5 verify health).
 
     ``tool`` a ToolSetup, ``cell`` a CellSetup (TypeError otherwise); ``cameras`` a mapping
     with keys "x" and "y" or a pair. measurer defaults to the real image pipeline
