@@ -46,7 +46,7 @@ K95_1D = 1.959964
 #: floors of the per-view uncertainties (px, deg): what the edge model and the stem cuts are
 #: known to, beyond their statistical sigma (docs/tool-health.md)
 RADIUS_FLOOR_PX = 0.02
-OFFSET_FLOOR_PX = 0.02
+OFFSET_FLOOR_PX = 0.08
 ANGLE_FLOOR_DEG = 0.002
 FLAT_FLOOR_PX = 0.05
 #: the cameras' PPMM (the cell configuration's) is known to this relative 95 % bound
@@ -55,6 +55,13 @@ SCALE_REL_U95 = 0.001
 #: its axes (up to 0.5 deg about the others than its viewing axis) mixes the axis' depth into
 #: the image by a pose-dependent amount (measured on the simulated cell: <= 0.03 deg)
 AXES_U95_DEG = 0.03
+#: with at least this many views with an axis the cameras' tilts off their nominal axes are
+#: solved for as well (two unknowns per camera beside its roll); fewer views (a verify-health
+#: check) leave them to AXES_U95_DEG
+TILT_MIN_VIEWS = 14
+AXES_SOLVED_U95_DEG = 0.005
+#: a view's radius beyond this many robust sigmas of the median is an outlier
+OUTLIER_K = 6.0
 
 
 @dataclass(frozen=True)
@@ -172,6 +179,14 @@ def tool_health(views: Sequence[HealthView]) -> ToolHealth:
         raise DegenerateFit(f"tool health needs at least 4 views, got {len(views)}")
     r_mm = np.array([v.radius_px / v.ppmm for v in views])
     r_sig = np.array([math.hypot(v.radius_sigma_px, RADIUS_FLOOR_PX) / v.ppmm for v in views])
+    # a view whose circle is far off all the others (a method caught by a flat's corner, a
+    # fleck at the arc's end) does not make the tip out of round: beyond OUTLIER_K robust
+    # sigmas of the median (at least OUTLIER_K per-view floors) it is left out
+    dev = np.abs(r_mm - np.median(r_mm))
+    spread_sigma = max(1.4826 * float(np.median(dev)), float(np.median(r_sig)))
+    keep = dev <= OUTLIER_K * spread_sigma
+    if keep.sum() >= 4:
+        r_mm, r_sig = r_mm[keep], r_sig[keep]
     n = r_mm.size
     mean_r = float(r_mm.mean())
     # the mean's 1-sigma: the views' spread (which holds a real out-of-roundness too) or the
@@ -212,8 +227,18 @@ def tool_health(views: Sequence[HealthView]) -> ToolHealth:
             expected = math.atan2(float(z @ v.image_v), float(z @ v.image_u))
             measured = math.radians(float(v.stem_angle_deg))
             delta = math.remainder(measured - expected, 2.0 * math.pi)
+            # the camera tilted off its nominal axes by small angles (alpha, beta): its image
+            # axes pick up the viewing direction d, u' = u + alpha d, v' = v + beta d, which
+            # turns the projected axis by (p_x beta - p_y alpha) (a . d) / |p|^2
+            depth = float(z @ np.cross(v.image_u, v.image_v))
+            px_, py_ = float(z @ v.image_u), float(z @ v.image_v)
+            tilt_cols = []
+            if len(axis) >= TILT_MIN_VIEWS:
+                for c in cameras:
+                    on = 1.0 if v.view == c else 0.0
+                    tilt_cols += [-on * py_ * depth / plen ** 2, on * px_ * depth / plen ** 2]
             ang_rows.append([(big_n @ rx) / plen, (big_n @ ry) / plen]
-                            + [1.0 if v.view == c else 0.0 for c in cameras])
+                            + [1.0 if v.view == c else 0.0 for c in cameras] + tilt_cols)
             ang_vals.append(delta)
             ang_sig.append(math.radians(math.hypot(v.stem_angle_sigma_deg, ANGLE_FLOOR_DEG)))
         o, o_cov = _weighted_lsq(np.array(off_rows), np.array(off_vals), np.array(off_sig))
@@ -224,7 +249,9 @@ def tool_health(views: Sequence[HealthView]) -> ToolHealth:
         offset_xy = 1000.0 * o
         tilt, tilt_u95 = _magnitude(b, b_cov)
         angle = math.degrees(math.atan(tilt))
-        angle_u95 = math.hypot(math.degrees(tilt_u95), AXES_U95_DEG)
+        # the cameras' tilts solved for: what remains of them is second order
+        axes = AXES_SOLVED_U95_DEG if len(axis) >= TILT_MIN_VIEWS else AXES_U95_DEG
+        angle_u95 = math.hypot(math.degrees(tilt_u95), axes)
         tilt_xy = np.degrees(b)
     return ToolHealth(
         tip_radius_um=1000.0 * mean_r, tip_radius_u95_um=1000.0 * radius_u95,
