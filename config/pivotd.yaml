@@ -44,6 +44,11 @@ tools:
     name: stylus 1 mm
     nominal_tcp_mm: [0.0, 0.0, -120.0]   # flange -> pivot
     tip_radius_mm: 0.5
+    # tool-health limits (docs/tool-health.md), all optional: uncomment to get a verdict
+    # tip_radius_tolerance_mm: 0.003     # radius within 0.5 +- 0.003 mm
+    # max_roundness_mm: 0.005            # out-of-roundness (a flat's depth, the radius spread)
+    # max_stem_angle_deg: 0.1            # body axis to flange axis (bent, crooked)
+    # max_ball_offset_mm: 0.005          # ball centre off the body axis (eccentric)
 
 logging:
   level: INFO
