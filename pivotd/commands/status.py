@@ -130,6 +130,7 @@ async def _read(host: str, port: int, tls: Any, timeout: float) -> dict[str, Any
         status = await client.read_status()
         result = await client.read_result()
         last_good = await client.read_last_good()
+        health = await client.read_health()
     finally:
         client.close()
     bits = [name for bit, name, _ in reg.STATUS_BIT_TABLE if status.bit(bit)]
@@ -147,6 +148,7 @@ async def _read(host: str, port: int, tls: Any, timeout: float) -> dict[str, Any
         "result": dict(_nan_none(result.as_dict()),
                        error=error_meaning(result.code) if result.code else None),
         "last_good": last_good.as_dict() if last_good.present else None,
+        "health": health.as_dict() if health.present else None,
     }
 
 
@@ -220,6 +222,13 @@ def _print(r: dict[str, Any]) -> None:
               f"{_when(res['time'])}")
     else:
         print("  result:   none")
+    th = r.get("health")
+    if th:
+        verdict = ("OUT OF SPECIFICATION (420)" if th["code"] else "in specification or no "
+                   "limits")
+        print(f"  tool health: {verdict}; tip radius {_mm([th['tip_radius_mm']])}, "
+              f"out-of-roundness {_mm([th['roundness_mm']])}, ball offset "
+              f"{_mm([th['ball_offset_mm']])}, stem angle {th['stem_angle_deg']:.4f} deg")
     lg = r["last_good"]
     if lg:
         print(f"  last good: tool {lg['tool_id']}, seq {lg['seq']}: TCP {_mm(lg['tcp_mm'])}, "

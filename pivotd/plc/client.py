@@ -73,6 +73,7 @@ PIVOT_MM = reg.PIVOT_MM
 STATUS_BLOCK = reg.STATUS_BLOCK
 RESULT_BLOCK = reg.RESULT_BLOCK
 LAST_GOOD_BLOCK = reg.LAST_GOOD_BLOCK
+HEALTH_BLOCK = reg.HEALTH_BLOCK
 
 MAP_VERSION_VALUE = reg.MAP_VERSION_VALUE
 TEST_FLOAT_VALUE = reg.TEST_FLOAT_VALUE
@@ -343,6 +344,46 @@ class PlcResult:
 
 
 @dataclass(frozen=True)
+class HealthBlock:
+    """The tool-health block (80-99) of the shown result: ``code`` 0 / 420, ``out_bits``
+    (1 radius, 2 roundness, 4 stem angle, 8 ball offset), the figures in mm and deg with
+    their 95 % bounds (NaN: no figures) and the radius change since the first calibration."""
+
+    code: int
+    out_bits: int
+    tip_radius_mm: float
+    tip_radius_u95_mm: float
+    roundness_mm: float
+    roundness_u95_mm: float
+    ball_offset_mm: float
+    ball_offset_u95_mm: float
+    stem_angle_deg: float
+    stem_angle_u95_deg: float
+    tip_radius_change_mm: float
+
+    @classmethod
+    def from_words(cls, words: Sequence[int]) -> HealthBlock:
+        if len(words) < HEALTH_BLOCK[1]:
+            raise PlcClientError(
+                f"tool-health block: expected {HEALTH_BLOCK[1]} words, got {len(words)}")
+        start = HEALTH_BLOCK[0]
+        values = []
+        for row in reg.TABLE:
+            if row.block == "health":
+                i = row.address - start
+                values.append(reg.decode_row(row, words[i:i + row.words]))
+        return cls(*values)
+
+    @property
+    def present(self) -> bool:
+        return math.isfinite(self.tip_radius_mm)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: (_clean(v) if isinstance(v, float) else v)
+                for k, v in self.__dict__.items()}
+
+
+@dataclass(frozen=True)
 class LastGood:
     """The last-good block (64-76): the newest code-0 result of ``tool_id`` (seq 0: none)."""
 
@@ -467,6 +508,10 @@ class PlcClient:
             code = int(getattr(rr, "exception_code", 0))
             raise ModbusExceptionError(
                 f"write {address}={list(values)}: Modbus exception {code:02d}", code)
+
+    async def read_health(self) -> HealthBlock:
+        """The tool-health block 80-99 in one read."""
+        return HealthBlock.from_words(await self.read_words(*HEALTH_BLOCK))
 
     # --- blocks -------------------------------------------------------------------------
     async def read_status(self) -> Status:

@@ -184,9 +184,43 @@ def test_a_worn_tools_good_result_sets_the_out_of_spec_bit_and_block() -> None:
             assert words[80:82] == [420, 2]
             assert words[86:88] == f32(0.012)
             assert words[3] & (1 << 10) and words[3] & (1 << 9)
+            from pivotd.plc.client import HealthBlock
+
+            block = HealthBlock.from_words(words[80:100])
+            assert (block.code, block.out_bits, block.present) == (420, 2, True)
+            assert block.roundness_mm == pytest.approx(0.012) and math.isnan(
+                block.ball_offset_mm)
             assert await c.write(20, [3]) == 0  # tool 3: a result without figures
             words = await c.snapshot()
             assert words[32] == 9 and words[80:82] == [0, 0] and words[82:84] == NAN
             assert not words[3] & (1 << 10)
+
+    run(body())
+
+
+def test_a_failed_health_check_keeps_its_figures_on_the_plc() -> None:
+    """Job 5 failing with 420: the record keeps the figures (``health``) from the failure's
+    details, so the tool-health block and b10 show them beside RESULT_CODE 420."""
+    from pivotd.errors import ToolOutOfSpecification
+
+    from .plc_support import JobFactory
+
+    health = {"tip_radius_um": 500.0, "stem_angle_deg": 0.3,
+              "verdict": {"in_spec": False, "code": 420, "out_bits": 4}}
+    error = ToolOutOfSpecification("verify-health: tool out of specification: stem angle",
+                                   details={"passed": False, "health": health})
+    store = FakeStore()
+
+    async def body() -> None:
+        async with cell(factory=JobFactory(error=error), store=store) as c:
+            await c.send(1)  # Reset
+            await c.wait_state(4)
+            await c.send(2, job=5, tool=1)
+            await c.wait_state(9)  # Aborted
+            words = await c.snapshot()
+            assert words[33] == 420 and words[80:82] == [420, 4]
+            assert words[94:96] == f32(0.3)
+            assert words[3] & (1 << 10)
+            assert store.records[-1]["health"]["change_since_first"] is None
 
     run(body())

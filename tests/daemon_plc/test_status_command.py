@@ -110,6 +110,7 @@ def test_status_json(daemon: Daemon, state_dir: Path, capsys: pytest.CaptureFixt
     assert r["result"]["tcp_mm"] == [None, None, None]
     assert r["last_good"]["seq"] == 3 and r["last_good"]["tcp_mm"][2] == -120.0
     assert abs(r["last_good"]["tcp_u95_mm"] - 0.004) < 1e-6
+    assert r["health"] is None  # the shown result has no tool-health figures
     tools = r["history"]["tools"]
     assert tools["1"]["last"]["seq"] == 4 and tools["1"]["last_good"]["seq"] == 3
     assert tools["2"] == {"last": None, "last_good": None}
