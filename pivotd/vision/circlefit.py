@@ -124,3 +124,18 @@ def circle_rms(circle: Circle, points: np.ndarray) -> float:
     """RMS geometric distance (px) of the points from the circle."""
     d = np.hypot(points[:, 0] - circle.cx, points[:, 1] - circle.cy) - circle.r
     return float(np.sqrt(np.mean(d * d)))
+
+
+def radius_sigma_px(points: np.ndarray, circle: Circle, rms_px: float) -> float:
+    """1-sigma (px) of a geometric circle fit's radius: rms^2 (J'J)^-1 with J the fit's
+    Jacobian at ``points``, doubled in variance for the blur's correlation of neighbours."""
+    if len(points) < 4 or not math.isfinite(rms_px):
+        return math.nan
+    v = points - np.array([circle.cx, circle.cy])
+    d = np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-9)
+    jac = np.column_stack([v[:, 0] / d, v[:, 1] / d, np.ones(len(points))])
+    try:
+        cov = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return math.nan
+    return float(rms_px * math.sqrt(2.0 * max(cov[2, 2], 0.0)))

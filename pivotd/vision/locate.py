@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 
 from pivotd.errors import DegenerateFit, VisionError
 from pivotd.vision.arc import SphereArc, find_sphere_arc, polar_deg
-from pivotd.vision.circlefit import circle_rms, geometric_fit, hyper_fit
+from pivotd.vision.circlefit import circle_rms, geometric_fit, hyper_fit, radius_sigma_px
 from pivotd.vision.config import VisionConfig
 from pivotd.vision.contour import tip_area, tip_point, tool_contour
 from pivotd.vision.edgeprofile import EdgeProfile
@@ -417,7 +417,7 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
     # the radius' 1-sigma from the winner's fit (neighbouring edge points are correlated by
     # the blur: about two per independent sample) and the tip point's inset into the circle
     # (a worn flat), both in px
-    radius_sigma = _radius_sigma(winner.selected_px, winner.circle, winner.rms_px)
+    radius_sigma = radius_sigma_px(winner.selected_px, winner.circle, winner.rms_px)
     oriented = winner.circle if not flip else Circle(w - 1 - winner.circle.cx,
                                                      winner.circle.cy, winner.circle.r)
     inset = float(oriented.r - ((oriented.cx - area.tip[0]) * body_dir[0]
@@ -437,17 +437,3 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
         edge_profile=area.profile, stem_axis=stem, radius_sigma_px=radius_sigma,
         tip_inset_px=inset)
 
-
-def _radius_sigma(points: np.ndarray, circle: Circle, rms_px: float) -> float:
-    """1-sigma (px) of a geometric circle fit's radius: rms^2 (J'J)^-1 with J the fit's
-    Jacobian at ``points``, doubled in variance for the blur's correlation of neighbours."""
-    if len(points) < 4 or not math.isfinite(rms_px):
-        return math.nan
-    v = points - np.array([circle.cx, circle.cy])
-    d = np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-9)
-    jac = np.column_stack([v[:, 0] / d, v[:, 1] / d, np.ones(len(points))])
-    try:
-        cov = np.linalg.inv(jac.T @ jac)
-    except np.linalg.LinAlgError:
-        return math.nan
-    return float(rms_px * math.sqrt(2.0 * max(cov[2, 2], 0.0)))

@@ -178,12 +178,15 @@ def test_bad_plc_writes_get_the_documented_exceptions_and_change_nothing(
                 (plc.RESULT_SEQ, [new], 2),       # the result block is read-only
                 (54, [1], 2),                     # RESULT_TIME low word
                 (62, [1], 2),                     # TCP_U95_MM low word
-                (76, [1], 2),                     # LAST_GOOD_TIME low word, the last register
-                (77, [1], 2),                     # past the map
+                (76, [1], 2),                     # LAST_GOOD_TIME low word
+                (77, [1], 2),                     # reserved
+                (80, [1], 2),                     # HEALTH_CODE
+                (99, [1], 2),                     # TIP_RADIUS_CHANGE_MM, the last register
+                (100, [1], 2),                    # past the map
                 (plc.HEARTBEAT_IN, [1, 1, new, 1, 1, 1], 2),  # 16-21 crosses the end
                 (plc.CMD_CODE, [6, new, 0, 0], 3),   # Suspend is not offered
                 (plc.CMD_CODE, [99, new, 0, 0], 3),  # no such command
-                (plc.CMD_CODE, [2, new, 5, 1], 3),   # no such job
+                (plc.CMD_CODE, [2, new, 9, 1], 3),   # no such job
                 (plc.CMD_CODE, [2, new, 1, 99], 3),  # no such tool
                 (plc.CMD_CODE, [2, new, 0, 1], 3),   # Start without a job
                 (plc.JOB, [7], 3),
