@@ -39,6 +39,11 @@ def test_calibration_kill_9_and_restart(tmp_path: Path) -> None:
         rms_mm, max_mm = d.floats(48, 2)
         assert 0 < rms_mm < 0.010 and rms_mm <= max_mm
         assert d.read(52) == [POSES]  # POSES_USED
+        # the tool's health, measured by the same calibration: a good 0.5 mm ball, no limits
+        # in the tool table (HEALTH_CODE 0, no b10), the figures in the PLC's block
+        radius_mm, radius_u95_mm = d.floats(82, 2)
+        assert radius_mm == pytest.approx(0.5, abs=max(radius_u95_mm, 0.001))
+        assert d.read(80, 2) == [0, 0] and not d.read(3)[0] >> 10 & 1
 
         history = tmp_path / "state" / "results.jsonl"
         record = json.loads(history.read_text())
@@ -50,7 +55,13 @@ def test_calibration_kill_9_and_restart(tmp_path: Path) -> None:
                 vision = pose["vision"][view]
                 assert vision["method"] in vision["methods"]
                 assert len(vision["methods"]) >= 2
+        assert record["health"]["tip_radius_um"] == pytest.approx(500.0, abs=2.0)
+        assert record["health"]["change_since_first"] is None  # the tool's first
+        assert record["health"]["verdict"] is None
         (report,) = (tmp_path / "state" / "reports").iterdir()
+        summary = json.loads((report / "summary.json").read_text())
+        assert summary["health"]["ball_offset_um"] == record["health"]["ball_offset_um"]
+        assert "<h2>Tool health</h2>" in (report / "index.html").read_text()
         names = {p.name for p in report.iterdir()}
         last = f"pose{POSES:02d}_it{poses[-1]['servo_moves']}_y.png"
         assert {"summary.json", "residuals.png", "pose01_reference_x.png", last} <= names
