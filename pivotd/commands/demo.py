@@ -223,6 +223,7 @@ async def _demo(args: argparse.Namespace) -> int:
     cell = SimCell(scene, source=scene_path)
     out = _out_dir(args.out)
     true_tcp = np.asarray(cell.true_tcp_mm, dtype=float)
+    true_radius_um = 1000.0 * float(scene.tool.tip_radius_mm)
 
     endpoint = await cell.start_robot_tcp("127.0.0.1", 0)
     overrides = [
@@ -333,6 +334,8 @@ async def _demo(args: argparse.Namespace) -> int:
         "time_scale": cell.clock.time_scale,
         "wall_time_s": round(wall, 2),
         "report": str(report) if report else None,
+        # the tool's health from the same images (docs/tool-health.md); None without figures
+        "health": record.get("health") if isinstance(record.get("health"), dict) else None,
         "state_dir": str(out / "state"),
         "out": str(out),
     }
@@ -349,6 +352,13 @@ async def _demo(args: argparse.Namespace) -> int:
     print(f"cost     {summary['image_pairs']} image pairs, {summary['robot_moves']} robot moves, "
           f"{sim_time:.1f} s on the simulated clock at x{cell.clock.time_scale:g}, "
           f"{wall:.1f} s wall")
+    health = summary["health"]
+    if health is not None:
+        print(f"tool     tip radius {health['tip_radius_um']:.2f} +- "
+              f"{health['tip_radius_u95_um']:.2f} um (scene {true_radius_um:.0f} um), "
+              f"out-of-roundness {health['out_of_roundness_um']:.2f} um, ball offset "
+              f"{health['ball_offset_um']:.2f} um, stem angle {health['stem_angle_deg']:.4f} "
+              f"deg (docs/tool-health.md)")
     print(f"report   {report}")
     if report is not None:
         print(f"         {report / 'index.html'} (open in a browser)")

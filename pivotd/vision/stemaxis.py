@@ -23,7 +23,7 @@ import numpy as np
 #: the first cut lies this many tip radii (plus 8 px) beyond the tip centre: past the ball
 START_RADII = 1.6
 #: at most this many cuts, at least this far apart (px)
-MAX_STATIONS = 40
+MAX_STATIONS = 24
 MIN_SPACING_PX = 12.0
 #: samples along a cut (px)
 CUT_STEP_PX = 0.5
@@ -54,17 +54,15 @@ class StemAxis:
                 "span_px": self.span_px}
 
 
-def _cut_midpoint(profile: np.ndarray, t: np.ndarray) -> tuple[float, float] | None:
-    """(midpoint, width) of the dark run around t = 0 on one cut, or None if the cut does
-    not hold the whole body between backlight on both sides."""
-    valid = np.isfinite(profile)
-    if valid.sum() < 16:
-        return None
-    bright = float(np.percentile(profile[valid], 95))
-    dark = float(np.percentile(profile[valid], 5))
+def _cut_midpoint(profile: np.ndarray, t: np.ndarray, bright: float, dark: float
+                  ) -> tuple[float, float] | None:
+    """(midpoint, width) of the dark run around t = 0 on one cut (``bright`` / ``dark``: the
+    cut's backlight and body levels), or None if the cut does not hold the whole body between
+    backlight on both sides."""
     if not bright - dark > 20.0:
         return None
     level = 0.5 * (bright + dark)
+    valid = np.isfinite(profile)
     below = profile < level  # NaN compares False: outside the frame counts as bright
     centre = int(np.argmin(np.abs(t)))
     if not below[centre]:
@@ -73,16 +71,16 @@ def _cut_midpoint(profile: np.ndarray, t: np.ndarray) -> tuple[float, float] | N
         if darks.size == 0:
             return None
         centre = int(darks[np.argmin(np.abs(darks - centre))])
-        if abs(t[centre]) > 0.5 * (t[-1] - t[0]) * 0.2:
+        if abs(t[centre]) > 0.1 * (t[-1] - t[0]):
             return None
-    lo = centre
-    while lo > 0 and below[lo - 1]:
-        lo -= 1
-    hi = centre
-    while hi < len(below) - 1 and below[hi + 1]:
-        hi += 1
-    if lo == 0 or hi == len(below) - 1 or not (valid[lo - 1] and valid[hi + 1]):
-        return None  # the run reaches the end of the cut (or the frame): not the whole body
+    before = np.flatnonzero(~below[:centre])
+    after = np.flatnonzero(~below[centre:])
+    if before.size == 0 or after.size == 0:
+        return None  # the run reaches the end of the cut: not the whole body
+    lo = int(before[-1]) + 1
+    hi = centre + int(after[0]) - 1
+    if not (valid[lo - 1] and valid[hi + 1]):
+        return None  # it reaches the frame's edge
 
     def crossing(a: int, b: int) -> float:
         fa, fb = profile[a] - level, profile[b] - level
@@ -124,11 +122,28 @@ def measure_stem_axis(grey: np.ndarray, centre_px: tuple[float, float], radius_p
     t = np.arange(-reach, reach + 1e-9, CUT_STEP_PX)
     sx = (cx + d[:, None] * ux + t[None, :] * nx).astype(np.float32)
     sy = (cy + d[:, None] * uy + t[None, :] * ny).astype(np.float32)
-    cuts = cv2.remap(grey.astype(np.float32), sx, sy, cv2.INTER_LINEAR,
+    # only the region the cuts cover is converted to float (a whole frame costs ~10 ms)
+    x0 = int(max(math.floor(float(np.nanmin(sx))) - 1, 0))
+    y0 = int(max(math.floor(float(np.nanmin(sy))) - 1, 0))
+    x1 = int(min(math.ceil(float(np.nanmax(sx))) + 2, w))
+    y1 = int(min(math.ceil(float(np.nanmax(sy))) + 2, h))
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None
+    crop = grey[y0:y1, x0:x1].astype(np.float32)
+    cuts = cv2.remap(crop, sx - np.float32(x0), sy - np.float32(y0), cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+    # the 5th and 95th percentiles of every cut (NaN, outside the frame, sorts last)
+    counts = np.isfinite(cuts).sum(axis=1)
+    ordered = np.sort(cuts, axis=1)
+    rows = np.arange(n)
+    top = np.maximum(counts - 1, 0)
+    levels = np.vstack([ordered[rows, (0.05 * top).astype(int)],
+                        ordered[rows, (0.95 * top).astype(int)]])
     along, mids = [], []
     for k in range(n):
-        found = _cut_midpoint(cuts[k], t)
+        if counts[k] < 16:
+            continue
+        found = _cut_midpoint(cuts[k], t, float(levels[1, k]), float(levels[0, k]))
         if found is not None:
             along.append(d[k])
             mids.append(found[0])
