@@ -96,7 +96,7 @@ def one_run(k: int, rng: np.random.Generator, small: bool) -> dict:
     cond = ImagingConditions(halo_amplitude=0.25 if k % 2 else 0.0,
                              backlight_gradient=0.15 if k % 2 else 0.0,
                              backlight_gradient_deg=float(rng.uniform(0, 360)))
-    cfg = VisionConfig(min_tool_area_px=5000.0 if small else 20000.0)
+    cfg = VisionConfig(min_tool_area_px=5000.0 if small else 20000.0, stem_axis=True)
     mid = VisionConfig(min_tool_area_px=cfg.min_tool_area_px, edge_position="mid-level",
                        stem_axis=False)
     obs = []

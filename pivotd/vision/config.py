@@ -46,7 +46,9 @@ class VisionConfig:
       or "mid-level" (the iso-contour itself, exact only for a symmetric step edge).
     * ``stem_axis``: also measure the body's axis (the midline of its two edges, cut from past
       the ball to the frame edge) and the tip centre's offset from it
-      (:mod:`pivotd.vision.stemaxis`, the tool-health figures).
+      (:mod:`pivotd.vision.stemaxis`, the tool-health figures; 1.5-2.5 ms a view). Off for
+      locating the tip; the jobs that report the tool's health turn it on
+      (``CalibrationJob.measures_health``).
 
     Data selection (registry names in ``methods``):
 
@@ -111,7 +113,7 @@ class VisionConfig:
     edges: Literal["subpixel", "pixel"] = "subpixel"
     subpixel_blur_sigma_px: float = 1.0
     edge_position: Literal["profile", "mid-level"] = "profile"
-    stem_axis: bool = True
+    stem_axis: bool = False
     methods: tuple[str, ...] = field(default=ALL_METHODS)
     selection_k: float = 3.0
     selection_floor_px: float = 0.05

@@ -161,7 +161,7 @@ def test_rendered_tools_through_the_vision(shape, figure, truth) -> None:  # noq
 
     tool = ToolShape(**shape)
     cams = {v: CameraModel(v, width_px=1024, height_px=768, ppmm=200.0) for v in "xy"}
-    cfg = VisionConfig(min_tool_area_px=5000.0)
+    cfg = VisionConfig(min_tool_area_px=5000.0, stem_axis=True)
     rng = np.random.default_rng(11)
     observations = []
     for az, tilt in ORIENTATIONS:

@@ -99,7 +99,10 @@ def make_job(job_id: int, tool: ToolSetup, robot: Robot, cameras: Any, cell: Cel
     cls = job_class(job_id)
     if measurer is None:
         from pivotd.procedure.vision_measurer import VisionMeasurer
+        from pivotd.vision import VisionConfig
 
+        if cls.measures_health:  # the tool-health figures need the stem axis
+            vision_config = replace(vision_config or VisionConfig(), stem_axis=True)
         measurer = VisionMeasurer(vision_config, config.difference_mode)
     return cls(tool, robot, cameras_pair(cameras), cell, config, measurer, stored_transform,
                clock)

@@ -121,6 +121,8 @@ class CalibrationJob(abc.ABC):
     """
 
     number: ClassVar[int] = 0
+    #: the job reports the tool's health: its vision also measures the stem axis
+    measures_health: ClassVar[bool] = False
     name: ClassVar[str] = "job"
     report_series: ClassVar[ReportSeries] = "pose_residuals"
     sets_tool_tcp: ClassVar[bool] = False

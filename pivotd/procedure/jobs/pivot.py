@@ -149,6 +149,7 @@ class PivotCalibrationJob(CalibrationJob):
     name = "pivot-calibration"
     report_series = "pose_residuals"
     sets_tool_tcp = True
+    measures_health = True
 
     async def _run(self) -> JobResult:
         cfg = self.config

@@ -35,6 +35,7 @@ class VerifyHealthJob(CalibrationJob):
     # nothing per pose to plot (the record has neither residuals nor fit points): the
     # report's Tool health section holds the figures
     report_series = "fit_residuals"
+    measures_health = True
 
     async def _run(self) -> JobResult:
         cfg = self.config.verify
