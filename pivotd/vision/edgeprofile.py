@@ -221,6 +221,12 @@ def fit_edge_profile(s: np.ndarray, medians: np.ndarray, counts: np.ndarray, noi
         start_fringe = p.copy()
         start_fringe[4], start_fringe[6] = 0.1, max(p[1], 1.0)
         pf, sigf, chi2_fringe = _fit(s, medians, weight, start_fringe, _FREE_H0)
+        if chi2_step - chi2_fringe >= FRINGE_MIN_LIKELIHOOD_RATIO:
+            start_rising = p.copy()
+            start_rising[5], start_rising[6] = 0.1, max(p[1], 1.0)
+            rising = _fit(s, medians, weight, start_rising, _FREE_H1)
+            if chi2_fringe - rising[2] >= RISING_MIN_LIKELIHOOD_RATIO:
+                pf, sigf, chi2_fringe = rising
     ratio = chi2_step - chi2_fringe
     fringe = ratio >= FRINGE_MIN_LIKELIHOOD_RATIO and abs(pf[0]) < 4.0
     if fringe:
