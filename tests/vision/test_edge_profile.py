@@ -148,3 +148,17 @@ def test_edge_position_is_validated_and_in_the_json() -> None:
     d = locate(rv.image, "x", 30.0, 20.0, PROFILE).as_dict()
     assert d["edge_profile"]["offset_px"] > 0.2
     assert locate(rv.image, "x", 30.0, 20.0, MID).as_dict()["edge_profile"] is None
+
+
+def test_a_fringe_peaking_away_from_the_edge_takes_the_rising_term() -> None:
+    """A fringe that rises from the edge to its peak 2 px out (the model's rising term, 60 %)
+    under a 1.2 px blur: the edge-attached fringe cannot follow it, the rising term is taken
+    and the edge found; the same profile fitted with the attached fringe alone would put the
+    edge far off (what the mid level does: -0.5 px)."""
+    s = np.arange(-12.0, 12.01, 0.25)
+    truth = np.array([0.0, 1.2, 0.1, 1.0, 0.0, 0.6, 2.0])
+    rng = np.random.default_rng(2)
+    medians = profile_model(truth, s) + rng.normal(0.0, 0.01 / math.sqrt(300), s.size)
+    p = fit_edge_profile(s, medians, np.full(s.size, 300), 0.01, 0.1, 1.5)
+    assert p.halo_rise > 0.3 and p.halo_amplitude == 0.0
+    assert abs(p.offset_px) <= max(3 * p.offset_sigma_px, 0.03)
