@@ -107,6 +107,10 @@ def test_page_follows_a_calibration_live(tmp_path: Path) -> None:
         # the drift plot of tool 1 with its calibration point
         wait_for(lambda: driver.find_elements("css selector", "#drift-1 svg circle.cal"), 15,
                  "drift plot")
+        # the tool-health trend beside it (the calibration's figures; no limits: figures only)
+        wait_for(lambda: driver.find_elements("css selector", "#health-1 circle"), 15,
+                 "tool-health trend")
+        assert "figures only" in driver.find_element("id", "result-tool-1").text
         shot = tmp_path / "status-page.png"
         driver.save_screenshot(str(shot))
         assert shot.stat().st_size > 20000
