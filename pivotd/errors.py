@@ -323,9 +323,11 @@ class ImplausibleResiduals(CalibrationError):
 
 
 class ToolOutOfSpecification(CalibrationError):
-    """The tool's health figures are beyond the tool table's limits (a worn, bent, eccentric
-    or crooked tool). Never a job's failure: the calibration's result stands, the verdict is
-    reported beside it (the PLC's HEALTH block and status bit, docs/tool-health.md)."""
+    """A health figure of the tool is beyond the tool table's limits.
+
+    A worn, bent, eccentric or crooked tool. A pivot calibration still succeeds (the verdict
+    is reported beside its result: the PLC's tool-health block and status bit 10); the
+    verify-health job (5) fails with it. docs/tool-health.md."""
 
     code = 420
 
