@@ -46,6 +46,11 @@ tools:
     tip_radius_mm: 0.5
     # tip_roundness_mm: 0.005            # largest minus smallest tip radius (mm): carried into
                                         # the TCP's bound; not given: the bound assumes a round tip
+    # tool-health limits (docs/tool-health.md), all optional: uncomment to get a verdict
+    # tip_radius_tolerance_mm: 0.003     # radius within 0.5 +- 0.003 mm
+    # max_roundness_mm: 0.005            # out-of-roundness (a flat's depth, the radius spread)
+    # max_stem_angle_deg: 0.1            # body axis to flange axis (bent, crooked)
+    # max_ball_offset_mm: 0.005          # ball centre off the body axis (eccentric)
 
 logging:
   level: INFO

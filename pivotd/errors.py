@@ -355,6 +355,16 @@ class ImplausibleResiduals(CalibrationError):
     code = 406
 
 
+class ToolOutOfSpecification(CalibrationError):
+    """A health figure of the tool is beyond the tool table's limits.
+
+    A worn, bent, eccentric or crooked tool. A pivot calibration still succeeds (the verdict
+    is reported beside its result: the PLC's tool-health block and status bit 10); the
+    verify-health job (5) fails with it. docs/tool-health.md."""
+
+    code = 420
+
+
 class UncertaintyUnknown(CalibrationError):
     """No uncertainty can be given for the result (no degrees of freedom left, non-finite
     figures), so it is not reported as a success."""

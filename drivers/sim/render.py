@@ -27,8 +27,15 @@ Image formation
    covered fraction of the unit pixel square is the trapezoidal CDF of n . (x, y). Only the
    8x8-pixel tiles crossed by an edge are evaluated per pixel (the distance is 1-Lipschitz).
 2. Optical blur: Gaussian PSF ``blur_sigma_px``.
+   Before the blur, an optional bright **halo** just outside the silhouette (the diffraction
+   fringe of a backlit edge, or light scattered by a glossy tool): the uncovered part of a
+   pixel at distance d >= 0 px outside the edge is brightened by
+   ``halo_amplitude * exp(-d / halo_width_px)`` (relative to the background).
 3. Vignetting: multiplicative ``1 - vignetting * rho^2``, rho = distance from the image centre
-   over the half diagonal (``vignetting`` is the relative fall-off in the corners).
+   over the half diagonal (``vignetting`` is the relative fall-off in the corners); an optional
+   linear **backlight gradient**: multiplicative ``1 + backlight_gradient * g``, g running
+   from -1 to +1 across the frame along the direction ``backlight_gradient_deg`` (image deg
+   from +x towards +y).
 4. Fixed dust: dark Gaussian blobs at positions drawn from ``dust_seed`` only, so the same
    dust appears in every frame (a bias, not noise).
 5. Noise: Gaussian approximation of shot noise (variance proportional to the signal) plus read
@@ -84,6 +91,14 @@ class ToolShape:
     ``asymmetry``: relative out-of-roundness of the tip (0: a sphere), the projected tip's
     radius ``r (1 + asymmetry cos 2 (phi - asymmetry_angle_deg))``, phi from the projected
     axis (0: elongated along the axis, 45: skewed, 90: flattened along it).
+
+    Faults of the tool's build, in the tool's frame (z: the flange axis, from the tip towards
+    the flange; x: the flange x axis, ``frame_x`` of :func:`render_view`):
+    ``stem_angle_deg``: the body's axis leaves the ball tilted by this angle off z (a bent
+    stem, or a tool clamped crooked: seen from the tip they look alike), towards the
+    direction ``stem_angle_azimuth_deg`` about z from x; ``ball_offset_mm``: the ball's
+    centre (the pivot) lies this far off the body's axis, perpendicular to it, towards
+    ``ball_offset_azimuth_deg`` (an eccentric ball).
     """
 
     tip_radius_mm: float = 0.5
@@ -93,6 +108,30 @@ class ToolShape:
     wear_flat_mm: float = 0.0
     asymmetry: float = 0.0
     asymmetry_angle_deg: float = 0.0
+    stem_angle_deg: float = 0.0
+    stem_angle_azimuth_deg: float = 0.0
+    ball_offset_mm: float = 0.0
+    ball_offset_azimuth_deg: float = 0.0
+
+    def stem_geometry(self, axis: ArrayLike, frame_x: ArrayLike | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """(unit direction of the body's axis from the ball towards the flange, the ball
+        centre's offset from that axis, mm), both in the base frame, for a tool whose flange
+        axis (tip to flange) is ``axis`` and whose frame x axis is ``frame_x`` (None: a fixed
+        perpendicular of ``axis``)."""
+        z = np.asarray(axis, dtype=float).reshape(3)
+        z = z / np.linalg.norm(z)
+        x = _perpendicular(z, frame_x)
+        y = np.cross(z, x)
+        a = math.radians(self.stem_angle_deg)
+        b = math.radians(self.stem_angle_azimuth_deg)
+        stem = math.cos(a) * z + math.sin(a) * (math.cos(b) * x + math.sin(b) * y)
+        c = math.radians(self.ball_offset_azimuth_deg)
+        radial = math.cos(c) * x + math.sin(c) * y
+        radial = radial - (radial @ stem) * stem  # perpendicular to the body's axis
+        norm = float(np.linalg.norm(radial))
+        offset = self.ball_offset_mm * radial / norm if norm > 0 else np.zeros(3)
+        return stem, offset
 
     def __post_init__(self) -> None:
         if self.body not in BODY_KINDS:
@@ -109,6 +148,12 @@ class ToolShape:
                              f"{self.wear_flat_mm}")
         if not abs(self.asymmetry) < 0.2:
             raise ValueError(f"asymmetry must be within -0.2..0.2, got {self.asymmetry}")
+        if not 0.0 <= self.stem_angle_deg <= 10.0:
+            raise ValueError(f"stem_angle_deg must be within 0..10 deg, got "
+                             f"{self.stem_angle_deg}")
+        if not 0.0 <= self.ball_offset_mm < self.tip_radius_mm:
+            raise ValueError(f"ball_offset_mm must be within 0..tip_radius_mm, got "
+                             f"{self.ball_offset_mm}")
 
     def resolved_body_radius_mm(self) -> float:
         """The body (shaft) radius in mm after applying the shape's default."""
@@ -125,6 +170,19 @@ class ToolShape:
         if self.cone_half_angle_deg is not None:
             return float(self.cone_half_angle_deg)
         return _DEFAULT_CONE_HALF_ANGLE_DEG[self.body]
+
+
+def _perpendicular(z: np.ndarray, frame_x: ArrayLike | None) -> np.ndarray:
+    """``frame_x`` made perpendicular to the unit ``z`` and normalised; None (or parallel to
+    z): base x (or base y when z is near x) made perpendicular."""
+    if frame_x is not None:
+        x = np.asarray(frame_x, dtype=float).reshape(3)
+        x = x - (x @ z) * z
+        if np.linalg.norm(x) > 1e-9:
+            return x / np.linalg.norm(x)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = ref - (ref @ z) * z
+    return x / np.linalg.norm(x)
 
 
 @dataclass(frozen=True)
@@ -177,6 +235,11 @@ class ImagingConditions:
     Dust: ``dust_count`` dark Gaussian blobs of sigma in ``dust_sigma_px`` (px) and peak
     attenuation up to ``dust_depth``, placed by ``dust_seed`` (fixed across frames).
     ``second_object``: a large dark block in the lower left of the frame (a fixture).
+    ``halo_amplitude`` / ``halo_width_px``: a bright fringe outside the silhouette, peak
+    relative brightening at the edge and its exponential decay length (px); 0: none.
+    ``backlight_gradient`` / ``backlight_gradient_deg``: relative linear fall-off of the
+    backlight across the frame (0.15: +-15 %) and the direction (deg in the image, from +x
+    towards +y) in which it brightens.
     ``seed``: seed of the noise generator when ``render_view`` gets no ``rng``.
     """
 
@@ -191,7 +254,21 @@ class ImagingConditions:
     dust_depth: float = 0.35
     dust_seed: int = 7
     second_object: bool = False
+    halo_amplitude: float = 0.0
+    halo_width_px: float = 1.5
+    backlight_gradient: float = 0.0
+    backlight_gradient_deg: float = 0.0
     seed: int | None = None
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.halo_amplitude <= 2.0:
+            raise ValueError(f"halo_amplitude must be within 0..2, got {self.halo_amplitude}")
+        if not 0.1 <= self.halo_width_px <= 20.0:
+            raise ValueError(f"halo_width_px must be within 0.1..20 px, got "
+                             f"{self.halo_width_px}")
+        if not 0.0 <= self.backlight_gradient < 1.0:
+            raise ValueError(f"backlight_gradient must be within 0..1, got "
+                             f"{self.backlight_gradient}")
 
 
 @dataclass(frozen=True)
@@ -348,6 +425,14 @@ def _pixel_coverage(d: np.ndarray, nx: np.ndarray, ny: np.ndarray) -> np.ndarray
 
 def _coverage_image(scene: _Scene, width: int, height: int) -> np.ndarray:
     """Exact area coverage (0..1, float32, H x W) of every pixel by the dark silhouette."""
+    return _coverage_and_distance(scene, width, height)[0]
+
+
+def _coverage_and_distance(scene: _Scene, width: int, height: int, halo_reach_px: float = 0.0,
+                           ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Exact area coverage (0..1, float32, H x W) of every pixel by the dark silhouette and,
+    with ``halo_reach_px`` > 0, the distance (px, float32, +inf far away) of every pixel centre
+    outside the silhouette within that reach (0 inside)."""
     tiles_x = -(-width // _TILE)
     tiles_y = -(-height // _TILE)
     tcx = (np.arange(tiles_x) * _TILE + (_TILE - 1) / 2.0)[None, :]
@@ -358,9 +443,13 @@ def _coverage_image(scene: _Scene, width: int, height: int) -> np.ndarray:
     # farther than its half diagonal plus a margin from the edge is uniform.
     reach = _TILE * math.sqrt(0.5) + 1.5
     inside_tiles = d_tile < -reach
-    edge_tiles = np.abs(d_tile) <= reach
+    edge_tiles = (d_tile >= -reach) & (d_tile <= reach + halo_reach_px)
     cov = np.repeat(np.repeat(inside_tiles.astype(np.float32), _TILE, 0), _TILE, 1)
     cov = np.ascontiguousarray(cov[:height, :width])
+    dist = None
+    if halo_reach_px > 0:
+        dist = np.full((height, width), np.inf, np.float32)
+        dist[cov > 0] = 0.0
     ty, tx = np.nonzero(edge_tiles)
     if ty.size:
         offs = np.arange(_TILE)
@@ -371,18 +460,24 @@ def _coverage_image(scene: _Scene, width: int, height: int) -> np.ndarray:
         qx = px[valid]
         qy = py[valid]
         d, nx, ny = _scene_sdf(scene, qx, qy)
-        cov[qy.astype(np.intp), qx.astype(np.intp)] = _pixel_coverage(d, nx, ny)
-    return cov
+        iy, ix = qy.astype(np.intp), qx.astype(np.intp)
+        cov[iy, ix] = _pixel_coverage(d, nx, ny)
+        if dist is not None:
+            dist[iy, ix] = np.maximum(d, 0.0)
+    return cov, dist
 
 
 def _build_scene(
     shape: ToolShape, pivot_mm: np.ndarray, axis: np.ndarray, camera: CameraModel,
-    conditions: ImagingConditions,
+    conditions: ImagingConditions, frame_x: ArrayLike | None = None,
 ) -> _Scene:
     e_u, e_v = camera.image_axes()
     cx, cy = project_point(camera, pivot_mm)
     ppmm = camera.ppmm
-    u2 = np.array([axis @ e_u, axis @ e_v])  # image displacement per mm along the axis, / ppmm
+    stem, offset = shape.stem_geometry(axis, frame_x)
+    # the body's axis starts at the ball centre less the ball's offset from it
+    bx, by = project_point(camera, pivot_mm - offset)
+    u2 = np.array([stem @ e_u, stem @ e_v])  # image displacement per mm along the body, / ppmm
     foreshortening = float(np.hypot(*u2))
     if foreshortening < 1e-6:
         raise ValueError("the tool axis is parallel to the viewing direction")
@@ -394,8 +489,8 @@ def _build_scene(
     far_px = 2.0 * (camera.width_px + camera.height_px + abs(cx) + abs(cy))
 
     def piece(s0_mm: float, s1_mm: float | None, rho0_mm: float, slope: float) -> _Cone2D:
-        start_x = cx + ppmm * s0_mm * foreshortening * ux
-        start_y = cy + ppmm * s0_mm * foreshortening * uy
+        start_x = bx + ppmm * s0_mm * foreshortening * ux
+        start_y = by + ppmm * s0_mm * foreshortening * uy
         length = far_px if s1_mm is None else ppmm * (s1_mm - s0_mm) * foreshortening
         return _Cone2D(start_x, start_y, ux, uy, length, ppmm * rho0_mm, slope / foreshortening)
 
@@ -434,6 +529,20 @@ def _vignetting_map(width: int, height: int, vignetting: float) -> np.ndarray:
     return vmap
 
 
+@lru_cache(maxsize=4)
+def _gradient_map(width: int, height: int, gradient: float, angle_deg: float) -> np.ndarray:
+    """1 + gradient * g, g linear from -1 to +1 across the frame along ``angle_deg``."""
+    a = math.radians(angle_deg)
+    ca, sa = math.cos(a), math.sin(a)
+    xs = np.arange(width, dtype=np.float32) - (width - 1) / 2.0
+    ys = np.arange(height, dtype=np.float32) - (height - 1) / 2.0
+    along = ca * xs[None, :] + sa * ys[:, None]
+    half = 0.5 * (abs(ca) * (width - 1) + abs(sa) * (height - 1))
+    gmap = (1.0 + gradient * along / max(half, 1.0)).astype(np.float32)
+    gmap.setflags(write=False)
+    return gmap
+
+
 def _apply_dust(image: np.ndarray, conditions: ImagingConditions) -> None:
     """Multiply fixed dark Gaussian blobs into ``image`` in place."""
     if conditions.dust_count <= 0 or conditions.dust_depth <= 0:
@@ -460,11 +569,15 @@ def render_view(
     camera: CameraModel,
     conditions: ImagingConditions,
     rng: np.random.Generator | None = None,
+    frame_x: ArrayLike | None = None,
 ) -> RenderedView:
     """Render one camera's view of the tool with the pivot at ``pivot_mm`` (base frame, mm).
 
-    ``axis``: vector from the tip towards the flange (normalised here). The noise comes from
-    ``rng`` (default: a generator seeded with ``conditions.seed``); the dust is fixed.
+    ``axis``: vector from the tip towards the flange (normalised here), the flange z axis.
+    ``frame_x``: the tool frame's x axis (the flange x axis, base frame) that the shape's
+    stem-angle and ball-offset azimuths refer to (None: a fixed perpendicular of ``axis``).
+    The noise comes from ``rng`` (default: a generator seeded with ``conditions.seed``); the
+    dust is fixed.
     """
     pivot = np.asarray(pivot_mm, dtype=float).reshape(3)
     axis_v = np.asarray(axis, dtype=float).reshape(3)
@@ -475,16 +588,25 @@ def render_view(
     if rng is None:
         rng = np.random.default_rng(conditions.seed)
     width, height = camera.width_px, camera.height_px
-    scene = _build_scene(shape, pivot, axis_v, camera, conditions)
-    coverage = _coverage_image(scene, width, height)
+    scene = _build_scene(shape, pivot, axis_v, camera, conditions, frame_x)
+    halo = conditions.halo_amplitude > 0
+    reach = 8.0 * conditions.halo_width_px if halo else 0.0
+    coverage, dist = _coverage_and_distance(scene, width, height, reach)
     bg = float(conditions.background_grey)
     fg = float(conditions.tool_grey)
     image = (bg - (bg - fg) * coverage).astype(np.float32)
+    if halo and dist is not None:
+        # the uncovered part of each pixel is brightened (the fringe lies outside the tool)
+        fringe = np.exp(-dist / np.float32(conditions.halo_width_px))
+        image += (bg * conditions.halo_amplitude) * fringe * (1.0 - coverage)
     if conditions.blur_sigma_px > 0:
         image = cv2.GaussianBlur(image, (0, 0), conditions.blur_sigma_px,
                                  borderType=cv2.BORDER_REPLICATE)
     if conditions.vignetting:
         image *= _vignetting_map(width, height, float(conditions.vignetting))
+    if conditions.backlight_gradient:
+        image *= _gradient_map(width, height, float(conditions.backlight_gradient),
+                               float(conditions.backlight_gradient_deg))
     _apply_dust(image, conditions)
     if conditions.noise_sigma_grey > 0:
         read2 = min(conditions.read_noise_grey, conditions.noise_sigma_grey) ** 2

@@ -58,9 +58,16 @@ import uuid
 from collections.abc import Awaitable, Callable, Collection
 from typing import Any, Protocol
 
+from pivotd.calibration.tool_health import ToolHealth, change_since
 from pivotd.daemon import packml
 from pivotd.daemon.packml import Command, State
-from pivotd.errors import CommandNotAllowed, PivotdError, PlcWatchdogExpired, ShuttingDown
+from pivotd.errors import (
+    CommandNotAllowed,
+    PivotdError,
+    PlcWatchdogExpired,
+    ShuttingDown,
+    ToolOutOfSpecification,
+)
 from pivotd.plc import registers as reg
 from pivotd.procedure.base import Job, JobResult, Progress
 from pivotd.procedure.jobs import JOB_NAMES
@@ -556,7 +563,45 @@ class DaemonCore:
                 robot_moves=result.robot_moves,
                 details=result.details,
             )
+            if result.health is not None:
+                record["health"] = self._health_record(result)
         return record
+
+    def _change_since_first(self, health: dict[str, Any]) -> dict[str, Any] | None:
+        """The change of a failure's figures since the tool's first calibration (None: no
+        first one, or unreadable figures)."""
+        first_of = getattr(self.result_store, "first_health", None)
+        first = first_of(self._tool_id) if first_of is not None else None
+        if first is None:
+            return None
+        try:
+            return change_since(ToolHealth.from_json_dict(first["health"]),
+                                ToolHealth.from_json_dict(health))
+        except (KeyError, TypeError, ValueError):
+            return None
+
+    def _health_record(self, result: JobResult) -> dict[str, Any]:
+        """The record's ``health``: the figures, their change since the tool's first
+        calibration with figures (``change_since_first``; None for that first one) and the
+        verdict against the tool table's limits (``verdict``)."""
+        health = result.health
+        out: dict[str, Any] = health.to_json_dict()
+        first_of = getattr(self.result_store, "first_health", None)
+        first = first_of(self._tool_id) if first_of is not None else None
+        out["change_since_first"] = None
+        if first is not None:
+            try:
+                baseline = ToolHealth.from_json_dict(first["health"])
+            except (KeyError, TypeError, ValueError):
+                log.warning("tool %s: the first health record (seq %s) is unreadable",
+                            self._tool_id, first.get("seq"))
+            else:
+                out["change_since_first"] = change_since(baseline, health)
+                out["first_seq"] = first.get("seq")
+                out["first_time"] = first.get("time")
+        verdict = result.health_verdict
+        out["verdict"] = None if verdict is None else verdict.to_json_dict()
+        return out
 
     async def _store(self, record: dict[str, Any], result: JobResult | None) -> None:
         """Append to the history (in a worker thread: it fsyncs), then the on_result hook."""
@@ -623,6 +668,10 @@ class DaemonCore:
                 for key in ("tcp_u95_mm", "tcp_sigma_mm"):
                     if gate.get(key) is not None:
                         record[key] = gate[key]
+            health = details.get("health")
+            if isinstance(health, dict):  # a failed health check's figures (job 5, 420)
+                record["health"] = {**health, "change_since_first": self._change_since_first(
+                    health)}
         try:
             # the report writer reads report_images of the result it is given
             await self._store(record, _FailureImages(images) if images else None)
@@ -647,6 +696,8 @@ class DaemonCore:
         tool; RESULT_SEQ is written last. Missing keys (a record from an older version) are
         served as NaN / 0 (see pivotd.plc.registers)."""
         self._shown = record
+        # the tool-health block belongs to the result: written before it (RESULT_SEQ last)
+        self.image.show_record("health", record)
         self.image.show_record("result", record, last="seq")
         tool = _int(record.get("tool_id")) if record else (tool_id or 0)
         self.image.show_record("last_good", self._last_good_by_tool.get(tool), last="seq")
@@ -709,6 +760,9 @@ class DaemonCore:
             bits |= 1 << reg.Bit.SIMULATED
         if self._shown is not None and _int(self._shown.get("code")) == 0:
             bits |= 1 << reg.Bit.RESULT_VALID
+        if self._shown is not None and _int(reg.record_value(
+                self._shown, "health.verdict.code")) == ToolOutOfSpecification.code:
+            bits |= 1 << reg.Bit.TOOL_OUT_OF_SPEC
         self.image.set_u16(reg.STATUS_BITS, bits)
 
     def _poll_health(self) -> None:

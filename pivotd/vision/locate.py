@@ -19,12 +19,13 @@ import numpy as np
 
 from pivotd.errors import DegenerateFit, VisionError
 from pivotd.vision.arc import SphereArc, find_sphere_arc, polar_deg
-from pivotd.vision.circlefit import circle_rms, geometric_fit
+from pivotd.vision.circlefit import circle_rms, geometric_fit, radius_sigma_px
 from pivotd.vision.config import VisionConfig
 from pivotd.vision.fitvalue import self_fit
 from pivotd.vision.methods import REGISTRY, TipData
 from pivotd.vision.preprocess import to_grey
 from pivotd.vision.projection import body_direction
+from pivotd.vision.stemaxis import measure_stem_axis
 from pivotd.vision.tiparea import (  # noqa: F401 - TipArea, find_tip_points: the module's API
     NO_OPEN_EDGES,
     OpenEdges,
@@ -187,6 +188,11 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
                                          _IMPLAUSIBLE + why)
             refused.append((self_fit(pts, circle, cfg.fit_ring_px), name, why))
             continue
+        rms = circle_rms(circle, selected)
+        if area.profile is not None:
+            # the blurred disc's iso-contour lies sigma^2 / 2R inside the circle
+            circle = Circle(circle.cx, circle.cy,
+                            circle.r + area.profile.curvature_correction_px(circle.r))
         if flip:
             circle = Circle(w - 1 - circle.cx, circle.cy, circle.r)
             bottom = (circle.cx + circle.r, circle.cy)
@@ -196,7 +202,7 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
             score_pts = pts
         chosen = score_pts[keep]
         results[name] = MethodResult(
-            name=name, circle=circle, n_points=len(chosen), rms_px=circle_rms(circle, chosen),
+            name=name, circle=circle, n_points=len(chosen), rms_px=rms,
             score=self_fit(score_pts, circle, cfg.fit_ring_px), bottom_px=bottom,
             selected_px=chosen)
     ok = [r for r in results.values() if r.circle is not None]
@@ -215,9 +221,26 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
             f"({winner.name}, r {winner.circle.r:.1f} px) < {cfg.min_score:g}")
     tip_points = np.column_stack([w - 1 - pts[:, 0], pts[:, 1]]) if flip else pts
     assert winner.circle is not None and winner.bottom_px is not None
+    # the radius' 1-sigma from the winner's fit (neighbouring edge points are correlated by
+    # the blur: about two per independent sample) and the tip point's inset into the circle
+    # (a worn flat), both in px
+    radius_sigma = radius_sigma_px(winner.selected_px, winner.circle, winner.rms_px)
+    oriented = winner.circle if not flip else Circle(w - 1 - winner.circle.cx,
+                                                     winner.circle.cy, winner.circle.r)
+    inset = float(oriented.r - ((oriented.cx - area.tip[0]) * body_dir[0]
+                                + (oriented.cy - area.tip[1]) * body_dir[1]))
+    stem = None
+    if cfg.stem_axis:
+        c = winner.circle
+        stem = measure_stem_axis(grey, (w - 1 - c.cx if flip else c.cx, c.cy), c.r, body_dir)
+        if stem is not None and flip:  # back into the caller's (mirrored) image
+            stem = replace(stem, angle_deg=180.0 - stem.angle_deg, offset_px=-stem.offset_px)
     return ViewMeasurement(
         view=view, centre_px=winner.circle.centre_px, bottom_px=winner.bottom_px,
         radius_px=winner.circle.r, method=winner.name, methods=results,
         tip_points_px=tip_points, image_shape=(h, w), entry_side=cfg.entry_side,
         arcs_deg=tuple((-b, -a) for a, b in arcs_deg[::-1]) if flip else arcs_deg,
-        arc_ends=tuple((b, a) for a, b in arc_ends[::-1]) if flip else arc_ends)
+        arc_ends=tuple((b, a) for a, b in arc_ends[::-1]) if flip else arc_ends,
+        edge_profile=area.profile, stem_axis=stem, radius_sigma_px=radius_sigma,
+        tip_inset_px=inset)
+

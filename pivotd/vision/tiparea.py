@@ -21,8 +21,9 @@ from pivotd.errors import DegenerateFit, VisionError
 from pivotd.vision.circlefit import hyper_fit
 from pivotd.vision.config import VisionConfig
 from pivotd.vision.contour import tip_area, tip_point, tool_contour
+from pivotd.vision.edgeprofile import EdgeProfile
 from pivotd.vision.preprocess import otsu_threshold, segment
-from pivotd.vision.subpixel import subpixel_edges
+from pivotd.vision.subpixel import profiled_edges, subpixel_edges
 
 
 def tip_radius_estimate(contour: np.ndarray, tip: np.ndarray, cfg: VisionConfig
@@ -57,7 +58,8 @@ class TipArea:
     the edge points), ``area_px`` (the tip-area distance used) and ``inside`` (N x 2 points ->
     bool, True inside the tool silhouette). ``outline``: the edge points (M x 2, ordered
     along the contour) of the whole searched outline around the tip (``arc_search_factor``
-    radii; the tip area when the arc selection is off); ``radius_px``: the radius estimate."""
+    radii; the tip area when the arc selection is off); ``radius_px``: the radius estimate;
+    ``profile``: the fitted edge model (``edge_position: profile``), else None."""
 
     points: np.ndarray
     tip: np.ndarray
@@ -65,6 +67,7 @@ class TipArea:
     inside: Callable[[np.ndarray], np.ndarray]
     outline: np.ndarray | None = None
     radius_px: float = 0.0
+    profile: EdgeProfile | None = None
 
 
 def _contiguous_run(pix: np.ndarray, tip_index: int, distance_px: float,
@@ -253,6 +256,7 @@ def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
     if len(pix) < 8:
         # nothing of the outline is left away from the frame's edge: no tip to measure
         raise VisionError("the tool's outline near the tip lies on the image border")
+    profile = None
     if cfg.edges == "pixel":
         outline = pix
     else:
@@ -264,8 +268,12 @@ def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
         band = np.zeros((by1 - by0, bx1 - bx0), np.uint8)
         band[iy - by0, ix - bx0] = 1
         band = cv2.dilate(band, np.ones((7, 7), np.uint8)).astype(bool)
-        sub = subpixel_edges(roi, tool_mask, band, cfg.subpixel_blur_sigma_px, mask,
-                             band_origin=(bx0, by0))
+        if cfg.edge_position == "profile":
+            sub, profile = profiled_edges(roi, tool_mask, band, cfg.subpixel_blur_sigma_px,
+                                          mask, band_origin=(bx0, by0))
+        else:
+            sub = subpixel_edges(roi, tool_mask, band, cfg.subpixel_blur_sigma_px, mask,
+                                 band_origin=(bx0, by0))
         if len(sub) < 8:
             raise VisionError("no sub-pixel edge found in the tip region")
         outline = sub[_order_along(sub, pix)]
@@ -283,4 +291,4 @@ def find_tip_points(grey: np.ndarray, body_dir: tuple[float, float],
         iy = np.clip(np.rint(q[:, 1] - y0).astype(int), 0, tool_mask.shape[0] - 1)
         return tool_mask[iy, ix] > 0
 
-    return TipArea(pts, tip, float(area_px), inside, outline, float(radius))
+    return TipArea(pts, tip, float(area_px), inside, outline, float(radius), profile)

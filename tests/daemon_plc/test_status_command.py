@@ -104,7 +104,7 @@ def test_status_json(daemon: Daemon, state_dir: Path, capsys: pytest.CaptureFixt
                         f"state_dir={state_dir}", "--json")
     assert rc == 0
     r = json.loads(out)
-    assert (r["state"], r["state_name"], r["map_version"]) == (2, "Stopped", 2)
+    assert (r["state"], r["state_name"], r["map_version"]) == (2, "Stopped", 3)
     assert r["error_code"] == 0 and r["error"] == "no error"
     assert r["devices"] == {"robot_ok": True, "camera_x_ok": False, "camera_y_ok": True,
                             "simulated": True}
@@ -115,6 +115,7 @@ def test_status_json(daemon: Daemon, state_dir: Path, capsys: pytest.CaptureFixt
     assert r["result"]["tcp_mm"] == [None, None, None]
     assert r["last_good"]["seq"] == 3 and r["last_good"]["tcp_mm"][2] == -120.0
     assert abs(r["last_good"]["tcp_u95_mm"] - 0.004) < 1e-6
+    assert r["health"] is None  # the shown result has no tool-health figures
     tools = r["history"]["tools"]
     assert tools["1"]["last"]["seq"] == 4 and tools["1"]["last_good"]["seq"] == 3
     assert tools["2"] == {"last": None, "last_good": None}

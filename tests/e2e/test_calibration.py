@@ -66,7 +66,7 @@ async def _calibrate(client: PlcClient, tool: int = 1) -> tuple[int, plc.PlcResu
 def test_pivot_calibration_with_the_plc_client(cross_cell: CrossCell) -> None:
     async def body() -> None:
         async with cross_cell.daemon.client() as client:
-            status = await client.check_map()  # MAP_VERSION 2, TEST_FLOAT 123456.0 (ABCD)
+            status = await client.check_map()  # MAP_VERSION 3, TEST_FLOAT 123456.0 (ABCD)
             assert status.state in (plc.STOPPED, plc.IDLE, plc.COMPLETE)
             # robot ok, camera x ok, camera y ok; no sim driver in this daemon: b5 clear
             assert (status.robot_ok, status.camera_x_ok, status.camera_y_ok) == (True,) * 3
@@ -132,7 +132,7 @@ def _mbpoll_wait(port: int, address: int, value: int, timeout: float) -> list[fl
 def test_pivot_calibration_with_mbpoll_as_the_plc(cross_cell: CrossCell) -> None:
     port = cross_cell.daemon.plc_port
     status = mbpoll_read(port, 0, 16)
-    assert status[0] == 2 and mbpoll_read(port, 14, 1, "4:float") == [123456.0]  # MAP_VERSION 2
+    assert status[0] == 3 and mbpoll_read(port, 14, 1, "4:float") == [123456.0]  # MAP_VERSION 3
     seq = int(mbpoll_read(port, plc.CMD_SEQ, 1)[0])
     if status[plc.STATE] != plc.IDLE:
         seq = plc.next_seq(seq)
@@ -179,12 +179,15 @@ def test_bad_plc_writes_get_the_documented_exceptions_and_change_nothing(
                 (plc.RESULT_SEQ, [new], 2),       # the result block is read-only
                 (54, [1], 2),                     # RESULT_TIME low word
                 (62, [1], 2),                     # TCP_U95_MM low word
-                (76, [1], 2),                     # LAST_GOOD_TIME low word, the last register
-                (77, [1], 2),                     # past the map
+                (76, [1], 2),                     # LAST_GOOD_TIME low word
+                (77, [1], 2),                     # reserved
+                (80, [1], 2),                     # HEALTH_CODE
+                (99, [1], 2),                     # TIP_RADIUS_CHANGE_MM, the last register
+                (100, [1], 2),                    # past the map
                 (plc.HEARTBEAT_IN, [1, 1, new, 1, 1, 1], 2),  # 16-21 crosses the end
                 (plc.CMD_CODE, [6, new, 0, 0], 3),   # Suspend is not offered
                 (plc.CMD_CODE, [99, new, 0, 0], 3),  # no such command
-                (plc.CMD_CODE, [2, new, 5, 1], 3),   # no such job
+                (plc.CMD_CODE, [2, new, 9, 1], 3),   # no such job
                 (plc.CMD_CODE, [2, new, 1, 99], 3),  # no such tool
                 (plc.CMD_CODE, [2, new, 0, 1], 3),   # Start without a job
                 (plc.JOB, [7], 3),

@@ -85,7 +85,8 @@ class ToolSetup:
     the verify job checks (the nominal when None). tip_radius_mm: the tool table's tip radius
     (the PPMM width cross-check and the tool check; None: unknown). tip_roundness_mm: the
     tool table's out-of-roundness of the tip (mm), a bias limit of the TCP's bound (None:
-    assumed round)."""
+    assumed round). limits: the tool-health limits (ToolLimits) the health figures are
+    judged against."""
 
     tool_id: int
     nominal_tcp_mm: Vector3
@@ -95,6 +96,8 @@ class ToolSetup:
     #: the cell's whole tool table (the named tool included or not): until the job has seen
     #: the mounted tool, every path is checked for each of them (docs/safety.md)
     table: tuple[ToolGeometry, ...] = ()
+    # the tool table's tool-health limits (pivotd/calibration/tool_limits.py; None: none)
+    limits: Any = None
 
     @property
     def best_tcp_mm(self) -> np.ndarray:
@@ -122,6 +125,8 @@ class CalibrationJob(MeasuringMixin, abc.ABC):
     """
 
     number: ClassVar[int] = 0
+    #: the job reports the tool's health: its vision also measures the stem axis
+    measures_health: ClassVar[bool] = False
     name: ClassVar[str] = "job"
     report_series: ClassVar[ReportSeries] = "pose_residuals"
     sets_tool_tcp: ClassVar[bool] = False

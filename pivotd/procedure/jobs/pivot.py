@@ -28,6 +28,7 @@ from pivotd.kinematics import (
 from pivotd.procedure import motion_check
 from pivotd.procedure.base import JobResult
 from pivotd.procedure.config import ProcedureConfig
+from pivotd.procedure.health import health_views, measure_health, verdict_for
 from pivotd.procedure.jobs.base import (
     CalibrationJob,
     _vec,
@@ -156,6 +157,7 @@ class PivotCalibrationJob(CalibrationJob):
     name = "pivot-calibration"
     report_series = "pose_residuals"
     sets_tool_tcp = True
+    measures_health = True
 
     async def _run(self) -> JobResult:
         cfg = self.config
@@ -288,6 +290,7 @@ class PivotCalibrationJob(CalibrationJob):
         # 95 % bound - on the worker, off the event loop
         solution, uncertainty, gate = await run_in_vision_worker(
             self._final_solution, tuple(records), use_residuals)
+        health = measure_health(self.health_views(records), self.name)
         details = {
             "mode": cfg.difference_mode,
             "residual_correction": use_residuals,
@@ -308,7 +311,23 @@ class PivotCalibrationJob(CalibrationJob):
             poses_used=solution.poses_used, image_pairs=self.counters.image_pairs,
             robot_moves=self.robot.moves_sent, details=details,
             tcp_sigma_mm=uncertainty.sigma_mm, tcp_u95_mm=uncertainty.u95_mm,
-            report_images=self.report_images)
+            report_images=self.report_images, health=health,
+            health_verdict=verdict_for(health, self.tool.limits, self.name))
+
+    def health_views(self, records: Sequence[_PoseRecord]) -> list:
+        """The tool-health inputs: both views of every pose (the reference pose's located
+        circles, the others' current circles) with the pose's flange rotation."""
+        mapping = self.cell.mapping
+        observations = []
+        for r in records:
+            if r.reference is not None:
+                observations.append((r.pose, *r.reference))
+            elif r.shift is not None:
+                observations.append((r.pose, r.shift.x.circle, r.shift.y.circle))
+        ppmm = float(mapping.ppmm)
+        return health_views(observations, ppmm, ppmm / float(self.cell.y_scale),
+                            int(getattr(mapping, "image_y_sign_x", 1)),
+                            int(getattr(mapping, "image_y_sign_y", 1)))
 
     def _sees_while_moving(self, last: _PoseRecord | None = None) -> bool:
         """Whether the next move may start before this pose's pair is measured: configured,
