@@ -106,7 +106,7 @@ def test_bad_arguments_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["job", "start", "--job", "pivot", "--tool", "1"]) == 2
     assert capsys.readouterr().err.strip() == (
         "pivotd job: --job pivot: not a job (known: 1 pivot-calibration, 2 verify, "
-        "3 camera-to-robot-calibration, 4 repeatability)")
+        "3 camera-to-robot-calibration, 4 repeatability, 5 verify-health)")
     assert main(["job", "reset", "--tool", "1"]) == 2
     assert "--tool: only with start" in capsys.readouterr().err
 

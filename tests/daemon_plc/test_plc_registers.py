@@ -105,7 +105,7 @@ def test_bad_writes_answer_02_and_03_and_change_nothing() -> None:
             cases_03 = [
                 (17, [6, 9, 1, 1]),  # Suspend: not offered
                 (17, [10, 9, 1, 1]),  # unknown command
-                (17, [2, 9, 5, 1]),  # unknown job
+                (17, [2, 9, 9, 1]),  # unknown job
                 (17, [2, 9, 1, 4]),  # unknown tool
                 (17, [2, 9, 0, 1]),  # Start without a job
                 (17, [2, 9, 1, 0]),  # Start without a tool

@@ -213,6 +213,11 @@ def write_daemon_config(folder: Path, robot_port: int, *, frames_dir: Path | Non
         "state_dir": str(folder / "state"),
         "logging": {"level": "INFO"},
     }
+    if frames_dir is None:
+        # the daemon's own sim cameras show its own cell's robot at home, not the sim-cell's
+        # moving one: the tool check's look at the standoff of a longer tool would see the
+        # tip there and stop the job (511); with one tool the approach has no such stop
+        config["tools"] = {1: config["tools"][1]}
     if sim_scene is not None:
         config["sim"] = {"scene": str(sim_scene)}
     if one_process:
@@ -226,11 +231,13 @@ def write_daemon_config(folder: Path, robot_port: int, *, frames_dir: Path | Non
 # --- the robot, seen from the test -----------------------------------------------------------
 async def robot_status(port: int, timeout_s: float = 5.0) -> tuple[Any, tuple[float, ...]]:
     """The simulated controller's status and joints through the modbus-tcp driver
-    (``timeout_s`` per request: long enough for a controller that answers slowly)."""
+    (``timeout_s`` per request: long enough for a controller that answers slowly). Only
+    reads: no ownership lease (lease_s 0), the daemon may still hold it."""
     from pivotd.registry import DriverContext, create_driver
 
     robot = create_driver("robot", "robot", {"driver": "modbus-tcp", "host": "127.0.0.1",
-                                             "port": port, "timeout_s": timeout_s},
+                                             "port": port, "timeout_s": timeout_s,
+                                             "lease_s": 0.0},
                           DriverContext(key_path="robot"))
     await robot.connect()
     try:

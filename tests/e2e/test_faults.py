@@ -52,8 +52,11 @@ CASES: list[tuple[str, dict[str, Any], list[dict[str, Any]], list[str], int]] = 
     ("e-stop", {"estop_during_move": 2}, [], [], 204),
     ("connection-drop", {"drop_connection_after_requests": 40}, [], [FOLLOWS_NOT], 201),
     ("move-never-in-position", {"stall_move": 2}, [], ["calibration.move_timeout_s=2"], 202),
+    # every FC16 answered with an exception: without the ownership lease (lease_s 0, as a
+    # map-1.1 controller), whose write at connect would already fail the start
     ("modbus-exception", {"exception_code": 4, "exception_function": 16,
-                          "exception_after_requests": 0, "exception_count": 0}, [], [], 205),
+                          "exception_after_requests": 0, "exception_count": 0}, [],
+     ["robot.lease_s=0"], 205),
     ("slow-answers", {"slow_response_s": 3.0, "slow_after_requests": 40, "slow_count": 3},
      [], [FOLLOWS_NOT], 202),
     ("camera-timeout", {}, [{"kind": "timeout", "camera": "y", "from_grab": 2, "grabs": 1}],

@@ -187,6 +187,9 @@ class PivotCalibrationJob(CalibrationJob):
         # the joints of the next pose when the move there ran while measuring this one
         moved: Joints | None = None
         if self._sees_while_moving():
+            # the frames go into the report now: a move that fails cancels their measurement
+            # (replaced by the measured overlay below)
+            self.keep_overlay("pose01_reference", frames, (None, None), (None, None), j_ref)
             # the move to pose 2 needs the nominal TCP and the reference joints only
             ref_circles, moved = await self.behind_move(
                 functools.partial(self.take_reference, frames, ref_az, ref_tilt, j_ref),
@@ -223,6 +226,9 @@ class PivotCalibrationJob(CalibrationJob):
                 frames = await motion_check.grab_following(self, k, az, tilt)
                 rest = self._rest_side()  # of this pair, before any move ahead
                 if ahead and not servo_moves:
+                    # in the report even if the move ahead fails (replaced once measured)
+                    self.keep_overlay(f"pose{k:02d}_it0", frames, (None, None), ref_circles,
+                                      joints)
                     shift, moved = await self.behind_move(
                         functools.partial(self.measure_shift, frames, az, tilt, joints),
                         functools.partial(self.move_to_pivot, tcp, pivot, *plan[k],
