@@ -67,6 +67,19 @@ http:
 #   topic_prefix: ""    # "": pivotd/<cell name>
 #   buffer_max: 10000   # results kept on disk while the broker is away
 
+# Report folders (docs/install.md, "Disk"): which pictures are kept and how many reports.
+# The oldest go first, never the newest good and newest failed of a tool nor a pinned one
+# (`pivotd results --pin SEQ`). Below min_free_mb free on the report/state volume old reports
+# are deleted before a report is written; if that is not enough, reports are written without
+# pictures and "disk low" shows (status page, /metrics, PLC STATUS_BITS b10); jobs run on.
+reports:
+  images: all           # all | failed (only failed jobs' pictures) | none
+  keep:
+    count: 1000         # report folders (null: no limit)
+    age_days: 365       # days since the job (null: no limit)
+    total_mb: 2000      # all report folders together, MB (null: no limit)
+  min_free_mb: 1000     # free-space floor, MB
+
 # state_dir: results history and the camera-to-robot transform. Default: $STATE_DIRECTORY
 # (systemd StateDirectory=), else $XDG_STATE_HOME/pivotd, else ~/.local/state/pivotd.
 # report_dir: one folder per calibration. Default: <state_dir>/reports.

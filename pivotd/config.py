@@ -21,6 +21,8 @@ Sections
 validated by ``pivotd.vision.config.VisionConfig`` and ``pivotd.procedure.config.ProcedureConfig``
 (their image y signs follow ``cell.cameras``).
 ``state_dir``, ``report_dir``, ``logging``.
+``reports``: which pictures a report keeps and how many reports are kept (retention, the
+free-space floor; pivotd.daemon.retention).
 ``http``: the read-only status page, JSON API and Prometheus ``/metrics`` (null: off).
 ``mqtt``: publishing state, progress and results to an MQTT broker (absent or null: off).
 """
@@ -49,7 +51,7 @@ CAMERA_NAMES: tuple[str, ...] = ("x", "y")
 
 SECTIONS: tuple[str, ...] = (
     "plc", "robot", "cameras", "sim", "cell", "tools", "vision", "calibration",
-    "state_dir", "report_dir", "logging", "http", "mqtt", "worker_processes",
+    "state_dir", "report_dir", "logging", "http", "mqtt", "worker_processes", "reports",
 )
 
 
@@ -212,6 +214,32 @@ class ToolConfig:
 
 
 @dataclass(frozen=True)
+class ReportKeep:
+    """How many report folders are kept (the oldest go first, except the newest successful
+    and the newest failed report of each tool and the pinned ones). ``count``: folders;
+    ``age_days``: days since the job ended; ``total_mb``: all folders together, MB (10^6
+    bytes). null: no limit of that kind."""
+
+    count: int | None = field(default=1000, metadata={"min": 1, "max": 10_000_000})
+    age_days: float | None = field(default=365.0, metadata={"min": 0.001, "max": 36500.0})
+    total_mb: float | None = field(default=2000.0, metadata={"min": 1.0, "max": 1e9})
+
+
+@dataclass(frozen=True)
+class ReportsConfig:
+    """The report folders. ``images``: which jobs' reports keep their pictures (``all``,
+    ``failed``: only failed jobs', ``none``: summary, plot and page only); ``keep``: the
+    retention limits; ``min_free_mb``: the free-space floor (MB) on the report and state
+    volumes: below it old reports are pruned before a report is written, and if that is not
+    enough the report is written without pictures and "disk low" is shown (status page,
+    /metrics, PLC STATUS_BITS b10) - a job never fails for it."""
+
+    images: Literal["all", "failed", "none"] = "all"
+    keep: ReportKeep = field(default_factory=ReportKeep)
+    min_free_mb: float = field(default=1000.0, metadata={"min": 0.0, "max": 1e9})
+
+
+@dataclass(frozen=True)
 class LoggingConfig:
     level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
 
@@ -330,6 +358,7 @@ class PivotdConfig:
     #: 6: in threads they hold the interpreter the event loop needs to answer the PLC);
     #: false: in threads of the daemon (one process, e.g. to profile it)
     worker_processes: bool = True
+    reports: ReportsConfig = field(default_factory=ReportsConfig)
     source: Path | None = None
 
     @property
@@ -393,6 +422,13 @@ class PivotdConfig:
                          + (" tls" if self.mqtt.tls else ""))
         lines.append(f"state dir: {self.state_dir}")
         lines.append(f"report dir: {self.report_dir}")
+        keep = self.reports.keep
+        limits = [text for value, text in (
+            (keep.count, f"{keep.count} reports"), (keep.age_days, f"{keep.age_days:g} days"),
+            (keep.total_mb, f"{keep.total_mb:g} MB")) if value is not None]
+        lines.append(f"reports: images {self.reports.images}, keep "
+                     f"{', '.join(limits) or 'all'}, free-space floor "
+                     f"{self.reports.min_free_mb:g} MB")
         lines.append("vision and reports: "
                      + ("in worker processes" if self.worker_processes else "in threads"))
         return lines
@@ -567,6 +603,7 @@ def config_from_mapping(data: Any, source: Path | None = None) -> PivotdConfig:
     if not isinstance(workers, bool):
         raise ConfigError(f"worker_processes: expected true or false, got {workers!r}")
     kwargs["worker_processes"] = workers
+    kwargs["reports"] = from_mapping(ReportsConfig, data.get("reports"), "reports")
     config = PivotdConfig(**kwargs)
     # issue 11: a cell the motion guard could never run safely fails here, with its key
     from pivotd.procedure.bounds import check_config_bounds

@@ -12,6 +12,11 @@ contract in PLAN.md; what the PLC's last-good block shows).
 a Unix time). ``--json``: one object ``{"records": [...], "last_good": {tool: record}}``.
 ``--csv``: the table as CSV (header row; the last-good records are the rows with
 ``last_good`` = 1). Exit 0; 2 for bad input (an unreadable state dir, a bad date).
+
+``--pin SEQ`` / ``--unpin SEQ``: keep the report of job SEQ (the newest report folder whose
+summary has that seq) whatever the retention limits (``reports.keep``), or let it go again;
+the report dir is the config's ``report_dir``, ``--report-dir DIR``, or
+``<--state-dir>/reports``. Exit 2 when no report of that seq is left.
 """
 
 from __future__ import annotations
@@ -46,6 +51,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--since", metavar="DATE", default=None,
                         help="only records at or after DATE (YYYY-MM-DD[THH:MM[:SS]] UTC, or "
                              "a Unix time)")
+    parser.add_argument("--report-dir", metavar="DIR", default=None,
+                        help="report folders for --pin/--unpin (default: the config's "
+                             "report_dir, or <state dir>/reports with --state-dir)")
+    pins = parser.add_mutually_exclusive_group()
+    pins.add_argument("--pin", type=int, metavar="SEQ", default=None,
+                      help="keep the report of job SEQ whatever the retention limits")
+    pins.add_argument("--unpin", type=int, metavar="SEQ", default=None,
+                      help="let retention delete the report of job SEQ again")
     fmt = parser.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="one JSON object")
     fmt.add_argument("--csv", action="store_true", help="CSV with a header row")
@@ -184,9 +197,47 @@ def state_dir_of(args: argparse.Namespace) -> Path:
     return Path(load_config(args.config or default_config_path()).state_dir)
 
 
+def report_dir_of(args: argparse.Namespace) -> Path:
+    if args.report_dir:
+        return Path(args.report_dir).expanduser()
+    if args.state_dir:
+        return Path(args.state_dir).expanduser() / "reports"
+    from pivotd.config import default_config_path, load_config
+
+    return Path(load_config(args.config or default_config_path()).report_dir)
+
+
+def pin_command(args: argparse.Namespace) -> int:
+    """``--pin SEQ`` / ``--unpin SEQ``: mark or unmark the newest report folder of SEQ."""
+    from pivotd.daemon.retention import find_report_of_seq, pin, unpin
+
+    seq = args.pin if args.pin is not None else args.unpin
+    report_dir = report_dir_of(args)
+    if not report_dir.is_dir():
+        raise CliError(f"report dir {report_dir}: does not exist (--report-dir or --config?)")
+    folder = find_report_of_seq(report_dir, seq)
+    if folder is None:
+        raise CliError(f"seq {seq}: no report of that job in {report_dir} (never written, or "
+                       "deleted by retention)")
+    try:
+        if args.pin is not None:
+            pin(folder)
+            print(f"pinned {folder}: kept whatever reports.keep says, until --unpin {seq}")
+        elif unpin(folder):
+            print(f"unpinned {folder}: retention may delete it again")
+        else:
+            print(f"{folder} was not pinned")
+    except OSError as exc:
+        raise CliError(f"{folder}: cannot change its pin ({exc.strerror or exc}); run as the "
+                       "daemon's user (sudo -u pivotd ...)") from exc
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from pivotd.daemon.persistence import RESULTS_FILE
 
+    if args.pin is not None or args.unpin is not None:
+        return pin_command(args)
     state_dir = state_dir_of(args)
     if not state_dir.exists():
         raise CliError(f"state dir {state_dir}: does not exist (no daemon has run with it; "

@@ -109,6 +109,7 @@ class DaemonCore:
         robot_ok, camera_x_ok, camera_y_ok: cheap health checks, polled every heartbeat tick
             (STATUS b6-b8); an exception counts as not ok.
         simulated: STATUS b5.
+        disk_low: STATUS b10 (free space below the floor; polled like the health checks).
         watchdog_s: PLC HEARTBEAT_IN watchdog in seconds; None (default) disables it.
         on_result: called with (record, JobResult or None for a failure) in Completing /
             Aborting, after the record is stored and before RESULT_SEQ/DONE_SEQ; awaited if it
@@ -128,6 +129,7 @@ class DaemonCore:
         camera_x_ok: HealthCheck = _always_ok,
         camera_y_ok: HealthCheck = _always_ok,
         simulated: bool = False,
+        disk_low: HealthCheck | None = None,
         watchdog_s: float | None = None,
         on_result: ResultHook | None = None,
         on_state: StateHook | None = None,
@@ -143,6 +145,7 @@ class DaemonCore:
             camera_y_ok,
         )
         self.simulated = simulated
+        self.disk_low = disk_low
         if watchdog_s is not None and watchdog_s <= 0:
             raise ValueError("watchdog_s must be > 0 or None")
         self.watchdog_s = watchdog_s
@@ -667,6 +670,13 @@ class DaemonCore:
                 ok = False
             if ok:
                 bits |= 1 << bit
+        if self.disk_low is not None:
+            try:
+                low = bool(self.disk_low())
+            except Exception:
+                low = False
+            if low:
+                bits |= 1 << reg.Bit.DISK_LOW
         if bits != self._health_bits:
             self._health_bits = bits
             self._refresh_status()

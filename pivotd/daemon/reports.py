@@ -188,7 +188,7 @@ def draw_overlay(record: OverlayImage, context: OverlayContext | None = None,
     if crop.ndim == 3:
         crop = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
     ch, cw = crop.shape[:2]
-    dim = np.clip(crop.astype(np.float32) * DIM, 0, 255).astype(np.uint8)
+    dim = flatten_plateaus(np.clip(crop.astype(np.float32) * DIM, 0, 255).astype(np.uint8))
     zoom = _zoom(record, dim, PANEL_WIDTH - 16)
     ox, oy = record.origin_px
 
@@ -224,7 +224,9 @@ def draw_overlay(record: OverlayImage, context: OverlayContext | None = None,
                 pts = pts + d / norm[:, None] * lane_offset_px(i)
             colour = method_colour(m.name, i)
             for q in pts:
-                cv2.circle(view, _fixed(q), radius, colour, -1, cv2.LINE_AA, _SHIFT)
+                # not anti-aliased: a dot says "kept", its sub-pixel shading says nothing
+                # and cost half of a picture's PNG bytes (a shade per dot)
+                cv2.circle(view, _fixed(q), radius, colour, -1, cv2.LINE_8, _SHIFT)
         for circle, bottom, colour, tilted, dash in (
                 (record.circle_px, record.bottom_px, CIRCLE, False, 0.0),
                 (record.reference_px, record.reference_bottom_px, REFERENCE, True, 6.0)):
@@ -415,8 +417,49 @@ def report_folder_name(when_unix_s: float, job: str, tool_id: int) -> str:
     return f"{stamp}-{_slug(job)}-tool{int(tool_id)}"
 
 
+#: plateau flattening (:func:`flatten_plateaus`): at most this many plateaus (backlight and
+#: the tip's shadow), each at least this share of the crop; pixels within ``GUARD_PX`` of
+#: anything else (the tip edge, dust, the drawing) keep their exact values
+PLATEAUS = 2
+PLATEAU_MIN_SHARE = 0.05
+GUARD_PX = 3
+#: zlib level of the report PNGs (6: within 5 % of 9's size at a fifth of its time)
+PNG_COMPRESSION = 6
+
+
+def flatten_plateaus(grey: np.ndarray, guard_px: int = GUARD_PX) -> np.ndarray:
+    """The crop with its flat areas made exactly flat (uint8 greyscale in, a new array out).
+
+    Most of a tip crop is backlight and the tip's shadow, each a plateau with a grey level's
+    worth of sensor noise - noise is what a PNG cannot compress (it was ~60 % of a report's
+    bytes). Each plateau (a histogram peak holding >= PLATEAU_MIN_SHARE of the pixels) gets
+    a noise band of 3 robust sigma (>= 2 levels) around its level; a pixel within the band
+    whose whole (2 guard_px + 1)^2 neighbourhood is within it too becomes the plateau's
+    level. Pixels near the edge, dust or a gradient keep their values, so the edge a person
+    judges (and the zoom view around the bottom) is the camera's."""
+    g = np.asarray(grey)
+    if g.dtype != np.uint8 or g.ndim != 2 or g.size == 0:
+        return g
+    hist = np.bincount(g.ravel(), minlength=256).astype(np.float64)
+    out = g.copy()
+    kernel = np.ones((2 * guard_px + 1, 2 * guard_px + 1), np.uint8)
+    values = g.astype(np.int16)
+    for _ in range(PLATEAUS):
+        level = int(hist.argmax())
+        if hist[level] < PLATEAU_MIN_SHARE * g.size:
+            break
+        window = np.abs(values - level) <= 20
+        mad = float(np.median(np.abs(values[window] - level))) if window.any() else 0.0
+        band = max(2, int(np.ceil(3.0 * 1.4826 * mad)))
+        near = (np.abs(values - level) <= band).astype(np.uint8)
+        inner = cv2.erode(near, kernel, borderType=cv2.BORDER_REPLICATE).astype(bool)
+        out[inner] = level
+        hist[max(0, level - 2 * band): level + 2 * band + 1] = 0
+    return out
+
+
 def _write_png(path: Path, image: np.ndarray) -> None:
-    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
     if not ok:
         raise ValueError(f"{path.name}: PNG encoding failed")
     path.write_bytes(buf.tobytes())
@@ -425,7 +468,8 @@ def _write_png(path: Path, image: np.ndarray) -> None:
 def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any = None, *,
                  images: Mapping[str, Any] | None = None,
                  tool_names: Mapping[int, str] | None = None,
-                 ppmm: Mapping[str, float] | None = None) -> Path:
+                 ppmm: Mapping[str, float] | None = None, pictures: bool = True,
+                 plot: bool = True, omitted: str = "") -> Path:
     """Write one job's report folder; returns its path.
 
     ``record``: the result record stored in the history (job, tool_id, time, code, details, ...);
@@ -436,7 +480,14 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
     ``-2``, ``-3`` suffixes. The folder: one PNG per picture, ``residuals.png``
     (:mod:`pivotd.daemon.report_plot`), ``summary.json`` and ``index.html``
     (:mod:`pivotd.daemon.report_html`), which shows all of it in a browser.
+
+    ``pictures`` False: no picture files (``reports.images``, or a low disk); ``plot`` False:
+    no residual plot; ``omitted``: why (kept in the summary as ``pictures_omitted``). An
+    image whose crop is the same frame as an earlier one's (same pixels, same place) is not
+    written again: the summary's ``same_frame`` maps its name to the file that shows it.
     """
+    import hashlib
+
     from pivotd.daemon.report_context import overlay_context
     from pivotd.daemon.report_html import write_index
     from pivotd.daemon.report_plot import residual_figure
@@ -455,10 +506,23 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
             folder = base / f"{name}-{n}"
             n += 1
     files: list[str] = []
+    same_frame: dict[str, str] = {}
+    seen: dict[str, str] = {}
     if images is None:
         images = getattr(result, "report_images", None) or {}
+    if not pictures:
+        images = {}
     for image_name, image in images.items():
         try:
+            source = np.ascontiguousarray(image.image if isinstance(image, OverlayImage)
+                                          else image)
+            digest = hashlib.blake2b(source.tobytes(), digest_size=16)
+            digest.update(repr((source.shape, getattr(image, "origin_px", None),
+                                getattr(image, "scale", None))).encode())
+            key = digest.hexdigest()
+            if key in seen:
+                same_frame[str(image_name)] = seen[key]
+                continue
             if isinstance(image, OverlayImage):
                 context = overlay_context(str(image_name), record, tool_names, ppmm,
                                           image.pose_deg)
@@ -468,17 +532,23 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
             file_name = f"{_slug(str(image_name))}.png"
             _write_png(folder / file_name, picture)
             files.append(file_name)
+            seen[key] = file_name
         except (ValueError, cv2.error) as exc:
             log.warning("report %s: image %s not written (%s)", folder.name, image_name, exc)
-    try:
-        plot = residual_figure(record)
-    except Exception as exc:  # a plot is secondary: the rest of the report stands
-        log.warning("report %s: residuals.png not drawn (%s)", folder.name, exc)
-        plot = None
-    if plot is not None:
-        _write_png(folder / "residuals.png", plot)
+    figure = None
+    if plot:
+        try:
+            figure = residual_figure(record)
+        except Exception as exc:  # a plot is secondary: the rest of the report stands
+            log.warning("report %s: residuals.png not drawn (%s)", folder.name, exc)
+    if figure is not None:
+        _write_png(folder / "residuals.png", figure)
         files.append("residuals.png")
     summary = {"report": folder.name, "files": files + ["index.html"], **_jsonable(dict(record))}
+    if same_frame:
+        summary["same_frame"] = same_frame
+    if omitted:
+        summary["pictures_omitted"] = omitted
     atomic_write_text(folder / "summary.json",
                       json.dumps(summary, indent=1, allow_nan=False, default=str) + "\n")
     write_index(folder, summary, tool_names)

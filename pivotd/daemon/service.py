@@ -45,6 +45,7 @@ from pivotd.daemon.logs import setup_logging
 from pivotd.daemon.packml import State
 from pivotd.daemon.persistence import ResultStore
 from pivotd.daemon.reports import recover_incomplete_reports, write_report
+from pivotd.daemon.retention import ReportRetention
 from pivotd.daemon.sdnotify import Notifier, watchdog_interval_s
 from pivotd.devices import Devices, open_devices
 from pivotd.errors import ConfigError, PivotdError
@@ -58,6 +59,8 @@ log = logging.getLogger("pivotd.service")
 STOP_BUDGET_S = 12.0
 #: Main-loop period without a systemd watchdog (s).
 IDLE_TICK_S = 1.0
+#: how often the free space of the report and state volumes is measured between jobs (s)
+DISK_CHECK_S = 10.0
 #: States in which no job is active: a SIGHUP reload is applied only in these.
 RELOADABLE_STATES = frozenset({State.STOPPED, State.IDLE, State.COMPLETE, State.ABORTED})
 #: States in which the main loop polls the robot's status (no job is moving it).
@@ -243,6 +246,7 @@ class Service:
         # pivotd.processes): None = in threads of this process
         self.view_workers: Any = None
         self.report_workers: Any = None
+        self.retention: ReportRetention | None = None
 
     # --- job factory --------------------------------------------------------------------
     def _maker(self) -> MakeJob:
@@ -297,9 +301,11 @@ class Service:
         # a failed job has no result: its report holds the pictures it took until it failed
         images = None if result is not None else getattr(self._last_job, "report_images", None)
         cam = self.config.cell.cameras
+        pictures, plot, omitted = await self._report_room(record)
         report = functools.partial(
             write_report, images=images, ppmm={"x": cam.x.ppmm, "y": cam.y.ppmm},
-            tool_names={tid: t.name for tid, t in self.config.tools.items()})
+            tool_names={tid: t.name for tid, t in self.config.tools.items()},
+            pictures=pictures, plot=plot, omitted=omitted)
         try:
             if self.report_workers is not None:  # drawn and written in the report process
                 folder = await self.report_workers.run(report, self.config.report_dir,
@@ -308,6 +314,8 @@ class Service:
                 folder = await loop.run_in_executor(None, report, self.config.report_dir,
                                                     record, result)
             self.reports_written.append(folder)
+            if self.retention is not None:
+                await loop.run_in_executor(None, self.retention.added, folder)
         except Exception:  # a report is secondary: the result stands
             log.exception("report for %s tool %s not written", record.get("job"),
                           record.get("tool_id"))
@@ -316,6 +324,24 @@ class Service:
                 job_result_line(record, folder))
         if self.observability is not None:
             self.observability.result(record, folder)
+
+    async def _report_room(self, record: dict[str, Any]) -> tuple[bool, bool, str]:
+        """(pictures, plot, why omitted) for the next report: ``reports.images`` decides the
+        pictures; below the free-space floor old reports are pruned first, and if there is
+        still no room the report is written without pictures and plot (disk low: shown on
+        the page, /metrics and the PLC bit; the job's result stands)."""
+        mode = self.config.reports.images
+        pictures = mode == "all" or (mode == "failed" and record.get("code") != 0)
+        omitted = "" if pictures else f"reports.images is {mode}"
+        if self.retention is None:
+            return pictures, True, omitted
+        room = await asyncio.get_running_loop().run_in_executor(
+            None, self.retention.before_write)
+        if not room:
+            free = self.retention.free_bytes or 0
+            return False, False, (f"disk low: {free / 1e6:.0f} MB free, below "
+                                  f"reports.min_free_mb {self.config.reports.min_free_mb:g}")
+        return pictures, True, omitted
 
     def on_state(self, old: State, new: State) -> None:
         # the core logs the change; systemd's STATUS follows it
@@ -398,6 +424,9 @@ class Service:
         self.store.check_writable()
         await asyncio.get_running_loop().run_in_executor(
             None, recover_incomplete_reports, self.config.report_dir, self.store.records())
+        # the report folders are read once; retention keeps them within reports.keep
+        self.retention = ReportRetention(config.report_dir, config.reports, config.state_dir)
+        await asyncio.get_running_loop().run_in_executor(None, self._start_retention)
         # one owner of the robot: `pivotd robot move` refuses while this daemon holds it
         from pivotd.daemon.robot_lock import RobotLock
 
@@ -429,6 +458,7 @@ class Service:
             camera_x_ok=lambda: devices.camera_ok.get("x", False),
             camera_y_ok=lambda: devices.camera_ok.get("y", False),
             simulated=config.uses_sim(), watchdog_s=config.plc.watchdog_s,
+            disk_low=lambda: self.retention is not None and self.retention.disk_low,
             on_result=self.on_result, on_state=self.on_state, safe_stop=devices.stop_robot,
         )
         await self.core.start()
@@ -441,12 +471,22 @@ class Service:
                                          config.plc)
         await self.plc.start()
         self.observability = await wiring.start_observability(
-            config, self.core, devices, self.store, self.plc, plc_hooks)
+            config, self.core, devices, self.store, self.plc, plc_hooks,
+            storage=self.retention)
         self.core.on_progress = self.observability.progress
         log.info("ready: PLC server on %s, state %s", self.plc.addresses(),
                  self.core.state.name)
         self._last_status = self._status_text()
         self.notifier.ready(self._last_status)
+
+    def _start_retention(self) -> None:
+        assert self.retention is not None
+        self.retention.scan()
+        self.retention.prune()  # limits lowered since the last run apply now
+        status = self.retention.status()
+        log.info("reports: %d folders, %.1f MB in %s; %s MB free", status["reports"],
+                 status["reports_bytes"] / 1e6, status["report_dir"],
+                 "?" if status["free_bytes"] is None else f"{status['free_bytes'] / 1e6:.0f}")
 
     def _spawn_workers(self) -> None:
         """Start the view and report worker processes (pivotd.processes; spawn and imports:
@@ -523,6 +563,7 @@ class Service:
     async def main_loop(self) -> None:
         interval = watchdog_interval_s()
         tick = IDLE_TICK_S if interval is None else min(IDLE_TICK_S, interval)
+        disk_checked = time.monotonic()
         while not self._stop.is_set():
             try:
                 await asyncio.wait_for(self._stop.wait(), tick)
@@ -533,6 +574,11 @@ class Service:
             if self._reload.is_set():
                 self._reload.clear()
                 await self.reload()
+            if self.retention is not None and time.monotonic() - disk_checked >= DISK_CHECK_S:
+                # free space also changes by what others write: "disk low" follows it
+                disk_checked = time.monotonic()
+                await asyncio.get_running_loop().run_in_executor(
+                    None, self.retention.refresh_disk)
             healthy = await self.health_check()
             if healthy and interval is not None:
                 self.notifier.watchdog()
@@ -575,7 +621,14 @@ class Service:
             calibration=new.calibration, state_dir=self.config.state_dir,
             report_dir=new.report_dir, logging=new.logging, http=self.config.http,
             mqtt=self.config.mqtt, worker_processes=self.config.worker_processes,
-            source=new.source)
+            reports=new.reports, source=new.source)
+        if self.retention is not None:
+            if new.report_dir != self.retention.report_dir:
+                self.retention = ReportRetention(new.report_dir, new.reports,
+                                                 self.config.state_dir)
+                await asyncio.get_running_loop().run_in_executor(None, self._start_retention)
+            else:
+                self.retention.config = new.reports
         self.core.tool_ids = frozenset(self.config.tools)
         setup_logging(self.config.logging.level)
         if new.calibration != old_calibration or new.cell.geometry != old_geometry:

@@ -33,7 +33,7 @@ Access = Literal["ro", "rw"]
 #: words per value of each type
 WIDTH: dict[str, int] = {"u16": 1, "i16": 1, "u32": 2, "float32": 2}
 
-MAP_VERSION_VALUE = 2
+MAP_VERSION_VALUE = 3
 TEST_FLOAT_VALUE = 123456.0
 
 
@@ -71,7 +71,8 @@ class Register:
 
 
 R = Register
-#: The register map (MAP_VERSION 2). Addresses not listed are reserved and read 0.
+#: The register map (MAP_VERSION 3: 2 plus STATUS_BITS b10 disk low). Addresses not listed
+#: are reserved and read 0.
 TABLE: tuple[Register, ...] = (
     # --- status block 0-15 (read in one request) ---
     R("MAP_VERSION", 0, "u16", "ro", f"{MAP_VERSION_VALUE}; changes with any layout change"),
@@ -222,6 +223,7 @@ class Bit:
     CAMERA_X_OK = 7
     CAMERA_Y_OK = 8
     RESULT_VALID = 9
+    DISK_LOW = 10
 
 
 #: (bit, name, set while) of STATUS_BITS, for the docs and `pivotd status`.
@@ -240,6 +242,9 @@ STATUS_BIT_TABLE: tuple[tuple[int, str, str], ...] = (
     (Bit.CAMERA_Y_OK, "camera y ok", ""),
     (Bit.RESULT_VALID, "result valid", "the result block holds a successful result "
      "(RESULT_CODE 0)"),
+    (Bit.DISK_LOW, "disk low", "free space on the report/state volume below "
+     "`reports.min_free_mb` even after pruning old reports: reports are written without "
+     "pictures, results are still stored (jobs run on)"),
 )
 
 

@@ -56,12 +56,14 @@ class StatusHub:
         report_dir: the report folders' directory (``/api/reports/<id>``).
         plc: the PLC hooks (client count, request counters).
         cell, version, config_hash, plc_address: shown as they are.
+        storage: the report retention (``status()``: report folders, free space, disk low;
+            :class:`pivotd.daemon.retention.ReportRetention`), None: not shown.
     """
 
     def __init__(self, core: Any, devices: Any, history: Iterable[Mapping[str, Any]], *,
                  report_dir: Path, plc: PlcHooks | None = None, cell: str = "",
                  version: str = "", config_hash: str = "", plc_address: str = "",
-                 watchdog_s: float | None = None) -> None:
+                 watchdog_s: float | None = None, storage: Any = None) -> None:
         self.core = core
         self.devices = devices
         self.report_dir = Path(report_dir)
@@ -71,6 +73,7 @@ class StatusHub:
         self.config_hash = config_hash
         self.plc_address = plc_address
         self.watchdog_s = watchdog_s
+        self.storage = storage
         self.started = time.time()
         self._history: dict[int, deque[dict[str, Any]]] = {}
         self._last: dict[int, dict[str, Any]] = {}
@@ -323,6 +326,18 @@ class StatusHub:
             },
         }
 
+    def disk(self) -> dict[str, Any] | None:
+        """The report folders and the free space (pivotd.daemon.retention's ``status()``:
+        ``reports``, ``reports_bytes``, ``free_bytes``, ``min_free_bytes``, ``disk_low``,
+        ``keep``, ``deleted_total``, ...); None without retention."""
+        if self.storage is None:
+            return None
+        try:
+            return dict(self.storage.status())
+        except Exception:
+            log.exception("disk status failed")
+            return None
+
     def snapshot(self) -> dict[str, Any]:
         """The whole status (schema ``pivotd.status/1``): what /api/status returns and what
         every SSE ``status`` event carries."""
@@ -360,6 +375,7 @@ class StatusHub:
                 "message": self._progress.get("message", ""),
             },
             "health": self.health(),
+            "disk": self.disk(),
             "plc": {"address": self.plc_address},
             "image": self.image_info(),
             "tools": [
@@ -375,7 +391,8 @@ class StatusHub:
         return (int(core.state), int(core.error_code), core.image[reg.PROGRESS],
                 core.image[reg.POSE_INDEX], health["robot"], health["camera_x"],
                 health["camera_y"], health["plc_clients"], health["watchdog"]["tripped"],
-                info["key"] if info else None)
+                info["key"] if info else None,
+                bool(getattr(self.storage, "disk_low", False)))
 
     def _push_status(self) -> None:
         self._signature = self._signature_now()

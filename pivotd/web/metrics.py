@@ -29,6 +29,11 @@ pivotd_state                                    PackML state number (PackTags)
 pivotd_error_code                               ERROR_CODE register
 pivotd_info{version,config_hash,cell}           1
 pivotd_start_time_seconds                       unix time the daemon started
+pivotd_disk_free_bytes                          free space, the smaller of report/state volume
+pivotd_disk_low                                 free space below reports.min_free_mb (1/0)
+pivotd_reports                                  report folders kept
+pivotd_reports_bytes                            their size
+pivotd_reports_deleted_total                    report folders deleted by retention
 =============================================  ==========================================
 """
 
@@ -98,7 +103,32 @@ class _LiveCollector(Collector):
         error = GaugeMetricFamily("pivotd_error_code", "ERROR_CODE register (0: no error)")
         error.add_metric([], float(int(hub.core.error_code)))
         yield error
+        yield from self._disk()
         yield from self._tcp()
+
+    def _disk(self) -> Iterator[Metric]:
+        disk = self.hub.disk()
+        if disk is None:
+            return
+        if disk["free_bytes"] is not None:
+            free = GaugeMetricFamily("pivotd_disk_free_bytes", "Free space on the report/state "
+                                     "volume (the smaller of the two), bytes")
+            free.add_metric([], float(disk["free_bytes"]))
+            yield free
+        low = GaugeMetricFamily("pivotd_disk_low", "Free space below reports.min_free_mb "
+                                "even after pruning old reports (1/0)")
+        low.add_metric([], 1.0 if disk["disk_low"] else 0.0)
+        yield low
+        count = GaugeMetricFamily("pivotd_reports", "Report folders kept")
+        count.add_metric([], float(disk["reports"]))
+        yield count
+        size = GaugeMetricFamily("pivotd_reports_bytes", "Size of the report folders, bytes")
+        size.add_metric([], float(disk["reports_bytes"]))
+        yield size
+        deleted = CounterMetricFamily("pivotd_reports_deleted", "Report folders deleted by "
+                                      "retention since start")
+        deleted.add_metric([], float(disk["deleted_total"]))
+        yield deleted
 
     def _tcp(self) -> Iterator[Metric]:
         hub = self.hub

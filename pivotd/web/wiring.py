@@ -91,8 +91,10 @@ def counting_registers(core: Any, hooks: PlcHooks) -> CountingRegisters:
 
 
 async def start_observability(config: Any, core: Any, devices: Any, store: Any, plc: Any,
-                              hooks: PlcHooks) -> Observability:
-    """Build the hub from the running core, then the page, metrics and MQTT per config."""
+                              hooks: PlcHooks, storage: Any = None) -> Observability:
+    """Build the hub from the running core, then the page, metrics and MQTT per config.
+    ``storage``: the report retention (:class:`pivotd.daemon.retention.ReportRetention`:
+    report folders, free space, disk low), shown on the page and in /metrics."""
     hooks.client_count = default_client_count(plc)
     hooks.server_stats = getattr(plc, "stats", None)
     plc_address = plc.addresses() if plc is not None else ""
@@ -100,7 +102,7 @@ async def start_observability(config: Any, core: Any, devices: Any, store: Any, 
     hub = StatusHub(core, devices, history, report_dir=config.report_dir, plc=hooks,
                     cell=config.cell_name, version=daemon_version(),
                     config_hash=config_hash(config), plc_address=plc_address,
-                    watchdog_s=config.plc.watchdog_s)
+                    watchdog_s=config.plc.watchdog_s, storage=storage)
     hub.start()
     obs = Observability(hub)
     if config.http is not None:

@@ -61,7 +61,7 @@ def test_allow_list_refuses_other_clients_at_accept() -> None:
         for allow in (["127.0.0.1"], ["10.0.0.1", "127.0.0.0/8"]):
             async with cell(allow=allow) as c:  # the fixture's own client must get through
                 assert not await refused(c.server.port)
-                assert (await c.read(0, 1)) == [2]
+                assert (await c.read(0, 1)) == [3]
 
     run(body())
 
@@ -100,7 +100,7 @@ def test_rtu_slave_answers_only_its_unit_id() -> None:
         try:
             assert await client.connect()
             rr = await client.read_holding_registers(0, count=16, device_id=3)
-            assert rr.registers[0] == 2 and rr.registers[14:16] == [0x47F1, 0x2000]
+            assert rr.registers[0] == 3 and rr.registers[14:16] == [0x47F1, 0x2000]
             rr = await client.write_registers(17, [1, 1, 0, 0], device_id=3)
             assert not rr.isError()
             assert await core.wait_state(4, timeout=2) == 4
@@ -140,7 +140,7 @@ def test_mbpoll_as_the_plc() -> None:
             rc, out, _ = await mbpoll(*common, "-t", "4", "-r", "0", "-c", "16", "127.0.0.1")
             status = parse(out)
             assert rc == 0 and len(status) == 16
-            assert (status[0], status[2], status[14], status[15]) == (2, 2, 18417, 8192)
+            assert (status[0], status[2], status[14], status[15]) == (3, 2, 18417, 8192)
             rc, out, _ = await mbpoll(*common, "-t", "4:float", "-B", "-r", "14", "-c", "1",
                                       "127.0.0.1")
             assert rc == 0 and parse(out) == {14: 123456.0}

@@ -65,7 +65,7 @@ def test_emfile_keeps_serving_and_does_not_flood_the_log(tmp_path: Path) -> None
                 tid += 1
                 await existing.send(adu(tid, fc3(0, 1)))
                 got = await existing.answer(timeout=2.0)
-                assert got == (tid, 1, bytes([3, 2, 0, 2]))
+                assert got == (tid, 1, bytes([3, 2, 0, 3]))
                 answered += 1
                 await asyncio.sleep(0.02)
             for f in flood:

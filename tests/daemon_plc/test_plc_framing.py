@@ -21,7 +21,7 @@ def test_two_requests_in_one_segment_are_both_answered_in_order() -> None:
             raw = await RawClient.connect(c.server.port)
             for _ in range(50):
                 await raw.send(adu(1, fc3(0, 1)) + adu(2, fc3(14, 2)))
-                assert await raw.answer() == (1, 1, bytes([3, 2, 0, 2]))
+                assert await raw.answer() == (1, 1, bytes([3, 2, 0, 3]))
                 tid, _, pdu = await raw.answer()
                 assert tid == 2 and read_words(pdu) == [0x47F1, 0x2000]
             raw.close()
@@ -192,7 +192,7 @@ def test_unit_id_policy() -> None:
             raw = await RawClient.connect(server.port)
             await raw.send(adu(1, fc3(0, 1), unit=7) + adu(2, fc6(16, 9), unit=1)
                            + adu(3, fc3(16, 1), unit=7))
-            assert await raw.answer() == (1, 7, bytes([3, 2, 0, 2]))
+            assert await raw.answer() == (1, 7, bytes([3, 2, 0, 3]))
             assert await raw.answer() == (2, 1, bytes([0x86, 0x0B]))
             assert await raw.answer() == (3, 7, bytes([3, 2, 0, 0]))  # the write was refused
             raw.close()

@@ -110,7 +110,7 @@ class Model:
 
     def image(self) -> list[int]:
         words = [0] * COUNT
-        words[0] = 2
+        words[0] = 3  # MAP_VERSION
         words[2] = self.state
         bits = HEALTH_BITS
         if self.state == IDLE:

@@ -40,7 +40,7 @@ def test_every_register_at_start_up() -> None:
         async with cell(store=FakeStore([older, STORED])) as c:
             words = await c.snapshot()
             assert len(words) == 77
-            assert words[0] == 2  # MAP_VERSION
+            assert words[0] == 3  # MAP_VERSION
             assert words[2] == 2  # STATE Stopped
             assert words[3] == BASE_BITS | (1 << 9)  # + result valid (the stored result)
             assert words[4:11] == [0] * 7  # ACK, DONE, ERROR, PROGRESS, POSE, job, tool
@@ -63,14 +63,14 @@ def test_every_register_at_start_up() -> None:
             assert 8 <= later - first <= 12
             # FC4 sees the same image; past the end is 02; bit functions are 01
             rr = await c.client.read_input_registers(0, count=16, device_id=1)
-            assert rr.registers[0] == 2 and rr.registers[14:16] == [0x47F1, 0x2000]
+            assert rr.registers[0] == 3 and rr.registers[14:16] == [0x47F1, 0x2000]
             rr = await c.client.read_holding_registers(72, count=6, device_id=1)
             assert rr.isError() and rr.exception_code == 2
             rr = await c.client.read_coils(0, count=8, device_id=1)
             assert rr.isError() and rr.exception_code == 1
             # any unit id reaches the registers over TCP
             rr = await c.client.read_holding_registers(0, count=1, device_id=255)
-            assert rr.registers == [2]
+            assert rr.registers == [3]
 
     run(body())
 

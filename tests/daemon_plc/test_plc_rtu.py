@@ -75,7 +75,7 @@ def test_rtu_frames_function_codes_and_noise() -> None:
             await asyncio.sleep(0.3)
             assert core.image[16] == 4242
             answer = await ask(frame(5, struct.pack(">BHH", 3, 0, 1)), 7)
-            assert answer == frame(5, bytes([3, 2, 0, 2]))
+            assert answer == frame(5, bytes([3, 2, 0, 3]))
             writer.close()
         finally:
             await server.stop()
@@ -106,7 +106,7 @@ def test_rtu_slave_on_a_pty_with_mbpoll_and_pymodbus() -> None:
         try:
             assert await client.connect()
             rr = await client.read_holding_registers(0, count=16, device_id=2)
-            assert rr.registers[0] == 2 and rr.registers[14:16] == [0x47F1, 0x2000]
+            assert rr.registers[0] == 3 and rr.registers[14:16] == [0x47F1, 0x2000]
             rr = await client.write_registers(17, [1, 1, 0, 0], device_id=2)
             assert not rr.isError()
             assert await core.wait_state(4, timeout=2) == 4

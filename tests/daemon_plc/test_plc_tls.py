@@ -99,7 +99,7 @@ def test_pymodbus_tls_client_roles_and_refusals(pki: dict[str, Path],
                                       sslctx=client_ctx(pki, "operator"), timeout=2, retries=0)
             assert await op.connect()
             rr = await op.read_holding_registers(0, count=16, device_id=1)
-            assert rr.registers[0] == 2 and rr.registers[14:16] == [0x47F1, 0x2000]
+            assert rr.registers[0] == 3 and rr.registers[14:16] == [0x47F1, 0x2000]
             rr = await op.write_registers(17, [1, 1, 0, 0], device_id=1)
             assert not rr.isError()
             assert await core.wait_state(4, timeout=2) == 4
@@ -151,7 +151,7 @@ def test_pymodbus_tls_client_roles_and_refusals(pki: dict[str, Path],
             # plain Modbus TCP side by side
             raw = await RawClient.connect(server.port)
             await raw.send(adu(1, fc3(0, 1)))
-            assert await raw.answer() == (1, 1, bytes([3, 2, 0, 2]))
+            assert await raw.answer() == (1, 1, bytes([3, 2, 0, 3]))
             raw.close()
 
     run(body())
@@ -197,7 +197,7 @@ def test_openssl_s_client_raw_frames(pki: dict[str, Path],
             out, _ = await s_client(port, pki, "operator", adu(0x1234, fc3(14, 2)))
             assert out == adu(0x1234, bytes([3, 4, 0x47, 0xF1, 0x20, 0x00]))
             out, _ = await s_client(port, pki, "monitor", adu(0x0042, fc3(0, 1)))
-            assert out == adu(0x0042, bytes([3, 2, 0, 2]))
+            assert out == adu(0x0042, bytes([3, 2, 0, 3]))
             out, _ = await s_client(port, pki, "monitor", adu(0x0043, fc6(16, 7)))
             assert out == adu(0x0043, bytes([0x86, 1]))
             assert core.image[16] == 0

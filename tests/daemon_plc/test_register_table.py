@@ -49,7 +49,7 @@ def test_docs_table_parsed_matches_every_row() -> None:
         assert parsed[r.name] == (r.address, r.end - 1, access, r.type_text, r.unit), r.name
 
 
-# The documented map, written out (MAP_VERSION 2).
+# The documented map, written out (MAP_VERSION 3).
 DOCUMENTED = {
     "MAP_VERSION": 0, "HEARTBEAT_OUT": 1, "STATE": 2, "STATUS_BITS": 3, "ACK_SEQ": 4,
     "DONE_SEQ": 5, "ERROR_CODE": 6, "PROGRESS": 7, "POSE_INDEX": 8, "ACTIVE_JOB": 9,
@@ -64,7 +64,7 @@ DOCUMENTED = {
 
 def test_addresses_and_blocks_are_the_documented_ones() -> None:
     assert reg.ADDRESS == DOCUMENTED
-    assert reg.MAP_VERSION_VALUE == 2
+    assert reg.MAP_VERSION_VALUE == 3
     assert reg.REGISTER_COUNT == 77
     assert (reg.WRITABLE.start, reg.WRITABLE.stop) == (16, 21)
     assert reg.STATUS_BLOCK == (0, 16)
@@ -136,3 +136,19 @@ def test_every_register_name_in_the_docs_prose_exists() -> None:
     mentioned = set(re.findall(r"\b(?:RESULT|LAST_GOOD|TCP)_[A-Z0-9_]+\b", text))
     assert mentioned <= set(reg.BY_NAME) | {"TCP_MM", "RESULT_BLOCK"}, \
         mentioned - set(reg.BY_NAME)
+
+
+def test_docs_status_bits_are_the_code_table() -> None:
+    """docs/plc-register-map.md's STATUS_BITS table row by row against STATUS_BIT_TABLE, and
+    the documented bit numbers written out (b10 disk low: MAP_VERSION 3)."""
+    text = DOC.read_text(encoding="utf-8")
+    start = text.index("| bit | value | name | set while |")
+    rows = []
+    for line in text[start:].splitlines()[2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip() for c in line.strip("|").split("|")])
+    expected = [[f"b{bit}", str(1 << bit), name, meaning]
+                for bit, name, meaning in reg.STATUS_BIT_TABLE]
+    assert rows == expected
+    assert (reg.Bit.RESULT_VALID, reg.Bit.DISK_LOW) == (9, 10)

@@ -9,6 +9,7 @@ job's report keeps its pictures and the journal's final line names it.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import logging
 from pathlib import Path
@@ -234,10 +235,12 @@ def test_failed_job_report_keeps_its_pictures_and_the_journal_names_it(
                           f"sim.scene={repo / 'config' / 'scenes' / 'fast.yaml'}"])
     service = Service(config)
     service.store = SimpleNamespace()  # on_result only needs it to exist for a failure
-    overlay = _overlay()
-    service._last_job = SimpleNamespace(report_images={
-        "pose01_reference_x": overlay, "pose01_reference_y": overlay,
-        "pose02_it0_x": overlay, "pose02_it0_y": overlay})
+    # four frames (a frame kept twice would be written once: reports.write_report)
+    base = _overlay()
+    overlays = [dataclasses.replace(base, image=base.image + i) for i in range(4)]
+    service._last_job = SimpleNamespace(report_images=dict(zip(
+        ("pose01_reference_x", "pose01_reference_y", "pose02_it0_x", "pose02_it0_y"),
+        overlays, strict=True)))
     record = {"seq": 4, "code": 202, "job": "pivot-calibration", "job_id": 1, "tool_id": 1,
               "time": 1797271873, "message": "robot 'robot': move seq 3 not in position",
               "details": {}, "duration_s": 40.4}

@@ -217,3 +217,31 @@ def test_pivot_calibration_on_the_sim_cell_writes_one_overlay_per_image(tmp_path
             assert _mask(png[:, PANEL_WIDTH:], method_colour(m.name), 12).sum() > 200, name
         if pose > 1:
             assert _mask(png[:, PANEL_WIDTH:], REFERENCE, 60).sum() > 100
+
+
+def test_flat_backlight_and_shadow_keep_the_edge_and_shrink_the_png() -> None:
+    """The noise of the backlight and of the tip's shadow is flattened to their levels; the
+    pixels within GUARD_PX of the edge keep their camera values; the PNG gets much smaller."""
+    import cv2
+
+    from pivotd.daemon.reports import GUARD_PX, flatten_plateaus
+
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:240, 0:320]
+    r = np.hypot(xx - 160.0, yy - 120.0)
+    clean = np.where(r < 80, 25.0, 130.0)
+    ramp = np.clip((r - 78.0) / 4.0, 0.0, 1.0)  # a 4 px blurred edge from 78 to 82 px
+    clean = 25.0 + (130.0 - 25.0) * ramp
+    grey = np.clip(clean + rng.normal(0.0, 1.0, clean.shape), 0, 255).round().astype(np.uint8)
+    flat = flatten_plateaus(grey)
+    far_back = r > 82 + GUARD_PX + 4
+    far_tip = r < 78 - GUARD_PX - 4
+    assert np.unique(flat[far_back]).tolist() == [130]
+    assert np.unique(flat[far_tip]).tolist() == [25]
+    edge = (r > 78 - 0.5) & (r < 82 + 0.5)
+    assert np.array_equal(flat[edge], grey[edge])  # the edge: untouched
+    changed = flat != grey
+    assert np.all(np.abs(flat[changed].astype(int) - grey[changed]) <= 4)  # within the noise
+    size = [len(cv2.imencode(".png", g, [cv2.IMWRITE_PNG_COMPRESSION, 6])[1])
+            for g in (grey, flat)]
+    assert size[1] < size[0] / 4

@@ -53,7 +53,7 @@ def test_ready_job_report_and_sigterm(daemons, tmp_path: Path) -> None:
     d.wait_ready()
     ready = next(m for m in d.messages if "READY=1" in m)
     assert f"STATUS=Stopped; PLC 127.0.0.1:{d.port}" in ready
-    assert d.read(0) == [2]  # MAP_VERSION
+    assert d.read(0) == [3]  # MAP_VERSION
     assert d.floats(14, 1) == [123456.0]
     assert d.read(2) == [STOPPED]
     d.wait_message("WATCHDOG=1", timeout=3)

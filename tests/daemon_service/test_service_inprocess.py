@@ -67,7 +67,7 @@ def test_service_wiring(tmp_path: Path) -> None:
                                          framer=FramerType.RTU, timeout=2, retries=0)
         assert await client.connect()
         rr = await client.read_holding_registers(0, count=3, device_id=3)
-        assert rr.registers[0] == 2 and rr.registers[2] == State.STOPPED
+        assert rr.registers[0] == 3 and rr.registers[2] == State.STOPPED
         client.close()
 
         async def run(seq: int, job: int, tool: int) -> None:

@@ -65,7 +65,7 @@ async def _calibrate(client: PlcClient, tool: int = 1) -> tuple[int, plc.PlcResu
 def test_pivot_calibration_with_the_plc_client(cross_cell: CrossCell) -> None:
     async def body() -> None:
         async with cross_cell.daemon.client() as client:
-            status = await client.check_map()  # MAP_VERSION 2, TEST_FLOAT 123456.0 (ABCD)
+            status = await client.check_map()  # MAP_VERSION 3, TEST_FLOAT 123456.0 (ABCD)
             assert status.state in (plc.STOPPED, plc.IDLE, plc.COMPLETE)
             # robot ok, camera x ok, camera y ok; no sim driver in this daemon: b5 clear
             assert (status.robot_ok, status.camera_x_ok, status.camera_y_ok) == (True,) * 3
@@ -131,7 +131,7 @@ def _mbpoll_wait(port: int, address: int, value: int, timeout: float) -> list[fl
 def test_pivot_calibration_with_mbpoll_as_the_plc(cross_cell: CrossCell) -> None:
     port = cross_cell.daemon.plc_port
     status = mbpoll_read(port, 0, 16)
-    assert status[0] == 2 and mbpoll_read(port, 14, 1, "4:float") == [123456.0]  # MAP_VERSION 2
+    assert status[0] == 3 and mbpoll_read(port, 14, 1, "4:float") == [123456.0]  # MAP_VERSION 3
     seq = int(mbpoll_read(port, plc.CMD_SEQ, 1)[0])
     if status[plc.STATE] != plc.IDLE:
         seq = plc.next_seq(seq)

@@ -52,6 +52,13 @@
     const el = $("h-watchdog");
     if (!w.enabled) { el.textContent = "off"; el.className = ""; }
     else { el.textContent = (w.tripped ? "TRIPPED" : "ok") + " (" + w.timeout_s + " s, " + w.trips + " trips)"; el.className = w.tripped ? "bad" : "ok"; }
+    const d = s.disk;
+    const disk = $("h-disk");
+    if (!d) { disk.textContent = "n/a"; disk.className = ""; text("h-reports", "n/a"); return; }
+    const mb = (b) => b === null || b === undefined ? "?" : (b / 1e6).toFixed(0) + " MB";
+    disk.textContent = (d.disk_low ? "DISK LOW: " : "ok: ") + mb(d.free_bytes) + " free (floor " + mb(d.min_free_bytes) + ")";
+    disk.className = d.disk_low ? "bad" : "ok";
+    text("h-reports", d.reports + " folders, " + mb(d.reports_bytes) + (d.keep.total_bytes ? " of " + mb(d.keep.total_bytes) : "") + ", " + d.deleted_total + " deleted since start");
   }
 
   function renderImage(s) {
