@@ -378,7 +378,7 @@ def _record(service: Any, seq: int) -> dict[str, Any]:
     store = getattr(service, "store", None)
     if store is None:
         return {}
-    for record in reversed(store.history()):
+    for record in store.newest_first():
         if record.get("seq") == seq and record.get("job_id") == 1:
             return record
     return {}

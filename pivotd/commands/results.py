@@ -9,7 +9,12 @@ the last good TCP per tool: the newest record of that tool with code 0 and a TCP
 contract in PLAN.md; what the PLC's last-good block shows).
 
 ``--since DATE``: records at or after DATE (``YYYY-MM-DD``, ``YYYY-MM-DDTHH:MM[:SS]`` UTC, or
-a Unix time). ``--json``: one object ``{"records": [...], "last_good": {tool: record}}``.
+a Unix time), read backwards from the end (records are appended in time order).
+``--last N``: the last N records (of ``--tool``), read backwards from the end. The last good
+TCP per tool comes from the history's index (pivotd.daemon.history), so ``--last`` and
+``--since`` cost what they show, not the history's length. Every record has its unique
+``id`` (its line number in results.jsonl). ``--json``: one object
+``{"records": [...], "last_good": {tool: record}}``.
 ``--csv``: the table as CSV (header row; the last-good records are the rows with
 ``last_good`` = 1). Exit 0; 2 for bad input (an unreadable state dir, a bad date).
 
@@ -48,6 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="read this state dir instead of the config's")
     parser.add_argument("--tool", type=int, metavar="N", default=None,
                         help="only tool N")
+    parser.add_argument("--last", type=int, metavar="N", default=None,
+                        help="only the last N records (after --tool / --since)")
     parser.add_argument("--since", metavar="DATE", default=None,
                         help="only records at or after DATE (YYYY-MM-DD[THH:MM[:SS]] UTC, or "
                              "a Unix time)")
@@ -81,7 +88,10 @@ def parse_since(text: str) -> float:
 
 
 def read_records(path: Path) -> Iterator[dict[str, Any]]:
-    """Every complete JSON-object line of the history, oldest first (read-only)."""
+    """Every complete JSON-object line of the history, oldest first (read-only), each with
+    its ``id``."""
+    from pivotd.daemon.history import parse_line
+
     try:
         f = open(path, "rb")  # noqa: SIM115 - closed below, streamed line by line
     except FileNotFoundError:
@@ -89,14 +99,11 @@ def read_records(path: Path) -> Iterator[dict[str, Any]]:
     except OSError as exc:
         raise CliError(f"{path}: cannot read ({exc.strerror})") from exc
     with f:
-        for line in f:
+        for line_no, line in enumerate(f, 1):
             if not line.endswith(b"\n"):
                 break  # a torn last line: the daemon repairs it at its next start
-            try:
-                record = json.loads(line)
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                continue
-            if isinstance(record, dict):
+            record = parse_line(line, line_no) if line.strip() else None
+            if record is not None:
                 yield record
 
 
@@ -243,15 +250,37 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"state dir {state_dir}: does not exist (no daemon has run with it; "
                        "--state-dir or --config?)")
     since = parse_since(args.since) if args.since else None
-    every = list(read_records(state_dir / RESULTS_FILE))
+    if args.last is not None and args.last < 0:
+        raise CliError(f"--last {args.last}: must be 0 or more")
+    from pivotd.daemon.history import HistoryReader
+
+    path = state_dir / RESULTS_FILE
+    try:
+        reader = HistoryReader(state_dir, path)
+    except OSError as exc:
+        raise CliError(f"{path}: cannot read ({exc.strerror or exc})") from exc
     # the last good TCP is the newest of the whole history, not only of the shown period
-    last_good = last_good_per_tool(every)
-    records = [r for r in every
-               if (args.tool is None or r.get("tool_id") == args.tool)
-               and (since is None or (_number(r.get("time")) or 0) >= since)]
+    last_good = reader.index.good_per_tool()
+
+    def wanted(r: dict[str, Any]) -> bool:
+        return ((args.tool is None or r.get("tool_id") == args.tool)
+                and (since is None or (_number(r.get("time")) or 0) >= since))
+
+    if args.last is not None or since is not None:
+        records = []
+        for r in reader.newest_first():
+            if since is not None and (_number(r.get("time")) or 0) < since:
+                break
+            if wanted(r):
+                records.append(r)
+                if args.last is not None and len(records) >= args.last:
+                    break
+        records.reverse()
+    else:
+        records = [r for r in read_records(path) if wanted(r)]
     if args.tool is not None:
         last_good = {t: r for t, r in last_good.items() if t == args.tool}
-    good_ids = {id(r) for r in last_good.values()}
+    good_ids = {r.get("id") for r in last_good.values()}
     if args.json:
         print(json.dumps({"state_dir": str(state_dir), "records": records,
                           "last_good": {str(t): r for t, r in sorted(last_good.items())}}))
@@ -260,10 +289,10 @@ def run(args: argparse.Namespace) -> int:
         writer.writerow(CSV_COLUMNS)
         shown = set()
         for r in records:
-            writer.writerow(_csv_row(r, id(r) in good_ids))
-            shown.add(id(r))
+            writer.writerow(_csv_row(r, r.get("id") in good_ids))
+            shown.add(r.get("id"))
         for r in last_good.values():  # a last good record older than --since
-            if id(r) not in shown:
+            if r.get("id") not in shown:
                 writer.writerow(_csv_row(r, True))
     else:
         print(f"results history: {state_dir / RESULTS_FILE}")

@@ -81,27 +81,17 @@ def _nan_none(value: Any) -> Any:
 
 def read_history(state_dir: Path) -> tuple[dict[int, dict[str, Any]], dict[int, dict[str, Any]],
                                            str | None]:
-    """(last record per tool, last code-0 record per tool, why not) from results.jsonl,
-    read-only (a torn or bad line is skipped, never repaired here: the daemon owns the file)."""
+    """(last record per tool, last code-0 record per tool, why not) from results.jsonl
+    through its index (pivotd.daemon.history: a few kB however long the history), read-only
+    (a torn or bad line is skipped, never repaired here: the daemon owns the file)."""
+    from pivotd.daemon.history import HistoryReader
+
     path = state_dir / "results.jsonl"
-    last: dict[int, dict[str, Any]] = {}
-    good: dict[int, dict[str, Any]] = {}
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        return last, good, None
+        index = HistoryReader(state_dir, path).index
     except OSError as exc:
-        return last, good, f"{path}: {exc.strerror or exc}"
-    for line in text.splitlines():
-        try:
-            record = json.loads(line)
-            tool = int(record["tool_id"])
-        except (ValueError, KeyError, TypeError):
-            continue
-        last[tool] = record
-        if record.get("code") == 0:
-            good[tool] = record
-    return last, good, None
+        return {}, {}, f"{path}: {exc.strerror or exc}"
+    return index.last_per_tool(), index.ok_per_tool(), None
 
 
 def _when(unix: Any) -> str:

@@ -616,9 +616,16 @@ class DaemonCore:
             self._show_result(None)
 
     def _load_last_good(self, last: dict[int, dict[str, Any]]) -> dict[int, dict[str, Any]]:
-        """The newest code-0 record per tool: from the store's whole history when it offers
-        one (``records()``), else from the last results."""
+        """The newest code-0 record per tool: from the store's index when it has one
+        (``last_ok_results()``), else its whole history (``records()``), else the last
+        results."""
         good: dict[int, dict[str, Any]] = {}
+        indexed = getattr(self.result_store, "last_ok_results", None)
+        if callable(indexed):
+            try:
+                return {int(tool): rec for tool, rec in indexed().items()}
+            except Exception:
+                log.exception("reading the results index failed; reading the history")
         records = getattr(self.result_store, "records", None)
         try:
             if callable(records):

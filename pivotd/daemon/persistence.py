@@ -6,6 +6,11 @@ A crash during an append can leave a torn last line (no newline, or a partial ob
 start-up it is logged, moved aside to ``results.jsonl.torn`` and cut off, so later appends stay
 one object per line. Every earlier line is intact by construction (appends are sequential).
 
+``results.index.json``: the index of the history (pivotd.daemon.history): each tool's last,
+last code-0 and last good record per job and where it ends, so that start-up and the
+commands read only the records after it, however long the history. Every record has a
+unique ``id``, its line number (written into new records, given to older ones when read).
+
 ``camera_to_robot.json``: written atomically (temp file in the same directory, fsync, rename,
 fsync of the directory), so a reader sees the old or the new transform, never half of one.
 """
@@ -25,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from pivotd.daemon import history as hist
 from pivotd.errors import HistoryWriteFailed, StateDirNotWritable, StateError
 
 log = logging.getLogger("pivotd.persistence")
@@ -111,65 +117,77 @@ class ResultStore:
         self.transform_path = self.state_dir / TRANSFORM_FILE
         self._lock = threading.Lock()
         self._last: dict[int, dict[str, Any]] = {}
+        self.index = hist.HistoryIndex()
         self.records_read = 0
         self.torn_lines = 0
         self._load()
 
     # --- history ----------------------------------------------------------------------------
     def _load(self) -> None:
-        """Read the history line by line (memory stays small however long it is), keep the
-        last record per tool, and cut off a torn last line."""
+        """Take the index (pivotd.daemon.history) when it matches the file, read the lines
+        after it one by one (all of them the first time: memory stays small however long the
+        history is), and cut off a torn last line."""
+        index = hist.load_index(self.state_dir, self.results_path)
         if not self.results_path.exists():
             return
+        rebuilt = index is None
+        if index is None:
+            index = hist.HistoryIndex()
+            log.info("%s: reading the whole history once to index it", self.results_path)
+        self.index = index
         torn_at: int | None = None
         pending_bad: int | None = None  # a bad complete line; torn only if nothing follows
-        offset = 0
+        offset = index.size
+        read_from = offset
         with open(self.results_path, "rb") as f:
+            f.seek(offset)
             for line in f:
+                hist.READ_STATS["bytes"] += len(line)
                 start, offset = offset, offset + len(line)
                 if pending_bad is not None:
                     # something follows it, so it is not a torn append: keep it, skip it
                     log.error("%s: line at byte %d is not a JSON object; skipped",
                               self.results_path, pending_bad)
+                    index.lines += 1
+                    index.size = start
                     pending_bad = None
                 if not line.endswith(b"\n"):
                     torn_at = start  # a last line without its newline: torn
                     break
                 if not line.strip():
+                    index.lines += 1
+                    index.size = offset
                     continue
-                try:
-                    record = json.loads(line)
-                except (json.JSONDecodeError, UnicodeDecodeError):
-                    record = None
-                if not isinstance(record, dict):
+                record = hist.parse_line(line, index.lines + 1)
+                if record is None:
                     pending_bad = start
                     continue
-                self._remember(record)
+                index.lines += 1
+                index.size = offset
+                index.note(record)
             if torn_at is None:
                 torn_at = pending_bad
             torn = b""
             if torn_at is not None:
                 f.seek(torn_at)
                 torn = f.read()
-        if torn_at is None:
-            return
-        self.torn_lines = 1
-        log.warning("%s: torn last line (%d bytes) moved to %s.torn",
-                    self.results_path, len(torn), self.results_path.name)
-        with open(self.results_path.with_suffix(".jsonl.torn"), "ab") as f:
-            f.write(torn.rstrip(b"\n") + b"\n")
-            f.flush()
-            os.fsync(f.fileno())
-        with open(self.results_path, "r+b") as f:
-            f.truncate(torn_at)
-            f.flush()
-            os.fsync(f.fileno())
-
-    def _remember(self, record: dict[str, Any]) -> None:
-        self.records_read += 1
-        tool = record.get("tool_id")
-        if isinstance(tool, int) and not isinstance(tool, bool):
-            self._last[tool] = record
+            index.tail_crc = hist.tail_crc(f, index.size)
+        self.records_read = index.count
+        self._last = index.last_per_tool()
+        if torn_at is not None:
+            self.torn_lines = 1
+            log.warning("%s: torn last line (%d bytes) moved to %s.torn",
+                        self.results_path, len(torn), self.results_path.name)
+            with open(self.results_path.with_suffix(".jsonl.torn"), "ab") as f:
+                f.write(torn.rstrip(b"\n") + b"\n")
+                f.flush()
+                os.fsync(f.fileno())
+            with open(self.results_path, "r+b") as f:
+                f.truncate(torn_at)
+                f.flush()
+                os.fsync(f.fileno())
+        if index.size != read_from or rebuilt and index.count:
+            hist.save_index(self.state_dir, index)
 
     # the write and fsync calls of append, looked up at call time (tests inject faults: a
     # full disk after part of a line, EIO, a failed fsync)
@@ -189,8 +207,11 @@ class ResultStore:
         clean = _jsonable(record)
         if not isinstance(clean, dict) or not isinstance(clean.get("tool_id"), int):
             raise ValueError("a result record is a mapping with an integer tool_id")
-        line = json.dumps(clean, separators=(",", ":"), allow_nan=False) + "\n"
         with self._lock:
+            # its id: its line number (unique: lines are only appended)
+            clean = {"id": self.index.lines + 1,
+                     **{k: v for k, v in clean.items() if k != "id"}}
+            line = json.dumps(clean, separators=(",", ":"), allow_nan=False) + "\n"
             new = not self.results_path.exists()
             # O_APPEND: each write lands at the end even if another process appended meanwhile
             try:
@@ -220,7 +241,27 @@ class ResultStore:
             if new:
                 fsync_dir(self.state_dir)
             self._last[clean["tool_id"]] = clean
+            self.records_read += 1
+            self._advance_index(size, len(payload), clean)
         return clean
+
+    def _advance_index(self, size: int, length: int, record: dict[str, Any]) -> None:
+        """The index after an append of ``length`` bytes at ``size`` (saved, not fsynced)."""
+        index = self.index
+        if index.size != size:  # the file changed under us (a cut fragment, another
+            # writer): count it again from the file
+            self.index = hist.catch_up(self.results_path, index if index.size < size
+                                       else hist.HistoryIndex())
+        else:
+            index.lines += 1
+            index.size += length
+            index.note(record)
+            try:
+                with open(self.results_path, "rb") as f:
+                    index.tail_crc = hist.tail_crc(f, index.size)
+            except OSError:
+                return
+        hist.save_index(self.state_dir, self.index)
 
     def _cut_fragment(self, fd: int) -> int:
         """The file's size once a last line without its newline (a fragment a failed trim or
@@ -279,21 +320,61 @@ class ResultStore:
 
     def records(self) -> Iterator[dict[str, Any]]:
         """Every record in the file, oldest first, read one line at a time (the history of a
-        long-lived cell can be large: nothing is kept in memory)."""
-        if not self.results_path.exists():
+        long-lived cell can be large: nothing is kept in memory); each with its ``id``."""
+        try:
+            f = open(self.results_path, "rb")  # noqa: SIM115 - a generator, closed below
+        except FileNotFoundError:
             return
-        with open(self.results_path, encoding="utf-8", errors="replace") as f:
-            for line in f:
-                try:
-                    record = json.loads(line)
-                except json.JSONDecodeError:
-                    continue
-                if isinstance(record, dict):
+        with f:
+            for line_no, line in enumerate(f, 1):
+                if not line.endswith(b"\n"):
+                    break
+                record = hist.parse_line(line, line_no) if line.strip() else None
+                if record is not None:
                     yield record
 
     def history(self) -> list[dict[str, Any]]:
         """Every record in the file, oldest first, as a list."""
         return list(self.records())
+
+    def newest_first(self) -> Iterator[dict[str, Any]]:
+        """The records newest first, read backwards from the end (the last N cost N)."""
+        with self._lock:
+            size, lines = self.index.size, self.index.lines
+        return hist.newest_first(self.results_path, size, lines)
+
+    def last(self, n: int) -> list[dict[str, Any]]:
+        """The last ``n`` records, oldest first."""
+        out = []
+        for record in self.newest_first():
+            if len(out) >= n:
+                break
+            out.append(record)
+        return out[::-1]
+
+    def last_ok_results(self) -> dict[int, dict[str, Any]]:
+        """Each tool's newest code-0 record (any job; by time, then id)."""
+        with self._lock:
+            return self.index.ok_per_tool()
+
+    def last_good_results(self) -> dict[int, dict[str, Any]]:
+        """Each tool's newest good record: code 0 with a TCP (by time, then id)."""
+        with self._lock:
+            return self.index.good_per_tool()
+
+    def kept_records(self) -> list[dict[str, Any]]:
+        """The index's records (per tool and job: the last, last code-0 and last good),
+        oldest first: enough to rebuild every per-tool summary without the history."""
+        with self._lock:
+            return self.index.kept_records()
+
+    def recent(self, n: int) -> list[dict[str, Any]]:
+        """The last ``n`` records and the index's records, oldest first, each once: what
+        the status page starts from (its drift plot and every tool's last and last good)."""
+        recent = {r["id"]: r for r in self.last(n)}
+        for record in self.kept_records():
+            recent.setdefault(record["id"], record)
+        return [recent[i] for i in sorted(recent)]
 
     # --- camera-to-robot transform ----------------------------------------------------------
     def save_transform(self, transform: Any, meta: dict[str, Any] | None = None) -> None:

@@ -559,29 +559,50 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
 INCOMPLETE_MARK = "incomplete"
 
 
+def _stamp(name: str) -> float:
+    """The UTC time of a report folder's name (unix s; 0 when it has none)."""
+    import calendar
+
+    try:
+        return float(calendar.timegm(time.strptime(name[:15], "%Y%m%d-%H%M%S")))
+    except ValueError:
+        return 0.0
+
+
 def recover_incomplete_reports(report_dir: str | Path,
                                records: Iterable[Mapping[str, Any]] = ()) -> list[Path]:
     """Finish or mark the report folders a killed daemon left without ``summary.json``
-    (called at start-up; issue 13.7). A folder whose job is in the history (``records``:
-    the same folder name from its time, job and tool) gets that record as its summary with
-    ``"recovered": true``; one whose job never finished (killed mid-job: no record) gets a
-    summary with ``"incomplete": true`` and the files it holds. Returns the folders fixed."""
+    (called at start-up; issue 13.7). A folder whose job is in the history (``records``,
+    newest first - the store's ``newest_first()``, read only as far back as the oldest
+    unfinished folder, and not at all when there is none; the same folder name from its
+    time, job and tool) gets that record as its summary with ``"recovered": true``; one
+    whose job never finished (killed mid-job: no record) gets a summary with
+    ``"incomplete": true`` and the files it holds. Returns the folders fixed."""
     base = Path(report_dir)
     if not base.is_dir():
         return []
+    unfinished = sorted(p for p in base.iterdir()
+                        if p.is_dir() and not (p / "summary.json").exists())
+    if not unfinished:
+        return []  # the usual start: the history is not read at all
+    wanted = {p.name for p in unfinished} | {re.sub(r"-\d+$", "", p.name) for p in unfinished}
+    # the oldest time a wanted folder can be of (its name's second); records are newest first
+    # when they come from the store, so the walk stops there
+    oldest = min(_stamp(p.name) for p in unfinished)
     by_name: dict[str, Mapping[str, Any]] = {}
     for record in records:
         try:
-            name = report_folder_name(float(record.get("time") or 0),
-                                      str(record.get("job", "job")),
+            when = float(record.get("time") or 0)
+            name = report_folder_name(when, str(record.get("job", "job")),
                                       int(record.get("tool_id") or 0))
         except (TypeError, ValueError):
             continue
-        by_name.setdefault(name, record)  # the first job of that second: reports get -2, -3
+        if when < oldest - 1.0:
+            break  # older than every unfinished folder: none of the rest can be one's job
+        if name in wanted:
+            by_name[name] = record  # newest first: the last seen is the first of that second
     fixed = []
-    for folder in sorted(p for p in base.iterdir() if p.is_dir()):
-        if (folder / "summary.json").exists():
-            continue
+    for folder in unfinished:
         files = sorted(f.name for f in folder.iterdir()
                        if f.is_file() and not f.name.startswith("."))
         stem = re.sub(r"-\d+$", "", folder.name) if folder.name not in by_name else folder.name

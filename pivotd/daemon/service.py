@@ -423,7 +423,8 @@ class Service:
         self.store = ResultStore(config.state_dir)
         self.store.check_writable()
         await asyncio.get_running_loop().run_in_executor(
-            None, recover_incomplete_reports, self.config.report_dir, self.store.records())
+            None, recover_incomplete_reports, self.config.report_dir,
+            self.store.newest_first())
         # the report folders are read once; retention keeps them within reports.keep
         self.retention = ReportRetention(config.report_dir, config.reports, config.state_dir)
         await asyncio.get_running_loop().run_in_executor(None, self._start_retention)
@@ -447,7 +448,8 @@ class Service:
         if self.store.torn_lines:
             log.warning("results history had a torn last line (a crash during a write); "
                         "repaired, %d records kept", self.store.records_read)
-        self.tools = _ToolState.from_history(self.store.records())
+        # the index's records hold every tool's last good result of every job
+        self.tools = _ToolState.from_history(self.store.kept_records())
         self.stored_transform = transform_from_document(self.store.load_transform_document())
         if self.stored_transform is not None:
             log.info("using the stored camera-to-robot transform")

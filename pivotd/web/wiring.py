@@ -81,6 +81,10 @@ class Observability:
         await self.hub.stop()
 
 
+#: records of the history's end the status page starts from
+HISTORY_RECORDS = 2000
+
+
 def plc_hooks() -> PlcHooks:
     return PlcHooks()
 
@@ -98,7 +102,11 @@ async def start_observability(config: Any, core: Any, devices: Any, store: Any, 
     hooks.client_count = default_client_count(plc)
     hooks.server_stats = getattr(plc, "stats", None)
     plc_address = plc.addresses() if plc is not None else ""
-    history = list(store.records()) if store is not None else []
+    # the last records (the drift plot) and every tool's last and last good from the index:
+    # a few MB of the history's end, however long it is
+    recent = getattr(store, "recent", None)
+    history = ([] if store is None else recent(HISTORY_RECORDS) if callable(recent)
+               else list(store.records()))
     hub = StatusHub(core, devices, history, report_dir=config.report_dir, plc=hooks,
                     cell=config.cell_name, version=daemon_version(),
                     config_hash=config_hash(config), plc_address=plc_address,

@@ -101,7 +101,7 @@ def test_status_json(daemon: Daemon, state_dir: Path, capsys: pytest.CaptureFixt
                         f"state_dir={state_dir}", "--json")
     assert rc == 0
     r = json.loads(out)
-    assert (r["state"], r["state_name"], r["map_version"]) == (2, "Stopped", 2)
+    assert (r["state"], r["state_name"], r["map_version"]) == (2, "Stopped", 3)
     assert r["error_code"] == 0 and r["error"] == "no error"
     assert r["devices"] == {"robot_ok": True, "camera_x_ok": False, "camera_y_ok": True,
                             "simulated": True}
