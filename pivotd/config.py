@@ -423,9 +423,9 @@ class PivotdConfig:
         lines.append(f"state dir: {self.state_dir}")
         lines.append(f"report dir: {self.report_dir}")
         keep = self.reports.keep
-        limits = [text for value, text in (
-            (keep.count, f"{keep.count} reports"), (keep.age_days, f"{keep.age_days:g} days"),
-            (keep.total_mb, f"{keep.total_mb:g} MB")) if value is not None]
+        limits = ([] if keep.count is None else [f"{keep.count} reports"]) + (
+            [] if keep.age_days is None else [f"{keep.age_days:g} days"]) + (
+            [] if keep.total_mb is None else [f"{keep.total_mb:g} MB"])
         lines.append(f"reports: images {self.reports.images}, keep "
                      f"{', '.join(limits) or 'all'}, free-space floor "
                      f"{self.reports.min_free_mb:g} MB")

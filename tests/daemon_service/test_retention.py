@@ -296,6 +296,18 @@ def test_reports_config_errors_name_the_key(tmp_path: Path, reports: dict, messa
     assert str(exc.value).startswith(message)
 
 
+def test_reports_config_with_no_limits_is_summarised() -> None:
+    cameras = {v: {"driver": "folder", "folder": "/tmp"} for v in ("x", "y")}
+    data = {"robot": {"driver": "modbus-tcp", "host": "127.0.0.1"}, "cameras": cameras,
+            "tools": {1: {"name": "t"}},
+            "reports": {"keep": {"count": None, "age_days": None, "total_mb": 500}}}
+    lines = config_from_mapping(data).summary()
+    assert "reports: images all, keep 500 MB, free-space floor 1000 MB" in lines
+    data["reports"]["keep"]["total_mb"] = None
+    assert "reports: images all, keep all, free-space floor 1000 MB" in \
+        config_from_mapping(data).summary()
+
+
 def test_reports_config_defaults_fit_a_small_cell_pc() -> None:
     keep = ReportsConfig().keep
     assert (keep.count, keep.age_days, keep.total_mb) == (1000, 365.0, 2000.0)
