@@ -18,7 +18,15 @@ The scene is the default cell at time_scale 20 with a settle time (2.5 real s; 0
 get a frame whose render began before it (the folder camera cannot tell; a stale frame makes a
 pose fail with error 401). A failed calibration is counted and reported, and the run goes on.
 
+The whole daemon: after the calibrations, the RSS and PSS (proportional set size: shared pages
+split between the processes that map them, so the sum is what the processes really take) of
+the daemon and each of its worker processes (vision x2, report, multiprocessing's resource
+tracker), summed - the figure of docs/install.md (goal <= 600 MB). ``--cameras basler``: the
+cameras are the Basler driver on the pylon camera emulator (PYLON_CAMEMU, fed with the same
+frames), the configuration of a real cell.
+
 Run: .venv/bin/python benchmarks/daemon.py [--calibrations 50] [--small-frames]
+     [--cameras folder|basler]
 Exit status 1 when the peak misses 400 MB or RSS grows by more than 5 % + 10 MB from 5 to N.
 """
 
@@ -43,6 +51,7 @@ sys.path.insert(0, str(REPO))
 from pivotd.plc import client as plc  # noqa: E402
 
 TARGET_PEAK_MB = 400.0
+TARGET_TREE_MB = 600.0  # the daemon and its workers together (PSS)
 MB = 1024.0 * 1024.0
 
 
@@ -55,8 +64,49 @@ def proc_mb(pid: int, field: str) -> float:
     return int(match.group(1)) * 1024 / MB
 
 
-def start(args: list[str], folder: Path, name: str) -> subprocess.Popen[bytes]:
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+def descendants(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            try:
+                kids = [int(k) for k in (task / "children").read_text().split()]
+            except OSError:
+                continue
+            out += kids
+            todo += kids
+    return out
+
+
+def pss_mb(pid: int) -> float:
+    match = re.search(r"^Pss:\s+(\d+) kB", Path(f"/proc/{pid}/smaps_rollup").read_text(), re.M)
+    return int(match.group(1)) * 1024 / MB if match else 0.0
+
+
+def process_name(pid: int) -> str:
+    cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    text = " ".join(c.decode(errors="replace") for c in cmd if c)
+    if "resource_tracker" in text:
+        return "resource tracker"
+    if "spawn_main" in text or "multiprocessing" in text:
+        return "worker"
+    return "daemon" if " run " in f" {text} " else text[:40]
+
+
+def tree_memory(pid: int) -> list[tuple[int, str, float, float]]:
+    """(pid, name, RSS MB, PSS MB) of the daemon and each of its processes."""
+    rows = []
+    for p in [pid, *descendants(pid)]:
+        try:
+            rows.append((p, process_name(p), proc_mb(p, "VmRSS"), pss_mb(p)))
+        except (OSError, RuntimeError):
+            continue
+    return rows
+
+
+def start(args: list[str], folder: Path, name: str,
+          extra_env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **(extra_env or {}))
     env.pop("NOTIFY_SOCKET", None)
     with open(folder / f"{name}.out", "wb") as out, open(folder / f"{name}.err", "wb") as err:
         return subprocess.Popen([sys.executable, "-m", "pivotd", *args], cwd=REPO,
@@ -105,14 +155,20 @@ def write_scene(folder: Path, small: bool) -> Path:
     return path
 
 
-def write_config(folder: Path, robot_port: int) -> Path:
+def write_config(folder: Path, robot_port: int, cameras: str = "folder") -> Path:
+    if cameras == "basler":
+        views = {v: {"driver": "basler", "serial_number": serial,
+                     "emulator_image_folder": str(folder / "frames" / v)}
+                 for v, serial in (("x", "0815-0000"), ("y", "0815-0001"))}
+    else:
+        views = {v: {"driver": "folder", "folder": str(folder / "frames" / v),
+                     "settle_s": 0.0, "wait_for_new": True, "only_after_grab": True,
+                     "grab_timeout_s": 5.0}
+                 for v in ("x", "y")}
     config = {
         "plc": {"host": "127.0.0.1", "port": 0},
         "robot": {"driver": "modbus-tcp", "host": "127.0.0.1", "port": robot_port},
-        "cameras": {v: {"driver": "folder", "folder": str(folder / "frames" / v),
-                        "settle_s": 0.0, "wait_for_new": True, "only_after_grab": True,
-                        "grab_timeout_s": 5.0}
-                    for v in ("x", "y")},
+        "cameras": views,
         "tools": {1: {"name": "stylus 1 mm", "nominal_tcp_mm": [0.0, 0.0, -120.0]}},
         "state_dir": str(folder / "state"),
         "logging": {"level": "WARNING"},
@@ -150,6 +206,8 @@ def main() -> int:
     parser.add_argument("--calibrations", type=int, default=50)
     parser.add_argument("--small-frames", action="store_true",
                         help="1024 x 1024 frames instead of 2448 x 2048 (a quick run)")
+    parser.add_argument("--cameras", choices=("folder", "basler"), default="folder",
+                        help="basler: the Basler driver on the pylon camera emulator")
     args = parser.parse_args()
     if args.calibrations < 6:
         parser.error("--calibrations must be >= 6 (growth is measured from calibration 5)")
@@ -164,9 +222,10 @@ def main() -> int:
         robot_port = int(wait_for(folder / "sim-cell.out", r"robot modbus-tcp [\d.]+:(\d+)",
                                   sim, 60))
         wait_for(folder / "sim-cell.out", r"(?m)^(ready)$", sim, 60)
-        config = write_config(folder, robot_port)
+        config = write_config(folder, robot_port, args.cameras)
         daemon = start(["run", "--config", str(config), "--set", "logging.level=INFO"],
-                       folder, "daemon")
+                       folder, "daemon",
+                       {"PYLON_CAMEMU": "2"} if args.cameras == "basler" else None)
         procs.append(daemon)
         port = int(wait_for(folder / "daemon.err", r"ready: PLC server on [\d.]+:(\d+)",
                             daemon, 60))
@@ -193,6 +252,7 @@ def main() -> int:
             print(f"calibration {n:2d}: {wall:5.1f} s, peak sampled {peak:6.1f} MB, after "
                   f"{rss:6.1f} MB, {outcome}", flush=True)
         hwm = proc_mb(daemon.pid, "VmHWM")
+        tree = tree_memory(daemon.pid)
     finally:
         for proc in reversed(procs):
             stop(proc)
@@ -210,7 +270,15 @@ def main() -> int:
           f"{100 * growth / after[4]:+.1f} %; slope {per_cal * 1000:+.0f} kB per calibration)")
     print(f"calibrations failed             {len(failures)} of {n}"
           + (f" ({', '.join(f'#{i}: {c}' for i, c in failures)})" if failures else ""))
-    ok = peak_all <= TARGET_PEAK_MB and growth <= 0.05 * after[4] + 10.0
+    print(f"\nthe whole daemon after {n} calibrations ({args.cameras} cameras):")
+    for pid, name, rss, pss in tree:
+        print(f"  {pid:7d} {name:18s} RSS {rss:7.1f} MB  PSS {pss:7.1f} MB")
+    total_rss = sum(r[2] for r in tree)
+    total_pss = sum(r[3] for r in tree)
+    print(f"  {len(tree)} processes          RSS {total_rss:7.1f} MB  PSS {total_pss:7.1f} MB"
+          f"  (goal <= {TARGET_TREE_MB:.0f} MB)")
+    ok = (peak_all <= TARGET_PEAK_MB and growth <= 0.05 * after[4] + 10.0
+          and total_pss <= TARGET_TREE_MB)
     print("targets met" if ok else "TARGET MISSED")
     return 0 if ok else 1
 

@@ -135,12 +135,14 @@ def _report_series(record: Mapping[str, Any]) -> str:
     return cls.report_series if cls is not None else ""
 
 
-def residual_panels(record: Mapping[str, Any]) -> list[Panel]:
+def residual_panels(record: Mapping[str, Any], series: str | None = None) -> list[Panel]:
     """The panels for a job's record (empty when the record has nothing per pose or its job
-    is unknown). The job class's ``report_series`` chooses the plot."""
+    is unknown). The job class's ``report_series`` chooses the plot (``series``: given by
+    the caller that has the job classes at hand - the daemon, for the report worker, which
+    then never imports the jobs, the vision and scipy: ~50 MB of its memory)."""
     details = record.get("details") or {}
     tool = record.get("tool_id", "")
-    series_kind = _report_series(record)
+    series_kind = _report_series(record) if series is None else series
     if series_kind == "pose_residuals" and isinstance(details.get("offsets_mm"), list):
         return _verify_panels(details)
     poses = details.get("poses")
@@ -248,9 +250,9 @@ def _draw_panel(ax: Any, panel: Panel) -> None:
                 va="bottom", ha="left", wrap=True)
 
 
-def residual_figure(record: Mapping[str, Any]) -> np.ndarray | None:
+def residual_figure(record: Mapping[str, Any], series: str | None = None) -> np.ndarray | None:
     """``residuals.png`` of a record (BGR uint8), or None when there is nothing to plot."""
-    panels = residual_panels(record)
+    panels = residual_panels(record, series)
     if not panels:
         return None
     code = record.get("code")

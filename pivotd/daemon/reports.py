@@ -469,7 +469,7 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
                  images: Mapping[str, Any] | None = None,
                  tool_names: Mapping[int, str] | None = None,
                  ppmm: Mapping[str, float] | None = None, pictures: bool = True,
-                 plot: bool = True, omitted: str = "") -> Path:
+                 plot: bool = True, omitted: str = "", series: str | None = None) -> Path:
     """Write one job's report folder; returns its path.
 
     ``record``: the result record stored in the history (job, tool_id, time, code, details, ...);
@@ -482,7 +482,8 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
     (:mod:`pivotd.daemon.report_html`), which shows all of it in a browser.
 
     ``pictures`` False: no picture files (``reports.images``, or a low disk); ``plot`` False:
-    no residual plot; ``omitted``: why (kept in the summary as ``pictures_omitted``). An
+    no residual plot; ``omitted``: why (kept in the summary as ``pictures_omitted``);
+    ``series``: the job class's ``report_series`` (None: looked up from the record's job). An
     image whose crop is the same frame as an earlier one's (same pixels, same place) is not
     written again: the summary's ``same_frame`` maps its name to the file that shows it.
     """
@@ -538,7 +539,7 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
     figure = None
     if plot:
         try:
-            figure = residual_figure(record)
+            figure = residual_figure(record, series)
         except Exception as exc:  # a plot is secondary: the rest of the report stands
             log.warning("report %s: residuals.png not drawn (%s)", folder.name, exc)
     if figure is not None:

@@ -302,10 +302,14 @@ class Service:
         images = None if result is not None else getattr(self._last_job, "report_images", None)
         cam = self.config.cell.cameras
         pictures, plot, omitted = await self._report_room(record)
+        from pivotd.procedure.jobs import JOB_CLASSES
+
+        job_class = JOB_CLASSES.get(record.get("job_id"))  # type: ignore[arg-type]
         report = functools.partial(
             write_report, images=images, ppmm={"x": cam.x.ppmm, "y": cam.y.ppmm},
             tool_names={tid: t.name for tid, t in self.config.tools.items()},
-            pictures=pictures, plot=plot, omitted=omitted)
+            pictures=pictures, plot=plot, omitted=omitted,
+            series=job_class.report_series if job_class is not None else "")
         try:
             if self.report_workers is not None:  # drawn and written in the report process
                 folder = await self.report_workers.run(report, self.config.report_dir,

@@ -14,9 +14,13 @@ from __future__ import annotations
 import importlib
 import logging
 import time
+from typing import TYPE_CHECKING
 
-from pivotd.kinematics import RobotGeometry
-from pivotd.procedure.config import ProcedureConfig
+if TYPE_CHECKING:  # not imported at run time: the report worker imports this module for
+    # warm_report_process, and the procedure's config pulls in the vision and scipy (~30 MB
+    # of the report process's memory for nothing)
+    from pivotd.kinematics import RobotGeometry
+    from pivotd.procedure.config import ProcedureConfig
 
 log = logging.getLogger("pivotd.procedure")
 

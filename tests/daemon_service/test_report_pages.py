@@ -256,3 +256,28 @@ def test_failed_job_report_keeps_its_pictures_and_the_journal_names_it(
     assert lines[-1] == (f"job pivot-calibration tool 1 (seq 4) FAILED with error 202: robot "
                          f"'robot': move seq 3 not in position (40.4 s); report {folder}")
     assert caplog.records[-1].levelno == logging.ERROR
+
+
+def test_report_worker_draws_without_the_jobs_the_vision_or_scipy(tmp_path: Path) -> None:
+    """The report process (warm-up, then a report with the job's plot kind given by the
+    daemon) never imports the jobs, the vision or scipy: ~50 MB of its memory."""
+    import subprocess
+    import sys
+
+    (tmp_path / "record.json").write_text(json.dumps(PIVOT_RECORD))
+    script = (
+        "import json, sys\n"
+        "from pathlib import Path\n"
+        "import pivotd.procedure.warmup as w\n"
+        "w.warm_report_process()\n"
+        "from pivotd.daemon.reports import write_report\n"
+        f"base = Path({str(tmp_path)!r})\n"
+        "record = json.loads((base / 'record.json').read_text())\n"
+        "folder = write_report(base / 'reports', record, None, series='pose_residuals')\n"
+        "assert (folder / 'residuals.png').is_file()\n"
+        "heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('scipy', 'sklearn')\n"
+        "               or m.startswith(('pivotd.procedure.jobs', 'pivotd.vision')))\n"
+        "print(json.dumps(heavy))\n")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=120, check=True)
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
