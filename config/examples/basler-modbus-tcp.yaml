@@ -61,5 +61,11 @@ vision:                         # the image pipeline (pivotd/vision/config.py); 
 state_dir: /var/lib/pivotd
 report_dir: /var/lib/pivotd/reports
 
+# Report folders: pictures and retention (docs/install.md, "Disk"); the defaults fit a small
+# cell PC. Pin a report to keep it: pivotd results --config THIS --pin SEQ
+reports:
+  images: all           # all | failed | none
+  keep: {count: 1000, age_days: 365, total_mb: 2000}
+  min_free_mb: 1000     # below it: old reports pruned first, then reports without pictures
 logging:
   level: INFO

@@ -43,5 +43,11 @@ tools:
     tip_radius_mm: 0.5
 
 # state_dir omitted: $STATE_DIRECTORY under systemd (StateDirectory=pivotd)
+# Report folders: pictures and retention (docs/install.md, "Disk"); the defaults fit a small
+# cell PC. Pin a report to keep it: pivotd results --config THIS --pin SEQ
+reports:
+  images: all           # all | failed | none
+  keep: {count: 1000, age_days: 365, total_mb: 2000}
+  min_free_mb: 1000     # below it: old reports pruned first, then reports without pictures
 logging:
   level: INFO

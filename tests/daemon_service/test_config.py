@@ -62,8 +62,8 @@ def _with_devices(data: dict) -> dict:
         ({"logging": {"level": "LOUD"}},
          "logging.level: 'LOUD' is not one of ['DEBUG', 'INFO', 'WARNING', 'ERROR']"),
         ({"sttae_dir": "/tmp"}, "sttae_dir: unknown key (known here: calibration, cameras, "
-         "cell, http, logging, mqtt, plc, report_dir, robot, sim, state_dir, tools, vision, "
-         "worker_processes)"),
+         "cell, http, logging, mqtt, plc, report_dir, reports, robot, sim, state_dir, tools, "
+         "vision, worker_processes)"),
         ({"worker_processes": "yes"},
          "worker_processes: expected true or false, got 'yes'"),
         ({"state_dir": "$PIVOTD_TEST_UNSET_VAR/x"},
