@@ -88,6 +88,7 @@ BIT_ROBOT_OK = reg.Bit.ROBOT_OK
 BIT_CAMERA_X_OK = reg.Bit.CAMERA_X_OK
 BIT_CAMERA_Y_OK = reg.Bit.CAMERA_Y_OK
 BIT_RESULT_VALID = reg.Bit.RESULT_VALID
+BIT_DISK_LOW = reg.Bit.DISK_LOW
 
 # PackML (PackTags) states and commands
 STATE_NAMES: dict[int, str] = {
@@ -284,6 +285,11 @@ class Status:
     @property
     def result_valid(self) -> bool:
         return self.bit(BIT_RESULT_VALID)
+
+    @property
+    def disk_low(self) -> bool:
+        """The daemon's free space is below its floor: reports without pictures."""
+        return self.bit(BIT_DISK_LOW)
 
     @property
     def state_name(self) -> str:

@@ -220,6 +220,11 @@ def test_disk_low_sets_plc_status_bit_10() -> None:
     low["now"] = True
     core._poll_health()
     assert core.status_bits() & (1 << reg.Bit.DISK_LOW) == 1024
+    from pivotd.plc.client import Status
+
+    words = core.image.read(0, 16)
+    assert Status.from_words(words).disk_low and not Status.from_words([w if i != 3 else 0
+                                                  for i, w in enumerate(words)]).disk_low
 
 
 def test_status_page_and_metrics_show_disk(tmp_path: Path) -> None:

@@ -93,7 +93,7 @@ def test_calibrate_reads_the_result_of_its_own_start(transport: str) -> None:
         store = FakeStore()
         async with daemon(JobFactory(step_s=0.03), store, transport) as client:
             status = await client.check_map()
-            assert (status.state, status.map_version, status.test_float) == (2, 2, 123456.0)
+            assert (status.state, status.map_version, status.test_float) == (2, 3, 123456.0)
             assert status.simulated and not status.ready
             seen: list[plc.Status] = []
             result = await client.calibrate(2, on_progress=seen.append)
