@@ -22,8 +22,9 @@ and the checks:
 * every result the PLC saw (RESULT_SEQ, RESULT_CODE, TCP) is in the history, once, with the
   same code and TCP; no torn line (results.jsonl.torn absent, every line a JSON object);
 * the report folders within ``reports.keep`` at the end;
-* RSS slope <= 20 MB per 1000 jobs after warm-up (noise: the allocator keeps freed pages),
-  fds and threads slope ~0 (|slope| < 1 per 1000 jobs).
+* RSS and PSS slope <= 20 MB per 1000 jobs after warm-up (noise: the allocator keeps freed
+  pages; judged from 100 jobs after the warm-up on), fds and threads slope ~0 (|slope| < 1
+  per 1000 jobs).
 
 Run: .venv/bin/python benchmarks/soak.py [--jobs 1000] [--time-scale 50] [--frame-px 1024]
 A quick look: --jobs 30. Exit 1 when a check fails.
@@ -52,6 +53,8 @@ sys.path.insert(0, str(REPO))
 MB = float(1 << 20)
 RSS_SLOPE_LIMIT_MB = 20.0  # per 1000 jobs
 COUNT_SLOPE_LIMIT = 1.0  # fds, threads per 1000 jobs
+#: fewer jobs after the warm-up than this: the RSS slope is the allocator settling, not judged
+MIN_SLOPE_JOBS = 100
 FAULTS = ("estop", "robot fault 31", "camera x disconnect", "camera y timeout",
           "camera x blank")
 
@@ -367,8 +370,11 @@ def main() -> int:
           f"{mismatched} different")
     checks = {
         "0 lost, torn or different results": lost == torn == mismatched == 0,
-        f"RSS and PSS slope <= {RSS_SLOPE_LIMIT_MB:g} MB / 1000 jobs":
-            figures["rss_mb"] <= RSS_SLOPE_LIMIT_MB and figures["pss_mb"] <= RSS_SLOPE_LIMIT_MB,
+        f"RSS and PSS slope <= {RSS_SLOPE_LIMIT_MB:g} MB / 1000 jobs"
+        + ("" if len(tail) >= MIN_SLOPE_JOBS else
+           f" (not judged: {len(tail)} jobs after warm-up, < {MIN_SLOPE_JOBS})"):
+            len(tail) < MIN_SLOPE_JOBS or (figures["rss_mb"] <= RSS_SLOPE_LIMIT_MB
+                                           and figures["pss_mb"] <= RSS_SLOPE_LIMIT_MB),
         "fds and threads flat": abs(figures["fds"]) < COUNT_SLOPE_LIMIT
         and abs(figures["threads"]) < COUNT_SLOPE_LIMIT,
         "reports within reports.keep": final["reports"] <= keep.count
