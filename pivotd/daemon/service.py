@@ -25,6 +25,7 @@ report folder (pivotd.daemon.reports) before the PLC sees RESULT_SEQ/DONE_SEQ.
 from __future__ import annotations
 
 import asyncio
+import collections
 import functools
 import gc
 import importlib
@@ -59,6 +60,8 @@ log = logging.getLogger("pivotd.service")
 STOP_BUDGET_S = 12.0
 #: Main-loop period without a systemd watchdog (s).
 IDLE_TICK_S = 1.0
+#: report folders the service remembers (``reports_written``: the demo and tests read it)
+REPORTS_REMEMBERED = 100
 #: how often the free space of the report and state volumes is measured between jobs (s)
 DISK_CHECK_S = 10.0
 #: States in which no job is active: a SIGHUP reload is applied only in these.
@@ -237,7 +240,9 @@ class Service:
         self._reload = asyncio.Event()
         self._last_heartbeat = -1
         self._last_status = ""
-        self.reports_written: list[Path] = []
+        # the last report folders written (bounded: a daemon runs for months)
+        self.reports_written: collections.deque[Path] = collections.deque(
+            maxlen=REPORTS_REMEMBERED)
         self.robot_lock: Any = None
         self._last_job: Job | None = None
         self.observability: Any = None  # pivotd.web.wiring.Observability (page, metrics, MQTT)
