@@ -11,12 +11,24 @@ the last good TCP per tool: the newest record of that tool with code 0 and a TCP
 contract in PLAN.md; what the PLC's last-good block shows).
 
 ``--since DATE``: records at or after DATE (``YYYY-MM-DD``, ``YYYY-MM-DDTHH:MM[:SS]`` UTC, or
-a Unix time). ``--json``: one object ``{"records": [...], "last_good": {tool: record}}``.
+a Unix time), read backwards from the end (records are appended in time order).
+``--last N``: the last N records (of ``--tool``), read backwards from the end. The last good
+TCP per tool comes from the history's index (pivotd.daemon.history), so ``--last`` and
+``--since`` cost what they show, not the history's length. Every record has its unique
+``id`` (its line number in results.jsonl). ``--json``: one object
+``{"records": [...], "last_good": {tool: record}}``.
 ``--csv``: the table as CSV (header row; the last-good records are the rows with
 ``last_good`` = 1). ``--budget SEQ``: the uncertainty budget of record SEQ (each contribution
 to its 95 % bound in um, how they combine, what the bound assumes; pivotd/daemon/
 report_budget.py), with ``--json`` as ``{"seq", "uncertainty_budget"}``; exit 1 when that
 record has none. Exit 0; 2 for bad input (an unreadable state dir, a bad date, no record SEQ).
+
+``last_good`` = 1). Exit 0; 2 for bad input (an unreadable state dir, a bad date).
+
+``--pin SEQ`` / ``--unpin SEQ``: keep the report of job SEQ (the newest report folder whose
+summary has that seq) whatever the retention limits (``reports.keep``), or let it go again;
+the report dir is the config's ``report_dir``, ``--report-dir DIR``, or
+``<--state-dir>/reports``. Exit 2 when no report of that seq is left.
 """
 
 from __future__ import annotations
@@ -55,12 +67,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="read this state dir instead of the config's")
     parser.add_argument("--tool", type=int, metavar="ID", default=None,
                         help="only tool N")
+    parser.add_argument("--last", type=int, metavar="N", default=None,
+                        help="only the last N records (after --tool / --since)")
     parser.add_argument("--since", metavar="DATE", default=None,
                         help="only records at or after DATE (YYYY-MM-DD[THH:MM[:SS]] UTC, or "
                              "a Unix time)")
     parser.add_argument("--budget", type=int, metavar="SEQ", default=None,
                         help="print the uncertainty budget of the record with sequence number "
                              "SEQ (each contribution to its 95 %% bound, um)")
+    parser.add_argument("--report-dir", metavar="DIR", default=None,
+                        help="report folders for --pin/--unpin (default: the config's "
+                             "report_dir, or <state dir>/reports with --state-dir)")
+    pins = parser.add_mutually_exclusive_group()
+    pins.add_argument("--pin", type=int, metavar="SEQ", default=None,
+                      help="keep the report of job SEQ whatever the retention limits")
+    pins.add_argument("--unpin", type=int, metavar="SEQ", default=None,
+                      help="let retention delete the report of job SEQ again")
     fmt = parser.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="one JSON object")
     fmt.add_argument("--csv", action="store_true", help="CSV with a header row")
@@ -83,7 +105,10 @@ def parse_since(text: str) -> float:
 
 
 def read_records(path: Path) -> Iterator[dict[str, Any]]:
-    """Every complete JSON-object line of the history, oldest first (read-only)."""
+    """Every complete JSON-object line of the history, oldest first (read-only), each with
+    its ``id``."""
+    from pivotd.daemon.history import parse_line
+
     try:
         f = open(path, "rb")  # noqa: SIM115 - closed below, streamed line by line
     except FileNotFoundError:
@@ -91,14 +116,11 @@ def read_records(path: Path) -> Iterator[dict[str, Any]]:
     except OSError as exc:
         raise CliError(f"{path}: cannot read ({exc.strerror})") from exc
     with f:
-        for line in f:
+        for line_no, line in enumerate(f, 1):
             if not line.endswith(b"\n"):
                 break  # a torn last line: the daemon repairs it at its next start
-            try:
-                record = json.loads(line)
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                continue
-            if isinstance(record, dict):
+            record = parse_line(line, line_no) if line.strip() else None
+            if record is not None:
                 yield record
 
 
@@ -293,10 +315,10 @@ def state_dir_of(args: argparse.Namespace) -> Path:
     return Path(load_config(args.config or default_config_path()).state_dir)
 
 
-def _demo_hint(args: argparse.Namespace, every: list[dict[str, Any]]) -> str:
+def _demo_hint(args: argparse.Namespace, shown: list[dict[str, Any]]) -> str:
     """An empty default history beside demo runs: where the newest demo's history is (a
     demo keeps its own state dir, which ``pivotd results`` does not read by itself)."""
-    if every or args.state_dir or args.config:
+    if shown or args.state_dir or args.config:
         return ""
     from pivotd.commands.demo import default_demo_root
 
@@ -312,25 +334,85 @@ def _demo_hint(args: argparse.Namespace, every: list[dict[str, Any]]) -> str:
             f"{newest / 'state'})")
 
 
+def report_dir_of(args: argparse.Namespace) -> Path:
+    if args.report_dir:
+        return Path(args.report_dir).expanduser()
+    if args.state_dir:
+        return Path(args.state_dir).expanduser() / "reports"
+    from pivotd.config import default_config_path, load_config
+
+    return Path(load_config(args.config or default_config_path()).report_dir)
+
+
+def pin_command(args: argparse.Namespace) -> int:
+    """``--pin SEQ`` / ``--unpin SEQ``: mark or unmark the newest report folder of SEQ."""
+    from pivotd.daemon.retention import find_report_of_seq, pin, unpin
+
+    seq = args.pin if args.pin is not None else args.unpin
+    report_dir = report_dir_of(args)
+    if not report_dir.is_dir():
+        raise CliError(f"report dir {report_dir}: does not exist (--report-dir or --config?)")
+    folder = find_report_of_seq(report_dir, seq)
+    if folder is None:
+        raise CliError(f"seq {seq}: no report of that job in {report_dir} (never written, or "
+                       "deleted by retention)")
+    try:
+        if args.pin is not None:
+            pin(folder)
+            print(f"pinned {folder}: kept whatever reports.keep says, until --unpin {seq}")
+        elif unpin(folder):
+            print(f"unpinned {folder}: retention may delete it again")
+        else:
+            print(f"{folder} was not pinned")
+    except OSError as exc:
+        raise CliError(f"{folder}: cannot change its pin ({exc.strerror or exc}); run as the "
+                       "daemon's user (sudo -u pivotd ...)") from exc
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from pivotd.daemon.persistence import RESULTS_FILE
 
+    if args.pin is not None or args.unpin is not None:
+        return pin_command(args)
     state_dir = state_dir_of(args)
     if not state_dir.exists():
         raise CliError(f"state dir {state_dir}: does not exist (no daemon has run with it; "
                        "--state-dir or --config?)")
     since = parse_since(args.since) if args.since else None
-    every = list(read_records(state_dir / RESULTS_FILE))
+    if args.last is not None and args.last < 0:
+        raise CliError(f"--last {args.last}: must be 0 or more")
+    from pivotd.daemon.history import HistoryReader
+
+    path = state_dir / RESULTS_FILE
+    try:
+        reader = HistoryReader(state_dir, path)
+    except OSError as exc:
+        raise CliError(f"{path}: cannot read ({exc.strerror or exc})") from exc
     if args.budget is not None:
-        return _print_budget(every, args.budget, args.json)
+        return _print_budget(list(read_records(path)), args.budget, args.json)
     # the last good TCP is the newest of the whole history, not only of the shown period
-    last_good = last_good_per_tool(every)
-    records = [r for r in every
-               if (args.tool is None or r.get("tool_id") == args.tool)
-               and (since is None or (_number(r.get("time")) or 0) >= since)]
+    last_good = reader.index.good_per_tool()
+
+    def wanted(r: dict[str, Any]) -> bool:
+        return ((args.tool is None or r.get("tool_id") == args.tool)
+                and (since is None or (_number(r.get("time")) or 0) >= since))
+
+    if args.last is not None or since is not None:
+        records = []
+        for r in reader.newest_first():
+            if since is not None and (_number(r.get("time")) or 0) < since:
+                break
+            if wanted(r):
+                records.append(r)
+                if args.last is not None and len(records) >= args.last:
+                    break
+        records.reverse()
+    else:
+        records = [r for r in read_records(path) if wanted(r)]
     if args.tool is not None:
         last_good = {t: r for t, r in last_good.items() if t == args.tool}
-    good_ids = {id(r) for r in last_good.values()}
+    good_ids = {r.get("id") for r in last_good.values()}
     if args.json:
         print(json.dumps({"state_dir": str(state_dir), "records": records,
                           "last_good": {str(t): r for t, r in sorted(last_good.items())}}))
@@ -339,15 +421,15 @@ def run(args: argparse.Namespace) -> int:
         writer.writerow(CSV_COLUMNS)
         shown = set()
         for r in records:
-            writer.writerow(_csv_row(r, id(r) in good_ids))
-            shown.add(id(r))
+            writer.writerow(_csv_row(r, r.get("id") in good_ids))
+            shown.add(r.get("id"))
         for r in last_good.values():  # a last good record older than --since
-            if id(r) not in shown:
+            if r.get("id") not in shown:
                 writer.writerow(_csv_row(r, True))
     else:
         print(f"results history: {state_dir / RESULTS_FILE}")
         print(format_table(records, last_good))
-        hint = _demo_hint(args, every)
+        hint = _demo_hint(args, records or list(last_good.values()))
         if hint:
             print(hint)
     sys.stdout.flush()

@@ -38,8 +38,9 @@ Behaviour (docs/plc-register-map.md is the PLC programmer's version):
 - :meth:`shutdown`: later commands are rejected with 603, a running job is stopped
   (Stopping -> Stopped), the background tasks end.
 
-The result record (a JSON-ready dict, also given to ``on_result``): ``id`` (12 hex digits,
-unique over restarts, unlike ``seq``), ``seq, code, message,
+The result record (a JSON-ready dict, also given to ``on_result``): ``id`` (the history's
+line number, given by the result store: unique over restarts, unlike ``seq``), ``seq, code,
+message,
 job_id, job, tool_id, tcp_mm, pivot_mm, rms_mm, max_mm, poses_used, image_pairs, robot_moves,
 time`` (unix s), ``duration_s, simulated, details``; lengths in mm, ``None`` where a job does
 not measure a value. A failed job's record keeps what it did until it failed (``poses_used``
@@ -54,7 +55,6 @@ import inspect
 import logging
 import math
 import time
-import uuid
 from collections.abc import Awaitable, Callable, Collection
 from typing import Any, Protocol
 
@@ -121,6 +121,7 @@ class DaemonCore:
         robot_ok, camera_x_ok, camera_y_ok: cheap health checks, polled every heartbeat tick
             (STATUS b6-b8); an exception counts as not ok.
         simulated: STATUS b5.
+        disk_low: STATUS b10 (free space below the floor; polled like the health checks).
         watchdog_s: PLC HEARTBEAT_IN watchdog in seconds; None (default) disables it.
         on_result: called with (record, JobResult or None for a failure) in Completing /
             Aborting, after the record is stored and before RESULT_SEQ/DONE_SEQ; awaited if it
@@ -140,6 +141,7 @@ class DaemonCore:
         camera_x_ok: HealthCheck = _always_ok,
         camera_y_ok: HealthCheck = _always_ok,
         simulated: bool = False,
+        disk_low: HealthCheck | None = None,
         watchdog_s: float | None = None,
         on_result: ResultHook | None = None,
         on_state: StateHook | None = None,
@@ -155,6 +157,7 @@ class DaemonCore:
             camera_y_ok,
         )
         self.simulated = simulated
+        self.disk_low = disk_low
         if watchdog_s is not None and watchdog_s <= 0:
             raise ValueError("watchdog_s must be > 0 or None")
         self.watchdog_s = watchdog_s
@@ -526,9 +529,6 @@ class DaemonCore:
     def _record(self, code: int, message: str, result: JobResult | None) -> dict[str, Any]:
         now = time.time()
         record: dict[str, Any] = {
-            # unique over restarts (seq restarts with the PLC's CMD_SEQ): what a person and
-            # the status page name a result by
-            "id": uuid.uuid4().hex[:12],
             "seq": self._job_seq,
             "code": code,
             "message": message,
@@ -605,7 +605,12 @@ class DaemonCore:
 
     async def _store(self, record: dict[str, Any], result: JobResult | None) -> None:
         """Append to the history (in a worker thread: it fsyncs), then the on_result hook."""
-        await asyncio.get_running_loop().run_in_executor(None, self.result_store.append, record)
+        stored = await asyncio.get_running_loop().run_in_executor(
+            None, self.result_store.append, record)
+        # the history's id (the record's line, unique over restarts, seq is not): what a
+        # person, the status page and MQTT name a result by
+        if isinstance(stored, dict) and stored.get("id") is not None:
+            record["id"] = stored["id"]
         if self.on_result is not None:
             outcome = self.on_result(record, result)
             if inspect.isawaitable(outcome):
@@ -719,9 +724,16 @@ class DaemonCore:
             self._show_result(None)
 
     def _load_last_good(self, last: dict[int, dict[str, Any]]) -> dict[int, dict[str, Any]]:
-        """The newest code-0 record per tool: from the store's whole history when it offers
-        one (``records()``), else from the last results."""
+        """The newest code-0 record per tool: from the store's index when it has one
+        (``last_ok_results()``), else its whole history (``records()``), else the last
+        results."""
         good: dict[int, dict[str, Any]] = {}
+        indexed = getattr(self.result_store, "last_ok_results", None)
+        if callable(indexed):
+            try:
+                return {int(tool): rec for tool, rec in indexed().items()}
+            except Exception:
+                log.exception("reading the results index failed; reading the history")
         records = getattr(self.result_store, "records", None)
         try:
             if callable(records):
@@ -776,6 +788,13 @@ class DaemonCore:
                 ok = False
             if ok:
                 bits |= 1 << bit
+        if self.disk_low is not None:
+            try:
+                low = bool(self.disk_low())
+            except Exception:
+                low = False
+            if low:
+                bits |= 1 << reg.Bit.DISK_LOW
         if bits != self._health_bits:
             self._health_bits = bits
             self._refresh_status()

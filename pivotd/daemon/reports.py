@@ -189,7 +189,7 @@ def draw_overlay(record: OverlayImage, context: OverlayContext | None = None,
     if crop.ndim == 3:
         crop = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
     ch, cw = crop.shape[:2]
-    dim = np.clip(crop.astype(np.float32) * DIM, 0, 255).astype(np.uint8)
+    dim = flatten_plateaus(np.clip(crop.astype(np.float32) * DIM, 0, 255).astype(np.uint8))
     zoom = _zoom(record, dim, PANEL_WIDTH - 16)
     ox, oy = record.origin_px
 
@@ -225,7 +225,9 @@ def draw_overlay(record: OverlayImage, context: OverlayContext | None = None,
                 pts = pts + d / norm[:, None] * lane_offset_px(i)
             colour = method_colour(m.name, i)
             for q in pts:
-                cv2.circle(view, _fixed(q), radius, colour, -1, cv2.LINE_AA, _SHIFT)
+                # not anti-aliased: a dot says "kept", its sub-pixel shading says nothing
+                # and cost half of a picture's PNG bytes (a shade per dot)
+                cv2.circle(view, _fixed(q), radius, colour, -1, cv2.LINE_8, _SHIFT)
         for circle, bottom, colour, tilted, dash in (
                 (record.circle_px, record.bottom_px, CIRCLE, False, 0.0),
                 (record.reference_px, record.reference_bottom_px, REFERENCE, True, 6.0)):
@@ -413,8 +415,49 @@ def report_folder_name(when_unix_s: float, job: str, tool_id: int) -> str:
     return f"{stamp}-{_slug(job)}-tool{int(tool_id)}"
 
 
+#: plateau flattening (:func:`flatten_plateaus`): at most this many plateaus (backlight and
+#: the tip's shadow), each at least this share of the crop; pixels within ``GUARD_PX`` of
+#: anything else (the tip edge, dust, the drawing) keep their exact values
+PLATEAUS = 2
+PLATEAU_MIN_SHARE = 0.05
+GUARD_PX = 3
+#: zlib level of the report PNGs (6: within 5 % of 9's size at a fifth of its time)
+PNG_COMPRESSION = 6
+
+
+def flatten_plateaus(grey: np.ndarray, guard_px: int = GUARD_PX) -> np.ndarray:
+    """The crop with its flat areas made exactly flat (uint8 greyscale in, a new array out).
+
+    Most of a tip crop is backlight and the tip's shadow, each a plateau with a grey level's
+    worth of sensor noise - noise is what a PNG cannot compress (it was ~60 % of a report's
+    bytes). Each plateau (a histogram peak holding >= PLATEAU_MIN_SHARE of the pixels) gets
+    a noise band of 3 robust sigma (>= 2 levels) around its level; a pixel within the band
+    whose whole (2 guard_px + 1)^2 neighbourhood is within it too becomes the plateau's
+    level. Pixels near the edge, dust or a gradient keep their values, so the edge a person
+    judges (and the zoom view around the bottom) is the camera's."""
+    g = np.asarray(grey)
+    if g.dtype != np.uint8 or g.ndim != 2 or g.size == 0:
+        return g
+    hist = np.bincount(g.ravel(), minlength=256).astype(np.float64)
+    out = g.copy()
+    kernel = np.ones((2 * guard_px + 1, 2 * guard_px + 1), np.uint8)
+    values = g.astype(np.int16)
+    for _ in range(PLATEAUS):
+        level = int(hist.argmax())
+        if hist[level] < PLATEAU_MIN_SHARE * g.size:
+            break
+        window = np.abs(values - level) <= 20
+        mad = float(np.median(np.abs(values[window] - level))) if window.any() else 0.0
+        band = max(2, int(np.ceil(3.0 * 1.4826 * mad)))
+        near = (np.abs(values - level) <= band).astype(np.uint8)
+        inner = cv2.erode(near, kernel, borderType=cv2.BORDER_REPLICATE).astype(bool)
+        out[inner] = level
+        hist[max(0, level - 2 * band): level + 2 * band + 1] = 0
+    return out
+
+
 def _write_png(path: Path, image: np.ndarray) -> None:
-    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
     if not ok:
         raise ValueError(f"{path.name}: PNG encoding failed")
     path.write_bytes(buf.tobytes())
@@ -423,7 +466,8 @@ def _write_png(path: Path, image: np.ndarray) -> None:
 def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any = None, *,
                  images: Mapping[str, Any] | None = None,
                  tool_names: Mapping[int, str] | None = None,
-                 ppmm: Mapping[str, float] | None = None) -> Path:
+                 ppmm: Mapping[str, float] | None = None, pictures: bool = True,
+                 plot: bool = True, omitted: str = "", series: str | None = None) -> Path:
     """Write one job's report folder; returns its path.
 
     ``record``: the result record stored in the history (job, tool_id, time, code, details, ...);
@@ -435,7 +479,15 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
     (:mod:`pivotd.daemon.report_plot`), ``summary.json`` (with ``uncertainty_budget`` where
     the record has a bound, :mod:`pivotd.daemon.report_budget`) and ``index.html``
     (:mod:`pivotd.daemon.report_html`), which shows all of it in a browser.
+
+    ``pictures`` False: no picture files (``reports.images``, or a low disk); ``plot`` False:
+    no residual plot; ``omitted``: why (kept in the summary as ``pictures_omitted``);
+    ``series``: the job class's ``report_series`` (None: looked up from the record's job). An
+    image whose crop is the same frame as an earlier one's (same pixels, same place) is not
+    written again: the summary's ``same_frame`` maps its name to the file that shows it.
     """
+    import hashlib
+
     from pivotd.daemon.report_budget import budget_of
     from pivotd.daemon.report_context import overlay_context
     from pivotd.daemon.report_html import write_index
@@ -455,10 +507,23 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
             folder = base / f"{name}-{n}"
             n += 1
     files: list[str] = []
+    same_frame: dict[str, str] = {}
+    seen: dict[str, str] = {}
     if images is None:
         images = getattr(result, "report_images", None) or {}
+    if not pictures:
+        images = {}
     for image_name, image in images.items():
         try:
+            source = np.ascontiguousarray(image.image if isinstance(image, OverlayImage)
+                                          else image)
+            digest = hashlib.blake2b(source.tobytes(), digest_size=16)
+            digest.update(repr((source.shape, getattr(image, "origin_px", None),
+                                getattr(image, "scale", None))).encode())
+            key = digest.hexdigest()
+            if key in seen:
+                same_frame[str(image_name)] = seen[key]
+                continue
             if isinstance(image, OverlayImage):
                 context = overlay_context(str(image_name), record, tool_names, ppmm,
                                           image.pose_deg)
@@ -468,20 +533,26 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
             file_name = f"{_slug(str(image_name))}.png"
             _write_png(folder / file_name, picture)
             files.append(file_name)
+            seen[key] = file_name
         except (ValueError, cv2.error) as exc:
             log.warning("report %s: image %s not written (%s)", folder.name, image_name, exc)
-    try:
-        plot = residual_figure(record)
-    except Exception as exc:  # a plot is secondary: the rest of the report stands
-        log.warning("report %s: residuals.png not drawn (%s)", folder.name, exc)
-        plot = None
-    if plot is not None:
-        _write_png(folder / "residuals.png", plot)
+    figure = None
+    if plot:
+        try:
+            figure = residual_figure(record, series)
+        except Exception as exc:  # a plot is secondary: the rest of the report stands
+            log.warning("report %s: residuals.png not drawn (%s)", folder.name, exc)
+    if figure is not None:
+        _write_png(folder / "residuals.png", figure)
         files.append("residuals.png")
     summary = {"report": folder.name, "files": files + ["index.html"], **_jsonable(dict(record))}
     budget = budget_of(summary)
     if budget is not None:
         summary["uncertainty_budget"] = budget
+    if same_frame:
+        summary["same_frame"] = same_frame
+    if omitted:
+        summary["pictures_omitted"] = omitted
     atomic_write_text(folder / "summary.json",
                       json.dumps(summary, indent=1, allow_nan=False, default=str) + "\n")
     write_index(folder, summary, tool_names)
@@ -492,29 +563,50 @@ def write_report(report_dir: str | Path, record: Mapping[str, Any], result: Any 
 INCOMPLETE_MARK = "incomplete"
 
 
+def _stamp(name: str) -> float:
+    """The UTC time of a report folder's name (unix s; 0 when it has none)."""
+    import calendar
+
+    try:
+        return float(calendar.timegm(time.strptime(name[:15], "%Y%m%d-%H%M%S")))
+    except ValueError:
+        return 0.0
+
+
 def recover_incomplete_reports(report_dir: str | Path,
                                records: Iterable[Mapping[str, Any]] = ()) -> list[Path]:
     """Finish or mark the report folders a killed daemon left without ``summary.json``
-    (called at start-up). A folder whose job is in the history (``records``:
-    the same folder name from its time, job and tool) gets that record as its summary with
-    ``"recovered": true``; one whose job never finished (killed mid-job: no record) gets a
-    summary with ``"incomplete": true`` and the files it holds. Returns the folders fixed."""
+    (called at start-up). A folder whose job is in the history (``records``,
+    newest first - the store's ``newest_first()``, read only as far back as the oldest
+    unfinished folder, and not at all when there is none; the same folder name from its
+    time, job and tool) gets that record as its summary with ``"recovered": true``; one
+    whose job never finished (killed mid-job: no record) gets a summary with
+    ``"incomplete": true`` and the files it holds. Returns the folders fixed."""
     base = Path(report_dir)
     if not base.is_dir():
         return []
+    unfinished = sorted(p for p in base.iterdir()
+                        if p.is_dir() and not (p / "summary.json").exists())
+    if not unfinished:
+        return []  # the usual start: the history is not read at all
+    wanted = {p.name for p in unfinished} | {re.sub(r"-\d+$", "", p.name) for p in unfinished}
+    # the oldest time a wanted folder can be of (its name's second); records are newest first
+    # when they come from the store, so the walk stops there
+    oldest = min(_stamp(p.name) for p in unfinished)
     by_name: dict[str, Mapping[str, Any]] = {}
     for record in records:
         try:
-            name = report_folder_name(float(record.get("time") or 0),
-                                      str(record.get("job", "job")),
+            when = float(record.get("time") or 0)
+            name = report_folder_name(when, str(record.get("job", "job")),
                                       int(record.get("tool_id") or 0))
         except (TypeError, ValueError):
             continue
-        by_name.setdefault(name, record)  # the first job of that second: reports get -2, -3
+        if when < oldest - 1.0:
+            break  # older than every unfinished folder: none of the rest can be one's job
+        if name in wanted:
+            by_name[name] = record  # newest first: the last seen is the first of that second
     fixed = []
-    for folder in sorted(p for p in base.iterdir() if p.is_dir()):
-        if (folder / "summary.json").exists():
-            continue
+    for folder in unfinished:
         files = sorted(f.name for f in folder.iterdir()
                        if f.is_file() and not f.name.startswith("."))
         stem = re.sub(r"-\d+$", "", folder.name) if folder.name not in by_name else folder.name

@@ -74,7 +74,8 @@ class Register:
 
 
 R = Register
-#: The register map (MAP_VERSION 3). Addresses not listed are reserved and read 0.
+#: The register map (MAP_VERSION 3: 2 plus the tool-health block 80-99 and STATUS_BITS b10
+#: tool out of spec, b11 disk low). Addresses not listed are reserved and read 0.
 TABLE: tuple[Register, ...] = (
     # --- status block 0-15 (read in one request) ---
     R("MAP_VERSION", 0, "u16", "ro", f"{MAP_VERSION_VALUE}; changes with any layout change"),
@@ -267,6 +268,7 @@ class Bit:
     CAMERA_Y_OK = 8
     RESULT_VALID = 9
     TOOL_OUT_OF_SPEC = 10
+    DISK_LOW = 11
 
 
 #: (bit, name, set while) of STATUS_BITS, for the docs and `pivotd status`.
@@ -287,6 +289,9 @@ STATUS_BIT_TABLE: tuple[tuple[int, str, str], ...] = (
      "(RESULT_CODE 0)"),
     (Bit.TOOL_OUT_OF_SPEC, "tool out of spec", "the shown result's tool-health figures are "
      "beyond the tool table's limits (HEALTH_CODE 420; the result itself may be good)"),
+    (Bit.DISK_LOW, "disk low", "free space on the report/state volume below "
+     "`reports.min_free_mb` even after pruning old reports: reports are written without "
+     "pictures, results are still stored (jobs run on)"),
 )
 
 

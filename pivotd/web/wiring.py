@@ -81,6 +81,10 @@ class Observability:
         await self.hub.stop()
 
 
+#: records of the history's end the status page starts from
+HISTORY_RECORDS = 2000
+
+
 def plc_hooks() -> PlcHooks:
     return PlcHooks()
 
@@ -91,16 +95,23 @@ def counting_registers(core: Any, hooks: PlcHooks) -> CountingRegisters:
 
 
 async def start_observability(config: Any, core: Any, devices: Any, store: Any, plc: Any,
-                              hooks: PlcHooks, opcua: Any = None) -> Observability:
-    """Build the hub from the running core, then the page, metrics and MQTT per config."""
+                              hooks: PlcHooks, opcua: Any = None,
+                              storage: Any = None) -> Observability:
+    """Build the hub from the running core, then the page, metrics and MQTT per config.
+    ``storage``: the report retention (:class:`pivotd.daemon.retention.ReportRetention`:
+    report folders, free space, disk low), shown on the page and in /metrics."""
     hooks.client_count = default_client_count(plc)
     hooks.server_stats = getattr(plc, "stats", None)
     plc_address = plc.addresses() if plc is not None else ""
-    history = list(store.records()) if store is not None else []
+    # the last records (the drift plot) and every tool's last and last good from the index:
+    # a few MB of the history's end, however long it is
+    recent = getattr(store, "recent", None)
+    history = ([] if store is None else recent(HISTORY_RECORDS) if callable(recent)
+               else list(store.records()))
     hub = StatusHub(core, devices, history, report_dir=config.report_dir, plc=hooks,
                     cell=config.cell_name, version=daemon_version(),
                     config_hash=config_hash(config), plc_address=plc_address,
-                    watchdog_s=config.plc.watchdog_s)
+                    watchdog_s=config.plc.watchdog_s, storage=storage)
     hub.opcua = opcua  # the OPC UA server's sessions and calls (None: not running)
     hub.start()
     obs = Observability(hub)

@@ -224,3 +224,20 @@ def test_a_failed_health_check_keeps_its_figures_on_the_plc() -> None:
             assert store.records[-1]["health"]["change_since_first"] is None
 
     run(body())
+
+
+def test_docs_status_bits_are_the_code_table() -> None:
+    """docs/plc-register-map.md's STATUS_BITS table row by row against STATUS_BIT_TABLE, and
+    the documented bit numbers written out (b10 tool out of spec, b11 disk low: MAP_VERSION
+    3)."""
+    text = DOC.read_text(encoding="utf-8")
+    start = text.index("| bit | value | name | set while |")
+    rows = []
+    for line in text[start:].splitlines()[2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip() for c in line.strip("|").split("|")])
+    expected = [[f"b{bit}", str(1 << bit), name, meaning]
+                for bit, name, meaning in reg.STATUS_BIT_TABLE]
+    assert rows == expected
+    assert (reg.Bit.RESULT_VALID, reg.Bit.TOOL_OUT_OF_SPEC, reg.Bit.DISK_LOW) == (9, 10, 11)

@@ -9,6 +9,7 @@ job's report keeps its pictures and the journal's final line names it.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import logging
 from pathlib import Path
@@ -246,10 +247,12 @@ def test_failed_job_report_keeps_its_pictures_and_the_journal_names_it(
                           f"sim.scene={repo / 'config' / 'scenes' / 'fast.yaml'}"])
     service = Service(config)
     service.store = SimpleNamespace()  # on_result only needs it to exist for a failure
-    overlay = _overlay()
-    service._last_job = SimpleNamespace(report_images={
-        "pose01_reference_x": overlay, "pose01_reference_y": overlay,
-        "pose02_it0_x": overlay, "pose02_it0_y": overlay})
+    # four frames (a frame kept twice would be written once: reports.write_report)
+    base = _overlay()
+    overlays = [dataclasses.replace(base, image=base.image + i) for i in range(4)]
+    service._last_job = SimpleNamespace(report_images=dict(zip(
+        ("pose01_reference_x", "pose01_reference_y", "pose02_it0_x", "pose02_it0_y"),
+        overlays, strict=True)))
     record = {"seq": 4, "code": 202, "job": "pivot-calibration", "job_id": 1, "tool_id": 1,
               "time": 1797271873, "message": "robot 'robot': move seq 3 not in position",
               "details": {}, "duration_s": 40.4}
@@ -338,3 +341,28 @@ def test_the_tool_health_section_shows_figures_changes_limits_and_verdict() -> N
     assert page.count('<span class="badge fail">OUT</span>') == 1
     # no health: no section
     assert "Tool health" not in render_index({"code": 0, "job": "verify", "tool_id": 1})
+
+
+def test_report_worker_draws_without_the_jobs_the_vision_or_scipy(tmp_path: Path) -> None:
+    """The report process (warm-up, then a report with the job's plot kind given by the
+    daemon) never imports the jobs, the vision or scipy: ~50 MB of its memory."""
+    import subprocess
+    import sys
+
+    (tmp_path / "record.json").write_text(json.dumps(PIVOT_RECORD))
+    script = (
+        "import json, sys\n"
+        "from pathlib import Path\n"
+        "import pivotd.daemon.warmup as w\n"
+        "w.warm_report_process()\n"
+        "from pivotd.daemon.reports import write_report\n"
+        f"base = Path({str(tmp_path)!r})\n"
+        "record = json.loads((base / 'record.json').read_text())\n"
+        "folder = write_report(base / 'reports', record, None, series='pose_residuals')\n"
+        "assert (folder / 'residuals.png').is_file()\n"
+        "heavy = sorted(m for m in sys.modules if m.split('.')[0] in ('scipy', 'sklearn')\n"
+        "               or m.startswith(('pivotd.procedure.jobs', 'pivotd.vision')))\n"
+        "print(json.dumps(heavy))\n")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=120, check=True)
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []

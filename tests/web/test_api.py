@@ -383,7 +383,7 @@ def test_the_fleet_docs_example_result_is_a_real_one() -> None:
     keys = set(result_summary(record(1, 1, 0, [0.2, -0.1, -120.5], T0))) | {"cell"}
     assert set(example) == keys
     assert example["tcp_u95_mm"] > 0 and len(example["tcp_sigma_mm"]) == 3
-    assert isinstance(example["id"], str) and example["time"] != int(example["time"])
+    assert isinstance(example["id"], int) and example["time"] != int(example["time"])
 
 
 def _health(radius_um: float, in_spec: bool | None) -> dict[str, Any]:

@@ -265,7 +265,7 @@ def test_state_and_result_payloads_as_a_fleet_reads_them(tmp_path: Path) -> None
                                    "meaning": error["meaning"]}
         assert failed["message"] == error["message"]
         assert (failed["poses_used"], failed["image_pairs"], failed["robot_moves"]) == (2, 1, 3)
-        assert isinstance(failed["id"], str) and len(failed["id"]) == 12
+        assert isinstance(failed["id"], int) and failed["id"] >= 1
         daemon.command(9, 3)  # Clear
         daemon.wait_state(2)
         daemon.command(1, 4)
