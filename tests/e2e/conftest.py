@@ -1,9 +1,9 @@
-"""Fixtures of the end-to-end tests: the cross-process cell shared by a test session.
+"""Fixtures of the end-to-end tests: the cross-process cell shared by a test module.
 
 ``cross_cell``: `pivotd sim-cell` (the robot controller on Modbus TCP, both cameras' frames
 rendered into a folder) and `pivotd run` with the ``modbus-tcp`` robot driver and folder
 cameras on those frames, each in its own process group on 127.0.0.1; both are stopped (SIGTERM,
-then SIGKILL) when the session ends, whatever happened.
+then SIGKILL) when the module ends, whatever happened.
 """
 
 from __future__ import annotations
@@ -27,7 +27,10 @@ class CrossCell:
     results: dict[str, Any] = field(default_factory=dict)
 
 
-@pytest.fixture(scope="session")
+# module scope: its only users are tests/e2e/test_calibration.py's tests, which run together
+# on one worker (xdist_group); the sim-cell renders frames all the time it is up (~half a
+# core), so it ends with the module, not with the session
+@pytest.fixture(scope="module")
 def cross_cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[CrossCell]:
     folder = tmp_path_factory.mktemp("cross-cell")
     procs: list[Any] = []
