@@ -39,12 +39,20 @@ def get_json(url: str, timeout: float = 5.0) -> Any:
 
 
 def wait_for(predicate: Any, timeout: float, what: str, interval: float = 0.1) -> Any:
+    """``predicate()`` once it is truthy; an element the page has not drawn yet (selenium's
+    NoSuchElementException) counts as not yet, like a falsy answer."""
+    from selenium.common.exceptions import NoSuchElementException, StaleElementReferenceException
+
     deadline = time.monotonic() + timeout
     last = None
     while time.monotonic() < deadline:
-        last = predicate()
-        if last:
-            return last
+        try:
+            last = predicate()
+        except (NoSuchElementException, StaleElementReferenceException) as exc:
+            last = exc
+        else:
+            if last:
+                return last
         time.sleep(interval)
     raise AssertionError(f"timed out after {timeout} s waiting for {what} (last: {last!r})")
 
