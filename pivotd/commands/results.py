@@ -67,8 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="read this state dir instead of the config's")
     parser.add_argument("--tool", type=int, metavar="ID", default=None,
                         help="only tool N")
-    parser.add_argument("--last", type=int, metavar="N", default=None,
-                        help="only the last N records (after --tool / --since)")
+    parser.add_argument("--last", type=int, metavar="COUNT", default=None,
+                        help="only the last COUNT records (after --tool / --since)")
     parser.add_argument("--since", metavar="DATE", default=None,
                         help="only records at or after DATE (YYYY-MM-DD[THH:MM[:SS]] UTC, or "
                              "a Unix time)")
