@@ -36,7 +36,7 @@ def result_summary(record: Mapping[str, Any], report: str | None = None) -> dict
     u95 = _finite(record.get("tcp_u95_mm"))
     return {
         "schema": RESULT_SCHEMA,
-        "id": str(record["id"]) if record.get("id") else None,
+        "id": record.get("id"),  # the history's line number (unique over restarts)
         "seq": int(record.get("seq") or 0),
         "tool_id": int(record.get("tool_id") or 0),
         "job_id": int(record.get("job_id") or 0),
