@@ -17,6 +17,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from pivotd.commands.plc import add_pki_arguments
+
 HELP = ("OPC UA tools: make-certs DIR makes the server's PKI and user certificates; "
         "hash-password makes a password hash for opcua.users")
 
@@ -26,12 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("make-certs", help="make a CA (the trust list), the server certificate, "
                        "a PLC client certificate and operator + monitor user certificates",
                        description=__doc__.split("\n\n")[0])
-    p.add_argument("directory", metavar="DIR", type=Path)
-    p.add_argument("--host", action="append", default=[], metavar="NAME_OR_IP",
-                   help="another name or address of the daemon for the server certificate")
-    p.add_argument("--days", type=int, default=825, metavar="DAYS",
-                   help="validity in days (default 825)")
-    p.add_argument("--force", action="store_true", help="overwrite existing files")
+    add_pki_arguments(p)
     sub.add_parser("hash-password", help="read a password from stdin, print its hash")
 
 

@@ -23,6 +23,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("make-certs", help="make a CA, a server certificate and operator + "
                        "monitor client certificates (Modbus/TCP Security roles)",
                        description=__doc__.split("\n\n")[0])
+    add_pki_arguments(p)
+
+
+def add_pki_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of a ``make-certs`` command (this one and ``pivotd opcua make-certs``)."""
     p.add_argument("directory", metavar="DIR", type=Path)
     p.add_argument("--host", action="append", default=[], metavar="NAME_OR_IP",
                    help="another name or address of the daemon for the server certificate")

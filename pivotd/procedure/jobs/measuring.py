@@ -92,8 +92,10 @@ class MeasuringMixin:
     behind_moves: list[tuple[float, float, int]]
     _window_plan: WindowPlan | None
 
-    async def grab_pair(self) -> tuple[Frame, Frame]:  # the job's
-        raise NotImplementedError
+    async def grab_pair(self) -> tuple[Frame, Frame]:
+        """The job's fresh pair: CalibrationJob (jobs/base.py), which mixes this class in,
+        defines it; declared here for the methods below."""
+        raise NotImplementedError("CalibrationJob.grab_pair overrides this")
 
     # --- vision, in a worker thread: the event loop (PLC server) must stay responsive --------
     async def _vision(self, fn: Callable[..., Any], frames: tuple[Frame, Frame],
