@@ -235,6 +235,9 @@ class _ModbusRobot(abc.ABC):
         self._hb_written = -1e9  # loop time of the last HEARTBEAT_IN write
         self._hb_out = 0  # what the driver writes to HEARTBEAT_IN on every poll
         self._hb_seen: tuple[int, float] | None = None  # (controller HEARTBEAT, when changed)
+        # loop time the controller's HEARTBEAT was last seen to *change* (None: not since the
+        # connect); a MOVE goes only to a controller seen alive (wait_alive)
+        self._hb_alive_at: float | None = None
         self.requests_sent = 0  # Modbus requests sent (tests and diagnostics)
         self.connections = 0  # successful connects; > 1 means the driver reconnected
         self.answers = 0  # good answers received; 0: the controller has never answered
@@ -277,6 +280,7 @@ class _ModbusRobot(abc.ABC):
                 )
             self._verified = True
         self._hb_seen = None
+        self._hb_alive_at = None
         if self.settings.read_controller_limits:
             await self._read_controller_limits()
         if self.lease.enabled:
@@ -518,6 +522,8 @@ class _ModbusRobot(abc.ABC):
         now = loop.time()
         beat = int(values["heartbeat"])
         if self._hb_seen is None or beat != self._hb_seen[0]:
+            if self._hb_seen is not None:
+                self._hb_alive_at = now
             self._hb_seen = (beat, now)
         elif now - self._hb_seen[1] > self.settings.heartbeat_timeout_s:
             raise RobotHeartbeatLost(
@@ -651,6 +657,7 @@ class _ModbusRobot(abc.ABC):
         deadline = loop.time() + limit
         extra: dict[str, float] = {f"target_{a}": getattr(target, a) for a in AXIS_NAMES}
         extra["speed"] = speed
+        await self.wait_alive()
         seq = await self._command(self.map.cmd_move, extra)
         while True:
             try:
@@ -676,6 +683,23 @@ class _ModbusRobot(abc.ABC):
                     log.warning("robot %s: stop after timeout failed: %s", self.name, exc)
                 raise RobotTimeout(f"robot {self.name!r}: move seq {seq} not in position within "
                                    f"{limit:g} s")
+            await asyncio.sleep(self.settings.poll_interval_s)
+
+    async def wait_alive(self) -> None:
+        """Return once the controller's HEARTBEAT has been seen to change within
+        ``heartbeat_timeout_s`` (real s); RobotHeartbeatLost (207) if it stays put that long.
+
+        A frozen controller is otherwise noticed only ``heartbeat_timeout_s`` after the driver
+        first looks: a master that connects to a controller frozen since before (or polls it
+        again after a quiet spell) would command moves meanwhile that the controller can no
+        longer be relied on to stop. A live controller costs at most one heartbeat period,
+        and only on the first move after a connect or a pause."""
+        loop = asyncio.get_running_loop()
+        timeout = self.settings.heartbeat_timeout_s
+        while self._hb_alive_at is None or loop.time() - self._hb_alive_at > timeout:
+            await self._poll()  # raises RobotHeartbeatLost once unchanged for the timeout
+            if self._hb_alive_at is not None and loop.time() - self._hb_alive_at <= timeout:
+                return
             await asyncio.sleep(self.settings.poll_interval_s)
 
     async def stop(self) -> None:

@@ -596,11 +596,18 @@ class SimRobotController:
                 self._execute(self._cmd_seq, Command(self._command))
 
     # --- internals (call with the lock held) ------------------------------------------------
-    def _expire_lease(self) -> None:
-        """End a lease that ran out; an ownerless robot halts."""
-        if self.lease.expire(self.clock.real_now()) and self._motion is not None \
-                and not self._motion.arrived:
-            self._halt("lease expired")
+    def _lease_expiry_time(self) -> float | None:
+        """Simulated time at which a lease that has run out by now ran out, or None.
+
+        The controller is brought up to date lazily (on the next read or write), so a lease
+        that lapsed during a quiet link ended *then*, not at the next access: the axes halt
+        where they were at that moment."""
+        if not self.lease.owner:
+            return None
+        late_real = self.clock.real_now() - self.lease.until
+        if late_real <= 0.0:
+            return None
+        return self.clock.now() - self.clock.to_sim(late_real)
 
     def _request_lease(self, token: int, lease_s: float) -> None:
         """A lease request; a new owner starts its own sequence numbers at 0."""
@@ -723,13 +730,30 @@ class SimRobotController:
         return t_trip
 
     def _advance(self) -> None:
-        """Bring the state up to clock.now()."""
-        self._expire_lease()
+        """Bring the state up to clock.now(): whichever of the comm watchdog, the lease's
+        expiry, a scripted fault and the arrival came first (in simulated time) decides."""
         m = self._motion
+        t_comm = self._comm_trip_time(m) if m is not None else None
+        t_lease = self._lease_expiry_time()
+        if t_lease is not None and (t_comm is None or t_lease < t_comm):
+            self.lease.expire(self.clock.real_now())
+            faulted_first = (m is not None and m.stop_at_fraction is not None
+                             and m.stop_kind != "stall"
+                             and m.time_of_fraction(m.stop_at_fraction) <= t_lease)
+            if m is not None and not m.arrived and t_lease < m.t0 + m.duration \
+                    and not faulted_first:
+                # an ownerless robot does not move on: halted when the lease ran out
+                s_lease = m.fraction_at(max(t_lease, m.t0))
+                if m.stop_at_fraction is not None:
+                    s_lease = min(s_lease, m.stop_at_fraction)
+                self._true = m.position_at_fraction(s_lease)
+                self._close_record("lease expired", t_lease, s_lease)
+                self._motion = None
+                self._in_position = False
+                return
         if m is None:
             return
         now = self.clock.now()
-        t_comm = self._comm_trip_time(m)
         if t_comm is not None:
             s_comm = m.fraction_at(t_comm)
             if m.stop_at_fraction is not None:

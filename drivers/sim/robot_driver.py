@@ -87,6 +87,7 @@ class SimRobot:
         self.connections = 0
         self._hb_out = 0  # what we write to HEARTBEAT_IN
         self._hb_seen: tuple[int, float] | None = None  # (controller HEARTBEAT, when changed)
+        self._hb_alive_at: float | None = None  # real s of its last seen change (MOVE needs it)
         self.lease = LeaseHolder(name, self.settings.lease_s)
 
     @classmethod
@@ -107,6 +108,7 @@ class SimRobot:
         self._connected = True
         self.connections += 1  # links established (the motion guard's lost-link check)
         self._hb_seen = None
+        self._hb_alive_at = None
         snap = self.controller.snapshot()
         self._hb_out = snap.heartbeat_in  # continue it: the same value is no heartbeat
         if self.lease.enabled:
@@ -145,6 +147,8 @@ class SimRobot:
             self._seq = snap.cmd_seq  # the lease had lapsed and was taken again: from 0
         now = self.controller.clock.real_now()
         if self._hb_seen is None or snap.heartbeat != self._hb_seen[0]:
+            if self._hb_seen is not None:
+                self._hb_alive_at = now
             self._hb_seen = (snap.heartbeat, now)
         elif now - self._hb_seen[1] > self._heartbeat_timeout_s():
             raise RobotHeartbeatLost(
@@ -220,6 +224,7 @@ class SimRobot:
         limit = self.settings.move_timeout_s if timeout_s is None else float(timeout_s)
         now = self.timeout_clock or asyncio.get_running_loop().time
         deadline = now() + limit
+        await self.wait_alive()
         async with self._lock:
             seq = self._command(Command.MOVE, target=target, speed=float(speed))
         while True:
@@ -238,6 +243,18 @@ class SimRobot:
                 await self.stop()
                 raise RobotTimeout(f"robot {self.name!r}: move seq {seq} not in position "
                                    f"within {limit:g} s")
+            await asyncio.sleep(self.settings.poll_interval_s)
+
+    async def wait_alive(self) -> None:
+        """Return once the controller's HEARTBEAT has been seen to change within the
+        heartbeat timeout (real s); RobotHeartbeatLost if it stays put that long: no MOVE
+        goes to a controller not seen alive (as the Modbus driver; see its docstring)."""
+        clock = self.controller.clock
+        while True:
+            self._poll()  # raises RobotHeartbeatLost once unchanged for the timeout
+            alive = self._hb_alive_at
+            if alive is not None and clock.real_now() - alive <= self._heartbeat_timeout_s():
+                return
             await asyncio.sleep(self.settings.poll_interval_s)
 
     async def _stop_quietly(self) -> None:

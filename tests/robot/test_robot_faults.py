@@ -40,6 +40,9 @@ def test_dropped_connection_mid_move_surfaces_and_driver_reconnects(kind: str) -
 
     async def body() -> None:
         async with rig(kind, controller_settings(time_per_move_s=60.0)) as r:
+            # the first move after a connect watches the controller's HEARTBEAT change first
+            # (wait_alive); done before arming, the requests counted are the move's own
+            await r.robot.wait_alive()
             arm(r, drop_connection_after_requests=3, drop_silence_s=0.2)
             t0 = time.monotonic()
             with pytest.raises(expected):
@@ -118,7 +121,9 @@ def test_write_timeout_is_never_resent_blindly(kind: str) -> None:
 
     async def body() -> None:
         async with rig(kind, controller_settings(time_per_move_s=0.5)) as r:
-            # the move's write: after the lease renewal before it (a write and a read)
+            # the move's write: after the lease renewal before it (a write and a read); the
+            # heartbeat seen alive before arming (wait_alive), so no further status polls
+            await r.robot.wait_alive()
             arm(r, slow_response_s=0.8, slow_count=1, slow_after_requests=2)
             actual = await r.robot.move_to(TARGET, timeout_s=5.0)
             assert actual.z == pytest.approx(3.0, abs=0.006)

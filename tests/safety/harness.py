@@ -297,7 +297,9 @@ class Harness:
         self.allow_motion_at: list[float] = []  # accepted Start / Unhold times
         self.reloads = {"taken": 0, "refused": 0}
         self._ticker: asyncio.Task[None] | None = None
-        self._freeze_armed_at: float | None = None
+        # a frozen heartbeat armed: the controller's move count then (the freeze begins with
+        # the first move it accepts after arming, fault move 1)
+        self._freeze_armed_after: int | None = None
         self._verdicts: dict[int, Any] = {}
         self._link_restore: asyncio.Task[None] | None = None
         self.run(self._start())
@@ -416,7 +418,7 @@ class Harness:
         controller = self.cell.controller
         t = self.now()
         if kind not in ("estop_now", "fault_now"):
-            self._freeze_armed_at = None  # set_faults replaces every armed fault
+            self._freeze_armed_after = None  # set_faults replaces every armed fault
         if kind == "estop_now":
             controller.trigger_estop()
             self.events.append(Event("estop", t))
@@ -432,9 +434,11 @@ class Harness:
             controller.set_faults(RobotFaults(estop_during_move=1))
         elif kind == "freeze_heartbeat":
             controller.set_faults(RobotFaults(freeze_heartbeat_move=1))
-            # noticed within 1 s of the first move after arming: conservatively from now on
-            # the first frozen read; the invariant is checked from when the next move began
-            self._freeze_armed_at = t
+            # noticed within 1 s of the first move after arming: conservatively from that
+            # move's start (the first frozen read is at or after it); counted by the
+            # controller's move number, as the fault itself is (a move accepted in the same
+            # tick, before the arming, is not the first)
+            self._freeze_armed_after = controller.moves_accepted
         elif kind == "nan_joints":
             controller.set_faults(RobotFaults(nan_joints_move=1))
         elif kind == "clear":
@@ -533,10 +537,10 @@ class Harness:
     # --- invariants -------------------------------------------------------------------------
     def _freeze_events(self) -> list[Event]:
         """A frozen heartbeat: from the first move after arming, detection within 1 s."""
-        armed = self._freeze_armed_at
+        armed = self._freeze_armed_after
         if armed is None:
             return []
-        after = [r.t_start for r in self.cell.controller.move_log if r.t_start >= armed]
+        after = [r.t_start for r in self.cell.controller.move_log if r.number > armed]
         return [Event("heartbeat frozen", after[0] + HEARTBEAT_DETECT_S)] if after else []
 
     def check(self) -> dict[str, Any]:

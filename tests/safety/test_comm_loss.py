@@ -65,6 +65,26 @@ def test_the_controller_halts_a_move_when_heartbeat_in_stops() -> None:
     assert c.snapshot().fault_code == 0
 
 
+def test_a_quiet_link_halts_at_the_comm_timeout_even_when_the_lease_ran_out_since() -> None:
+    """The controller is brought up to date lazily: when the first access after a quiet
+    link comes after the lease has also run out, the comm watchdog (earlier) decides, and the
+    axes halt where they were then; a lease that runs out first halts them at its expiry."""
+    for lease_s, reason, t_end in ((2.0, "comm", 0.7 + 0.5), (0.3, "lease expired", 0.7 + 0.3)):
+        c, t = _controller(lease_required=True)
+        c.write(heartbeat_in=1, lease_token=7, lease_s=lease_s)
+        c.write(target=Joints(10, 0, 0, 0, 0), speed=1.0, command=1, seq=1, lease_token=7)
+        for k in range(2, 9):  # heartbeats (renewing the lease) for 0.7 s
+            t.now += 0.1
+            c.write(heartbeat_in=k, lease_token=7, lease_s=lease_s)
+        t.now += 2.5  # nobody asks the controller until after both have run out
+        c.write(heartbeat_in=99, lease_token=7, lease_s=lease_s)  # the link is back
+        record = c.move_log[-1]
+        assert record.end_reason == reason
+        assert record.t_end == pytest.approx(t_end)
+        assert 0.0 < record.end_fraction < 0.05  # where the axes were then, not at 3.2 s
+        assert not c.snapshot().moving
+
+
 def test_no_watchdog_for_a_client_that_never_wrote_heartbeat_in_or_when_off() -> None:
     for c, t in (_controller(), _controller(comm_timeout_s=0.0)):
         if c.settings.comm_timeout_s == 0.0:
@@ -107,6 +127,31 @@ def test_the_modbus_driver_reports_a_frozen_controller_within_a_second(kind: str
             assert r.robot.controller_limits.comm_timeout_s == pytest.approx(0.5)
             assert r.robot.controller_limits.upper.tilt == pytest.approx(61.0)
             assert r.controller.heartbeats_received > 0
+
+    asyncio.run(body())
+
+
+@pytest.mark.parametrize("kind", ["sim", "modbus-tcp"])
+def test_no_move_goes_to_a_controller_frozen_before_the_connect(kind: str) -> None:
+    """Another master's move froze the controller's HEARTBEAT; a master that connects after
+    that (a CLI, the daemon after a restart) must not command a move on the first frozen
+    read: it watches the heartbeat change first and gets RobotHeartbeatLost (207) within the
+    heartbeat timeout, with no move accepted."""
+
+    async def body() -> None:
+        async with rig(kind, controller_settings(time_per_move_s=200.0)) as r:
+            r.controller.set_faults(RobotFaults(freeze_heartbeat_move=1))
+            with pytest.raises(RobotHeartbeatLost):  # frozen during the first master's move
+                await r.robot.move_to(Joints(5, 0, 0, 0, 0), timeout_s=30.0)
+            accepted = r.controller.moves_accepted
+            await r.robot.close()
+            await r.robot.connect()
+            started = time.monotonic()
+            with pytest.raises(RobotHeartbeatLost) as info:
+                await r.robot.move_to(Joints(0, 0, 0, 0, 0), timeout_s=30.0)
+            assert info.value.code == 207
+            assert time.monotonic() - started < 1.5  # 0.8 s without a change; not 30 s
+            assert r.controller.moves_accepted == accepted  # nothing was commanded
 
     asyncio.run(body())
 
