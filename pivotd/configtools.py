@@ -306,10 +306,18 @@ def set_key(data: dict[str, Any], dotted: str, raw_value: str) -> None:
 
     keys = dotted.split(".")
     node: Any = data
+    walked: list[str] = []
     for k in keys[:-1]:
-        if not isinstance(node, dict):
-            raise ConfigError(f"--set {dotted}: {k} is not a mapping")
-        node = node.setdefault(k, {})
+        walked.append(k)
+        child = node.get(k)
+        if child is None:
+            # a section turned off (``http: null``) or absent: a key set inside it turns it
+            # on with that key (the later --set wins, as everywhere)
+            child = node[k] = {}
+        elif not isinstance(child, dict):
+            raise ConfigError(f"--set {dotted}: {'.'.join(walked)} is {child!r}, not a "
+                              "mapping")
+        node = child
     try:
         node[keys[-1]] = yaml.safe_load(raw_value)
     except yaml.YAMLError as exc:

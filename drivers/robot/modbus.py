@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, TypeVar
 
 from pivotd.configtools import from_mapping
+from pivotd.drivers.robot.heartbeat import HeartbeatWatch
 from pivotd.drivers.robot.lease import LeaseHolder
 from pivotd.errors import (
     ConfigError,
@@ -234,10 +235,8 @@ class _ModbusRobot(abc.ABC):
         self._stop_pending = False
         self._hb_written = -1e9  # loop time of the last HEARTBEAT_IN write
         self._hb_out = 0  # what the driver writes to HEARTBEAT_IN on every poll
-        self._hb_seen: tuple[int, float] | None = None  # (controller HEARTBEAT, when changed)
-        # loop time the controller's HEARTBEAT was last seen to *change* (None: not since the
-        # connect); a MOVE goes only to a controller seen alive (wait_alive)
-        self._hb_alive_at: float | None = None
+        # the controller's HEARTBEAT through the polls (loop time): frozen? alive for a MOVE?
+        self._hb = HeartbeatWatch()
         self.requests_sent = 0  # Modbus requests sent (tests and diagnostics)
         self.connections = 0  # successful connects; > 1 means the driver reconnected
         self.answers = 0  # good answers received; 0: the controller has never answered
@@ -279,8 +278,7 @@ class _ModbusRobot(abc.ABC):
                     "robot.register_map.test_float"
                 )
             self._verified = True
-        self._hb_seen = None
-        self._hb_alive_at = None
+        self._hb.reset()
         if self.settings.read_controller_limits:
             await self._read_controller_limits()
         if self.lease.enabled:
@@ -521,14 +519,11 @@ class _ModbusRobot(abc.ABC):
             self._seq = int(values["ack_seq"])
         now = loop.time()
         beat = int(values["heartbeat"])
-        if self._hb_seen is None or beat != self._hb_seen[0]:
-            if self._hb_seen is not None:
-                self._hb_alive_at = now
-            self._hb_seen = (beat, now)
-        elif now - self._hb_seen[1] > self.settings.heartbeat_timeout_s:
+        stayed = self._hb.seen(beat, now, self.settings.heartbeat_timeout_s)
+        if stayed is not None:
             raise RobotHeartbeatLost(
                 f"robot {self.name!r}: the controller's HEARTBEAT has stayed {beat} for "
-                f"{now - self._hb_seen[1]:.2f} s: controller frozen")
+                f"{stayed:.2f} s: controller frozen")
         return values
 
     def _bits(self, values: Mapping[str, float]) -> dict[str, bool]:
@@ -686,19 +681,15 @@ class _ModbusRobot(abc.ABC):
             await asyncio.sleep(self.settings.poll_interval_s)
 
     async def wait_alive(self) -> None:
-        """Return once the controller's HEARTBEAT has been seen to change within
-        ``heartbeat_timeout_s`` (real s); RobotHeartbeatLost (207) if it stays put that long.
-
-        A frozen controller is otherwise noticed only ``heartbeat_timeout_s`` after the driver
-        first looks: a master that connects to a controller frozen since before (or polls it
-        again after a quiet spell) would command moves meanwhile that the controller can no
-        longer be relied on to stop. A live controller costs at most one heartbeat period,
-        and only on the first move after a connect or a pause."""
+        """Return once the controller's HEARTBEAT is proven alive (drivers/robot/heartbeat.py:
+        seen to change within half of ``heartbeat_timeout_s``); RobotHeartbeatLost (207) if it
+        stays put for the timeout. Every MOVE waits for this: a live controller costs at most
+        one heartbeat period, and only after a connect or a pause in the polls."""
         loop = asyncio.get_running_loop()
         timeout = self.settings.heartbeat_timeout_s
-        while self._hb_alive_at is None or loop.time() - self._hb_alive_at > timeout:
+        while not self._hb.alive(loop.time(), timeout):
             await self._poll()  # raises RobotHeartbeatLost once unchanged for the timeout
-            if self._hb_alive_at is not None and loop.time() - self._hb_alive_at <= timeout:
+            if self._hb.alive(loop.time(), timeout):
                 return
             await asyncio.sleep(self.settings.poll_interval_s)
 

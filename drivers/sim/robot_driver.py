@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pivotd.configtools import from_mapping
+from pivotd.drivers.robot.heartbeat import HeartbeatWatch
 from pivotd.drivers.robot.lease import LeaseHolder
 from pivotd.drivers.sim.controller import (
     Command,
@@ -86,8 +87,7 @@ class SimRobot:
         self._stop_pending = False
         self.connections = 0
         self._hb_out = 0  # what we write to HEARTBEAT_IN
-        self._hb_seen: tuple[int, float] | None = None  # (controller HEARTBEAT, when changed)
-        self._hb_alive_at: float | None = None  # real s of its last seen change (MOVE needs it)
+        self._hb = HeartbeatWatch()  # the controller's HEARTBEAT through the polls (real s)
         self.lease = LeaseHolder(name, self.settings.lease_s)
 
     @classmethod
@@ -107,8 +107,7 @@ class SimRobot:
     async def connect(self) -> None:
         self._connected = True
         self.connections += 1  # links established (the motion guard's lost-link check)
-        self._hb_seen = None
-        self._hb_alive_at = None
+        self._hb.reset()
         snap = self.controller.snapshot()
         self._hb_out = snap.heartbeat_in  # continue it: the same value is no heartbeat
         if self.lease.enabled:
@@ -146,14 +145,11 @@ class SimRobot:
         if self.lease.check(snap.lease_owner, snap.lease_age_s):
             self._seq = snap.cmd_seq  # the lease had lapsed and was taken again: from 0
         now = self.controller.clock.real_now()
-        if self._hb_seen is None or snap.heartbeat != self._hb_seen[0]:
-            if self._hb_seen is not None:
-                self._hb_alive_at = now
-            self._hb_seen = (snap.heartbeat, now)
-        elif now - self._hb_seen[1] > self._heartbeat_timeout_s():
+        stayed = self._hb.seen(snap.heartbeat, now, self._heartbeat_timeout_s())
+        if stayed is not None:
             raise RobotHeartbeatLost(
                 f"robot {self.name!r}: the controller's HEARTBEAT has stayed "
-                f"{snap.heartbeat} for {now - self._hb_seen[1]:.2f} s: controller frozen")
+                f"{snap.heartbeat} for {stayed:.2f} s: controller frozen")
         return snap
 
     async def close(self) -> None:
@@ -246,14 +242,13 @@ class SimRobot:
             await asyncio.sleep(self.settings.poll_interval_s)
 
     async def wait_alive(self) -> None:
-        """Return once the controller's HEARTBEAT has been seen to change within the
-        heartbeat timeout (real s); RobotHeartbeatLost if it stays put that long: no MOVE
-        goes to a controller not seen alive (as the Modbus driver; see its docstring)."""
+        """Return once the controller's HEARTBEAT is proven alive (drivers/robot/heartbeat.py);
+        RobotHeartbeatLost if it stays put for the heartbeat timeout: no MOVE goes to a
+        controller not seen alive (as the Modbus driver)."""
         clock = self.controller.clock
-        while True:
+        while not self._hb.alive(clock.real_now(), self._heartbeat_timeout_s()):
             self._poll()  # raises RobotHeartbeatLost once unchanged for the timeout
-            alive = self._hb_alive_at
-            if alive is not None and clock.real_now() - alive <= self._heartbeat_timeout_s():
+            if self._hb.alive(clock.real_now(), self._heartbeat_timeout_s()):
                 return
             await asyncio.sleep(self.settings.poll_interval_s)
 

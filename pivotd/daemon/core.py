@@ -128,6 +128,10 @@ class DaemonCore:
             returns an awaitable. An exception from it on success aborts the job with its code.
         on_state: called with (old, new) on every state change.
         safe_stop: awaited after a job task ended in Stopping/Aborting/Holding (robot stop).
+        clearing: awaited in Clearing before Stopped (the service resets a latched robot
+            controller fault there), so that Stopped means the clearing is done and a Reset /
+            Start right after it cannot race it; an exception is logged and Clearing still
+            completes (the next job's ready check reports what is left).
         heartbeat_period_s: HEARTBEAT_OUT period (0.1 s per the register map).
     """
 
@@ -146,6 +150,7 @@ class DaemonCore:
         on_result: ResultHook | None = None,
         on_state: StateHook | None = None,
         safe_stop: Callable[[], Awaitable[None]] | None = None,
+        clearing: Callable[[], Awaitable[None]] | None = None,
         heartbeat_period_s: float = 0.1,
     ) -> None:
         self.job_factory = job_factory
@@ -164,6 +169,7 @@ class DaemonCore:
         self.on_result = on_result
         self.on_state = on_state
         self.safe_stop = safe_stop
+        self.clearing = clearing
         self.heartbeat_period_s = heartbeat_period_s
 
         self.image = reg.RegisterImage()
@@ -446,6 +452,11 @@ class DaemonCore:
             if acting in (State.RESETTING, State.CLEARING):
                 self.image.set_u16(reg.PROGRESS, 0)
                 self.image.set_u16(reg.POSE_INDEX, 0)
+                if acting == State.CLEARING and self.clearing is not None:
+                    try:
+                        await self.clearing()
+                    except Exception:
+                        log.exception("clearing failed")
                 self._complete(generation)
             elif acting in (State.STARTING, State.UNHOLDING):
                 self._begin_job(generation)

@@ -248,7 +248,6 @@ class Service:
         self.robot_lock: Any = None
         self._last_job: Job | None = None
         self.observability: Any = None  # pivotd.web.wiring.Observability (page, metrics, MQTT)
-        self._background: set[asyncio.Task[None]] = set()
         # the per-view vision and the report's drawing (config worker_processes; see
         # pivotd.processes): None = in threads of this process
         self.view_workers: Any = None
@@ -362,13 +361,10 @@ class Service:
         self._notify_status()
         if self.observability is not None:
             self.observability.state_changed(old, new)
-        if new == State.CLEARING and self.devices is not None:
-            # the PLC's Clear also clears a latched robot controller fault (docs/safety.md)
-            task = asyncio.get_running_loop().create_task(self._reset_robot_fault())
-            self._background.add(task)
-            task.add_done_callback(self._background.discard)
 
     async def _reset_robot_fault(self) -> None:
+        """Clearing's work: the PLC's Clear also clears a latched robot controller fault
+        (docs/safety.md); the core enters Stopped when this returns."""
         robot = self.devices.robot if self.devices is not None else None
         reset = getattr(robot, "reset_fault", None)
         if reset is None:
@@ -479,6 +475,7 @@ class Service:
             simulated=config.uses_sim(), watchdog_s=config.plc.watchdog_s,
             disk_low=lambda: self.retention is not None and self.retention.disk_low,
             on_result=self.on_result, on_state=self.on_state, safe_stop=devices.stop_robot,
+            clearing=self._reset_robot_fault,
         )
         await self.core.start()
         from pivotd.preflight import check_listen_address

@@ -105,6 +105,16 @@ def test_set_key_parses_yaml_values() -> None:
                     "cell": {"reference_point_mm": [1, 2, 3]}}
 
 
+def test_set_key_inside_a_section_turned_off_turns_it_on_and_a_scalar_is_named() -> None:
+    data: dict = {"http": {"port": 8080}}
+    set_key(data, "http", "null")
+    set_key(data, "http.port", "0")  # the later --set wins: the page is on again, port 0
+    assert data == {"http": {"port": 0}}
+    with pytest.raises(ConfigError) as info:
+        set_key({"plc": {"port": 5020}}, "plc.port.x", "1")
+    assert str(info.value) == "--set plc.port.x: plc.port is 5020, not a mapping"
+
+
 def test_load_yaml_names_the_file_and_line(tmp_path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("plc:\n  port: [1, 2\n")

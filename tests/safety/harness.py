@@ -285,7 +285,7 @@ class Harness:
         # itself is tested in tests/daemon_service)
         self.store.check_writable = None  # type: ignore[assignment,method-assign]
         self.core = DaemonCore(self._job, sorted(self.table) or [1], self.store,
-                               safe_stop=self._safe_stop)
+                               safe_stop=self._safe_stop, clearing=self._clearing)
         self.jobs_started: list[tuple[int, float]] = []  # (named tool, simulated start time)
         self.checked: list[tuple[int, np.ndarray, np.ndarray]] = []  # (token, start, target)
         self._start_checked: set[int] = set()  # move records found checked
@@ -339,6 +339,13 @@ class Harness:
 
         guard.check_target = checked
 
+    async def _clearing(self) -> None:
+        """Clearing's work, as the Service does it: a latched controller fault is reset."""
+        try:
+            await self.robot.reset_fault()
+        except Exception:  # noqa: BLE001 - the link may be down
+            pass
+
     async def _safe_stop(self) -> None:
         try:
             await self.robot.stop()
@@ -391,12 +398,6 @@ class Harness:
                 self.events.append(Event(command.name.lower(), t))
             if accepted and command in (Command.START, Command.UNHOLD):
                 self.allow_motion_at.append(t)
-            if accepted and command == Command.CLEAR:
-                # the Service does this on Clearing: a latched controller fault is reset
-                try:
-                    await self.robot.reset_fault()
-                except Exception:  # noqa: BLE001 - the link may be down
-                    pass
             await asyncio.sleep(0)
             return accepted
 

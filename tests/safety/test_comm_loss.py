@@ -188,11 +188,15 @@ def test_robot_move_refuses_while_a_daemon_holds_the_robot(tmp_path, capsys) -> 
     assert "fault reset; ready, fault code 0" in capsys.readouterr().out
 
 
-def test_the_plcs_clear_resets_a_latched_controller_fault() -> None:
+def test_the_plcs_clear_resets_a_latched_controller_fault_before_stopped() -> None:
+    """Clearing's work is the reset: Stopped comes only after it, so a Reset / Start right
+    after Stopped cannot race the reset (a Reset during Clearing is refused)."""
     from pivotd.config import default_config_path, load_config
-    from pivotd.daemon.packml import State
+    from pivotd.daemon.core import DaemonCore
+    from pivotd.daemon.packml import Command, State
     from pivotd.daemon.service import Service
     from pivotd.protocols import RobotStatus
+    from tests.daemon_plc.plc_support import FakeStore, JobFactory
 
     class _Robot:
         def __init__(self) -> None:
@@ -204,21 +208,42 @@ def test_the_plcs_clear_resets_a_latched_controller_fault() -> None:
                                20 if self.fault else 0, False)
 
         async def reset_fault(self) -> None:
+            await asyncio.sleep(0.3)  # a controller that takes its time
             self.resets += 1
             self.fault = False
 
     class _Devices:
         robot = _Robot()
 
-    async def body() -> int:
+    async def body() -> None:
         service = Service(load_config(default_config_path()))
         service.devices = _Devices()  # type: ignore[assignment]
-        service.on_state(State.ABORTED, State.CLEARING)
-        await asyncio.gather(*service._background)  # noqa: SLF001
-        service.on_state(State.CLEARING, State.STOPPED)  # no reset outside Clearing
-        await asyncio.gather(*service._background)  # noqa: SLF001
-        service.on_state(State.ABORTED, State.CLEARING)  # nothing latched: no reset
-        await asyncio.gather(*service._background)  # noqa: SLF001
-        return _Devices.robot.resets
+        core = DaemonCore(JobFactory(), tool_ids=[1], result_store=FakeStore(), simulated=True,
+                          clearing=service._reset_robot_fault)  # noqa: SLF001
+        await core.start()
+        try:
+            assert core.command(Command.ABORT, 1)
+            for _ in range(100):
+                if core.state == State.ABORTED:
+                    break
+                await asyncio.sleep(0.01)
+            assert core.command(Command.CLEAR, 2)
+            await asyncio.sleep(0.1)
+            assert core.state == State.CLEARING and _Devices.robot.resets == 0
+            assert not core.command(Command.RESET, 3)  # not before Stopped
+            for _ in range(100):
+                if core.state == State.STOPPED:
+                    break
+                await asyncio.sleep(0.01)
+            assert core.state == State.STOPPED and _Devices.robot.resets == 1
+            assert not _Devices.robot.fault
+            # nothing latched: Clear goes straight through, no reset
+            assert core.command(Command.ABORT, 4)
+            await asyncio.sleep(0.05)
+            assert core.command(Command.CLEAR, 5)
+            await asyncio.sleep(0.05)
+            assert core.state == State.STOPPED and _Devices.robot.resets == 1
+        finally:
+            await core.shutdown()
 
-    assert asyncio.run(body()) == 1
+    asyncio.run(body())
