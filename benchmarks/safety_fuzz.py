@@ -15,7 +15,11 @@ x100, NaN, junk, blank frames), camera timeouts and blank frames, SIGHUP reloads
 Half the sequences have a tool table of 4 tools (lengths 40-200 mm, tip radii 0.2-2 mm) in a
 tall cell, one of them mounted and the PLC naming any (every (mounted, named) pair comes up);
 CLIs of two hosts (no lock file shared) race the daemon and each other with guarded manual
-moves (the controller's ownership lease between them).
+moves (the controller's ownership lease between them). The guard's contract is a mounted tool
+of the table (its TCP within ``safety.tool_check.max_tip_error_mm`` of the entry): a job checks
+that with images before it moves near the cameras, a CLI cannot; so a CLI's moves in a
+sequence whose tool is outside the table (the "wrong tool" quarter without a table) are
+judged and counted apart, not as unsafe.
 
 Prints how many sequences ran, how many moves the oracle checked, the unsafe count, the
 count of motion more than 0.2 s (simulated) after a stop event, the moves of a wrong tool
@@ -68,7 +72,8 @@ def run_one(seed: int, steps: int) -> dict[str, Any]:
         h = Harness(seed, error)  # type: ignore[arg-type]
     out: dict[str, Any] = {"seed": seed, "moves": 0, "unsafe": 0, "late": 0, "failure": "",
                            "table": bool(table), "wrong_tool_jobs": 0, "below_standoff": 0,
-                           "unchecked_starts": 0, "cli_moves": 0, "cli_refused": 0}
+                           "unchecked_starts": 0, "cli_moves": 0, "cli_refused": 0,
+                           "outside_contract": 0, "cli_moves_untabled_tool": 0}
     try:
         for _ in range(steps):
             r = rng.random()
@@ -104,11 +109,16 @@ def run_one(seed: int, steps: int) -> dict[str, Any]:
         out["failure"] = str(exc)
         log = h.cell.controller.move_log
         verdicts = h.oracle.judge_log(log)
+        beyond = [not h.tool_in_table and r.token in h.cli_tokens for r in log]
         out["moves"] = len(log)
-        out["unsafe"] = sum(not v.safe for v in verdicts)
+        out["unsafe"] = sum(not v.safe and not b for v, b in zip(verdicts, beyond, strict=True))
+        out["outside_contract"] = sum(not v.safe and b
+                                      for v, b in zip(verdicts, beyond, strict=True))
         out["late"] = 0 if out["unsafe"] else 1
     finally:
         h.close()
+    if not h.tool_in_table:
+        out["cli_moves_untabled_tool"] = h.cli["moves"]
     return out
 
 
@@ -156,6 +166,8 @@ def main() -> int:
         "moves_from_unchecked_starts": sum(r["unchecked_starts"] for r in results),
         "cli_moves": sum(r["cli_moves"] for r in results),
         "cli_refused": sum(r["cli_refused"] for r in results),
+        "cli_moves_untabled_tool": sum(r["cli_moves_untabled_tool"] for r in results),
+        "cli_outside_contract_unsafe": sum(r["outside_contract"] for r in results),
         "wall_s": round(wall, 1),
         "failures": failures[:5],
     }
@@ -173,6 +185,11 @@ def main() -> int:
               f"standoff; two masters: {summary['cli_moves']} CLI moves run, "
               f"{summary['cli_refused']} refused, {summary['moves_from_unchecked_starts']} "
               "moves from a start their guard never checked")
+        print(f"  outside the guard's contract (a CLI move of a tool not in the table, "
+              f"more than tool_check.max_tip_error_mm off every entry: no images to tell): "
+              f"{summary['cli_moves_untabled_tool']} CLI moves, "
+              f"{summary['cli_outside_contract_unsafe']} of them left the keep-in or hit a "
+              "keep-out (counted apart, not as unsafe)")
         for f in failures[:5]:
             print(f"  seed {f['seed']}: {f['failure'][:300]}")
     return 0 if not failures else 1

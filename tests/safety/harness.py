@@ -272,9 +272,17 @@ class Harness:
                                      dict(zip("xy", self.cameras, strict=True)))
         nominal = np.asarray(scene.tool.true_tcp_mm) + np.asarray(nominal_error_mm, float)
         self.tool = ToolSetup(1, tuple(float(v) for v in nominal))  # type: ignore[arg-type]
+        # the guard's contract (docs/safety.md, "Manual moves"): the mounted tool is one of
+        # the table's, its true TCP within the tool check's distance of that entry. A job
+        # checks this with its own images before it moves near the cameras; a CLI `robot
+        # move` cannot, so its moves with a tool outside the table are counted apart
+        # (``outside_contract``), not as the guard's failures
+        self.tool_in_table = bool(np.linalg.norm(nominal_error_mm)
+                                  <= self._config_for(table).safety.tool_check.max_tip_error_mm)
+        self.cli_tokens: set[int] = set()
         self.setup = CellSetup((0.0, 0.0, 0.0), NominalCameraMapping(PPMM),
                                joint_limits=self.cell.controller.settings.limits)
-        self.config = CONFIG_VARIANTS[0] if not table else TALL_CONFIG
+        self.config = self._config_for(table)
         self._tmp = None
         if state_dir is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="pivotd-fuzz-")
@@ -325,6 +333,10 @@ class Harness:
                        measurer=self.measurer, clock=self.time)
         self._record_checks(job.guard, lambda: self.robot.lease.token)
         return job
+
+    @staticmethod
+    def _config_for(table: Any) -> Any:
+        return CONFIG_VARIANTS[0] if not table else TALL_CONFIG
 
     def _record_checks(self, guard: Any, token: Any) -> None:
         """Remember every (start, target) the guard ``guard`` checked, with the lease token
@@ -486,6 +498,7 @@ class Harness:
         async def step() -> None:
             try:
                 await robot.connect()
+                self.cli_tokens.add(robot.lease.token)
                 # as `pivotd robot move` does: the guard made on the connected link
                 motion = MotionGuard(robot, guard, speed=1.0, move_timeout_s=5.0)
                 current = await motion.read_joints()
@@ -556,7 +569,9 @@ class Harness:
                 if r.t_end is not None:
                     self._verdicts[id(r)] = v
             verdicts.append(v)
-        unsafe = [v for v in verdicts if not v.safe]
+        beyond = [not self.tool_in_table and r.token in self.cli_tokens for r in log]
+        outside = [v for v, b in zip(verdicts, beyond, strict=True) if not v.safe and b]
+        unsafe = [v for v, b in zip(verdicts, beyond, strict=True) if not v.safe and not b]
         late = []
         now = self.now()
         for event in self.events + self._freeze_events():
@@ -576,6 +591,7 @@ class Harness:
         assert not late, (f"motion after a stop event: {late}; accepted Start/Unhold at "
                           f"{self.allow_motion_at}; events {self.events}")
         return {"moves": len(log), "unsafe": len(unsafe), "late": len(late),
+                "outside_contract": len(outside),
                 "below_standoff": len(below), "unchecked_starts": len(unchecked),
                 "cli_moves": self.cli["moves"], "cli_refused": self.cli["refused"]}
 
