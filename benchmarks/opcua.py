@@ -203,6 +203,10 @@ def opcua_process(conn: Any) -> None:
             return
         if msg[0] == "hostile":
             _, url, seconds = msg
+            # the hostile clients would be elsewhere on the network, not on the cell PC's two
+            # cores: niced, they take the CPU the daemon and the PLC clients leave, and the
+            # figure is the daemon's, not the machine's
+            os.nice(10)
             conn.send(asyncio.run(_hostile_phase(url, seconds)))
             continue
         _, url, clients, rate, seconds = msg

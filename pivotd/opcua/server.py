@@ -246,6 +246,15 @@ class OpcuaServer:
 
     @staticmethod
     async def _stop_server(server: Server) -> None:
+        # asyncua's stop waits for its clock task to see a flag between sleeps of 1 s: most
+        # of the daemon's 1.5 s shutdown budget for the server. Cancelled here, the stop
+        # takes milliseconds.
+        iserver = server.iserver
+        clock = getattr(iserver, "time_task", None)
+        if clock is not None:
+            clock.cancel()
+            await asyncio.gather(clock, return_exceptions=True)
+            iserver.time_task = None
         try:
             await server.stop()
         except Exception as exc:  # closing goes on regardless

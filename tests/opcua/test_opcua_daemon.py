@@ -84,6 +84,9 @@ def test_calibration_driven_only_over_opc_ua(tmp_path: Path) -> None:
         port = service.opcua.port
         await service.stop()
         with socket.socket() as probe:  # the port is free again: the server is gone
+            # as a restarted daemon binds (asyncio: SO_REUSEADDR): the server's side of a
+            # connection it closed may sit in TIME_WAIT, a listening socket still fails
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             probe.bind(("127.0.0.1", port))
 
     asyncio.run(asyncio.wait_for(scenario(), 300))
