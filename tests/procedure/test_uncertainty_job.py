@@ -36,8 +36,11 @@ def run(config: ProcedureConfig = ProcedureConfig(), seed: int | None = None,  #
     extra = dict(changes or {})
     if seed is not None:
         extra["seed"] = seed
+    # 2448 x 1024 frames as benchmarks/uncertainty.py: the same tip (360 px across) and
+    # optics at half the pixels to render and search
+    cameras = {view: {"height_px": 1024} for view in ("x", "y")}
     rig = make_rig(time_scale=1.0, robot={"time_per_move_s": 0.3, "settle_s": 0.0, **scene},
-                   **extra)
+                   cameras=cameras, **extra)
     job = make_job(1, rig.tool, rig.robot, rig.cameras, rig.setup, config)
     return rig, job
 
