@@ -12,7 +12,6 @@ read-only).
 
 from __future__ import annotations
 
-import asyncio
 import contextvars
 from collections.abc import Awaitable, Callable
 from typing import Any
@@ -31,9 +30,6 @@ TOKEN_KIND: contextvars.ContextVar[str] = contextvars.ContextVar("pivotd_opcua_t
                                                                  default="")
 
 WriteHandler = Callable[[Any, ua.WriteValue], Awaitable[ua.StatusCode]]
-
-#: monitored items created per turn of the event loop (about 2 ms of work)
-ITEMS_PER_TURN = 10
 
 
 class PivotdRuleset(PermissionRuleset):
@@ -114,17 +110,14 @@ class PivotdSession(InternalSession):
                                      ) -> list[ua.MonitoredItemCreateResult]:
         room = self.limits.max_items - self.monitored_item_count()
         items = list(params.ItemsToCreate)
-        if len(items) > room:
-            self.limits.refused["monitored_items"] += len(items) - max(room, 0)
+        if len(items) <= room:
+            return await super().create_monitored_items(params)
+        self.limits.refused["monitored_items"] += len(items) - max(room, 0)
         taken = items[:max(room, 0)]
         results: list[ua.MonitoredItemCreateResult] = []
-        # asyncua creates a request's items without giving the event loop back (~0.2 ms an
-        # item: the initial value is deep-copied), so 500 in one request held the PLC's
-        # Modbus server for ~100 ms; in turns of ITEMS_PER_TURN the loop serves it between
-        for first in range(0, len(taken), ITEMS_PER_TURN):
-            params.ItemsToCreate = taken[first:first + ITEMS_PER_TURN]
-            results += await super().create_monitored_items(params)
-            await asyncio.sleep(0)
+        if taken:
+            params.ItemsToCreate = taken
+            results = await super().create_monitored_items(params)
         for _ in items[len(taken):]:
             refused = ua.MonitoredItemCreateResult()
             refused.StatusCode = ua.StatusCode(ua.StatusCodes.BadTooManyMonitoredItems)
