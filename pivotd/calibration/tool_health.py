@@ -32,6 +32,7 @@ Units: um and deg at the interface; frames: base (robot) and flange.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -49,6 +50,10 @@ RADIUS_FLOOR_PX = 0.02
 OFFSET_FLOOR_PX = 0.08
 ANGLE_FLOOR_DEG = 0.002
 FLAT_FLOOR_PX = 0.05
+#: a worn flat's depth is read from the tip point's inset under the edge model's blur, which
+#: rounds the flat's corners: on the simulated cell a 10 um flat reads 9.4-9.6 um (2448 x 2048
+#: at 360 px/mm, benchmarks/tool_health.py). A systematic relative 95 % allowance for that
+FLAT_REL_U95 = 0.08
 #: the cameras' PPMM (the cell configuration's) is known to this relative 95 % bound
 SCALE_REL_U95 = 0.001
 #: the stem angle's systematic 95 % bound from the nominal camera axes: a camera tilted off
@@ -147,6 +152,26 @@ def _normal(view: HealthView) -> tuple[np.ndarray, float]:
     return n[0] * view.image_u + n[1] * view.image_v, length
 
 
+@functools.lru_cache(maxsize=128)
+def range_quantile_95(n: int) -> float:
+    """The 95 % quantile of the range (max - min) of ``n`` independent standard normal
+    values: P(W <= w) = n * integral phi(x) (Phi(x + w) - Phi(x))^(n - 1) dx. 2.772 for
+    n = 2 (sqrt(2) * 1.96), 4.474 for 10, 5.008 for 20; 0 for fewer than 2."""
+    if n < 2:
+        return 0.0
+    from scipy import optimize, special
+
+    x = np.linspace(-9.0, 9.0, 3601)  # the integrand is below 1e-17 outside
+    dx = x[1] - x[0]
+    pdf = np.exp(-0.5 * x * x) / math.sqrt(2.0 * math.pi)
+
+    def cdf(w: float) -> float:
+        inner = special.ndtr(x + w) - special.ndtr(x)
+        return float(n * np.sum(pdf * inner ** (n - 1)) * dx)
+
+    return float(optimize.brentq(lambda w: cdf(w) - 0.95, 0.5, 30.0, xtol=1e-6))
+
+
 def _weighted_lsq(rows: np.ndarray, values: np.ndarray, sigmas: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray]:
     """(estimate, covariance) of rows @ x = values with 1-sigma ``sigmas``, the covariance
@@ -196,14 +221,17 @@ def tool_health(views: Sequence[HealthView]) -> ToolHealth:
     radius_u95 = math.hypot(K95_1D * math.hypot(stat / math.sqrt(n), bias),
                             SCALE_REL_U95 * mean_r)
     spread = float(r_mm.max() - r_mm.min())
-    # the range of two noisy extremes: about sqrt(2) per-view sigma
-    spread_u95 = K95_1D * math.sqrt(2.0) * float(r_sig.max())
+    # the range of n noisy radii exceeds the true spread by up to the 95 % quantile of the
+    # range of n standard normals (2.77 sigma for 2 views, 5.0 for 18): the bound of the
+    # largest per-view sigma
+    spread_u95 = range_quantile_95(n) * float(r_sig.max())
     flats = [(v.flat_px / v.ppmm, math.hypot(FLAT_FLOOR_PX, 0.0) / v.ppmm)
              for v in views if v.flat_px is not None]
     flat = max(float(np.mean([f for f, _ in flats])), 0.0) if flats else 0.0
     flat_u95 = (K95_1D * float(np.mean([s for _, s in flats])) / math.sqrt(len(flats))
                 + K95_1D * (float(np.std([f for f, _ in flats])) / math.sqrt(len(flats))
                             if len(flats) > 1 else 0.0)) if flats else 0.0
+    flat_u95 = math.hypot(flat_u95, FLAT_REL_U95 * flat)
     if flat > spread:
         roundness, roundness_u95 = flat, flat_u95
     else:

@@ -13,6 +13,7 @@ from pivotd.calibration.tool_health import (
     HealthView,
     ToolHealth,
     change_since,
+    range_quantile_95,
     tool_health,
     view_axes,
 )
@@ -101,6 +102,34 @@ def test_the_stated_bounds_cover_the_truth() -> None:
         inside["angle"] += abs(h.stem_angle_deg - true_angle) <= h.stem_angle_u95_deg
     for name, count in inside.items():
         assert count >= 0.9 * runs, (name, count)
+
+
+def test_a_round_tips_out_of_roundness_is_within_its_bound() -> None:
+    """A perfect sphere seen with per-view radius noise at the floor (0.02 px): the spread of
+    18 noisy radii is the out-of-roundness measured, and its stated bound covers it (the
+    range of 18 values, ~5 sigma at 95 %, not the 2.8 sigma of two)."""
+    rng = np.random.default_rng(5)
+    runs = 100
+    inside = 0
+    for _ in range(runs):
+        views = _exact_views((0.0, 0.0), (0.0, 0.0), float(rng.uniform(0.2, 1.0)), rng,
+                             noise=(0.02, 0.0005, 0.005))
+        views = [HealthView(**{**v.__dict__, "flat_px": None}) for v in views]
+        h = tool_health(views)
+        inside += h.out_of_roundness_um <= h.out_of_roundness_u95_um  # the truth is 0
+    assert inside >= 0.93 * runs, inside
+
+
+def test_the_range_quantile_against_sampled_ranges() -> None:
+    """The out-of-roundness bound: the 95 % quantile of the range of n normal values, against
+    the ranges of 400 000 drawn samples (an independent oracle)."""
+    rng = np.random.default_rng(11)
+    for n in (2, 5, 18):
+        draws = rng.standard_normal((400_000, n))
+        sampled = float(np.quantile(draws.max(axis=1) - draws.min(axis=1), 0.95))
+        assert range_quantile_95(n) == pytest.approx(sampled, rel=0.01), n
+    assert range_quantile_95(2) == pytest.approx(math.sqrt(2.0) * 1.959964, rel=1e-4)
+    assert range_quantile_95(1) == 0.0
 
 
 def test_out_of_roundness_is_the_larger_of_spread_and_flat() -> None:
