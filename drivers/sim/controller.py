@@ -357,7 +357,8 @@ class SimRobotController:
     Write side (what a client may change): :meth:`write`. Read side: :meth:`snapshot`,
     ``true_joints``, ``reported_joints``. Counters for tests: ``writes_received`` (every call of
     :meth:`write`, accepted or refused), ``writes_refused``, ``moves_accepted``,
-    ``targets_written`` (every target value accepted into the TARGET registers).
+    ``targets_written`` (the target values accepted into the TARGET registers, the newest
+    ``move_log_limit`` of them, as the move log: a soak of months must not grow it).
     """
 
     def __init__(
@@ -583,6 +584,8 @@ class SimRobotController:
             if target is not None:
                 self._target = target
                 self.targets_written.append(target)
+                if len(self.targets_written) > self.move_log_limit:
+                    del self.targets_written[: len(self.targets_written) - self.move_log_limit]
             if speed is not None:
                 self._speed = float(speed)
             if command is not None:
