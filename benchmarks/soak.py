@@ -178,6 +178,11 @@ async def soak(args: argparse.Namespace, folder: Path) -> dict[str, Any]:
     scene_path = write_scene(folder, args.time_scale, args.frame_px)
     scene = load_scene(scene_path)
     cell = SimCell(scene, source=scene_path)
+    # the simulated controller's move log (the safety oracle's record, ~0.85 kB a move, kept
+    # up to 100 000 moves) lives in this process beside the daemon: a soak does not judge
+    # the moves, so it keeps the last 1 000 and the daemon's own memory is what grows or not
+    # (tracemalloc over 100 jobs: the log was half of the "daemon alone" slope)
+    cell.controller.move_log_limit = 1000
     endpoint = await cell.start_robot_tcp("127.0.0.1", 0)
     state, reports = folder / "state", folder / "reports"
     config = load_config(default_config_path(), [
