@@ -732,6 +732,17 @@ class SimRobotController:
             return None  # the axes had arrived before the link went quiet: nothing to halt
         return t_trip
 
+    def _halt_at(self, m: _Motion, t: float, reason: str) -> None:
+        """Motion ``m`` halted at simulated time ``t`` (not before a scripted stop point): the
+        axes stay where they were then and the move's record ends there."""
+        s = m.fraction_at(t)
+        if m.stop_at_fraction is not None:
+            s = min(s, m.stop_at_fraction)
+        self._true = m.position_at_fraction(s)
+        self._close_record(reason, t, s)
+        self._motion = None
+        self._in_position = False
+
     def _advance(self) -> None:
         """Bring the state up to clock.now(): whichever of the comm watchdog, the lease's
         expiry, a scripted fault and the arrival came first (in simulated time) decides."""
@@ -746,25 +757,13 @@ class SimRobotController:
             if m is not None and not m.arrived and t_lease < m.t0 + m.duration \
                     and not faulted_first:
                 # an ownerless robot does not move on: halted when the lease ran out
-                s_lease = m.fraction_at(max(t_lease, m.t0))
-                if m.stop_at_fraction is not None:
-                    s_lease = min(s_lease, m.stop_at_fraction)
-                self._true = m.position_at_fraction(s_lease)
-                self._close_record("lease expired", t_lease, s_lease)
-                self._motion = None
-                self._in_position = False
+                self._halt_at(m, max(t_lease, m.t0), "lease expired")
                 return
         if m is None:
             return
         now = self.clock.now()
         if t_comm is not None:
-            s_comm = m.fraction_at(t_comm)
-            if m.stop_at_fraction is not None:
-                s_comm = min(s_comm, m.stop_at_fraction)
-            self._true = m.position_at_fraction(s_comm)
-            self._close_record("comm", t_comm, s_comm)
-            self._motion = None
-            self._in_position = False
+            self._halt_at(m, t_comm, "comm")
             self._fault_code = FAULT_CODE_COMM_LOST
             self.comm_trips += 1
             self.lease.release()  # the master's link is gone: so is its lease
