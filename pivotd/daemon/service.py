@@ -234,7 +234,7 @@ class Service:
         self.store: ResultStore | None = None
         self.core: DaemonCore | None = None
         self.plc: PlcServer | None = None
-        self.opcua: Any = None  # pivotd.opcua.server.OpcuaServer (config opcua)
+        self.opcua: Any = None  # pivotd.opcua.process.OpcuaProcess (config opcua)
         self._opcua_prepared: tuple[Any, asyncio.Future[None]] | None = None
         self.tools = _ToolState({})
         self.stored_transform: Any = None
@@ -516,13 +516,14 @@ class Service:
         self.opcua = server
 
     def _prepare_opcua(self, config: PivotdConfig) -> None:
-        """Load the OPC UA server's standard address space now, beside the warm-up."""
+        """Start the OPC UA server's process now: it loads its standard address space beside
+        the warm-up."""
         if config.opcua is None:
             return
-        from pivotd.opcua.server import OpcuaServer
+        from pivotd.opcua.process import OpcuaProcess
 
-        server = OpcuaServer(config.opcua, None, config.tools, config.cell_name,
-                             config.config_dir)
+        server = OpcuaProcess(config.opcua, config.tools, config.cell_name,
+                              config.config_dir)
         self._opcua_prepared = (server, asyncio.ensure_future(server.prepare()))
 
     def _start_retention(self) -> None:

@@ -1,18 +1,23 @@
-"""The OPC UA server of the daemon: the second door to the same DaemonCore (docs/opcua.md).
+"""The OPC UA server: the second door to the same DaemonCore (docs/opcua.md).
 
-Built from the node table (pivotd.opcua.table) by pivotd.opcua.build. Every 100 ms, at every
-state change of the core and after a call or a write, the Variables whose value changed are
-written, so a subscription sees each change; the values come from the core's register image
-and records (pivotd.opcua.values), the same words the PLC reads over Modbus.
+Built from the node table (pivotd.opcua.table) by pivotd.opcua.build. The values come as
+snapshots of the core (pivotd.opcua.door.SnapshotFeed: at every state change of the core,
+after a call or a write and every 100 ms); :meth:`OpcuaServer.publish` writes the Variables
+whose value changed, so a subscription sees each change. They are the same words the PLC reads
+over Modbus (pivotd.opcua.values).
 
-Commands: the PackML state methods and ``Pivotd.StartJob`` go through
-:meth:`DaemonCore.refusal` first (PackML transition table, PLC watchdog, shutting down) and
-answer ``BadInvalidState`` without changing anything when the core would reject them; an
-accepted one is :meth:`DaemonCore.command` with a sequence number from
-:meth:`DaemonCore.next_command_seq` (ACK_SEQ shows it at once, DONE_SEQ and RESULT_SEQ when its
-job ends). Rights: only an ``operator`` user calls and writes (``BadUserAccessDenied``
-otherwise). A job or tool that is not in the tables: ``BadOutOfRange``. Suspend, Unsuspend,
-ToComplete are not on the instance; SetMachSpeed/SetProduct/SetParameter answer
+In the daemon this server runs in its own process (pivotd.opcua.process, .child) and its door
+is the channel to the daemon; pivotd.opcua.door.InProcessServer runs it beside a core in one
+process (tests).
+
+Commands: the caller's role first (only an ``operator`` user calls and writes:
+``BadUserAccessDenied`` otherwise), then the door: the PackML state methods and
+``Pivotd.StartJob`` go through :meth:`DaemonCore.refusal` (PackML transition table, PLC
+watchdog, shutting down) and answer ``BadInvalidState`` without changing anything when the
+core would reject them; an accepted one is :meth:`DaemonCore.command` with a sequence number
+from :meth:`DaemonCore.next_command_seq` (ACK_SEQ shows it at once, DONE_SEQ and RESULT_SEQ
+when its job ends). A job or tool that is not in the tables: ``BadOutOfRange``. Suspend,
+Unsuspend, ToComplete are not on the instance; SetMachSpeed/SetProduct/SetParameter answer
 ``BadNotSupported`` (the job and tool are Pivotd.Job/Pivotd.ToolId or StartJob's arguments);
 SetUnitMode takes Produce (1) only.
 """
@@ -23,35 +28,26 @@ import asyncio
 import logging
 from collections import Counter
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from asyncua import Server, ua
 from asyncua.common.connection import TransportLimits
 from asyncua.crypto.permission_rules import UserRole
 
 from pivotd.daemon.packml import Command
-from pivotd.errors import (
-    CommandNotAllowed,
-    OpcuaServerError,
-    PlcWatchdogExpired,
-    ShuttingDown,
-)
+from pivotd.errors import OpcuaServerError
 from pivotd.opcua import model, table
 from pivotd.opcua.build import build, data_value, nan_safe, node_id
 from pivotd.opcua.session import CURRENT_USER, PivotdRuleset, SessionLimits, session_factory
 from pivotd.opcua.users import PivotdUserManager
-from pivotd.opcua.values import snapshot, value_of
-from pivotd.plc import registers as reg
-from pivotd.procedure.jobs import JOB_NAMES
+from pivotd.opcua.values import Snapshot, value_of
 
 log = logging.getLogger("pivotd.opcua")
 
-#: how often the Variables are brought up to date (s); 100 ms sampling
-UPDATE_PERIOD_S = 0.1
 #: the largest OPC UA message either way (bytes): 1000 monitored items or a read of a few
-#: thousand values fit; a bigger request is refused at the transport before it is decoded,
-#: so one request cannot hold the event loop (and the PLC's Modbus answers) for long
+#: thousand values fit; a bigger request is refused at the transport before it is decoded
 MAX_MESSAGE_BYTES = 256 * 1024
 
 _POLICIES = {
@@ -59,9 +55,27 @@ _POLICIES = {
     "Basic256Sha256": ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt,
     "Aes256_Sha256_RsaPss": ua.SecurityPolicyType.Aes256Sha256RsaPss_SignAndEncrypt,
 }
-_REFUSAL_NAMES = {CommandNotAllowed.code: "not allowed in this state",
-                  PlcWatchdogExpired.code: "the PLC heartbeat watchdog has expired",
-                  ShuttingDown.code: "shutting down"}
+
+
+@dataclass(frozen=True)
+class Answer:
+    """What a call does: the OPC UA status code, the output arguments (value, VariantType
+    name) and, for a bad argument, one status per input argument."""
+
+    status: int
+    outputs: tuple[tuple[Any, str], ...] = ()
+    input_results: tuple[int, ...] = ()
+
+
+class Door(Protocol):
+    """What the server asks of the daemon (pivotd.opcua.door.CoreDoor, or the channel to
+    it): the answers of the operator's calls and writes (OPC UA status codes)."""
+
+    async def command(self, name: str, command_name: str, unit_mode: int = 0) -> Answer: ...
+
+    async def start_job(self, job: int, tool: int) -> Answer: ...
+
+    async def write(self, register: str, value: int) -> int: ...
 
 
 def _status(code: int) -> ua.StatusCode:
@@ -73,20 +87,20 @@ class OpcuaServer:
 
     Args:
         config: the ``opcua`` section (pivotd.opcua.config.OpcuaConfig).
-        core: the daemon's DaemonCore (or None until :meth:`start` gets it).
+        door: where the operator's calls and writes go (pivotd.opcua.door.CoreDoor or the
+            channel to the daemon); the values come through :meth:`publish`.
         tools: the tool table {id: ToolConfig} (read-only on the server).
         cell_name: the PackML TagID.
         base: the folder relative certificate paths resolve against (the config's).
 
-    :meth:`prepare` loads asyncua's standard address space (~2 s of CPU in a worker thread):
-    the daemon calls it early, beside its warm-up; :meth:`start` builds pivotd's nodes and
-    listens.
+    :meth:`prepare` loads asyncua's standard address space (~2 s of CPU in a worker thread);
+    :meth:`start` builds pivotd's nodes and listens.
     """
 
-    def __init__(self, config: Any, core: Any, tools: Mapping[int, Any], cell_name: str,
-                 base: Path) -> None:
+    def __init__(self, config: Any, door: Door | None, tools: Mapping[int, Any],
+                 cell_name: str, base: Path) -> None:
         self.config = config
-        self.core = core
+        self.door = door
         self._prepared: Server | None = None
         self.tools = dict(tools)
         self.cell_name = cell_name
@@ -102,9 +116,8 @@ class OpcuaServer:
         self.limits = SessionLimits(config.max_sessions, config.max_subscriptions_per_session,
                                     config.max_monitored_items_per_session, self._write)
         self.calls: Counter[str] = Counter()  # "<method> <status name>" -> count
-        self._task: asyncio.Task[None] | None = None
         self._port: int | None = None
-        self._chained_on_state: Any = None
+        self._snapshot: Snapshot | None = None
 
     # --- lifecycle ----------------------------------------------------------------------
     @property
@@ -131,14 +144,16 @@ class OpcuaServer:
             await server.init()
             self._prepared = server
 
-    async def start(self, core: Any = None) -> None:
-        """Build the address space and listen (OpcuaServerError when it cannot)."""
-        if core is not None:
-            self.core = core
+    async def start(self, snap: Snapshot) -> None:
+        """Build the address space with the values of ``snap`` and listen (OpcuaServerError
+        when it cannot)."""
+        if self.door is None:
+            raise ValueError("OpcuaServer.start needs a door")
+        self._snapshot = snap
         config = self.config
         await self.prepare()
         server = self._prepared
-        assert server is not None and self.core is not None
+        assert server is not None
         iserver = server.iserver
         iserver.create_session = session_factory(self.limits).__get__(iserver)  # type: ignore
         iserver.max_connections = config.max_sessions + 4  # room to answer "too many"
@@ -170,7 +185,6 @@ class OpcuaServer:
             got = await server.register_namespace(uri)
             if got != index:
                 raise OpcuaServerError(f"OPC UA namespace {uri} got index {got}, not {index}")
-        snap = self._snapshot()
         build(iserver.node_mgt_service, self.model.nodes, lambda row: value_of(row, snap))
         self._link_methods(iserver)
         try:
@@ -183,13 +197,7 @@ class OpcuaServer:
         self.server = server
         sockets = server.bserver._server.sockets if server.bserver else []  # type: ignore
         self._port = sockets[0].getsockname()[1] if sockets else config.port
-        self._publish()
-        # every state change is published when it happens (a subscription with a queue sees
-        # each one, also a state shorter than the 100 ms update period); the rest is sampled
-        self._chained_on_state = self.core.on_state
-        self.core.on_state = self._on_state
-        self._task = asyncio.get_running_loop().create_task(self._update_loop(),
-                                                            name="opcua-update")
+        self.publish(snap, force=True)
         log.info("OPC UA server on %s (%s)", self.url, ", ".join(config.security))
 
     def _application_uri(self) -> str:
@@ -222,24 +230,7 @@ class OpcuaServer:
                    | CertificateValidatorOptions.PEER_CLIENT)
         server.set_certificate_validator(CertificateValidator(options, store))
 
-    def _on_state(self, old: Any, new: Any) -> None:
-        if self._chained_on_state is not None:
-            self._chained_on_state(old, new)
-        try:
-            self._publish()
-        except Exception:
-            log.exception("OPC UA value update failed")
-
     async def stop(self) -> None:
-        if self.core is not None and self.core.on_state == self._on_state:
-            self.core.on_state = self._chained_on_state
-        if self._task is not None:
-            self._task.cancel()
-            try:
-                await self._task
-            except asyncio.CancelledError:
-                pass
-            self._task = None
         if self.server is not None:
             await self._stop_server(self.server)
             self.server = None
@@ -261,34 +252,23 @@ class OpcuaServer:
             log.warning("OPC UA server stop: %s", exc)
 
     # --- values -------------------------------------------------------------------------
-    def _snapshot(self) -> Any:
-        return snapshot(self.core, self.tools, self.cell_name)
-
-    def _publish(self) -> None:
-        """Write every Variable whose value changed since the last time."""
+    def publish(self, snap: Snapshot, force: bool = False) -> None:
+        """Write every Variable whose value in ``snap`` differs from the last one written."""
+        self._snapshot = snap
         if self.server is None:
             return
-        snap = self._snapshot()
         aspace = self.server.iserver.aspace
+        loop = asyncio.get_running_loop()
         for row in self._variables:
             value = value_of(row, snap)
             key = nan_safe(value) if not isinstance(value, list) else tuple(value)
-            if self._written.get(row.node_id, ()) == key:
+            if not force and self._written.get(row.node_id, ()) == key:
                 continue
             self._written[row.node_id] = key
             dv = data_value(row, value)
             nid = node_id(row.node_id)
             # the address space's own write: data change callbacks, no type re-check cost
-            task = aspace.write_attribute_value(nid, ua.AttributeIds.Value, dv)
-            asyncio.get_running_loop().create_task(task)
-
-    async def _update_loop(self) -> None:
-        while True:
-            await asyncio.sleep(UPDATE_PERIOD_S)
-            try:
-                self._publish()
-            except Exception:
-                log.exception("OPC UA value update failed")
+            loop.create_task(aspace.write_attribute_value(nid, ua.AttributeIds.Value, dv))
 
     # --- methods ------------------------------------------------------------------------
     def _link_methods(self, iserver: Any) -> None:
@@ -314,35 +294,26 @@ class OpcuaServer:
         self.calls[f"{name} {result.name}"] += 1
         return result
 
-    def _refused_state(self, name: str, command: Command) -> ua.StatusCode | None:
-        code = self.core.refusal(command)
-        if not code:
-            return None
-        log.info("OPC UA %s refused in %s: error %d (%s)", name, self.core.state.name, code,
-                 _REFUSAL_NAMES.get(code, ""))
-        return self._count(name, ua.StatusCodes.BadInvalidState)
+    def _answer(self, name: str, answer: Answer) -> Any:
+        """A door's Answer as asyncua's callback result (and counted)."""
+        if answer.input_results:
+            result = ua.CallMethodResult()
+            result.StatusCode = self._count(name, answer.status)
+            result.InputArgumentResults = [_status(code) for code in answer.input_results]
+            return result
+        status = self._count(name, answer.status)
+        if not status.is_good():
+            return status
+        return [ua.Variant(value, getattr(ua.VariantType, kind))
+                for value, kind in answer.outputs]
 
     def _command_callback(self, name: str, command: Command) -> Any:
         async def call(parent: ua.NodeId, *args: ua.Variant) -> Any:
             if not self._operator():
                 return self._count(name, ua.StatusCodes.BadUserAccessDenied)
-            refused = self._refused_state(name, command)
-            if refused is not None:
-                return refused
-            job = tool = 0
-            if command == Command.START:
-                if args and args[0].Value:
-                    return self._count(name, ua.StatusCodes.BadNotSupported)
-                job, tool = self.core.image[reg.JOB], self.core.image[reg.TOOL_ID]
-                if job not in JOB_NAMES or tool not in self.core.tool_ids:
-                    log.info("OPC UA Start refused: Pivotd.Job %d / Pivotd.ToolId %d is not a "
-                             "job and a configured tool", job, tool)
-                    return self._count(name, ua.StatusCodes.BadOutOfRange)
-            seq = self.core.next_command_seq()
-            self.core.command(command, seq, job, tool)
-            self._publish()
-            self._count(name, ua.StatusCodes.Good)
-            return []
+            assert self.door is not None
+            mode = args[0].Value if args and isinstance(args[0].Value, int) else 0
+            return self._answer(name, await self.door.command(name, command.name, mode))
 
         return call
 
@@ -353,23 +324,8 @@ class OpcuaServer:
         values = [a.Value for a in args]
         if len(values) != 2 or not all(isinstance(v, int) for v in values):
             return self._count(name, ua.StatusCodes.BadArgumentsMissing)
-        job, tool = values
-        if job not in JOB_NAMES or tool not in self.core.tool_ids:
-            result = ua.CallMethodResult()
-            result.StatusCode = self._count(name, ua.StatusCodes.BadInvalidArgument)
-            result.InputArgumentResults = [
-                _status(ua.StatusCodes.Good if job in JOB_NAMES else ua.StatusCodes.BadOutOfRange),
-                _status(ua.StatusCodes.Good if tool in self.core.tool_ids
-                        else ua.StatusCodes.BadOutOfRange)]
-            return result
-        refused = self._refused_state(name, Command.START)
-        if refused is not None:
-            return refused
-        seq = self.core.next_command_seq()
-        self.core.command(Command.START, seq, job, tool)
-        self._publish()
-        self._count(name, ua.StatusCodes.Good)
-        return [ua.Variant(seq, ua.VariantType.UInt16)]
+        assert self.door is not None
+        return self._answer(name, await self.door.start_job(*values))
 
     def _base_method_callback(self, name: str) -> Any:
         async def call(parent: ua.NodeId, *args: ua.Variant) -> Any:
@@ -398,13 +354,9 @@ class OpcuaServer:
         if variant is None or variant.VariantType != ua.VariantType.UInt16 \
                 or not isinstance(variant.Value, int):
             return self._count(name, ua.StatusCodes.BadTypeMismatch)
-        address = reg.ADDRESS[row.source.split(":", 1)[1]]
-        if address == reg.HEARTBEAT_IN:
-            self.core.heartbeat_in(variant.Value)
-        elif await self.core.write_registers(address, [variant.Value]) != 0:
-            return self._count(name, ua.StatusCodes.BadOutOfRange)
-        self._publish()
-        return self._count(name, ua.StatusCodes.Good)
+        assert self.door is not None
+        status = await self.door.write(row.source.split(":", 1)[1], variant.Value)
+        return self._count(name, status)
 
     # --- observability ------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:

@@ -76,7 +76,7 @@ class StatusHub:
         self.config_hash = config_hash
         self.plc_address = plc_address
         self.watchdog_s = watchdog_s
-        #: the OPC UA server (pivotd.opcua.server.OpcuaServer) when it runs: its stats()
+        #: the OPC UA server (pivotd.opcua.process.OpcuaProcess) when it runs: its stats()
         self.opcua: Any = None
         self.storage = storage
         self.started = time.time()
@@ -415,17 +415,20 @@ class StatusHub:
         return ""
 
     def opcua_status(self) -> dict[str, Any] | None:
-        """The OPC UA server's URL, sessions and calls (None: not running)."""
+        """The OPC UA server's URL, sessions and calls (None: not configured; ``running``
+        false and ``url`` None while its process is being started again)."""
         server = self.opcua
         if server is None:
             return None
         try:
             stats = server.stats()
-            url = server.url
+            running = bool(getattr(server, "running", True))
+            url = server.url if running else None
         except Exception:  # stopping
             return None
         calls = stats["calls"]
-        return {"url": url, "sessions": stats["sessions"],
+        return {"url": url, "running": running, "restarts": stats.get("restarts", 0),
+                "sessions": stats["sessions"],
                 "calls": sum(calls.values()),
                 "refused_calls": sum(n for k, n in calls.items() if not k.endswith(" Good")),
                 "refused_logins": stats["refused_logins"], "limits": stats["refused"]}

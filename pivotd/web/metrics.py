@@ -41,6 +41,8 @@ pivotd_robot_up                                 robot link up, no fault, no e-st
 pivotd_camera_ok{camera}                        camera open and grabbing (1/0)
 pivotd_plc_watchdog_trips_total                 PLC heartbeat watchdog trips
 pivotd_plc_watchdog_tripped                     tripped now (1/0)
+pivotd_opcua_up                                 OPC UA server process listening (1/0)
+pivotd_opcua_restarts_total                     OPC UA server process started again after dying
 pivotd_opcua_sessions                           OPC UA sessions open now (when the server runs)
 pivotd_opcua_calls_total{method,status}         OPC UA method calls and writes by status name
 pivotd_opcua_refused_total{what}                sessions/subscriptions/monitored items at a
@@ -148,6 +150,13 @@ class _LiveCollector(Collector):
         if server is None:
             return
         stats = server.stats()
+        up = GaugeMetricFamily("pivotd_opcua_up", "OPC UA server process listening (1/0)")
+        up.add_metric([], 1.0 if getattr(server, "running", True) else 0.0)
+        yield up
+        restarts = CounterMetricFamily("pivotd_opcua_restarts", "OPC UA server process started "
+                                       "again after dying")
+        restarts.add_metric([], float(stats.get("restarts", 0)))
+        yield restarts
         sessions = GaugeMetricFamily("pivotd_opcua_sessions", "OPC UA sessions open now")
         sessions.add_metric([], float(stats["sessions"]))
         yield sessions

@@ -12,7 +12,7 @@ from asyncua import Client, ua
 
 from pivotd.config import ToolConfig
 from pivotd.opcua.config import OpcuaConfig, OpcuaUser
-from pivotd.opcua.server import OpcuaServer
+from pivotd.opcua.door import InProcessServer
 from pivotd.opcua.users import hash_password
 from tests.daemon_plc.plc_support import Cell, cell
 
@@ -37,7 +37,7 @@ def nid(path: str) -> ua.NodeId:
 class Both:
     """The cell's two doors: ``plc`` (Modbus, tests/daemon_plc) and ``opcua`` (the server)."""
 
-    def __init__(self, plc: Cell, server: OpcuaServer) -> None:
+    def __init__(self, plc: Cell, server: InProcessServer) -> None:
         self.plc = plc
         self.server = server
         self.core = plc.core
@@ -59,7 +59,7 @@ async def both(config: OpcuaConfig | None = None, **core_kwargs: Any
                ) -> AsyncIterator[Both]:
     config = config or OpcuaConfig(port=0, users=USERS)
     async with cell(**core_kwargs) as plc:
-        server = OpcuaServer(config, plc.core, TOOLS, "cell-a", Path("."))
+        server = InProcessServer(config, plc.core, TOOLS, "cell-a", Path("."))
         await server.start()
         try:
             yield Both(plc, server)

@@ -120,3 +120,75 @@ def test_a_port_in_use(tmp_path: Path, caplog) -> None:
 
         asyncio.run(logged())
         assert any("error 605" in r.getMessage() for r in caplog.records)
+
+
+def test_a_dead_server_process_is_started_again(tmp_path: Path, caplog) -> None:
+    """The OPC UA server runs in a process of its own: killed, it is started again, serves
+    the same core (a Reset over OPC UA reaches it) and the restart is logged and counted."""
+    import os
+    import signal
+
+    service = Service(_config(tmp_path), job_maker=fake_jobs.make_job, notifier=Notifier(""))
+
+    async def scenario() -> None:
+        await service.start()
+        try:
+            server = service.opcua
+            assert server is not None and service.core is not None
+            pid = server.pid
+            assert pid is not None and pid != os.getpid()
+            os.kill(pid, signal.SIGKILL)
+            for _ in range(200):  # the restart waits 1 s, the new process ~2-3 s to listen
+                await asyncio.sleep(0.05)
+                if server.running and server.pid != pid:
+                    break
+            else:
+                raise AssertionError("the OPC UA server process was not started again")
+            assert server.stats()["restarts"] == 1
+            client = Client(server.url, timeout=5)
+            client.set_user("op")
+            client.set_password("op-secret")
+            async with client:
+                await _node(client, "Cell.BaseStateMachine.MachineState").call_method(
+                    ua.NodeId("Cell.BaseStateMachine.MachineState.Reset", 3))
+                await service.core.wait_state(State.IDLE, timeout=10)
+                await asyncio.sleep(0.3)  # the next snapshot
+                assert (await _node(client, f"{ESM}.CurrentState").read_value()).Text == "Idle"
+        finally:
+            await service.stop()
+
+    asyncio.run(asyncio.wait_for(scenario(), 120))
+    assert any(r.levelname == "ERROR" and "OPC UA server process ended" in r.getMessage()
+               for r in caplog.records)
+
+
+@pytest.mark.slow
+def test_the_server_process_ends_with_a_killed_daemon(tmp_path: Path) -> None:
+    import os
+    import signal
+    import time
+
+    from tests.daemon_service.daemon_proc import Daemon
+    from tests.opcua.test_opcua_memory import _opcua_process
+
+    daemon = Daemon(tmp_path, extra=["--set", "opcua.port=0"])
+    try:
+        daemon.wait_ready(60)
+        server_pid = _opcua_process(daemon.proc.pid)
+        daemon.proc.send_signal(signal.SIGKILL)
+        daemon.proc.wait(10)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            try:
+                os.kill(server_pid, 0)
+            except ProcessLookupError:
+                break
+            try:  # our grandchild now: reap it if it was re-parented to us
+                os.waitpid(server_pid, os.WNOHANG)
+            except ChildProcessError:
+                pass
+            time.sleep(0.05)
+        else:
+            raise AssertionError("the OPC UA server process outlived the daemon")
+    finally:
+        daemon.terminate()

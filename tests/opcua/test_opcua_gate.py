@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from pivotd.daemon.core import DaemonCore
 from pivotd.daemon.packml import Command, State
 from pivotd.opcua.config import OpcuaConfig
-from pivotd.opcua.server import OpcuaServer
+from pivotd.opcua.door import InProcessServer
 from pivotd.opcua.session import CURRENT_USER
 from pivotd.plc import registers as reg
 from tests.daemon_plc.plc_support import FakeStore, JobFactory
@@ -67,7 +67,7 @@ def test_state_methods_follow_the_oracle(method: str, state: State, role: str, t
                                          held_seq: int) -> None:
     async def body() -> None:
         core = DaemonCore(JobFactory(step_s=10.0), TOOLS.keys(), FakeStore())
-        server = OpcuaServer(OpcuaConfig(port=0, users=USERS), core, TOOLS, "cell",
+        server = InProcessServer(OpcuaConfig(port=0, users=USERS), core, TOOLS, "cell",
                              Path("."))
         core._machine.state = state  # the state under test, as if reached
         core.image.set_u16(reg.STATE, state)

@@ -1,4 +1,5 @@
-"""The memory a flood of OPC UA clients costs the daemon (a `pivotd run` subprocess): sessions
+"""The memory a flood of OPC UA clients costs the daemon (a `pivotd run` subprocess and its
+OPC UA server process): sessions
 to the cap, each with its monitored items to the cap on a variable that changes every 100 ms,
 then all of them vanishing without a word (their queues fill until the session timeout). The
 daemon's resident memory grows by less than MEMORY_BOUND_MB, the PLC is answered throughout
@@ -35,6 +36,21 @@ def _rss_mb(pid: int) -> float:
     return int(match.group(1)) / 1024
 
 
+def _opcua_process(pid: int) -> int:
+    """The pid of the daemon's OPC UA server process (pivotd.opcua.child)."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            cmdline = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid and b"pivotd.opcua.child" in cmdline:
+            return int(entry.name)
+    raise AssertionError(f"no OPC UA server process under the daemon {pid}")
+
+
 def _items(subscription_id: int, first: int, count: int) -> ua.CreateMonitoredItemsParameters:
     params = ua.CreateMonitoredItemsParameters()
     params.SubscriptionId = subscription_id
@@ -69,14 +85,19 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
         assert match, ready
         url = match.group(1)
         pid = daemon.proc.pid
+        server_pid = _opcua_process(pid)  # the flood lands there, the daemon is counted too
         time.sleep(1.0)
-        before = _rss_mb(pid)
+
+        def rss() -> float:
+            return _rss_mb(pid) + _rss_mb(server_pid)
+
+        before = rss()
         peak = [before]
         sampling = True
 
         def sample() -> None:
             while sampling:
-                peak[0] = max(peak[0], _rss_mb(pid))
+                peak[0] = max(peak[0], rss())
                 time.sleep(0.05)
 
         sampler = threading.Thread(target=sample, daemon=True)
@@ -135,7 +156,8 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
         sampling = False
         sampler.join(5)
         grown = peak[0] - before
-        print(f"daemon RSS {before:.1f} MB before, peak {peak[0]:.1f} MB: +{grown:.1f} MB")
+        print(f"daemon + OPC UA server process RSS {before:.1f} MB before, peak "
+              f"{peak[0]:.1f} MB: +{grown:.1f} MB")
         assert grown < MEMORY_BOUND_MB, grown
         # the PLC answered every read within its client's timeout (latency: benchmarks/opcua.py)
         assert not failures and len(polled) > 50, (failures, len(polled))

@@ -11,7 +11,7 @@ from asyncua import ua
 
 from pivotd.daemon.packml import State
 from pivotd.opcua.config import OpcuaConfig
-from pivotd.opcua.server import UPDATE_PERIOD_S
+from pivotd.opcua.door import UPDATE_PERIOD_S
 from pivotd.plc import registers as reg
 from tests.daemon_plc.plc_support import POSES, TCP_MM, JobFactory, run
 from tests.opcua.opcua_support import (

@@ -53,7 +53,7 @@
     health("h-camera-y", h.camera_y);
     text("h-plc", h.plc_clients === null ? "n/a" : String(h.plc_clients) + (s.plc.address ? " on " + s.plc.address : ""));
     const u = s.opcua;
-    text("h-opcua", u ? u.sessions + " sessions on " + u.url + ", " + u.calls + " calls (" + u.refused_calls + " refused)" : "off");
+    text("h-opcua", !u ? "off" : !u.running ? "server process restarting (" + u.restarts + " restarts)" : u.sessions + " sessions on " + u.url + ", " + u.calls + " calls (" + u.refused_calls + " refused)" + (u.restarts ? ", " + u.restarts + " restarts" : ""));
     const w = h.watchdog;
     const el = $("h-watchdog");
     if (!w.enabled) { el.textContent = "off"; el.className = ""; }
