@@ -707,10 +707,11 @@ class Service:
             except (TimeoutError, Exception) as exc:  # closing goes on regardless
                 log.warning("status page / MQTT stop: %s", exc or "timeout")
         if self._opcua_prepared is not None:  # start-up ended before the server started
-            preparing = self._opcua_prepared[1]
+            server, preparing = self._opcua_prepared
             self._opcua_prepared = None
             preparing.cancel()
             await asyncio.gather(preparing, return_exceptions=True)
+            await server.stop()  # its process, started by prepare
         if self.opcua is not None:
             try:
                 await asyncio.wait_for(self.opcua.stop(), 1.5)
