@@ -227,26 +227,31 @@ class OpcuaProcess:
         try:
             while True:
                 message = await channel.receive()
-                op = message.get("op")
-                if op == "call":
-                    task = asyncio.get_running_loop().create_task(self._answer(channel,
-                                                                               message))
-                    self._calls.add(task)
-                    task.add_done_callback(self._calls.discard)
-                elif op == "stats":
-                    self._stats = dict(message["stats"])
-                elif op == "log":
-                    logging.getLogger(str(message["name"])).log(int(message["level"]), "%s",
-                                                                message["message"])
-                elif op == "error":
-                    future = self._waiting.get("started")
-                    if future is not None and not future.done():
-                        future.set_exception(OpcuaServerError(message["message"]))
-                elif op in self._waiting and not self._waiting[op].done():
-                    self._waiting[op].set_result(message)
+                try:
+                    self._dispatch(channel, message)
+                except Exception:  # one bad message must not stop the link
+                    log.exception("OPC UA server process: message %r", message.get("op"))
         except ChannelClosed:
             pass
         await self._ended(channel)
+
+    def _dispatch(self, channel: Channel, message: dict[str, Any]) -> None:
+        op = message.get("op")
+        if op == "call":
+            task = asyncio.get_running_loop().create_task(self._answer(channel, message))
+            self._calls.add(task)
+            task.add_done_callback(self._calls.discard)
+        elif op == "stats":
+            self._stats = dict(message["stats"])
+        elif op == "log":
+            logging.getLogger(str(message["name"])).log(int(message["level"]), "%s",
+                                                        message["message"])
+        elif op == "error":
+            future = self._waiting.get("started")
+            if future is not None and not future.done():
+                future.set_exception(OpcuaServerError(message["message"]))
+        elif op in self._waiting and not self._waiting[op].done():
+            self._waiting[op].set_result(message)
 
     async def _answer(self, channel: Channel, message: dict[str, Any]) -> None:
         kind, args = message["kind"], message["args"]
