@@ -22,9 +22,14 @@ and the checks:
 * every result the PLC saw (RESULT_SEQ, RESULT_CODE, TCP) is in the history, once, with the
   same code and TCP; no torn line (results.jsonl.torn absent, every line a JSON object);
 * the report folders within ``reports.keep`` at the end;
-* RSS and PSS slope <= 20 MB per 1000 jobs after warm-up (noise: the allocator keeps freed
-  pages; judged from 100 jobs after the warm-up on), fds and threads slope ~0 (|slope| < 1
-  per 1000 jobs).
+* RSS and USS (the pages only the process maps: Private_Clean + Private_Dirty) slope <= 20
+  MB per 1000 jobs after warm-up (noise: the allocator keeps freed pages; judged from 100
+  jobs after the warm-up on), fds and threads slope ~0 (|slope| < 1 per 1000 jobs). PSS is
+  printed but not judged: it splits each library page among the processes that map it, so
+  the daemon group's PSS moves by tens of MB when the set of processes mapping those pages
+  changes (the transient report worker, the sim's render processes counted apart), with no
+  process's own memory changing (a 1000-job run: PSS samples alternating between ~540 and
+  ~590 MB over jobs 150-300 while RSS stayed flat).
 
 Run: .venv/bin/python benchmarks/soak.py [--jobs 1000] [--time-scale 50] [--frame-px 1024]
 A quick look: --jobs 30. Exit 1 when a check fails.
@@ -91,14 +96,27 @@ def status_field(pid: int, name: str) -> int:
     return 0
 
 
-def pss_kb(pid: int) -> int:
+def _rollup(pid: int) -> dict[str, int]:
+    out: dict[str, int] = {}
     try:
         for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
-            if line.startswith("Pss:"):
-                return int(line.split()[1])
+            name, _, rest = line.partition(":")
+            parts = rest.split()
+            if len(parts) == 2 and parts[1] == "kB":
+                out[name] = int(parts[0])
     except OSError:
         pass
-    return 0
+    return out
+
+
+def pss_kb(pid: int) -> int:
+    return _rollup(pid).get("Pss", 0)
+
+
+def uss_kb(pid: int) -> int:
+    """Unique set size: the pages only this process maps (what a leak grows)."""
+    rollup = _rollup(pid)
+    return rollup.get("Private_Clean", 0) + rollup.get("Private_Dirty", 0)
 
 
 def fd_count(pid: int) -> int:
@@ -244,6 +262,7 @@ async def soak(args: argparse.Namespace, folder: Path) -> dict[str, Any]:
                     "rss_mb": (status_field(pid, "VmRSS")
                                + sum(status_field(p, "VmRSS") for p in workers)) / 1024.0,
                     "pss_mb": (pss_kb(pid) + sum(pss_kb(p) for p in workers)) / 1024.0,
+                    "uss_mb": (uss_kb(pid) + sum(uss_kb(p) for p in workers)) / 1024.0,
                     "daemon_rss_mb": status_field(pid, "VmRSS") / 1024.0,
                     "sim_rss_mb": sum(status_field(p, "VmRSS") for p in sim_pids) / 1024.0,
                     "fds": fd_count(pid) + sum(fd_count(p) for p in workers),
@@ -343,8 +362,8 @@ def main() -> int:
     tail = samples[warm:]
     lost, torn, mismatched = check_history(out["state"], out["seen"])
     figures = {name: slope_per_1000([s[name] for s in tail])
-               for name in ("rss_mb", "pss_mb", "daemon_rss_mb", "sim_rss_mb", "fds", "threads",
-                            "log_bytes", "reports_bytes", "state_bytes")}
+               for name in ("rss_mb", "pss_mb", "uss_mb", "daemon_rss_mb", "sim_rss_mb", "fds",
+                            "threads", "log_bytes", "reports_bytes", "state_bytes")}
     jobs = len(samples)
     wall = samples[-1]["wall_s"]
     keep = out["config"].reports.keep
@@ -355,7 +374,9 @@ def main() -> int:
     print(f"after warm-up (jobs {warm + 1}..{jobs}), slope per 1000 jobs:")
     print(f"  RSS daemon + workers {figures['rss_mb']:+8.1f} MB   (now {final['rss_mb']:.0f} "
           f"MB; daemon alone {final['daemon_rss_mb']:.0f} MB, {figures['daemon_rss_mb']:+.1f})")
-    print(f"  PSS daemon + workers {figures['pss_mb']:+8.1f} MB   (now {final['pss_mb']:.0f} MB)")
+    print(f"  USS daemon + workers {figures['uss_mb']:+8.1f} MB   (now {final['uss_mb']:.0f} MB)")
+    print(f"  PSS daemon + workers {figures['pss_mb']:+8.1f} MB   (now {final['pss_mb']:.0f} MB; "
+          "not judged, see the docstring)")
     print(f"  RSS sim renderers    {figures['sim_rss_mb']:+8.1f} MB   (now "
           f"{final['sim_rss_mb']:.0f} MB, counted apart)")
     print(f"  file descriptors     {figures['fds']:+8.2f}      (now {final['fds']})")
@@ -375,11 +396,11 @@ def main() -> int:
           f"{mismatched} different")
     checks = {
         "0 lost, torn or different results": lost == torn == mismatched == 0,
-        f"RSS and PSS slope <= {RSS_SLOPE_LIMIT_MB:g} MB / 1000 jobs"
+        f"RSS and USS slope <= {RSS_SLOPE_LIMIT_MB:g} MB / 1000 jobs"
         + ("" if len(tail) >= MIN_SLOPE_JOBS else
            f" (not judged: {len(tail)} jobs after warm-up, < {MIN_SLOPE_JOBS})"):
             len(tail) < MIN_SLOPE_JOBS or (figures["rss_mb"] <= RSS_SLOPE_LIMIT_MB
-                                           and figures["pss_mb"] <= RSS_SLOPE_LIMIT_MB),
+                                           and figures["uss_mb"] <= RSS_SLOPE_LIMIT_MB),
         "fds and threads flat": abs(figures["fds"]) < COUNT_SLOPE_LIMIT
         and abs(figures["threads"]) < COUNT_SLOPE_LIMIT,
         "reports within reports.keep": final["reports"] <= keep.count
