@@ -24,7 +24,8 @@ from asyncua import ua
 
 from pivotd.errors import PivotdError
 from pivotd.opcua.channel import Channel, ChannelClosed
-from pivotd.opcua.server import Answer, OpcuaServer
+from pivotd.opcua.server import OpcuaServer
+from pivotd.opcua.status import Answer
 
 #: how long a call waits for the daemon's answer (s) before it answers BadTimeout
 CALL_TIMEOUT_S = 5.0

@@ -1,5 +1,6 @@
 """The DaemonCore side of the OPC UA door: what a call, a write and the served values do to
-and read from the core, apart from asyncua.
+and read from the core, apart from asyncua (the daemon does not import it: only the server
+process does).
 
 The asyncua server (pivotd.opcua.server) runs in its own process (pivotd.opcua.process):
 decoding and answering OPC UA requests then never holds the daemon's event loop, so a client
@@ -12,7 +13,6 @@ role itself (its sessions know the users) and hands the rest to a door:
 * :class:`SnapshotFeed` - the values: a snapshot of the core at every state change and every
   100 ms, given to a sink (the in-process server, or the channel to the server process) when
   anything in it changed.
-* :class:`InProcessServer` - the server with both in one process (tests).
 """
 
 from __future__ import annotations
@@ -21,14 +21,18 @@ import asyncio
 import logging
 import pickle
 from collections.abc import Callable, Mapping
-from pathlib import Path
 from typing import Any
-
-from asyncua import ua
 
 from pivotd.daemon.packml import Command
 from pivotd.errors import CommandNotAllowed, PlcWatchdogExpired, ShuttingDown
-from pivotd.opcua.server import Answer, OpcuaServer
+from pivotd.opcua.status import (
+    BAD_INVALID_ARGUMENT,
+    BAD_INVALID_STATE,
+    BAD_NOT_SUPPORTED,
+    BAD_OUT_OF_RANGE,
+    GOOD,
+    Answer,
+)
 from pivotd.opcua.values import Snapshot, snapshot
 from pivotd.plc import registers as reg
 from pivotd.procedure.jobs import JOB_NAMES
@@ -41,8 +45,6 @@ UPDATE_PERIOD_S = 0.1
 _REFUSAL_NAMES = {CommandNotAllowed.code: "not allowed in this state",
                   PlcWatchdogExpired.code: "the PLC heartbeat watchdog has expired",
                   ShuttingDown.code: "shutting down"}
-
-GOOD = ua.StatusCodes.Good
 
 
 class CoreDoor:
@@ -60,7 +62,7 @@ class CoreDoor:
             return None
         log.info("OPC UA %s refused in %s: error %d (%s)", name, self.core.state.name, code,
                  _REFUSAL_NAMES.get(code, ""))
-        return Answer(ua.StatusCodes.BadInvalidState)
+        return Answer(BAD_INVALID_STATE)
 
     async def command(self, name: str, command_name: str, unit_mode: int = 0) -> Answer:
         """A PackML state method (Reset, Start, ...); Start takes the job and the tool of
@@ -72,12 +74,12 @@ class CoreDoor:
         job = tool = 0
         if command == Command.START:
             if unit_mode:
-                return Answer(ua.StatusCodes.BadNotSupported)
+                return Answer(BAD_NOT_SUPPORTED)
             job, tool = self.core.image[reg.JOB], self.core.image[reg.TOOL_ID]
             if job not in JOB_NAMES or tool not in self.core.tool_ids:
                 log.info("OPC UA Start refused: Pivotd.Job %d / Pivotd.ToolId %d is not a "
                          "job and a configured tool", job, tool)
-                return Answer(ua.StatusCodes.BadOutOfRange)
+                return Answer(BAD_OUT_OF_RANGE)
         self.core.command(command, self.core.next_command_seq(), job, tool)
         self.changed()
         return Answer(GOOD)
@@ -85,9 +87,9 @@ class CoreDoor:
     async def start_job(self, job: int, tool: int) -> Answer:
         """Pivotd.StartJob(job, tool): the command's sequence number (UInt16)."""
         if job not in JOB_NAMES or tool not in self.core.tool_ids:
-            return Answer(ua.StatusCodes.BadInvalidArgument, input_results=(
-                GOOD if job in JOB_NAMES else ua.StatusCodes.BadOutOfRange,
-                GOOD if tool in self.core.tool_ids else ua.StatusCodes.BadOutOfRange))
+            return Answer(BAD_INVALID_ARGUMENT, input_results=(
+                GOOD if job in JOB_NAMES else BAD_OUT_OF_RANGE,
+                GOOD if tool in self.core.tool_ids else BAD_OUT_OF_RANGE))
         refused = self._refused_state("StartJob", Command.START)
         if refused is not None:
             return refused
@@ -102,7 +104,7 @@ class CoreDoor:
         if address == reg.HEARTBEAT_IN:
             self.core.heartbeat_in(value)
         elif await self.core.write_registers(address, [value]) != 0:
-            return ua.StatusCodes.BadOutOfRange
+            return BAD_OUT_OF_RANGE
         self.changed()
         return GOOD
 
@@ -171,22 +173,3 @@ class SnapshotFeed:
             except Exception:
                 log.exception("OPC UA value update failed")
 
-
-class InProcessServer(OpcuaServer):
-    """The OPC UA server beside its core in one process, with a CoreDoor and a SnapshotFeed
-    of its own (tests: the server's logic without a process between)."""
-
-    def __init__(self, config: Any, core: Any, tools: Mapping[int, Any], cell_name: str,
-                 base: Path) -> None:
-        super().__init__(config, None, tools, cell_name, base)
-        self.core = core
-        self.feed = SnapshotFeed(core, tools, cell_name, self.publish)
-        self.door = CoreDoor(core, changed=self.feed.poke)
-
-    async def start(self, snap: Snapshot | None = None) -> None:
-        await super().start(snap or self.feed.snapshot())
-        self.feed.start()
-
-    async def stop(self) -> None:
-        await self.feed.stop()
-        await super().stop()

@@ -21,7 +21,9 @@ the daemon closes its end of the socket pair (also when the daemon is killed).
 from __future__ import annotations
 
 import asyncio
+import errno
 import logging
+import os
 import socket
 import subprocess
 import sys
@@ -31,6 +33,7 @@ from typing import Any
 
 from pivotd.errors import OpcuaServerError
 from pivotd.opcua.channel import Channel, ChannelClosed
+from pivotd.opcua.status import BAD_INTERNAL_ERROR, Answer
 
 log = logging.getLogger("pivotd.opcua")
 
@@ -121,9 +124,7 @@ class OpcuaProcess:
             return
         parent_end, child_end = socket.socketpair()
         try:
-            self._proc = await asyncio.create_subprocess_exec(
-                sys.executable, "-m", "pivotd.opcua.child", str(child_end.fileno()),
-                pass_fds=(child_end.fileno(),), stdin=subprocess.DEVNULL)
+            self._proc = await self._spawn(child_end.fileno())
         except OSError as exc:
             parent_end.close()
             raise OpcuaServerError(f"opcua: cannot start the OPC UA server process ({exc})"
@@ -138,6 +139,27 @@ class OpcuaProcess:
                             "log_level": logging.getLogger("pivotd").getEffectiveLevel()})
         await self._wait("prepared", PREPARE_TIMEOUT_S)
 
+    @staticmethod
+    async def _spawn(fd: int) -> asyncio.subprocess.Process:
+        """``python -m pivotd.opcua.child FD``. The environment goes as a copy: with none,
+        the vfork'd child reads the C ``environ`` while the daemon's other threads run. A
+        start that fails with EFAULT or EAGAIN (seen about once in six daemon starts on a
+        loaded 2-core machine, "Bad address" from the exec) is tried again, up to 3 times."""
+        def spawn() -> Any:
+            return asyncio.create_subprocess_exec(
+                sys.executable, "-m", "pivotd.opcua.child", str(fd), pass_fds=(fd,),
+                stdin=subprocess.DEVNULL, env=dict(os.environ))
+
+        for attempt in (1, 2):
+            try:
+                return await spawn()
+            except OSError as exc:
+                if exc.errno not in (errno.EFAULT, errno.EAGAIN):
+                    raise
+                log.warning("OPC UA server process: start failed (%s), trying again", exc)
+                await asyncio.sleep(0.05 * attempt)
+        return await spawn()
+
     async def start(self, core: Any) -> None:
         """Serve ``core``: the process builds the address space and listens."""
         from pivotd.opcua.door import CoreDoor, SnapshotFeed
@@ -148,8 +170,7 @@ class OpcuaProcess:
             self._door = CoreDoor(core, changed=self._feed.poke)
         await self.prepare()
         await self._listen()
-        self._feed.start()
-        log.info("OPC UA server on %s (%s)", self.url, ", ".join(self.config.security))
+        self._feed.start()  # the server process has logged "OPC UA server on ..."
 
     async def _listen(self) -> None:
         assert self._channel is not None and self._feed is not None
@@ -264,12 +285,7 @@ class OpcuaProcess:
                 answer = await self._door.write(*args)
         except Exception:
             log.exception("OPC UA %s %r failed", kind, args)
-            from asyncua import ua
-
-            from pivotd.opcua.server import Answer
-
-            bad = ua.StatusCodes.BadInternalError
-            answer = bad if kind == "write" else Answer(bad)
+            answer = BAD_INTERNAL_ERROR if kind == "write" else Answer(BAD_INTERNAL_ERROR)
         try:
             channel.send({"op": "reply", "id": message["id"], "answer": answer})
         except ChannelClosed:

@@ -7,8 +7,8 @@ whose value changed, so a subscription sees each change. They are the same words
 over Modbus (pivotd.opcua.values).
 
 In the daemon this server runs in its own process (pivotd.opcua.process, .child) and its door
-is the channel to the daemon; pivotd.opcua.door.InProcessServer runs it beside a core in one
-process (tests).
+is the channel to the daemon; pivotd.opcua.inprocess runs it beside a core in one process
+(tests).
 
 Commands: the caller's role first (only an ``operator`` user calls and writes:
 ``BadUserAccessDenied`` otherwise), then the door: the PackML state methods and
@@ -28,7 +28,6 @@ import asyncio
 import logging
 from collections import Counter
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -41,6 +40,7 @@ from pivotd.errors import OpcuaServerError
 from pivotd.opcua import model, table
 from pivotd.opcua.build import build, data_value, nan_safe, node_id
 from pivotd.opcua.session import CURRENT_USER, PivotdRuleset, SessionLimits, session_factory
+from pivotd.opcua.status import Answer
 from pivotd.opcua.users import PivotdUserManager
 from pivotd.opcua.values import Snapshot, value_of
 
@@ -55,16 +55,6 @@ _POLICIES = {
     "Basic256Sha256": ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt,
     "Aes256_Sha256_RsaPss": ua.SecurityPolicyType.Aes256Sha256RsaPss_SignAndEncrypt,
 }
-
-
-@dataclass(frozen=True)
-class Answer:
-    """What a call does: the OPC UA status code, the output arguments (value, VariantType
-    name) and, for a bad argument, one status per input argument."""
-
-    status: int
-    outputs: tuple[tuple[Any, str], ...] = ()
-    input_results: tuple[int, ...] = ()
 
 
 class Door(Protocol):
@@ -363,3 +353,4 @@ class OpcuaServer:
         """Sessions, calls and refusals (status page, /metrics)."""
         return {"sessions": self.sessions, "calls": dict(self.calls),
                 "refused_logins": self.users.refused, "refused": dict(self.limits.refused)}
+

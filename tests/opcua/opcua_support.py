@@ -12,7 +12,7 @@ from asyncua import Client, ua
 
 from pivotd.config import ToolConfig
 from pivotd.opcua.config import OpcuaConfig, OpcuaUser
-from pivotd.opcua.door import InProcessServer
+from pivotd.opcua.inprocess import InProcessServer
 from pivotd.opcua.users import hash_password
 from tests.daemon_plc.plc_support import Cell, cell
 

@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from pivotd.daemon.core import DaemonCore
 from pivotd.daemon.packml import Command, State
 from pivotd.opcua.config import OpcuaConfig
-from pivotd.opcua.door import InProcessServer
+from pivotd.opcua.inprocess import InProcessServer
 from pivotd.opcua.session import CURRENT_USER
 from pivotd.plc import registers as reg
 from tests.daemon_plc.plc_support import FakeStore, JobFactory

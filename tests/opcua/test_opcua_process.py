@@ -14,7 +14,7 @@ from pivotd.daemon.core import DaemonCore
 from pivotd.opcua import child
 from pivotd.opcua.channel import Channel, ChannelClosed
 from pivotd.opcua.door import CoreDoor, SnapshotFeed
-from pivotd.opcua.server import Answer
+from pivotd.opcua.status import Answer
 from pivotd.plc import registers as reg
 from tests.daemon_plc.plc_support import FakeStore, JobFactory
 from tests.opcua.opcua_support import TOOLS
@@ -105,3 +105,22 @@ def test_the_feed_sends_a_snapshot_only_when_the_core_changed() -> None:
         assert len(sent) == 4
 
     asyncio.run(body())
+
+
+def test_the_daemons_status_codes_are_those_of_the_standard() -> None:
+    from pivotd.opcua import status
+
+    for name, value in status.CODES.items():
+        assert getattr(ua.StatusCodes, name) == value, name
+
+
+def test_the_daemon_does_not_import_asyncua() -> None:
+    """Only the server process does (its ~28 MB stay out of the daemon)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, pivotd.daemon.service, pivotd.opcua.process, pivotd.opcua.door; "
+            "print('asyncua' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"
