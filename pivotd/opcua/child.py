@@ -24,6 +24,7 @@ from asyncua import ua
 
 from pivotd.errors import PivotdError
 from pivotd.opcua.channel import Channel, ChannelClosed
+from pivotd.opcua.ns0 import ensure_shelf
 from pivotd.opcua.server import OpcuaServer
 from pivotd.opcua.status import Answer
 
@@ -109,7 +110,7 @@ async def serve(fd: int) -> None:
     logging.getLogger("asyncua").setLevel(logging.ERROR)  # dropped sockets, bad passwords
     door = RemoteDoor(channel)
     server = OpcuaServer(init["config"], door, init["tools"], init["cell_name"], init["base"])
-    await server.prepare()
+    await server.prepare(await ensure_shelf())
     channel.send({"op": "prepared"})
     stats_task: asyncio.Task[None] | None = None
     try:

@@ -37,7 +37,7 @@ from asyncua.crypto.permission_rules import UserRole
 
 from pivotd.daemon.packml import Command
 from pivotd.errors import OpcuaServerError
-from pivotd.opcua import model, table
+from pivotd.opcua import model, publish, table
 from pivotd.opcua.build import build, data_value, nan_safe, node_id
 from pivotd.opcua.session import CURRENT_USER, PivotdRuleset, SessionLimits, session_factory
 from pivotd.opcua.status import Answer
@@ -45,6 +45,8 @@ from pivotd.opcua.users import PivotdUserManager
 from pivotd.opcua.values import Snapshot, value_of
 
 log = logging.getLogger("pivotd.opcua")
+
+publish.install()  # at most 2 000 data changes a Publish response (asyncua sends them all)
 
 #: the largest OPC UA message either way (bytes): 1000 monitored items or a read of a few
 #: thousand values fit; a bigger request is refused at the transport before it is decoded
@@ -127,11 +129,12 @@ class OpcuaServer:
     def _path(self, value: Path) -> Path:
         return value if value.is_absolute() else self.base / value
 
-    async def prepare(self) -> None:
-        """The standard address space (asyncua loads it in a worker thread)."""
+    async def prepare(self, ns0_shelf: Path | None = None) -> None:
+        """The standard address space: asyncua builds it in a worker thread (~2-4 s of CPU,
+        ~55 MB), or loads its nodes from ``ns0_shelf`` (pivotd.opcua.ns0) as they are used."""
         if self._prepared is None:
             server = Server(user_manager=self.users)  # type: ignore[arg-type]
-            await server.init()
+            await server.init(ns0_shelf)
             self._prepared = server
 
     async def start(self, snap: Snapshot) -> None:

@@ -76,6 +76,7 @@ def test_unit_contract() -> None:
     assert service["Restart"] == "on-failure"
     assert "WatchdogSec" in service and service["TimeoutStopSec"] == "15s"
     assert service["User"] == "pivotd" and service["StateDirectory"] == "pivotd"
+    assert service["CacheDirectory"] == "pivotd"  # the OPC UA server's namespace 0 shelf
     assert "PrivateDevices" not in service
     assert service["DevicePolicy"] == "closed"
     text = UNIT.read_text()

@@ -124,3 +124,28 @@ def test_the_daemon_does_not_import_asyncua() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_a_publish_response_carries_at_most_the_bound_and_keeps_the_rest_in_order() -> None:
+    from types import SimpleNamespace
+
+    from asyncua.server.internal_subscription import InternalSubscription
+
+    from pivotd.opcua import publish
+
+    publish.install()
+    assert InternalSubscription._pop_triggered_datachanges is publish._pop_triggered_datachanges
+    bound = publish.MAX_NOTIFICATIONS_PER_PUBLISH
+    queued = {h: [ua.MonitoredItemNotification(ClientHandle=h, Value=ua.DataValue(k))
+                  for k in range(100)] for h in range(1, 51)}  # 5 000 data changes
+    sub = SimpleNamespace(_triggered_datachanges=queued)
+    got: list[tuple[int, int]] = []
+    sizes = []
+    while sub._triggered_datachanges:
+        result = ua.PublishResult()
+        publish._pop_triggered_datachanges(sub, result)
+        items = result.NotificationMessage.NotificationData[0].MonitoredItems
+        sizes.append(len(items))
+        got += [(n.ClientHandle, n.Value.Value.Value) for n in items]
+    assert sizes == [bound, bound, 5000 - 2 * bound]
+    assert got == [(h, k) for h in range(1, 51) for k in range(100)]  # nothing lost, in order
