@@ -167,6 +167,8 @@ def write_config(folder: Path, robot_port: int, cameras: str = "folder") -> Path
                  for v in ("x", "y")}
     config = {
         "plc": {"host": "127.0.0.1", "port": 0},
+        # on, as by default, on a free port (another daemon on this machine may hold 4840)
+        "opcua": {"port": 0},
         "robot": {"driver": "modbus-tcp", "host": "127.0.0.1", "port": robot_port},
         "cameras": views,
         "tools": {1: {"name": "stylus 1 mm", "nominal_tcp_mm": [0.0, 0.0, -120.0]}},
