@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import logging
+import shutil
 import socket
 import sys
 from typing import Any
@@ -110,7 +111,17 @@ async def serve(fd: int) -> None:
     logging.getLogger("asyncua").setLevel(logging.ERROR)  # dropped sockets, bad passwords
     door = RemoteDoor(channel)
     server = OpcuaServer(init["config"], door, init["tools"], init["cell_name"], init["base"])
-    await server.prepare(await ensure_shelf())
+    shelf = await ensure_shelf()
+    try:
+        await server.prepare(shelf)
+    except Exception as exc:  # noqa: BLE001 - a broken shelf (truncated, another version)
+        if shelf is None:
+            raise
+        logging.getLogger("pivotd.opcua").warning(
+            "OPC UA: the namespace 0 shelf in %s is unusable (%s); removed, building the "
+            "space in memory", shelf.parent, exc)
+        shutil.rmtree(shelf.parent, ignore_errors=True)
+        await server.prepare(None)
     channel.send({"op": "prepared"})
     stats_task: asyncio.Task[None] | None = None
     try:

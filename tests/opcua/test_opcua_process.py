@@ -149,3 +149,37 @@ def test_a_publish_response_carries_at_most_the_bound_and_keeps_the_rest_in_orde
         got += [(n.ClientHandle, n.Value.Value.Value) for n in items]
     assert sizes == [bound, bound, 5000 - 2 * bound]
     assert got == [(h, k) for h in range(1, 51) for k in range(100)]  # nothing lost, in order
+
+
+def test_namespace_0_comes_from_a_shelf_and_a_broken_shelf_is_rebuilt(tmp_path, monkeypatch,
+                                                                       caplog) -> None:
+    """The server process builds the shelf once in the cache folder and loads it; a broken
+    one is removed and the space built in memory (the next start builds a new shelf)."""
+    from pathlib import Path
+
+    from pivotd.opcua import ns0
+    from pivotd.opcua.config import OpcuaConfig
+    from pivotd.opcua.process import OpcuaProcess
+
+    monkeypatch.delenv("CACHE_DIRECTORY", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    folder = ns0.shelf_folder()
+    assert folder.parent == tmp_path / "pivotd"
+
+    async def prepared() -> None:
+        server = OpcuaProcess(OpcuaConfig(port=0), {}, "cell", Path("."))
+        try:
+            await server.prepare()
+        finally:
+            await server.stop()
+
+    asyncio.run(prepared())
+    assert ns0.shelf_path(folder).is_file()
+    data = [p for p in folder.iterdir() if p.stat().st_size > 1_000_000]
+    assert data, list(folder.iterdir())  # the nodes (~20 MB), whatever the dbm backend
+    with open(data[0], "r+b") as f:
+        f.truncate(1000)
+    asyncio.run(prepared())
+    assert not folder.exists()
+    assert any("shelf" in r.getMessage() and "unusable" in r.getMessage()
+               for r in caplog.records)
