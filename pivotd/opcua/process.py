@@ -143,8 +143,8 @@ class OpcuaProcess:
     async def _spawn(fd: int) -> asyncio.subprocess.Process:
         """``python -m pivotd.opcua.child FD``. The environment goes as a copy: with none,
         the vfork'd child reads the C ``environ`` while the daemon's other threads run. A
-        start that fails with EFAULT or EAGAIN (seen about once in six daemon starts on a
-        loaded 2-core machine, "Bad address" from the exec) is tried again: 3 tries in all."""
+        start that fails with EFAULT or EAGAIN (transient: "Bad address" from the exec was
+        seen on a loaded 2-core machine) is tried again: 3 tries in all."""
         def spawn() -> Any:
             return asyncio.create_subprocess_exec(
                 sys.executable, "-m", "pivotd.opcua.child", str(fd), pass_fds=(fd,),
