@@ -1,7 +1,7 @@
 """The OPC UA standard address space (namespace 0) as a shelf on disk.
 
-asyncua builds namespace 0 from generated code at every server start: ~2-4 s of CPU and
-~55 MB of the server process's memory for ~9 000 nodes, of which pivotd's model and a client's
+asyncua builds namespace 0 from generated code at every server start: ~1 s of CPU and
+~55 MB of the server process's memory for ~6 000 nodes, of which pivotd's model and a client's
 browsing touch a few hundred. Given a shelf (asyncua's ``Server.init(shelf_file)``, meant for
 small devices), it loads a node from disk the first time it is used and keeps it. The shelf
 is built once per asyncua version, in a process of its own (so the server process never holds

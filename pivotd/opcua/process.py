@@ -58,9 +58,9 @@ class OpcuaProcess:
         cell_name: the PackML TagID.
         base: the folder relative certificate paths resolve against (the config's).
 
-    :meth:`prepare` starts the process (it loads asyncua's standard address space, ~2 s of
-    CPU, beside the daemon's warm-up); :meth:`start` gives it the core's values and waits until
-    it listens (OpcuaServerError with the reason when it cannot).
+    :meth:`prepare` starts the process (it loads asyncua's standard address space,
+    pivotd.opcua.ns0, beside the daemon's warm-up); :meth:`start` gives it the core's values
+    and waits until it listens (OpcuaServerError with the reason when it cannot).
     """
 
     def __init__(self, config: Any, tools: Mapping[int, Any], cell_name: str,

@@ -85,7 +85,7 @@ class OpcuaServer:
         cell_name: the PackML TagID.
         base: the folder relative certificate paths resolve against (the config's).
 
-    :meth:`prepare` loads asyncua's standard address space (~2 s of CPU in a worker thread);
+    :meth:`prepare` loads asyncua's standard address space (pivotd.opcua.ns0);
     :meth:`start` builds pivotd's nodes and listens.
     """
 
@@ -130,7 +130,7 @@ class OpcuaServer:
         return value if value.is_absolute() else self.base / value
 
     async def prepare(self, ns0_shelf: Path | None = None) -> None:
-        """The standard address space: asyncua builds it in a worker thread (~2-4 s of CPU,
+        """The standard address space: asyncua builds it in a worker thread (~1 s of CPU,
         ~55 MB), or loads its nodes from ``ns0_shelf`` (pivotd.opcua.ns0) as they are used."""
         if self._prepared is None:
             server = Server(user_manager=self.users)  # type: ignore[arg-type]
