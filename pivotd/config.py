@@ -44,7 +44,7 @@ from pivotd.calibration.tool_limits import ToolLimits
 from pivotd.configtools import from_mapping, load_yaml, set_key, unknown_key
 from pivotd.errors import ConfigError
 from pivotd.kinematics import RobotGeometry
-from pivotd.opcua.config import OpcuaConfig
+from pivotd.opcua.config import OpcuaConfig, endpoint_url
 
 if TYPE_CHECKING:  # imported when a config is read: pivotd.vision pulls in scipy/sklearn
     from pivotd.procedure.config import ProcedureConfig
@@ -460,7 +460,7 @@ class PivotdConfig:
         if self.opcua is None:
             lines.append("opcua: off")
         else:
-            lines.append(f"opcua: opc.tcp://{self.opcua.host}:{self.opcua.port}/pivotd "
+            lines.append(f"opcua: {endpoint_url(self.opcua.host, self.opcua.port)} "
                          f"({', '.join(self.opcua.security)}; {len(self.opcua.users)} users, "
                          f"anonymous {self.opcua.anonymous})")
         lines.append(f"state dir: {self.state_dir}")

@@ -165,6 +165,7 @@ def _run_opcua(args: argparse.Namespace, config: Any) -> int:
     import os
 
     from pivotd.errors import CliError
+    from pivotd.opcua.config import endpoint_url
     from pivotd.opcua.reader import OpcuaReadError, read
 
     opcua = config.opcua
@@ -177,7 +178,7 @@ def _run_opcua(args: argparse.Namespace, config: Any) -> int:
                                                                           opcua.host)
         if opcua.port == 0:
             raise CliError("opcua.port is 0 (a free port): give the endpoint with --url")
-        url = f"opc.tcp://{host}:{opcua.port}/pivotd"
+        url = endpoint_url(host, opcua.port)
     server_cert = None
     if opcua is not None and opcua.certificate is not None:
         cert = opcua.certificate

@@ -27,6 +27,11 @@ Role = Literal["monitor", "operator"]
 PASSWORD_HASH_RE = re.compile(r"scrypt\$\d{1,2}\$\d{1,2}\$\d{1,2}\$[0-9a-f]{32,}\$[0-9a-f]{64}")
 
 
+def endpoint_url(host: str, port: int) -> str:
+    """The server's endpoint URL (the path every pivotd OPC UA endpoint has)."""
+    return f"opc.tcp://{host}:{port}/pivotd"
+
+
 def _is_loopback(host: str) -> bool:
     if host == "localhost":
         return True

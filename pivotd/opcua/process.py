@@ -33,6 +33,7 @@ from typing import Any
 
 from pivotd.errors import OpcuaServerError
 from pivotd.opcua.channel import Channel, ChannelClosed
+from pivotd.opcua.config import endpoint_url
 from pivotd.opcua.status import BAD_INTERNAL_ERROR, Answer
 
 log = logging.getLogger("pivotd.opcua")
@@ -92,7 +93,7 @@ class OpcuaProcess:
 
     @property
     def url(self) -> str:
-        return f"opc.tcp://{self.config.host}:{self.port}/pivotd"
+        return endpoint_url(self.config.host, self.port)
 
     @property
     def running(self) -> bool:

@@ -39,6 +39,7 @@ from pivotd.daemon.packml import Command
 from pivotd.errors import OpcuaServerError
 from pivotd.opcua import model, publish, table
 from pivotd.opcua.build import build, data_value, nan_safe, node_id
+from pivotd.opcua.config import endpoint_url
 from pivotd.opcua.session import CURRENT_USER, PivotdRuleset, SessionLimits, session_factory
 from pivotd.opcua.status import Answer
 from pivotd.opcua.users import PivotdUserManager
@@ -120,7 +121,7 @@ class OpcuaServer:
 
     @property
     def url(self) -> str:
-        return f"opc.tcp://{self.config.host}:{self.port}/pivotd"
+        return endpoint_url(self.config.host, self.port)
 
     @property
     def sessions(self) -> int:
@@ -161,7 +162,7 @@ class OpcuaServer:
         await server.set_application_uri(self._application_uri())
         server.product_uri = "urn:pivotd"
         server.manufacturer_name = "pivotd"
-        server.set_endpoint(f"opc.tcp://{config.host}:{config.port}/pivotd")
+        server.set_endpoint(endpoint_url(config.host, config.port))
         server.set_security_policy([_POLICIES[p] for p in config.security],
                                    permission_ruleset=PivotdRuleset())  # type: ignore[arg-type]
         tokens: list[type] = []
