@@ -124,6 +124,10 @@ class OpcuaServer:
         return endpoint_url(self.config.host, self.port)
 
     @property
+    def running(self) -> bool:
+        return self.server is not None
+
+    @property
     def sessions(self) -> int:
         return len(self.limits.sessions)
 
@@ -354,7 +358,9 @@ class OpcuaServer:
 
     # --- observability ------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
-        """Sessions, calls and refusals (status page, /metrics)."""
+        """Sessions, calls and refusals (status page, /metrics); ``restarts`` is the process
+        supervisor's (pivotd.opcua.process), 0 here."""
         return {"sessions": self.sessions, "calls": dict(self.calls),
-                "refused_logins": self.users.refused, "refused": dict(self.limits.refused)}
+                "refused_logins": self.users.refused, "refused": dict(self.limits.refused),
+                "restarts": 0}
 

@@ -422,12 +422,12 @@ class StatusHub:
             return None
         try:
             stats = server.stats()
-            running = bool(getattr(server, "running", True))
+            running = server.running
             url = server.url if running else None
         except Exception:  # stopping
             return None
         calls = stats["calls"]
-        return {"url": url, "running": running, "restarts": stats.get("restarts", 0),
+        return {"url": url, "running": running, "restarts": stats["restarts"],
                 "sessions": stats["sessions"],
                 "calls": sum(calls.values()),
                 "refused_calls": sum(n for k, n in calls.items() if not k.endswith(" Good")),

@@ -151,11 +151,11 @@ class _LiveCollector(Collector):
             return
         stats = server.stats()
         up = GaugeMetricFamily("pivotd_opcua_up", "OPC UA server process listening (1/0)")
-        up.add_metric([], 1.0 if getattr(server, "running", True) else 0.0)
+        up.add_metric([], 1.0 if server.running else 0.0)
         yield up
         restarts = CounterMetricFamily("pivotd_opcua_restarts", "OPC UA server process started "
                                        "again after dying")
-        restarts.add_metric([], float(stats.get("restarts", 0)))
+        restarts.add_metric([], float(stats["restarts"]))
         yield restarts
         sessions = GaugeMetricFamily("pivotd_opcua_sessions", "OPC UA sessions open now")
         sessions.add_metric([], float(stats["sessions"]))
