@@ -25,11 +25,33 @@ def _check_points(points: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(pts)):
         raise DegenerateFit("circle fit refused: non-finite point coordinates")
     centred = pts - pts.mean(axis=0)
-    cov = centred.T @ centred
-    eig = np.linalg.eigvalsh(cov)  # ascending; squared singular values
-    if eig[1] <= 0 or eig[0] / eig[1] < 1e-12:
+    (sxx, sxy), (_, syy) = (centred.T @ centred).tolist()
+    # the 2 x 2 scatter matrix's eigenvalues (squared singular values) in closed form: the
+    # larger from the trace, the smaller as det / larger (no cancellation when they differ
+    # by orders of magnitude); np.linalg.eigvalsh costs ~15 us a call, on every fit
+    big = 0.5 * (sxx + syy) + math.hypot(0.5 * (sxx - syy), sxy)
+    small = (sxx * syy - sxy * sxy) / big if big > 0 else 0.0
+    if big <= 0 or small / big < 1e-12:
         raise DegenerateFit("circle fit refused: the points are collinear (or coincide)")
     return pts
+
+
+def _solve3(a: list[list[float]], b: list[float]) -> tuple[float, float, float] | None:
+    """x with a x = b for a 3 x 3 system (Cramer's rule in Python floats), or None when a
+    is singular: the LM step of :func:`geometric_fit`, where np.linalg.solve's ~15 us a call
+    was a fifth of the fit."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    c00 = a11 * a22 - a12 * a21
+    c01 = a12 * a20 - a10 * a22
+    c02 = a10 * a21 - a11 * a20
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if det == 0.0 or not math.isfinite(det):
+        return None
+    b0, b1, b2 = b
+    x0 = (b0 * c00 + b1 * (a02 * a21 - a01 * a22) + b2 * (a01 * a12 - a02 * a11)) / det
+    x1 = (b0 * c01 + b1 * (a00 * a22 - a02 * a20) + b2 * (a02 * a10 - a00 * a12)) / det
+    x2 = (b0 * c02 + b1 * (a01 * a20 - a00 * a21) + b2 * (a00 * a11 - a01 * a10)) / det
+    return x0, x1, x2
 
 
 def hyper_fit(points: np.ndarray) -> Circle:
@@ -97,13 +119,17 @@ def geometric_fit(points: np.ndarray, start: Circle | None = None,
         # Eq. 49: d d_i / d z = (z - x_i) / |x_i - z|, d d_i / d r = -1
         jx = dx / dist
         jy = dy / dist
-        jtj = np.array([[jx @ jx, jx @ jy, -jx.sum()],
-                        [jx @ jy, jy @ jy, -jy.sum()],
-                        [-jx.sum(), -jy.sum(), float(len(x))]])
-        g = np.array([jx @ res, jy @ res, -res.sum()])
+        sxx, sxy, syy = float(jx @ jx), float(jx @ jy), float(jy @ jy)
+        sx, sy, n = -float(jx.sum()), -float(jy.sum()), float(len(x))
+        g = (-float(jx @ res), -float(jy @ res), float(res.sum()))  # -gradient
         accepted = False
+        step = np.zeros(3)
         for _ in range(8):
-            step = np.linalg.solve(jtj + lam * np.diag(np.diag(jtj)), -g)
+            d = 1.0 + lam
+            solved = _solve3([[sxx * d, sxy, sx], [sxy, syy * d, sy], [sx, sy, n * d]], g)
+            if solved is None:
+                raise np.linalg.LinAlgError("geometric circle fit: singular normal equations")
+            step = np.array(solved)
             trial = p + step
             t_res, t_dist, t_dx, t_dy = residuals(trial)
             t_cost = float(t_res @ t_res)

@@ -31,7 +31,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import leastsq
 from scipy.special import erfcx, ndtr
 
 from pivotd.errors import VisionError
@@ -95,11 +95,34 @@ def _terms(params: np.ndarray, s: np.ndarray):
     return u, x, ndtr(x), pdf, f0, f1, shape1
 
 
+def _step_terms(params: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(the blurred step's cdf, the Gaussian density) at ``s``: what the model needs without
+    a fringe (h0 = h1 = 0), the common case, without the fringe's erfcx terms."""
+    e, sigma = params[0], params[1]
+    x = (s - e) / sigma
+    return ndtr(x), np.exp(-0.5 * x * x) / _SQRT2PI
+
+
 def profile_model(params: np.ndarray, s: np.ndarray) -> np.ndarray:
     """The model's normalised grey value at signed distances ``s`` (px, > 0 outside)."""
     _, _, t, b, h0, h1, _ = params
+    if h0 == 0.0 and h1 == 0.0:
+        return t + (b - t) * _step_terms(params, s)[0]
     _, _, cdf, _, f0, f1, _ = _terms(params, s)
     return t + (b - t) * cdf + b * (h0 * f0 + h1 * f1)
+
+
+def step_jacobian(params: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """d model / d (e, sigma, t, b) at ``s`` (N x 4) with no fringe (h0 = h1 = 0): the
+    first four columns of :func:`profile_jacobian` there."""
+    _, sigma, t, b = params[:4]
+    cdf, pdf = _step_terms(params, s)
+    jac = np.empty((s.size, 4))
+    jac[:, 0] = -(b - t) * pdf / sigma
+    jac[:, 1] = jac[:, 0] * ((s - params[0]) / sigma)
+    jac[:, 2] = 1.0 - cdf
+    jac[:, 3] = cdf
+    return jac
 
 
 def profile_jacobian(params: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -155,9 +178,15 @@ def _fit(s: np.ndarray, values: np.ndarray, weight: np.ndarray, start: np.ndarra
     def residual(q: np.ndarray) -> np.ndarray:
         return (profile_model(_to_params(unpack(q)), s) - values) * weight
 
+    step_only = not free[4:].any() and start[4] == 0.0 and start[5] == 0.0
+
     def jacobian(q: np.ndarray) -> np.ndarray:
         full = unpack(q)
         p = _to_params(full)
+        if step_only:  # the plain blurred step: its four parameters only
+            jac = step_jacobian(p, s)
+            jac[:, 1] *= p[1]
+            return jac[:, free[:4]] * weight[:, None]
         jac = profile_jacobian(p, s)
         jac[:, 1] *= p[1]
         jac[:, 4] *= 2.0 * full[4]
@@ -165,13 +194,18 @@ def _fit(s: np.ndarray, values: np.ndarray, weight: np.ndarray, start: np.ndarra
         jac[:, 6] *= p[6]
         return jac[:, free] * weight[:, None]
 
-    fit = least_squares(residual, q_start[free], jac=jacobian, method="lm", max_nfev=40)
-    full = unpack(fit.x)
+    # MINPACK's lmder as least_squares(method="lm") calls it (its tolerances, 40 evaluations,
+    # automatic scaling), through leastsq: least_squares' function wrappers cost ~0.3 ms a
+    # fit, half of it, for the same iterations and the same result
+    x, _, info, _, _ = leastsq(residual, q_start[free], Dfun=jacobian, full_output=True,
+                               ftol=1e-8, xtol=1e-8, gtol=1e-8, maxfev=40)
+    full = unpack(np.atleast_1d(x))
     p = _to_params(full)
     sig = np.full(p.size, np.nan)
-    chi2 = float(np.sum(fit.fun ** 2))
+    chi2 = float(np.sum(info["fvec"] ** 2))
+    jac_x = jacobian(np.atleast_1d(x))
     try:
-        cov = np.linalg.pinv(fit.jac.T @ fit.jac)
+        cov = np.linalg.pinv(jac_x.T @ jac_x)
         dof = max(s.size - int(free.sum()), 1)
         # the bins' medians are correlated by the blur: scale by the fit's own chi^2
         sig_q = np.sqrt(np.maximum(np.diag(cov), 0.0) * max(chi2 / dof, 1.0))

@@ -15,6 +15,8 @@ its normal onto the model's geometric edge.
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
@@ -70,6 +72,24 @@ def _background_plane(roi: np.ndarray, tool_mask: np.ndarray,
     return coef, tool_level
 
 
+def _kernel_reach(blur_sigma_px: float) -> int:
+    """How far (px) a blur's kernel reaches, with 2 px to spare: OpenCV's kernel size for a
+    float image is round(8 sigma + 1), made odd."""
+    return (int(round(blur_sigma_px * 8 + 1)) | 1) // 2 + 2 if blur_sigma_px > 0 else 1
+
+
+def _blurred(roi: np.ndarray, rect: tuple[int, int, int, int], blur_sigma_px: float
+             ) -> tuple[np.ndarray, tuple[int, int]]:
+    """(the float32 Gaussian blur of ``roi[y0:y1, x0:x1]``, (x0, y0)) for ``rect`` (x0, y0,
+    x1, y1) of the ROI; the ROI's border is replicated, so pixels farther than the kernel
+    reach from the rectangle's cut sides have the whole ROI's blurred values."""
+    x0, y0, x1, y1 = rect
+    img = roi[y0:y1, x0:x1].astype(np.float32)
+    if blur_sigma_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
+    return img, (x0, y0)
+
+
 def iso_crossings(field: np.ndarray, level: float, band: np.ndarray) -> np.ndarray:
     """Points (N x 2, px, ROI coordinates) where ``field`` crosses ``level`` on a grid edge
     whose two pixels both lie in ``band`` (full-array reference version)."""
@@ -112,17 +132,23 @@ def profiled_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
     sub-pixel phases its error averages to a symmetric extra blur, which the fitted sigma
     takes); per distance the median over the points is fitted.
     """
-    pts, coef, level, tool_level = _mid_level_edges(roi, tool_mask, band, blur_sigma_px,
-                                                    dark_mask, band_origin)
     h, w = roi.shape
-    # the profile reaches PROFILE_REACH_PX beyond the band: sampled in the whole ROI, blurred
-    img = roi.astype(np.float32)
-    if blur_sigma_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
+    # one blur for the mid-level edges and the profile: the band's rectangle plus the
+    # profile's reach (and a pixel for the bilinear samples), plus the kernel radius - the
+    # same values there as a blur of the whole ROI
+    ox, oy = band_origin
+    bh, bw = band.shape
+    reach = _kernel_reach(blur_sigma_px) + int(math.ceil(PROFILE_REACH_PX)) + 1
+    blurred = _blurred(roi, (max(ox - reach, 0), max(oy - reach, 0),
+                             min(ox + bw + reach, w), min(oy + bh + reach, h)), blur_sigma_px)
+    pts, coef, level, tool_level = _mid_level_edges(roi, tool_mask, band, blur_sigma_px,
+                                                    dark_mask, band_origin, blurred)
+    img, (x0, y0) = blurred
     if len(pts) < 8:
         raise VisionError("no sub-pixel edge found in the tip region")
-    ix = np.clip(np.rint(pts[:, 0]).astype(int), 1, w - 2)
-    iy = np.clip(np.rint(pts[:, 1]).astype(int), 1, h - 2)
+    ih, iw = img.shape
+    ix = np.clip(np.rint(pts[:, 0]).astype(int) - x0, 1, iw - 2)
+    iy = np.clip(np.rint(pts[:, 1]).astype(int) - y0, 1, ih - 2)
     gx = (img[iy - 1, ix + 1] + 2 * img[iy, ix + 1] + img[iy + 1, ix + 1]
           - img[iy - 1, ix - 1] - 2 * img[iy, ix - 1] - img[iy + 1, ix - 1])
     gy = (img[iy + 1, ix - 1] + 2 * img[iy + 1, ix] + img[iy + 1, ix + 1]
@@ -142,7 +168,7 @@ def profiled_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
     sx, sy = sx[inside], sy[inside]
     if len(sx) < 8:
         raise VisionError("no edge profile in the tip region: the edge runs along the ROI border")
-    values = cv2.remap(img, sx, sy, cv2.INTER_LINEAR)
+    values = cv2.remap(img, sx - np.float32(x0), sy - np.float32(y0), cv2.INTER_LINEAR)
     values = values / (coef[0] + coef[1] * (sx - w / 2.0) + coef[2] * (sy - h / 2.0))
     counts = np.full(offsets.size, len(sx))
     medians = np.median(values, axis=0)
@@ -156,7 +182,8 @@ def profiled_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
 
 def _mid_level_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
                      blur_sigma_px: float, dark_mask: np.ndarray | None,
-                     band_origin: tuple[int, int] = (0, 0)
+                     band_origin: tuple[int, int] = (0, 0),
+                     blurred: tuple[np.ndarray, tuple[int, int]] | None = None
                      ) -> tuple[np.ndarray, np.ndarray, float, float]:
     """(points N x 2 ROI px, background plane, level, tool level) of the band (see
     :func:`subpixel_edges`).
@@ -165,6 +192,7 @@ def _mid_level_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
     so dividing after the small blur equals dividing before it to far below 1e-3 px). The
     blur runs over the band's rectangle plus the kernel radius only (clipped to the ROI, whose
     border it replicates): the same values at every band pixel as a blur of the whole ROI.
+    ``blurred``: that blur already made (:func:`_blurred` of a rectangle holding it).
     """
     h, w = roi.shape
     coef, tool_level = _background_plane(roi, tool_mask, dark_mask)
@@ -173,13 +201,12 @@ def _mid_level_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
     level = 0.5 * (1.0 + tool_level)
     ox, oy = band_origin
     bh, bw = band.shape
-    # OpenCV's kernel size for a float image: round(8 sigma + 1), made odd
-    reach = (int(round(blur_sigma_px * 8 + 1)) | 1) // 2 + 2 if blur_sigma_px > 0 else 1
-    x0, y0 = max(ox - reach, 0), max(oy - reach, 0)
-    x1, y1 = min(ox + bw + reach, w), min(oy + bh + reach, h)
-    img = roi[y0:y1, x0:x1].astype(np.float32)
-    if blur_sigma_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
+    if blurred is None:
+        reach = _kernel_reach(blur_sigma_px)
+        blurred = _blurred(roi, (max(ox - reach, 0), max(oy - reach, 0),
+                                 min(ox + bw + reach, w), min(oy + bh + reach, h)),
+                           blur_sigma_px)
+    img, (x0, y0) = blurred
     found = cv2.findNonZero(band.view(np.uint8))
     if found is None:
         return np.empty((0, 2)), coef, level, tool_level

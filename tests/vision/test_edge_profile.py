@@ -162,3 +162,16 @@ def test_a_fringe_peaking_away_from_the_edge_takes_the_rising_term() -> None:
     p = fit_edge_profile(s, medians, np.full(s.size, 300), 0.01, 0.1, 1.5)
     assert p.halo_rise > 0.3 and p.halo_amplitude == 0.0
     assert abs(p.offset_px) <= max(3 * p.offset_sigma_px, 0.03)
+
+
+def test_step_jacobian_is_the_fringe_free_profile_jacobian() -> None:
+    """The step fit's Jacobian (no fringe terms) equals the full one's first four columns."""
+    from pivotd.vision.edgeprofile import step_jacobian
+
+    s = np.arange(-12.0, 12.0 + 1e-9, 0.25)
+    p = np.array([0.13, 1.4, 0.08, 1.02, 0.0, 0.0, 2.0])
+    np.testing.assert_allclose(step_jacobian(p, s), profile_jacobian(p, s)[:, :4],
+                               rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(profile_model(p, s),
+                               profile_model(p + np.array([0, 0, 0, 0, 1e-300, 0, 0]), s),
+                               rtol=1e-12)

@@ -62,3 +62,43 @@ def test_subpixel_edges_in_the_band_rectangle_equal_the_whole_roi(sigma: float) 
 
     assert part.shape == whole.shape
     np.testing.assert_allclose(ordered(part), ordered(whole), rtol=0, atol=1e-5)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31), scale=st.floats(1e-3, 1e4))
+def test_the_circle_fits_3x3_solve_is_numpys(seed: int, scale: float) -> None:
+    from pivotd.vision.circlefit import _solve3
+
+    rng = np.random.default_rng(seed)
+    j = rng.normal(size=(50, 3)) * scale
+    a = j.T @ j + np.diag(rng.uniform(0.0, 1.0, 3))  # the LM's normal equations: SPD
+    b = rng.normal(size=3) * scale
+    got = _solve3(a.tolist(), b.tolist())
+    assert got is not None
+    np.testing.assert_allclose(got, np.linalg.solve(a, b), rtol=1e-7,
+                               atol=1e-9 * np.abs(np.linalg.solve(a, b)).max())
+    assert _solve3([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]], [1.0, 2.0, 3.0]) is None
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31), spread=st.floats(0.0, 10.0), n=st.integers(4, 60))
+def test_the_collinearity_check_is_numpys_eigenvalue_ratio(seed: int, spread: float,
+                                                          n: int) -> None:
+    """_check_points refuses exactly where the scatter matrix's eigenvalue ratio (numpy's
+    eigvalsh) is below 1e-12 (away from the boundary itself)."""
+    from pivotd.errors import DegenerateFit
+    from pivotd.vision.circlefit import _check_points
+
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(-50.0, 50.0, n)
+    pts = np.column_stack([t, 0.3 * t + 10.0 ** -spread * rng.normal(size=n)])
+    c = pts - pts.mean(axis=0)
+    eig = np.linalg.eigvalsh(c.T @ c)
+    ratio = eig[0] / eig[1]
+    if 1e-13 < ratio < 1e-11:
+        return  # rounding decides right at the boundary
+    if ratio < 1e-12:
+        with pytest.raises(DegenerateFit, match="collinear"):
+            _check_points(pts)
+    else:
+        _check_points(pts)
