@@ -458,6 +458,10 @@ class ProcedureConfig:
         default_factory=RepeatabilitySettings, metadata={"doc": "repeatability job"})
     safety: SafetyLimits = field(default_factory=SafetyLimits,
                                  metadata={"doc": "safety limits"})
+    start_tcp: Literal["calibrated", "nominal"] = _f(
+        "calibrated", "the pivot job's first TCP estimate: the tool's last calibration where "
+        "there is one (its poses then land within correct_within_mm: no servo moves), else "
+        "the nominal TCP; nominal: always the tool table's", choices=("calibrated", "nominal"))
     see_while_moving: bool = _f(
         True, "where the next pose does not depend on this pose's images (the reference "
         "pair; a pose expected to need no servo move), start the next move once the pair is "

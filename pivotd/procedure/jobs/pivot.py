@@ -131,8 +131,9 @@ def _pairwise_update(poses: Sequence[_PoseRecord], tcp_mm: np.ndarray,
 class PivotCalibrationJob(CalibrationJob):
     """Job 1: the pivot (TCP) calibration.
 
-    1. Reference pose: tilt 0 at the planner's reference azimuth with the tool's nominal TCP at
-       the cell's reference point; the reference pair (pose 1 of K, residual 0 by definition).
+    1. Reference pose: tilt 0 at the planner's reference azimuth with the first TCP estimate
+       (``start_tcp``: the tool's last calibration, else its nominal TCP) at the cell's
+       reference point; the reference pair (pose 1 of K, residual 0 by definition).
     2. For each further planned orientation: reorient about the current TCP estimate; grab;
        the shift against the reference -> residual (base mm) through the camera-to-robot
        mapping. While any axis is beyond ``correct_within_mm``, move the linear axes by
@@ -166,13 +167,19 @@ class PivotCalibrationJob(CalibrationJob):
         # and computed once per configuration (the plan is deterministic; the daemon plans
         # its configuration at start-up already, pivotd/daemon/warmup.py)
         plan = await run_in_vision_worker(pivot_plan, cfg, self.cell.geometry)
-        tcp = np.asarray(self.tool.nominal_tcp_mm, dtype=float)
+        # a re-calibration starts from the tool's last result: its reorientations then land
+        # within the accept band, where the nominal TCP's 0.2-1 mm error needs servo moves
+        # (the start only places the poses; the solve uses their measured residuals)
+        start = "calibrated" if cfg.start_tcp == "calibrated" and self.tool.tcp_mm is not None \
+            else "nominal"
+        tcp = (self.tool.best_tcp_mm if start == "calibrated"
+               else np.asarray(self.tool.nominal_tcp_mm, dtype=float))
         ref_point = np.asarray(self.cell.reference_point_mm, dtype=float)
         accept = cfg.correct_within_mm
         use_residuals = cfg.residual_correction
         log.info("%s: %d poses %s, accept residual <= %.4f mm per axis, residual correction "
-                 "%s", self.name, k_total, [tuple(o) for o in plan], accept,
-                 "on" if use_residuals else "off")
+                 "%s, start from the %s TCP (%.4f, %.4f, %.4f) mm", self.name, k_total,
+                 [tuple(o) for o in plan], accept, "on" if use_residuals else "off", start, *tcp)
 
         # 1. reference pose and pair
         ref_az, ref_tilt = plan[0]
@@ -200,7 +207,8 @@ class PivotCalibrationJob(CalibrationJob):
         records = [_PoseRecord(1, ref_az, ref_tilt, j_ref, forward(j_ref, self.cell.geometry),
                                np.zeros(3), 0, 1, None, ref_circles, rest_side=ref_rest)]
         self.counters.poses_done = 1
-        estimates: list[dict[str, Any]] = [{"after_pose": 1, "tcp_mm": _vec(tcp)}]
+        estimates: list[dict[str, Any]] = [{"after_pose": 1, "how": f"start: {start}",
+                                            "tcp_mm": _vec(tcp)}]
         # how far the TCP estimate may be off (mm): sizes the tip windows (tip_tracker.py)
         tcp_error = cfg.tip_window.tcp_uncertainty_mm
         self.report(100 // k_total, 1, k_total, message="reference pair taken")
@@ -301,6 +309,7 @@ class PivotCalibrationJob(CalibrationJob):
             "mode": cfg.difference_mode,
             "residual_correction": use_residuals,
             "correct_within_mm": accept,
+            "start_tcp": start,
             "orientations_deg": [list(o) for o in plan],
             "poses": [r.as_record() for r in records],
             "estimates": estimates,
