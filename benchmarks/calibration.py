@@ -139,8 +139,8 @@ def build_cell(spec: SceneSpec, time_scale: float) -> SimCell:
     return SimCell.from_scene(scene_from_mapping(data))
 
 
-async def run_once(spec: SceneSpec, config: ProcedureConfig, time_scale: float
-                   ) -> dict[str, Any]:
+async def run_once(spec: SceneSpec, config: ProcedureConfig, time_scale: float,
+                   stored_tcp_mm: tuple[float, float, float] | None = None) -> dict[str, Any]:
     cell = build_cell(spec, time_scale)
     robot = SimRobot("robot", cell.controller)
     cameras = (SimCamera("x", cell, "x"), SimCamera("y", cell, "y"))
@@ -149,7 +149,8 @@ async def run_once(spec: SceneSpec, config: ProcedureConfig, time_scale: float
         await cam.open()
     setup = CellSetup((0.0, 0.0, 0.0), NominalCameraMapping(NOMINAL_PPMM),
                       joint_limits=cell.controller.settings.limits)
-    job = make_job(1, ToolSetup(1, NOMINAL_TCP_MM), robot, cameras, setup, config)
+    job = make_job(1, ToolSetup(1, NOMINAL_TCP_MM, stored_tcp_mm), robot, cameras, setup,
+                   config)
     started = time.perf_counter()
     try:
         result = await job.run(lambda p: None)
@@ -179,6 +180,7 @@ async def run_once(spec: SceneSpec, config: ProcedureConfig, time_scale: float
         "limit_s": result.robot_moves * MOVE_S,
         "cycle_s": result.robot_moves * MOVE_S + result.image_pairs * EXPOSURE_S + waiting_s,
         "rms_um": (result.rms_mm or math.nan) * 1000.0,
+        "tcp_mm": tuple(float(v) for v in result.tcp_mm),
         "wall_s": wall,
     }
 
@@ -233,14 +235,21 @@ def main() -> int:
     warm_up(specs[0], args.time_scale)
     procedures = {"pivotd": ProcedureConfig(),
                   "no-overlap": replace(ProcedureConfig(), see_while_moving=False),
-                  "thesis": baseline_config(ProcedureConfig())}
+                  "thesis": baseline_config(ProcedureConfig()),
+                  # the same tool again, its first calibration (pivotd's) stored
+                  "recal": ProcedureConfig()}
     runs: dict[str, list[dict[str, Any]]] = {name: [] for name in procedures}
     print(f"{'scene':>5} {'shape':>8} {'true TCP - nominal (mm)':>26} {'asym':>6}  "
           f"{'procedure':>9} {'err um':>7} {'pairs/pose':>10} {'moves':>5} {'cycle s':>7}")
     for spec in specs:
         off = np.asarray(spec.true_tcp_mm) - NOMINAL_TCP_MM
         for name, config in procedures.items():
-            r = asyncio.run(run_once(spec, config, args.time_scale))
+            stored = None
+            if name == "recal":
+                if not runs["pivotd"][-1]["ok"]:
+                    continue
+                stored = runs["pivotd"][-1]["tcp_mm"]
+            r = asyncio.run(run_once(spec, config, args.time_scale, stored))
             runs[name].append(r)
             head = (f"{spec.index:>5} {spec.shape[:8]:>8} "
                     f"({off[0]:+.3f}, {off[1]:+.3f}, {off[2]:+.3f}) {spec.asymmetry:>6.4f}  "
@@ -256,17 +265,24 @@ def main() -> int:
             "vision_s", "waiting_s", "behind_pairs", "limit_s", "cycle_s", "cycle_s_max",
             "cycle_to_limit", "failed"]
     print(f"{'figure':>20} {'pivotd':>10} {'no-overlap':>10} {'thesis':>10} {'ratio':>8} "
-          f"{'target':>8}   (ratio: pivotd / thesis)")
+          f"{'target':>8} {'recal':>10}   (ratio: pivotd / thesis; recal: pivotd again with "
+          f"its first result stored)")
     for key in keys:
-        a, c, b = (sums[n].get(key, math.nan) for n in ("pivotd", "no-overlap", "thesis"))
+        a, c, b, d = (sums[n].get(key, math.nan)
+                      for n in ("pivotd", "no-overlap", "thesis", "recal"))
         ratio = a / b if b else math.nan
         target = TARGETS.get(key)
         print(f"{key:>20} {a:>10.3f} {c:>10.3f} {b:>10.3f} {ratio:>8.3f} "
-              f"{'' if target is None else f'<= {target:g}':>8}")
-    met = all(sums["pivotd"].get(k, math.inf) <= v for k, v in TARGETS.items()) \
-        and sums["pivotd"].get("failed", 1) == 0
+              f"{'' if target is None else f'<= {target:g}':>8} {d:>10.3f}")
+
+    def meets(name: str) -> bool:
+        return all(sums[name].get(k, math.inf) <= v for k, v in TARGETS.items()) \
+            and sums[name].get("failed", 1) == 0 and len(runs[name]) == len(specs)
+
+    met = meets("pivotd")
     print(f"\ntargets {'met' if met else 'MISSED'} ({len(specs)} scenes, seed {args.seed}, "
-          f"tip asymmetry {args.asymmetry_min:g}..{args.asymmetry:g})")
+          f"tip asymmetry {args.asymmetry_min:g}..{args.asymmetry:g}); a re-calibration: "
+          f"{'met' if meets('recal') else 'MISSED'}")
     if args.json:
         print(json.dumps({"summary": sums, "runs": runs,
                           "scenes": [s.__dict__ for s in specs]}))
