@@ -46,6 +46,7 @@ import numpy as np
 
 from pivotd.errors import DegenerateFit
 from pivotd.vision.circlefit import geometric_fit
+from pivotd.vision.robust import robust_sigma
 from pivotd.vision.types import Circle
 
 
@@ -82,10 +83,6 @@ class SphereArc:
     arcs_deg: tuple[tuple[float, float], ...]
     ends: tuple[tuple[str, str], ...]
     sigma_px: float
-
-
-def _robust_sigma(res: np.ndarray) -> float:
-    return float(1.4826 * np.median(np.abs(res - np.median(res))))
 
 
 def polar_deg(points: np.ndarray, circle: Circle, body_dir: tuple[float, float]) -> np.ndarray:
@@ -243,7 +240,7 @@ def find_sphere_arc(outline: np.ndarray, tip: np.ndarray, body_dir: tuple[float,
     for _ in range(2):
         res = np.hypot(pts[:, 0] - circle.cx, pts[:, 1] - circle.cy) - circle.r
         inl = np.abs(res) <= s.consensus_px
-        sigma = _robust_sigma(res[inl]) if inl.sum() >= 8 else s.consensus_px
+        sigma = robust_sigma(res[inl]) if inl.sum() >= 8 else s.consensus_px
         band = max(s.noise_k * sigma, s.min_band_px)
         on = np.abs(res) <= band
         phi = polar_deg(pts, circle, body_dir)

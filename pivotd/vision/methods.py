@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pivotd.vision.config import ALL_METHODS, VisionConfig
+from pivotd.vision.robust import median, robust_sigma
 from pivotd.vision.types import Circle
 
 
@@ -52,8 +53,6 @@ def _polar(tip: TipData) -> tuple[np.ndarray, np.ndarray]:
     return phi / (math.pi / 2), np.hypot(dx, dy)
 
 
-def _robust_sigma(res: np.ndarray) -> float:
-    return float(1.4826 * np.median(np.abs(res - np.median(res))))
 
 
 def _accept(res: np.ndarray, sigma: np.ndarray | float, cfg: VisionConfig) -> np.ndarray:
@@ -74,7 +73,7 @@ def select_poly(tip: TipData, cfg: VisionConfig) -> np.ndarray:
     proj = design @ gram_inv  # N x (degree + 1); the hat matrix is proj @ design.T
     res = rho - mean - proj @ (design.T @ (rho - mean))
     leverage = (proj * design).sum(axis=1)  # h_ii, without forming the N x N hat matrix
-    return _accept(res, _robust_sigma(res) * np.sqrt(1.0 + leverage), cfg)
+    return _accept(res, robust_sigma(res) * np.sqrt(1.0 + leverage), cfg)
 
 
 def bayesian_ridge(design: np.ndarray, y: np.ndarray, max_iter: int = 300, tol: float = 1e-3,
@@ -153,7 +152,7 @@ def select_svr(tip: TipData, cfg: VisionConfig) -> np.ndarray:
         take = np.arange(0, n, 2)
     held_out = np.ones(n, dtype=bool)
     held_out[take] = False
-    mean = float(np.median(rho))
+    mean = median(rho)
     model = SVR(kernel="rbf", C=cfg.svr_c, gamma=cfg.svr_gamma, epsilon=cfg.svr_epsilon_px)
     # the inputs are finite floats built here: scikit-learn's per-call checks (a third of
     # the fit's time on 80 points) are skipped
@@ -166,7 +165,7 @@ def select_svr(tip: TipData, cfg: VisionConfig) -> np.ndarray:
     kernel = np.exp(-cfg.svr_gamma * (s[:, None] - sv[None, :]) ** 2)
     pred = kernel @ model.dual_coef_[0] + model.intercept_[0]
     res = rho - mean - pred
-    sigma = _robust_sigma(res[held_out]) if held_out.sum() >= 4 else _robust_sigma(res)
+    sigma = robust_sigma(res[held_out]) if held_out.sum() >= 4 else robust_sigma(res)
     return _accept(res, sigma, cfg)
 
 
@@ -238,7 +237,7 @@ def select_ransac(tip: TipData, cfg: VisionConfig) -> np.ndarray:
         except DegenerateFit:
             return inliers
         res = np.hypot(pts[:, 0] - refined.cx, pts[:, 1] - refined.cy) - refined.r
-        band = min(thr, max(cfg.selection_k * _robust_sigma(res[inliers]),
+        band = min(thr, max(cfg.selection_k * robust_sigma(res[inliers]),
                             cfg.selection_floor_px))
         inliers = np.abs(res) <= band
     return inliers

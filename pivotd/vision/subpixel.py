@@ -22,6 +22,7 @@ import numpy as np
 
 from pivotd.errors import VisionError
 from pivotd.vision.edgeprofile import EdgeProfile, fit_edge_profile
+from pivotd.vision.robust import median
 
 # the edge profile is sampled up to this far (px) from the mid-level edge, every
 # PROFILE_STEP_PX, along the normals of at most PROFILE_MAX_POINTS edge points (evenly thinned:
@@ -66,7 +67,7 @@ def _background_plane(roi: np.ndarray, tool_mask: np.ndarray,
         deep = deep[:: max(len(deep) // 3000, 1)]
         ix, iy = deep[:, 0], deep[:, 1]
         plane_in = coef[0] + coef[1] * (ix * step - w / 2.0) + coef[2] * (iy * step - h / 2.0)
-        tool_level = float(np.median(sub[iy, ix] / plane_in))
+        tool_level = median(sub[iy, ix] / plane_in)
     else:
         tool_level = float(sub.min() / coef[0])
     return coef, tool_level

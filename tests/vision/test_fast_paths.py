@@ -102,3 +102,14 @@ def test_the_collinearity_check_is_numpys_eigenvalue_ratio(seed: int, spread: fl
             _check_points(pts)
     else:
         _check_points(pts)
+
+
+@settings(max_examples=80, deadline=None)
+@given(values=st.lists(st.floats(-1e6, 1e6, allow_nan=False), min_size=1, max_size=300))
+def test_the_median_is_numpys(values: list[float]) -> None:
+    from pivotd.vision.robust import median, robust_sigma
+
+    a = np.array(values)
+    assert median(a) == float(np.median(a))
+    assert robust_sigma(a) == pytest.approx(
+        float(1.4826 * np.median(np.abs(a - np.median(a)))), rel=1e-12, abs=1e-300)

@@ -24,7 +24,7 @@ from pivotd.errors import VisionError
 from pivotd.vision import ALL_METHODS, VisionConfig, difference, locate, make_reference
 from pivotd.vision.circlefit import geometric_fit
 from pivotd.vision.contour import tool_contour
-from pivotd.vision.methods import TipData, _polar, _robust_sigma, select_poly, select_svr
+from pivotd.vision.methods import TipData, _polar, select_poly, select_svr
 from pivotd.vision.preprocess import segment
 from pivotd.vision.types import Circle, MethodResult, ViewMeasurement
 
@@ -186,7 +186,7 @@ def test_poly_distance_is_sigma_sqrt_one_plus_leverage() -> None:
     assert h[300] == pytest.approx(0.00508, abs=1e-4)  # mid-arc
     assert h[0] == pytest.approx(0.0508, abs=1e-3) and h[-1] == pytest.approx(0.0509, abs=1e-3)
     assert h.sum() == pytest.approx(5.14, abs=0.01)  # effective dof of the 7-term ridge fit
-    expected = np.abs(res) <= _robust_sigma(res) * np.sqrt(1.0 + h)
+    expected = np.abs(res) <= 1.4826 * np.median(np.abs(res - np.median(res))) * np.sqrt(1.0 + h)
     keep = select_poly(tip, cfg)
     assert np.array_equal(keep, expected)
     assert 0.6 < keep.mean() < 0.75  # +-1 sigma of a Gaussian: 68 %
