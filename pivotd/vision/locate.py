@@ -168,17 +168,21 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
                   outline_index=outline_index)
     results: dict[str, MethodResult] = {}
     refused: list[tuple[float, str, str]] = []  # (fit value, name, why) of implausible circles
-    fits: dict[bytes, Circle] = {}  # methods that keep the same points share one fit
+    # methods that keep the same points share one fit and everything judged from it (the
+    # regressions and raw often keep them all): (result, the refusal's fit value and why)
+    done: dict[bytes, tuple[MethodResult, tuple[float, str] | None]] = {}
     for name in cfg.methods:
         try:
             keep = np.asarray(REGISTRY[name](tip, cfg), dtype=bool)
             selected = pts[keep]
-            key = np.packbits(keep).tobytes()
-            circle = fits.get(key)
-            if circle is None:
-                circle = geometric_fit(selected, start=rough,
-                                       max_iterations=cfg.lm_max_iterations)
-                fits[key] = circle
+            key = np.packbits(keep).tobytes() + len(keep).to_bytes(4, "little")
+            if key in done:
+                same, why_refused = done[key]
+                results[name] = replace(same, name=name)
+                if why_refused is not None:
+                    refused.append((why_refused[0], name, why_refused[1]))
+                continue
+            circle = geometric_fit(selected, start=rough, max_iterations=cfg.lm_max_iterations)
         except (DegenerateFit, ValueError, np.linalg.LinAlgError) as exc:
             results[name] = MethodResult(name, None, 0, math.nan, -1.0, None, str(exc))
             continue
@@ -186,7 +190,9 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
         if why is not None:
             results[name] = MethodResult(name, None, len(selected), math.nan, -1.0, None,
                                          _IMPLAUSIBLE + why)
-            refused.append((self_fit(pts, circle, cfg.fit_ring_px), name, why))
+            value = self_fit(pts, circle, cfg.fit_ring_px)
+            refused.append((value, name, why))
+            done[key] = (results[name], (value, why))
             continue
         rms = circle_rms(circle, selected)
         if area.profile is not None:
@@ -205,6 +211,7 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
             name=name, circle=circle, n_points=len(chosen), rms_px=rms,
             score=self_fit(score_pts, circle, cfg.fit_ring_px), bottom_px=bottom,
             selected_px=chosen)
+        done[key] = (results[name], None)
     ok = [r for r in results.values() if r.circle is not None]
     if not ok:
         if refused:
