@@ -33,7 +33,7 @@ Every pair is rendered with the cameras slightly off the robot axes (``CAMERAS``
 about each base axis); the pipeline is not told.
 
 Run: ``.venv/bin/python benchmarks/vision.py`` (``--quick`` for a smaller set, ``--sweep-only``
-for (g) and (h) alone, ``--edges-only`` for (i) alone).
+for (g) and (h) alone, ``--edges-only`` for (j) alone).
 """
 
 from __future__ import annotations
@@ -411,7 +411,7 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="fewer pairs (for a smoke run)")
     parser.add_argument("--sweep-only", action="store_true", help="only (g) and (h)")
     parser.add_argument("--timing-only", action="store_true", help="only (a)-(c)")
-    parser.add_argument("--edges-only", action="store_true", help="only (i)")
+    parser.add_argument("--edges-only", action="store_true", help="only (j)")
     parser.add_argument("--per-shape", type=int, default=6, help="poses per shape in (g)")
     args = parser.parse_args()
     cv2.setNumThreads(1)
