@@ -181,6 +181,7 @@ async def run_once(spec: SceneSpec, config: ProcedureConfig, time_scale: float,
         "cycle_s": result.robot_moves * MOVE_S + result.image_pairs * EXPOSURE_S + waiting_s,
         "rms_um": (result.rms_mm or math.nan) * 1000.0,
         "tcp_mm": tuple(float(v) for v in result.tcp_mm),
+        "moves_by_kind": dict(result.details.get("moves", {})),
         "wall_s": wall,
     }
 
@@ -274,6 +275,13 @@ def main() -> int:
         target = TARGETS.get(key)
         print(f"{key:>20} {a:>10.3f} {c:>10.3f} {b:>10.3f} {ratio:>8.3f} "
               f"{'' if target is None else f'<= {target:g}':>8} {d:>10.3f}")
+
+    for name in ("pivotd", "recal", "thesis"):
+        ok = [r for r in runs[name] if r["ok"]]
+        kinds = sorted({k for r in ok for k in r["moves_by_kind"]})
+        mean = {k: float(np.mean([r["moves_by_kind"].get(k, 0) for r in ok])) for k in kinds}
+        print(f"{name:>10} moves by kind (mean): "
+              + ", ".join(f"{k} {v:.2f}" for k, v in mean.items()))
 
     def meets(name: str) -> bool:
         return all(sums[name].get(k, math.inf) <= v for k, v in TARGETS.items()) \

@@ -34,6 +34,16 @@ one is dropped; when the device has a timestamp latch (``TimestampLatch`` /
 ``TimestampLatchValue`` or ``GevTimestampControlLatch`` / ``GevTimestampValue``) and its
 buffers carry a timestamp, a buffer older than the device time latched before the trigger is
 dropped. The GenTL simulator (viky) has frame ids but no timestamps (measured).
+
+Tip windows (``set_window``, pivotd.protocols.WindowedCamera): OffsetX / OffsetY / Width /
+Height of the window within the frame configured at open, widened to the device's increments.
+A window the current one's size can hold keeps that size and moves by the offsets alone,
+where the device lets them change while acquiring; any other change stops the acquisition
+around it. The stop blocks, with the GIL held, until the frame being exposed is done (up to
+a frame period free-running; software-triggered, no frame is in flight between grabs), so a
+calibration stops only when its windows grow. A device without OffsetX /
+OffsetY (the GenTL simulator) or one that refuses a value keeps the whole frame, and the caller
+cuts the window from it. Every frame's size is checked against the window set (BadFrame).
 """
 
 from __future__ import annotations
@@ -48,6 +58,8 @@ from typing import Any, Literal
 import cv2
 import genicam as genicam_package
 import numpy as np
+from genicam.genapi import EAccessMode
+from genicam.genapi import GenericException as GenApiError
 from genicam.gentl import GenericException as GenTLError
 from genicam.gentl import TimeoutException as GenTLTimeout
 from harvesters.core import Harvester
@@ -223,6 +235,11 @@ class GenicamCamera(ThreadedCamera):
         self._acquirer: Any = None
         self._harvester_cti: Path | None = None
         self._latch: tuple[str, str] | None = None
+        # the frame configured at open (rows, columns px; OffsetX, OffsetY) and the size every
+        # frame must have (None: the device has no Width / Height nodes)
+        self._frame_shape: tuple[int, int] | None = None
+        self._frame_offset = (0, 0)
+        self._expected_shape: tuple[int, int] | None = None
 
     @property
     def node_map(self) -> Any:
@@ -318,6 +335,11 @@ class GenicamCamera(ThreadedCamera):
                     node.value = value
         elif _node(nodes, "TriggerMode") is not None:
             nodes.TriggerMode.value = "Off"
+        if nodes.has_node("Width") and nodes.has_node("Height"):
+            self._frame_shape = (int(nodes.Height.value), int(nodes.Width.value))
+        self._frame_offset = tuple(int(getattr(nodes, n).value) if nodes.has_node(n) else 0
+                                   for n in ("OffsetX", "OffsetY"))  # type: ignore[assignment]
+        self._expected_shape = self._frame_shape
         # Acquisition runs from open to close: stopping it blocks until the frame being exposed
         # is done, and the GenTL bindings hold the GIL meanwhile (measured with viky.cti), which
         # would stall the whole daemon for up to a frame period on every grab.
@@ -340,6 +362,87 @@ class GenicamCamera(ThreadedCamera):
             return
         log.warning("camera %r: device %s has no %s node; %s ignored", self.name,
                     self.serial_number, "/".join(names), key)
+
+    def _set_window_blocking(self, window: tuple[int, int, int, int] | None
+                             ) -> tuple[int, int, int, int] | None:
+        """OffsetX/OffsetY/Width/Height of ``window`` within the frame configured at open,
+        widened to the device's increments (see the module docstring); None: refused, the
+        whole frame stays."""
+        acquirer = self._acquirer
+        if acquirer is None or self._frame_shape is None:
+            return None
+        nodes = acquirer.remote_device.node_map
+        names = ("OffsetX", "OffsetY", "Width", "Height")
+        if not all(nodes.has_node(n) for n in names):
+            if window is not None:
+                log.info("camera %r: device %s has no OffsetX/OffsetY: the tip window is cut "
+                         "from whole frames", self.name, self.serial_number)
+            return None
+        fh, fw = self._frame_shape
+        ox, oy = self._frame_offset
+        if window is None:
+            x0, y0, w, h = 0, 0, fw, fh
+        else:
+            x0, y0, w, h = (int(v) for v in window)
+            if x0 < 0 or y0 < 0 or w < 1 or h < 1 or x0 + w > fw or y0 + h > fh:
+                return None
+        node = {n: getattr(nodes, n) for n in names}
+        ix, iy, iw, ih = (_increment(node[n]) for n in names)
+        # widen: the left/top edge down to its increment, the size up to its increment
+        x1, y1 = x0 + w, y0 + h
+        x0 -= (ox + x0) % ix
+        y0 -= (oy + y0) % iy
+        w = min(-(-(x1 - x0) // iw) * iw, fw - x0)
+        h = min(-(-(y1 - y0) // ih) * ih, fh - y0)
+        current = {n: int(node[n].value) for n in names}
+        cw, ch = current["Width"], current["Height"]
+        if window is not None and (cw, ch) != (fw, fh) and cw >= w and ch >= h:
+            # keep the window's size where it holds this one (never narrower than asked):
+            # a move by the offsets needs no stop, so a calibration stops the acquisition
+            # only when its windows grow
+            sx = min(x0, fw - cw)
+            sy = min(y0, fh - ch)
+            sx -= (ox + sx) % ix
+            sy -= (oy + sy) % iy
+            if sx >= 0 and sy >= 0 and sx + cw >= x1 and sy + ch >= y1:
+                x0, y0, w, h = sx, sy, cw, ch
+        target = {"OffsetX": ox + x0, "OffsetY": oy + y0, "Width": w, "Height": h}
+        if target == current:
+            self._expected_shape = (h, w)
+            return (x0, y0, w, h)
+        # a window of the same size moves by its offsets alone where the device allows that
+        # while acquiring; a new size needs the acquisition stopped (TLParamsLocked)
+        moves_only = (target["Width"], target["Height"]) == (current["Width"],
+                                                             current["Height"])
+        stop = not (moves_only and _writable(node["OffsetX"]) and _writable(node["OffsetY"]))
+        acquiring = bool(acquirer.is_acquiring())
+        if stop and acquiring:
+            acquirer.stop()
+        try:
+            if moves_only and not stop:
+                order = (("OffsetX", target["OffsetX"]), ("OffsetY", target["OffsetY"]))
+            else:  # the offsets of the frame first, so that any size fits, then the window's
+                order = (("OffsetX", ox), ("OffsetY", oy), ("Width", w), ("Height", h),
+                         ("OffsetX", target["OffsetX"]), ("OffsetY", target["OffsetY"]))
+            for name, value in order:
+                node[name].value = value
+            self._expected_shape = (int(node["Height"].value), int(node["Width"].value))
+            got: tuple[int, int, int, int] | None = (x0, y0, w, h)
+        except (GenApiError, GenTLError, ValueError) as exc:
+            log.info("camera %r: window %s refused: %s", self.name, window,
+                     str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+            for name, value in (("OffsetX", ox), ("OffsetY", oy), ("Width", fw),
+                                ("Height", fh)):
+                try:
+                    node[name].value = value
+                except (GenApiError, GenTLError, ValueError):
+                    pass  # best effort: the frame's size is checked on every grab
+            self._expected_shape = (int(node["Height"].value), int(node["Width"].value))
+            got = None
+        finally:
+            if stop and acquiring:
+                acquirer.start()
+        return got
 
     def _close_blocking(self) -> None:
         acquirer, self._acquirer = self._acquirer, None
@@ -384,6 +487,10 @@ class GenicamCamera(ThreadedCamera):
                 component = buffer.payload.components[0]
                 image = to_mono8(component.data, int(component.width),
                                  int(component.height), str(component.data_format))
+                if self._expected_shape is not None and image.shape != self._expected_shape:
+                    eh, ew = self._expected_shape
+                    raise BadFrame(f"frame of {image.shape[1]} x {image.shape[0]} px, "
+                                   f"{ew} x {eh} px expected (the window set)")
                 frame_id = _buffer_int(buffer, "frame_id")
                 stamp = _buffer_int(buffer, "timestamp")
         except GenTLTimeout as exc:
@@ -416,6 +523,22 @@ def _buffer_int(buffer: Any, name: str) -> int | None:
     except (GenTLError, AttributeError):
         return None
     return int(value) if value is not None else None
+
+
+def _increment(node: Any) -> int:
+    """An integer node's increment (1 when it has none)."""
+    try:
+        return max(int(node.inc), 1)
+    except (GenApiError, AttributeError, TypeError, ValueError):
+        return 1
+
+
+def _writable(node: Any) -> bool:
+    """True when ``node`` can be written now (its access mode is RW or WO)."""
+    try:
+        return node.node.get_access_mode() in (EAccessMode.RW, EAccessMode.WO)
+    except (GenApiError, AttributeError):
+        return False
 
 
 def _node(nodes: Any, name: str) -> Any:

@@ -171,3 +171,38 @@ def test_only_frames_from_before_not_before_time_out_as_stale_or_timeout(
             await camera.close()
 
     run(scenario())
+
+
+def test_a_window_is_delivered_as_set_or_refused(backend: Backend) -> None:
+    """A WindowedCamera either delivers the window it returns (never narrower than asked,
+    within the frame, frames of its size marked with it) or refuses it (None) and goes on
+    delivering whole frames; the whole frame comes back with set_window(None)."""
+    from pivotd.protocols import WindowedCamera
+
+    async def scenario() -> tuple:
+        camera = backend.make("x")
+        await camera.open()
+        try:
+            h, w = backend.shape
+            asked = (w // 4 + 1, h // 4 + 1, w // 3, h // 3)
+            windowed = isinstance(camera, WindowedCamera)  # else: refuses by not asking
+            got = await camera.set_window(asked) if windowed else None
+            part = await camera.grab(timeout_s=2.0)
+            if windowed:
+                await camera.set_window(None)
+            whole = await camera.grab(timeout_s=2.0)
+            return asked, got, part, whole
+        finally:
+            await camera.close()
+
+    asked, got, part, whole = run(scenario())
+    h, w = backend.shape
+    if got is None:
+        assert part.window is None and part.image.shape == backend.shape
+    else:
+        x0, y0, gw, gh = got
+        ax, ay, aw, ah = asked
+        assert x0 <= ax and y0 <= ay and x0 + gw >= ax + aw and y0 + gh >= ay + ah
+        assert 0 <= x0 and 0 <= y0 and x0 + gw <= w and y0 + gh <= h
+        assert part.window == got and part.image.shape == (gh, gw)
+    assert whole.window is None and whole.image.shape == backend.shape

@@ -154,3 +154,163 @@ def test_unconvertible_buffers_are_bad_frames() -> None:
         to_mono8(np.zeros(18, np.uint8), 4, 3, "Mono12Packed")
     with pytest.raises(BadFrame, match=r"Mono8 buffer of 10 elements is not 4x3 px"):
         to_mono8(np.zeros(10, np.uint8), 4, 3, "Mono8")
+
+
+def test_a_device_without_offsets_refuses_a_window_and_keeps_the_whole_frame(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    from pivotd.protocols import WindowedCamera
+
+    async def scenario() -> tuple:
+        camera = make({"simulator": True, "frame_rate_hz": 200.0})
+        assert isinstance(camera, WindowedCamera)
+        await camera.open()
+        try:
+            got = await camera.set_window((32, 16, 128, 96))
+            frame = await camera.grab()
+            return got, camera.window, frame
+        finally:
+            await camera.close()
+
+    with caplog.at_level(logging.INFO, logger="pivotd.camera.genicam"):
+        got, window, frame = run(scenario())
+    assert got is None and window is None  # viky has Width/Height but no OffsetX/OffsetY
+    assert frame.window is None and frame.image.shape == (400, 400)
+    assert "has no OffsetX/OffsetY: the tip window is cut from whole frames" in caplog.text
+
+
+def test_a_frame_of_another_size_than_the_window_is_a_bad_frame() -> None:
+    async def scenario() -> None:
+        camera = make({"simulator": True, "frame_rate_hz": 200.0})
+        await camera.open()
+        try:
+            assert (await camera.grab()).image.shape == (400, 400)
+            camera.node_map.Width.value = 320  # changed behind the driver's back
+            with pytest.raises(BadFrame, match=r"frame of 320 x 400 px, 400 x 400 px "
+                                               r"expected \(the window set\)"):
+                for _ in range(5):  # the device applies it from a frame on
+                    await camera.grab()
+        finally:
+            await camera.close()
+
+    run(scenario())
+
+
+class _Node:
+    """A GenICam integer node: value, increment, writable while acquiring or not."""
+
+    def __init__(self, log: list, name: str, value: int, inc: int, maximum: int,
+                 locked_while_acquiring: bool, device: _Device) -> None:
+        self._log, self._name, self._value = log, name, value
+        self.inc, self._max, self._locked = inc, maximum, locked_while_acquiring
+        self._device = device
+        self.refuse: set[int] = set()  # values the device refuses (OutOfRange)
+        self.node = self
+
+    def get_access_mode(self) -> int:
+        from genicam.genapi import EAccessMode
+
+        return EAccessMode.RO if self._locked and self._device.acquiring else EAccessMode.RW
+
+    @property
+    def value(self) -> int:
+        return self._value
+
+    @value.setter
+    def value(self, v: int) -> None:
+        from genicam.genapi import AccessException, OutOfRangeException
+
+        if self._locked and self._device.acquiring:
+            raise AccessException(f"{self._name} is locked while acquiring")
+        if v % self.inc or not 0 <= v <= self._max or v in self.refuse:
+            raise OutOfRangeException(f"{self._name} {v}")
+        self._log.append((self._name, v))
+        self._value = v
+
+
+class _Device:
+    """A fake acquirer with OffsetX/OffsetY (writable while acquiring), Width/Height (locked)."""
+
+    def __init__(self) -> None:
+        self.log: list = []
+        self.acquiring = True
+        spec = {"OffsetX": (8, 4, 2000, False), "OffsetY": (4, 2, 2000, False),
+                "Width": (640, 16, 640, True), "Height": (480, 8, 480, True)}
+        self.nodes = {n: _Node(self.log, n, v, inc, mx, locked, self)
+                      for n, (v, inc, mx, locked) in spec.items()}
+        self.remote_device = self
+
+    @property
+    def node_map(self) -> _Device:
+        return self
+
+    def has_node(self, name: str) -> bool:
+        return name in self.nodes
+
+    def __getattr__(self, name: str):  # noqa: ANN204 - node lookup as harvesters does
+        try:
+            return self.__dict__["nodes"][name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def is_acquiring(self) -> bool:
+        return self.acquiring
+
+    def stop(self) -> None:
+        self.log.append("stop")
+        self.acquiring = False
+
+    def start(self) -> None:
+        self.log.append("start")
+        self.acquiring = True
+
+
+def test_the_window_is_widened_to_the_increments_and_moves_without_a_stop() -> None:
+    from pivotd.drivers.camera.genicam import GenicamCamera, GenicamSettings
+
+    camera = GenicamCamera("x", GenicamSettings(simulator=True))
+    device = _Device()
+    camera._acquirer = device
+    camera._frame_shape, camera._frame_offset = (480, 640), (8, 4)
+    # x0 33 -> 32 (OffsetX 8 + x0 on multiples of 4), y0 21 -> 20 (of 2); the size up to 16 / 8
+    assert camera._set_window_blocking((33, 21, 101, 63)) == (32, 20, 112, 64)
+    assert device.log == ["stop", ("OffsetX", 8), ("OffsetY", 4), ("Width", 112),
+                          ("Height", 64), ("OffsetX", 40), ("OffsetY", 24), "start"]
+    assert camera._expected_shape == (64, 112)
+    # the same size elsewhere: the offsets alone, while acquiring
+    device.log.clear()
+    assert camera._set_window_blocking((100, 200, 112, 64)) == (100, 200, 112, 64)
+    assert device.log == [("OffsetX", 108), ("OffsetY", 204)]
+    # a smaller window keeps the size (no stop); near the frame's edge it is moved inside
+    device.log.clear()
+    assert camera._set_window_blocking((600, 10, 30, 20)) == (528, 10, 112, 64)
+    assert device.log == [("OffsetX", 536), ("OffsetY", 14)] and device.acquiring
+    # a larger one grows it: the acquisition stopped around the resize
+    device.log.clear()
+    assert camera._set_window_blocking((0, 0, 200, 100)) == (0, 0, 208, 104)
+    assert device.log[0] == "stop" and device.log[-1] == "start"
+    # outside the frame: refused, nothing written
+    device.log.clear()
+    assert camera._set_window_blocking((600, 0, 100, 100)) is None and device.log == []
+    # the whole frame again
+    assert camera._set_window_blocking(None) == (0, 0, 640, 480)
+    assert (device.Width.value, device.Height.value, device.OffsetX.value,
+            device.OffsetY.value) == (640, 480, 8, 4)
+    assert camera._expected_shape == (480, 640) and device.acquiring
+
+
+def test_a_refused_window_value_restores_the_whole_frame() -> None:
+    from pivotd.drivers.camera.genicam import GenicamCamera, GenicamSettings
+
+    camera = GenicamCamera("x", GenicamSettings(simulator=True))
+    device = _Device()
+    camera._acquirer = device
+    camera._frame_shape, camera._frame_offset = (480, 640), (8, 4)
+    assert camera._set_window_blocking((0, 0, 64, 64)) == (0, 0, 64, 64)
+    device.nodes["Height"].refuse = {96}
+    device.log.clear()
+    assert camera._set_window_blocking((16, 16, 64, 90)) is None  # height 96 refused
+    # the frame's offsets and size are written back, the acquisition runs again
+    assert device.log[-5:] == [("OffsetX", 8), ("OffsetY", 4), ("Width", 640), ("Height", 480),
+                               "start"]
+    assert camera._expected_shape == (480, 640) and device.acquiring
