@@ -70,3 +70,16 @@ def test_a_wrong_stored_calibration_costs_servo_moves_not_accuracy() -> None:
     assert result.details["start_tcp"] == "calibrated"
     assert _servo_moves(result) >= 1
     assert np.linalg.norm((np.asarray(result.tcp_mm) - true) * 1000.0) <= 2.0
+
+
+def test_a_stored_calibration_far_from_the_nominal_is_not_used(
+        caplog: pytest.LogCaptureFixture) -> None:
+    # 5 mm from the tool table's TCP (beyond tip_window.tcp_uncertainty_mm, 1.5 mm): the
+    # entry describes another tool now; its stored result would put the tip far off
+    config = ProcedureConfig()
+    with caplog.at_level("WARNING", logger="pivotd.procedure"):
+        rig_true, result = _run(config, (0.0, 0.0, 5000.0))
+    assert result.details["start_tcp"] == "nominal"
+    assert result.details["estimates"][0]["tcp_mm"] == pytest.approx(list(NOMINAL_TCP_MM))
+    assert "stored calibration is" in caplog.text and "starting from the nominal" in caplog.text
+    assert np.linalg.norm((np.asarray(result.tcp_mm) - rig_true) * 1000.0) <= 2.0

@@ -170,10 +170,18 @@ class PivotCalibrationJob(CalibrationJob):
         # a re-calibration starts from the tool's last result: its reorientations then land
         # within the accept band, where the nominal TCP's 0.2-1 mm error needs servo moves
         # (the start only places the poses; the solve uses their measured residuals)
+        nominal = np.asarray(self.tool.nominal_tcp_mm, dtype=float)
         start = "calibrated" if cfg.start_tcp == "calibrated" and self.tool.tcp_mm is not None \
             else "nominal"
-        tcp = (self.tool.best_tcp_mm if start == "calibrated"
-               else np.asarray(self.tool.nominal_tcp_mm, dtype=float))
+        tcp = self.tool.best_tcp_mm if start == "calibrated" else nominal
+        off = float(np.linalg.norm(tcp - nominal))
+        if off > cfg.tip_window.tcp_uncertainty_mm:
+            # farther from the tool table's TCP than any tool of that entry can be: the
+            # stored result belongs to another geometry (the entry was changed since)
+            log.warning("%s: tool %d's stored calibration is %.3f mm from its nominal TCP "
+                        "(> tip_window.tcp_uncertainty_mm %.3g mm): starting from the nominal",
+                        self.name, self.tool.tool_id, off, cfg.tip_window.tcp_uncertainty_mm)
+            start, tcp = "nominal", nominal
         ref_point = np.asarray(self.cell.reference_point_mm, dtype=float)
         accept = cfg.correct_within_mm
         use_residuals = cfg.residual_correction
