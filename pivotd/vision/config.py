@@ -77,7 +77,9 @@ class VisionConfig:
     within this fraction of r of the point one radius behind the tip point along the tool axis;
     ``plausible_min_arc_deg``: smallest angular span (deg) of the selected points about the
     centre; ``min_score``: a winner whose normalised fit value (-1..1) is below this is refused
-    (VisionError), as is a view where no method's circle is plausible.
+    (VisionError), as is a view where no method's circle is plausible; ``winner_margin``: fit
+    values within this of the best count as equal, and of those the circle fitted to the most
+    points wins (0: the best fit value alone).
 
     Sphere arc (:mod:`pivotd.vision.arc`): with ``arc_selection`` (default) the
     methods choose from the spherical arc between the tangent points instead of the tip area.
@@ -139,6 +141,7 @@ class VisionConfig:
     plausible_centre_factor: float = 0.5
     plausible_min_arc_deg: float = 40.0
     min_score: float = 0.0
+    winner_margin: float = 0.002
     arc_selection: bool = True
     arc_search_factor: float = 2.05
     arc_search_max_px: float = 640.0
@@ -169,6 +172,9 @@ class VisionConfig:
             if isinstance(value, str) or not isinstance(value, (list, tuple)):
                 raise ValueError(f"{key} must be a list, got {value!r}")
             object.__setattr__(self, key, tuple(value))
+        if not 0.0 <= float(self.winner_margin) < 1.0:
+            raise ValueError(f"winner_margin must be in [0, 1) (a fit-value difference), got "
+                             f"{self.winner_margin!r}")
         for key in ("curvature_range", "curvature_range_pixel_edges"):
             lo, hi = getattr(self, key)
             if not 0 < lo < 1 < hi:

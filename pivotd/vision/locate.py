@@ -221,7 +221,12 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
                               f"best, {name}: {why}")
         reasons = "; ".join(f"{r.name}: {r.error}" for r in results.values())
         raise DegenerateFit(f"every circle fit was refused ({reasons})")
-    winner = max(ok, key=lambda r: r.score)
+    # fit values closer than winner_margin cannot tell the circles apart (on a short arc the
+    # methods' centres differ by a few hundredths of a pixel along the axis): of those, the
+    # circle fitted to the most points, the one of least variance
+    best = max(r.score for r in ok)
+    winner = max((r for r in ok if r.score >= best - cfg.winner_margin),
+                 key=lambda r: (r.n_points, r.score))
     if winner.score < cfg.min_score:
         raise VisionError(
             f"no tip circle fits in view {view}: best fit value {winner.score:.2f} "

@@ -46,9 +46,17 @@ def test_locate_four_shapes_any_azimuth(body: str, azimuth: float, tilt: float) 
         assert err(m.bottom_px, rv.truth.bottom_px) < 0.08
         assert m.radius_px == pytest.approx(rv.truth.radius_px, abs=0.1)
         assert set(m.methods) == set(ALL_METHODS)
-        assert m.method in m.methods and m.methods[m.method].score >= max(
-            r.score for r in m.methods.values())
+        # the winner: of the circles whose fit values are within winner_margin of the best,
+        # the one fitted to the most points
+        best = max(r.score for r in m.methods.values())
+        tied = [r for r in m.methods.values()
+                if r.circle is not None and r.score >= best - VisionConfig().winner_margin]
+        assert m.methods[m.method] in tied
+        assert m.methods[m.method].n_points == max(r.n_points for r in tied)
         assert m.tip_points_px.shape[1] == 2 and len(m.tip_points_px) >= 300
+        # without the margin: the best fit value alone
+        plain = locate(rv.image, view, azimuth, tilt, VisionConfig(winner_margin=0.0))
+        assert plain.methods[plain.method].score == best
 
 
 @pytest.mark.parametrize("name", ALL_METHODS)
