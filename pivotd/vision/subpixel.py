@@ -28,6 +28,9 @@ from pivotd.vision.robust import median
 # PROFILE_STEP_PX, along the normals of at most PROFILE_MAX_POINTS edge points (evenly thinned:
 # the model has 6 parameters)
 PROFILE_REACH_PX = 12.0
+#: farthest the profile is sampled when the first fit's blur and fringe need more
+#: (:func:`reach_needed_px`)
+PROFILE_MAX_REACH_PX = 24.0
 PROFILE_STEP_PX = 0.25
 PROFILE_MAX_POINTS = 200
 
@@ -161,9 +164,44 @@ def profiled_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
     normals[good, 1] = gy[good] / norm[good]
     use = np.flatnonzero(good)
     use = use[:: max(len(use) // PROFILE_MAX_POINTS, 1)]
-    offsets = np.arange(-PROFILE_REACH_PX, PROFILE_REACH_PX + 1e-9, PROFILE_STEP_PX)
-    sx = (pts[use, 0, None] + offsets[None, :] * normals[use, 0, None]).astype(np.float32)
-    sy = (pts[use, 1, None] + offsets[None, :] * normals[use, 1, None]).astype(np.float32)
+    profile = _fitted_profile(blurred, pts[use], normals[use], coef, (h, w), PROFILE_REACH_PX,
+                              tool_level, blur_sigma_px)
+    need = reach_needed_px(profile)
+    if need > PROFILE_REACH_PX:
+        # a wide blur or a wide fringe: the samples must reach the flat background beyond
+        # them, or the fringe trades against the edge offset (0.07 px of radius at 3 px of
+        # blur with a halo, 0.04 px sampled this far)
+        wide = min(float(math.ceil(need)), PROFILE_MAX_REACH_PX)
+        reach = _kernel_reach(blur_sigma_px) + int(math.ceil(wide)) + 1
+        blurred = _blurred(roi, (max(ox - reach, 0), max(oy - reach, 0),
+                                 min(ox + bw + reach, w), min(oy + bh + reach, h)),
+                           blur_sigma_px)
+        try:
+            profile = _fitted_profile(blurred, pts[use], normals[use], coef, (h, w), wide,
+                                      tool_level, blur_sigma_px)
+        except VisionError:
+            pass  # too few normals stay inside the ROI that far: the first fit stands
+    return pts + profile.offset_px * normals, profile
+
+
+def reach_needed_px(profile: EdgeProfile) -> float:
+    """How far (px) the profile must be sampled on each side of the edge to see the flat
+    levels beyond it: 3 blur sigmas, 3 fringe widths (when fitted) and the 3 px the noise is
+    measured over."""
+    return 3.0 * profile.blur_px + 3.0 * profile.halo_width_px + 3.0
+
+
+def _fitted_profile(blurred: tuple[np.ndarray, tuple[int, int]], pts: np.ndarray,
+                    normals: np.ndarray, coef: np.ndarray, roi_shape: tuple[int, int],
+                    reach_px: float, tool_level: float, blur_sigma_px: float) -> EdgeProfile:
+    """The edge model fitted to the profile sampled along ``normals`` at ``pts`` (ROI px)
+    every PROFILE_STEP_PX out to ``reach_px`` on both sides, in the normalised blurred field
+    (``blurred``: the blur and its origin in the ROI; ``coef``: the background plane)."""
+    img, (x0, y0) = blurred
+    h, w = roi_shape
+    offsets = np.arange(-reach_px, reach_px + 1e-9, PROFILE_STEP_PX)
+    sx = (pts[:, 0, None] + offsets[None, :] * normals[:, 0, None]).astype(np.float32)
+    sy = (pts[:, 1, None] + offsets[None, :] * normals[:, 1, None]).astype(np.float32)
     # only normals that stay inside the ROI (a plain median then, no NaN handling)
     inside = ((sx >= 0) & (sy >= 0) & (sx <= w - 1) & (sy <= h - 1)).all(axis=1)
     sx, sy = sx[inside], sy[inside]
@@ -174,11 +212,10 @@ def profiled_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
     counts = np.full(offsets.size, len(sx))
     medians = np.median(values, axis=0)
     # single-sample noise: the spread across the points far outside the edge
-    far = values[:, offsets >= PROFILE_REACH_PX - 3.0]
+    far = values[:, offsets >= reach_px - 3.0]
     noise = float(1.4826 * np.median(np.abs(far - np.median(far, axis=0))))
-    profile = fit_edge_profile(offsets, medians, counts, max(noise, 0.002), tool_level,
-                               float(np.hypot(blur_sigma_px, 1.0)))
-    return pts + profile.offset_px * normals, profile
+    return fit_edge_profile(offsets, medians, counts, max(noise, 0.002), tool_level,
+                            float(np.hypot(blur_sigma_px, 1.0)))
 
 
 def _mid_level_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,

@@ -175,3 +175,37 @@ def test_step_jacobian_is_the_fringe_free_profile_jacobian() -> None:
     np.testing.assert_allclose(profile_model(p, s),
                                profile_model(p + np.array([0, 0, 0, 0, 1e-300, 0, 0]), s),
                                rtol=1e-12)
+
+
+def test_a_wide_blur_with_a_fringe_is_sampled_out_to_the_flat_background(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """3 px of blur and a 2 px halo: the first fit (12 px each side) needs ~19 px, the profile
+    is sampled again that far; with the reach held at 12 px the fringe trades against the
+    edge offset and the radius errs ~1.5x more."""
+    from pivotd.drivers.sim.render import CameraModel, ImagingConditions, ToolShape, render_pair
+    from pivotd.vision import subpixel
+    from pivotd.vision.edgeprofile import EdgeProfile
+
+    assert subpixel.reach_needed_px(EdgeProfile(0.0, 1.6, 0.1, 1.0, 0.0, 0.0, 0.0, 0.01, 1)) \
+        == pytest.approx(7.8)  # the common case: no second sampling
+    assert subpixel.reach_needed_px(EdgeProfile(0.5, 3.2, 0.1, 1.0, 0.3, 0.0, 2.0, 0.01, 1)) \
+        == pytest.approx(18.6)
+    cams = (CameraModel("x", misalignment_deg=(0.3, -0.2, 0.4)),
+            CameraModel("y", misalignment_deg=(-0.25, 0.35, -0.3)))
+    cond = ImagingConditions(halo_amplitude=0.3, halo_width_px=2.0, backlight_gradient=0.15,
+                             backlight_gradient_deg=120.0, blur_sigma_px=3.0)
+    pairs = [render_pair(ToolShape(body="stylus"), (0.01, -0.02, 0.0), az, tilt, cond,
+                         cameras=cams, rng=np.random.default_rng(seed))
+             for seed, (tilt, az) in enumerate([(0, 30), (20, 100), (40, 200), (50, 300)])]
+    poses = [(0, 30), (20, 100), (40, 200), (50, 300)]
+
+    def radius_rms() -> float:
+        err = [locate(rv.image, v, az, tilt).radius_px - rv.truth.radius_px
+               for pair, (tilt, az) in zip(pairs, poses, strict=True)
+               for v, rv in zip("xy", pair, strict=True)]
+        return float(np.sqrt(np.mean(np.square(err))))
+
+    wide = radius_rms()
+    monkeypatch.setattr(subpixel, "PROFILE_MAX_REACH_PX", subpixel.PROFILE_REACH_PX)
+    narrow = radius_rms()
+    assert wide < 0.03 and wide < 0.8 * narrow, (wide, narrow)
