@@ -86,7 +86,9 @@ def test_secure_endpoints_only_off_loopback(tmp_path: Path) -> None:
 @given(st.text(min_size=0, max_size=40), st.text(min_size=0, max_size=40))
 def test_password_hash_accepts_only_its_password(password: str, other: str) -> None:
     stored = hash_password(password, log2_n=4)
-    assert password not in stored.split("$")  # never the password itself
+    # never the password itself: not as the salt or the digest (the cost fields are numbers a
+    # password may happen to be)
+    assert password not in stored.split("$")[4:]
     assert verify_password(password, stored)
     assert verify_password(other, stored) == (other == password)
     assert hash_password(password, log2_n=4) != stored  # salted

@@ -27,6 +27,11 @@ pytestmark = pytest.mark.slow
 MEMORY_BOUND_MB = 100.0
 SESSIONS = 4
 ITEMS = 1000
+#: long enough that a client creating its items on a slow, loaded machine keeps its session
+#: (3 s was not, once); the vanished sessions are gone this long after their last request
+SESSION_TIMEOUT_S = 6.0
+#: how long the caps may take to be free again after the clients vanished (s)
+FREE_AGAIN_S = 30.0
 
 
 def _rss_mb(pid: int) -> float:
@@ -76,7 +81,7 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
     daemon = Daemon(tmp_path, extra=[
         "--set", "opcua.port=0", "--set", f"opcua.max_sessions={SESSIONS}",
         "--set", f"opcua.max_monitored_items_per_session={ITEMS}",
-        "--set", "opcua.session_timeout_s=3",
+        "--set", f"opcua.session_timeout_s={SESSION_TIMEOUT_S:g}",
         "--set", f"opcua.users={{mon: {{role: monitor, password_hash: '{digest}'}}}}"])
     try:
         daemon.wait_ready(60)
@@ -109,7 +114,7 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
                 client = Client(url, timeout=10)
                 client.set_user("mon")
                 client.set_password("mon-secret")
-                client.session_timeout = 3000
+                client.session_timeout = int(SESSION_TIMEOUT_S * 1000)
                 await client.connect()
                 subscription = await client.create_subscription(100, _Ignore())
                 for start in range(0, ITEMS, 500):
@@ -121,16 +126,28 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
             await asyncio.sleep(1.0)
             for client in clients:  # gone without closing: no publish, no CloseSession
                 client.disconnect_socket()
-            await asyncio.sleep(5.0)  # > the session timeout: the queues are dropped
-            again = []
-            for _ in range(SESSIONS):  # the cap is free again
-                client = Client(url, timeout=10)
-                client.set_user("mon")
-                client.set_password("mon-secret")
-                await client.connect()
-                again.append(client)
-            for client in again:
-                await client.disconnect()
+            # the sessions time out and their queues are dropped: then the cap is free again
+            # (polled: the expiry check runs on the server's own clock)
+            deadline = time.monotonic() + FREE_AGAIN_S
+            await asyncio.sleep(SESSION_TIMEOUT_S)
+            while True:
+                again = []
+                try:
+                    for _ in range(SESSIONS):
+                        client = Client(url, timeout=10)
+                        client.set_user("mon")
+                        client.set_password("mon-secret")
+                        await client.connect()
+                        again.append(client)
+                    break
+                except ua.UaStatusCodeError as exc:
+                    if exc.code != ua.StatusCodes.BadTooManySessions \
+                            or time.monotonic() > deadline:
+                        raise
+                finally:
+                    for client in again:
+                        await client.disconnect()
+                await asyncio.sleep(0.5)
 
         polled = []
         stop_poll = threading.Event()
