@@ -310,6 +310,9 @@ class Harness:
         self._freeze_armed_after: int | None = None
         self._verdicts: dict[int, Any] = {}
         self._link_restore: asyncio.Task[None] | None = None
+        # (module, attribute, original) of what _job replaces, put back by close(): the next
+        # test in this worker process must get the real vision worker
+        self._patched: list[tuple[Any, str, Any]] = []
         self.run(self._start())
 
     # --- plumbing ---------------------------------------------------------------------------
@@ -318,11 +321,14 @@ class Harness:
         import pivotd.procedure.jobs.pivot as pivot
         import pivotd.procedure.motion as motion
 
-        base.run_in_vision_worker = self._inline  # type: ignore[assignment]
-        pivot.run_in_vision_worker = self._inline  # type: ignore[assignment]
-        # the guard's path checks too: on a thread they take real time, during which the
-        # fake clock runs on and the controller's comm watchdog would see no HEARTBEAT_IN
-        motion.run_in_vision_worker = self._inline  # type: ignore[assignment]
+        # the jobs' vision work and the guard's path checks inline: on a thread they take
+        # real time, during which the fake clock runs on and the controller's comm watchdog
+        # would see no HEARTBEAT_IN
+        for module in (base, pivot, motion):
+            if not any(m is module for m, _, _ in self._patched):
+                self._patched.append((module, "run_in_vision_worker",
+                                      module.run_in_vision_worker))
+            module.run_in_vision_worker = self._inline  # type: ignore[attr-defined]
         tool = self.tool
         if self.table:
             named = self.table[tool_id]
@@ -652,6 +658,9 @@ class Harness:
             self.loop.close()
             if self._tmp is not None:
                 self._tmp.cleanup()
+            for module, name, original in reversed(self._patched):
+                setattr(module, name, original)
+            self._patched.clear()
 
     @property
     def state(self) -> State:

@@ -111,8 +111,10 @@ class SafetyMachine(RuleBasedStateMachine):
 
     def teardown(self) -> None:
         if self.harness is not None:
-            self.harness.check()
-            self.harness.close()
+            try:
+                self.harness.check()
+            finally:
+                self.harness.close()
 
 
 SafetyMachine.TestCase.settings = settings(
