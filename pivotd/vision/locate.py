@@ -224,13 +224,13 @@ def locate(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float,
     # fit values closer than winner_margin cannot tell the circles apart (on a short arc the
     # methods' centres differ by a few hundredths of a pixel along the axis): of those, the
     # circle fitted to the most points, the one of least variance
-    best = max(r.score for r in ok)
-    winner = max((r for r in ok if r.score >= best - cfg.winner_margin),
-                 key=lambda r: (r.n_points, r.score))
-    if winner.score < cfg.min_score:
+    top = max(ok, key=lambda r: r.score)
+    if top.score < cfg.min_score:
         raise VisionError(
-            f"no tip circle fits in view {view}: best fit value {winner.score:.2f} "
-            f"({winner.name}, r {winner.circle.r:.1f} px) < {cfg.min_score:g}")
+            f"no tip circle fits in view {view}: best fit value {top.score:.2f} "
+            f"({top.name}, r {top.circle.r:.1f} px) < {cfg.min_score:g}")
+    winner = max((r for r in ok if r.score >= top.score - cfg.winner_margin),
+                 key=lambda r: (r.n_points, r.score))
     tip_points = np.column_stack([w - 1 - pts[:, 0], pts[:, 1]]) if flip else pts
     assert winner.circle is not None and winner.bottom_px is not None
     # the radius' 1-sigma from the winner's fit (neighbouring edge points are correlated by
