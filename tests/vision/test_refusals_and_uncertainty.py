@@ -140,9 +140,11 @@ def test_winner_below_the_score_floor_is_refused() -> None:
     pair = render_pair(ToolShape(), (0.0, 0.0, 0.0), 60.0, 25.0, REALISTIC,
                        rng=np.random.default_rng(3))
     m = locate(pair[0].image, "x", 60.0, 25.0)
-    best = m.methods[m.method].score
+    top = max((r for r in m.methods.values() if r.circle is not None), key=lambda r: r.score)
+    best = top.score
     assert 0.9 < best < 1.0
-    with pytest.raises(VisionError, match=rf"best fit value {best:.2f} \({m.method}, r 179\.\d "
+    # the floor judges the best fit value (the winner margin only chooses among good ones)
+    with pytest.raises(VisionError, match=rf"best fit value {best:.2f} \({top.name}, r 179\.\d "
                                           r"px\) < 0\.999"):
         locate(pair[0].image, "x", 60.0, 25.0, VisionConfig(min_score=0.999))
 
