@@ -30,6 +30,9 @@ ITEMS = 1000
 #: long enough that a client creating its items on a slow, loaded machine keeps its session
 #: (3 s was not, once); the vanished sessions are gone this long after their last request
 SESSION_TIMEOUT_S = 6.0
+#: a request's time-out (s): a 500-item CreateMonitoredItems answered by a server process that
+#: samples 4 000 items while the suite loads a slow machine took more than 10 s once
+REQUEST_TIMEOUT_S = 30.0
 #: how long the caps may take to be free again after the clients vanished (s)
 FREE_AGAIN_S = 30.0
 
@@ -75,6 +78,9 @@ class _Ignore:
     def datachange_notification(self, node: object, value: object, data: object) -> None:
         pass
 
+    def status_change_notification(self, status: object) -> None:
+        pass
+
 
 def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> None:
     digest = hash_password("mon-secret", log2_n=10)
@@ -111,7 +117,7 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
         async def flood() -> None:
             clients = []
             for _ in range(SESSIONS):
-                client = Client(url, timeout=10)
+                client = Client(url, timeout=REQUEST_TIMEOUT_S)
                 client.set_user("mon")
                 client.set_password("mon-secret")
                 client.session_timeout = int(SESSION_TIMEOUT_S * 1000)
@@ -134,7 +140,7 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
                 again = []
                 try:
                     for _ in range(SESSIONS):
-                        client = Client(url, timeout=10)
+                        client = Client(url, timeout=REQUEST_TIMEOUT_S)
                         client.set_user("mon")
                         client.set_password("mon-secret")
                         await client.connect()
