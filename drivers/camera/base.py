@@ -266,6 +266,31 @@ class ThreadedCamera(abc.ABC):
         return CameraTimeout(f"camera {self.name!r}: {what} within {timeout_s:g} s")
 
 
+def widened_window(window: tuple[int, int, int, int] | None, frame_shape: tuple[int, int],
+                   frame_offset: tuple[int, int], increments: tuple[int, int, int, int]
+                   ) -> tuple[int, int, int, int] | None:
+    """The window (x0, y0, width, height px of the configured frame; None: the whole frame) a
+    device with these increments (OffsetX, OffsetY, Width, Height) can deliver: its left and
+    top edges moved down to their increments (counted on the sensor, from ``frame_offset``
+    (x, y) px), its size up to its increments, clipped to the frame (``frame_shape`` (rows,
+    columns) px); None when ``window`` does not lie within the frame."""
+    fh, fw = frame_shape
+    ox, oy = frame_offset
+    if window is None:
+        x0, y0, w, h = 0, 0, fw, fh
+    else:
+        x0, y0, w, h = (int(v) for v in window)
+        if x0 < 0 or y0 < 0 or w < 1 or h < 1 or x0 + w > fw or y0 + h > fh:
+            return None
+    ix, iy, iw, ih = increments
+    x1, y1 = x0 + w, y0 + h
+    x0 -= (ox + x0) % ix
+    y0 -= (oy + y0) % iy
+    w = min(-(-(x1 - x0) // iw) * iw, fw - x0)
+    h = min(-(-(y1 - y0) // ih) * ih, fh - y0)
+    return x0, y0, w, h
+
+
 def remaining_s(deadline: float, floor: float = 0.0) -> float:
     """Seconds left until ``deadline`` (host monotonic), at least ``floor``."""
     return max(floor, deadline - time.monotonic())

@@ -59,6 +59,7 @@ from pivotd.drivers.camera.base import (
     ThreadedCamera,
     monotonic_from_wall,
     wall_from_monotonic,
+    widened_window,
 )
 from pivotd.errors import (
     BadFrame,
@@ -309,12 +310,6 @@ class BaslerCamera(ThreadedCamera):
             return None
         fh, fw = self._frame_shape
         ox, oy = self._frame_offset
-        if window is None:
-            x0, y0, w, h = 0, 0, fw, fh
-        else:
-            x0, y0, w, h = (int(v) for v in window)
-            if x0 < 0 or y0 < 0 or w < 1 or h < 1 or x0 + w > fw or y0 + h > fh:
-                return None
 
         def inc(node: Any) -> int:
             try:
@@ -322,14 +317,11 @@ class BaslerCamera(ThreadedCamera):
             except genicam.GenericException:
                 return 1
 
-        ix, iy, iw, ih = (inc(n) for n in (camera.OffsetX, camera.OffsetY, camera.Width,
-                                            camera.Height))
-        # widen: the left/top edge down to its increment, the size up to its increment
-        x1, y1 = x0 + w, y0 + h
-        x0 -= (ox + x0) % ix
-        y0 -= (oy + y0) % iy
-        w = min(-(-(x1 - x0) // iw) * iw, fw - x0)
-        h = min(-(-(y1 - y0) // ih) * ih, fh - y0)
+        widened = widened_window(window, self._frame_shape, self._frame_offset, tuple(
+            inc(n) for n in (camera.OffsetX, camera.OffsetY, camera.Width, camera.Height)))
+        if widened is None:
+            return None
+        x0, y0, w, h = widened
         grabbing = camera.IsGrabbing()
         if grabbing:
             camera.StopGrabbing()

@@ -64,7 +64,7 @@ from genicam.gentl import GenericException as GenTLError
 from genicam.gentl import TimeoutException as GenTLTimeout
 from harvesters.core import Harvester
 
-from pivotd.drivers.camera.base import RawFrame, ThreadedCamera
+from pivotd.drivers.camera.base import RawFrame, ThreadedCamera, widened_window
 from pivotd.errors import (
     BadFrame,
     CameraConnectionLost,
@@ -380,20 +380,13 @@ class GenicamCamera(ThreadedCamera):
             return None
         fh, fw = self._frame_shape
         ox, oy = self._frame_offset
-        if window is None:
-            x0, y0, w, h = 0, 0, fw, fh
-        else:
-            x0, y0, w, h = (int(v) for v in window)
-            if x0 < 0 or y0 < 0 or w < 1 or h < 1 or x0 + w > fw or y0 + h > fh:
-                return None
         node = {n: getattr(nodes, n) for n in names}
-        ix, iy, iw, ih = (_increment(node[n]) for n in names)
-        # widen: the left/top edge down to its increment, the size up to its increment
-        x1, y1 = x0 + w, y0 + h
-        x0 -= (ox + x0) % ix
-        y0 -= (oy + y0) % iy
-        w = min(-(-(x1 - x0) // iw) * iw, fw - x0)
-        h = min(-(-(y1 - y0) // ih) * ih, fh - y0)
+        increments = tuple(_increment(node[n]) for n in names)
+        widened = widened_window(window, self._frame_shape, self._frame_offset, increments)
+        if widened is None:
+            return None
+        x0, y0, w, h = widened
+        ix, iy = increments[:2]
         current = {n: int(node[n].value) for n in names}
         cw, ch = current["Width"], current["Height"]
         if window is not None and (cw, ch) != (fw, fh) and cw >= w and ch >= h:
@@ -404,7 +397,9 @@ class GenicamCamera(ThreadedCamera):
             sy = min(y0, fh - ch)
             sx -= (ox + sx) % ix
             sy -= (oy + sy) % iy
-            if sx >= 0 and sy >= 0 and sx + cw >= x1 and sy + ch >= y1:
+            # the asked window's far edges must stay inside
+            ax, ay, aw, ah = (int(v) for v in window)
+            if sx >= 0 and sy >= 0 and sx + cw >= ax + aw and sy + ch >= ay + ah:
                 x0, y0, w, h = sx, sy, cw, ch
         target = {"OffsetX": ox + x0, "OffsetY": oy + y0, "Width": w, "Height": h}
         if target == current:

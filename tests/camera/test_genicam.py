@@ -265,13 +265,19 @@ class _Device:
         self.acquiring = True
 
 
-def test_the_window_is_widened_to_the_increments_and_moves_without_a_stop() -> None:
+def _camera_on_a_device():  # noqa: ANN202 - (GenicamCamera, _Device)
+    """The driver as opened on a _Device: a 640 x 480 frame at OffsetX 8, OffsetY 4."""
     from pivotd.drivers.camera.genicam import GenicamCamera, GenicamSettings
 
     camera = GenicamCamera("x", GenicamSettings(simulator=True))
     device = _Device()
     camera._acquirer = device
     camera._frame_shape, camera._frame_offset = (480, 640), (8, 4)
+    return camera, device
+
+
+def test_the_window_is_widened_to_the_increments_and_moves_without_a_stop() -> None:
+    camera, device = _camera_on_a_device()
     # x0 33 -> 32 (OffsetX 8 + x0 on multiples of 4), y0 21 -> 20 (of 2); the size up to 16 / 8
     assert camera._set_window_blocking((33, 21, 101, 63)) == (32, 20, 112, 64)
     assert device.log == ["stop", ("OffsetX", 8), ("OffsetY", 4), ("Width", 112),
@@ -300,12 +306,7 @@ def test_the_window_is_widened_to_the_increments_and_moves_without_a_stop() -> N
 
 
 def test_a_refused_window_value_restores_the_whole_frame() -> None:
-    from pivotd.drivers.camera.genicam import GenicamCamera, GenicamSettings
-
-    camera = GenicamCamera("x", GenicamSettings(simulator=True))
-    device = _Device()
-    camera._acquirer = device
-    camera._frame_shape, camera._frame_offset = (480, 640), (8, 4)
+    camera, device = _camera_on_a_device()
     assert camera._set_window_blocking((0, 0, 64, 64)) == (0, 0, 64, 64)
     device.nodes["Height"].refuse = {96}
     device.log.clear()
