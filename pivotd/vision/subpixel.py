@@ -94,6 +94,19 @@ def _blurred(roi: np.ndarray, rect: tuple[int, int, int, int], blur_sigma_px: fl
     return img, (x0, y0)
 
 
+def _band_blurred(roi: np.ndarray, band_origin: tuple[int, int], band_shape: tuple[int, int],
+                  beyond_px: float, blur_sigma_px: float) -> tuple[np.ndarray, tuple[int, int]]:
+    """:func:`_blurred` of the band's rectangle (top-left ``band_origin`` (x, y), ``band_shape``
+    (rows, columns) px) widened by ``beyond_px`` and the kernel's reach, clipped to the ROI:
+    the whole ROI's blurred values out to ``beyond_px`` from the band's rectangle."""
+    h, w = roi.shape
+    ox, oy = band_origin
+    bh, bw = band_shape
+    reach = _kernel_reach(blur_sigma_px) + int(math.ceil(beyond_px))
+    return _blurred(roi, (max(ox - reach, 0), max(oy - reach, 0), min(ox + bw + reach, w),
+                          min(oy + bh + reach, h)), blur_sigma_px)
+
+
 def iso_crossings(field: np.ndarray, level: float, band: np.ndarray) -> np.ndarray:
     """Points (N x 2, px, ROI coordinates) where ``field`` crosses ``level`` on a grid edge
     whose two pixels both lie in ``band`` (full-array reference version)."""
@@ -140,11 +153,8 @@ def profiled_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
     # one blur for the mid-level edges and the profile: the band's rectangle plus the
     # profile's reach (and a pixel for the bilinear samples), plus the kernel radius - the
     # same values there as a blur of the whole ROI
-    ox, oy = band_origin
-    bh, bw = band.shape
-    reach = _kernel_reach(blur_sigma_px) + int(math.ceil(PROFILE_REACH_PX)) + 1
-    blurred = _blurred(roi, (max(ox - reach, 0), max(oy - reach, 0),
-                             min(ox + bw + reach, w), min(oy + bh + reach, h)), blur_sigma_px)
+    blurred = _band_blurred(roi, band_origin, band.shape, PROFILE_REACH_PX + 1.0,
+                            blur_sigma_px)
     pts, coef, level, tool_level = _mid_level_edges(roi, tool_mask, band, blur_sigma_px,
                                                     dark_mask, band_origin, blurred)
     img, (x0, y0) = blurred
@@ -172,10 +182,7 @@ def profiled_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
         # them, or the fringe trades against the edge offset (0.07 px of radius at 3 px of
         # blur with a halo, 0.04 px sampled this far)
         wide = min(float(math.ceil(need)), PROFILE_MAX_REACH_PX)
-        reach = _kernel_reach(blur_sigma_px) + int(math.ceil(wide)) + 1
-        blurred = _blurred(roi, (max(ox - reach, 0), max(oy - reach, 0),
-                                 min(ox + bw + reach, w), min(oy + bh + reach, h)),
-                           blur_sigma_px)
+        blurred = _band_blurred(roi, band_origin, band.shape, wide + 1.0, blur_sigma_px)
         try:
             profile = _fitted_profile(blurred, pts[use], normals[use], coef, (h, w), wide,
                                       tool_level, blur_sigma_px)
@@ -240,10 +247,7 @@ def _mid_level_edges(roi: np.ndarray, tool_mask: np.ndarray, band: np.ndarray,
     ox, oy = band_origin
     bh, bw = band.shape
     if blurred is None:
-        reach = _kernel_reach(blur_sigma_px)
-        blurred = _blurred(roi, (max(ox - reach, 0), max(oy - reach, 0),
-                                 min(ox + bw + reach, w), min(oy + bh + reach, h)),
-                           blur_sigma_px)
+        blurred = _band_blurred(roi, band_origin, band.shape, 0.0, blur_sigma_px)
     img, (x0, y0) = blurred
     found = cv2.findNonZero(band.view(np.uint8))
     if found is None:
