@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from pivotd.vision.robust import robust_sigma
+
 #: the first cut lies this many tip radii (plus 8 px) beyond the tip centre: past the ball
 START_RADII = 1.6
 #: at most this many cuts, at least this far apart (px)
@@ -155,7 +157,7 @@ def measure_stem_axis(grey: np.ndarray, centre_px: tuple[float, float], radius_p
     for _ in range(2):  # one robust pass: a cut through dust or a fixture drops out
         coef = np.polyfit(a[keep], m[keep], 1)
         res = m - np.polyval(coef, a)
-        mad = 1.4826 * float(np.median(np.abs(res[keep] - np.median(res[keep]))))
+        mad = robust_sigma(res[keep])
         new = np.abs(res) <= max(4.0 * mad, 0.05)
         if new.sum() < 4 or (new == keep).all():
             break
