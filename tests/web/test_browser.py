@@ -222,8 +222,10 @@ def test_page_on_a_first_day_failure_restart_and_stop(tmp_path: Path) -> None:
         assert results[0]["report"] == first_report
         driver.get(url2)
         wait_for(lambda: driver.find_element("id", "result-tool-1").text, 15, "result row")
-        link = driver.find_element("css selector", "#result-tool-1 a")
-        assert link.get_attribute("href").endswith("/api/reports/" + results[1]["report"])
+        # read in one go: the page may redraw the row between finding the link and reading it
+        href = wait_for(lambda: driver.find_element("css selector", "#result-tool-1 a")
+                        .get_attribute("href"), 15, "the result row's report link")
+        assert href.endswith("/api/reports/" + results[1]["report"])
     finally:
         driver.quit()
         for d in (daemon, daemon2):
