@@ -401,8 +401,7 @@ class TipWindowSettings:
                        min=1, max=256)
     on_camera: bool = _f(
         False, "set the window on the cameras that can (fewer bytes per grab; a refused "
-        "window is cut in memory); needs motion_check.enabled: false, whose checks look at "
-        "whole frames")
+        "window is cut in memory; the motion check judges the windows)")
 
 
 @dataclass(frozen=True)
@@ -489,10 +488,6 @@ class ProcedureConfig:
                 raise ConfigError(
                     f"verify.orientations_deg[{i}]: tilt {tilt} deg is outside 0.."
                     f"{self.safety.max_tilt_deg} (safety.max_tilt_deg)")
-        if self.tip_window.on_camera and self.motion_check.enabled:
-            raise ConfigError(
-                "tip_window.on_camera: true needs motion_check.enabled: false (the "
-                "image-follows-the-motion checks look at whole frames)")
         if self.reestimate_after_poses and self.reestimate_after_poses > self.poses:
             raise ConfigError(
                 f"reestimate_after_poses: {self.reestimate_after_poses} is above poses "

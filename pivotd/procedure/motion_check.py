@@ -24,7 +24,10 @@ Per pose and view:
    fewer than
    ``unchanged_max_fraction`` of the pixels of the 8x area-downscaled frames differ by more
    than ``UNCHANGED_GREY`` DN (sensor noise averages out in the downscale; a tool rotated by a
-   degree moves the silhouette's edge over thousands of such pixels).
+   degree moves the silhouette's edge over thousands of such pixels). A camera's window of
+   the tip (``tip_window.on_camera``) is compared as delivered and, where it and the
+   previous frame cover the same region of the sensor, there in frame px (an old exposure
+   read out through a moved window); the stem is measured in the window.
 3. **Servo shift.** After a servo move commanding a correction ``c`` (base mm) the measured
    change of the residual ``m`` must agree in size
    (``|m - c| <= servo_rel_tolerance |c| + servo_abs_tolerance_mm``, the absolute part the
@@ -69,6 +72,7 @@ from pivotd.procedure.stem import (
     measure_stem,
     predicted_stem_deg,
     reorientation_deg,
+    unchanged_measure,
 )
 
 __all__ = [
@@ -167,9 +171,7 @@ class MotionChecker:
         for view, frame, index in (("x", frames[0], 0), ("y", frames[1], 1)):
             image = np.asarray(frame.image)
             if moved and self.previous is not None:
-                before = np.asarray(self.previous[index].image)
-                fraction = changed_fraction(before, image)
-                identical = before.shape == image.shape and np.array_equal(before, image)
+                fraction, identical = _unchanged(self.previous[index], frame)
                 if identical or fraction <= cfg.unchanged_max_fraction:
                     return Violation(
                         "unchanged_frame", view,
@@ -226,9 +228,8 @@ class MotionChecker:
         (pivotd/procedure/motion_cause.py): both cameras' evidence."""
         if violation.check == "unchanged_frame" and self.previous is not None:
             unchanged = tuple(
-                changed_fraction(np.asarray(self.previous[i].image),
-                                 np.asarray(frames[i].image))
-                <= self.config.unchanged_max_fraction for i in (0, 1))
+                _unchanged(self.previous[i], frames[i])[0] <= self.config.unchanged_max_fraction
+                for i in (0, 1))
             return judge_unchanged(unchanged)  # type: ignore[arg-type]
         x = self.stem_difference(frames[0], "x", azimuth_deg, tilt_deg)
         y = self.stem_difference(frames[1], "y", azimuth_deg, tilt_deg)
@@ -249,8 +250,7 @@ class MotionChecker:
         changed: list[bool | None] = [None, None]
         if before is not None:
             for i in (0, 1):
-                changed[i] = changed_fraction(np.asarray(before[i].image),
-                                              np.asarray(frames[i].image)) \
+                changed[i] = _unchanged(before[i], frames[i])[0] \
                     > self.config.unchanged_max_fraction
         stems: list[bool | None] = [None, None]
         if orientation_deg is not None:
@@ -290,6 +290,13 @@ class MotionChecker:
             {"commanded_mm": [round(float(v), 6) for v in c],
              "measured_mm": [round(float(v), 6) for v in m],
              "error_mm": round(error, 6), "limit_mm": round(limit, 6)})
+
+
+def _unchanged(before: Any, after: Any) -> tuple[float, bool]:
+    """(changed fraction, bit-identical) of the frame ``after`` against ``before``, whole
+    frames or cameras' windows (:func:`pivotd.procedure.stem.unchanged_measure`)."""
+    return unchanged_measure(np.asarray(before.image), getattr(before, "window", None),
+                             np.asarray(after.image), getattr(after, "window", None))
 
 
 def _stem_picture(image: np.ndarray, label: str, predicted: float | None) -> np.ndarray:

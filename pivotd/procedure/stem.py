@@ -1,7 +1,7 @@
 """Pure image measurements of the image-follows-the-motion checks
-(pivotd/procedure/motion_check.py): the tool's stem direction in a backlit frame, the
-fraction of a frame that changed, the predicted stem direction and the reorientation between
-two commanded orientations.
+(pivotd/procedure/motion_check.py): the tool's stem direction in a backlit frame (or a
+camera's window of it), the fraction of a frame that changed, the predicted stem direction
+and the reorientation between two commanded orientations.
 
 Angles deg, image px (x right, y down, origin the centre of the top-left pixel).
 """
@@ -258,6 +258,43 @@ def changed_fraction(a: np.ndarray, b: np.ndarray) -> float:
         return 0.0
     diff = cv2.absdiff(_small(a), _small(b))
     return float(np.count_nonzero(diff > UNCHANGED_GREY)) / diff.size
+
+
+#: the smallest overlap (px, each side) of two windows that is compared in frame px
+MIN_OVERLAP_PX = 64
+
+Window = tuple[int, int, int, int]
+
+
+def unchanged_measure(a: np.ndarray, a_window: Window | None, b: np.ndarray,
+                      b_window: Window | None) -> tuple[float, bool]:
+    """(changed fraction, bit-identical) of frame ``b`` against the earlier frame ``a``, each
+    the whole frame (window None) or a camera's window (x0, y0, width, height) of it.
+
+    Two ways a camera re-delivers the past, both compared, the more unchanged one counts:
+    the same buffer sent again (the arrays compared as they are, whatever window either is
+    labelled with: a re-sent buffer of a window that has since moved) and the same exposure
+    read out through another window (the region both windows cover, compared in frame px,
+    when it is at least MIN_OVERLAP_PX on each side). Frames of different sizes with no such
+    overlap: 1.0, not identical (nothing comparable)."""
+    fractions = [1.0]
+    identical = False
+    if a.shape == b.shape:
+        identical = bool(np.array_equal(a, b))
+        fractions.append(0.0 if identical else changed_fraction(a, b))
+    ax, ay, aw, ah = a_window if a_window is not None else (0, 0, a.shape[1], a.shape[0])
+    bx, by, bw, bh = b_window if b_window is not None else (0, 0, b.shape[1], b.shape[0])
+    if (ax, ay) != (bx, by) or a.shape != b.shape:
+        x0, y0 = max(ax, bx), max(ay, by)
+        x1, y1 = min(ax + aw, bx + bw), min(ay + ah, by + bh)
+        if x1 - x0 >= MIN_OVERLAP_PX and y1 - y0 >= MIN_OVERLAP_PX:
+            ra = a[y0 - ay:y1 - ay, x0 - ax:x1 - ax]
+            rb = b[y0 - by:y1 - by, x0 - bx:x1 - bx]
+            if ra.shape == rb.shape:  # windows within their frames
+                same = bool(np.array_equal(ra, rb))
+                identical = identical or same
+                fractions.append(0.0 if same else changed_fraction(ra, rb))
+    return min(fractions), identical
 
 
 def angle_difference_deg(a: float, b: float) -> float:

@@ -21,7 +21,10 @@ from pivotd.procedure.motion_check import (
     measure_stem,
     predicted_stem_deg,
 )
+from pivotd.procedure.stem import unchanged_measure
 from pivotd.protocols import Frame
+from pivotd.vision import VisionConfig, locate
+from pivotd.vision.window import TipPrediction, tip_window
 from tests.procedure.simcell import make_rig
 
 ORIENTATIONS = [(0.0, 0.0), (30.0, 20.0), (120.0, 45.0), (-90.0, 10.0), (180.0, 30.0),
@@ -140,6 +143,84 @@ def test_unchanged_frames_after_a_reorientation_are_refused(rendered) -> None:
     assert checker.check_pair(_frames(rendered[(-150.0, 40.0)]), -150.0, 40.0) is None
     assert checker.check_pair(first, 180.0, 30.0) is None
     assert changed_fraction(rendered[(0.0, 0.0)]["x"], rendered[(30.0, 20.0)]["x"]) > 0.01
+
+
+def _tip_windows(images: dict[str, np.ndarray], az: float, tilt: float
+                 ) -> dict[str, tuple[int, int, int, int]]:
+    """Each view's tip window (x0, y0, width, height) around its located tip, as the job
+    asks the cameras for."""
+    out = {}
+    for view, image in images.items():
+        circle = locate(image, view, az, tilt, VisionConfig())
+        window = tip_window(TipPrediction(circle.centre_px, circle.radius_px, 30.0), view, az,
+                            tilt, image.shape)
+        assert window is not None
+        out[view] = (window.x0, window.y0, window.width, window.height)
+    return out
+
+
+def _cut(image: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
+    x0, y0, w, h = window
+    return np.ascontiguousarray(image[y0:y0 + h, x0:x0 + w])
+
+
+def _window_frames(images: dict[str, np.ndarray], windows: dict, seq: int = 1
+                   ) -> tuple[Frame, Frame]:
+    return tuple(Frame(_cut(images[v], windows[v]), 0.0, v, 1.0, seq, seq, window=windows[v])
+                 for v in "xy")  # type: ignore[return-value]
+
+
+def test_the_stem_is_judged_in_a_cameras_tip_window(rendered) -> None:
+    checker = MotionChecker(MotionCheckConfig())
+    for (az, tilt), images in rendered.items():
+        windows = _tip_windows(images, az, tilt)
+        for view in "xy":
+            cut = _cut(images[view], windows[view])
+            assert cut.size < 0.3 * images[view].size
+            seen, whole = measure_stem(cut), measure_stem(images[view])
+            assert seen is not None and seen.refined
+            assert seen.length_px >= 3 * MotionCheckConfig().min_stem_length_px
+            assert abs(seen.angle_deg - predicted_stem_deg(view, az, tilt)) < 1.5
+            assert abs(seen.angle_deg - whole.angle_deg) < 1.0
+        assert checker.check_pair(_window_frames(images, windows), az, tilt) is None
+    # another pose's window: its stem is refused as in a whole frame
+    windows = _tip_windows(rendered[(0.0, 0.0)], 0.0, 0.0)
+    violation = checker.check_pair(_window_frames(rendered[(0.0, 0.0)], windows), 30.0, 20.0)
+    assert violation is not None and violation.check == "stem_direction"
+    assert violation.figures["predicted_stem_deg"] == pytest.approx(17.5, abs=0.1)
+
+
+def test_an_old_exposure_in_a_moved_window_is_an_unchanged_frame(rendered) -> None:
+    checker = MotionChecker(MotionCheckConfig(stem_tolerance_deg=45.0))  # only this check
+    old = rendered[(180.0, 30.0)]
+    windows = _tip_windows(old, 180.0, 30.0)
+    checker.accept(_window_frames(old, windows), 180.0, 30.0)
+    # the next pose's window is 48 px further and 32 px larger: the old exposure read out
+    # through it has the old pixels where the windows overlap
+    moved = {v: (x0 + 48, y0 - 32, w + 32, h) for v, (x0, y0, w, h) in windows.items()}
+    v = checker.check_pair(_window_frames(old, moved), 175.0, 30.0)
+    assert v is not None and v.check == "unchanged_frame" and v.figures["bit_identical"]
+    # the old buffer sent again, labelled with the new window
+    resent = tuple(Frame(f.image, 0.0, f.camera, 1.0, 2, 2, window=moved[f.camera])
+                   for f in checker.previous)  # type: ignore[union-attr]
+    v = checker.check_pair(resent, 175.0, 30.0)  # type: ignore[arg-type]
+    assert v is not None and v.check == "unchanged_frame" and v.figures["bit_identical"]
+    # the old exposure with fresh noise through the moved window: nearly identical
+    rng = np.random.default_rng(2)
+    noisy = {k: np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
+             for k, img in old.items()}
+    v = checker.check_pair(_window_frames(noisy, moved), 175.0, 30.0)
+    assert v is not None and v.check == "unchanged_frame" and not v.figures["bit_identical"]
+    # the reoriented tool through the new window passes, and so does a whole frame of it
+    new = rendered[(-150.0, 40.0)]
+    assert checker.check_pair(_window_frames(new, _tip_windows(new, -150.0, 40.0)),
+                              -150.0, 40.0) is None
+    assert checker.check_pair(_frames(new), -150.0, 40.0) is None
+    # windows that barely overlap are not compared (nothing to tell from 40 px)
+    a = np.zeros((200, 200), np.uint8)
+    assert unchanged_measure(a, (0, 0, 200, 200), a[:, :100], (160, 0, 100, 200)) == (1.0, False)
+    assert unchanged_measure(a, (0, 0, 200, 200), a[:100, :100], (100, 100, 100, 100)) \
+        == (0.0, True)
 
 
 def test_servo_shift_must_follow_the_commanded_correction() -> None:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pivotd.calibration.camera_transform import NominalCameraMapping
-from pivotd.errors import ConfigError
+from pivotd.errors import ImageDoesNotFollowRobot
 from pivotd.joints import Joints
 from pivotd.kinematics import IDEAL_GEOMETRY, pivot_position
 from pivotd.procedure.config import ProcedureConfig, TipWindowSettings
@@ -114,19 +114,14 @@ def test_a_calibration_in_windows_equals_the_full_frames_and_counts_its_fallback
             + phases["other"]) == pytest.approx(phases["elapsed"], abs=0.01)
 
 
-def test_windows_on_the_camera_need_the_motion_check_off() -> None:
-    config = replace(ProcedureConfig(), tip_window=TipWindowSettings(on_camera=True))
-    with pytest.raises(ConfigError, match="tip_window.on_camera: true needs motion_check"):
-        config.validate()
-
-
 @pytest.mark.slow
 def test_windows_set_on_the_camera_and_a_camera_that_refuses_them() -> None:
     # the x camera delivers the windows, the y camera refuses (cut in memory); the claimed
-    # uncertainty is tight, so some windows miss: the whole frames are grabbed again there
+    # uncertainty is tight, so some windows miss: the whole frames are grabbed again there.
+    # The motion check judges every pair as delivered: the x camera's windows too
     settings = TipWindowSettings(on_camera=True, tcp_uncertainty_mm=0.0, min_uncertainty_px=0.0)
-    cam_um, cam, rig = _pivot(settings, motion_check=False, y_camera_windows=False)
-    full_um, full, _ = _pivot(TipWindowSettings(enabled=False), motion_check=False)
+    cam_um, cam, rig = _pivot(settings, y_camera_windows=False)
+    full_um, full, _ = _pivot(TipWindowSettings(enabled=False))
     x_camera, y_camera = rig.cameras
     assert x_camera.windows_set >= 2 and y_camera.windows_set == 0
     assert y_camera.window is None
@@ -139,6 +134,29 @@ def test_windows_set_on_the_camera_and_a_camera_that_refuses_them() -> None:
     # the report's pictures of the camera's windows are in frame px (pasted into the frame)
     pictures = [v for k, v in cam.report_images.items() if k.endswith("_x")]
     assert all(p.image.ndim == 2 for p in pictures)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault", [
+    {"kind": "repeat_previous", "camera": "x", "from_grab": 9},  # the previous rest pose
+    {"kind": "frozen", "camera": "x", "from_grab": 9},  # one exposure from then on
+])
+def test_a_stale_camera_delivering_windows_ends_in_305(fault: dict) -> None:
+    # from its 9th grab (the x camera delivers windows from its 4th) the x camera's frames
+    # are the exposure of the grab before, read out through the current window, a larger
+    # one: its pixels are the previous frame's where the two windows overlap
+    rig = make_rig(camera_faults=[fault])
+    config = replace(ProcedureConfig(), tip_window=TipWindowSettings(on_camera=True))
+    config.validate()
+    job = make_job(1, rig.tool, rig.robot, rig.cameras, rig.setup, config)
+    with pytest.raises(ImageDoesNotFollowRobot) as info:
+        asyncio.run(job.run(lambda p: None))
+    assert info.value.code == 305 and info.value.details["view"] == "x"
+    assert info.value.details["likely_cause"] == "camera x", info.value.details
+    assert info.value.details["check"] == "unchanged_frame"
+    assert "bit-identical" in str(info.value) and info.value.details["pose"] >= 4
+    assert rig.cameras[0].windows_set >= 3  # windows were delivered before the fault
+    assert rig.robot_is_stopped()
 
 
 @pytest.mark.slow
