@@ -368,11 +368,14 @@ def _error(job: Any, violation: Violation, pose: int, pose_name: str,
 
 # --- the hooks the jobs call -----------------------------------------------------------------
 async def grab_following(job: Any, pose: int, azimuth_deg: float, tilt_deg: float,
-                         pose_name: str | None = None) -> tuple[Any, Any]:
+                         pose_name: str | None = None, accept: bool = True
+                         ) -> tuple[Any, Any]:
     """``job.grab_pair()`` checked against the commanded orientation (retry once, then 305).
 
     ``job``: a procedure job (pivotd/procedure/jobs/base.py) with ``motion`` (MotionChecker),
-    ``grab_pair`` and ``report_images``."""
+    ``grab_pair`` and ``report_images``. ``accept`` False: a second look at a pose whose
+    first pair was accepted (whole frames after a camera's window missed): checked, and that
+    first pair stays the one the next pose is compared with."""
     from pivotd.procedure.worker import run_in_vision_worker
 
     checker: MotionChecker = job.motion
@@ -392,7 +395,8 @@ async def grab_following(job: Any, pose: int, azimuth_deg: float, tilt_deg: floa
             cause = await run_in_vision_worker(checker.judge_pair, violation, frames,
                                                azimuth_deg, tilt_deg)
             raise _error(job, violation, pose, name, checker.previous, frames, cause)
-    checker.accept(frames, azimuth_deg, tilt_deg)
+    if accept:
+        checker.accept(frames, azimuth_deg, tilt_deg)
     return frames
 
 

@@ -16,7 +16,7 @@ from pivotd.kinematics import IDEAL_GEOMETRY, pivot_position
 from pivotd.procedure.config import ProcedureConfig, TipWindowSettings
 from pivotd.procedure.jobs import make_job
 from pivotd.procedure.measure import ViewCircle
-from pivotd.procedure.motion_check import MotionCheckConfig
+from pivotd.procedure.motion_check import MotionCheckConfig, MotionChecker
 from pivotd.procedure.tip_tracker import ROBOT_REPEATABILITY_MM, TipTracker
 from tests.procedure.simcell import NOMINAL_PPMM, make_rig
 
@@ -115,12 +115,25 @@ def test_a_calibration_in_windows_equals_the_full_frames_and_counts_its_fallback
 
 
 @pytest.mark.slow
-def test_windows_set_on_the_camera_and_a_camera_that_refuses_them() -> None:
+def test_windows_set_on_the_camera_and_a_camera_that_refuses_them(
+        monkeypatch: pytest.MonkeyPatch) -> None:
     # the x camera delivers the windows, the y camera refuses (cut in memory); the claimed
     # uncertainty is tight, so some windows miss: the whole frames are grabbed again there.
-    # The motion check judges every pair as delivered: the x camera's windows too
+    # The motion check judges every pair as delivered: the x camera's windows and the whole
+    # frames grabbed again after a miss too
+    checked: list[tuple[bool, bool]] = []
+    check_pair = MotionChecker.check_pair
+
+    def counted(self: MotionChecker, frames, azimuth_deg: float, tilt_deg: float):  # noqa: ANN001, ANN202
+        checked.append(tuple(f.window is not None for f in frames))  # type: ignore[arg-type]
+        return check_pair(self, frames, azimuth_deg, tilt_deg)
+
+    monkeypatch.setattr(MotionChecker, "check_pair", counted)
     settings = TipWindowSettings(on_camera=True, tcp_uncertainty_mm=0.0, min_uncertainty_px=0.0)
     cam_um, cam, rig = _pivot(settings, y_camera_windows=False)
+    assert len(checked) == cam.image_pairs
+    assert sum(x for x, _ in checked) >= 8 and not any(y for _, y in checked)
+    monkeypatch.setattr(MotionChecker, "check_pair", check_pair)
     full_um, full, _ = _pivot(TipWindowSettings(enabled=False))
     x_camera, y_camera = rig.cameras
     assert x_camera.windows_set >= 2 and y_camera.windows_set == 0

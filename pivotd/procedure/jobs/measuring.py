@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from pivotd.joints import Joints
+from pivotd.procedure import motion_check
 from pivotd.procedure.measure import PairShift, ViewCircle
 from pivotd.procedure.tip_tracker import WindowPlan
 from pivotd.procedure.worker import run_in_ahead_worker, run_in_vision_worker
@@ -199,16 +200,19 @@ class MeasuringMixin:
         return tuple(plan.frame_shapes[i] if plan is not None and f.window is not None
                      else np.asarray(f.image).shape[:2] for i, f in enumerate(frames))
 
-    async def _whole_frames_again(self, frames: tuple[Frame, Frame], why: str
-                                  ) -> tuple[Frame, Frame]:
-        """A camera's window missed the tip: whole frames of the same pose (counted)."""
+    async def _whole_frames_again(self, frames: tuple[Frame, Frame], why: str,
+                                  azimuth: float, tilt: float) -> tuple[Frame, Frame]:
+        """A camera's window missed the tip: whole frames of the same pose (counted), checked
+        by the motion check as the windows were (the commanded ``azimuth`` and ``tilt``,
+        deg)."""
         self.window_stats.fallbacks += sum(f.window is not None for f in frames)
         self.window_stats.full_frame += sum(f.window is None for f in frames)
         if len(self.window_stats.reasons) < 8:
             self.window_stats.reasons.append(why)
         log.info("%s: %s; grabbing whole frames", self.name, why)
         self._window_plan = None
-        return await self.grab_pair()
+        return await motion_check.grab_following(self, self.counters.poses_done + 1, azimuth,
+                                                 tilt, accept=False)
 
     def _seen(self, frames: tuple[Frame, Frame], circles: tuple[Any, Any],
               outcomes: tuple[Any, Any] | None,
@@ -263,10 +267,11 @@ class MeasuringMixin:
                 result, outcomes = await self._vision(functools.partial(windowed, plan=plan),
                                                       frames, azimuth, tilt)
             except WindowMiss as exc:  # only a camera's window: no whole frame to fall back on
-                frames = await self._whole_frames_again(frames, str(exc))
+                frames = await self._whole_frames_again(frames, str(exc), azimuth, tilt)
                 return await self._measure(frames, azimuth, tilt, kind, joints)
         elif any(f.window is not None for f in frames):
-            frames = await self._whole_frames_again(frames, "a window without a plan")
+            frames = await self._whole_frames_again(frames, "a window without a plan",
+                                                    azimuth, tilt)
             return await self._measure(frames, azimuth, tilt, kind, joints)
         else:
             fn = self.measurer.shift if kind == "shift" else self.measurer.locate
