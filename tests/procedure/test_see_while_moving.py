@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 from pivotd.errors import VisionError
-from pivotd.procedure.config import ProcedureConfig
+from pivotd.procedure.config import ProcedureConfig, TipWindowSettings
 from pivotd.procedure.jobs import make_job
 from pivotd.procedure.jobs.pivot import PivotCalibrationJob, pivot_plan
-from pivotd.procedure.motion_check import MotionCheckConfig
+from pivotd.procedure.motion_check import MotionCheckConfig, MotionChecker
+from pivotd.procedure.tip_tracker import TipTracker
 from tests.procedure.simcell import make_rig
 
 pytestmark = pytest.mark.slow
@@ -98,3 +99,57 @@ def test_a_failed_measurement_stops_the_job_before_the_move_after_next(
     want = plan[5] if see_while_moving else plan[4]
     assert (at.azimuth, at.tilt) == pytest.approx(want, abs=0.01)
     assert rig.robot_is_stopped()
+
+
+def test_a_camera_window_missing_behind_a_move_brings_the_robot_back(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # the cameras deliver the tip windows; pose 6 is measured while the robot moves to pose
+    # 7, and its x window is planned 400 px off (the tip region leaves it): the robot comes
+    # back to pose 6 for whole frames, which the motion check judges like every pair
+    config = replace(ProcedureConfig(), tip_window=TipWindowSettings(on_camera=True))
+    rig0, _, windows = _run(config)
+    plan = pivot_plan(config, rig0.setup.geometry)
+    planned = TipTracker.plan
+    off: list[int] = []
+
+    def misplanned(self: TipTracker, joints, tcp_mm, tcp_uncertainty_mm, mapping,  # noqa: ANN001, ANN202
+                   azimuth_deg, tilt_deg, y_scale=1.0):
+        got = planned(self, joints, tcp_mm, tcp_uncertainty_mm, mapping, azimuth_deg,
+                      tilt_deg, y_scale)
+        if got is None or (azimuth_deg, tilt_deg) != tuple(plan[5]) or got.windows[0] is None:
+            return got
+        x = got.windows[0]
+        off.append(1)
+        moved = replace(x, x0=max(x.x0 - 400, 0))
+        return replace(got, windows=(moved, got.windows[1]))
+
+    checked: list[tuple[bool, bool]] = []
+    check_pair = MotionChecker.check_pair
+
+    def counted(self: MotionChecker, frames, azimuth_deg: float, tilt_deg: float):  # noqa: ANN001, ANN202
+        checked.append((azimuth_deg, tilt_deg))
+        return check_pair(self, frames, azimuth_deg, tilt_deg)
+
+    monkeypatch.setattr(TipTracker, "plan", misplanned)
+    monkeypatch.setattr(MotionChecker, "check_pair", counted)
+    rig1, _, missed = _run(config)
+    monkeypatch.undo()
+    assert off == [1]
+    assert windows.details["see_while_moving"]["misses"] == 0
+    swm = missed.details["see_while_moving"]
+    assert swm["misses"] == 1 and swm["pairs"] == windows.details["see_while_moving"]["pairs"]
+    # there and back: two moves more, the whole pair one more (motion-checked at pose 6)
+    assert missed.robot_moves == windows.robot_moves + 2
+    assert missed.image_pairs == windows.image_pairs + 1 == len(checked)
+    assert checked.count(tuple(plan[5])) == 2
+    stats = missed.details["tip_window"]
+    # (both cameras' windows are grabbed again whole: two views' fallbacks)
+    assert stats["fallbacks"] == windows.details["tip_window"]["fallbacks"] + 2
+    assert "window" in stats["fallback_reasons"][-1]
+    # the same poses, pose 6 with its whole pair; that pair is a new exposure after a move
+    # there and back (fresh noise, the robot's own error of that move): a calibration of
+    # the same accuracy, not the same to the nanometre
+    assert _poses(missed) == [(p, s, n + (p == 6)) for p, s, n in _poses(windows)]
+    err0 = (np.asarray(windows.tcp_mm) - rig0.cell.true_tcp_mm) * 1000.0
+    err1 = (np.asarray(missed.tcp_mm) - rig1.cell.true_tcp_mm) * 1000.0
+    assert np.linalg.norm(err1 - err0) < 0.5 and np.linalg.norm(err1) <= 2.0

@@ -33,6 +33,16 @@ from pivotd.vision.window import Window, WindowMiss
 log = logging.getLogger("pivotd.procedure")
 
 
+class WindowMissedBehindMove(Exception):  # noqa: N818 - a signal to the job, not an error
+    """A camera's window missed the tip while the pair was measured behind a move: the
+    whole frames must be grabbed where the pair was, so the job brings the robot back first
+    (:meth:`MeasuringMixin.measure_whole_again`). ``frames``: the windowed pair."""
+
+    def __init__(self, why: str, frames: tuple[Frame, Frame]) -> None:
+        super().__init__(why)
+        self.frames = frames
+
+
 @dataclass
 class _Counters:
     """image_pairs grabbed; wall-clock seconds: ``vision_s`` awaiting the image pipeline
@@ -245,6 +255,13 @@ class MeasuringMixin:
         shift, _ = await self._measure(frames, azimuth, tilt, "shift", joints)
         return shift
 
+    async def measure_whole_again(self, miss: WindowMissedBehindMove, azimuth: float,
+                                  tilt: float) -> tuple[PairShift, tuple[Frame, Frame]]:
+        """(the shift, the whole frames it is of) after ``miss``, the robot back at the
+        pose its windowed pair was grabbed at."""
+        frames = await self._whole_frames_again(miss.frames, str(miss), azimuth, tilt)
+        return await self._measure(frames, azimuth, tilt, "shift")
+
     async def locate_pair(self, frames: tuple[Frame, Frame], azimuth: float, tilt: float,
                           joints: Joints | None = None) -> tuple[ViewCircle, ViewCircle]:
         circles, _ = await self._measure(frames, azimuth, tilt, "locate", joints)
@@ -267,9 +284,13 @@ class MeasuringMixin:
                 result, outcomes = await self._vision(functools.partial(windowed, plan=plan),
                                                       frames, azimuth, tilt)
             except WindowMiss as exc:  # only a camera's window: no whole frame to fall back on
+                if _BEHIND_A_MOVE.get():  # the robot has moved on: it comes back first
+                    raise WindowMissedBehindMove(str(exc), frames) from exc
                 frames = await self._whole_frames_again(frames, str(exc), azimuth, tilt)
                 return await self._measure(frames, azimuth, tilt, kind, joints)
         elif any(f.window is not None for f in frames):
+            if _BEHIND_A_MOVE.get():
+                raise WindowMissedBehindMove("a window without a plan", frames)
             frames = await self._whole_frames_again(frames, "a window without a plan",
                                                     azimuth, tilt)
             return await self._measure(frames, azimuth, tilt, kind, joints)

@@ -33,6 +33,7 @@ from pivotd.procedure.jobs.base import (
     CalibrationJob,
     _vec,
 )
+from pivotd.procedure.jobs.measuring import WindowMissedBehindMove
 from pivotd.procedure.measure import PairShift, ViewCircle, finite_or_none
 from pivotd.procedure.worker import run_in_vision_worker
 
@@ -245,21 +246,32 @@ class PivotCalibrationJob(CalibrationJob):
                     # in the report even if the move ahead fails (replaced once measured)
                     self.keep_overlay(f"pose{k:02d}_it0", frames, (None, None), ref_circles,
                                       joints)
-                    shift, moved = await self.behind_move(
-                        functools.partial(self.measure_shift, frames, az, tilt, joints),
-                        functools.partial(self.move_to_pivot, tcp, pivot, *plan[k],
-                                          "reorient"))
-                    residual = self.residual_mm(shift)
-                    if not np.all(np.abs(residual) <= accept):
-                        # it needs a servo move after all: back to the joints the pair was
-                        # grabbed at (the servo starts from there), the next move again later
-                        log.info("%s: pose %d needs a servo move (residual (%.4f, %.4f, "
-                                 "%.4f) mm): back to it from pose %d", self.name, k,
-                                 *residual, k + 1)
+                    miss: WindowMissedBehindMove | None = None
+                    try:
+                        shift, moved = await self.behind_move(
+                            functools.partial(self.measure_shift, frames, az, tilt, joints),
+                            functools.partial(self.move_to_pivot, tcp, pivot, *plan[k],
+                                              "reorient"))
+                        residual = self.residual_mm(shift)
+                    except WindowMissedBehindMove as exc:
+                        miss = exc
+                    if miss is not None or not np.all(np.abs(residual) <= accept):
+                        # it needs a servo move after all, or a camera's window missed the
+                        # tip: back to the joints the pair was grabbed at (the servo starts
+                        # there, the whole frames are of this pose), the next move later
+                        why = (f"a camera's window missed the tip at pose {k} ({miss})"
+                               if miss is not None else
+                               f"pose {k} needs a servo move (residual ("
+                               + ", ".join(f"{v:.4f}" for v in residual) + ") mm)")
+                        log.info("%s: %s: back to it from pose %d", self.name, why, k + 1)
                         moved = None
                         ahead = False
                         self.overlap_misses += 1
                         joints = await self.robot.move(joints, "reorient")
+                        if miss is not None:
+                            shift, frames = await self.measure_whole_again(miss, az, tilt)
+                            rest = self._rest_side()  # the whole frames' rest sides
+                            residual = self.residual_mm(shift)
                 else:
                     shift = await self.measure_shift(frames, az, tilt)
                     residual = self.residual_mm(shift)
@@ -354,10 +366,11 @@ class PivotCalibrationJob(CalibrationJob):
 
     def _sees_while_moving(self, last: _PoseRecord | None = None) -> bool:
         """Whether the next move may start before this pose's pair is measured: configured,
-        whole frames (a camera's window that misses needs the robot still there), and after
-        a pose (``last``) accepted without a servo move within half the band."""
+        and after a pose (``last``) accepted without a servo move within half the band (a
+        pose that needs one after all, or whose camera window misses the tip, brings the
+        robot back)."""
         cfg = self.config
-        if not cfg.see_while_moving or cfg.tip_window.on_camera:
+        if not cfg.see_while_moving:
             return False
         if last is None:
             return True
