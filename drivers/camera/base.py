@@ -294,3 +294,26 @@ def widened_window(window: tuple[int, int, int, int] | None, frame_shape: tuple[
 def remaining_s(deadline: float, floor: float = 0.0) -> float:
     """Seconds left until ``deadline`` (host monotonic), at least ``floor``."""
     return max(floor, deadline - time.monotonic())
+
+
+def read_back_window(written: tuple[int, int, int, int], device: tuple[int, int, int, int],
+                     frame_offset: tuple[int, int], frame_shape: tuple[int, int], camera: str
+                     ) -> tuple[int, int, int, int]:
+    """The window (x0, y0, width, height px of the configured frame, ``frame_shape`` rows,
+    columns) the device reports after ``written`` was set: its OffsetX, OffsetY, Width,
+    Height (``device``) less the frame's offsets. A device may adjust a value it accepted (an
+    increment it does not report, a size it rounds): the frames are then labelled with where
+    the window really is, not where it was asked to be - a window labelled a pixel off would
+    move every tip centre measured in it by that pixel. ValueError when the device's window
+    does not lie within the frame (the caller restores the whole frame)."""
+    ox, oy = frame_offset
+    got = (device[0] - ox, device[1] - oy, device[2], device[3])
+    fh, fw = frame_shape
+    if not (got[0] >= 0 and got[1] >= 0 and got[2] > 0 and got[3] > 0
+            and got[0] + got[2] <= fw and got[1] + got[3] <= fh):
+        raise ValueError(f"the device set the window to {got}, outside the {fw} x {fh} px "
+                         "frame")
+    if got != tuple(written):
+        log.info("camera %r: the device set the window to %s (written: %s)", camera, got,
+                 tuple(written))
+    return got  # type: ignore[return-value]

@@ -58,6 +58,7 @@ from pivotd.drivers.camera.base import (
     RawFrame,
     ThreadedCamera,
     monotonic_from_wall,
+    read_back_window,
     wall_from_monotonic,
     widened_window,
 )
@@ -331,8 +332,11 @@ class BaslerCamera(ThreadedCamera):
                                 (camera.OffsetY, oy + y0)):
                 node.SetValue(value)
             self._expected_shape = (int(camera.Height.Value), int(camera.Width.Value))
-            got: tuple[int, int, int, int] | None = (x0, y0, w, h)
-        except genicam.GenericException as exc:
+            got: tuple[int, int, int, int] | None = read_back_window(
+                (x0, y0, w, h), (int(camera.OffsetX.Value), int(camera.OffsetY.Value),
+                                 int(camera.Width.Value), int(camera.Height.Value)),
+                (ox, oy), (fh, fw), self.name)
+        except (genicam.GenericException, ValueError) as exc:
             log.info("camera %r: window %s refused: %s", self.name, window, _first_line(exc))
             for node, value in ((camera.OffsetX, ox), (camera.OffsetY, oy),
                                 (camera.Width, fw), (camera.Height, fh)):

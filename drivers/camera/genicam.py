@@ -64,7 +64,12 @@ from genicam.gentl import GenericException as GenTLError
 from genicam.gentl import TimeoutException as GenTLTimeout
 from harvesters.core import Harvester
 
-from pivotd.drivers.camera.base import RawFrame, ThreadedCamera, widened_window
+from pivotd.drivers.camera.base import (
+    RawFrame,
+    ThreadedCamera,
+    read_back_window,
+    widened_window,
+)
 from pivotd.errors import (
     BadFrame,
     CameraConnectionLost,
@@ -422,7 +427,9 @@ class GenicamCamera(ThreadedCamera):
             for name, value in order:
                 node[name].value = value
             self._expected_shape = (int(node["Height"].value), int(node["Width"].value))
-            got: tuple[int, int, int, int] | None = (x0, y0, w, h)
+            got: tuple[int, int, int, int] | None = read_back_window(
+                (x0, y0, w, h), tuple(int(node[n].value) for n in names),  # type: ignore[arg-type]
+                (ox, oy), (fh, fw), self.name)
         except (GenApiError, GenTLError, ValueError) as exc:
             log.info("camera %r: window %s refused: %s", self.name, window,
                      str(exc).splitlines()[0] if str(exc) else type(exc).__name__)

@@ -205,6 +205,7 @@ class _Node:
         self.inc, self._max, self._locked = inc, maximum, locked_while_acquiring
         self._device = device
         self.refuse: set[int] = set()  # values the device refuses (OutOfRange)
+        self.applies = 1  # the device silently rounds written values down to multiples of this
         self.node = self
 
     def get_access_mode(self) -> int:
@@ -225,7 +226,7 @@ class _Node:
         if v % self.inc or not 0 <= v <= self._max or v in self.refuse:
             raise OutOfRangeException(f"{self._name} {v}")
         self._log.append((self._name, v))
-        self._value = v
+        self._value = v - v % self.applies
 
 
 class _Device:
@@ -303,6 +304,18 @@ def test_the_window_is_widened_to_the_increments_and_moves_without_a_stop() -> N
     assert (device.Width.value, device.Height.value, device.OffsetX.value,
             device.OffsetY.value) == (640, 480, 8, 4)
     assert camera._expected_shape == (480, 640) and device.acquiring
+
+
+def test_a_window_the_device_adjusts_is_labelled_where_it_is() -> None:
+    camera, device = _camera_on_a_device()
+    # the device reports an OffsetX increment of 4 and applies 32: OffsetX 40 becomes 32
+    device.nodes["OffsetX"].applies = 32
+    assert camera._set_window_blocking((33, 21, 101, 63)) == (24, 20, 112, 64)
+    assert device.OffsetX.value == 32
+    # rounded below the frame's own offset: the window would leave the frame, refused
+    device.log.clear()
+    assert camera._set_window_blocking((4, 0, 112, 64)) is None  # OffsetX 12 -> 0 < 8
+    assert device.log[:3] == [("OffsetX", 12), ("OffsetY", 4), ("OffsetX", 8)]  # restoring
 
 
 def test_a_refused_window_value_restores_the_whole_frame() -> None:
