@@ -27,6 +27,9 @@ Procedures, both run on every scene in the same run (fresh cell each):
 
   * pivotd without seeing while moving (``see_while_moving: false``): every pair measured
     before the next move, as the thesis does (the same run's comparison for the overlap).
+  * pivotd with the tip windows set on the cameras (``tip_window.on_camera: true``): the
+    cameras send the windows instead of whole frames (the default cuts them in memory).
+  * recal: pivotd on the same scene again, its first result stored (``start_tcp``).
 
 Figures: true TCP error (3-D, um) max and RMS over the scenes; image pairs per pose (the
 reference pair included, K = 8); robot moves; the physical limit (moves x 0.3 s); the cycle
@@ -36,7 +39,10 @@ does not render): every pair's measurement, less what runs behind a move - a mea
 behind a move costs only what it takes longer than the moves made meanwhile (0.3 s each; the
 simulated moves themselves take ~1.5 ms of wall time at ``--time-scale`` 200, so the job's
 own wait is rescaled to the cell's move time); its ratio to the limit; computing (the
-pipeline's run time) and waiting per calibration. Ratios pivotd / thesis. Exit status 1 when
+pipeline's run time) and waiting per calibration; the pixels the cameras delivered (every
+grab, the tool check's looks included; Mono8: MB), their transfer time on two GigE links in
+parallel (115 MB/s each; not in the cycle time above, which models a camera's exposure only)
+and the cycle time with it (``cycle_gige_s``). Ratios pivotd / thesis. Exit status 1 when
 a target is missed (error max <= 2 um, RMS <= 1 um, pairs per pose <= 1.5, cycle time
 <= 2.7 s = 1.12 x the 8-move limit).
 """
@@ -64,7 +70,7 @@ from pivotd.drivers.sim.camera import SimCamera  # noqa: E402
 from pivotd.drivers.sim.robot_driver import SimRobot  # noqa: E402
 from pivotd.drivers.sim.scene import DEFAULT_SCENE_PATH, scene_from_mapping  # noqa: E402
 from pivotd.drivers.sim.world import SimCell  # noqa: E402
-from pivotd.procedure.config import ProcedureConfig  # noqa: E402
+from pivotd.procedure.config import ProcedureConfig, TipWindowSettings  # noqa: E402
 from pivotd.procedure.jobs import CellSetup, ToolSetup, baseline_config, make_job  # noqa: E402
 
 NOMINAL_TCP_MM = (0.0, 0.0, -120.0)
@@ -72,6 +78,8 @@ NOMINAL_PPMM = 359.774
 SHAPES = ("stylus", "cone", "cylinder", "needle")
 MOVE_S = 0.3
 EXPOSURE_S = 0.002
+#: a GigE Vision link's payload rate (bytes/s): 1 Gbit/s less the protocol overheads
+GIGE_BYTES_S = 115e6
 TARGETS = {"error_max_um": 2.0, "error_rms_um": 1.0, "pairs_per_pose": 1.5, "cycle_s": 2.7}
 
 
@@ -179,6 +187,10 @@ async def run_once(spec: SceneSpec, config: ProcedureConfig, time_scale: float,
         "behind_pairs": len(behind),
         "limit_s": result.robot_moves * MOVE_S,
         "cycle_s": result.robot_moves * MOVE_S + result.image_pairs * EXPOSURE_S + waiting_s,
+        # what the cameras sent (Mono8: MB), and its time on two GigE links in parallel
+        "delivered_mpx": float(result.details["tip_window"]["delivered_mpx"]),
+        "transfer_s": float(result.details["tip_window"]["delivered_mpx"]) * 1e6 / 2
+        / GIGE_BYTES_S,
         "rms_um": (result.rms_mm or math.nan) * 1000.0,
         "tcp_mm": tuple(float(v) for v in result.tcp_mm),
         "moves_by_kind": dict(result.details.get("moves", {})),
@@ -215,6 +227,9 @@ def summary(runs: list[dict[str, Any]]) -> dict[str, float]:
         "cycle_s": float(np.mean([r["cycle_s"] for r in ok])),
         "cycle_to_limit": float(np.mean([r["cycle_s"] / r["limit_s"] for r in ok])),
         "cycle_s_max": float(np.max([r["cycle_s"] for r in ok])),
+        "delivered_mpx": float(np.mean([r["delivered_mpx"] for r in ok])),
+        "transfer_s": float(np.mean([r["transfer_s"] for r in ok])),
+        "cycle_gige_s": float(np.mean([r["cycle_s"] + r["transfer_s"] for r in ok])),
     }
 
 
@@ -236,6 +251,9 @@ def main() -> int:
     warm_up(specs[0], args.time_scale)
     procedures = {"pivotd": ProcedureConfig(),
                   "no-overlap": replace(ProcedureConfig(), see_while_moving=False),
+                  # the tip windows set on the cameras: fewer bytes over the cables
+                  "on-camera": replace(ProcedureConfig(), tip_window=replace(
+                      TipWindowSettings(), on_camera=True)),
                   "thesis": baseline_config(ProcedureConfig()),
                   # the same tool again, its first calibration (pivotd's) stored
                   "recal": ProcedureConfig()}
@@ -264,19 +282,20 @@ def main() -> int:
     print()
     keys = ["error_max_um", "error_rms_um", "pairs_per_pose", "pairs_per_pose_max", "moves",
             "vision_s", "waiting_s", "behind_pairs", "limit_s", "cycle_s", "cycle_s_max",
-            "cycle_to_limit", "failed"]
+            "cycle_to_limit", "delivered_mpx", "transfer_s", "cycle_gige_s", "failed"]
     print(f"{'figure':>20} {'pivotd':>10} {'no-overlap':>10} {'thesis':>10} {'ratio':>8} "
-          f"{'target':>8} {'recal':>10}   (ratio: pivotd / thesis; recal: pivotd again with "
-          f"its first result stored)")
+          f"{'target':>8} {'recal':>10} {'on-camera':>10}   (ratio: pivotd / thesis; recal: "
+          f"pivotd again with its first result stored; on-camera: the tip windows set on the "
+          f"cameras)")
     for key in keys:
-        a, c, b, d = (sums[n].get(key, math.nan)
-                      for n in ("pivotd", "no-overlap", "thesis", "recal"))
+        a, c, b, d, e = (sums[n].get(key, math.nan)
+                         for n in ("pivotd", "no-overlap", "thesis", "recal", "on-camera"))
         ratio = a / b if b else math.nan
         target = TARGETS.get(key)
         print(f"{key:>20} {a:>10.3f} {c:>10.3f} {b:>10.3f} {ratio:>8.3f} "
-              f"{'' if target is None else f'<= {target:g}':>8} {d:>10.3f}")
+              f"{'' if target is None else f'<= {target:g}':>8} {d:>10.3f} {e:>10.3f}")
 
-    for name in ("pivotd", "recal", "thesis"):
+    for name in ("pivotd", "recal", "thesis", "on-camera"):
         ok = [r for r in runs[name] if r["ok"]]
         kinds = sorted({k for r in ok for k in r["moves_by_kind"]})
         mean = {k: float(np.mean([r["moves_by_kind"].get(k, 0) for r in ok])) for k in kinds}
@@ -290,7 +309,8 @@ def main() -> int:
     met = meets("pivotd")
     print(f"\ntargets {'met' if met else 'MISSED'} ({len(specs)} scenes, seed {args.seed}, "
           f"tip asymmetry {args.asymmetry_min:g}..{args.asymmetry:g}); a re-calibration: "
-          f"{'met' if meets('recal') else 'MISSED'}")
+          f"{'met' if meets('recal') else 'MISSED'}; on-camera windows: "
+          f"{'met' if meets('on-camera') else 'MISSED'}")
     if args.json:
         print(json.dumps({"summary": sums, "runs": runs,
                           "scenes": [s.__dict__ for s in specs]}))

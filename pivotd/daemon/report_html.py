@@ -115,6 +115,15 @@ def _windows(details: Any) -> str:
         + "</span>")
 
 
+def _delivered(details: Any) -> str:
+    stats = details.get("tip_window") if isinstance(details, Mapping) else None
+    mpx = stats.get("delivered_mpx") if isinstance(stats, Mapping) else None
+    fraction = stats.get("delivered_fraction") if isinstance(stats, Mapping) else None
+    if not isinstance(mpx, (int, float)) or not isinstance(fraction, (int, float)):
+        return '<span class="muted">n/a</span>'
+    return f'<span class="num">{float(mpx):.1f} Mpx ({100.0 * float(fraction):.0f} %)</span>'
+
+
 def _phases(details: Any) -> str:
     phases = details.get("phase_s") if isinstance(details, Mapping) else None
     if not isinstance(phases, Mapping):
@@ -148,6 +157,7 @@ def _headline(summary: Mapping[str, Any]) -> str:
          _phases(summary.get("details"))),
         ("views: in a tip window / fallbacks to the full frame / full frame",
          _windows(summary.get("details"))),
+        ("pixels the cameras delivered (of whole frames)", _delivered(summary.get("details"))),
         ("simulated cell", _value(summary.get("simulated"))),
     ]
     return "<table>" + "".join(f"<tr><th>{k}</th><td>{v}</td></tr>" for k, v in rows) + \

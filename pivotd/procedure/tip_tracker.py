@@ -55,7 +55,8 @@ class WindowPlan:
 class WindowStats:
     """How a job's views were located: ``windowed`` (the window's result kept),
     ``fallbacks`` (a window's result refused, the full frame processed; ``reasons`` the first
-    few why), ``full_frame`` (no window: no prediction yet or a window too large)."""
+    few why), ``full_frame`` (no window: no prediction yet or a window too large); and the
+    pixels the cameras delivered (Mono8: bytes), against whole frames."""
 
     windowed: int = 0
     fallbacks: int = 0
@@ -64,6 +65,15 @@ class WindowStats:
     window_px: int = 0  # pixels of the windows located in (the full frame's for a fallback)
     frame_px: int = 0
     reasons: list[str] = field(default_factory=list)
+    # what crossed the cameras' cables: the pixels of every frame grabbed (a camera's window
+    # or the whole frame), and those of the whole frames the same grabs would have been
+    delivered_px: int = 0
+    whole_px: int = 0
+
+    def grabbed(self, image_px: int, whole_px: int) -> None:
+        """Count one grabbed frame of ``image_px`` pixels (a whole frame ``whole_px``)."""
+        self.delivered_px += int(image_px)
+        self.whole_px += int(whole_px)
 
     def record(self, outcomes: Sequence[Any], frame_shapes: Sequence[tuple[int, int]]) -> None:
         """Count one pair's :class:`pivotd.vision.window.WindowedResult` per view."""
@@ -87,7 +97,10 @@ class WindowStats:
                 "full_frame": self.full_frame, "camera_refusals": self.camera_refusals,
                 "pixels_fraction": (round(self.window_px / self.frame_px, 4)
                                     if self.frame_px else None),
-                "fallback_reasons": list(self.reasons)}
+                "fallback_reasons": list(self.reasons),
+                "delivered_mpx": round(self.delivered_px / 1e6, 3),
+                "delivered_fraction": (round(self.delivered_px / self.whole_px, 4)
+                                       if self.whole_px else None)}
 
 
 @dataclass(frozen=True)

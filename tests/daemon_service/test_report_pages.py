@@ -213,7 +213,8 @@ def test_index_html_shows_everything_and_new_fields() -> None:
 
 def test_index_html_headline_counts_the_tip_windows() -> None:
     details = {**PIVOT_RECORD["details"],
-               "tip_window": {"windowed": 12, "fallbacks": 2, "full_frame": 6},
+               "tip_window": {"windowed": 12, "fallbacks": 2, "full_frame": 6,
+                              "delivered_mpx": 112.27, "delivered_fraction": 0.3571},
                "phase_s": {"moving": 2.4, "settling": 0.0, "grabbing": 0.02,
                            "computing": 0.3125, "waiting": 0.06, "other": 0.15}}
     page = render_index({**PIVOT_RECORD, "details": details, "files": []})
@@ -221,6 +222,8 @@ def test_index_html_headline_counts_the_tip_windows() -> None:
             '<td><span class="num">12 / 2 / 6</span></td>') in page
     assert ('<span class="num">2.400 / 0.000 / 0.020 / 0.312 / 0.060 / 0.150 s</span>'
             in page)
+    assert ("<th>pixels the cameras delivered (of whole frames)</th>"
+            '<td><span class="num">112.3 Mpx (36 %)</span></td>') in page
 
 
 def test_index_html_of_a_failure_explains_it() -> None:

@@ -88,14 +88,19 @@ def _pivot(settings: TipWindowSettings, motion_check: bool = True,
 @pytest.mark.slow
 def test_a_calibration_in_windows_equals_the_full_frames_and_counts_its_fallbacks() -> None:
     full_um, full, _ = _pivot(TipWindowSettings(enabled=False))
+    delivered = full.details["tip_window"].pop("delivered_mpx")
     assert full.details["tip_window"] == {
         "windowed": 0, "fallbacks": 0, "full_frame": 2 * full.image_pairs,
-        "camera_refusals": 0, "pixels_fraction": 1.0, "fallback_reasons": []}
+        "camera_refusals": 0, "pixels_fraction": 1.0, "fallback_reasons": [],
+        "delivered_fraction": 1.0}
+    # every pair's two whole 2448 x 2048 frames and the approach's looks
+    assert delivered >= 2 * full.image_pairs * 2448 * 2048 / 1e6
     # windows claimed too tight (no TCP error, no floor): the first predictions after a
     # reorientation miss and fall back to the full frame; the later ones hold
     win_um, win, _ = _pivot(TipWindowSettings(tcp_uncertainty_mm=0.0, min_uncertainty_px=0.0))
     stats = win.details["tip_window"]
     assert stats["windowed"] >= 8 and stats["fallbacks"] >= 1
+    assert stats["delivered_fraction"] == 1.0  # cut in memory: the cameras send whole frames
     assert stats["windowed"] + stats["fallbacks"] + stats["full_frame"] == 2 * win.image_pairs
     assert stats["full_frame"] >= 2  # the reference pair
     assert len(stats["fallback_reasons"]) == min(stats["fallbacks"], 8)
@@ -140,6 +145,9 @@ def test_windows_set_on_the_camera_and_a_camera_that_refuses_them(
     assert y_camera.window is None
     stats = cam.details["tip_window"]
     assert stats["camera_refusals"] >= 5  # every windowed grab of the y camera
+    # the x camera's windows crossed its cable, the y camera's whole frames
+    whole = full.details["tip_window"]
+    assert 0.5 < stats["delivered_fraction"] < 0.85 and whole["delivered_fraction"] == 1.0
     assert stats["windowed"] >= 8 and stats["fallbacks"] >= 1
     # a missed camera window costs a grab of whole frames at the same pose
     assert cam.image_pairs > full.image_pairs

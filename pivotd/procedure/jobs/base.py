@@ -170,6 +170,9 @@ class CalibrationJob(MeasuringMixin, abc.ABC):
                                   else None)
         self.window_stats = WindowStats()
         self._window_plan: WindowPlan | None = None
+        # each camera's whole-frame size (px), from its last whole frame (a job's first
+        # grab, the approach's tool check, is whole)
+        self._whole_px = [0, 0]
         # pairs measured while the robot moved on (behind_move), and those that turned out
         # to need the robot back (a servo move after all)
         self.overlapped = 0
@@ -213,6 +216,11 @@ class CalibrationJob(MeasuringMixin, abc.ABC):
                                       self.cameras[1].grab(timeout, not_before=not_before))
         self.counters.grab_s += time.perf_counter() - started
         self.counters.image_pairs += 1 if count else 0
+        for i, frame in enumerate((fx, fy)):
+            size = int(np.asarray(frame.image).size)
+            if frame.window is None:
+                self._whole_px[i] = size
+            self.window_stats.grabbed(size, self._whole_px[i] or size)
         # statistics over two full frames (a few ms): on the worker, not the event loop
         await run_in_vision_worker(_check_pair, fx, fy)
         return fx, fy
