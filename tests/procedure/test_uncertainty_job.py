@@ -32,14 +32,16 @@ def robot_of(scene: str) -> dict:
 
 
 def run(config: ProcedureConfig = ProcedureConfig(), seed: int | None = None,  # noqa: ANN201
-        changes: dict | None = None, **scene):  # noqa: ANN003
+        changes: dict | None = None, time_scale: float = 1.0, **scene):  # noqa: ANN003
     extra = dict(changes or {})
     if seed is not None:
         extra["seed"] = seed
     # 2448 x 1024 frames as benchmarks/uncertainty.py: the same tip (360 px across) and
-    # optics at half the pixels to render and search
+    # optics at half the pixels to render and search. ``time_scale`` 1: the wall clock, as a
+    # drifting robot needs (the vision's time is the cell's time too)
     cameras = {view: {"height_px": 1024} for view in ("x", "y")}
-    rig = make_rig(time_scale=1.0, robot={"time_per_move_s": 0.3, "settle_s": 0.0, **scene},
+    rig = make_rig(time_scale=time_scale,
+                   robot={"time_per_move_s": 0.3, "settle_s": 0.0, **scene},
                    cameras=cameras, **extra)
     job = make_job(1, rig.tool, rig.robot, rig.cameras, rig.setup, config)
     return rig, job
@@ -71,7 +73,7 @@ def test_thesis_like_cell_is_refused_by_the_default_gate() -> None:
 def test_a_frozen_camera_never_ends_in_success() -> None:
     """From the 3rd grab of each camera on, the cameras deliver their 2nd frame again (the
     reference pose's neighbour): the job must fail, not report a TCP."""
-    rig, job = run()
+    rig, job = run(time_scale=20.0)  # the default robot: no drift, no unobserved error
     last: dict = {}
     count = {"x": 0, "y": 0}
     original = rig.cell.render_frame
@@ -154,7 +156,8 @@ def test_an_out_of_round_tip_is_inside_its_bound_or_refused(max_u95_mm: float) -
     config = dataclasses.replace(
         ProcedureConfig(), quality=dataclasses.replace(ProcedureConfig().quality,
                                                        max_u95_mm=max_u95_mm))
-    rig, job = run(config, seed=2,
+    # the default robot (no drift, no unobserved error): 20x faster than the wall clock
+    rig, job = run(config, seed=2, time_scale=20.0,
                    changes={"tool": {"asymmetry": 0.03, "asymmetry_angle_deg": 45.0}})
     job.tool = dataclasses.replace(job.tool, tip_roundness_mm=0.03)
     try:
@@ -185,7 +188,9 @@ def test_backlash_bias_of_the_plan_is_corrected_once_the_play_is_given() -> None
     for name, config in (("bare", ProcedureConfig()), ("corrected", dataclasses.replace(
             ProcedureConfig(), uncertainty=dataclasses.replace(ProcedureConfig().uncertainty,
                                                                budget=budget)))):
-        rig, job = run(config, seed=1, **robot)
+        # no drift and no per-move random error: the simulated time the vision takes does
+        # not change the cell, which may run 20x faster than the wall clock
+        rig, job = run(config, seed=1, time_scale=20.0, **robot)
         result = asyncio.run(job.run(lambda p: None))
         errors[name] = np.asarray(result.tcp_mm) - rig.cell.true_tcp_mm
         approach = [p["rest_side"][:3] for p in result.details["poses"]]
