@@ -154,10 +154,14 @@ class MotionChecker:
         self.before_previous: tuple[Any, Any] | None = None  # and the one before it
         self.previous_orientation: tuple[float, float] | None = None
         self.checks_run = 0
+        # (pose number, report name) of the pose being grabbed (grab_following): a second
+        # look at it is named as it is
+        self.grabbing: tuple[int, str] | None = None
 
     def reset(self) -> None:
         self.previous = None
         self.previous_orientation = None
+        self.grabbing = None
 
     def check_pair(self, frames: tuple[Any, Any], azimuth_deg: float,
                    tilt_deg: float) -> Violation | None:
@@ -380,6 +384,7 @@ async def grab_following(job: Any, pose: int, azimuth_deg: float, tilt_deg: floa
 
     checker: MotionChecker = job.motion
     name = pose_name or f"pose{pose:02d}"
+    checker.grabbing = (pose, name)
     frames = await job.grab_pair()
     if not checker.config.enabled:
         return frames

@@ -33,6 +33,12 @@ SESSION_TIMEOUT_S = 6.0
 #: a request's time-out (s): a 500-item CreateMonitoredItems answered by a server process that
 #: samples 4 000 items while the suite loads a slow machine took more than 10 s once
 REQUEST_TIMEOUT_S = 30.0
+#: the clients' liveness probe (s): asyncua reads ServerState this often and drops the
+#: connection when the answer takes longer than this (at most half the session timeout); with
+#: its default 1 s a probe queued behind a 500-item CreateMonitoredItems on a loaded 2-core
+#: machine timed out and a flood client disconnected itself. The flood measures the server's
+#: memory, not the clients' patience
+WATCHDOG_S = REQUEST_TIMEOUT_S
 #: how long the caps may take to be free again after the clients vanished (s)
 FREE_AGAIN_S = 30.0
 
@@ -89,6 +95,7 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
         "--set", f"opcua.max_monitored_items_per_session={ITEMS}",
         "--set", f"opcua.session_timeout_s={SESSION_TIMEOUT_S:g}",
         "--set", f"opcua.users={{mon: {{role: monitor, password_hash: '{digest}'}}}}"])
+    stop_poll, stop_sampling = threading.Event(), threading.Event()
     try:
         daemon.wait_ready(60)
         ready = next(m for m in daemon.messages if m.startswith("READY=1"))
@@ -104,10 +111,9 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
 
         before = rss()
         peak = [before]
-        sampling = True
 
         def sample() -> None:
-            while sampling:
+            while not stop_sampling.is_set():
                 peak[0] = max(peak[0], rss())
                 time.sleep(0.05)
 
@@ -117,7 +123,7 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
         async def flood() -> None:
             clients = []
             for _ in range(SESSIONS):
-                client = Client(url, timeout=REQUEST_TIMEOUT_S)
+                client = Client(url, timeout=REQUEST_TIMEOUT_S, watchdog_intervall=WATCHDOG_S)
                 client.set_user("mon")
                 client.set_password("mon-secret")
                 client.session_timeout = int(SESSION_TIMEOUT_S * 1000)
@@ -140,7 +146,8 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
                 again = []
                 try:
                     for _ in range(SESSIONS):
-                        client = Client(url, timeout=REQUEST_TIMEOUT_S)
+                        client = Client(url, timeout=REQUEST_TIMEOUT_S,
+                                        watchdog_intervall=WATCHDOG_S)
                         client.set_user("mon")
                         client.set_password("mon-secret")
                         await client.connect()
@@ -156,7 +163,6 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
                 await asyncio.sleep(0.5)
 
         polled = []
-        stop_poll = threading.Event()
 
         failures: list[BaseException] = []
 
@@ -176,7 +182,7 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
         run(flood(), timeout=120)
         stop_poll.set()
         poller.join(5)
-        sampling = False
+        stop_sampling.set()
         sampler.join(5)
         grown = peak[0] - before
         print(f"daemon + OPC UA server process RSS {before:.1f} MB before, peak "
@@ -186,4 +192,7 @@ def test_a_vanishing_flood_costs_a_bounded_amount_of_memory(tmp_path: Path) -> N
         assert not failures and len(polled) > 50, (failures, len(polled))
         print(f"PLC polls: {len(polled)}, slowest {max(polled) * 1e3:.1f} ms")
     finally:
+        # the threads end before the processes they read (a failed flood included)
+        stop_poll.set()
+        stop_sampling.set()
         daemon.terminate()

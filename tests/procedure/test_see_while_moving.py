@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from pivotd.errors import VisionError
+from pivotd.procedure import motion_check
 from pivotd.procedure.config import ProcedureConfig, TipWindowSettings
 from pivotd.procedure.jobs import make_job
 from pivotd.procedure.jobs.pivot import PivotCalibrationJob, pivot_plan
@@ -130,11 +131,22 @@ def test_a_camera_window_missing_behind_a_move_brings_the_robot_back(
         checked.append((azimuth_deg, tilt_deg))
         return check_pair(self, frames, azimuth_deg, tilt_deg)
 
+    looks: list[tuple] = []
+    following = motion_check.grab_following
+
+    async def named(job, pose, azimuth_deg, tilt_deg, pose_name=None, accept=True):  # noqa: ANN001, ANN202
+        looks.append((pose, pose_name, accept))
+        return await following(job, pose, azimuth_deg, tilt_deg, pose_name, accept)
+
     monkeypatch.setattr(TipTracker, "plan", misplanned)
     monkeypatch.setattr(MotionChecker, "check_pair", counted)
+    monkeypatch.setattr(motion_check, "grab_following", named)
     rig1, _, missed = _run(config)
     monkeypatch.undo()
     assert off == [1]
+    # the second look at pose 6 is checked and named as pose 6, and does not replace its
+    # first pair as the one pose 7 is compared with
+    assert [look for look in looks if not look[2]] == [(6, "pose06", False)]
     assert windows.details["see_while_moving"]["misses"] == 0
     swm = missed.details["see_while_moving"]
     assert swm["misses"] == 1 and swm["pairs"] == windows.details["see_while_moving"]["pairs"]

@@ -3,8 +3,9 @@ move, seeing while moving, or not), the tip window's plan and the measurement of
 it (pivotd/procedure/tip_tracker.py), for :class:`pivotd.procedure.jobs.base.CalibrationJob`.
 
 The mixin reads the job's ``cameras``, ``config``, ``measurer``, ``robot`` (the motion
-guard), ``counters``, ``tracker``, ``window_stats`` and the overlap counters, all set by the
-job's constructor. Image px (full frame), joints as the robot reports them.
+guard), ``counters``, ``tracker``, ``window_stats``, ``motion`` (the motion checker) and the
+overlap counters, all set by the job's constructor. Image px (full frame), joints as the
+robot reports them.
 """
 
 from __future__ import annotations
@@ -97,6 +98,7 @@ class MeasuringMixin:
     counters: Any
     tracker: Any
     window_stats: Any
+    motion: Any  # the MotionChecker (pivotd/procedure/motion_check.py)
     name: str
     overlapped: int
     overlap_misses: int
@@ -221,8 +223,8 @@ class MeasuringMixin:
             self.window_stats.reasons.append(why)
         log.info("%s: %s; grabbing whole frames", self.name, why)
         self._window_plan = None
-        return await motion_check.grab_following(self, self.counters.poses_done + 1, azimuth,
-                                                 tilt, accept=False)
+        pose, name = self.motion.grabbing or (self.counters.poses_done + 1, None)
+        return await motion_check.grab_following(self, pose, azimuth, tilt, name, accept=False)
 
     def _seen(self, frames: tuple[Frame, Frame], circles: tuple[Any, Any],
               outcomes: tuple[Any, Any] | None,
