@@ -14,7 +14,11 @@ inside the frame's edge in image y (the vision still measures such frames).
 
 Methods compared in the same run: ``pca`` (the silhouette's principal axis: the baseline),
 ``entry`` (the tip -> entry direction alone: measure_stem's first step), ``measure_stem``
-(what the motion check uses: entry refined to the edges' midline).
+(what the motion check uses: entry refined to the edges' midline) and ``measure_stem, tip
+window`` (the same on the tip window a camera delivers with ``tip_window.on_camera``: the
+window around the tip the vision locates, 30 px of prediction uncertainty; the whole frame
+where the window would be too large to ask for, no judgement where the vision refuses the
+frame).
 
 Run: .venv/bin/python benchmarks/stem.py [--orientations 12] [--sizes 2448x2048,2448x1024,
      1024x1024] [--tools all]
@@ -36,9 +40,12 @@ sys.path.insert(0, str(REPO))
 
 from pivotd.drivers.sim.scene import load_scene  # noqa: E402
 from pivotd.drivers.sim.world import SimCell  # noqa: E402
+from pivotd.errors import PivotdError  # noqa: E402
 from pivotd.kinematics import reorient_about_point  # noqa: E402
 from pivotd.procedure import stem  # noqa: E402
 from pivotd.procedure.motion_check import COARSE_STEM_TOLERANCE_FACTOR as COARSE  # noqa: E402
+from pivotd.vision import VisionConfig, locate  # noqa: E402
+from pivotd.vision.window import TipPrediction, tip_window  # noqa: E402
 
 SCENES = REPO / "config" / "scenes"
 TOLERANCE_DEG = 10.0
@@ -72,10 +79,29 @@ def measured_direction(image: np.ndarray) -> tuple[float, bool] | None:
     return None if m is None else (m.angle_deg, m.refined)
 
 
+def windowed_direction(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float
+                       ) -> tuple[float, bool] | None:
+    """measure_stem in the tip window a camera would deliver (``tip_window.on_camera``): the
+    window around the located tip (a prediction good to 30 px, as benchmarks/vision.py's)."""
+    try:
+        circle = locate(image, view, azimuth_deg, tilt_deg, VISION)
+    except PivotdError:
+        return None  # no tip to put a window around (the vision refuses the frame)
+    window = tip_window(TipPrediction(circle.centre_px, circle.radius_px, 30.0), view,
+                        azimuth_deg, tilt_deg, image.shape, VISION)
+    if window is None:  # larger than the camera would be asked for: the whole frame
+        return measured_direction(image)
+    return measured_direction(np.ascontiguousarray(window.crop(image)))
+
+
 METHODS = {"pca": with_refinement(lambda inside, pts, axis, entry: axis),
            "entry": with_refinement(lambda inside, pts, axis, entry:
                                     stem._entry_axis(pts, axis, entry)),
-           "measure_stem": measured_direction}
+           "measure_stem": measured_direction,
+           # the same on the tip window (the vision's located tip, the window it plans)
+           "measure_stem, tip window": windowed_direction}
+POSED = {"measure_stem, tip window"}  # methods that need the view and the orientation
+VISION = VisionConfig()
 
 
 def tools(which: str) -> dict[str, object]:
@@ -142,7 +168,7 @@ def main() -> int:
                         predicted = stem.predicted_stem_deg(view, az, tilt)
                         for method, fn in METHODS.items():
                             started = time.perf_counter()
-                            angle = fn(image)
+                            angle = fn(image, view, az, tilt) if method in POSED else fn(image)
                             seconds[method] += time.perf_counter() - started
                             key = (method, size, offset_name)
                             if angle is None:
@@ -184,14 +210,20 @@ def main() -> int:
                       f"edge twice) in {missing[(method, size)]} frames")
     all_current = np.concatenate([np.asarray(v) for k, v in errors.items()
                                   if k[0] == "measure_stem"])
+    in_windows = np.concatenate([np.asarray(v) for k, v in errors.items()
+                                 if k[0] == "measure_stem, tip window"])
+    print(f" ratio |error| in the tip window / on the whole frame (same frames): max "
+          f"{in_windows.max() / all_current.max():.3f}, p95 "
+          f"{np.percentile(in_windows, 95) / np.percentile(all_current, 95):.3f}")
     for baseline in ("pca", "entry"):
         other = np.concatenate([np.asarray(v) for k, v in errors.items() if k[0] == baseline])
         print(f" ratio |error| measure_stem / {baseline} (baseline, same run): max "
               f"{all_current.max() / other.max():.3f}, p95 "
               f"{np.percentile(all_current, 95) / np.percentile(other, 95):.3f}")
     failed = sum(n for k, n in refused.items() if k[0] == "measure_stem")
-    print(f" measure_stem: {failed} fresh frames refused")
-    return 0 if failed == 0 else 1
+    windowed = sum(n for k, n in refused.items() if k[0] == "measure_stem, tip window")
+    print(f" measure_stem: {failed} fresh frames refused; in the tip windows: {windowed}")
+    return 0 if failed == 0 and windowed == 0 else 1
 
 
 if __name__ == "__main__":
