@@ -43,6 +43,7 @@ from pivotd.drivers.sim.world import SimCell  # noqa: E402
 from pivotd.errors import PivotdError  # noqa: E402
 from pivotd.kinematics import reorient_about_point  # noqa: E402
 from pivotd.procedure import stem  # noqa: E402
+from pivotd.procedure.config import TipWindowSettings  # noqa: E402
 from pivotd.procedure.motion_check import COARSE_STEM_TOLERANCE_FACTOR as COARSE  # noqa: E402
 from pivotd.vision import VisionConfig, locate  # noqa: E402
 from pivotd.vision.window import TipPrediction, tip_window  # noqa: E402
@@ -82,13 +83,15 @@ def measured_direction(image: np.ndarray) -> tuple[float, bool] | None:
 def windowed_direction(image: np.ndarray, view: str, azimuth_deg: float, tilt_deg: float
                        ) -> tuple[float, bool] | None:
     """measure_stem in the tip window a camera would deliver (``tip_window.on_camera``): the
-    window around the located tip (a prediction good to 30 px, as benchmarks/vision.py's)."""
+    window around the located tip (a prediction good to 30 px, as benchmarks/vision.py's),
+    reaching ``camera_stem_radii`` tip radii farther along the stem, as the jobs plan it."""
     try:
         circle = locate(image, view, azimuth_deg, tilt_deg, VISION)
     except PivotdError:
         return None  # no tip to put a window around (the vision refuses the frame)
     window = tip_window(TipPrediction(circle.centre_px, circle.radius_px, 30.0), view,
-                        azimuth_deg, tilt_deg, image.shape, VISION)
+                        azimuth_deg, tilt_deg, image.shape, VISION,
+                        stem_px=TipWindowSettings().camera_stem_radii * circle.radius_px)
     if window is None:  # larger than the camera would be asked for: the whole frame
         return measured_direction(image)
     return measured_direction(np.ascontiguousarray(window.crop(image)))

@@ -402,6 +402,10 @@ class TipWindowSettings:
     on_camera: bool = _f(
         False, "set the window on the cameras that can (fewer bytes per grab; a refused "
         "window is cut in memory; the motion check judges the windows)")
+    camera_stem_radii: float = _f(
+        1.0, "with on_camera: the window reaches this many tip radii farther along the stem, "
+        "so that the motion check sees enough stem beside the ball to measure its direction",
+        min=0.0, max=20.0)
 
 
 @dataclass(frozen=True)

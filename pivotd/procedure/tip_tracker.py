@@ -172,8 +172,11 @@ class TipTracker:
         predictions = self.predict(joints, tcp_mm, tcp_uncertainty_mm, mapping, y_scale)
         if predictions is None or self.last is None:
             return None
+        # a window the camera cuts is all the motion check sees: some stem past the ball (a
+        # larger ball hides more of it)
+        stem_radii = self.settings.camera_stem_radii if self.settings.on_camera else 0.0
         windows = tuple(
             tip_window(p, view, azimuth_deg, tilt_deg, shape, self.vision,
-                       self.settings.align_px)
+                       self.settings.align_px, stem_radii * p.radius_px)
             for p, view, shape in zip(predictions, "xy", self.last.frame_shapes, strict=True))
         return WindowPlan(windows, predictions, self.last.frame_shapes)  # type: ignore[arg-type]

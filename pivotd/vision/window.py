@@ -107,9 +107,12 @@ def _aligned(lo: float, hi: float, step: int, size: int) -> tuple[int, int]:
 
 def tip_window(prediction: TipPrediction, view: str, azimuth_deg: float, tilt_deg: float,
                frame_shape: tuple[int, int], config: VisionConfig | None = None,
-               align: int = 16) -> Window | None:
+               align: int = 16, stem_px: float = 0.0) -> Window | None:
     """The window (full-frame px) to locate the predicted tip in, or None when it would cover
     more than :data:`MAX_WINDOW_FRACTION` of the frame (or the prediction is unusable).
+    ``stem_px``: how much farther (px) the window reaches along the body direction, past
+    what the vision needs (a camera's window holding some stem beside a large ball, for the
+    motion check's stem direction).
 
     Its edges are multiples of ``align`` px from the frame's top-left corner (the tool's entry
     side: from the right edge for ``entry_side: left``) - a multiple of the decimation, so the
@@ -140,7 +143,7 @@ def tip_window(prediction: TipPrediction, view: str, azimuth_deg: float, tilt_de
     # every centre within the uncertainty, the coarse tip point's error (a coarse pixel and
     # the blur), and the stem's way out past the region along the body direction
     pad = u + 3 * f + cfg.border_margin_px
-    stem = 4 * f
+    stem = 4 * f + max(float(stem_px), 0.0)
     x0, x1 = x0 - pad + min(bx, 0.0) * stem, x1 + pad + max(bx, 0.0) * stem
     y0, y1 = y0 - pad + min(by, 0.0) * stem, y1 + pad + max(by, 0.0) * stem
     ax0, ax1 = _aligned(x0, x1, step, w)

@@ -47,6 +47,25 @@ def test_a_linear_move_shifts_the_prediction_by_the_mapping() -> None:
     assert px.uncertainty_px == pytest.approx(want)
 
 
+def test_a_window_set_on_the_camera_holds_more_stem() -> None:
+    # the tool enters from the right (azimuth 0, tilt 0: the stem runs along image +x): a
+    # window the camera cuts reaches camera_stem_radii tip radii farther that way, for the
+    # motion check's stem direction; the other sides are the vision's alone
+    mapping = NominalCameraMapping(PPMM)
+    j0 = Joints(0.0, 0.0, 0.0, 0.0, 0.0)
+    tcp = np.array([0.0, 0.0, -120.0])
+    plans = {}
+    for on_camera in (False, True):
+        tracker = TipTracker(TipWindowSettings(on_camera=on_camera, camera_stem_radii=2.0),
+                             IDEAL_GEOMETRY)
+        tracker.observe(j0, (_circle(800.0, 1000.0), _circle(800.0, 1000.0)),
+                        ((2048, 2448), (2048, 2448)))
+        plans[on_camera] = tracker.plan(j0, tcp, 0.0, mapping, 0.0, 0.0)
+    memory, camera = plans[False].windows[0], plans[True].windows[0]  # type: ignore[union-attr]
+    assert camera.x1 - memory.x1 == pytest.approx(2.0 * 180.0, abs=16)  # 16: the alignment
+    assert (camera.x0, camera.y0, camera.y1) == (memory.x0, memory.y0, memory.y1)
+
+
 def test_a_reorientation_about_the_estimate_predicts_no_shift_but_its_error() -> None:
     tracker = TipTracker(TipWindowSettings(min_uncertainty_px=0.0, mapping_error=0.0),
                          IDEAL_GEOMETRY)
