@@ -175,6 +175,7 @@ async def run_once(spec: SceneSpec, config: ProcedureConfig, time_scale: float,
     waiting_s = vision_s - sum(w for _, w, _ in behind) + sum(
         max(0.0, m - n * MOVE_S) for m, _, n in behind)
     poses = result.poses_used
+    delivered_mpx = float(result.details["tip_window"]["delivered_mpx"])
     return {
         "ok": True,
         "error_um": float(np.linalg.norm(error_um)),
@@ -188,9 +189,8 @@ async def run_once(spec: SceneSpec, config: ProcedureConfig, time_scale: float,
         "limit_s": result.robot_moves * MOVE_S,
         "cycle_s": result.robot_moves * MOVE_S + result.image_pairs * EXPOSURE_S + waiting_s,
         # what the cameras sent (Mono8: MB), and its time on two GigE links in parallel
-        "delivered_mpx": float(result.details["tip_window"]["delivered_mpx"]),
-        "transfer_s": float(result.details["tip_window"]["delivered_mpx"]) * 1e6 / 2
-        / GIGE_BYTES_S,
+        "delivered_mpx": delivered_mpx,
+        "transfer_s": delivered_mpx * 1e6 / 2 / GIGE_BYTES_S,
         "rms_um": (result.rms_mm or math.nan) * 1000.0,
         "tcp_mm": tuple(float(v) for v in result.tcp_mm),
         "moves_by_kind": dict(result.details.get("moves", {})),

@@ -331,11 +331,11 @@ class BaslerCamera(ThreadedCamera):
                                 (camera.Height, h), (camera.OffsetX, ox + x0),
                                 (camera.OffsetY, oy + y0)):
                 node.SetValue(value)
-            self._expected_shape = (int(camera.Height.Value), int(camera.Width.Value))
+            device = tuple(int(n.Value) for n in (camera.OffsetX, camera.OffsetY,
+                                                   camera.Width, camera.Height))
+            self._expected_shape = (device[3], device[2])
             got: tuple[int, int, int, int] | None = read_back_window(
-                (x0, y0, w, h), (int(camera.OffsetX.Value), int(camera.OffsetY.Value),
-                                 int(camera.Width.Value), int(camera.Height.Value)),
-                (ox, oy), (fh, fw), self.name)
+                (x0, y0, w, h), device, (ox, oy), (fh, fw), self.name)  # type: ignore[arg-type]
         except (genicam.GenericException, ValueError) as exc:
             log.info("camera %r: window %s refused: %s", self.name, window, _first_line(exc))
             for node, value in ((camera.OffsetX, ox), (camera.OffsetY, oy),

@@ -426,10 +426,10 @@ class GenicamCamera(ThreadedCamera):
                          ("OffsetX", target["OffsetX"]), ("OffsetY", target["OffsetY"]))
             for name, value in order:
                 node[name].value = value
-            self._expected_shape = (int(node["Height"].value), int(node["Width"].value))
+            device = tuple(int(node[n].value) for n in names)
+            self._expected_shape = (device[3], device[2])
             got: tuple[int, int, int, int] | None = read_back_window(
-                (x0, y0, w, h), tuple(int(node[n].value) for n in names),  # type: ignore[arg-type]
-                (ox, oy), (fh, fw), self.name)
+                (x0, y0, w, h), device, (ox, oy), (fh, fw), self.name)  # type: ignore[arg-type]
         except (GenApiError, GenTLError, ValueError) as exc:
             log.info("camera %r: window %s refused: %s", self.name, window,
                      str(exc).splitlines()[0] if str(exc) else type(exc).__name__)

@@ -252,12 +252,15 @@ def _refine(inside: np.ndarray, pts: np.ndarray, axis: np.ndarray,
 def changed_fraction(a: np.ndarray, b: np.ndarray) -> float:
     """Fraction of the 8x area-downscaled pixels of two frames differing by more than
     ``UNCHANGED_GREY`` DN (1.0 for frames of different sizes)."""
-    if a.shape != b.shape:
-        return 1.0
+    return _compared(a, b)[0] if a.shape == b.shape else 1.0
+
+
+def _compared(a: np.ndarray, b: np.ndarray) -> tuple[float, bool]:
+    """(changed fraction, bit-identical) of two images of one shape."""
     if np.array_equal(a, b):
-        return 0.0
+        return 0.0, True
     diff = cv2.absdiff(_small(a), _small(b))
-    return float(np.count_nonzero(diff > UNCHANGED_GREY)) / diff.size
+    return float(np.count_nonzero(diff > UNCHANGED_GREY)) / diff.size, False
 
 
 #: the smallest overlap (px, each side) of two windows that is compared in frame px
@@ -277,11 +280,9 @@ def unchanged_measure(a: np.ndarray, a_window: Window | None, b: np.ndarray,
     read out through another window (the region both windows cover, compared in frame px,
     when it is at least MIN_OVERLAP_PX on each side). Frames of different sizes with no such
     overlap: 1.0, not identical (nothing comparable)."""
-    fractions = [1.0]
-    identical = False
+    compared = [(1.0, False)]
     if a.shape == b.shape:
-        identical = bool(np.array_equal(a, b))
-        fractions.append(0.0 if identical else changed_fraction(a, b))
+        compared.append(_compared(a, b))
     ax, ay, aw, ah = a_window if a_window is not None else (0, 0, a.shape[1], a.shape[0])
     bx, by, bw, bh = b_window if b_window is not None else (0, 0, b.shape[1], b.shape[0])
     if (ax, ay) != (bx, by) or a.shape != b.shape:
@@ -291,10 +292,8 @@ def unchanged_measure(a: np.ndarray, a_window: Window | None, b: np.ndarray,
             ra = a[y0 - ay:y1 - ay, x0 - ax:x1 - ax]
             rb = b[y0 - by:y1 - by, x0 - bx:x1 - bx]
             if ra.shape == rb.shape:  # windows within their frames
-                same = bool(np.array_equal(ra, rb))
-                identical = identical or same
-                fractions.append(0.0 if same else changed_fraction(ra, rb))
-    return min(fractions), identical
+                compared.append(_compared(ra, rb))
+    return min(f for f, _ in compared), any(same for _, same in compared)
 
 
 def angle_difference_deg(a: float, b: float) -> float:

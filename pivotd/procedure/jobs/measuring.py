@@ -216,7 +216,10 @@ class MeasuringMixin:
                                   azimuth: float, tilt: float) -> tuple[Frame, Frame]:
         """A camera's window missed the tip: whole frames of the same pose (counted), checked
         by the motion check as the windows were (the commanded ``azimuth`` and ``tilt``,
-        deg)."""
+        deg). Behind a move the robot has left the pose: WindowMissedBehindMove (the job
+        brings it back, :meth:`measure_whole_again`)."""
+        if _BEHIND_A_MOVE.get():
+            raise WindowMissedBehindMove(why, frames)
         self.window_stats.fallbacks += sum(f.window is not None for f in frames)
         self.window_stats.full_frame += sum(f.window is None for f in frames)
         if len(self.window_stats.reasons) < 8:
@@ -286,13 +289,9 @@ class MeasuringMixin:
                 result, outcomes = await self._vision(functools.partial(windowed, plan=plan),
                                                       frames, azimuth, tilt)
             except WindowMiss as exc:  # only a camera's window: no whole frame to fall back on
-                if _BEHIND_A_MOVE.get():  # the robot has moved on: it comes back first
-                    raise WindowMissedBehindMove(str(exc), frames) from exc
                 frames = await self._whole_frames_again(frames, str(exc), azimuth, tilt)
                 return await self._measure(frames, azimuth, tilt, kind, joints)
         elif any(f.window is not None for f in frames):
-            if _BEHIND_A_MOVE.get():
-                raise WindowMissedBehindMove("a window without a plan", frames)
             frames = await self._whole_frames_again(frames, "a window without a plan",
                                                     azimuth, tilt)
             return await self._measure(frames, azimuth, tilt, kind, joints)
